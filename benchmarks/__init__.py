@@ -1,0 +1,1 @@
+"""Benchmarks (speed, memory, accuracy) driven by ``diacube bench``; targets live here."""

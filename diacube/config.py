@@ -1,0 +1,92 @@
+"""Run configuration: one dataclass per module, composed into :class:`RunConfig`, read from TOML.
+
+A TOML file has sections ``[smoother]``, ``[ekf]``, ``[frontend]`` whose keys equal the
+field names of the module configs, and optionally ``[sensors.primary]``,
+``[sensors.secondary]``, ``[sensors.camera]`` (fields of :class:`diacube.sensors.GyroSpec` /
+:class:`~diacube.sensors.CameraSpec`) that override the log's ``diacube.sensors`` record,
+for example with noise figures from ``diacube allan``. An unknown section or key is an
+error naming the file and key.
+"""
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from diacube.ekf.config import EkfConfig
+from diacube.errors import ConfigError
+from diacube.frontend.config import FrontendConfig
+from diacube.graph.config import SmootherConfig
+from diacube.sensors import CameraSpec, GyroSpec, SensorSpec
+
+_SENSOR_SECTIONS = {"primary": GyroSpec, "secondary": GyroSpec, "camera": CameraSpec}
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """All options of one run.
+
+    Attributes:
+        smoother, ekf, frontend: the module configs.
+        sensor_overrides: per sensor ('primary', 'secondary', 'camera'), field values that
+            replace those of the log's sensor record.
+    """
+
+    smoother: SmootherConfig = field(default_factory=SmootherConfig)
+    ekf: EkfConfig = field(default_factory=EkfConfig)
+    frontend: FrontendConfig = field(default_factory=FrontendConfig)
+    sensor_overrides: dict[str, dict[str, float]] = field(default_factory=dict)
+
+    def apply_sensor_overrides(self, spec: SensorSpec) -> SensorSpec:
+        """``spec`` with the overrides of this config applied."""
+        changes = {name: dataclasses.replace(getattr(spec, name), **values)
+                   for name, values in self.sensor_overrides.items()}
+        return dataclasses.replace(spec, **changes) if changes else spec
+
+
+def load_config(path: str | Path) -> RunConfig:
+    """Read a run config TOML; unknown sections or keys and wrong types raise ConfigError."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError as exc:
+        raise ConfigError("file not found", str(path)) from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"invalid TOML ({exc})", str(path)) from exc
+    sections = {"smoother": SmootherConfig, "ekf": EkfConfig, "frontend": FrontendConfig}
+    kwargs = {}
+    for name, table in data.items():
+        if name == "sensors":
+            kwargs["sensor_overrides"] = {
+                sensor: _check_table(_SENSOR_SECTIONS.get(sensor), values, path, f"sensors.{sensor}")
+                for sensor, values in _as_table(table, path, "sensors").items()
+            }
+        elif name in sections:
+            values = _check_table(sections[name], table, path, name)
+            kwargs[name] = sections[name](**values)
+        else:
+            raise ConfigError(f"unknown section [{name}]", str(path), name)
+    return RunConfig(**kwargs)
+
+
+def _as_table(value, path: Path, name: str) -> dict:
+    if not isinstance(value, dict):
+        raise ConfigError("expected a table", str(path), name)
+    return value
+
+
+def _check_table(cls, table, path: Path, name: str) -> dict:
+    if cls is None:
+        raise ConfigError(f"unknown section [{name}]", str(path), name)
+    table = _as_table(table, path, name)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for key, value in table.items():
+        if key not in fields:
+            raise ConfigError(f"unknown key {key!r}", str(path), f"{name}.{key}")
+        default = getattr(cls(), key)
+        if isinstance(default, bool) != isinstance(value, bool) or (
+            isinstance(default, (int, float)) and not isinstance(value, (int, float))
+        ) or (isinstance(default, str) and not isinstance(value, str)):
+            raise ConfigError(f"expected {type(default).__name__}, got {value!r}", str(path),
+                              f"{name}.{key}")
+    return dict(table)

@@ -1,0 +1,105 @@
+"""The one result type every estimator returns (EKF, iSAM2, fixed-lag, batch, references).
+
+Sensor errors follow the correction convention of :mod:`diacube.sensors`; covariances are
+SI (rad^2, (rad/s)^2, fraction^2). The attitude covariance is of the right (body)
+perturbation ``R_nb_true = R_nb_est Exp(dtheta_b)``. A term an estimator does not estimate
+holds its prior value and prior variance and is named in ``unobservable`` when it
+cannot be observed from the sensors present.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True, eq=False)
+class KeyframeStates:
+    """States at K keyframe times.
+
+    Attributes:
+        t_s: keyframe times, (K,).
+        R_nb: attitudes, (K, 3, 3).
+        P_att_rad2: attitude covariances, (K, 3, 3).
+        s: primary scale-factor errors (fraction), (K, 3); P_s: (K, 3, 3).
+        b_g_radps: primary drifts, (K, 3); P_bg: (K, 3, 3).
+        s_h: secondary scale-factor error, (K,); var_s_h: (K,).
+        b_h_radps: secondary drift, (K,); var_b_h: (K,).
+        f_e: camera focal error, (K,); var_f_e: (K,).
+    """
+
+    t_s: np.ndarray
+    R_nb: np.ndarray
+    P_att_rad2: np.ndarray
+    s: np.ndarray
+    P_s: np.ndarray
+    b_g_radps: np.ndarray
+    P_bg: np.ndarray
+    s_h: np.ndarray
+    var_s_h: np.ndarray
+    b_h_radps: np.ndarray
+    var_b_h: np.ndarray
+    f_e: np.ndarray
+    var_f_e: np.ndarray
+
+    def __post_init__(self) -> None:
+        k = len(self.t_s)
+        shapes = {"t_s": (k,), "R_nb": (k, 3, 3), "P_att_rad2": (k, 3, 3), "s": (k, 3),
+                  "P_s": (k, 3, 3), "b_g_radps": (k, 3), "P_bg": (k, 3, 3), "s_h": (k,),
+                  "var_s_h": (k,), "b_h_radps": (k,), "var_b_h": (k,), "f_e": (k,),
+                  "var_f_e": (k,)}
+        for name, shape in shapes.items():
+            value = np.asarray(getattr(self, name), dtype=float)
+            if value.shape != shape:
+                raise ValueError(f"KeyframeStates.{name}: expected {shape}, got {value.shape}")
+            object.__setattr__(self, name, value)
+
+
+@dataclass(frozen=True)
+class CameraStats:
+    """How many camera measurements the estimator saw, used and rejected (with reasons)."""
+
+    measurements: int = 0
+    accepted: int = 0
+    rejected: int = 0
+    rejected_by_reason: dict[str, int] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
+class EstimationResult:
+    """What an estimator returns.
+
+    Attributes:
+        estimator: estimator name as given on the CLI ('batch', 'ekf', ...).
+        keyframes: final (smoothed, for smoothers) states at the keyframes.
+        causal: filtered states (each keyframe estimated from data up to its time), or None
+            when the estimator is a pure batch smoother.
+        t_gyro_s: primary sample times, (N,).
+        omega_corrected_b_radps: corrected primary rates, (N, 3).
+        omega_fused_b_radps: minimum-variance fusion of corrected primaries and corrected
+            secondary, (N, 3).
+        R_nb_gyro: attitude at every primary sample, (N, 3, 3).
+        camera: camera measurement counts.
+        unobservable: error terms the estimator cannot observe with the sensors present.
+        warnings: one-line warnings for the user (missing sensors, skipped data, ...).
+        runtime_s: wall-clock time of the estimation.
+    """
+
+    estimator: str
+    keyframes: KeyframeStates
+    t_gyro_s: np.ndarray
+    omega_corrected_b_radps: np.ndarray
+    omega_fused_b_radps: np.ndarray
+    R_nb_gyro: np.ndarray
+    causal: KeyframeStates | None = None
+    camera: CameraStats = field(default_factory=CameraStats)
+    unobservable: tuple[str, ...] = ()
+    warnings: tuple[str, ...] = ()
+    runtime_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        n = len(self.t_gyro_s)
+        for name, shape in (("omega_corrected_b_radps", (n, 3)), ("omega_fused_b_radps", (n, 3)),
+                            ("R_nb_gyro", (n, 3, 3))):
+            value = np.asarray(getattr(self, name), dtype=float)
+            if value.shape != shape:
+                raise ValueError(f"EstimationResult.{name}: expected {shape}, got {value.shape}")

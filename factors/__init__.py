@@ -1,0 +1,1 @@
+"""GTSAM factors of the diacube model: gyro preintegration, delta, epsilon, random walks."""

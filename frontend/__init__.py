@@ -1,0 +1,1 @@
+"""Image frontend: relative rotations between a reference and a test image, with confidence."""

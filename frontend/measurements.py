@@ -1,0 +1,62 @@
+"""Camera relative-rotation measurements: the frontend's output, the estimators' input.
+
+Convention (DESIGN §3, patent eq. 7-8): for a reference image at ``t_ref`` and a test image at
+``t_test``, ``theta_meas_c`` is the rotation vector of ``R_cref_ctest`` (test camera frame in
+the reference camera frame), computed through the NOMINAL focal length. With the focal error
+``f_e``: ``Exp(diag(1 + f_e, 1 + f_e, 1) theta_meas_c) = R_bc^T R_nb(t_ref)^T R_nb(t_test) R_bc``.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True, eq=False)
+class RelativeRotations:
+    """M measurements, one per test image (rejected ones included, flagged).
+
+    Attributes:
+        t_ref_s: reference image times, shape (M,).
+        t_test_s: test image times, shape (M,).
+        theta_meas_c: measured rotation vectors in the reference camera frame, rad, (M, 3).
+        cov_c_rad2: measurement covariances, rad^2, (M, 3, 3).
+        confidence: confidence index in [0, 1], (M,).
+        accepted: whether the measurement passed the gate, (M,) bool.
+        reason: why a measurement was rejected ('' when accepted), M strings.
+        components: named confidence components (for example 'texture', 'residual',
+            'inliers'), each (M,).
+    """
+
+    t_ref_s: np.ndarray
+    t_test_s: np.ndarray
+    theta_meas_c: np.ndarray
+    cov_c_rad2: np.ndarray
+    confidence: np.ndarray
+    accepted: np.ndarray
+    reason: tuple[str, ...]
+    components: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        m = len(self.t_test_s)
+        shapes = {"t_ref_s": (m,), "t_test_s": (m,), "theta_meas_c": (m, 3),
+                  "cov_c_rad2": (m, 3, 3), "confidence": (m,), "accepted": (m,)}
+        for name, shape in shapes.items():
+            value = np.asarray(getattr(self, name))
+            if value.shape != shape:
+                raise ValueError(f"RelativeRotations.{name}: expected {shape}, got {value.shape}")
+        if len(self.reason) != m:
+            raise ValueError("RelativeRotations.reason: length differs from t_test_s")
+
+    def __len__(self) -> int:
+        return len(self.t_test_s)
+
+    def subset(self, mask: np.ndarray) -> "RelativeRotations":
+        """The measurements where ``mask`` is true."""
+        idx = np.flatnonzero(mask)
+        return RelativeRotations(
+            t_ref_s=self.t_ref_s[idx], t_test_s=self.t_test_s[idx],
+            theta_meas_c=self.theta_meas_c[idx], cov_c_rad2=self.cov_c_rad2[idx],
+            confidence=self.confidence[idx], accepted=self.accepted[idx],
+            reason=tuple(self.reason[i] for i in idx),
+            components={k: v[idx] for k, v in self.components.items()},
+        )

@@ -1,0 +1,1 @@
+"""MCAP logs with ROS 2 messages: typed in-memory streams, writer, reader, topic mapping."""

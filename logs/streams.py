@@ -1,0 +1,130 @@
+"""Typed in-memory streams of one log: what the reader returns and the estimators consume.
+
+Times are float64 seconds (converted from integer nanoseconds at the MCAP edge), values SI.
+A sensor absent from the log is ``None`` in :class:`Log`.
+
+Sample-time convention for rates: ``omega[k]`` stamped ``t_s[k]`` is the (constant) rate over
+``[t_s[k], t_s[k+1])``, so attitude integrates as
+``R_nb(t[k+1]) = Exp(-omega_ie_n dt) R_nb(t[k]) Exp(omega_b[k] dt)``, ``dt = t[k+1] - t[k]``.
+Simulated gyros output exactly that equivalent rate (the delta angle over the interval
+divided by dt), so integrating noise-free rates reproduces the truth attitude.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from diacube.sensors import SensorErrors, SensorSpec
+
+
+def _check(name: str, value: np.ndarray, shape: tuple) -> np.ndarray:
+    """Cast to float64 and check the shape; ``-1`` in ``shape`` matches any length."""
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim != len(shape) or any(s not in (-1, a) for s, a in zip(shape, arr.shape, strict=True)):
+        raise ValueError(f"{name}: expected shape {shape}, got {arr.shape}")
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class PrimaryGyro:
+    """Raw primary triad rates: ``t_s`` (N,), ``omega_b_radps`` (N, 3) in body axes."""
+
+    t_s: np.ndarray
+    omega_b_radps: np.ndarray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "t_s", _check("t_s", self.t_s, (-1,)))
+        n = len(self.t_s)
+        object.__setattr__(self, "omega_b_radps", _check("omega_b_radps", self.omega_b_radps, (n, 3)))
+
+
+@dataclass(frozen=True, eq=False)
+class SecondaryGyro:
+    """Raw secondary rate about its sensing axis: ``t_s`` (N,), ``omega_h_radps`` (N,)."""
+
+    t_s: np.ndarray
+    omega_h_radps: np.ndarray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "t_s", _check("t_s", self.t_s, (-1,)))
+        n = len(self.t_s)
+        object.__setattr__(self, "omega_h_radps", _check("omega_h_radps", self.omega_h_radps, (n,)))
+
+
+@dataclass(frozen=True, eq=False)
+class CameraInfo:
+    """Pinhole intrinsics as in sensor_msgs/CameraInfo: K (3, 3) px, D plumb_bob (k1 k2 p1 p2 k3)."""
+
+    width_px: int
+    height_px: int
+    K: np.ndarray
+    D: np.ndarray = field(default_factory=lambda: np.zeros(5))
+    distortion_model: str = "plumb_bob"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "K", _check("K", self.K, (3, 3)))
+        object.__setattr__(self, "D", _check("D", self.D, (-1,)))
+
+
+@dataclass(frozen=True, eq=False)
+class CameraFrames:
+    """Encoded camera frames: ``t_s`` (M,), ``data`` M encoded images, ``format`` per frame
+    ('jpeg' or 'png'), and the intrinsics ``info``. Decode with ``cv2.imdecode``."""
+
+    t_s: np.ndarray
+    data: tuple[bytes, ...]
+    format: tuple[str, ...]
+    info: CameraInfo
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "t_s", _check("t_s", self.t_s, (-1,)))
+        if not (len(self.data) == len(self.format) == len(self.t_s)):
+            raise ValueError("CameraFrames: t_s, data and format lengths differ")
+
+
+@dataclass(frozen=True, eq=False)
+class Truth:
+    """Truth of a simulated log: ``t_s`` (N,), ``R_nb`` (N, 3, 3) NED attitude,
+    ``omega_b_radps`` (N, 3) true inertial body rate (what ideal gyros measure), ``errors``."""
+
+    t_s: np.ndarray
+    R_nb: np.ndarray
+    omega_b_radps: np.ndarray
+    errors: SensorErrors | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "t_s", _check("t_s", self.t_s, (-1,)))
+        n = len(self.t_s)
+        object.__setattr__(self, "R_nb", _check("R_nb", self.R_nb, (n, 3, 3)))
+        object.__setattr__(self, "omega_b_radps", _check("omega_b_radps", self.omega_b_radps, (n, 3)))
+
+
+@dataclass(frozen=True, eq=False)
+class Log:
+    """One log, in memory.
+
+    Attributes:
+        sensors: the ``diacube.sensors`` record (defaults when the log has none).
+        primary: primary triad, or None when the log has none.
+        secondary: secondary gyro, or None.
+        camera: camera frames, or None.
+        truth: truth streams (simulated logs), or None.
+        source: file the log came from ('' for in-memory logs).
+        skipped: per 'topic: reason', how many samples the reader skipped (never silent).
+    """
+
+    sensors: SensorSpec
+    primary: PrimaryGyro | None = None
+    secondary: SecondaryGyro | None = None
+    camera: CameraFrames | None = None
+    truth: Truth | None = None
+    source: str = ""
+    skipped: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def duration_s(self) -> float:
+        """Span of the primary stream (or of the first stream present)."""
+        for stream in (self.primary, self.secondary, self.camera, self.truth):
+            if stream is not None and len(stream.t_s) > 1:
+                return float(stream.t_s[-1] - stream.t_s[0])
+        return 0.0

@@ -1,0 +1,1 @@
+"""Scenario simulator: truth attitude, primary/secondary gyros, rendered camera frames."""
