@@ -42,7 +42,9 @@ def simulate(
     scenario: Annotated[str, typer.Option(help="Scenario name (see --list).")] = "survey",
     duration: Annotated[float, typer.Option(help="Duration, s.")] = 600.0,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
-    list_scenarios: Annotated[bool, typer.Option("--list", help="List scenarios and exit.")] = False,
+    list_scenarios: Annotated[
+        bool, typer.Option("--list", help="List scenarios and exit.")
+    ] = False,
     quiet: Quiet = False,
 ) -> None:
     """Simulate a scenario and write it as an MCAP log."""

@@ -39,8 +39,10 @@ class RunConfig:
 
     def apply_sensor_overrides(self, spec: SensorSpec) -> SensorSpec:
         """``spec`` with the overrides of this config applied."""
-        changes = {name: dataclasses.replace(getattr(spec, name), **values)
-                   for name, values in self.sensor_overrides.items()}
+        changes = {
+            name: dataclasses.replace(getattr(spec, name), **values)
+            for name, values in self.sensor_overrides.items()
+        }
         return dataclasses.replace(spec, **changes) if changes else spec
 
 
@@ -58,7 +60,9 @@ def load_config(path: str | Path) -> RunConfig:
     for name, table in data.items():
         if name == "sensors":
             kwargs["sensor_overrides"] = {
-                sensor: _check_table(_SENSOR_SECTIONS.get(sensor), values, path, f"sensors.{sensor}")
+                sensor: _check_table(
+                    _SENSOR_SECTIONS.get(sensor), values, path, f"sensors.{sensor}"
+                )
                 for sensor, values in _as_table(table, path, "sensors").items()
             }
         elif name in sections:
@@ -84,9 +88,12 @@ def _check_table(cls, table, path: Path, name: str) -> dict:
         if key not in fields:
             raise ConfigError(f"unknown key {key!r}", str(path), f"{name}.{key}")
         default = getattr(cls(), key)
-        if isinstance(default, bool) != isinstance(value, bool) or (
-            isinstance(default, (int, float)) and not isinstance(value, (int, float))
-        ) or (isinstance(default, str) and not isinstance(value, str)):
-            raise ConfigError(f"expected {type(default).__name__}, got {value!r}", str(path),
-                              f"{name}.{key}")
+        if (
+            isinstance(default, bool) != isinstance(value, bool)
+            or (isinstance(default, (int, float)) and not isinstance(value, (int, float)))
+            or (isinstance(default, str) and not isinstance(value, str))
+        ):
+            raise ConfigError(
+                f"expected {type(default).__name__}, got {value!r}", str(path), f"{name}.{key}"
+            )
     return dict(table)

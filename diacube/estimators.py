@@ -22,31 +22,47 @@ class EstimatorEntry:
 
 
 ESTIMATORS: dict[str, EstimatorEntry] = {
-    "isam2": EstimatorEntry("diacube.graph.run:run_isam2", "smoother",
-                            "incremental iSAM2 smoother (causal and smoothed estimates)"),
-    "fixed-lag": EstimatorEntry("diacube.graph.run:run_fixed_lag", "smoother",
-                                "fixed-lag smoother, bounded window"),
-    "batch": EstimatorEntry("diacube.graph.run:run_batch", "smoother",
-                            "fixed-interval batch smoothing of the whole log"),
-    "ekf": EstimatorEntry("diacube.ekf.run:run_ekf", "filter",
-                          "the patent's EKF: attitude, scale factors, drifts"),
-    "ekf-fig5": EstimatorEntry("diacube.ekf.run:run_ekf_fig5", "filter",
-                               "EKF plus secondary scale factor/drift and focal error (fig. 5)"),
-    "ekf-fig6": EstimatorEntry("diacube.ekf.run:run_ekf_fig6", "filter",
-                               "EKF on the recomposed triad (fig. 6)"),
-    "primaries-only": EstimatorEntry("diacube.ekf.run:run_primaries_only", "reference",
-                                     "integrate the raw primaries, no correction"),
-    "diacube-only": EstimatorEntry("diacube.ekf.run:run_diacube_only", "reference",
-                                   "primaries + secondary gyro, no camera"),
-    "camera-primaries": EstimatorEntry("diacube.ekf.run:run_camera_primaries", "reference",
-                                       "primaries + camera, no secondary gyro"),
+    "isam2": EstimatorEntry(
+        "diacube.graph.run:run_isam2",
+        "smoother",
+        "incremental iSAM2 smoother (causal and smoothed estimates)",
+    ),
+    "fixed-lag": EstimatorEntry(
+        "diacube.graph.run:run_fixed_lag", "smoother", "fixed-lag smoother, bounded window"
+    ),
+    "batch": EstimatorEntry(
+        "diacube.graph.run:run_batch", "smoother", "fixed-interval batch smoothing of the whole log"
+    ),
+    "ekf": EstimatorEntry(
+        "diacube.ekf.run:run_ekf", "filter", "the patent's EKF: attitude, scale factors, drifts"
+    ),
+    "ekf-fig5": EstimatorEntry(
+        "diacube.ekf.run:run_ekf_fig5",
+        "filter",
+        "EKF plus secondary scale factor/drift and focal error (fig. 5)",
+    ),
+    "ekf-fig6": EstimatorEntry(
+        "diacube.ekf.run:run_ekf_fig6", "filter", "EKF on the recomposed triad (fig. 6)"
+    ),
+    "primaries-only": EstimatorEntry(
+        "diacube.ekf.run:run_primaries_only",
+        "reference",
+        "integrate the raw primaries, no correction",
+    ),
+    "diacube-only": EstimatorEntry(
+        "diacube.ekf.run:run_diacube_only", "reference", "primaries + secondary gyro, no camera"
+    ),
+    "camera-primaries": EstimatorEntry(
+        "diacube.ekf.run:run_camera_primaries", "reference", "primaries + camera, no secondary gyro"
+    ),
 }
 
 
 def get_estimator(name: str) -> Callable:
     """The ``run`` function of estimator ``name``; ConfigError naming the choices otherwise."""
     if name not in ESTIMATORS:
-        raise ConfigError(f"unknown estimator {name!r} (choose from {', '.join(ESTIMATORS)})",
-                          field="--estimator")
+        raise ConfigError(
+            f"unknown estimator {name!r} (choose from {', '.join(ESTIMATORS)})", field="--estimator"
+        )
     module, func = ESTIMATORS[name].target.split(":")
     return getattr(importlib.import_module(module), func)

@@ -37,8 +37,10 @@ def skew(v: np.ndarray) -> np.ndarray:
 
 def so3_exp(theta: np.ndarray) -> np.ndarray:
     """Rotation vector(s) (..., 3) to rotation matrix(es) (..., 3, 3)."""
-    return Rotation.from_rotvec(np.asarray(theta, dtype=float).reshape(-1, 3)).as_matrix().reshape(
-        (*np.shape(theta)[:-1], 3, 3)
+    return (
+        Rotation.from_rotvec(np.asarray(theta, dtype=float).reshape(-1, 3))
+        .as_matrix()
+        .reshape((*np.shape(theta)[:-1], 3, 3))
     )
 
 

@@ -2,7 +2,7 @@
 
 import sys
 from collections.abc import Iterable, Iterator
-from typing import TypeVar
+from typing import Self, TypeVar
 
 T = TypeVar("T")
 
@@ -28,8 +28,9 @@ def track(items: Iterable[T], description: str, total: float | None = None) -> I
     from rich.console import Console
     from rich.progress import track as rich_track
 
-    yield from rich_track(items, description=description, total=total,
-                          console=Console(stderr=True), transient=True)
+    yield from rich_track(
+        items, description=description, total=total, console=Console(stderr=True), transient=True
+    )
 
 
 class Progress:
@@ -44,7 +45,7 @@ class Progress:
             self._bar = RichProgress(console=Console(stderr=True), transient=True)
             self._task = self._bar.add_task(description, total=total)
 
-    def __enter__(self) -> "Progress":
+    def __enter__(self) -> Self:
         if self._bar is not None:
             self._bar.start()
         return self

@@ -43,10 +43,21 @@ class KeyframeStates:
 
     def __post_init__(self) -> None:
         k = len(self.t_s)
-        shapes = {"t_s": (k,), "R_nb": (k, 3, 3), "P_att_rad2": (k, 3, 3), "s": (k, 3),
-                  "P_s": (k, 3, 3), "b_g_radps": (k, 3), "P_bg": (k, 3, 3), "s_h": (k,),
-                  "var_s_h": (k,), "b_h_radps": (k,), "var_b_h": (k,), "f_e": (k,),
-                  "var_f_e": (k,)}
+        shapes = {
+            "t_s": (k,),
+            "R_nb": (k, 3, 3),
+            "P_att_rad2": (k, 3, 3),
+            "s": (k, 3),
+            "P_s": (k, 3, 3),
+            "b_g_radps": (k, 3),
+            "P_bg": (k, 3, 3),
+            "s_h": (k,),
+            "var_s_h": (k,),
+            "b_h_radps": (k,),
+            "var_b_h": (k,),
+            "f_e": (k,),
+            "var_f_e": (k,),
+        }
         for name, shape in shapes.items():
             value = np.asarray(getattr(self, name), dtype=float)
             if value.shape != shape:
@@ -98,8 +109,11 @@ class EstimationResult:
 
     def __post_init__(self) -> None:
         n = len(self.t_gyro_s)
-        for name, shape in (("omega_corrected_b_radps", (n, 3)), ("omega_fused_b_radps", (n, 3)),
-                            ("R_nb_gyro", (n, 3, 3))):
+        for name, shape in (
+            ("omega_corrected_b_radps", (n, 3)),
+            ("omega_fused_b_radps", (n, 3)),
+            ("R_nb_gyro", (n, 3, 3)),
+        ):
             value = np.asarray(getattr(self, name), dtype=float)
             if value.shape != shape:
                 raise ValueError(f"EstimationResult.{name}: expected {shape}, got {value.shape}")

@@ -147,8 +147,11 @@ class SensorErrors:
     focal_error_ppm: float = 0.0
 
     def __post_init__(self) -> None:
-        for name, shape in (("scale_factor_ppm", (3,)), ("drift_dph", (3,)),
-                            ("misalignment_urad", (3, 3))):
+        for name, shape in (
+            ("scale_factor_ppm", (3,)),
+            ("drift_dph", (3,)),
+            ("misalignment_urad", (3, 3)),
+        ):
             value = np.asarray(getattr(self, name), dtype=float)
             if value.shape != shape:
                 raise ValueError(f"{name} must have shape {shape}, got {value.shape}")
@@ -197,5 +200,5 @@ def _sub_dataclass(cls, values, where: str, name: str):
     known = {f.name for f in dataclasses.fields(cls)}
     unknown = set(values) - known
     if unknown:
-        raise LogFormatError(f"unknown key {sorted(unknown)[0]!r}", where, name)
+        raise LogFormatError(f"unknown key {min(unknown)!r}", where, name)
     return cls(**values)

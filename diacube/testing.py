@@ -70,7 +70,9 @@ def truth_fed_rotations(
             t_frames_s = np.arange(t0, t1 + 1e-9, 1.0 / spec.camera.rate_hz)
     t_frames_s = np.asarray(t_frames_s, dtype=float)
     if max_rotation_deg is None:
-        fov_deg = 2.0 * np.degrees(np.arctan(0.5 * spec.camera.width_px / spec.camera.focal_nominal_px))
+        fov_deg = 2.0 * np.degrees(
+            np.arctan(0.5 * spec.camera.width_px / spec.camera.focal_nominal_px)
+        )
         max_rotation_deg = fov_deg / 4.0
     f_e = 0.0 if log.truth.errors is None else log.truth.errors.focal_error_ppm * PPM
     R_nc = truth_attitude_at(log, t_frames_s) @ spec.R_bc
@@ -92,9 +94,13 @@ def truth_fed_rotations(
             i = j
     m = len(t_test)
     return RelativeRotations(
-        t_ref_s=np.array(t_ref), t_test_s=np.array(t_test),
-        theta_meas_c=np.array(theta).reshape(m, 3), cov_c_rad2=np.repeat(cov[None], m, axis=0),
-        confidence=np.ones(m), accepted=np.ones(m, dtype=bool), reason=("",) * m,
+        t_ref_s=np.array(t_ref),
+        t_test_s=np.array(t_test),
+        theta_meas_c=np.array(theta).reshape(m, 3),
+        cov_c_rad2=np.repeat(cov[None], m, axis=0),
+        confidence=np.ones(m),
+        accepted=np.ones(m, dtype=bool),
+        reason=("",) * m,
     )
 
 

@@ -38,8 +38,14 @@ class RelativeRotations:
 
     def __post_init__(self) -> None:
         m = len(self.t_test_s)
-        shapes = {"t_ref_s": (m,), "t_test_s": (m,), "theta_meas_c": (m, 3),
-                  "cov_c_rad2": (m, 3, 3), "confidence": (m,), "accepted": (m,)}
+        shapes = {
+            "t_ref_s": (m,),
+            "t_test_s": (m,),
+            "theta_meas_c": (m, 3),
+            "cov_c_rad2": (m, 3, 3),
+            "confidence": (m,),
+            "accepted": (m,),
+        }
         for name, shape in shapes.items():
             value = np.asarray(getattr(self, name))
             if value.shape != shape:
@@ -54,9 +60,12 @@ class RelativeRotations:
         """The measurements where ``mask`` is true."""
         idx = np.flatnonzero(mask)
         return RelativeRotations(
-            t_ref_s=self.t_ref_s[idx], t_test_s=self.t_test_s[idx],
-            theta_meas_c=self.theta_meas_c[idx], cov_c_rad2=self.cov_c_rad2[idx],
-            confidence=self.confidence[idx], accepted=self.accepted[idx],
+            t_ref_s=self.t_ref_s[idx],
+            t_test_s=self.t_test_s[idx],
+            theta_meas_c=self.theta_meas_c[idx],
+            cov_c_rad2=self.cov_c_rad2[idx],
+            confidence=self.confidence[idx],
+            accepted=self.accepted[idx],
             reason=tuple(self.reason[i] for i in idx),
             components={k: v[idx] for k, v in self.components.items()},
         )

@@ -20,7 +20,9 @@ from diacube.sensors import SensorErrors, SensorSpec
 def _check(name: str, value: np.ndarray, shape: tuple) -> np.ndarray:
     """Cast to float64 and check the shape; ``-1`` in ``shape`` matches any length."""
     arr = np.asarray(value, dtype=float)
-    if arr.ndim != len(shape) or any(s not in (-1, a) for s, a in zip(shape, arr.shape, strict=True)):
+    if arr.ndim != len(shape) or any(
+        s not in (-1, a) for s, a in zip(shape, arr.shape, strict=True)
+    ):
         raise ValueError(f"{name}: expected shape {shape}, got {arr.shape}")
     return arr
 
@@ -35,7 +37,9 @@ class PrimaryGyro:
     def __post_init__(self) -> None:
         object.__setattr__(self, "t_s", _check("t_s", self.t_s, (-1,)))
         n = len(self.t_s)
-        object.__setattr__(self, "omega_b_radps", _check("omega_b_radps", self.omega_b_radps, (n, 3)))
+        object.__setattr__(
+            self, "omega_b_radps", _check("omega_b_radps", self.omega_b_radps, (n, 3))
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -96,7 +100,9 @@ class Truth:
         object.__setattr__(self, "t_s", _check("t_s", self.t_s, (-1,)))
         n = len(self.t_s)
         object.__setattr__(self, "R_nb", _check("R_nb", self.R_nb, (n, 3, 3)))
-        object.__setattr__(self, "omega_b_radps", _check("omega_b_radps", self.omega_b_radps, (n, 3)))
+        object.__setattr__(
+            self, "omega_b_radps", _check("omega_b_radps", self.omega_b_radps, (n, 3))
+        )
 
 
 @dataclass(frozen=True, eq=False)
