@@ -51,6 +51,39 @@ def simulate(
     raise DiacubeError("not implemented yet", field="simulate")
 
 
+# --- bench (owner: coordinator) --------------------------------------------------------------
+@app.command()
+def bench(
+    quick: Annotated[bool, typer.Option("--quick", help="Shorter logs, fewer repeats.")] = False,
+    only: Annotated[str | None, typer.Option(help="Comma-separated bench topics.")] = None,
+    output: Annotated[Path, typer.Option("--output", "-o", help="Results JSON.")] = Path(
+        "results.json"
+    ),
+    quiet: Quiet = False,
+) -> None:
+    """Run the benchmarks (speed, memory, accuracy) and write results.json."""
+    from diacube.benchmarks.runner import available_benches, print_rows, run_benches, write_results
+    from diacube.errors import ConfigError
+
+    _set_quiet(quiet)
+    topics = available_benches()
+    if only:
+        wanted = [t.strip() for t in only.split(",") if t.strip()]
+        unknown = [t for t in wanted if t not in topics]
+        if unknown:
+            raise ConfigError(
+                f"unknown bench {unknown[0]!r} (choose from {', '.join(topics)})", field="--only"
+            )
+        topics = wanted
+    rows, wall_s = run_benches(topics, quick)
+    print_rows(rows)
+    write_results(output, rows, wall_s, quick)
+    failed = [r for r in rows if r.passed is False]
+    print(f"{len(rows)} figures, {len(failed)} target(s) missed; written to {output}")
+    if failed:
+        raise typer.Exit(1)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point: run the app, turn DiacubeError into a one-line error and exit code 2."""
     try:

@@ -1,0 +1,96 @@
+"""Sensor metadata records and run-config TOML: round trips and one-line errors."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from numpy.testing import assert_array_equal
+
+from diacube.atomic import atomic_path
+from diacube.config import RunConfig, load_config
+from diacube.errors import ConfigError, LogFormatError
+from diacube.frames import matrix_from_ypr
+from diacube.sensors import SensorErrors, SensorSpec
+
+
+def test_sensor_spec_metadata_round_trip_is_exact():
+    spec = SensorSpec(
+        latitude_deg=48.8,
+        R_bc=matrix_from_ypr(np.array([0.1, -0.2, 0.3])),
+        initial_q_nb_wxyz=np.array([0.9, 0.1, -0.2, 0.3]),
+    )
+    back = SensorSpec.from_metadata(spec.to_metadata(), "x.mcap")
+    assert back.primary == spec.primary and back.secondary == spec.secondary
+    assert back.camera == spec.camera and back.latitude_deg == spec.latitude_deg
+    assert_array_equal(back.R_bc, spec.R_bc)
+    assert_array_equal(back.initial_q_nb_wxyz, spec.initial_q_nb_wxyz)
+
+
+def test_sensor_errors_round_trip_and_unknown_key_error():
+    errors = SensorErrors(scale_factor_ppm=np.array([1.0, 2.0, 3.0]),
+                          drift_dph=np.array([-4.0, 5.0, 6.0]), focal_error_ppm=5000.0)
+    back = SensorErrors.from_metadata(errors.to_metadata())
+    assert_array_equal(back.scale_factor_ppm, errors.scale_factor_ppm)
+    assert back.focal_error_ppm == 5000.0
+    with pytest.raises(LogFormatError, match=r"log\.mcap: diacube\.truth: unknown key 'bogus'"):
+        SensorErrors.from_metadata({**errors.to_metadata(), "bogus": "1"}, "log.mcap")
+
+
+def test_config_overrides_sensor_noise(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text("[sensors.primary]\narw_dprh = 0.15\nbias_instability_dph = 0.7\n")
+    cfg = load_config(path)
+    spec = cfg.apply_sensor_overrides(SensorSpec())
+    assert spec.primary.arw_dprh == 0.15 and spec.primary.bias_instability_dph == 0.7
+    assert spec.secondary == SensorSpec().secondary
+    assert RunConfig().apply_sensor_overrides(spec) is spec
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("[nonsense]\nx = 1\n", r"c\.toml: nonsense: unknown section"),
+        ("[sensors.primary]\nbogus = 1\n", r"c\.toml: sensors\.primary\.bogus: unknown key"),
+        ("[sensors.primary]\narw_dprh = 'a'\n", r"sensors\.primary\.arw_dprh: expected float"),
+        ("[sensors.lidar]\nx = 1\n", r"unknown section \[sensors\.lidar\]"),
+        ("not toml = = 1", r"c\.toml: invalid TOML"),
+    ],
+)
+def test_config_errors_name_file_and_key(tmp_path, text, match):
+    path = tmp_path / "c.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=match):
+        load_config(path)
+
+
+def test_every_module_config_field_loads_from_toml(tmp_path):
+    cfg = RunConfig()
+    lines = []
+    for section in ("smoother", "ekf", "frontend"):
+        sub = getattr(cfg, section)
+        lines.append(f"[{section}]")
+        for f in dataclasses.fields(sub):
+            value = getattr(sub, f.name)
+            lines.append(f"{f.name} = {_toml(value)}")
+    path = tmp_path / "all.toml"
+    path.write_text("\n".join(lines) + "\n")
+    assert load_config(path) == cfg
+
+
+def _toml(value):
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return f'"{value}"'
+    return repr(value)
+
+
+def test_atomic_path_leaves_nothing_on_failure(tmp_path):
+    target = tmp_path / "out.bin"
+    with pytest.raises(RuntimeError), atomic_path(target) as tmp:
+        tmp.write_bytes(b"partial")
+        raise RuntimeError("boom")
+    assert not target.exists() and list(tmp_path.iterdir()) == []
+    with atomic_path(target) as tmp:
+        tmp.write_bytes(b"whole")
+    assert target.read_bytes() == b"whole"
