@@ -84,6 +84,394 @@ def bench(
         raise typer.Exit(1)
 
 
+# --- smooth, compare, demo (owner: outputs) --------------------------------------------------
+ConfigPath = Annotated[Path | None, typer.Option("--config", help="Run config TOML.")]
+TopicsPath = Annotated[
+    Path | None, typer.Option("--topics", help="Topic map file (TOML or YAML) for this log.")
+]
+TopicOverrides = Annotated[
+    list[str] | None,
+    typer.Option("--topic", help="Topic override role=/name (repeatable), e.g. primary=/imu/data."),
+]
+Jobs = Annotated[
+    int | None, typer.Option("--jobs", help="Worker processes (default: min(2, estimators)).")
+]
+DEMO_SCENARIO = "survey"
+DEMO_DURATION_S = 120.0
+DEMO_ESTIMATOR = "batch"
+
+
+def _console():
+    from rich.console import Console
+
+    console = Console()
+    return console if console.is_terminal else Console(width=150)
+
+
+def _print_notes(summary: dict, prefix: str = "") -> None:
+    """The result's warnings (stderr) and one line naming what it cannot observe (stdout)."""
+    for line in summary["warnings"]:
+        print(f"warning: {prefix}{line}", file=sys.stderr)
+    if summary["unobservable"]:
+        print(f"{prefix}unobservable here (priors kept): {', '.join(summary['unobservable'])}")
+
+
+def _check_output_file(path: Path, flag: str) -> None:
+    from diacube.errors import ConfigError
+
+    if path.is_dir():
+        raise ConfigError("is a folder, expected a file", str(path), flag)
+
+
+def _write_smooth_outputs(output: Path, summary_json: Path | None, result, log, summary) -> None:
+    """OUT.mcap and the summary JSON, both or neither (temp files renamed at the end)."""
+    import contextlib
+
+    from diacube.atomic import atomic_path
+    from diacube.logs.estimates import write_estimates
+    from diacube.summary import write_summary_json
+
+    with atomic_path(output) as tmp_out, contextlib.ExitStack() as stack:
+        write_estimates(tmp_out, result, log)
+        if summary_json is not None:
+            tmp_json = stack.enter_context(atomic_path(summary_json))
+            write_summary_json(tmp_json, summary)
+
+
+@app.command()
+def smooth(
+    log: Annotated[Path, typer.Argument(help="MCAP log.")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Output estimates MCAP.")],
+    estimator: Annotated[
+        str, typer.Option("--estimator", "-e", help="Estimator (see `diacube compare --help`).")
+    ] = "isam2",
+    summary_json: Annotated[
+        Path | None, typer.Option("--summary-json", help="Write the run summary JSON here.")
+    ] = None,
+    config: ConfigPath = None,
+    topics: TopicsPath = None,
+    topic: TopicOverrides = None,
+    quiet: Quiet = False,
+) -> None:
+    """Estimate sensor errors and attitude of a log; write the estimates as MCAP.
+
+    Logs with a camera go through the image frontend first (cached beside the log).
+    """
+    from diacube.pipeline import check_estimators, prepare_log, run_estimator
+    from diacube.progress import enabled
+    from diacube.summary import summarize, summary_table
+
+    _set_quiet(quiet)
+    check_estimators([estimator])
+    _check_output_file(output, "--output")
+    if summary_json is not None:
+        _check_output_file(summary_json, "--summary-json")
+    prepared = prepare_log(
+        log, config_path=config, topics_path=topics, topic_overrides=topic, progress=not quiet
+    )
+    if enabled():
+        print(f"running {estimator} on {log} ...", file=sys.stderr)
+    result = run_estimator(estimator, prepared.log, prepared.rotations, prepared.config)
+    summary = summarize(result, prepared.log, str(log))
+    _write_smooth_outputs(output, summary_json, result, prepared.log, summary)
+    _console().print(summary_table(summary))
+    _print_notes(summary)
+    print(f"estimates: {output}" + (f", summary: {summary_json}" if summary_json else ""))
+
+
+def _estimator_names(text: str | None) -> list[str] | None:
+    from diacube.pipeline import check_estimators
+
+    if text is None:
+        return None
+    return check_estimators([n.strip() for n in text.split(",") if n.strip()])
+
+
+def _compare_outputs(out_dir: Path, prepared, results, summaries) -> None:
+    """DIR/summary.json, the plots and DIR/report.md, all or nothing."""
+    from diacube.pipeline import atomic_dir
+    from diacube.report import write_report
+    from diacube.summary import write_summary_json
+
+    with atomic_dir(out_dir) as tmp:
+        write_summary_json(tmp / "summary.json", {s["estimator"]: s for s in summaries})
+        write_report(tmp, prepared.log_path, prepared.log, results, summaries, prepared.rotations)
+
+
+def _print_comparison(summaries: list[dict], title: str) -> None:
+    from diacube.summary import comparison_table
+
+    _console().print(comparison_table(summaries, title))
+    for s in summaries:
+        _print_notes(s, prefix=f"{s['estimator']}: ")
+
+
+@app.command()
+def compare(
+    log: Annotated[Path, typer.Argument(help="MCAP log.")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Output folder.")],
+    estimators: Annotated[
+        str | None,
+        typer.Option(
+            "--estimators",
+            help="Comma-separated estimators (default: all that apply to the log): "
+            "isam2, fixed-lag, batch, ekf, ekf-fig5, ekf-fig6, primaries-only, "
+            "diacube-only, camera-primaries.",
+        ),
+    ] = None,
+    config: ConfigPath = None,
+    topics: TopicsPath = None,
+    topic: TopicOverrides = None,
+    jobs: Jobs = None,
+    quiet: Quiet = False,
+) -> None:
+    """Run several estimators on one log; write summary.json, plots and report.md."""
+    from diacube.pipeline import (
+        applicable_estimators,
+        check_output_dir,
+        prepare_log,
+        run_estimators,
+    )
+    from diacube.summary import summarize
+
+    _set_quiet(quiet)
+    names = _estimator_names(estimators)
+    check_output_dir(output)
+    prepared = prepare_log(
+        log, config_path=config, topics_path=topics, topic_overrides=topic, progress=not quiet
+    )
+    names = names or applicable_estimators(prepared.log)
+    results = run_estimators(names, prepared, jobs)
+    summaries = [summarize(r, prepared.log, str(log)) for r in results]
+    _compare_outputs(output, prepared, results, summaries)
+    _print_comparison(summaries, f"{Path(log).name}: {len(names)} estimators")
+    print(f"report: {output / 'report.md'}")
+
+
+@app.command()
+def demo(
+    duration: Annotated[
+        float, typer.Option(help="Simulated duration, s (the default runs in about 2 min).")
+    ] = DEMO_DURATION_S,
+    output: Annotated[Path, typer.Option("--output", "-o", help="Demo folder.")] = Path(
+        "diacube-demo"
+    ),
+    seed: Annotated[int, typer.Option(help="Random seed of the simulation.")] = 0,
+    jobs: Jobs = None,
+    quiet: Quiet = False,
+) -> None:
+    """Simulate the default scenario, smooth it and compare every estimator with truth.
+
+    Writes into the demo folder: the simulated log, the smoothed estimates and summary
+    (estimator batch), and compare/ with summary.json, plots and report.md.
+    """
+    from diacube.atomic import atomic_path
+    from diacube.errors import ConfigError
+    from diacube.logs.writer import write_log
+    from diacube.pipeline import (
+        applicable_estimators,
+        check_output_dir,
+        prepare_log,
+        run_estimators,
+    )
+    from diacube.progress import enabled
+    from diacube.sim.simulate import simulate_log
+    from diacube.summary import summarize, summary_table
+
+    _set_quiet(quiet)
+    if not duration > 0:
+        raise ConfigError(f"must be positive, got {duration:g}", field="--duration")
+    check_output_dir(output)
+    log_path = output / f"{DEMO_SCENARIO}.mcap"
+    if enabled():
+        print(f"simulating {DEMO_SCENARIO}, {duration:g} s with images ...", file=sys.stderr)
+    sim = simulate_log(DEMO_SCENARIO, duration, seed, images=True)
+    with atomic_path(log_path) as tmp:
+        write_log(tmp, sim)
+    prepared = prepare_log(log_path, progress=not quiet)
+    names = applicable_estimators(prepared.log)
+    results = run_estimators(names, prepared, jobs)
+    summaries = [summarize(r, prepared.log, str(log_path)) for r in results]
+    main_result = results[names.index(DEMO_ESTIMATOR)]
+    main_summary = summaries[names.index(DEMO_ESTIMATOR)]
+    _write_smooth_outputs(
+        output / "estimates.mcap",
+        output / "summary.json",
+        main_result,
+        prepared.log,
+        main_summary,
+    )
+    _console().print(summary_table(main_summary))
+    _compare_outputs(output / "compare", prepared, results, summaries)
+    _print_comparison(summaries, f"{DEMO_SCENARIO}, {duration:g} s: all estimators vs truth")
+    print(f"log: {log_path}; estimates: {output / 'estimates.mcap'}")
+    print(f"report: {output / 'compare' / 'report.md'}")
+
+
+# --- inspect, import, allan (owner: logs) ----------------------------------------------------
+CsvTimeColumn = Annotated[
+    str, typer.Option("--time-column", help="Time column: header name or 0-based index.")
+]
+CsvTimeUnit = Annotated[str, typer.Option("--time-unit", help="Time unit: s, ms, us or ns.")]
+CsvGyro = Annotated[
+    str,
+    typer.Option("--gyro", help="Gyro x,y,z columns: names or 0-based indices, comma-separated."),
+]
+CsvGyroUnit = Annotated[str, typer.Option("--gyro-unit", help="Gyro unit: rad/s, deg/s or counts.")]
+CsvScale = Annotated[
+    float | None, typer.Option("--scale", help="rad/s per count (with --gyro-unit counts).")
+]
+CsvOffset = Annotated[
+    float, typer.Option("--offset", help="Zero-rate count (with --gyro-unit counts).")
+]
+CsvDelimiter = Annotated[str, typer.Option("--delimiter", help="Field separator, or 'whitespace'.")]
+
+
+def _csv_format(time_column, time_unit, gyro, gyro_unit, scale, offset, delimiter):
+    from diacube.logs.csv_import import CsvFormat, parse_column
+
+    columns = tuple(parse_column(c) for c in gyro.split(","))
+    if len(columns) != 3:
+        from diacube.errors import ConfigError
+
+        raise ConfigError(f"expected three columns, got {gyro!r}", field="--gyro")
+    delimiter = {"\\t": "\t", "tab": "\t"}.get(delimiter, delimiter)
+    return CsvFormat(
+        time_column=parse_column(time_column),
+        time_unit=time_unit,
+        gyro_columns=columns,
+        gyro_unit=gyro_unit,
+        scale=scale,
+        offset=offset,
+        delimiter=delimiter,
+    )
+
+
+@app.command()
+def inspect(
+    log: Annotated[Path, typer.Argument(help="MCAP log or rosbag2 folder.")],
+    topics: TopicsPath = None,
+    topic: TopicOverrides = None,
+) -> None:
+    """Topics, types, counts, rates, durations, gaps, skipped samples and metadata of a log."""
+    from diacube.logs.inspection import inspect_report
+    from diacube.logs.topics import resolve_topic_map
+
+    print(inspect_report(log, resolve_topic_map(topics, topic)))
+
+
+import_app = typer.Typer(
+    help="Import third-party recordings as diacube MCAP logs.", no_args_is_help=True
+)
+app.add_typer(import_app, name="import")
+
+
+@import_app.command("euroc")
+def import_euroc_cmd(
+    folder: Annotated[Path, typer.Argument(help="EuRoC/ASL folder (holding mav0/).")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Output MCAP log.")],
+    quiet: Quiet = False,
+) -> None:
+    """EuRoC/ASL folder (imu0, cam0, ground truth) -> diacube log."""
+    from diacube.logs.euroc import import_euroc
+    from diacube.logs.writer import write_log
+
+    _set_quiet(quiet)
+    _check_output_file(output, "--output")
+    log = import_euroc(folder)
+    write_log(output, log)
+    _print_import(log, output)
+
+
+@import_app.command("csv")
+def import_csv_cmd(
+    file: Annotated[Path, typer.Argument(help="Gyro CSV or whitespace-separated text file.")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Output MCAP log.")],
+    time_column: CsvTimeColumn = "0",
+    time_unit: CsvTimeUnit = "s",
+    gyro: CsvGyro = "1,2,3",
+    gyro_unit: CsvGyroUnit = "rad/s",
+    scale: CsvScale = None,
+    offset: CsvOffset = 0.0,
+    delimiter: CsvDelimiter = ",",
+    quiet: Quiet = False,
+) -> None:
+    """Gyro text file (time + three rate columns) -> diacube log with primaries only."""
+    from diacube.logs.csv_import import read_gyro_csv
+    from diacube.logs.writer import write_log
+
+    _set_quiet(quiet)
+    _check_output_file(output, "--output")
+    fmt = _csv_format(time_column, time_unit, gyro, gyro_unit, scale, offset, delimiter)
+    log = read_gyro_csv(file, fmt)
+    write_log(output, log)
+    _print_import(log, output)
+
+
+def _print_import(log, output: Path) -> None:
+    parts = []
+    for name, stream in (
+        ("primary", log.primary),
+        ("secondary", log.secondary),
+        ("camera", log.camera),
+        ("truth", log.truth),
+    ):
+        if stream is not None:
+            parts.append(f"{name} {len(stream.t_s)}")
+    for key, count in sorted(log.skipped.items()):
+        print(f"skipped: {key}: {count}", file=sys.stderr)
+    for line in log.warnings:
+        print(f"warning: {line}", file=sys.stderr)
+    print(f"wrote {output}: {', '.join(parts)} samples, {log.duration_s:.3f} s")
+
+
+@app.command()
+def allan(
+    log: Annotated[Path, typer.Argument(help="MCAP log, rosbag2 folder, or gyro CSV/text file.")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Output folder.")],
+    segment: Annotated[
+        str | None,
+        typer.Option("--segment", help="START:END in log seconds (either may be empty)."),
+    ] = None,
+    topics: TopicsPath = None,
+    topic: TopicOverrides = None,
+    time_column: CsvTimeColumn = "0",
+    time_unit: CsvTimeUnit = "s",
+    gyro: CsvGyro = "1,2,3",
+    gyro_unit: CsvGyroUnit = "rad/s",
+    scale: CsvScale = None,
+    offset: CsvOffset = 0.0,
+    delimiter: CsvDelimiter = ",",
+    quiet: Quiet = False,
+) -> None:
+    """Overlapping Allan deviation per gyro axis: fitted noise terms, allan.png, noise.toml.
+
+    noise.toml holds [sensors.primary] / [sensors.secondary] for `diacube smooth --config`.
+    """
+    from diacube.logs.allan_report import allan_analysis, parse_segment, write_allan_outputs
+    from diacube.logs.csv_import import read_gyro_csv
+    from diacube.logs.reader import read_log
+    from diacube.logs.topics import resolve_topic_map
+
+    _set_quiet(quiet)
+    if output.exists() and not output.is_dir():
+        from diacube.errors import ConfigError
+
+        raise ConfigError("exists and is not a folder", str(output), "--output")
+    window = parse_segment(segment)
+    if log.is_dir() or log.suffix.lower() == ".mcap":
+        data = read_log(log, resolve_topic_map(topics, topic))
+    else:
+        fmt = _csv_format(time_column, time_unit, gyro, gyro_unit, scale, offset, delimiter)
+        data = read_gyro_csv(log, fmt)
+    analysis = allan_analysis(data, window)
+    write_allan_outputs(analysis, output)
+    for line in analysis.notes:
+        print(f"note: {line}", file=sys.stderr)
+    print(analysis.table())
+    print(f"wrote {output / 'allan.png'} and {output / 'noise.toml'}")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point: run the app, turn DiacubeError into a one-line error and exit code 2."""
     try:

@@ -5,4 +5,24 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class EkfConfig:
-    """Options of the patent's filter."""
+    """Options of the patent's filter (EP 3403054 section D).
+
+    Attributes:
+        loop_rate_hz: rate of the closed loop (patent: "a una frecuencia más lenta que la
+            frecuencia de integración"): at each loop instant the delta observation of the
+            elapsed interval is applied, the estimated errors are fed back into the
+            corrected rates and the attitude, and the error state is reset.
+        loop_at_camera_frames: close the loop at every accepted camera test time as well.
+        drift_rw_scale: multiplier on the drift random-walk density derived from the data
+            sheet (rate random walk plus the bias-instability Gauss-Markov process,
+            ``q = rate_rw^2 + 2 sigma_gm^2 / tau``); 0 makes the drifts constant.
+        scale_factor_rw_ppm_per_rth: random walk of the primary scale factors, ppm/sqrt(h).
+        max_clones: largest number of simultaneous camera reference clones; a reference
+            beyond it is not cloned and its measurements are rejected (counted).
+    """
+
+    loop_rate_hz: float = 10.0
+    loop_at_camera_frames: bool = False
+    drift_rw_scale: float = 1.0
+    scale_factor_rw_ppm_per_rth: float = 0.0
+    max_clones: int = 4

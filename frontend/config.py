@@ -5,4 +5,65 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class FrontendConfig:
-    """Options of the image frontend."""
+    """Options of the image frontend (docs/frontend.md).
+
+    Attributes:
+        max_corners: corners detected on a reference image.
+        corner_quality: Shi-Tomasi quality level, relative to the best corner.
+        min_corner_distance_px: minimum distance between corners.
+        min_reference_corners: an image with fewer corners cannot become the reference.
+        klt_window_px: KLT window side.
+        klt_levels: KLT pyramid levels above the base image.
+        fb_max_px: largest forward-backward KLT disagreement of a kept track.
+        ransac_threshold_px: inlier threshold of the rotation RANSAC (image distance).
+        ransac_iterations: 2-point hypotheses drawn per image.
+        min_inliers: fewer inliers reject the measurement.
+        tracking_sigma_px: nominal KLT error 1-sigma; a rotation fit whose residuals exceed
+            it significantly triggers the parallax test.
+        model_test_alpha: significance level of the pure-rotation tests (chi-square, F).
+        refine_angle_deg: re-warp and re-track when the estimate differs from the
+            prediction by more than this.
+        max_rotation_fov_fraction: reference kept while the rotation from it is below this
+            fraction of the horizontal field of view (patent: a quarter).
+        min_tracked_fraction: reference kept while at least this fraction of its corners
+            is tracked.
+        max_reference_age_s: reference kept at most this long (0: no limit).
+        confidence_threshold: gate: measurements below it are rejected.
+        texture_gradient_dn: a pixel is exploitable when its gradient magnitude (grey
+            levels per pixel) exceeds this.
+        texture_full_fraction: exploitable-pixel fraction giving texture score 1.
+        ncc_zero: high-pass normalised cross-correlation of the registered images giving
+            residual score 0 (unrelated images sit near 0).
+        ncc_full: correlation giving residual score 1.
+        inliers_full: inlier count giving full inlier-count credit.
+        sigma_floor_deg: covariance floor added per axis (unmodelled errors), deg.
+        covariance_scale: multiplies the least-squares covariance (calibrated on
+            rendered sequences, docs/frontend.md).
+        seed: RANSAC sampling seed.
+    """
+
+    max_corners: int = 300
+    corner_quality: float = 0.01
+    min_corner_distance_px: float = 12.0
+    min_reference_corners: int = 60
+    klt_window_px: int = 21
+    klt_levels: int = 3
+    fb_max_px: float = 0.3
+    ransac_threshold_px: float = 1.0
+    ransac_iterations: int = 200
+    min_inliers: int = 30
+    tracking_sigma_px: float = 0.15
+    model_test_alpha: float = 1e-3
+    refine_angle_deg: float = 0.5
+    max_rotation_fov_fraction: float = 0.25
+    min_tracked_fraction: float = 0.3
+    max_reference_age_s: float = 0.0
+    confidence_threshold: float = 0.5
+    texture_gradient_dn: float = 8.0
+    texture_full_fraction: float = 0.3
+    ncc_zero: float = 0.2
+    ncc_full: float = 0.7
+    inliers_full: int = 100
+    sigma_floor_deg: float = 0.0005
+    covariance_scale: float = 1.0
+    seed: int = 0

@@ -89,12 +89,17 @@ class CameraFrames:
 @dataclass(frozen=True, eq=False)
 class Truth:
     """Truth of a simulated log: ``t_s`` (N,), ``R_nb`` (N, 3, 3) NED attitude,
-    ``omega_b_radps`` (N, 3) true inertial body rate (what ideal gyros measure), ``errors``."""
+    ``omega_b_radps`` (N, 3) true inertial body rate (what ideal gyros measure), ``errors``.
+
+    ``b_g_radps`` (N, 3), optional: a time-varying true primary drift (correction
+    convention ``omega_true_b = omega_meas_b - b_g``), e.g. EuRoC ground-truth gyro bias.
+    """
 
     t_s: np.ndarray
     R_nb: np.ndarray
     omega_b_radps: np.ndarray
     errors: SensorErrors | None = None
+    b_g_radps: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "t_s", _check("t_s", self.t_s, (-1,)))
@@ -103,6 +108,8 @@ class Truth:
         object.__setattr__(
             self, "omega_b_radps", _check("omega_b_radps", self.omega_b_radps, (n, 3))
         )
+        if self.b_g_radps is not None:
+            object.__setattr__(self, "b_g_radps", _check("b_g_radps", self.b_g_radps, (n, 3)))
 
 
 @dataclass(frozen=True, eq=False)
@@ -117,6 +124,9 @@ class Log:
         truth: truth streams (simulated logs), or None.
         source: file the log came from ('' for in-memory logs).
         skipped: per 'topic: reason', how many samples the reader skipped (never silent).
+        t0_ns: absolute time of ``t_s = 0`` in integer ns (0 for simulated logs; the first
+            stamp for recordings with epoch stamps): stamp_ns = t0_ns + round(t_s * 1e9).
+        warnings: one-line reader warnings (missing metadata, gaps, salvaged file, ...).
     """
 
     sensors: SensorSpec
@@ -126,6 +136,8 @@ class Log:
     truth: Truth | None = None
     source: str = ""
     skipped: dict[str, int] = field(default_factory=dict)
+    t0_ns: int = 0
+    warnings: tuple[str, ...] = ()
 
     @property
     def duration_s(self) -> float:

@@ -1,0 +1,492 @@
+"""The patent's closed-loop error-state Kalman filter (EP 3403054 section D, figs. 4-6).
+
+Error state (right attitude perturbation ``R_true = R_nom Exp(dtheta)``, true minus
+estimated for the sensor errors), with stochastic clones of the attitude error at the
+camera reference times appended:
+``x = [dtheta (3), ds (3), db_g (3), ds_h, db_h, df_e, y, c_1 (3), ..., c_m (3)]``.
+
+- Propagation at the gyro rate with the corrected rates (claim 14) or the recomposed triad
+  (claim 16, fig. 6) and the Earth rate, in closed form per interval
+  (:mod:`diacube.ekf.propagation`).
+- Observations (claims 8-12): the integrated delta over each loop interval (``y`` is the
+  exact accumulator of the primary-noise part), the camera relative rotation since the
+  reference image against the clone taken at the reference time
+  (:mod:`diacube.ekf.observations`); only accepted camera measurements, with their
+  covariance.
+- Closed loop (steps 212, 216; claim 17): at each loop instant the estimated errors are fed
+  back into the corrected rates, the attitude and the clones, and the error state is reset
+  (``P <- G P G^T``, ``G_att = I - [dtheta/2]x``).
+- Fig. 4 estimates attitude, s and b_g only; s_h, b_h and f_e keep their prior and enter as
+  Schmidt "consider" states (their prior uncertainty is carried in the covariance, their
+  gain is zero). Fig. 5 and 6 estimate them.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from diacube.ekf.config import EkfConfig
+from diacube.ekf.observations import delta_observation, linearize_camera
+from diacube.ekf.propagation import propagate_interval, so3_exp_vector
+from diacube.ekf.timeline import build_timeline, gap_mask, running_integral
+from diacube.frames import earth_rate_n, skew
+from diacube.frontend.measurements import RelativeRotations
+from diacube.results import CameraStats, KeyframeStates
+from diacube.sensors import GyroSpec, SensorSpec
+from diacube.units import DEG, DPH, DPH_PER_RTH, DPRH, PPM
+
+ATT = slice(0, 3)
+S = slice(3, 6)
+BG = slice(6, 9)
+SH, BH, FE, Y = 9, 10, 11, 12
+E = slice(3, 11)
+N_BASE = 13
+
+FLICKER_FLOOR = 0.664
+"""Allan floor of bias instability B: ``min ADEV = 0.664 B`` (IEEE Std 952-1997, App. C)."""
+GM_ADEV_PEAK = 0.6174
+"""Peak ADEV of a unit-sigma first-order Gauss-Markov process (at tau = 1.89 T)."""
+
+
+def drift_psd(spec: GyroSpec, scale: float) -> float:
+    """Random-walk density of a drift, (rad/s)^2/s: ``rate_rw^2 + 2 sigma_gm^2 / T``.
+
+    The bias instability B is read as the Gauss-Markov process of correlation time
+    ``T = bias_corr_time_s`` whose ADEV peak is the floor ``0.664 B``:
+    ``sigma_gm = 0.664 B / 0.6174``; ``2 sigma_gm^2 / T`` is its driving density, which the
+    filter carries as a random walk.
+    """
+    q = (spec.rate_rw_dph_per_rth * DPH_PER_RTH) ** 2
+    if spec.bias_corr_time_s > 0.0:
+        sigma_gm = FLICKER_FLOOR * spec.bias_instability_dph * DPH / GM_ADEV_PEAK
+        q += 2.0 * sigma_gm**2 / spec.bias_corr_time_s
+    return scale * q
+
+
+@dataclass(frozen=True)
+class FilterOptions:
+    """Which parts of the filter run (the reference estimators switch parts off).
+
+    Attributes:
+        use_secondary: apply the delta observation.
+        use_camera: apply the camera observation.
+        estimate_secondary_and_focal: estimate s_h, b_h, f_e (fig. 5); else consider them.
+        recompose: integrate the recomposed triad (fig. 6).
+    """
+
+    use_secondary: bool = True
+    use_camera: bool = True
+    estimate_secondary_and_focal: bool = False
+    recompose: bool = False
+
+
+@dataclass(frozen=True, eq=False)
+class FilterOutput:
+    """Filtered states at the loop instants and the full-rate outputs."""
+
+    keyframes: KeyframeStates
+    omega_corrected_b_radps: np.ndarray
+    omega_fused_b_radps: np.ndarray
+    R_nb_gyro: np.ndarray
+    camera: CameraStats
+    delta_updates: int
+    warnings: tuple[str, ...]
+
+
+@dataclass
+class _State:
+    """Mutable filter state (nominal values, error state, covariance, clones)."""
+
+    R_nb: np.ndarray
+    s: np.ndarray
+    b_g: np.ndarray
+    s_h: float
+    b_h: float
+    f_e: float
+    x: np.ndarray
+    P: np.ndarray
+    clone_R: dict
+    clone_slot: dict
+
+    def feedback(self) -> None:
+        """Inject the error state into the nominal values and reset it (steps 212, 216)."""
+        x = self.x
+        G = np.eye(len(x))
+        self.R_nb = self.R_nb @ so3_exp_vector(x[ATT])
+        G[ATT, ATT] -= 0.5 * skew(x[ATT])
+        for key, i in self.clone_slot.items():
+            self.clone_R[key] = self.clone_R[key] @ so3_exp_vector(x[i : i + 3])
+            G[i : i + 3, i : i + 3] -= 0.5 * skew(x[i : i + 3])
+        self.s = self.s + x[S]
+        self.b_g = self.b_g + x[BG]
+        self.s_h += x[SH]
+        self.b_h += x[BH]
+        self.f_e += x[FE]
+        self.P = G @ self.P @ G.T
+        self.x = np.zeros_like(x)
+
+    def reset_accumulator(self) -> None:
+        """Start a new delta interval: ``y = 0`` exactly."""
+        self.x[Y] = 0.0
+        self.P[Y, :] = 0.0
+        self.P[:, Y] = 0.0
+
+    def add_clone(self, key: float) -> None:
+        """Stochastic clone of the attitude error (and nominal attitude) at a reference time."""
+        n = len(self.x)
+        J = np.zeros((n + 3, n))
+        J[:n, :n] = np.eye(n)
+        J[n:, ATT] = np.eye(3)
+        self.P = J @ self.P @ J.T
+        self.x = J @ self.x
+        self.clone_R[key] = self.R_nb.copy()
+        self.clone_slot[key] = n
+
+    def remove_clone(self, key: float) -> None:
+        """Marginalise a clone whose measurements are all processed."""
+        i = self.clone_slot.pop(key)
+        del self.clone_R[key]
+        keep = np.r_[0:i, i + 3 : len(self.x)]
+        self.P = self.P[np.ix_(keep, keep)]
+        self.x = self.x[keep]
+        for k, j in self.clone_slot.items():
+            if j > i:
+                self.clone_slot[k] = j - 3
+
+    def update(self, H: np.ndarray, innovation: np.ndarray, R: np.ndarray, gain_mask) -> float:
+        """Schmidt-Kalman update (Joseph form); returns the squared Mahalanobis innovation."""
+        PHt = self.P @ H.T
+        S_inv = np.linalg.inv(H @ PHt + R)
+        K = PHt @ S_inv
+        K[~gain_mask[: len(self.x)]] = 0.0
+        nu = innovation - H @ self.x
+        self.x = self.x + K @ nu
+        IKH = -K @ H
+        IKH[np.diag_indices_from(IKH)] += 1.0
+        self.P = IKH @ self.P @ IKH.T + K @ R @ K.T
+        return float(nu @ S_inv @ nu)
+
+
+def run_filter(
+    t_gyro_s: np.ndarray,
+    omega_meas_b_radps: np.ndarray,
+    secondary: tuple[np.ndarray, np.ndarray] | None,
+    rotations: RelativeRotations | None,
+    spec: SensorSpec,
+    R_nb0: np.ndarray,
+    config: EkfConfig,
+    options: FilterOptions,
+) -> FilterOutput:
+    """Run the closed-loop filter over one log (module doc).
+
+    Args:
+        t_gyro_s: primary sample times, s, (N,).
+        omega_meas_b_radps: raw primary rates, rad/s, (N, 3).
+        secondary: ``(t_s, omega_h_radps)`` of the secondary gyro, or None.
+        rotations: camera relative rotations (all, rejected included), or None.
+        spec: sensor data sheets (overrides applied).
+        R_nb0: initial attitude, (3, 3).
+        config: filter options.
+        options: which parts run.
+    """
+    warnings: list[str] = []
+    a = spec.secondary_axis_b
+    t0, t_end = float(t_gyro_s[0]), float(t_gyro_s[-1])
+    sigma_p = spec.primary.arw_dprh * DPRH
+    sigma_h = spec.secondary.arw_dprh * DPRH
+    q_b = drift_psd(spec.primary, config.drift_rw_scale)
+    q_bh = drift_psd(spec.secondary, config.drift_rw_scale)
+    q_s = (config.scale_factor_rw_ppm_per_rth * PPM / 60.0) ** 2
+
+    # --- events -----------------------------------------------------------------------------
+    if config.loop_rate_hz <= 0.0:
+        raise ValueError("ekf.loop_rate_hz must be positive")
+    loop_t = np.append(np.arange(t0, t_end, 1.0 / config.loop_rate_hz)[1:], t_end)
+    cam = _select_camera(rotations, options.use_camera, t0, t_end)
+    if config.loop_at_camera_frames and cam.meas is not None:
+        loop_t = np.union1d(loop_t, cam.meas.t_test_s)
+    ref_t = np.unique(cam.meas.t_ref_s) if cam.meas is not None else np.zeros(0)
+    test_t = cam.meas.t_test_s if cam.meas is not None else np.zeros(0)
+    tl = build_timeline(t_gyro_s, np.concatenate([loop_t, ref_t, test_t]))
+    dt = tl.dt_s
+    L = len(dt)
+    omega_sub = omega_meas_b_radps[tl.sample_of_substep]
+    cum_omega = np.concatenate([np.zeros((1, 3)), np.cumsum(omega_sub * dt[:, None], axis=0)])
+    loop_idx = tl.boundary_index(loop_t)
+
+    # --- secondary on the substeps ----------------------------------------------------------
+    omega_h_sub = np.zeros(L)
+    covered = np.zeros(L, dtype=bool)
+    cum_h = np.zeros(L + 1)
+    if secondary is not None and options.use_secondary:
+        t_h, w_h = secondary
+        C = running_integral(t_h, w_h, tl.tau_s)
+        cum_h = C - C[0]
+        omega_h_sub = np.diff(C) / dt
+        gaps = gap_mask(t_h)
+        G = running_integral(t_h, np.append(gaps, False).astype(float), tl.tau_s)
+        covered = (tl.tau_s[:-1] >= t_h[0]) & (tl.tau_s[1:] <= t_h[-1]) & (np.diff(G) <= 0.0)
+        if not covered.all():
+            warnings.append(
+                f"secondary gyro missing over {dt[~covered].sum():.1f} s of the primary stream"
+                f" ({int(gaps.sum())} gaps): no delta there"
+            )
+    cum_cov = np.concatenate([[0], np.cumsum(~covered)])
+    kappa = (covered & options.recompose).astype(float)
+
+    # --- prior ------------------------------------------------------------------------------
+    prior = np.zeros(N_BASE)
+    prior[ATT] = (spec.initial_attitude_sigma_deg * DEG) ** 2
+    prior[S] = (spec.primary.scale_factor_sigma_ppm * PPM) ** 2
+    prior[BG] = (spec.primary.bias_sigma_dph * DPH) ** 2
+    prior[SH] = (spec.secondary.scale_factor_sigma_ppm * PPM) ** 2
+    prior[BH] = (spec.secondary.bias_sigma_dph * DPH) ** 2
+    prior[FE] = (spec.camera.focal_error_sigma_ppm * PPM) ** 2
+    est = np.ones(N_BASE + 3 * config.max_clones, dtype=bool)
+    if not options.estimate_secondary_and_focal:
+        est[[SH, BH, FE]] = False
+    st = _State(
+        R_nb=np.asarray(R_nb0, dtype=float),
+        s=np.zeros(3),
+        b_g=np.zeros(3),
+        s_h=0.0,
+        b_h=0.0,
+        f_e=0.0,
+        x=np.zeros(N_BASE),
+        P=np.diag(prior),
+        clone_R={},
+        clone_slot={},
+    )
+
+    # --- outputs ----------------------------------------------------------------------------
+    R_tau = np.empty((L + 1, 3, 3))
+    R_tau[0] = st.R_nb
+    omega_c_sub = np.empty((L, 3))
+    omega_hc_sub = np.zeros(L)
+    keyframes = _KeyframeLog()
+    keyframes.record(t0, st)
+
+    w_ie = earth_rate_n(np.radians(spec.latitude_deg))
+    w_ie_norm = np.linalg.norm(w_ie)
+    K_e = skew(-w_ie / w_ie_norm)
+    K_e2 = K_e @ K_e
+
+    test_at: dict[int, list[int]] = {}
+    ref_at: dict[int, float] = {}
+    remaining: dict[float, int] = {}
+    if cam.meas is not None:
+        for m, i in enumerate(tl.boundary_index(cam.meas.t_test_s)):
+            test_at.setdefault(int(i), []).append(m)
+        for t_r, i in zip(ref_t, tl.boundary_index(ref_t), strict=True):
+            ref_at[int(i)] = float(t_r)
+        for t_r in cam.meas.t_ref_s:
+            remaining[float(t_r)] = remaining.get(float(t_r), 0) + 1
+    loop_set = set(int(i) for i in loop_idx)
+    events = sorted(loop_set | set(test_at) | set(ref_at) | {0})
+    used = 0
+    ekf_rejects: dict[str, int] = {}
+    delta_updates = 0
+    last_loop = 0
+    R_bc = spec.R_bc
+
+    i_prev = 0
+    for ev in events:
+        if ev > i_prev:
+            seg = slice(i_prev, ev)
+            prop = propagate_interval(
+                dt[seg],
+                omega_sub[seg],
+                omega_h_sub[seg],
+                kappa[seg],
+                st.s,
+                st.b_g,
+                st.s_h,
+                st.b_h,
+                a,
+                sigma_p,
+                sigma_h,
+            )
+            ang = w_ie_norm * (tl.tau_s[i_prev : ev + 1] - tl.tau_s[i_prev])
+            E_n = (
+                np.eye(3)
+                + np.sin(ang)[:, None, None] * K_e
+                + (1.0 - np.cos(ang))[:, None, None] * K_e2
+            )
+            R_tau[i_prev : ev + 1] = E_n @ st.R_nb @ prop.dR
+            st.R_nb = R_tau[ev].copy()
+            omega_c_sub[seg] = prop.omega_c_b_radps
+            omega_hc_sub[seg] = (1.0 + st.s_h) * omega_h_sub[seg] - st.b_h
+            n = len(st.x)
+            Phi = np.eye(n)
+            Phi[ATT, ATT] = prop.Phi_att
+            Phi[ATT, E] = prop.Phi_att_e
+            Phi[Y, E] = prop.Phi_y_e
+            T = tl.tau_s[ev] - tl.tau_s[i_prev]
+            Q = np.zeros((n, n))
+            idx = [0, 1, 2, Y]
+            Q[np.ix_(idx, idx)] = prop.Q_att_y
+            Q[S, S] += q_s * T * np.eye(3)
+            Q[BG, BG] += q_b * T * np.eye(3)
+            Q[BH, BH] += q_bh * T
+            st.x = Phi @ st.x
+            st.P = Phi @ st.P @ Phi.T + Q
+            i_prev = ev
+
+        for m in test_at.get(ev, []):
+            key = float(cam.meas.t_ref_s[m])
+            remaining[key] -= 1
+            if key not in st.clone_slot:
+                ekf_rejects["reference not cloned"] = ekf_rejects.get("reference not cloned", 0) + 1
+            else:
+                lin = linearize_camera(
+                    cam.meas.theta_meas_c[m],
+                    cam.meas.cov_c_rad2[m],
+                    R_bc,
+                    st.clone_R[key],
+                    st.R_nb,
+                    st.f_e,
+                )
+                H = np.zeros((3, len(st.x)))
+                H[:, ATT] = lin.J_att
+                j = st.clone_slot[key]
+                H[:, j : j + 3] = lin.J_clone
+                H[:, FE] = lin.J_fe
+                st.update(H, -lin.r0, lin.R_noise, est)
+                used += 1
+            if remaining[key] == 0 and key in st.clone_slot:
+                st.remove_clone(key)
+
+        if ev in loop_set:
+            if options.use_secondary and secondary is not None and cum_cov[ev] == cum_cov[last_loop]:
+                T = tl.tau_s[ev] - tl.tau_s[last_loop]
+                z, c_sh, c_bh = delta_observation(
+                    cum_omega[ev] - cum_omega[last_loop],
+                    cum_h[ev] - cum_h[last_loop],
+                    T,
+                    st.s,
+                    st.b_g,
+                    st.s_h,
+                    st.b_h,
+                    a,
+                )
+                H = np.zeros((1, len(st.x)))
+                H[0, Y], H[0, SH], H[0, BH] = 1.0, c_sh, c_bh
+                st.update(H, np.array([z]), np.array([[sigma_h**2 * T]]), est)
+                delta_updates += 1
+            st.feedback()
+            st.reset_accumulator()
+            R_tau[ev] = st.R_nb
+            keyframes.record(float(tl.tau_s[ev]), st)
+            last_loop = ev
+
+        if ev in ref_at:
+            key = ref_at[ev]
+            if remaining.get(key, 0) > 0 and key not in st.clone_slot:
+                if len(st.clone_slot) < config.max_clones:
+                    st.add_clone(key)
+                else:
+                    ekf_rejects["too many references"] = ekf_rejects.get("too many references", 0)
+                    ekf_rejects["too many references"] += remaining[key]
+
+    camera = cam.stats(used, ekf_rejects)
+
+    # --- full-rate outputs ------------------------------------------------------------------
+    first_sub = np.minimum(tl.boundary_of_sample, L - 1)
+    omega_c = omega_c_sub[first_sub]
+    omega_c[-1] = (1.0 + st.s) * omega_meas_b_radps[-1] - st.b_g
+    w = sigma_p**2 / (sigma_p**2 + sigma_h**2)
+    fused_sub = omega_c_sub + (w * covered * (omega_hc_sub - omega_c_sub @ a))[:, None] * a
+    omega_fused = fused_sub[first_sub]
+    omega_fused[-1] = omega_c[-1] + (
+        (w * covered[-1] * (omega_hc_sub[-1] - omega_c[-1] @ a)) * a
+    )
+    return FilterOutput(
+        keyframes=keyframes.states(),
+        omega_corrected_b_radps=omega_c,
+        omega_fused_b_radps=omega_fused,
+        R_nb_gyro=R_tau[tl.boundary_of_sample],
+        camera=camera,
+        delta_updates=delta_updates,
+        warnings=tuple(warnings + cam.warnings),
+    )
+
+
+@dataclass
+class _CameraSelection:
+    """Accepted, in-range camera measurements and the counts of the others."""
+
+    meas: RelativeRotations | None
+    total: int
+    rejected_by_reason: dict
+    warnings: list
+
+    def stats(self, used: int, filter_rejects: dict) -> CameraStats:
+        reasons = dict(self.rejected_by_reason)
+        for reason, count in filter_rejects.items():
+            reasons[reason] = reasons.get(reason, 0) + count
+        return CameraStats(
+            measurements=self.total,
+            accepted=used,
+            rejected=self.total - used,
+            rejected_by_reason=reasons,
+        )
+
+
+def _select_camera(
+    rotations: RelativeRotations | None, use_camera: bool, t0: float, t_end: float
+) -> _CameraSelection:
+    if rotations is None or len(rotations) == 0:
+        return _CameraSelection(None, 0, {}, [])
+    total = len(rotations)
+    if not use_camera:
+        return _CameraSelection(None, total, {"camera not used by this estimator": total}, [])
+    reasons: dict[str, int] = {}
+    for r, ok in zip(rotations.reason, rotations.accepted, strict=True):
+        if not ok:
+            key = r or "rejected by the frontend"
+            reasons[key] = reasons.get(key, 0) + 1
+    accepted = np.asarray(rotations.accepted, dtype=bool)
+    in_range = (rotations.t_ref_s >= t0) & (rotations.t_test_s <= t_end)
+    ordered = rotations.t_ref_s < rotations.t_test_s
+    warnings = []
+    for mask, reason in (
+        (accepted & ~in_range, "outside the primary gyro stream"),
+        (accepted & in_range & ~ordered, "reference not before test"),
+    ):
+        if mask.any():
+            reasons[reason] = int(mask.sum())
+            warnings.append(f"{int(mask.sum())} camera measurements skipped: {reason}")
+    keep = accepted & in_range & ordered
+    meas = rotations.subset(keep) if keep.any() else None
+    return _CameraSelection(meas, total, reasons, warnings)
+
+
+class _KeyframeLog:
+    """Filtered states at the loop instants, collected as rows."""
+
+    def __init__(self) -> None:
+        self.rows: list[tuple] = []
+
+    def record(self, t_s: float, st: _State) -> None:
+        P = st.P
+        self.rows.append(
+            (
+                t_s,
+                st.R_nb.copy(),
+                P[ATT, ATT].copy(),
+                st.s.copy(),
+                P[S, S].copy(),
+                st.b_g.copy(),
+                P[BG, BG].copy(),
+                st.s_h,
+                P[SH, SH],
+                st.b_h,
+                P[BH, BH],
+                st.f_e,
+                P[FE, FE],
+            )
+        )
+
+    def states(self) -> KeyframeStates:
+        cols = list(zip(*self.rows, strict=True))
+        return KeyframeStates(*(np.array(c) for c in cols))

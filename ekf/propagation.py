@@ -1,0 +1,238 @@
+"""Batched propagation of the nominal attitude and the error state over one filter interval.
+
+Kinematics (DESIGN §2, logs/streams.py sample convention): with the rate ``omega_k``
+held over substep k of length ``dt_k``,
+``R_nb(k+1) = Exp(-omega_ie_n dt_k) R_nb(k) Gamma_k``, ``Gamma_k = Exp(phi_k)``,
+``phi_k = omega_int_k dt_k``. The Earth-rate factor is on the left and commutes with itself,
+so over an interval starting at substep 0
+``R_nb(k) = Exp(-omega_ie_n (t_k - t_0)) R_nb(0) dR_k``, ``dR_k = Gamma_0 ... Gamma_{k-1}``.
+
+Integrated rate (patent claim 14 correction, fig. 6 recomposition with ``kappa = 1``):
+``omega_c = (1 + s_hat) * omega_meas - b_hat``,
+``omega_hc = (1 + s_h_hat) omega_h - b_h_hat``,
+``omega_int = omega_c + kappa a_b (omega_hc - a_b . omega_c)``.
+
+Error state with the right (body) attitude perturbation ``R_true = R_nom Exp(dtheta)`` and
+sensor errors ``x_e = [ds (3), db (3), ds_h, db_h]`` (true minus estimated):
+``omega_true - omega_int = B (D_k ds - db - n_p) + kappa a_b (omega_h ds_h - db_h - n_h)``,
+``B = I - kappa a_b a_b^T``, ``D_k = diag(omega_meas_k)``; per substep
+``dtheta_{k+1} = Gamma_k^T dtheta_k + Jr(phi_k) (A_k x_e + noise) dt_k``, so over the interval
+(closed form, no per-sample loop)
+``dtheta_K = dR_K^T (dtheta_0 + sum_k M_k (A_k x_e + noise_k) dt_k)``,
+``M_k = dR_{k+1} Jr(phi_k) = dR_k Jl(phi_k)``, taken as ``(dR_k + dR_{k+1}) / 2`` (the same to
+``O(phi^2)``, about 1e-6 for gyro substeps), so the primary noise covariance of the attitude
+is ``sigma_p^2 T I`` up to the recomposed axis.
+The delta accumulator ``y = int a_b . (omega_true - omega_c) dt = int a_b . (D ds - db - n_p) dt``
+shares the primary noise ``n_p`` with the attitude error (exact cross-covariance).
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from diacube.frames import so3_log
+
+N_SENSOR_ERRORS = 8
+"""Columns of ``x_e``: ds (3), db (3), ds_h, db_h."""
+
+
+_SKEW_INDEX = np.array([[3, 2, 1], [2, 3, 0], [1, 0, 3]])
+_SKEW_SIGN = np.array([[0.0, -1.0, 1.0], [1.0, 0.0, -1.0], [-1.0, 1.0, 0.0]])
+_EYE3 = np.eye(3)
+
+
+def exp_and_right_jacobian(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Batched ``Exp(phi)`` and right Jacobian ``Jr(phi)`` of SO(3) (Rodrigues).
+
+    ``Exp = I + (sin t / t) K + ((1 - cos t) / t^2) K^2``,
+    ``Jr = I - ((1 - cos t) / t^2) K + ((t - sin t) / t^3) K^2``, ``K = [phi]x``, ``t = |phi|``
+    (Forster et al. 2017, eq. 8), with series near zero; ``K^2 = phi phi^T - t^2 I``.
+
+    Args:
+        phi: rotation vectors, rad, (K, 3).
+
+    Returns:
+        ``(Exp, Jr)``, each (K, 3, 3).
+    """
+    phi = np.asarray(phi, dtype=float)
+    t2 = np.einsum("ki,ki->k", phi, phi)
+    t = np.sqrt(t2)
+    small = t < 1e-4
+    ts = np.where(small, 1.0, t)
+    sin_t, cos_t = np.sin(ts), np.cos(ts)
+    a = np.where(small, 1.0 - t2 / 6.0, sin_t / ts)[:, None, None]
+    b = np.where(small, 0.5 - t2 / 24.0, (1.0 - cos_t) / (ts * ts))[:, None, None]
+    c = np.where(small, 1.0 / 6.0 - t2 / 120.0, (ts - sin_t) / (ts * ts * ts))[:, None, None]
+    K = np.concatenate([phi, np.zeros((len(phi), 1))], axis=1)[:, _SKEW_INDEX] * _SKEW_SIGN
+    K2 = phi[:, :, None] * phi[:, None, :] - t2[:, None, None] * _EYE3
+    bK2 = b * K2
+    return _EYE3 + a * K + bK2, _EYE3 - b * K + c * K2
+
+
+def so3_exp_small(phi: np.ndarray) -> np.ndarray:
+    """Batched ``Exp(phi)`` (Rodrigues), with a series when every ``|phi|`` is below 0.01 rad.
+
+    The series ``sin t / t = 1 - t^2/6 + t^4/120``, ``(1 - cos t) / t^2 = 1/2 - t^2/24 +
+    t^4/720`` is exact to 1e-16 there (gyro substeps are that small); larger angles take
+    :func:`exp_and_right_jacobian`.
+
+    Args:
+        phi: rotation vectors, rad, (K, 3).
+    """
+    t2 = (phi * phi).sum(axis=1)
+    if t2.max() >= 1e-4:
+        return exp_and_right_jacobian(phi)[0]
+    a = (1.0 - t2 / 6.0 * (1.0 - t2 / 20.0))[:, None, None]
+    b = (0.5 - t2 / 24.0 * (1.0 - t2 / 30.0))[:, None, None]
+    K = np.concatenate([phi, np.zeros((len(phi), 1))], axis=1)[:, _SKEW_INDEX] * _SKEW_SIGN
+    K2 = phi[:, :, None] * phi[:, None, :] - t2[:, None, None] * _EYE3
+    return _EYE3 + a * K + b * K2
+
+
+def so3_exp_vector(phi: np.ndarray) -> np.ndarray:
+    """``Exp(phi)`` of one rotation vector (rad, (3,)) by Rodrigues' formula, (3, 3)."""
+    x, y, z = phi
+    t2 = x * x + y * y + z * z
+    if t2 < 1e-8:
+        a, b = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
+    else:
+        t = math.sqrt(t2)
+        a, b = math.sin(t) / t, (1.0 - math.cos(t)) / t2
+    K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return _EYE3 + a * K + b * (K @ K)
+
+
+def so3_log_matrix(R: np.ndarray) -> np.ndarray:
+    """``Log(R)`` of one rotation matrix, rad, (3,); angles near pi go through scipy."""
+    cos_t = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+    v = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if cos_t < -0.99:
+        return so3_log(R)
+    t = math.acos(min(1.0, cos_t))
+    return v * (1.0 + t * t / 6.0 if t < 1e-4 else t / math.sin(t))
+
+
+def cumulative_products(G: np.ndarray) -> np.ndarray:
+    """Inclusive prefix products ``P_k = G_0 G_1 ... G_k`` (Hillis-Steele scan, log2(K) passes).
+
+    Args:
+        G: matrices, (K, 3, 3).
+
+    Returns:
+        (K, 3, 3) prefix products.
+    """
+    P = np.array(G, dtype=float, copy=True)
+    step = 1
+    while step < len(P):
+        P[step:] = P[:-step] @ P[step:]
+        step *= 2
+    return P
+
+
+@dataclass(frozen=True, eq=False)
+class IntervalPropagation:
+    """Nominal attitude increments and the error-state transition over one interval.
+
+    Attributes:
+        omega_int_b_radps: integrated (corrected or recomposed) rate per substep, (K, 3).
+        omega_c_b_radps: corrected primary rate per substep, (K, 3).
+        dR: body rotation from the interval start to each substep boundary, (K + 1, 3, 3)
+            (``dR[0] = I``).
+        Phi_att: ``dR_K^T``, (3, 3).
+        Phi_att_e: attitude error w.r.t. ``x_e``, (3, 8).
+        Phi_y_e: delta accumulator w.r.t. ``x_e``, (8,).
+        Q_att_y: noise covariance of ``[dtheta_K, y_K]``, (4, 4).
+    """
+
+    omega_int_b_radps: np.ndarray
+    omega_c_b_radps: np.ndarray
+    dR: np.ndarray
+    Phi_att: np.ndarray
+    Phi_att_e: np.ndarray
+    Phi_y_e: np.ndarray
+    Q_att_y: np.ndarray
+
+
+def propagate_interval(
+    dt_s: np.ndarray,
+    omega_meas_b_radps: np.ndarray,
+    omega_h_radps: np.ndarray,
+    kappa: np.ndarray,
+    s: np.ndarray,
+    b_g_radps: np.ndarray,
+    s_h: float,
+    b_h_radps: float,
+    axis_b: np.ndarray,
+    sigma_p_rad_rts: float,
+    sigma_h_rad_rts: float,
+) -> IntervalPropagation:
+    """Propagate nominal attitude and error state over K substeps in closed form (module doc).
+
+    Args:
+        dt_s: substep lengths, s, (K,).
+        omega_meas_b_radps: raw primary rate held over each substep, rad/s, (K, 3).
+        omega_h_radps: raw secondary rate averaged over each substep, rad/s, (K,)
+            (zeros where there is no secondary).
+        kappa: 1 where the recomposed triad is integrated (fig. 6), else 0, (K,).
+        s, b_g_radps: current primary scale-factor (fraction) and drift (rad/s) estimates, (3,).
+        s_h, b_h_radps: current secondary scale-factor and drift estimates.
+        axis_b: secondary axis ``a_b`` (unit, b frame), (3,).
+        sigma_p_rad_rts: primary angle random walk, rad/sqrt(s).
+        sigma_h_rad_rts: secondary angle random walk, rad/sqrt(s).
+    """
+    a = axis_b
+    omega_c = (1.0 + s) * omega_meas_b_radps - b_g_radps
+    recompose = bool(kappa.any())
+    if recompose:
+        omega_hc = (1.0 + s_h) * omega_h_radps - b_h_radps
+        omega_int = omega_c + (kappa * (omega_hc - omega_c @ a))[:, None] * a
+    else:
+        omega_int = omega_c
+    P = cumulative_products(so3_exp_small(omega_int * dt_s[:, None]))
+    n = len(dt_s)
+    dR = np.empty((n + 1, 3, 3))
+    dR[0] = _EYE3
+    dR[1:] = P
+    M = 0.5 * (dR[:-1] + P)  # dR_k Jl(phi_k) to O(phi^2)
+    RT = P[-1].T
+    T = dt_s.sum()
+    Mdt_sum = np.tensordot(dt_s, M, axes=1)
+    Phi_att_e = np.zeros((3, N_SENSOR_ERRORS))
+    Phi_att_e[:, 0:3] = _sum_columns_scaled(M, dt_s[:, None] * omega_meas_b_radps)
+    Phi_att_e[:, 3:6] = -Mdt_sum
+    sp2, sh2 = sigma_p_rad_rts**2, sigma_h_rad_rts**2
+    Q_int = sp2 * T * _EYE3
+    cross = sp2 * (Mdt_sum @ a)
+    if recompose:
+        Ma = M @ a
+        kMa = Ma * (kappa * dt_s)[:, None]
+        Phi_att_e[:, 0:3] -= kMa.T @ (a * omega_meas_b_radps)
+        Phi_att_e[:, 3:6] += np.outer(kMa.sum(axis=0), a)
+        Phi_att_e[:, 6] = kMa.T @ omega_h_radps
+        Phi_att_e[:, 7] = -kMa.sum(axis=0)
+        kMaMa = kMa.T @ Ma
+        Q_int += (sh2 - sp2) * kMaMa
+        cross -= sp2 * kMa.sum(axis=0)
+    Phi_att_e = RT @ Phi_att_e
+    Phi_y_e = np.zeros(N_SENSOR_ERRORS)
+    Phi_y_e[0:3] = a * (dt_s @ omega_meas_b_radps)
+    Phi_y_e[3:6] = -a * T
+    Q = np.empty((4, 4))
+    Q[:3, :3] = RT @ Q_int @ RT.T
+    Q[:3, 3] = Q[3, :3] = RT @ cross
+    Q[3, 3] = sp2 * T
+    return IntervalPropagation(
+        omega_int_b_radps=omega_int,
+        omega_c_b_radps=omega_c,
+        dR=dR,
+        Phi_att=RT,
+        Phi_att_e=Phi_att_e,
+        Phi_y_e=Phi_y_e,
+        Q_att_y=Q,
+    )
+
+
+def _sum_columns_scaled(M: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """``sum_k M_k diag(w_k)``: (K, 3, 3), (K, 3) -> (3, 3)."""
+    return np.einsum("kij,kj->ij", M, w)

@@ -1,0 +1,71 @@
+"""Corner detection on reference images and KLT tracking with a forward-backward check.
+
+The test image is first registered onto the reference with the predicted rotation
+(:mod:`diacube.frontend.warp`), so KLT only has to find a small residual shift and its
+translation-only window model holds even under large rotations about the optical axis.
+A track is kept when both directions converge and the backward track returns within
+``fb_max_px`` of its start (Kalal et al. 2010, forward-backward error).
+"""
+
+import cv2
+import numpy as np
+
+from diacube.frontend.config import FrontendConfig
+
+_LK_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01)
+
+
+def normalize_image(img: np.ndarray) -> np.ndarray:
+    """Affine grey-level normalisation to mean 128, std 40 (uint8), against exposure change."""
+    mean, std = cv2.meanStdDev(img)
+    gain = 40.0 / max(float(std[0, 0]), 1.0)
+    return cv2.convertScaleAbs(img, alpha=gain, beta=128.0 - gain * float(mean[0, 0]))
+
+
+def detect_corners(img: np.ndarray, config: FrontendConfig) -> np.ndarray:
+    """Shi-Tomasi corners (N, 2) float32, at least a KLT window away from the border."""
+    margin = config.klt_window_px
+    mask = np.zeros(img.shape, np.uint8)
+    mask[margin:-margin, margin:-margin] = 255
+    pts = cv2.goodFeaturesToTrack(
+        img,
+        maxCorners=config.max_corners,
+        qualityLevel=config.corner_quality,
+        minDistance=config.min_corner_distance_px,
+        mask=mask,
+        blockSize=7,
+    )
+    if pts is None:
+        return np.zeros((0, 2), np.float32)
+    return pts.reshape(-1, 2).astype(np.float32)
+
+
+def track(
+    img_ref: np.ndarray, img_warped: np.ndarray, pts_ref: np.ndarray, config: FrontendConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Track reference corners into the registered test image.
+
+    Args:
+        img_ref: reference image (normalised uint8).
+        img_warped: test image registered onto the reference (same size).
+        pts_ref: corners in the reference, (N, 2) float32.
+        config: KLT window, levels and forward-backward threshold.
+
+    Returns:
+        ``(pts, ok)``: positions in the registered image (N, 2) and the kept mask (N,).
+    """
+    if len(pts_ref) == 0:
+        return np.zeros((0, 2), np.float32), np.zeros(0, bool)
+    lk = {
+        "winSize": (config.klt_window_px, config.klt_window_px),
+        "maxLevel": config.klt_levels,
+        "criteria": _LK_CRITERIA,
+    }
+    p0 = pts_ref.reshape(-1, 1, 2)
+    p1, st1, _ = cv2.calcOpticalFlowPyrLK(img_ref, img_warped, p0, p0.copy(), **lk,
+                                          flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+    p0b, st2, _ = cv2.calcOpticalFlowPyrLK(img_warped, img_ref, p1, p0.copy(), **lk,
+                                           flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+    fb = np.linalg.norm((p0b - p0).reshape(-1, 2), axis=1)
+    ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < config.fb_max_px)
+    return p1.reshape(-1, 2), ok

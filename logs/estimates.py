@@ -1,0 +1,215 @@
+"""Estimator output as ROS 2 MCAP (viewable in Foxglove), and its reader.
+
+Topics (docs/log_format.md, "Estimates"); stamps ``t0_ns + rint(t_s * 1e9)`` with the input
+log's ``t0_ns``, so they line up with the input log:
+
+- at every primary sample: ``/estimate/attitude`` (geometry_msgs/msg/QuaternionStamped,
+  R_nb, frame 'ned'), ``/estimate/angular_velocity`` (Vector3Stamped, corrected primary
+  rates, rad/s, frame 'body'), ``/estimate/angular_velocity_fused`` (Vector3Stamped);
+- at every keyframe, in data-sheet units for plotting: ``/estimate/scale_factor_ppm``,
+  ``/estimate/scale_factor_sigma_ppm``, ``/estimate/drift_dph``, ``/estimate/drift_sigma_dph``
+  (Vector3Stamped, per axis, sigma = sqrt of the covariance diagonal) and
+  ``/estimate/scalar_errors`` (diacube_msgs/msg/ScalarErrors: secondary s_h and b_h, focal
+  error f_e, each with its sigma);
+- at every keyframe, lossless: ``/estimate/keyframes`` (diacube_msgs/msg/KeyframeState:
+  attitude, full covariances, SI);
+- causal (filtered) estimates when the estimator provides them: the same keyframe topics
+  under ``/estimate/causal/`` (``/estimate/causal/scale_factor_ppm``, ...).
+
+Metadata records: ``diacube.log`` (t0_ns), ``diacube.sensors`` (of the input log) and
+``diacube.estimation`` (estimator, runtime_s, camera counts, unobservable terms, warnings;
+JSON values).
+"""
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from diacube.errors import LogFormatError
+from diacube.frames import matrix_from_quat_wxyz, quat_wxyz_from_matrix
+from diacube.logs import cdr_fast, ros2_schemas
+from diacube.logs.mcap_scan import scan
+from diacube.logs.mcap_writer import Ros2McapWriter, header
+from diacube.logs.streams import Log
+from diacube.logs.writer import FORMAT_VERSION, FRAME_BODY, FRAME_NED, stamps_ns
+from diacube.results import CameraStats, EstimationResult, KeyframeStates
+from diacube.units import DPH, PPM
+
+ATTITUDE = "/estimate/attitude"
+ANGULAR_VELOCITY = "/estimate/angular_velocity"
+ANGULAR_VELOCITY_FUSED = "/estimate/angular_velocity_fused"
+KEYFRAME_PREFIX = "/estimate/"
+CAUSAL_PREFIX = "/estimate/causal/"
+
+
+def _sigma_diag(P: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.clip(np.diagonal(P, axis1=1, axis2=2), 0.0, None))
+
+
+def _write_keyframes(w: Ros2McapWriter, prefix: str, kf: KeyframeStates, t0_ns: int) -> None:
+    t = stamps_ns(kf.t_s, t0_ns)
+    v3 = ros2_schemas.VECTOR3_STAMPED
+    w.write_stamped(f"{prefix}scale_factor_ppm", v3, t, FRAME_BODY, kf.s / PPM)
+    w.write_stamped(f"{prefix}scale_factor_sigma_ppm", v3, t, FRAME_BODY, _sigma_diag(kf.P_s) / PPM)
+    w.write_stamped(f"{prefix}drift_dph", v3, t, FRAME_BODY, kf.b_g_radps / DPH)
+    w.write_stamped(f"{prefix}drift_sigma_dph", v3, t, FRAME_BODY, _sigma_diag(kf.P_bg) / DPH)
+    q = quat_wxyz_from_matrix(kf.R_nb)
+    for k, t_k in enumerate(t.tolist()):
+        hdr = header(t_k, FRAME_BODY)
+        w.write(
+            f"{prefix}scalar_errors",
+            ros2_schemas.SCALAR_ERRORS,
+            {
+                "header": hdr,
+                "secondary_scale_factor_ppm": float(kf.s_h[k] / PPM),
+                "secondary_scale_factor_sigma_ppm": float(np.sqrt(max(kf.var_s_h[k], 0)) / PPM),
+                "secondary_drift_dph": float(kf.b_h_radps[k] / DPH),
+                "secondary_drift_sigma_dph": float(np.sqrt(max(kf.var_b_h[k], 0)) / DPH),
+                "focal_error_ppm": float(kf.f_e[k] / PPM),
+                "focal_error_sigma_ppm": float(np.sqrt(max(kf.var_f_e[k], 0)) / PPM),
+            },
+            t_k,
+        )
+        w.write(
+            f"{prefix}keyframes",
+            ros2_schemas.KEYFRAME_STATE,
+            {
+                "header": hdr,
+                "q_nb_wxyz": q[k].tolist(),
+                "p_att_rad2": kf.P_att_rad2[k].ravel().tolist(),
+                "s": kf.s[k].tolist(),
+                "p_s": kf.P_s[k].ravel().tolist(),
+                "b_g_radps": kf.b_g_radps[k].tolist(),
+                "p_bg": kf.P_bg[k].ravel().tolist(),
+                "s_h": float(kf.s_h[k]),
+                "var_s_h": float(kf.var_s_h[k]),
+                "b_h_radps": float(kf.b_h_radps[k]),
+                "var_b_h": float(kf.var_b_h[k]),
+                "f_e": float(kf.f_e[k]),
+                "var_f_e": float(kf.var_f_e[k]),
+            },
+            t_k,
+        )
+
+
+def write_estimates(path: str | os.PathLike, result: EstimationResult, log: Log) -> None:
+    """Write ``result`` (of an estimator run on ``log``) to ``path``, atomically.
+
+    Args:
+        path: output .mcap.
+        result: the estimator result.
+        log: the input log (for t0_ns and the sensor record).
+    """
+    t0 = log.t0_ns
+    with Ros2McapWriter(path) as w:
+        w.metadata("diacube.log", {"format_version": str(FORMAT_VERSION), "t0_ns": str(t0)})
+        w.metadata("diacube.sensors", log.sensors.to_metadata())
+        cam = result.camera
+        w.metadata(
+            "diacube.estimation",
+            {
+                "estimator": json.dumps(result.estimator),
+                "runtime_s": json.dumps(float(result.runtime_s)),
+                "camera": json.dumps(
+                    {
+                        "measurements": cam.measurements,
+                        "accepted": cam.accepted,
+                        "rejected": cam.rejected,
+                        "rejected_by_reason": cam.rejected_by_reason,
+                    }
+                ),
+                "unobservable": json.dumps(list(result.unobservable)),
+                "warnings": json.dumps(list(result.warnings)),
+                "source": json.dumps(log.source),
+            },
+        )
+        t = stamps_ns(result.t_gyro_s, t0)
+        q = quat_wxyz_from_matrix(result.R_nb_gyro)
+        v3 = ros2_schemas.VECTOR3_STAMPED
+        w.write_stamped(ATTITUDE, ros2_schemas.QUATERNION_STAMPED, t, FRAME_NED, q[:, [1, 2, 3, 0]])
+        w.write_stamped(ANGULAR_VELOCITY, v3, t, FRAME_BODY, result.omega_corrected_b_radps)
+        w.write_stamped(ANGULAR_VELOCITY_FUSED, v3, t, FRAME_BODY, result.omega_fused_b_radps)
+        _write_keyframes(w, KEYFRAME_PREFIX, result.keyframes, t0)
+        if result.causal is not None:
+            _write_keyframes(w, CAUSAL_PREFIX, result.causal, t0)
+
+
+def _read_keyframes(sc, topic: str, t0: int, where: str) -> KeyframeStates | None:
+    data = sc.topics.get(topic)
+    if data is None:
+        return None
+    from mcap_ros2._dynamic import generate_dynamic
+
+    decode = generate_dynamic(data.schema_name, data.schema_text)[data.schema_name]
+    msgs = [decode(raw) for raw in data.data]
+    if not msgs:
+        raise LogFormatError("no keyframe message", where, topic)
+
+    def arr(name: str, shape: tuple) -> np.ndarray:
+        return np.array([getattr(m, name) for m in msgs], float).reshape(len(msgs), *shape)
+
+    t_ns = np.array([m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in msgs])
+    return KeyframeStates(
+        t_s=(t_ns - t0) / 1e9,
+        R_nb=matrix_from_quat_wxyz(arr("q_nb_wxyz", (4,))),
+        P_att_rad2=arr("p_att_rad2", (3, 3)),
+        s=arr("s", (3,)),
+        P_s=arr("p_s", (3, 3)),
+        b_g_radps=arr("b_g_radps", (3,)),
+        P_bg=arr("p_bg", (3, 3)),
+        s_h=arr("s_h", ()),
+        var_s_h=arr("var_s_h", ()),
+        b_h_radps=arr("b_h_radps", ()),
+        var_b_h=arr("var_b_h", ()),
+        f_e=arr("f_e", ()),
+        var_f_e=arr("var_f_e", ()),
+    )
+
+
+def read_estimates(path: str | os.PathLike) -> EstimationResult:
+    """Read an estimates file written by :func:`write_estimates` back into a result.
+
+    Attitudes and rates are float64-exact except the quaternion round trip (~1e-16).
+
+    Raises:
+        LogFormatError: not an estimates file (missing topics or metadata).
+    """
+    where = str(Path(path))
+    sc = scan(path)
+    meta = sc.metadata.get("diacube.estimation")
+    if meta is None:
+        raise LogFormatError("not a diacube estimates file", where, "diacube.estimation")
+    t0 = int(sc.metadata.get("diacube.log", {}).get("t0_ns", 0))
+    streams = {}
+    for topic, schema in (
+        (ATTITUDE, ros2_schemas.QUATERNION_STAMPED),
+        (ANGULAR_VELOCITY, ros2_schemas.VECTOR3_STAMPED),
+        (ANGULAR_VELOCITY_FUSED, ros2_schemas.VECTOR3_STAMPED),
+    ):
+        data = sc.topics.get(topic)
+        decoded = (
+            None if data is None else cdr_fast.decode_stamped(data.data, cdr_fast.N_DOUBLES[schema])
+        )
+        if decoded is None:
+            raise LogFormatError(f"missing or undecodable {schema}", where, topic)
+        streams[topic] = decoded
+    t_ns, q_xyzw = streams[ATTITUDE]
+    keyframes = _read_keyframes(sc, f"{KEYFRAME_PREFIX}keyframes", t0, where)
+    if keyframes is None:
+        raise LogFormatError("missing keyframe states", where, f"{KEYFRAME_PREFIX}keyframes")
+    cam = json.loads(meta["camera"])
+    return EstimationResult(
+        estimator=json.loads(meta["estimator"]),
+        keyframes=keyframes,
+        t_gyro_s=(t_ns - t0) / 1e9,
+        omega_corrected_b_radps=streams[ANGULAR_VELOCITY][1],
+        omega_fused_b_radps=streams[ANGULAR_VELOCITY_FUSED][1],
+        R_nb_gyro=matrix_from_quat_wxyz(q_xyzw[:, [3, 0, 1, 2]]),
+        causal=_read_keyframes(sc, f"{CAUSAL_PREFIX}keyframes", t0, where),
+        camera=CameraStats(**cam),
+        unobservable=tuple(json.loads(meta["unobservable"])),
+        warnings=tuple(json.loads(meta["warnings"])),
+        runtime_s=float(json.loads(meta["runtime_s"])),
+    )

@@ -1,0 +1,417 @@
+"""Read a diacube log (or a third-party ROS 2 MCAP / rosbag2 folder) into typed streams.
+
+Format: docs/log_format.md. Times: sample time = ``header.stamp`` in integer ns; the reader
+returns ``t_s = (stamp_ns - t0_ns) / 1e9`` (float64, correctly rounded), with ``t0_ns`` from
+the ``diacube.log`` metadata record, or, without it, :func:`choose_t0_ns` of the earliest
+stamp of the streams read (0 for stamps below 1e6 s).
+``Log.t0_ns`` keeps it, so ``stamp_ns == t0_ns + round(t_s * 1e9)`` exactly.
+
+Bad input (each case has a test in tests/logs):
+
+- a topic named in a mapping (differing from the default name) but absent: LogFormatError
+  naming the topic; default-named topics that are absent just leave the stream None;
+- a topic of the wrong type: LogFormatError naming the topic and its schema;
+- NaN/inf values, duplicate stamps, stamps going backwards: the sample is skipped and
+  counted in ``Log.skipped['<topic>: <reason>']``;
+- gaps (dt > ``GAP_FACTOR`` x median dt): reported in ``Log.warnings`` (count, largest);
+- truncated or corrupt file: what precedes the damage is kept and ``Log.warnings`` says
+  where the file was cut and how many messages were recovered (:mod:`.mcap_scan`); a file
+  with nothing readable is a LogFormatError naming it;
+- no ``diacube.sensors`` record: default :class:`SensorSpec` with the gyro and camera
+  rates replaced by the measured median rates, and a warning.
+"""
+
+import struct
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from diacube.errors import LogFormatError
+from diacube.frames import matrix_from_quat_wxyz
+from diacube.logs import cdr_fast, ros2_schemas
+from diacube.logs.mcap_scan import Scan, TopicData, scan
+from diacube.logs.streams import CameraFrames, CameraInfo, Log, PrimaryGyro, SecondaryGyro, Truth
+from diacube.logs.topics import TopicMap
+from diacube.sensors import SensorErrors, SensorSpec
+
+GAP_FACTOR = 3.0
+"""A gap is an interval longer than GAP_FACTOR times the median sample interval."""
+
+QUAT_NORM_TOL = 1e-3
+"""A truth quaternion whose norm differs from 1 by more than this is skipped."""
+
+_NS = 1_000_000_000
+
+EPOCH_THRESHOLD_NS = 1_000_000 * _NS
+"""Stamps at or beyond 1e6 s (11.6 days) are taken as epoch times: the log's time origin
+``t0_ns`` becomes its first stamp, so float64 seconds keep sub-ns resolution; smaller stamps
+(simulated logs, CSV files counting from 0) keep t0_ns = 0 and their recorded times."""
+
+
+def choose_t0_ns(first_stamp_ns: int) -> int:
+    """Time origin of a log whose earliest stamp is ``first_stamp_ns`` (see EPOCH_THRESHOLD_NS)."""
+    return int(first_stamp_ns) if first_stamp_ns >= EPOCH_THRESHOLD_NS else 0
+
+
+@dataclass(frozen=True)
+class StreamStats:
+    """Timing summary of one stream (stamps in ns)."""
+
+    count: int
+    duration_s: float
+    rate_hz: float
+    gaps: int
+    largest_gap_s: float
+    largest_gap_at_s: float
+
+
+def stream_stats(t_ns: np.ndarray, t0_ns: int = 0) -> StreamStats:
+    """Count, duration, median rate and gaps (dt > GAP_FACTOR x median dt) of sorted stamps."""
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    if len(t_ns) < 2:
+        return StreamStats(len(t_ns), 0.0, 0.0, 0, 0.0, 0.0)
+    dt = np.diff(t_ns)
+    med = float(np.median(dt))
+    gaps = dt > GAP_FACTOR * med if med > 0 else np.zeros(len(dt), bool)
+    k = int(np.argmax(dt))
+    return StreamStats(
+        count=len(t_ns),
+        duration_s=(int(t_ns[-1]) - int(t_ns[0])) / _NS,
+        rate_hz=_NS / med if med > 0 else 0.0,
+        gaps=int(gaps.sum()),
+        largest_gap_s=float(dt[k]) / _NS if gaps.any() else 0.0,
+        largest_gap_at_s=(int(t_ns[k]) - t0_ns) / _NS if gaps.any() else 0.0,
+    )
+
+
+def _same_type(a: str, b: str) -> bool:
+    return a.replace("/msg/", "/") == b.replace("/msg/", "/")
+
+
+class _Reader:
+    def __init__(self, path: str | Path, topics: TopicMap | None):
+        self.where = str(path)
+        self.map = topics or TopicMap()
+        default = TopicMap()
+        explicit = {
+            role: getattr(self.map, role)
+            for role in TopicMap.roles()
+            if topics is not None and getattr(self.map, role) != getattr(default, role)
+        }
+        wanted = {getattr(self.map, r) for r in TopicMap.roles()} - {""}
+        self.scan: Scan = scan(path, keep_data=wanted)
+        for role, name in explicit.items():
+            if name and name not in self.scan.topics:
+                present = ", ".join(sorted(self.scan.topics)) or "none"
+                raise LogFormatError(
+                    f"topic mapped as {role} is not in the log (topics: {present})",
+                    self.where,
+                    name,
+                )
+        self.skipped: dict[str, int] = {}
+        self.warnings: list[str] = list(self.scan.salvage)
+
+    def topic(self, role: str, schema_name: str) -> tuple[str, TopicData] | None:
+        name = getattr(self.map, role)
+        data = self.scan.topics.get(name) if name else None
+        if data is None or not data.log_time_ns:
+            return None
+        if not _same_type(data.schema_name, schema_name) or data.message_encoding != "cdr":
+            raise LogFormatError(
+                f"expected {schema_name} (cdr), got {data.schema_name or 'no schema'} "
+                f"({data.message_encoding})",
+                self.where,
+                name,
+            )
+        return name, data
+
+    def skip(self, topic: str, reason: str, count: int) -> None:
+        if count:
+            key = f"{topic}: {reason}"
+            self.skipped[key] = self.skipped.get(key, 0) + int(count)
+
+    def decode_generic(self, name: str, data: TopicData) -> list:
+        from mcap_ros2._dynamic import generate_dynamic
+
+        try:
+            decoder = generate_dynamic(data.schema_name, data.schema_text)[data.schema_name]
+        except Exception as exc:  # unparsable embedded definition
+            raise LogFormatError(
+                f"cannot parse the embedded {data.schema_name} definition ({exc})",
+                self.where,
+                name,
+            ) from exc
+        out = []
+        for raw in data.data:
+            try:
+                out.append(decoder(raw))
+            except (struct.error, IndexError, ValueError, UnicodeDecodeError):
+                out.append(None)
+        bad = sum(m is None for m in out)
+        self.skip(name, "undecodable message", bad)
+        return out
+
+    def stamped(self, role: str, schema_name: str, pick=None) -> tuple[str, np.ndarray, np.ndarray]:
+        """(topic, t_ns, values) of a header + float64 stream, cleaned."""
+        found = self.topic(role, schema_name)
+        if found is None:
+            return "", np.zeros(0, np.int64), np.zeros((0, 0))
+        name, data = found
+        fast = cdr_fast.decode_stamped(data.data, cdr_fast.N_DOUBLES[schema_name])
+        if fast is not None:
+            t_ns, values = fast[0], fast[1] if pick is None else pick(fast[1])
+        else:
+            msgs = [m for m in self.decode_generic(name, data) if m is not None]
+            t_ns = np.array(
+                [m.header.stamp.sec * _NS + m.header.stamp.nanosec for m in msgs], np.int64
+            )
+            values = np.array([_generic_values(schema_name, m) for m in msgs], float)
+            values = values.reshape(len(msgs), -1)
+        finite = np.isfinite(values).all(axis=1)
+        self.skip(name, "non-finite value", np.count_nonzero(~finite))
+        t_ns, values = t_ns[finite], values[finite]
+        keep = self.monotonic(name, t_ns)
+        return name, t_ns[keep], values[keep]
+
+    def monotonic(self, name: str, t_ns: np.ndarray) -> np.ndarray:
+        """Mask keeping samples whose stamp exceeds every earlier kept stamp."""
+        if len(t_ns) == 0:
+            return np.zeros(0, bool)
+        prev_max = np.maximum.accumulate(np.concatenate([[np.iinfo(np.int64).min], t_ns[:-1]]))
+        self.skip(name, "duplicate stamp", np.count_nonzero(t_ns == prev_max))
+        self.skip(name, "stamp goes backwards", np.count_nonzero(t_ns < prev_max))
+        return t_ns > prev_max
+
+    def gaps(self, name: str, t_ns: np.ndarray, t0_ns: int) -> None:
+        st = stream_stats(t_ns, t0_ns)
+        if st.gaps:
+            self.warnings.append(
+                f"{name}: {st.gaps} gaps (dt > {GAP_FACTOR:g}x median), largest "
+                f"{st.largest_gap_s:.3f} s at t = {st.largest_gap_at_s:.3f} s"
+            )
+
+    def camera(self) -> tuple[str, np.ndarray, list[bytes], list[str]]:
+        found = self.topic("camera_image", ros2_schemas.COMPRESSED_IMAGE)
+        if found is None:
+            return "", np.zeros(0, np.int64), [], []
+        name, data = found
+        msgs = self.decode_generic(name, data)
+        t_ns, blobs, formats = [], [], []
+        for m in msgs:
+            if m is None:
+                continue
+            fmt = _image_format(m.format)
+            if fmt is None:
+                raise LogFormatError(
+                    f"unsupported image format {m.format!r} (jpeg or png)",
+                    self.where,
+                    f"{name}.format",
+                )
+            if len(m.data) == 0:
+                self.skip(name, "empty image", 1)
+                continue
+            t_ns.append(m.header.stamp.sec * _NS + m.header.stamp.nanosec)
+            blobs.append(bytes(m.data))
+            formats.append(fmt)
+        t_arr = np.array(t_ns, np.int64)
+        keep = self.monotonic(name, t_arr)
+        idx = np.flatnonzero(keep)
+        return name, t_arr[keep], [blobs[k] for k in idx], [formats[k] for k in idx]
+
+    def camera_info(self, spec: SensorSpec) -> CameraInfo:
+        found = self.topic("camera_info", ros2_schemas.CAMERA_INFO)
+        if found is None:
+            cam = spec.camera
+            self.warnings.append(
+                f"no camera info topic {self.map.camera_info!r}: nominal intrinsics from the "
+                f"sensor record (f = {cam.focal_nominal_px:g} px, principal point at the centre)"
+            )
+            K = np.array(
+                [
+                    [cam.focal_nominal_px, 0.0, cam.width_px / 2.0],
+                    [0.0, cam.focal_nominal_px, cam.height_px / 2.0],
+                    [0.0, 0.0, 1.0],
+                ]
+            )
+            return CameraInfo(cam.width_px, cam.height_px, K)
+        name, data = found
+        msgs = [m for m in self.decode_generic(name, data) if m is not None]
+        if not msgs:
+            raise LogFormatError("no decodable CameraInfo message", self.where, name)
+        m = msgs[0]
+        K = np.asarray(m.k, float).reshape(3, 3)
+        if not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
+            raise LogFormatError(f"invalid intrinsics K = {K.ravel().tolist()}", self.where, name)
+        if any(list(x.k) != list(m.k) or list(x.d) != list(m.d) for x in msgs[1:]):
+            self.warnings.append(f"{name}: intrinsics change during the log; using the first")
+        return CameraInfo(
+            int(m.width), int(m.height), K, np.asarray(m.d, float), str(m.distortion_model)
+        )
+
+
+def _generic_values(schema_name: str, m) -> list[float]:
+    if schema_name == ros2_schemas.IMU:
+        v = m.angular_velocity
+        return [v.x, v.y, v.z]
+    if schema_name == ros2_schemas.QUATERNION_STAMPED:
+        q = m.quaternion
+        return [q.x, q.y, q.z, q.w]
+    v = m.vector
+    return [v.x, v.y, v.z]
+
+
+def _image_format(fmt: str) -> str | None:
+    f = fmt.lower()
+    if "png" in f:
+        return "png"
+    if "jpeg" in f or "jpg" in f:
+        return "jpeg"
+    return None
+
+
+def read_log(path: str | Path, topics: TopicMap | None = None) -> Log:
+    """Read the log at ``path`` (an .mcap file or a rosbag2 folder of MCAP files).
+
+    Args:
+        path: the log.
+        topics: topic mapping (None = the diacube default names).
+
+    Returns:
+        The typed log; skipped samples in ``Log.skipped``, problems in ``Log.warnings``.
+
+    Raises:
+        LogFormatError: unreadable file, missing mapped topic, wrong-typed topic, bad
+            metadata (one line naming the file and topic/field).
+    """
+    return read_log_scan(path, topics)[0]
+
+
+def read_log_scan(path: str | Path, topics: TopicMap | None = None) -> tuple[Log, Scan]:
+    """:func:`read_log` that also returns the raw :class:`~diacube.logs.mcap_scan.Scan`
+    (every topic's log times and the metadata; used by ``diacube inspect``)."""
+    r = _Reader(path, topics)
+    p_name, p_t, p_w = r.stamped(
+        "primary", ros2_schemas.IMU, lambda v: v[:, cdr_fast.IMU_ANGULAR_VELOCITY]
+    )
+    s_name, s_t, s_w = r.stamped("secondary", ros2_schemas.VECTOR3_STAMPED, lambda v: v[:, :1])
+    a_name, a_t, a_q = r.stamped("truth_attitude", ros2_schemas.QUATERNION_STAMPED)
+    w_name, w_t, w_w = r.stamped("truth_angular_velocity", ros2_schemas.VECTOR3_STAMPED)
+    b_name, b_t, b_b = r.stamped("truth_gyro_bias", ros2_schemas.VECTOR3_STAMPED)
+    c_name, c_t, c_data, c_fmt = r.camera()
+
+    if len(a_t):
+        norm = np.linalg.norm(a_q, axis=1)
+        ok = np.abs(norm - 1.0) <= QUAT_NORM_TOL
+        r.skip(a_name, "non-unit quaternion", np.count_nonzero(~ok))
+        a_t, a_q = a_t[ok], a_q[ok]
+
+    meta = r.scan.metadata
+    firsts = [t[0] for t in (p_t, s_t, a_t, w_t, c_t) if len(t)]
+    if "diacube.log" in meta and "t0_ns" in meta["diacube.log"]:
+        try:
+            t0_ns = int(meta["diacube.log"]["t0_ns"])
+        except ValueError as exc:
+            raise LogFormatError("t0_ns is not an integer", r.where, "diacube.log") from exc
+    else:
+        t0_ns = choose_t0_ns(min(firsts)) if firsts else 0
+
+    def secs(t_ns: np.ndarray) -> np.ndarray:
+        return (t_ns - t0_ns) / 1e9
+
+    for name, t in ((p_name, p_t), (s_name, s_t), (c_name, c_t)):
+        if len(t):
+            r.gaps(name, t, t0_ns)
+
+    if not len(p_t) and r.map.primary not in r.scan.topics:
+        imus = sorted(
+            n for n, d in r.scan.topics.items() if _same_type(d.schema_name, ros2_schemas.IMU)
+        )
+        if imus:
+            r.warnings.append(
+                f"no primary topic {r.map.primary!r}; Imu topics in the log: {', '.join(imus)} "
+                f"(map one with --topic primary={imus[0]})"
+            )
+    if "diacube.source" in meta:
+        _merge_source(r, meta["diacube.source"])
+    spec = _sensor_spec(r, meta, p_t, s_t, c_t)
+    primary = PrimaryGyro(secs(p_t), p_w) if len(p_t) else None
+    secondary = SecondaryGyro(secs(s_t), s_w[:, 0]) if len(s_t) else None
+    camera = None
+    if len(c_t):
+        camera = CameraFrames(secs(c_t), tuple(c_data), tuple(c_fmt), r.camera_info(spec))
+    truth = _truth(r, meta, (a_name, a_t, a_q), (w_name, w_t, w_w), (b_name, b_t, b_b), secs)
+    log = Log(
+        sensors=spec,
+        primary=primary,
+        secondary=secondary,
+        camera=camera,
+        truth=truth,
+        source=r.where,
+        skipped=r.skipped,
+        t0_ns=t0_ns,
+        warnings=tuple(r.warnings),
+    )
+    return log, r.scan
+
+
+def _merge_source(r: _Reader, record: dict[str, str]) -> None:
+    """Skips and warnings recorded by an importer (``diacube.source``) join the reader's."""
+    import json
+
+    try:
+        skipped = json.loads(record.get("skipped", "{}"))
+        warnings = json.loads(record.get("warnings", "[]"))
+    except json.JSONDecodeError as exc:
+        raise LogFormatError(f"invalid JSON ({exc.msg})", r.where, "diacube.source") from exc
+    for key, count in skipped.items():
+        r.skipped[key] = r.skipped.get(key, 0) + int(count)
+    r.warnings[:0] = [str(w) for w in warnings]
+
+
+def _sensor_spec(r: _Reader, meta, p_t, s_t, c_t) -> SensorSpec:
+    if "diacube.sensors" in meta:
+        return SensorSpec.from_metadata(meta["diacube.sensors"], r.where)
+    spec = SensorSpec()
+    rates = {}
+    for role, t in (("primary", p_t), ("secondary", s_t), ("camera", c_t)):
+        rate = stream_stats(t).rate_hz
+        if rate > 0:
+            rates[role] = replace(getattr(spec, role), rate_hz=round(rate, 6))
+    r.warnings.append(
+        "no diacube.sensors metadata: default sensor spec (MEMS primaries, HRG secondary, "
+        "default camera) with the measured rates"
+    )
+    return replace(spec, **rates)
+
+
+def _truth(r: _Reader, meta, att, rate, bias, secs) -> Truth | None:
+    a_name, a_t, a_q = att
+    w_name, w_t, w_w = rate
+    b_name, b_t, b_b = bias
+    errors = None
+    if "diacube.truth" in meta:
+        errors = SensorErrors.from_metadata(meta["diacube.truth"], r.where)
+    if not len(a_t) or not len(w_t):
+        if len(a_t) or len(w_t) or errors is not None:
+            r.warnings.append(
+                "truth needs both attitude and angular-velocity topics "
+                f"({r.map.truth_attitude}, {r.map.truth_angular_velocity}); truth ignored"
+            )
+        return None
+    t = np.intersect1d(a_t, w_t)
+    r.skip(a_name, f"no matching stamp on {w_name}", len(a_t) - len(t))
+    r.skip(w_name, f"no matching stamp on {a_name}", len(w_t) - len(t))
+    q_xyzw = a_q[np.isin(a_t, t)]
+    omega = w_w[np.isin(w_t, t)]
+    b_g = None
+    if len(b_t):
+        if not np.array_equal(b_t, t):
+            raise LogFormatError(
+                f"gyro-bias stamps differ from the truth attitude stamps of {a_name}",
+                r.where,
+                b_name,
+            )
+        b_g = b_b
+    R_nb = matrix_from_quat_wxyz(q_xyzw[:, [3, 0, 1, 2]])
+    return Truth(secs(t), R_nb, omega, errors, b_g)

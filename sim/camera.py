@@ -1,0 +1,283 @@
+"""Camera renderer: pinhole views of a scene at infinity, with sensor effects and degradations.
+
+Each frame at time ``t`` is a pinhole view of an equirectangular panorama in n
+(:mod:`diacube.sim.panorama`) with camera attitude ``R_nc(t) = R_nb(t) R_bc`` (DESIGN §2).
+A pixel ``p`` (distorted, OpenCV convention, pixel centres at integers) sees the direction
+
+``d_n = R_nc normalize(undistort(K_true^-1 [p, 1], D))``,
+``K_true = [[f_true, 0, c_x], [0, f_true, c_y], [0, 0, 1]]``, ``f_true = f_nom / (1 + f_e)``,
+
+so with the NOMINAL ``K`` carried by :class:`~diacube.logs.streams.CameraInfo`, rotations
+perpendicular to the optical axis look ``1 / (1 + f_e)`` times their true size:
+``theta_true_c = diag(1 + f_e, 1 + f_e, 1) theta_meas_c`` (diacube.sensors). Two frames of a
+scene at infinity are related by the infinite homography ``K R_cref_ctest^T K^-1`` (no
+distortion).
+
+The image is sampled from the panorama with ``cv2.remap`` (bilinear), averaged over
+sub-exposure instants when the camera turns by more than half a pixel during the exposure
+(motion blur), then degraded by the active :class:`~diacube.sim.camera_effects.CameraEffect`
+s, given Gaussian sensor noise, quantised to 8 bits and JPEG-encoded.
+"""
+
+from collections.abc import Callable, Sequence
+
+import cv2
+import numpy as np
+
+from diacube.logs.streams import CameraFrames, CameraInfo
+from diacube.progress import track
+from diacube.sensors import SensorSpec
+from diacube.sim.camera_effects import CameraEffect
+from diacube.sim.panorama import direction_to_pixel, procedural_panorama
+
+DEFAULT_EXPOSURE_S = 0.004
+"""Exposure time of a normal frame, s (its motion blur is rendered from the true motion)."""
+DEFAULT_IMAGE_NOISE_DN = 2.0
+"""Sensor noise 1-sigma, grey levels (8-bit digital numbers)."""
+DEFAULT_JPEG_QUALITY = 90
+"""JPEG quality of the encoded frames."""
+
+_BLUR_STEP_PX = 0.5
+"""Sub-exposure renders are spaced at most this far apart (image motion, px)."""
+_MAX_SUB_EXPOSURES = 16
+"""Upper bound on the number of sub-exposure renders of one frame."""
+_BLUR_KERNEL_MAX_PX = 25.0
+"""Length of the directional blur kernel of a 'motion_blur' effect of strength 1, px."""
+_FOG_LEVEL_DN = 200.0
+"""Grey level of the fog veil."""
+_LENS_CAP_LEVEL_DN = 3.0
+"""Grey level behind a lens cap (sensor offset)."""
+_LOW_TEXTURE_SIGMA_PX = 30.0
+"""Scale above which a 'low_texture' scene keeps its shading, px."""
+_OCCLUDER_SPEED_PXPS = 120.0
+"""Horizontal speed of the moving occluder band, px/s."""
+_EXPOSURE_PERIOD_S = 4.0
+"""Period of the gain oscillation of an 'exposure' effect, s."""
+_EXPOSURE_MAX_LOG_GAIN = np.log(3.0)
+"""Peak log-gain of an 'exposure' effect of strength 1 (gain from 1/3 to 3)."""
+_NOISE_BANK_SIZE = 6
+"""Noise images drawn once per call; each frame uses a random window of one of them."""
+_NOISE_MARGIN_PX = 64
+"""Margin of the noise images, so windows at random offsets differ frame to frame."""
+_PAD_PX = 2
+"""Panorama padding: wrapped columns (360 deg) and replicated rows (poles)."""
+
+
+def camera_matrix(focal_px: float, width_px: int, height_px: int) -> np.ndarray:
+    """Pinhole K with square pixels and the principal point at the image centre.
+
+    The centre is ``((W - 1) / 2, (H - 1) / 2)`` in OpenCV pixel coordinates (pixel centres
+    at integers).
+    """
+    return np.array(
+        [
+            [focal_px, 0.0, (width_px - 1) / 2.0],
+            [0.0, focal_px, (height_px - 1) / 2.0],
+            [0.0, 0.0, 1.0],
+        ]
+    )
+
+
+def pixel_rays_c(K: np.ndarray, D: np.ndarray, width_px: int, height_px: int) -> np.ndarray:
+    """Unit ray in c of every (distorted) pixel centre, (H, W, 3) float32.
+
+    ``ray = normalize([x, y, 1])``, ``(x, y) = undistort(K^-1 p, D)`` (iterated to 1e-10).
+    """
+    u, v = np.meshgrid(np.arange(width_px, dtype=np.float64), np.arange(height_px))
+    pix = np.stack([u.ravel(), v.ravel()], axis=-1)[:, None, :]
+    if np.any(np.asarray(D) != 0):
+        criteria = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 50, 1e-10)
+        xy = cv2.undistortPoints(pix, K, np.asarray(D, float), criteria=criteria)[:, 0, :]
+    else:
+        xy = (pix[:, 0, :] - K[:2, 2]) / np.array([K[0, 0], K[1, 1]])
+    rays = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    return rays.reshape(height_px, width_px, 3).astype(np.float32)
+
+
+def render_view(panorama_padded: np.ndarray, rays_c: np.ndarray, R_nc: np.ndarray) -> np.ndarray:
+    """One pinhole view, (H, W) float32: bilinear samples of the padded panorama.
+
+    Args:
+        panorama_padded: panorama padded by ``_PAD_PX`` on every side (:func:`pad_panorama`).
+        rays_c: pixel rays in c, (H, W, 3) float32 (:func:`pixel_rays_c`).
+        R_nc: camera attitude, (3, 3).
+    """
+    height_px = panorama_padded.shape[0] - 2 * _PAD_PX
+    width_px = panorama_padded.shape[1] - 2 * _PAD_PX
+    # cv2.transform: single-pass SIMD d_n = R_nc ray_c (a BLAS matmul is erratic here).
+    x_n, y_n, z_n = cv2.split(cv2.transform(rays_c, np.asarray(R_nc, dtype=np.float64)))
+    u, v = direction_to_pixel(x_n, y_n, z_n, width_px, height_px)
+    u += _PAD_PX
+    v += _PAD_PX
+    return cv2.remap(panorama_padded, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+def pad_panorama(panorama: np.ndarray) -> np.ndarray:
+    """Grey float32 panorama padded by ``_PAD_PX``: columns wrap around, rows replicate."""
+    pano = np.asarray(panorama)
+    if pano.ndim == 3:
+        pano = cv2.cvtColor(pano.astype(np.uint8), cv2.COLOR_BGR2GRAY)
+    if pano.ndim != 2 or min(pano.shape) < 8:
+        raise ValueError(f"panorama: expected a grey or BGR image, got shape {pano.shape}")
+    pano = pano.astype(np.float32)
+    pano = np.concatenate([pano[:, -_PAD_PX:], pano, pano[:, :_PAD_PX]], axis=1)
+    return np.concatenate([pano[:1].repeat(_PAD_PX, 0), pano, pano[-1:].repeat(_PAD_PX, 0)])
+
+
+def render_camera(
+    t_frames_s: np.ndarray,
+    attitude_at: Callable[[np.ndarray], np.ndarray],
+    sensors: SensorSpec,
+    focal_error: float,
+    effects: Sequence[CameraEffect],
+    seed: int,
+    panorama: np.ndarray | None = None,
+    *,
+    distortion: np.ndarray | None = None,
+    exposure_s: float = DEFAULT_EXPOSURE_S,
+    image_noise_dn: float = DEFAULT_IMAGE_NOISE_DN,
+    jpeg_quality: int = DEFAULT_JPEG_QUALITY,
+) -> CameraFrames:
+    """Render and JPEG-encode the camera frames of a log.
+
+    Args:
+        t_frames_s: mid-exposure frame times, s, (M,); the same clock as the effects.
+        attitude_at: truth attitude ``R_nb`` at any times, ``(N,) -> (N, 3, 3)``.
+        sensors: ``R_bc`` and the camera data sheet (size, nominal focal).
+        focal_error: ``f_e`` as a fraction; the renderer uses ``f_true = f_nom / (1 + f_e)``.
+        effects: degradations over time segments (``kind`` of
+            :data:`~diacube.sim.camera_effects.EFFECT_KINDS`).
+        seed: sensor-noise and effect seed (the default panorama has its own seed 0).
+        panorama: grey or BGR equirectangular image in n (see :mod:`diacube.sim.panorama`);
+            default the procedural texture.
+        distortion: plumb_bob ``(k1, k2, p1, p2, k3)`` of the lens; default none. It is
+            written to CameraInfo ``D``.
+        exposure_s: exposure time of normal frames, s.
+        image_noise_dn: sensor-noise 1-sigma, grey levels.
+        jpeg_quality: JPEG quality.
+
+    Returns:
+        Frames with CameraInfo carrying the NOMINAL K and the distortion.
+    """
+    t_frames_s = np.asarray(t_frames_s, dtype=float)
+    cam = sensors.camera
+    shape = (cam.height_px, cam.width_px)
+    D = np.zeros(5) if distortion is None else np.asarray(distortion, dtype=float)
+    K_nom = camera_matrix(cam.focal_nominal_px, cam.width_px, cam.height_px)
+    f_true = cam.focal_nominal_px / (1.0 + focal_error)
+    rays_c = pixel_rays_c(camera_matrix(f_true, cam.width_px, cam.height_px), D, *shape[::-1])
+    pano = pad_panorama(procedural_panorama(0) if panorama is None else panorama)
+    rng = np.random.default_rng(seed)
+    noise_bank = image_noise_dn * rng.standard_normal(
+        (_NOISE_BANK_SIZE, shape[0] + _NOISE_MARGIN_PX, shape[1] + _NOISE_MARGIN_PX),
+        dtype=np.float32,
+    )
+    R_bc = np.asarray(sensors.R_bc)
+    data = []
+    for t in track(t_frames_s, "rendering camera frames"):
+        active = [e for e in effects if e.active(float(t))]
+        img = _expose(pano, rays_c, attitude_at, R_bc, float(t), exposure_s, f_true)
+        for effect in active:
+            img = _apply_effect(img, effect, float(t), rng, pano)
+        k = rng.integers(_NOISE_BANK_SIZE)
+        dy, dx = rng.integers(_NOISE_MARGIN_PX, size=2)
+        img += noise_bank[k, dy : dy + shape[0], dx : dx + shape[1]]
+        img8 = np.clip(img + 0.5, 0, 255).astype(np.uint8)
+        ok, buf = cv2.imencode(".jpg", img8, [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
+        if not ok:
+            raise RuntimeError("cv2.imencode failed on a rendered frame")
+        data.append(buf.tobytes())
+    info = CameraInfo(width_px=cam.width_px, height_px=cam.height_px, K=K_nom, D=D)
+    return CameraFrames(t_s=t_frames_s, data=tuple(data), format=("jpeg",) * len(data), info=info)
+
+
+def _expose(
+    pano: np.ndarray,
+    rays_c: np.ndarray,
+    attitude_at: Callable[[np.ndarray], np.ndarray],
+    R_bc: np.ndarray,
+    t_s: float,
+    exposure_s: float,
+    focal_px: float,
+) -> np.ndarray:
+    """Average of views over the exposure ``[t - T/2, t + T/2]``, spaced <= 0.5 px apart.
+
+    The image motion over the exposure is bounded by ``f |Log(R_nc(t0)^T R_nc(t1))| (1 + r^2)``
+    with ``r`` the corner's normalised radius (about 1.6 at 640x480, f = 500).
+    """
+    ends = np.asarray(attitude_at(np.array([t_s - exposure_s / 2, t_s + exposure_s / 2])))
+    cos_angle = np.clip((np.trace(ends[0].T @ ends[1]) - 1.0) / 2.0, -1.0, 1.0)
+    motion_px = focal_px * np.arccos(cos_angle) * 1.7
+    n_sub = int(np.clip(np.ceil(motion_px / _BLUR_STEP_PX), 1, _MAX_SUB_EXPOSURES))
+    if n_sub == 1:
+        R_nb = np.asarray(attitude_at(np.array([t_s])))
+    else:
+        offsets = (np.arange(n_sub) + 0.5) / n_sub - 0.5
+        R_nb = np.asarray(attitude_at(t_s + exposure_s * offsets))
+    img = render_view(pano, rays_c, R_nb[0] @ R_bc)
+    for R in R_nb[1:]:
+        img += render_view(pano, rays_c, R @ R_bc)
+    if n_sub > 1:
+        img *= np.float32(1.0 / n_sub)
+    return img
+
+
+def _apply_effect(
+    img: np.ndarray, effect: CameraEffect, t_s: float, rng: np.random.Generator, pano: np.ndarray
+) -> np.ndarray:
+    """Apply one degradation to a noise-free float32 image (see :class:`CameraEffect`)."""
+    s = float(np.clip(effect.strength, 0.0, 1.0))
+    if effect.kind == "fog":
+        return (1.0 - s) * img + s * np.float32(_FOG_LEVEL_DN)
+    if effect.kind == "low_texture":
+        shading = cv2.GaussianBlur(img, (0, 0), _LOW_TEXTURE_SIGMA_PX)
+        return shading + (1.0 - s) * (img - shading)
+    if effect.kind == "lens_cap":
+        return (1.0 - s) * img + s * np.float32(_LENS_CAP_LEVEL_DN)
+    if effect.kind == "exposure":
+        phase = 2.0 * np.pi * (t_s - effect.t_start_s) / _EXPOSURE_PERIOD_S
+        return img * np.float32(np.exp(s * _EXPOSURE_MAX_LOG_GAIN * np.sin(phase)))
+    if effect.kind == "motion_blur":
+        return _directional_blur(img, s * _BLUR_KERNEL_MAX_PX, rng.uniform(0.0, np.pi))
+    if effect.kind == "occluder":
+        return _occlude(img, s, t_s - effect.t_start_s, pano)
+    raise ValueError(f"unknown camera effect {effect.kind!r}")
+
+
+def _directional_blur(img: np.ndarray, length_px: float, angle_rad: float) -> np.ndarray:
+    """Blur along a line of ``length_px`` at ``angle_rad``, centred (keeps the image centroid)."""
+    if length_px < 1.0:
+        return img
+    size = int(np.ceil(length_px)) | 1
+    kernel = np.zeros((size, size), np.float32)
+    c = size // 2
+    half = length_px / 2.0
+    dx, dy = half * np.cos(angle_rad), half * np.sin(angle_rad)
+    cv2.line(
+        kernel,
+        (round(c - dx), round(c - dy)),
+        (round(c + dx), round(c + dy)),
+        1.0,
+        1,
+    )
+    kernel /= kernel.sum()
+    return cv2.filter2D(img, -1, kernel, borderType=cv2.BORDER_REFLECT)
+
+
+def _occlude(img: np.ndarray, fraction: float, age_s: float, pano: np.ndarray) -> np.ndarray:
+    """Cover ``fraction`` of the image with a textured vertical band moving right.
+
+    The band's texture moves with the band (a foreground object), so its tracked points
+    move coherently and disagree with the camera rotation.
+    """
+    height_px, width_px = img.shape
+    band_px = round(fraction * width_px)
+    if band_px == 0:
+        return img
+    x0 = int(age_s * _OCCLUDER_SPEED_PXPS)
+    cols = (x0 + np.arange(band_px)) % width_px
+    patch = pano[_PAD_PX : _PAD_PX + height_px, _PAD_PX : _PAD_PX + band_px] * 0.6 + 40.0
+    out = img.copy()
+    out[:, cols] = patch
+    return out

@@ -1,0 +1,173 @@
+"""Simulate a whole log: truth, primary and secondary gyros, camera frames (DESIGN §2).
+
+:func:`simulate_log` is the one entry point (``diacube simulate``, the demo, tests and
+benchmarks). The truth is integrated on the grid of the faster gyro; primary and secondary
+are each sampled at their own spec rate (the rates must divide each other), camera frames
+at the camera rate on primary sample stamps.
+
+Randomness: one ``numpy.random.SeedSequence(seed)`` is split into independent streams for
+the constant errors, the primary noise, the secondary noise and the camera, so the same
+seed gives an identical log and changing one stream's spec leaves the others unchanged.
+"""
+
+import contextlib
+import dataclasses
+
+import numpy as np
+
+from diacube.errors import ConfigError
+from diacube.frames import earth_rate_n, matrix_from_ypr, quat_wxyz_from_matrix
+from diacube.logs.streams import CameraFrames, Log, PrimaryGyro, SecondaryGyro, Truth
+from diacube.progress import Progress
+from diacube.sensors import SensorErrors, SensorSpec
+from diacube.sim.gyro_model import (
+    draw_errors,
+    noise_free_spec,
+    primary_measurements,
+    secondary_measurements,
+)
+from diacube.sim.scenarios import get_scenario
+from diacube.sim.truth import attitude_interpolator, inertial_rates, integrate_truth
+from diacube.units import DEG, PPM
+
+
+def _ratio(base_hz: float, rate_hz: float, name: str) -> int:
+    ratio = base_hz / rate_hz
+    if rate_hz <= 0.0 or abs(ratio - round(ratio)) > 1e-9:
+        raise ConfigError(
+            f"rate {rate_hz} Hz must divide the faster gyro rate {base_hz} Hz", field=name
+        )
+    return round(ratio)
+
+
+def frame_indices(n_samples: int, gyro_rate_hz: float, camera_rate_hz: float) -> np.ndarray:
+    """Indices of the gyro samples that carry a camera frame: ``round(j rate_g / rate_c)``."""
+    if camera_rate_hz <= 0.0:
+        raise ConfigError("camera rate must be > 0", field="camera.rate_hz")
+    j = np.arange(int(np.floor((n_samples - 1) * camera_rate_hz / gyro_rate_hz)) + 1)
+    idx = np.unique(np.round(j * gyro_rate_hz / camera_rate_hz).astype(int))
+    return idx[idx < n_samples]
+
+
+def simulate_log(
+    scenario: str,
+    duration_s: float,
+    seed: int = 0,
+    *,
+    images: bool = True,
+    sensors: SensorSpec | None = None,
+    errors: SensorErrors | None = None,
+    noise_free: bool = False,
+    panorama: np.ndarray | None = None,
+    progress: bool = True,
+    initial_ypr_deg: tuple[float, float, float] | None = None,
+) -> Log:
+    """Simulate ``duration_s`` of a named scenario.
+
+    Args:
+        scenario: a name of :func:`diacube.sim.scenarios.list_scenarios`.
+        duration_s: log length, s (primary samples ``round(duration_s * rate_hz)``).
+        seed: seed of every random draw (errors, gyro noise, image noise).
+        images: render camera frames (slow); False leaves ``Log.camera`` None.
+        sensors: data sheets, latitude, axes; default :class:`SensorSpec()`.
+        errors: true constant errors; default drawn from ``sensors`` with the seed.
+        noise_free: zero ARW, bias instability, rate random walk, quantization and image
+            noise in the simulated measurements; constant errors are kept. ``Log.sensors``
+            still carries the given noise densities (estimators need non-zero ones); use
+            :func:`diacube.sim.gyro_model.noise_free_spec` for a spec with zero densities.
+        panorama: equirectangular scene for the renderer; default procedural.
+        progress: show the truth progress bar (subject to ``diacube.progress`` quiet/TTY);
+            the renderer's bar follows ``diacube.progress.set_quiet`` only.
+        initial_ypr_deg: initial heading/pitch/roll, deg; default the scenario's.
+
+    Returns:
+        The log, with ``truth`` (attitude, true inertial rates, errors) and
+        ``sensors.initial_q_nb_wxyz`` set to the true initial attitude.
+
+    Raises:
+        ConfigError: unknown scenario, non-positive duration, incompatible rates.
+    """
+    spec_scenario = get_scenario(scenario)
+    if not duration_s > 0.0:
+        raise ConfigError(f"duration must be > 0 s, got {duration_s}", field="duration")
+    sensors = SensorSpec() if sensors is None else sensors
+    streams = np.random.SeedSequence(seed).spawn(4)
+    if errors is None:
+        errors = draw_errors(sensors, np.random.default_rng(streams[0]))
+
+    p_hz, s_hz = sensors.primary.rate_hz, sensors.secondary.rate_hz
+    base_hz = max(p_hz, s_hz)
+    r_p, r_s = _ratio(base_hz, p_hz, "primary.rate_hz"), _ratio(base_hz, s_hz, "secondary.rate_hz")
+    n_p = max(2, round(duration_s * p_hz))
+    n_base = n_p * r_p
+    n_s = n_base // r_s
+
+    ypr = spec_scenario.initial_ypr_deg if initial_ypr_deg is None else initial_ypr_deg
+    R_nb0 = matrix_from_ypr(np.asarray(ypr, dtype=float) * DEG)
+    omega_ie_n = earth_rate_n(sensors.latitude_deg * DEG)
+    bar = Progress("simulating truth", total=n_base) if progress else contextlib.nullcontext()
+    with bar:
+        truth = integrate_truth(
+            spec_scenario.profile,
+            R_nb0,
+            omega_ie_n,
+            base_hz,
+            n_base,
+            on_chunk=bar.advance if progress else None,
+        )
+    R_p = truth.R_nb[::r_p]
+    omega_p = truth.omega_b_radps if r_p == 1 else inertial_rates(R_p, omega_ie_n, 1.0 / p_hz)
+    R_s = truth.R_nb[::r_s]
+    omega_s = truth.omega_b_radps if r_s == 1 else inertial_rates(R_s, omega_ie_n, 1.0 / s_hz)
+    t_p = np.arange(n_p) / p_hz
+    t_sec = np.arange(n_s) / s_hz
+
+    omega_meas_b = primary_measurements(
+        omega_p, sensors.primary, errors, np.random.default_rng(streams[1]), noise_free=noise_free
+    )
+    omega_meas_h = secondary_measurements(
+        omega_s @ sensors.secondary_axis_b,
+        sensors.secondary,
+        errors,
+        np.random.default_rng(streams[2]),
+        noise_free=noise_free,
+    )
+
+    camera = None
+    if images:
+        camera = _render(
+            spec_scenario.camera_effects(n_p / p_hz),
+            t_p[frame_indices(n_p, p_hz, sensors.camera.rate_hz)],
+            attitude_interpolator(np.arange(n_p + 1) / p_hz, R_p),
+            noise_free_spec(sensors) if noise_free else sensors,
+            errors,
+            int(streams[3].generate_state(1)[0]),
+            panorama,
+            noise_free,
+        )
+
+    return Log(
+        sensors=dataclasses.replace(sensors, initial_q_nb_wxyz=quat_wxyz_from_matrix(R_nb0)),
+        primary=PrimaryGyro(t_s=t_p, omega_b_radps=omega_meas_b),
+        secondary=SecondaryGyro(t_s=t_sec, omega_h_radps=omega_meas_h),
+        camera=camera,
+        truth=Truth(t_s=t_p, R_nb=R_p[:-1], omega_b_radps=omega_p, errors=errors),
+        source=f"simulated:{scenario}:seed={seed}",
+    )
+
+
+def _render(effects, t_frames_s, attitude_at, sensors, errors, seed, panorama, noise_free):
+    from diacube.sim.camera import render_camera
+
+    kwargs = {"image_noise_dn": 0.0} if noise_free else {}
+    frames: CameraFrames = render_camera(
+        t_frames_s,
+        attitude_at,
+        sensors,
+        errors.focal_error_ppm * PPM,
+        effects,
+        seed,
+        panorama,
+        **kwargs,
+    )
+    return frames

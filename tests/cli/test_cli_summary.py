@@ -1,0 +1,171 @@
+"""Run summary (diacube.summary): stable keys, truth comparison, JSON, tables.
+
+Results come from real estimators on simulated logs; the attitude-error figures are
+checked against cases whose answer is known in closed form.
+"""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+from rich.console import Console
+
+from diacube.config import RunConfig
+from diacube.estimators import get_estimator
+from diacube.frames import so3_exp, ypr_from_matrix
+from diacube.logs.streams import PrimaryGyro
+from diacube.report import ypr_sigma_rad
+from diacube.sensors import SensorErrors
+from diacube.sim.simulate import simulate_log
+from diacube.summary import (
+    comparison_rows,
+    comparison_table,
+    summarize,
+    summary_table,
+    term_error,
+    write_summary_json,
+)
+from diacube.units import DEG, DPH
+
+ATT_TOL_DEG = 1e-4
+"""Attitude-error tolerance where the answer is exact up to integration round-off."""
+SIGMA_REL_TOL = 0.03
+"""Monte Carlo tolerance on a standard deviation (20,000 draws: ~0.5 % one sigma)."""
+
+TOP_KEYS = {
+    "estimator",
+    "log",
+    "duration_s",
+    "runtime_s",
+    "realtime_factor",
+    "attitude_error_deg",
+    "scale_factor_ppm",
+    "drift_dph",
+    "secondary",
+    "focal_error_ppm",
+    "camera",
+    "unobservable",
+    "warnings",
+}
+
+
+@pytest.fixture(scope="module")
+def survey_log():
+    return simulate_log("survey", 60.0, seed=3, images=False, progress=False)
+
+
+def _run(name, log):
+    return get_estimator(name)(log, None, RunConfig())
+
+
+def test_summary_has_the_stable_keys_and_truth_terms(survey_log):
+    result = _run("primaries-only", survey_log)
+    s = summarize(result, survey_log, "survey.mcap")
+    assert set(s) == TOP_KEYS
+    assert s["estimator"] == "primaries-only" and s["log"] == "survey.mcap"
+    assert set(s["attitude_error_deg"]) == {"heading", "pitch", "roll"}
+    for axis in s["attitude_error_deg"].values():
+        assert set(axis) == {"rms", "max", "final"}
+        assert 0 <= axis["rms"] <= axis["max"] and abs(axis["final"]) <= axis["max"]
+    for term in (s["scale_factor_ppm"], s["drift_dph"]):
+        assert set(term) == {"estimate", "sigma", "truth"}
+        assert all(len(term[k]) == 3 for k in term)
+    assert set(s["secondary"]) == {"scale_factor_ppm", "drift_dph"}
+    assert set(s["camera"]) >= {"measurements", "accepted", "rejected"}
+    errors = survey_log.truth.errors
+    assert_allclose(s["scale_factor_ppm"]["truth"], errors.scale_factor_ppm, rtol=0, atol=1e-9)
+    assert_allclose(s["drift_dph"]["truth"], errors.drift_dph, rtol=0, atol=1e-9)
+    assert s["focal_error_ppm"]["truth"] == pytest.approx(errors.focal_error_ppm, abs=1e-9)
+    # primaries-only keeps its priors: estimate 0, sigma = data-sheet prior, error = -truth
+    assert_allclose(s["scale_factor_ppm"]["estimate"], 0.0, rtol=0, atol=1e-9)
+    prior_ppm = survey_log.sensors.primary.scale_factor_sigma_ppm
+    assert_allclose(s["scale_factor_ppm"]["sigma"], prior_ppm, rtol=1e-9, atol=0)
+    assert_allclose(term_error(s["scale_factor_ppm"]), -errors.scale_factor_ppm, rtol=0, atol=1e-9)
+    assert s["duration_s"] == pytest.approx(survey_log.duration_s)
+    assert s["realtime_factor"] == pytest.approx(s["duration_s"] / s["runtime_s"])
+    assert "s" in s["unobservable"]
+
+
+def test_attitude_error_of_a_known_drift_grows_linearly():
+    """Static level carrier, ideal gyros plus a z drift b: the heading error is b t, so
+    final = b T, max = b T and rms = b T / sqrt(3) (linear growth); tilt stays ~0."""
+    log = simulate_log(
+        "static",
+        60.0,
+        seed=0,
+        images=False,
+        noise_free=True,
+        progress=False,
+        initial_ypr_deg=(0.0, 0.0, 0.0),
+    )
+    drift_dph = 36.0
+    omega = log.truth.omega_b_radps + np.array([0.0, 0.0, drift_dph * DPH])
+    zero = SensorErrors(scale_factor_ppm=np.zeros(3), drift_dph=np.zeros(3))
+    biased = dataclasses.replace(
+        log,
+        primary=PrimaryGyro(log.truth.t_s, omega),
+        truth=dataclasses.replace(log.truth, errors=zero),
+    )
+    s = summarize(_run("primaries-only", biased), biased, "static.mcap")
+    T_h = (log.primary.t_s[-1] - log.primary.t_s[0]) / 3600.0
+    heading = s["attitude_error_deg"]["heading"]
+    expected = drift_dph * T_h
+    got = [heading["final"], heading["max"], heading["rms"]]
+    want = [expected, expected, expected / np.sqrt(3.0)]
+    assert_allclose(got, want, rtol=0, atol=5 * ATT_TOL_DEG, err_msg=f"heading {got} vs {want}")
+    for axis in ("pitch", "roll"):
+        assert s["attitude_error_deg"][axis]["max"] < 10 * ATT_TOL_DEG
+
+
+def test_ideal_gyros_give_zero_attitude_error():
+    log = simulate_log("survey", 30.0, seed=1, images=False, noise_free=True, progress=False)
+    ideal = dataclasses.replace(log, primary=PrimaryGyro(log.truth.t_s, log.truth.omega_b_radps))
+    att = summarize(_run("primaries-only", ideal), ideal, "x.mcap")["attitude_error_deg"]
+    worst = max(a["max"] for a in att.values())
+    assert worst < ATT_TOL_DEG, f"attitude error {worst:.2e} deg > {ATT_TOL_DEG} deg"
+
+
+def test_without_truth_attitude_and_truth_are_null_and_json_round_trips(survey_log, tmp_path):
+    log = dataclasses.replace(survey_log, truth=None)
+    s = summarize(_run("diacube-only", log), log, "recording.mcap")
+    assert s["attitude_error_deg"] is None
+    for term in (s["scale_factor_ppm"], s["drift_dph"], s["focal_error_ppm"]):
+        assert term["truth"] is None and term_error(term) is None
+    assert s["secondary"]["drift_dph"]["truth"] is None
+    path = tmp_path / "s.json"
+    write_summary_json(path, s)
+    assert json.loads(path.read_text()) == s
+    console = Console(width=160, record=True)
+    console.print(summary_table(s))
+    console.print(comparison_table([s]))
+    text = console.export_text()
+    assert "recording.mcap" in text and "no truth" in text
+    assert comparison_rows([s])[0][1] == "-"
+
+
+def test_non_finite_numbers_become_null(survey_log, tmp_path):
+    result = _run("primaries-only", survey_log)
+    kf = result.keyframes
+    P_s = kf.P_s.copy()
+    P_s[-1, 0, 0] = np.inf
+    broken = dataclasses.replace(result, keyframes=dataclasses.replace(kf, P_s=P_s))
+    s = summarize(broken, survey_log, "x.mcap")
+    assert s["scale_factor_ppm"]["sigma"][0] is None
+    write_summary_json(tmp_path / "s.json", s)
+    assert "Infinity" not in (tmp_path / "s.json").read_text()
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_ypr_sigma_matches_monte_carlo(seed):
+    rng = np.random.default_rng(seed)
+    R = so3_exp(rng.normal(size=3) * [1.5, 0.5, 0.8])[None]
+    A = rng.normal(size=(3, 3)) * 0.01
+    P = A @ A.T + np.eye(3) * 1e-6
+    sigma = ypr_sigma_rad(R, P[None])[0]
+    d = rng.multivariate_normal(np.zeros(3), P, size=20000)
+    errs = ypr_from_matrix(R[0] @ so3_exp(d)) - ypr_from_matrix(R[0])
+    errs = (errs + np.pi) % (2 * np.pi) - np.pi
+    mc = errs.std(axis=0)
+    assert_allclose(sigma, mc, rtol=SIGMA_REL_TOL, err_msg=f"{sigma / DEG} vs MC {mc / DEG} deg")
