@@ -5,7 +5,8 @@ points for N rate samples) and cluster time ``tau = m dt`` (IEEE Std 952, App. C
 
 ``AVAR(tau) = sum_{j=0}^{N-2m} (theta_{j+2m} - 2 theta_{j+m} + theta_j)^2 / (2 tau^2 (N - 2m + 1))``.
 
-Slopes read off the log-log ADEV curve (IEEE Std 952, App. C, Table C.1):
+Noise terms and their slopes on the log-log ADEV curve (IEEE Std 952, App. C, Table C.1),
+fitted by :func:`fit_noise`:
 
 - angle random walk N: slope -1/2, ``ADEV(tau) = N / sqrt(tau)``, N read at tau = 1 s;
 - bias instability B: the floor (slope 0), ``min ADEV = sqrt(2 ln 2 / pi) B = 0.664 B``;
@@ -23,6 +24,8 @@ FLICKER_FLOOR = float(np.sqrt(2.0 * np.log(2.0) / np.pi))
 """``min ADEV / B`` for bias instability (0.664)."""
 TAUS_PER_DECADE = 10
 """Density of the default log-spaced cluster times."""
+MIN_DOMINANT_TAUS = 3
+"""A fitted term counts as identified when it dominates the fit at this many taus."""
 MIN_CLUSTERS = 20
 """Default largest tau: N / MIN_CLUSTERS samples (at least 20 independent clusters)."""
 
@@ -106,7 +109,7 @@ def fit_noise(taus_s: np.ndarray, adev: np.ndarray, n_samples: int | None = None
     a noisy floor is not read at its lowest fluctuation. Residuals are relative and weighted
     by ``sqrt(clusters)`` (``n_samples / m``; equal weights when ``n_samples`` is None). A
     term is reported only where the curve shows it: where it is the largest of the three
-    at one measured tau at least; otherwise it is None.
+    at ``MIN_DOMINANT_TAUS`` measured taus at least; otherwise it is None.
 
     Args:
         taus_s: cluster times, s, (M,), increasing (from :func:`overlapping_adev`).
@@ -129,9 +132,8 @@ def fit_noise(taus_s: np.ndarray, adev: np.ndarray, n_samples: int | None = None
     weight = np.sqrt(clusters) / avar
     coef, _ = nnls(basis * weight[:, None], avar * weight)
     terms = basis * coef
-    shown = np.zeros(3, dtype=bool)
-    shown[np.unique(np.argmax(terms, axis=1))] = True
-    shown &= coef > 0.0
+    largest_at = np.bincount(np.argmax(terms, axis=1), minlength=3)
+    shown = (largest_at >= MIN_DOMINANT_TAUS) & (coef > 0.0)
     model = terms.sum(axis=1)
     return NoiseFit(
         arw_dprh=float(np.sqrt(coef[0]) / DPRH) if shown[0] else None,

@@ -42,13 +42,41 @@ def simulate(
     scenario: Annotated[str, typer.Option(help="Scenario name (see --list).")] = "survey",
     duration: Annotated[float, typer.Option(help="Duration, s.")] = 600.0,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+    no_images: Annotated[
+        bool, typer.Option("--no-images", help="Gyros and truth only, no camera frames.")
+    ] = False,
     list_scenarios: Annotated[
         bool, typer.Option("--list", help="List scenarios and exit.")
     ] = False,
     quiet: Quiet = False,
 ) -> None:
     """Simulate a scenario and write it as an MCAP log."""
-    raise DiacubeError("not implemented yet", field="simulate")
+    from diacube.errors import ConfigError
+    from diacube.sim.scenarios import get_scenario
+    from diacube.sim.scenarios import list_scenarios as scenario_list
+
+    if list_scenarios:
+        for name, description in scenario_list():
+            print(f"{name:<10} {description}")
+        return
+    _set_quiet(quiet)
+    get_scenario(scenario)
+    if output is None:
+        raise ConfigError("an output file is required", field="--output")
+    if not duration > 0.0:
+        raise ConfigError(f"must be > 0 s, got {duration}", field="--duration")
+
+    from diacube.logs.writer import write_log
+    from diacube.sim.simulate import simulate_log
+
+    log = simulate_log(scenario, duration, seed, images=not no_images, progress=not quiet)
+    write_log(output, log)
+    if not quiet:
+        n_frames = 0 if log.camera is None else len(log.camera.t_s)
+        print(
+            f"wrote {output}: {scenario}, {log.duration_s:.1f} s, seed {seed}, "
+            f"{len(log.primary.t_s)} primary samples, {n_frames} camera frames"
+        )
 
 
 # --- bench (owner: coordinator) --------------------------------------------------------------
@@ -85,6 +113,8 @@ def bench(
 
 
 # --- smooth, compare, demo (owner: outputs) --------------------------------------------------
+from diacube.estimators import ESTIMATORS  # light: names only, targets load lazily
+
 ConfigPath = Annotated[Path | None, typer.Option("--config", help="Run config TOML.")]
 TopicsPath = Annotated[
     Path | None, typer.Option("--topics", help="Topic map file (TOML or YAML) for this log.")
@@ -96,6 +126,7 @@ TopicOverrides = Annotated[
 Jobs = Annotated[
     int | None, typer.Option("--jobs", help="Worker processes (default: min(2, estimators)).")
 ]
+ESTIMATOR_NAMES = ", ".join(ESTIMATORS)
 DEMO_SCENARIO = "survey"
 DEMO_DURATION_S = 120.0
 DEMO_ESTIMATOR = "batch"
@@ -143,7 +174,7 @@ def smooth(
     log: Annotated[Path, typer.Argument(help="MCAP log.")],
     output: Annotated[Path, typer.Option("--output", "-o", help="Output estimates MCAP.")],
     estimator: Annotated[
-        str, typer.Option("--estimator", "-e", help="Estimator (see `diacube compare --help`).")
+        str, typer.Option("--estimator", "-e", help=f"Estimator: {ESTIMATOR_NAMES}.")
     ] = "isam2",
     summary_json: Annotated[
         Path | None, typer.Option("--summary-json", help="Write the run summary JSON here.")
@@ -214,9 +245,7 @@ def compare(
         str | None,
         typer.Option(
             "--estimators",
-            help="Comma-separated estimators (default: all that apply to the log): "
-            "isam2, fixed-lag, batch, ekf, ekf-fig5, ekf-fig6, primaries-only, "
-            "diacube-only, camera-primaries.",
+            help=f"Comma-separated estimators (default: all that apply): {ESTIMATOR_NAMES}.",
         ),
     ] = None,
     config: ConfigPath = None,

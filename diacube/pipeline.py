@@ -17,6 +17,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from diacube.atomic import current_umask
 from diacube.config import RunConfig, load_config
 from diacube.errors import ConfigError, LogFormatError
 from diacube.estimators import ESTIMATORS, get_estimator
@@ -226,6 +227,7 @@ def atomic_dir(out_dir: str | Path) -> Iterator[Path]:
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", suffix=".tmp", dir=out_dir.parent))
     try:
+        os.chmod(tmp, 0o777 & ~current_umask())  # mkdtemp creates 0700
         yield tmp
         if not out_dir.exists():
             os.replace(tmp, out_dir)

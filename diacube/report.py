@@ -262,9 +262,7 @@ def plot_sensor_errors(results: Sequence[EstimationResult], log: Log, path: str 
             ax.plot(t, est, color=color, linewidth=1.3, label=name)
         if isinstance(truth, tuple):
             d = _decimate(len(truth[0]))
-            ax.plot(
-                truth[0][d] - t0, truth[1][d], "k--", linewidth=1.2, label="truth", zorder=5
-            )
+            ax.plot(truth[0][d] - t0, truth[1][d], "k--", linewidth=1.2, label="truth", zorder=5)
         elif truth is not None:
             ax.axhline(truth, color="black", linestyle="--", linewidth=1.2, label="truth")
         if off_scale:
@@ -286,9 +284,7 @@ def plot_sensor_errors(results: Sequence[EstimationResult], log: Log, path: str 
         ax.set_xlabel("time since log start (s)")
     handles, labels = axes[0, 0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncols=min(len(labels), 6))
-    fig.suptitle(
-        "Sensor-error estimates vs truth (shaded: +-3 sigma; dashed: truth)", fontsize=12
-    )
+    fig.suptitle("Sensor-error estimates vs truth (shaded: +-3 sigma; dashed: truth)", fontsize=12)
     fig.savefig(path, dpi=90)
     plt.close(fig)
 
@@ -305,46 +301,82 @@ def _short(value: float) -> str:
     return f"{value:.2g}"
 
 
+def _split_components(components: dict[str, np.ndarray]) -> tuple[dict, dict, dict]:
+    """(components within [0, 1], pixel-valued ``*_px`` ones, the other ones: counts)."""
+    unit, px, other = {}, {}, {}
+    for name, values in components.items():
+        values = np.asarray(values, dtype=float)
+        finite = values[np.isfinite(values)]
+        if name.endswith("_px"):
+            px[name] = values
+        elif finite.size and finite.min() >= 0.0 and finite.max() <= 1.0:
+            unit[name] = values
+        else:
+            other[name] = values
+    return unit, px, other
+
+
 def plot_camera_confidence(rotations: RelativeRotations, t0_s: float, path: str | Path) -> None:
-    """The frontend's confidence index per test image, accepted vs rejected (with reasons),
-    and its named components below."""
+    """The frontend's confidence index per test image, accepted vs rejected (with reasons);
+    below, the confidence components in [0, 1]; then the other diagnostics (counts on the
+    left axis, pixel values dashed on the right axis)."""
     plt = _pyplot()
-    nrows = 2 if rotations.components else 1
+    unit, px, other = _split_components(rotations.components)
+    nrows = 1 + bool(unit) + bool(px or other)
     fig, axes = plt.subplots(
-        nrows, 1, figsize=(12, 3.2 * nrows + 0.6), sharex=True, squeeze=False, layout="constrained"
+        nrows, 1, figsize=(12, 2.8 * nrows + 0.8), sharex=True, squeeze=False, layout="constrained"
     )
     ax = axes[0, 0]
     t = rotations.t_test_s - t0_s
     acc = np.asarray(rotations.accepted, dtype=bool)
     ax.plot(t, rotations.confidence, color="0.75", linewidth=0.5, zorder=1)
     ax.scatter(t[acc], rotations.confidence[acc], s=8, color="tab:green", label="accepted")
-    reasons = sorted({rotations.reason[i] or "rejected" for i in np.flatnonzero(~acc)})
+    reasons = np.array([r or "rejected" for r in rotations.reason])
     markers = "xv^s+D*"
-    for k, reason in enumerate(reasons):
-        sel = np.array([not a and (r or "rejected") == reason for a, r in zip(acc, rotations.reason)])
+    for k, reason in enumerate(sorted(set(reasons[~acc]))):
+        sel = ~acc & (reasons == reason)
         ax.scatter(
             t[sel],
             rotations.confidence[sel],
             s=18,
             marker=markers[k % len(markers)],
-            color=_pyplot().get_cmap("Set1")(k % 9),
+            color=plt.get_cmap("Set1")(k % 9),
             label=f"rejected: {reason} ({int(sel.sum())})",
         )
     ax.set_ylim(-0.05, 1.05)
     ax.set_ylabel("confidence index")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="lower left", fontsize=8, ncols=2)
+    ax.legend(loc="lower left", fontsize=8, ncols=3)
     ax.set_title(
         f"Camera measurements: {int(acc.sum())} accepted, {int((~acc).sum())} rejected "
         f"of {len(rotations)}"
     )
-    if rotations.components:
-        ax2 = axes[1, 0]
-        for name, values in rotations.components.items():
-            ax2.plot(t, values, linewidth=1.0, label=name)
-        ax2.set_ylabel("component")
-        ax2.grid(True, alpha=0.3)
-        ax2.legend(loc="lower left", fontsize=8, ncols=4)
+    row = 1
+    if unit:
+        ax = axes[row, 0]
+        for name, values in unit.items():
+            ax.plot(t, values, linewidth=1.0, label=name)
+        ax.set_ylim(-0.05, 1.05)
+        ax.set_ylabel("components (0-1)")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize=8, ncols=len(unit))
+        row += 1
+    if px or other:
+        ax = axes[row, 0]
+        handles = []
+        for name, values in other.items():
+            handles += ax.plot(t, values, linewidth=1.0, label=name)
+        ax.set_ylabel("count")
+        ax.grid(True, alpha=0.3)
+        if px:
+            right = ax.twinx()
+            colors = plt.get_cmap("Dark2")
+            for k, (name, values) in enumerate(px.items()):
+                handles += right.plot(
+                    t, values, linestyle="--", linewidth=1.0, color=colors(k % 8), label=name
+                )
+            right.set_ylabel("px")
+        ax.legend(handles=handles, loc="best", fontsize=8, ncols=len(handles))
     axes[-1, 0].set_xlabel("time since log start (s)")
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -437,9 +469,11 @@ def write_report(
         md += [
             "## Attitude error",
             "",
-            "Heading, pitch and roll error against truth over the log, one row per "
-            "estimator. The shaded band is +-3 sigma of the estimator's own attitude "
-            "covariance: a consistent estimator keeps its error inside it.",
+            (
+                "Heading, pitch and roll error against truth over the log, one row per "
+                "estimator. The shaded band is +-3 sigma of the estimator's own attitude "
+                "covariance: a consistent estimator keeps its error inside it."
+            ),
             "",
             f"![attitude error]({ATTITUDE_PNG})",
             "",
@@ -447,9 +481,12 @@ def write_report(
     md += [
         "## Sensor errors",
         "",
-        "Estimates of the primary scale factors and drifts, the secondary gyro's errors and "
-        "the camera focal error at the keyframes, with +-3 sigma bands; dashed: truth. An "
-        "estimator that cannot observe a term keeps its prior (flat line at zero, wide band).",
+        (
+            "Estimates of the primary scale factors and drifts, the secondary gyro's errors "
+            "and the camera focal error at the keyframes, with +-3 sigma bands; dashed: "
+            "truth. An estimator that cannot observe a term keeps its prior (flat line at "
+            "zero, wide band)."
+        ),
         "",
         f"![sensor errors]({SENSORS_PNG})",
         "",
@@ -458,8 +495,10 @@ def write_report(
         md += [
             "## Camera",
             "",
-            "The image frontend's confidence index per test image; rejected measurements "
-            "are marked with their reason. Below: the confidence components.",
+            (
+                "The image frontend's confidence index per test image; rejected "
+                "measurements are marked with their reason. Below: the confidence components."
+            ),
             "",
             f"![camera confidence]({CAMERA_PNG})",
             "",

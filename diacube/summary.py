@@ -133,8 +133,8 @@ def summarize(result: EstimationResult, log: Log, log_path: str) -> dict:
         }
 
     last = -1
-    warnings = list(log.warnings) + list(result.warnings)
-    warnings += [f"{where}: skipped {n} samples" for where, n in log.skipped.items() if n]
+    skips = [f"{where}: skipped {n} samples" for where, n in log.skipped.items() if n]
+    warnings = list(dict.fromkeys([*log.warnings, *result.warnings, *skips]))
     return {
         "estimator": result.estimator,
         "log": str(log_path),

@@ -27,8 +27,9 @@ import numpy as np
 
 from diacube.ekf.config import EkfConfig
 from diacube.ekf.observations import delta_observation, linearize_camera
-from diacube.ekf.propagation import propagate_interval, so3_exp_vector
+from diacube.ekf.propagation import exp_and_right_jacobian, propagate_interval, so3_exp_vector
 from diacube.ekf.timeline import build_timeline, gap_mask, running_integral
+from diacube.errors import ConfigError
 from diacube.frames import earth_rate_n, skew
 from diacube.frontend.measurements import RelativeRotations
 from diacube.results import CameraStats, KeyframeStates
@@ -41,6 +42,11 @@ BG = slice(6, 9)
 SH, BH, FE, Y = 9, 10, 11, 12
 E = slice(3, 11)
 N_BASE = 13
+_DIAG_S = (np.arange(3, 6), np.arange(3, 6))
+_DIAG_BG = (np.arange(6, 9), np.arange(6, 9))
+MAX_CLONES = 32
+"""Upper bound of ``EkfConfig.max_clones``."""
+_EYE = {n: np.eye(n) for n in range(N_BASE, N_BASE + 3 * MAX_CLONES + 1, 3)}
 
 FLICKER_FLOOR = 0.664
 """Allan floor of bias instability B: ``min ADEV = 0.664 B`` (IEEE Std 952-1997, App. C)."""
@@ -111,7 +117,7 @@ class _State:
     def feedback(self) -> None:
         """Inject the error state into the nominal values and reset it (steps 212, 216)."""
         x = self.x
-        G = np.eye(len(x))
+        G = _EYE[len(x)].copy()
         self.R_nb = self.R_nb @ so3_exp_vector(x[ATT])
         G[ATT, ATT] -= 0.5 * skew(x[ATT])
         for key, i in self.clone_slot.items():
@@ -161,8 +167,7 @@ class _State:
         K[~gain_mask[: len(self.x)]] = 0.0
         nu = innovation - H @ self.x
         self.x = self.x + K @ nu
-        IKH = -K @ H
-        IKH[np.diag_indices_from(IKH)] += 1.0
+        IKH = _EYE[len(self.x)] - K @ H
         self.P = IKH @ self.P @ IKH.T + K @ R @ K.T
         return float(nu @ S_inv @ nu)
 
@@ -199,8 +204,12 @@ def run_filter(
     q_s = (config.scale_factor_rw_ppm_per_rth * PPM / 60.0) ** 2
 
     # --- events -----------------------------------------------------------------------------
-    if config.loop_rate_hz <= 0.0:
-        raise ValueError("ekf.loop_rate_hz must be positive")
+    if not config.loop_rate_hz > 0.0:
+        raise ConfigError(f"must be > 0, got {config.loop_rate_hz}", field="ekf.loop_rate_hz")
+    if not 0 <= config.max_clones <= MAX_CLONES:
+        raise ConfigError(
+            f"must be in [0, {MAX_CLONES}], got {config.max_clones}", field="ekf.max_clones"
+        )
     loop_t = np.append(np.arange(t0, t_end, 1.0 / config.loop_rate_hz)[1:], t_end)
     cam = _select_camera(rotations, options.use_camera, t0, t_end)
     if config.loop_at_camera_frames and cam.meas is not None:
@@ -259,17 +268,16 @@ def run_filter(
     )
 
     # --- outputs ----------------------------------------------------------------------------
-    R_tau = np.empty((L + 1, 3, 3))
-    R_tau[0] = st.R_nb
+    dR_tau = np.empty((L + 1, 3, 3))
+    dR_tau[0] = np.eye(3)
+    seg_start: list[int] = []
+    seg_R: list[np.ndarray] = []
     omega_c_sub = np.empty((L, 3))
     omega_hc_sub = np.zeros(L)
     keyframes = _KeyframeLog()
     keyframes.record(t0, st)
 
     w_ie = earth_rate_n(np.radians(spec.latitude_deg))
-    w_ie_norm = np.linalg.norm(w_ie)
-    K_e = skew(-w_ie / w_ie_norm)
-    K_e2 = K_e @ K_e
 
     test_at: dict[int, list[int]] = {}
     ref_at: dict[int, float] = {}
@@ -281,7 +289,7 @@ def run_filter(
             ref_at[int(i)] = float(t_r)
         for t_r in cam.meas.t_ref_s:
             remaining[float(t_r)] = remaining.get(float(t_r), 0) + 1
-    loop_set = set(int(i) for i in loop_idx)
+    loop_set = {int(i) for i in loop_idx}
     events = sorted(loop_set | set(test_at) | set(ref_at) | {0})
     used = 0
     ekf_rejects: dict[str, int] = {}
@@ -306,28 +314,26 @@ def run_filter(
                 sigma_p,
                 sigma_h,
             )
-            ang = w_ie_norm * (tl.tau_s[i_prev : ev + 1] - tl.tau_s[i_prev])
-            E_n = (
-                np.eye(3)
-                + np.sin(ang)[:, None, None] * K_e
-                + (1.0 - np.cos(ang))[:, None, None] * K_e2
-            )
-            R_tau[i_prev : ev + 1] = E_n @ st.R_nb @ prop.dR
-            st.R_nb = R_tau[ev].copy()
+            T = tl.tau_s[ev] - tl.tau_s[i_prev]
+            seg_start.append(i_prev)
+            seg_R.append(st.R_nb)
+            dR_tau[i_prev : ev + 1] = prop.dR
+            st.R_nb = so3_exp_vector(-w_ie * T) @ st.R_nb @ prop.dR[-1]
             omega_c_sub[seg] = prop.omega_c_b_radps
             omega_hc_sub[seg] = (1.0 + st.s_h) * omega_h_sub[seg] - st.b_h
             n = len(st.x)
-            Phi = np.eye(n)
+            Phi = _EYE[n].copy()
             Phi[ATT, ATT] = prop.Phi_att
             Phi[ATT, E] = prop.Phi_att_e
             Phi[Y, E] = prop.Phi_y_e
-            T = tl.tau_s[ev] - tl.tau_s[i_prev]
             Q = np.zeros((n, n))
-            idx = [0, 1, 2, Y]
-            Q[np.ix_(idx, idx)] = prop.Q_att_y
-            Q[S, S] += q_s * T * np.eye(3)
-            Q[BG, BG] += q_b * T * np.eye(3)
-            Q[BH, BH] += q_bh * T
+            Q[ATT, ATT] = prop.Q_att_y[:3, :3]
+            Q[ATT, Y] = prop.Q_att_y[:3, 3]
+            Q[Y, ATT] = prop.Q_att_y[3, :3]
+            Q[Y, Y] = prop.Q_att_y[3, 3]
+            Q[_DIAG_S] = q_s * T
+            Q[_DIAG_BG] = q_b * T
+            Q[BH, BH] = q_bh * T
             st.x = Phi @ st.x
             st.P = Phi @ st.P @ Phi.T + Q
             i_prev = ev
@@ -357,7 +363,11 @@ def run_filter(
                 st.remove_clone(key)
 
         if ev in loop_set:
-            if options.use_secondary and secondary is not None and cum_cov[ev] == cum_cov[last_loop]:
+            if (
+                options.use_secondary
+                and secondary is not None
+                and cum_cov[ev] == cum_cov[last_loop]
+            ):
                 T = tl.tau_s[ev] - tl.tau_s[last_loop]
                 z, c_sh, c_bh = delta_observation(
                     cum_omega[ev] - cum_omega[last_loop],
@@ -375,7 +385,6 @@ def run_filter(
                 delta_updates += 1
             st.feedback()
             st.reset_accumulator()
-            R_tau[ev] = st.R_nb
             keyframes.record(float(tl.tau_s[ev]), st)
             last_loop = ev
 
@@ -397,18 +406,38 @@ def run_filter(
     w = sigma_p**2 / (sigma_p**2 + sigma_h**2)
     fused_sub = omega_c_sub + (w * covered * (omega_hc_sub - omega_c_sub @ a))[:, None] * a
     omega_fused = fused_sub[first_sub]
-    omega_fused[-1] = omega_c[-1] + (
-        (w * covered[-1] * (omega_hc_sub[-1] - omega_c[-1] @ a)) * a
-    )
+    omega_fused[-1] = omega_c[-1] + ((w * covered[-1] * (omega_hc_sub[-1] - omega_c[-1] @ a)) * a)
     return FilterOutput(
         keyframes=keyframes.states(),
         omega_corrected_b_radps=omega_c,
         omega_fused_b_radps=omega_fused,
-        R_nb_gyro=R_tau[tl.boundary_of_sample],
+        R_nb_gyro=_nominal_attitudes(tl, dR_tau, seg_start, seg_R, st.R_nb, w_ie)[
+            tl.boundary_of_sample
+        ],
         camera=camera,
         delta_updates=delta_updates,
         warnings=tuple(warnings + cam.warnings),
     )
+
+
+def _nominal_attitudes(
+    tl, dR_tau: np.ndarray, seg_start: list, seg_R: list, R_end: np.ndarray, w_ie: np.ndarray
+) -> np.ndarray:
+    """``R_nb`` at every substep boundary from the per-interval increments, in one batch.
+
+    ``R_nb(k) = Exp(-omega_ie_n (t_k - t_a)) R_nb(t_a) dR_k`` inside each interval starting at
+    ``t_a`` (:mod:`diacube.ekf.propagation`); the boundary after the last interval is
+    ``R_end``.
+    """
+    L = len(tl.tau_s) - 1
+    starts = np.asarray(seg_start, dtype=int)
+    seg_of = np.repeat(np.arange(len(starts)), np.diff(np.append(starts, L)))
+    ang = (tl.tau_s[:L] - tl.tau_s[starts][seg_of])[:, None] * -w_ie
+    E_n = exp_and_right_jacobian(ang)[0]
+    out = np.empty((L + 1, 3, 3))
+    out[:L] = E_n @ np.asarray(seg_R)[seg_of] @ dR_tau[:L]
+    out[L] = R_end
+    return out
 
 
 @dataclass

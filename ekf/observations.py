@@ -18,8 +18,23 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diacube.ekf.propagation import exp_and_right_jacobian, so3_exp_vector, so3_log_matrix
+from diacube.ekf.propagation import so3_exp_vector, so3_log_matrix
 from diacube.frames import skew
+
+
+def right_jacobian(phi: np.ndarray) -> np.ndarray:
+    """``Jr(phi) = I - ((1 - cos t) / t^2) K + ((t - sin t) / t^3) K^2`` (Forster et al. 2017).
+
+    Args:
+        phi: rotation vector, rad, (3,).
+    """
+    t = float(np.linalg.norm(phi))
+    K = skew(phi)
+    if t < 1e-4:
+        b, c = 0.5 - t * t / 24.0, 1.0 / 6.0 - t * t / 120.0
+    else:
+        b, c = (1.0 - np.cos(t)) / t**2, (t - np.sin(t)) / t**3
+    return np.eye(3) - b * K + c * K @ K
 
 
 def right_jacobian_inverse(phi: np.ndarray) -> np.ndarray:
@@ -30,7 +45,11 @@ def right_jacobian_inverse(phi: np.ndarray) -> np.ndarray:
     """
     t = float(np.linalg.norm(phi))
     K = skew(phi)
-    c = 1.0 / 12.0 + t**2 / 720.0 if t < 1e-4 else 1.0 / t**2 - (1.0 + np.cos(t)) / (2.0 * t * np.sin(t))
+    c = (
+        1.0 / 12.0 + t**2 / 720.0
+        if t < 1e-4
+        else 1.0 / t**2 - (1.0 + np.cos(t)) / (2.0 * t * np.sin(t))
+    )
     return np.eye(3) + 0.5 * K + c * K @ K
 
 
@@ -90,7 +109,7 @@ def linearize_camera(
     """
     F = np.array([1.0 + f_e, 1.0 + f_e, 1.0])
     phi = F * theta_meas_c
-    E_phi, Jr_phi = (m[0] for m in exp_and_right_jacobian(phi[None]))
+    E_phi, Jr_phi = so3_exp_vector(phi), right_jacobian(phi)
     R_rel = R_bc.T @ R_nb_ref.T @ R_nb_test @ R_bc
     E0 = E_phi.T @ R_rel
     r0 = so3_log_matrix(E0)

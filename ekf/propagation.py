@@ -197,7 +197,7 @@ def propagate_interval(
     M = 0.5 * (dR[:-1] + P)  # dR_k Jl(phi_k) to O(phi^2)
     RT = P[-1].T
     T = dt_s.sum()
-    Mdt_sum = np.tensordot(dt_s, M, axes=1)
+    Mdt_sum = (dt_s @ M.reshape(n, 9)).reshape(3, 3)
     Phi_att_e = np.zeros((3, N_SENSOR_ERRORS))
     Phi_att_e[:, 0:3] = _sum_columns_scaled(M, dt_s[:, None] * omega_meas_b_radps)
     Phi_att_e[:, 3:6] = -Mdt_sum

@@ -43,7 +43,9 @@ def run_ekf_fig5(
     log: Log, rotations: RelativeRotations | None, config: RunConfig
 ) -> EstimationResult:
     """Fig. 5: the state also holds the secondary scale factor, drift and camera focal error."""
-    return _run("ekf-fig5", log, rotations, config, FilterOptions(estimate_secondary_and_focal=True))
+    return _run(
+        "ekf-fig5", log, rotations, config, FilterOptions(estimate_secondary_and_focal=True)
+    )
 
 
 def run_ekf_fig6(
@@ -115,7 +117,9 @@ def _run(
             warnings.append("no accepted camera measurements: running without the camera")
     secondary = (log.secondary.t_s, log.secondary.omega_h_radps) if has_secondary else None
 
-    out = run_filter(t, log.primary.omega_b_radps, secondary, rotations, spec, R0, config.ekf, options)
+    out = run_filter(
+        t, log.primary.omega_b_radps, secondary, rotations, spec, R0, config.ekf, options
+    )
     warnings.extend(out.warnings)
     if out.camera.rejected:
         warnings.append(

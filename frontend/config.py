@@ -39,18 +39,20 @@ class FrontendConfig:
         sigma_floor_deg: covariance floor added per axis (unmodelled errors), deg.
         covariance_scale: multiplies the least-squares covariance (calibrated on
             rendered sequences, docs/frontend.md).
+        focal_error_sigma: prior 1-sigma (fraction) of the focal error in the
+            focal-consistent rotation fit (frontend/rotation.py, step 3).
         seed: RANSAC sampling seed.
     """
 
-    max_corners: int = 300
+    max_corners: int = 200
     corner_quality: float = 0.01
     min_corner_distance_px: float = 12.0
     min_reference_corners: int = 60
-    klt_window_px: int = 21
-    klt_levels: int = 3
+    klt_window_px: int = 15
+    klt_levels: int = 2
     fb_max_px: float = 0.3
     ransac_threshold_px: float = 1.0
-    ransac_iterations: int = 200
+    ransac_iterations: int = 100
     min_inliers: int = 30
     tracking_sigma_px: float = 0.15
     model_test_alpha: float = 1e-3
@@ -59,11 +61,12 @@ class FrontendConfig:
     min_tracked_fraction: float = 0.3
     max_reference_age_s: float = 0.0
     confidence_threshold: float = 0.5
-    texture_gradient_dn: float = 8.0
+    texture_gradient_dn: float = 3.0
     texture_full_fraction: float = 0.3
     ncc_zero: float = 0.2
     ncc_full: float = 0.7
     inliers_full: int = 100
     sigma_floor_deg: float = 0.0005
-    covariance_scale: float = 1.0
+    covariance_scale: float = 1.3
+    focal_error_sigma: float = 0.01
     seed: int = 0

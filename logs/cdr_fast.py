@@ -35,7 +35,7 @@ def _double_offset(frame_id_len: int) -> int:
     return 4 + end + (-end % 8)
 
 
-def encode_stamped(t_ns: np.ndarray, frame_id: str, values: np.ndarray) -> list[bytes]:
+def encode_array(t_ns: np.ndarray, frame_id: str, values: np.ndarray) -> np.ndarray:
     """Encode N messages ``header(stamp=t_ns[k], frame_id) + values[k]`` as CDR LE.
 
     Args:
@@ -44,15 +44,14 @@ def encode_stamped(t_ns: np.ndarray, frame_id: str, values: np.ndarray) -> list[
         values: float64 fields after the header, shape (N, m).
 
     Returns:
-        One ``bytes`` per message, bitwise what the generic encoder produces.
+        (N, size) uint8: row k is message k, bitwise what the generic encoder produces.
     """
     t_ns = np.asarray(t_ns, dtype=np.int64)
     values = np.ascontiguousarray(values, dtype="<f8")
     n, m = values.shape
     frame = frame_id.encode() + b"\0"
     off = _double_offset(len(frame))
-    size = off + 8 * m
-    buf = np.zeros((n, size), dtype=np.uint8)
+    buf = np.zeros((n, off + 8 * m), dtype=np.uint8)
     buf[:, 1] = 1
     sec, nsec = np.divmod(t_ns, _NS_PER_S)
     buf[:, 4:8] = sec.astype("<i4").view(np.uint8).reshape(n, 4)
@@ -60,33 +59,31 @@ def encode_stamped(t_ns: np.ndarray, frame_id: str, values: np.ndarray) -> list[
     buf[:, 12:16] = np.frombuffer(np.uint32(len(frame)).astype("<u4").tobytes(), np.uint8)
     buf[:, 16 : 16 + len(frame)] = np.frombuffer(frame, np.uint8)
     buf[:, off:] = values.view(np.uint8).reshape(n, 8 * m)
-    raw = buf.tobytes()
-    return [raw[k * size : (k + 1) * size] for k in range(n)]
+    return buf
 
 
-def decode_stamped(datas: list[bytes], n_doubles: int) -> tuple[np.ndarray, np.ndarray] | None:
-    """Decode messages of layout "header + ``n_doubles`` float64" in one numpy pass.
+def encode_stamped(t_ns: np.ndarray, frame_id: str, values: np.ndarray) -> list[bytes]:
+    """:func:`encode_array` as one ``bytes`` object per message."""
+    return [row.tobytes() for row in encode_array(t_ns, frame_id, values)]
+
+
+def decode_blocks(blocks: list[np.ndarray], n_doubles: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """Decode messages of layout "header + ``n_doubles`` float64" in numpy passes.
 
     Args:
-        datas: raw CDR message payloads of one topic, in file order.
+        blocks: raw CDR payloads of one topic in file order, as (n, size) uint8 arrays of
+            equal-size messages (see :meth:`diacube.logs.mcap_scan.TopicData.blocks`).
         n_doubles: float64 count after the header (see :data:`N_DOUBLES`).
 
     Returns:
         ``(t_ns (N,) int64 header stamps, values (N, n_doubles) float64)``, or None when any
         message is not little-endian CDR of exactly that layout (use the generic decoder).
     """
-    n = len(datas)
-    if n == 0:
-        return np.zeros(0, np.int64), np.zeros((0, n_doubles))
-    lengths = np.fromiter((len(d) for d in datas), dtype=np.int64, count=n)
-    t_ns = np.empty(n, np.int64)
-    values = np.empty((n, n_doubles))
-    for size in np.unique(lengths):
-        idx = np.flatnonzero(lengths == size)
+    t_parts, v_parts = [], []
+    for buf in blocks:
+        size = buf.shape[1]
         if size < 16 + 8 * n_doubles:
             return None
-        raw = b"".join(datas[k] for k in idx)
-        buf = np.frombuffer(raw, dtype=np.uint8).reshape(len(idx), size)
         if np.any(buf[:, 0] != 0) or np.any(buf[:, 1] != 1):
             return None
         frame_len = buf[:, 12:16].copy().view("<u4").ravel().astype(np.int64)
@@ -95,6 +92,17 @@ def decode_stamped(datas: list[bytes], n_doubles: int) -> tuple[np.ndarray, np.n
             return None
         sec = buf[:, 4:8].copy().view("<i4").ravel().astype(np.int64)
         nsec = buf[:, 8:12].copy().view("<u4").ravel().astype(np.int64)
-        t_ns[idx] = sec * _NS_PER_S + nsec
-        values[idx] = buf[:, size - 8 * n_doubles :].copy().view("<f8")
-    return t_ns, values
+        t_parts.append(sec * _NS_PER_S + nsec)
+        v_parts.append(buf[:, size - 8 * n_doubles :].copy().view("<f8"))
+    if not t_parts:
+        return np.zeros(0, np.int64), np.zeros((0, n_doubles))
+    return np.concatenate(t_parts), np.concatenate(v_parts)
+
+
+def decode_stamped(datas: list[bytes], n_doubles: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """:func:`decode_blocks` for a list of payloads (one ``bytes`` per message)."""
+    blocks = [np.frombuffer(d, np.uint8)[None, :] for d in datas]
+    lengths = [len(d) for d in datas]
+    if lengths and min(lengths) == max(lengths):
+        blocks = [np.frombuffer(b"".join(datas), np.uint8).reshape(len(datas), lengths[0])]
+    return decode_blocks(blocks, n_doubles)

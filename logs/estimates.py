@@ -143,7 +143,7 @@ def _read_keyframes(sc, topic: str, t0: int, where: str) -> KeyframeStates | Non
     from mcap_ros2._dynamic import generate_dynamic
 
     decode = generate_dynamic(data.schema_name, data.schema_text)[data.schema_name]
-    msgs = [decode(raw) for raw in data.data]
+    msgs = [decode(raw) for raw in data.messages()]
     if not msgs:
         raise LogFormatError("no keyframe message", where, topic)
 
@@ -190,7 +190,9 @@ def read_estimates(path: str | os.PathLike) -> EstimationResult:
     ):
         data = sc.topics.get(topic)
         decoded = (
-            None if data is None else cdr_fast.decode_stamped(data.data, cdr_fast.N_DOUBLES[schema])
+            None
+            if data is None
+            else cdr_fast.decode_blocks(data.blocks(), cdr_fast.N_DOUBLES[schema])
         )
         if decoded is None:
             raise LogFormatError(f"missing or undecodable {schema}", where, topic)

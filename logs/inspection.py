@@ -54,7 +54,7 @@ def inspect_report(path: str | Path, topics: TopicMap | None = None) -> str:
     rows = [("topic", "type", "count", "rate_hz", "duration_s", "gaps", "max_gap_s", "role")]
     for name in sorted(sc.topics):
         data = sc.topics[name]
-        st = stream_stats(np.sort(np.asarray(data.log_time_ns, np.int64)))
+        st = stream_stats(np.sort(data.log_time_ns()))
         rows.append(
             (
                 name,

@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 from io import BytesIO
 from pathlib import Path
 
+import numpy as np
+
 from diacube.errors import LogFormatError
 
 _MAGIC = b"\x89MCAP0\r\n"
@@ -37,23 +39,62 @@ _MSG_HEAD = struct.Struct("<HIQQ")
 
 @dataclass
 class TopicData:
-    """Raw messages of one topic.
+    """Raw messages of one topic, in file order.
+
+    Payloads are stored in blocks: a ``bytes`` object for a single message, or an
+    ``(n, size)`` uint8 array for a run of equal-size messages (how diacube's own writer
+    lays out fixed-size streams); :meth:`blocks` and :meth:`messages` give either view.
 
     Attributes:
         schema_name: ROS 2 type name of the channel's schema ('' when schemaless).
         schema_encoding: e.g. 'ros2msg'.
         schema_text: the embedded definition.
         message_encoding: e.g. 'cdr'.
-        log_time_ns: MCAP log time per message, file order.
-        data: raw payloads, file order (only for topics the scan was asked to keep).
+        keep: whether payloads are kept (else only log times).
     """
 
     schema_name: str
     schema_encoding: str
     schema_text: str
     message_encoding: str
-    log_time_ns: list[int] = field(default_factory=list)
-    data: list[bytes] | None = field(default_factory=list)
+    keep: bool = True
+    _times: list = field(default_factory=list)
+    _data: list = field(default_factory=list)
+    count: int = 0
+
+    def add_one(self, log_time: int, payload: bytes) -> None:
+        self._times.append(np.array([log_time], np.uint64))
+        if self.keep:
+            self._data.append(payload)
+        self.count += 1
+
+    def add_run(self, log_times: np.ndarray, payloads: np.ndarray) -> None:
+        self._times.append(log_times)
+        if self.keep:
+            self._data.append(payloads)
+        self.count += len(log_times)
+
+    def log_time_ns(self) -> np.ndarray:
+        """MCAP log times, int64 ns, file order."""
+        if not self._times:
+            return np.zeros(0, np.int64)
+        return np.concatenate(self._times).astype(np.int64)
+
+    def blocks(self) -> list[np.ndarray]:
+        """Payloads as (n, size) uint8 arrays (a single message is a (1, size) block)."""
+        return [
+            np.frombuffer(b, np.uint8)[None, :] if isinstance(b, bytes) else b for b in self._data
+        ]
+
+    def messages(self) -> list[bytes]:
+        """Payloads, one ``bytes`` per message."""
+        out: list[bytes] = []
+        for b in self._data:
+            if isinstance(b, bytes):
+                out.append(b)
+            else:
+                out.extend(row.tobytes() for row in b)
+        return out
 
 
 @dataclass
@@ -210,38 +251,68 @@ def _read_chunk(raw, start, stop, schemas, channels, keep_data, out) -> int:
         raise ValueError("chunk decompressed to the wrong size")
     if crc != 0 and zlib.crc32(data) != crc:
         raise ValueError("chunk CRC mismatch")
+    return _read_records(data, schemas, channels, keep_data, out)
+
+
+RUN_LOOKAHEAD = 4096
+"""Records examined at once when looking for a run of equal-size message records."""
+_MIN_RUN = 8
+
+
+def _read_records(data: bytes, schemas, channels, keep_data, out) -> int:
+    """Parse the records of one decompressed chunk; returns the message count.
+
+    Runs of consecutive message records of equal length (all of diacube's fixed-size
+    streams) are parsed as one numpy array; other records one by one.
+    """
     n = 0
     pos, end = 0, len(data)
-    unpack_head = _MSG_HEAD.unpack_from
+    buf = np.frombuffer(data, np.uint8)
     while pos < end:
         op = data[pos]
         (length,) = struct.unpack_from("<Q", data, pos + 1)
         body = pos + 9
-        pos = body + length
-        if pos > end:
+        stop = body + length
+        if stop > end:
             raise ValueError("record overruns its chunk")
         if op == _OP_MESSAGE:
-            channel_id, _, log_time, _ = unpack_head(data, body)
-            topic = channels.get(channel_id)
-            if topic is None:
-                raise ValueError(f"message on unknown channel {channel_id}")
-            topic.log_time_ns.append(log_time)
-            if topic.data is not None:
-                topic.data.append(data[body + 22 : pos])
-            n += 1
+            size = 9 + length
+            k = min(RUN_LOOKAHEAD, (end - pos) // size)
+            if k >= _MIN_RUN:
+                rows = buf[pos : pos + k * size].reshape(k, size)
+                same = (rows[:, 0] == _OP_MESSAGE) & (rows[:, 1:9] == rows[0, 1:9]).all(axis=1)
+                r = k if same.all() else int(np.argmin(same))
+            else:
+                r = 1
+            if r >= _MIN_RUN:
+                rows = rows[:r]
+                ids = rows[:, 9:11].copy().view("<u2").ravel()
+                times = rows[:, 15:23].copy().view("<u8").ravel()
+                for cid in np.unique(ids):
+                    topic = channels.get(int(cid))
+                    if topic is None:
+                        raise ValueError(f"message on unknown channel {cid}")
+                    sel = ids == cid
+                    if sel.all():
+                        topic.add_run(times, rows[:, 31:])
+                    else:
+                        topic.add_run(times[sel], rows[sel, 31:])
+                n += r
+                pos += r * size
+                continue
+            n += _read_message(data, body, stop, channels)
         elif op in (_OP_SCHEMA, _OP_CHANNEL):
-            _read_definition(op, data[body:pos], schemas, channels, keep_data, out)
+            _read_definition(op, data[body:stop], schemas, channels, keep_data, out)
+        pos = stop
     return n
 
 
 def _read_message(raw, start, stop, channels) -> int:
     channel_id, _, log_time, _ = _MSG_HEAD.unpack_from(raw, start)
-    if channel_id not in channels:
+    topic = channels.get(channel_id)
+    if topic is None:
         raise ValueError(f"message on unknown channel {channel_id}")
-    topic = channels[channel_id]
-    topic.log_time_ns.append(log_time)
-    if topic.data is not None:
-        topic.data.append(raw[start + 22 : stop])
+    topic.add_one(log_time, raw[start + 22 : stop])
     return 1
 
 
@@ -260,9 +331,9 @@ def _read_definition(op, body: bytes, schemas, channels, keep_data, out: Scan) -
         name, encoding, text = schemas.get(c.schema_id, ("", "", ""))
         topic = out.topics.get(c.topic)
         if topic is None:
-            topic = out.topics[c.topic] = TopicData(name, encoding, text, c.message_encoding)
-            if keep_data is not None and c.topic not in keep_data:
-                topic.data = None
+            keep = keep_data is None or c.topic in keep_data
+            topic = TopicData(name, encoding, text, c.message_encoding, keep)
+            out.topics[c.topic] = topic
         elif topic.schema_name != name:
             raise ValueError(f"topic {c.topic} changes type from {topic.schema_name} to {name}")
         channels[c.id] = topic

@@ -115,7 +115,7 @@ class _Reader:
     def topic(self, role: str, schema_name: str) -> tuple[str, TopicData] | None:
         name = getattr(self.map, role)
         data = self.scan.topics.get(name) if name else None
-        if data is None or not data.log_time_ns:
+        if data is None or not data.count:
             return None
         if not _same_type(data.schema_name, schema_name) or data.message_encoding != "cdr":
             raise LogFormatError(
@@ -143,7 +143,7 @@ class _Reader:
                 name,
             ) from exc
         out = []
-        for raw in data.data:
+        for raw in data.messages():
             try:
                 out.append(decoder(raw))
             except (struct.error, IndexError, ValueError, UnicodeDecodeError):
@@ -158,7 +158,7 @@ class _Reader:
         if found is None:
             return "", np.zeros(0, np.int64), np.zeros((0, 0))
         name, data = found
-        fast = cdr_fast.decode_stamped(data.data, cdr_fast.N_DOUBLES[schema_name])
+        fast = cdr_fast.decode_blocks(data.blocks(), cdr_fast.N_DOUBLES[schema_name])
         if fast is not None:
             t_ns, values = fast[0], fast[1] if pick is None else pick(fast[1])
         else:

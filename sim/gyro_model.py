@@ -13,13 +13,15 @@ with the time-varying error ``b(t) = b_const + b_bi(t) + b_rrw(t) + n_arw(t)``:
 - bias instability B: flicker noise (the ADEV floor ``0.664 B`` of IEEE Std 952-1997,
   App. C, the one :func:`diacube.allan.fit_noise` inverts), approximated by a bank of
   independent first-order Gauss-Markov processes with correlation times
-  ``T_i = T_c 10^(-i/2)``, i = 0..2 BANK_DECADES (half-decade spacing, equal sigmas: a sum of
+  ``T_i = T_c 10^(-i/2)``, i = 0 .. 2 BANK_DECADES (half-decade spacing, equal sigmas: a sum of
   Lorentzians spaced evenly in log T approximates 1/f). Each is
   ``b_i[k+1] = phi_i b_i[k] + w_i[k]``, ``phi_i = exp(-dt / T_i)``,
   ``var(w_i) = sigma^2 (1 - phi_i^2)``, started stationary. A first-order GM of sigma 1 has
   ``AVAR(tau) = (2 T / tau) [1 - T / (2 tau) (3 - 4 e^-x + e^-2x)]``, ``x = tau / T``
-  (El-Sheimy et al. 2008, IEEE TIM 57(1), eq. 13); the bank's ADEV is flat to within 2 % for
-  ``tau`` in about ``[T_c 10^-3, T_c / 6]`` at ``BANK_FLOOR_PER_SIGMA * sigma``, so
+  (El-Sheimy, Hou, Niu 2008, IEEE Trans. Instrum. Meas. 57(1)); the bank's ADEV is flat to within 2 % for
+  ``tau`` in about ``[2e-5 T_c, T_c / 6]`` at ``BANK_FLOOR_PER_SIGMA * sigma``
+  (members with ``T_i`` below one sample interval are left out: they would only add white
+  noise far below the ARW), so
   ``sigma = 0.664 B / BANK_FLOOR_PER_SIGMA``. ``T_c = bias_corr_time_s`` is the longest
   correlation time: beyond it the bias decorrelates and the ADEV falls again;
 - rate random walk: ``b_rrw[k+1] = b_rrw[k] + N(0, K^2 dt)``, from zero;
@@ -40,7 +42,7 @@ from diacube.units import DPH, DPH_PER_RTH, DPRH, PPM
 
 FLICKER_FLOOR = 0.664
 """Allan floor of bias instability B: ``min ADEV = 0.664 B`` (sqrt(2 ln 2 / pi))."""
-BANK_DECADES = 4
+BANK_DECADES = 6
 """Decades of correlation time spanned by the bias-instability Gauss-Markov bank."""
 
 
@@ -62,7 +64,7 @@ def _bank_floor_per_sigma() -> float:
 
 
 BANK_FLOOR_PER_SIGMA = _bank_floor_per_sigma()
-"""Floor (max of the flat part) of the bank's ADEV per unit sigma of each member (~1.08)."""
+"""Floor (max of the flat part) of the bank's ADEV per unit sigma of each member (1.097)."""
 
 
 def bias_instability_sigma_radps(spec: GyroSpec) -> float:
@@ -120,6 +122,7 @@ def noise(
     """
     dt = 1.0 / spec.rate_hz
     corr_times = bank_corr_times_s(spec.bias_corr_time_s)
+    corr_times = corr_times[corr_times >= dt]
     white = rng.standard_normal((n, axes))
     gm_drive = rng.standard_normal((len(corr_times), n, axes))
     rrw_drive = rng.standard_normal((n, axes))

@@ -54,10 +54,6 @@ class Turn:
         mag = (self.angle_deg * DEG / T) * (1.0 - np.cos(2.0 * np.pi * tau_s / T))
         return mag[:, None] * _unit(self.axis_b)
 
-    @property
-    def peak_rate_dps(self) -> float:
-        return 2.0 * abs(self.angle_deg) / self.duration_s
-
 
 @dataclass(frozen=True)
 class Oscillation:

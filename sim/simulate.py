@@ -17,7 +17,7 @@ import numpy as np
 
 from diacube.errors import ConfigError
 from diacube.frames import earth_rate_n, matrix_from_ypr, quat_wxyz_from_matrix
-from diacube.logs.streams import CameraFrames, Log, PrimaryGyro, SecondaryGyro, Truth
+from diacube.logs.streams import Log, PrimaryGyro, SecondaryGyro, Truth
 from diacube.progress import Progress
 from diacube.sensors import SensorErrors, SensorSpec
 from diacube.sim.gyro_model import (
@@ -157,17 +157,11 @@ def simulate_log(
 
 
 def _render(effects, t_frames_s, attitude_at, sensors, errors, seed, panorama, noise_free):
+    """Camera frames from :func:`diacube.sim.camera.render_camera` (imported on demand)."""
     from diacube.sim.camera import render_camera
 
     kwargs = {"image_noise_dn": 0.0} if noise_free else {}
-    frames: CameraFrames = render_camera(
-        t_frames_s,
-        attitude_at,
-        sensors,
-        errors.focal_error_ppm * PPM,
-        effects,
-        seed,
-        panorama,
-        **kwargs,
+    focal_error = errors.focal_error_ppm * PPM
+    return render_camera(
+        t_frames_s, attitude_at, sensors, focal_error, effects, seed, panorama, **kwargs
     )
-    return frames

@@ -169,3 +169,16 @@ def test_ypr_sigma_matches_monte_carlo(seed):
     errs = (errs + np.pi) % (2 * np.pi) - np.pi
     mc = errs.std(axis=0)
     assert_allclose(sigma, mc, rtol=SIGMA_REL_TOL, err_msg=f"{sigma / DEG} vs MC {mc / DEG} deg")
+
+
+def test_reader_warnings_and_skipped_samples_reach_the_summary(survey_log):
+    log = dataclasses.replace(
+        survey_log,
+        skipped={"/imu/primary: non-finite value": 3, "/gyro/secondary: duplicate stamp": 0},
+        warnings=("/imu/primary: 1 gap, largest 0.5 s",),
+    )
+    s = summarize(_run("primaries-only", log), log, "x.mcap")
+    assert s["warnings"][0] == "/imu/primary: 1 gap, largest 0.5 s"
+    assert "/imu/primary: non-finite value: skipped 3 samples" in s["warnings"]
+    assert not any("duplicate stamp" in w for w in s["warnings"])
+    assert len(set(s["warnings"])) == len(s["warnings"])

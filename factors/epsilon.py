@@ -1,0 +1,57 @@
+"""Epsilon factor: camera relative rotation vs the attitude keyframes (patent eq. 7-8, DESIGN §3).
+
+``r = Log(Exp(F(f_e) theta_meas)^T R_bc^T R_nb_i^T R_nb_j R_bc)``,
+``F(f_e) = diag(1 + f_e, 1 + f_e, 1)`` (patent claim 12: focal error). With ``Z = Exp(F theta)``,
+``D = R_bc^T R_i^T R_j R_bc`` and right perturbations ``R_i Exp(a)``, ``R_j Exp(b)``:
+``dr/db = Jr^-1(r) R_bc^T``, ``dr/da = -Jr^-1(r) D^T R_bc^T``,
+``dr/df_e = -Jr^-1(r) Exp(r)^T Jr(F theta) diag(1, 1, 0) theta``. The measurement
+covariance C (camera frame, from the frontend, grows as confidence falls) maps to the
+residual through ``B = Jr^-1(r) Exp(r)^T Jr(F theta) F``: ``Sigma = B C B^T``.
+"""
+
+import numpy as np
+
+from diacube.factors import so3
+
+_PERP = np.array([1.0, 1.0, 0.0])
+
+
+def focal_scaling(f_e: float) -> np.ndarray:
+    """``diag(F(f_e))`` as a vector (3,)."""
+    return np.array([1.0 + f_e, 1.0 + f_e, 1.0])
+
+
+def epsilon_residual(
+    R_i: np.ndarray,
+    R_j: np.ndarray,
+    theta_meas_c: np.ndarray,
+    cov_c_rad2: np.ndarray,
+    f_e: float,
+    R_bc: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Residuals of n camera measurements.
+
+    Args:
+        R_i, R_j: ``R_nb`` at the reference and test times, (n, 3, 3).
+        theta_meas_c: measured rotation vectors (nominal focal), rad, (n, 3).
+        cov_c_rad2: their covariances, rad^2, (n, 3, 3).
+        f_e: focal error (fraction).
+        R_bc: camera-to-body rotation, (3, 3).
+
+    Returns:
+        r (n, 3); d r / d th_i, d r / d th_j (n, 3, 3); d r / d f_e (n, 3);
+        residual covariance (n, 3, 3).
+    """
+    phi = theta_meas_c * focal_scaling(f_e)
+    Z = so3.exp(phi)
+    D = R_bc.T @ np.swapaxes(R_i, -1, -2) @ R_j @ R_bc
+    rot = np.swapaxes(Z, -1, -2) @ D
+    r = so3.log(rot)
+    Jri = so3.right_jacobian_inv(r)
+    J_j = Jri @ R_bc.T
+    J_i = -Jri @ np.swapaxes(D, -1, -2) @ R_bc.T
+    B = Jri @ np.swapaxes(rot, -1, -2) @ so3.right_jacobian(phi)
+    J_f = -np.einsum("nij,nj->ni", B, theta_meas_c * _PERP)
+    Bf = B * focal_scaling(f_e)[None, None, :]
+    cov = Bf @ cov_c_rad2 @ np.swapaxes(Bf, -1, -2)
+    return r, J_i, J_j, J_f, cov

@@ -1,0 +1,109 @@
+"""The patent's confidence index of an optical-flow measurement (section C).
+
+The patent analyses "the amount of exploitable pixels in the image, and the value of the
+image formed by subtracting the two images registered onto each other". Here three
+components in [0, 1], combined by product (any failing component vetoes):
+
+- ``texture``: fraction of exploitable pixels, i.e. with gradient magnitude above
+  ``texture_gradient_dn`` grey levels per pixel (Sobel), in the poorer of the reference and
+  test images, divided by ``texture_full_fraction`` and clipped;
+- ``residual``: the difference image after registering the test image onto the reference
+  with the estimated rotation (infinite homography K R^T K^-1, :mod:`.warp`), measured as
+  the normalised cross-correlation ``rho`` of the high-passed images. For zero-mean
+  unit-variance images the mean squared difference is ``2 (1 - rho)``, so this is the
+  patent's subtraction residual made independent of exposure and contrast. It is the
+  median over a grid of blocks (robust to occluders up to half the image), mapped
+  linearly from ``ncc_zero`` (score 0) to ``ncc_full`` (score 1). A correlation score alone
+  is not a confidence index (DESIGN §5: ECC converged on an unrelated image), hence the
+  product with the geometric terms;
+- ``inliers``: ``min(1, ratio / INLIER_RATIO_FULL) min(1, n / inliers_full)`` with the
+  RANSAC inlier ratio over the tracked points and the inlier count ``n``.
+
+The covariance grows as confidence falls: ``cov = (scale cov_ls + floor^2 I) / confidence``.
+"""
+
+import cv2
+import numpy as np
+
+from diacube.frontend.config import FrontendConfig
+
+INLIER_RATIO_FULL = 0.6
+"""Inlier ratio giving full credit (a 30 % occluder leaves about 0.7)."""
+_HIGHPASS_SIGMA_PX = 2.0
+"""High-pass: image minus its Gaussian blur of this sigma (half-resolution pixels)."""
+_BLOCKS = (6, 8)
+"""Grid of blocks (rows, columns) over which the correlation's median is taken."""
+_MIN_BLOCK_VALID = 0.5
+"""A block counts when this fraction of its pixels is inside the registered overlap."""
+
+
+def exploitable_fraction(img_half: np.ndarray, gradient_dn: float) -> float:
+    """Fraction of pixels of a half-resolution image (``cv2.pyrDown``) whose Sobel gradient
+    magnitude exceeds ``gradient_dn`` grey levels per FULL-resolution pixel."""
+    gx, gy = cv2.spatialGradient(img_half)
+    g2 = gx.astype(np.int32) ** 2 + gy.astype(np.int32) ** 2
+    # The 3x3 Sobel of a ramp of slope 1 DN/px is 8; one half-resolution px spans 2 px.
+    return float(np.mean(g2 > (16.0 * gradient_dn) ** 2))
+
+
+def texture_score(fraction: float, config: FrontendConfig) -> float:
+    return float(np.clip(fraction / config.texture_full_fraction, 0.0, 1.0))
+
+
+def highpass(img_half: np.ndarray) -> np.ndarray:
+    """float32 high-pass of a half-resolution image (image minus Gaussian blur)."""
+    f = img_half.astype(np.float32)
+    return f - cv2.GaussianBlur(f, (0, 0), _HIGHPASS_SIGMA_PX)
+
+
+def registered_correlation(hp_ref: np.ndarray, hp_warp: np.ndarray, valid: np.ndarray) -> float:
+    """Median over blocks of the normalised cross-correlation of two high-passed images.
+
+    Returns 0 when no block has enough valid pixels.
+    """
+    h, w = hp_ref.shape
+    rows = np.linspace(0, h, _BLOCKS[0] + 1).astype(int)
+    cols = np.linspace(0, w, _BLOCKS[1] + 1).astype(int)
+    a = hp_ref * valid
+    b = hp_warp * valid
+    ab, aa, bb, nv = (
+        cv2.integral(x.astype(np.float64))
+        for x in (a * b, a * a, b * b, valid.astype(np.float64))
+    )
+
+    def block_sum(s: np.ndarray) -> np.ndarray:
+        return s[rows[1:]][:, cols[1:]] - s[rows[:-1]][:, cols[1:]] - s[rows[1:]][:, cols[:-1]] + (
+            s[rows[:-1]][:, cols[:-1]]
+        )
+
+    area = np.outer(np.diff(rows), np.diff(cols))
+    ok = block_sum(nv) >= _MIN_BLOCK_VALID * area
+    if not ok.any():
+        return 0.0
+    num, den = block_sum(ab), np.sqrt(block_sum(aa) * block_sum(bb))
+    ncc = np.where(den > 0, num / np.maximum(den, 1e-12), 0.0)
+    return float(np.median(ncc[ok]))
+
+
+def residual_score(ncc: float, config: FrontendConfig) -> float:
+    return float(np.clip((ncc - config.ncc_zero) / (config.ncc_full - config.ncc_zero), 0, 1))
+
+
+def inlier_score(n_inliers: int, n_tracked: int, config: FrontendConfig) -> float:
+    if n_tracked == 0:
+        return 0.0
+    ratio = n_inliers / n_tracked
+    return float(min(1.0, ratio / INLIER_RATIO_FULL) * min(1.0, n_inliers / config.inliers_full))
+
+
+def combine(texture: float, residual: float, inliers: float) -> float:
+    """The confidence index: product of the components, in [0, 1]."""
+    return float(texture * residual * inliers)
+
+
+def inflate_covariance(
+    cov_ls_rad2: np.ndarray, confidence: float, config: FrontendConfig
+) -> np.ndarray:
+    """``(covariance_scale cov_ls + sigma_floor^2 I) / confidence`` (rad^2)."""
+    floor = np.radians(config.sigma_floor_deg) ** 2 * np.eye(3)
+    return (config.covariance_scale * cov_ls_rad2 + floor) / max(confidence, 1e-3)

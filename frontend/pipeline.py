@@ -1,0 +1,291 @@
+"""The image frontend: camera frames -> relative rotations with confidence (issue 4).
+
+Per test image (every frame after the first):
+
+1. decode, normalise grey levels, measure texture (:mod:`.confidence`);
+2. predict ``R_cref_ctest`` from the last estimate at the last angular rate, register the
+   test image onto the reference with it (:mod:`.warp`) and KLT-track the reference corners
+   into the registered image, forward-backward checked (:mod:`.tracking`); map the tracks
+   back to the test image and to bearings (:mod:`.bearings`);
+3. RANSAC + Gauss-Newton rotation (:mod:`.rotation`); one more pass when the prediction
+   was off by more than ``refine_angle_deg``;
+4. model test: pure rotation vs two-view geometry (:mod:`.parallax`);
+5. confidence index and gate (:mod:`.confidence`), covariance inflated by 1 / confidence;
+6. reference policy (:mod:`.reference`).
+
+Output rows carry ``theta_meas_c = Log R_cref_ctest`` through the nominal K
+(frontend/measurements.py), components ``texture``, ``residual``, ``inliers`` (confidence
+parts), ``n_tracked``, ``n_inliers``, ``sigma_px`` (fit residual 1-sigma), ``parallax_px``,
+``two_view`` (1 when the two-view rotation was used), ``focal_ratio`` (the nuisance
+``kappa = f_nom / f_true`` of the focal-consistent fit, :mod:`.rotation` step 3).
+
+Reasons: ``decode_error``, ``no_reference`` (no usable reference image yet), ``few_tracks``,
+``few_inliers``, ``parallax`` (rotation model rejected and no usable two-view fit),
+``low_confidence``.
+"""
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from diacube.frames import so3_exp, so3_log
+from diacube.frontend import confidence as conf
+from diacube.frontend.bearings import CameraModel
+from diacube.frontend.config import FrontendConfig
+from diacube.frontend.measurements import RelativeRotations
+from diacube.frontend.parallax import chi2_screen, test_two_view
+from diacube.frontend.reference import Reference, keep_after_accepted, make_reference
+from diacube.frontend.rotation import RotationFit, fit_rotation, refine_rotation_focal
+from diacube.frontend.tracking import normalize_image, track
+from diacube.frontend.warp import InfiniteWarp
+from diacube.logs.streams import CameraFrames
+from diacube.progress import track as track_progress
+
+COMPONENTS = (
+    "texture",
+    "residual",
+    "inliers",
+    "n_tracked",
+    "n_inliers",
+    "sigma_px",
+    "parallax_px",
+    "two_view",
+    "focal_ratio",
+)
+"""Names of the per-measurement components written by :func:`run_frontend`."""
+
+_REJECTED_SIGMA_RAD = 1.0
+"""Covariance 1-sigma of rows without a rotation estimate (never used: not accepted)."""
+_MAX_PREDICTION_S = 1.0
+"""The angular rate is extrapolated at most this long."""
+
+
+@dataclass
+class _Row:
+    t_ref: float
+    theta: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    cov: np.ndarray = field(default_factory=lambda: _REJECTED_SIGMA_RAD**2 * np.eye(3))
+    confidence: float = 0.0
+    accepted: bool = False
+    reason: str = ""
+    comp: dict = field(default_factory=lambda: dict.fromkeys(COMPONENTS, 0.0))
+
+
+def decode(data: bytes) -> np.ndarray | None:
+    """Grey uint8 image of one encoded frame, or None when it cannot be decoded."""
+    return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE)
+
+
+class Frontend:
+    """Stateful frontend over one camera stream (:func:`run_frontend` drives it).
+
+    Args:
+        camera: nominal camera model of the stream.
+        config: options.
+    """
+
+    def __init__(self, camera: CameraModel, config: FrontendConfig):
+        self.camera = camera
+        self.config = config
+        self.warp = InfiniteWarp(camera)
+        self.warp_half = InfiniteWarp(camera.scaled(0.5))
+        self.rng = np.random.default_rng(config.seed)
+        self.reference: Reference | None = None
+        self._last: tuple[float, np.ndarray] | None = None  # (t, R_cref_ctest) accepted
+        self._omega_c = np.zeros(3)  # last angular rate in c, rad/s
+
+    # ----------------------------------------------------------------------------------
+    def process(self, index: int, t_s: float, img: np.ndarray | None) -> _Row | None:
+        """One frame; returns its measurement row (None for the very first reference)."""
+        if img is None:
+            return _Row(t_ref=self._t_ref(t_s), reason="decode_error")
+        if img.shape != (self.camera.height_px, self.camera.width_px):
+            return _Row(t_ref=self._t_ref(t_s), reason="decode_error")
+        norm = normalize_image(img)
+        tex = conf.exploitable_fraction(cv2.pyrDown(img), self.config.texture_gradient_dn)
+        if self.reference is None:
+            first = index == 0
+            self._set_reference(index, t_s, norm, tex)
+            return None if first else _Row(t_ref=t_s, reason="no_reference")
+        row = self._measure(t_s, norm, tex)
+        self._update_reference(index, t_s, norm, tex, row)
+        return row
+
+    def _t_ref(self, t_s: float) -> float:
+        return self.reference.t_s if self.reference is not None else t_s
+
+    def _set_reference(self, index: int, t_s: float, norm: np.ndarray, tex: float) -> bool:
+        ref = make_reference(index, t_s, norm, tex, self.camera, self.config)
+        if ref is None:
+            return False
+        self.reference = ref
+        self._last = (t_s, np.eye(3))
+        return True
+
+    def _predict(self, t_s: float) -> np.ndarray:
+        t_last, R_last = self._last
+        dt = min(t_s - t_last, _MAX_PREDICTION_S)
+        return R_last @ so3_exp(self._omega_c * dt)
+
+    # ----------------------------------------------------------------------------------
+    def _track_and_fit(self, norm: np.ndarray, R_pred: np.ndarray):
+        """Register with ``R_pred``, track, fit. Returns (fit or None, b_ref, b_test, n)."""
+        ref, cfg, cam = self.reference, self.config, self.camera
+        q = self.warp.map_points(ref.pts_px, R_pred)
+        margin = cfg.klt_window_px / 2 + 1
+        inside = (
+            (q[:, 0] > margin)
+            & (q[:, 0] < cam.width_px - 1 - margin)
+            & (q[:, 1] > margin)
+            & (q[:, 1] < cam.height_px - 1 - margin)
+        )
+        warped = self.warp.warp(norm, R_pred)
+        pts_w, ok = track(ref.image, warped, ref.pts_px[inside], cfg)
+        b_ref = ref.bearings[inside][ok]
+        b_test = cam.bearings(self.warp.map_points(pts_w[ok], R_pred))
+        n = len(b_ref)
+        if n < cfg.min_inliers:
+            return None, b_ref, b_test, n
+        fit = fit_rotation(
+            b_ref, b_test, cam.focal_px, cfg.ransac_threshold_px, cfg.ransac_iterations, self.rng
+        )
+        return fit, b_ref, b_test, n
+
+    def _measure(self, t_s: float, norm: np.ndarray, tex: float) -> _Row:
+        cfg, cam, ref = self.config, self.camera, self.reference
+        row = _Row(t_ref=ref.t_s)
+        R_pred = self._predict(t_s)
+        fit, b_ref, b_test, n = self._track_and_fit(norm, R_pred)
+        if fit is not None:
+            off = np.linalg.norm(so3_log(R_pred.T @ fit.R_cref_ctest))
+            if off > np.radians(cfg.refine_angle_deg):
+                fit2, b2r, b2t, n2 = self._track_and_fit(norm, fit.R_cref_ctest)
+                if fit2 is not None:
+                    fit, b_ref, b_test, n = fit2, b2r, b2t, n2
+        row.comp["n_tracked"] = float(n)
+        if fit is None:
+            row.reason = "few_tracks"
+            return row
+        R, cov_ls, inliers, two_view, parallax_px = self._select_model(fit, b_ref, b_test)
+        if R is None:
+            row.reason = "parallax"
+            row.comp["parallax_px"] = parallax_px
+            return row
+        theta, kappa = so3_log(R), 1.0
+        if not two_view:
+            theta, cov_ls, kappa = refine_rotation_focal(
+                R, b_ref[inliers], b_test[inliers], cam.focal_px,
+                max(fit.sigma_px, 1e-3), cfg.focal_error_sigma,
+            )
+        n_inl = int(inliers.sum())
+        texture = conf.texture_score(min(tex, ref.texture_fraction), cfg)
+        warped_half = self.warp_half.warp(cv2.pyrDown(norm), R)
+        valid = self.warp_half.valid_mask(R, margin_px=6.0)
+        ncc = conf.registered_correlation(ref.highpass_half, conf.highpass(warped_half), valid)
+        residual = conf.residual_score(ncc, cfg)
+        inl_score = conf.inlier_score(n_inl, n, cfg)
+        c = conf.combine(texture, residual, inl_score)
+        row.theta = theta
+        row.cov = conf.inflate_covariance(cov_ls, c, cfg)
+        row.confidence = c
+        row.comp.update(
+            texture=texture,
+            residual=residual,
+            inliers=inl_score,
+            n_inliers=float(n_inl),
+            sigma_px=fit.sigma_px,
+            parallax_px=parallax_px,
+            two_view=float(two_view),
+            focal_ratio=kappa,
+        )
+        if n_inl < cfg.min_inliers:
+            row.reason = "few_inliers"
+        elif c < cfg.confidence_threshold:
+            row.reason = "low_confidence"
+        else:
+            row.accepted = True
+        return row
+
+    def _select_model(self, fit: RotationFit, b_ref: np.ndarray, b_test: np.ndarray):
+        """Pure rotation unless the tests of :mod:`.parallax` reject it.
+
+        Returns (R or None, covariance, inlier mask, two_view flag, parallax_px).
+        """
+        cfg = self.config
+        inl = fit.inliers
+        ratio = inl.sum() / len(inl)
+        screen_ok = chi2_screen(fit.residuals_px[inl], cfg.tracking_sigma_px, cfg.model_test_alpha)
+        if screen_ok and ratio >= conf.INLIER_RATIO_FULL:
+            return fit.R_cref_ctest, fit.cov_theta_rad2, inl, False, 0.0
+        test = test_two_view(
+            b_ref,
+            b_test,
+            fit.R_cref_ctest,
+            self.camera,
+            cfg.ransac_threshold_px,
+            cfg.model_test_alpha,
+            cfg.seed,
+        )
+        if test is None or test.pure_rotation:
+            parallax = 0.0 if test is None else test.parallax_px
+            return fit.R_cref_ctest, fit.cov_theta_rad2, inl, False, parallax
+        if test.inliers.sum() < cfg.min_inliers:
+            return None, None, inl, True, test.parallax_px
+        return test.R_cref_ctest, test.cov_theta_rad2, test.inliers, True, test.parallax_px
+
+    # ----------------------------------------------------------------------------------
+    def _update_reference(
+        self, index: int, t_s: float, norm: np.ndarray, tex: float, row: _Row
+    ) -> None:
+        if row.accepted:
+            R = so3_exp(row.theta)
+            t_last, R_last = self._last
+            if t_s > t_last:
+                self._omega_c = so3_log(R_last.T @ R) / (t_s - t_last)
+            self._last = (t_s, R)
+            angle = float(np.linalg.norm(row.theta))
+            n_tracked = int(row.comp["n_tracked"])
+            if not keep_after_accepted(angle, n_tracked, self.reference, t_s, self.camera,
+                                       self.config):
+                self._set_reference(index, t_s, norm, tex)
+            return
+        # Rejected: a usable current image means the relation to the reference failed.
+        self._set_reference(index, t_s, norm, tex)
+
+
+def run_frontend(
+    camera: CameraFrames, config: FrontendConfig, progress: bool = True
+) -> RelativeRotations:
+    """Relative rotations of every test image of a camera stream (module docstring).
+
+    Args:
+        camera: encoded frames and CameraInfo (nominal K, plumb_bob D).
+        config: frontend options.
+        progress: show a progress bar (on a terminal, unless --quiet).
+
+    Returns:
+        One row per frame after the first; rejected rows have ``accepted`` False, a reason,
+        and a zero rotation with a 1 rad^2 covariance.
+    """
+    model = CameraModel.from_info(camera.info)
+    fe = Frontend(model, config)
+    rows: list[tuple[float, _Row]] = []
+    frames = enumerate(zip(camera.t_s, camera.data, strict=True))
+    if progress:
+        frames = track_progress(frames, "frontend", total=len(camera.t_s))
+    for k, (t, data) in frames:
+        row = fe.process(k, float(t), decode(data))
+        if row is not None:
+            rows.append((float(t), row))
+    m = len(rows)
+    return RelativeRotations(
+        t_ref_s=np.array([r.t_ref for _, r in rows]),
+        t_test_s=np.array([t for t, _ in rows]),
+        theta_meas_c=np.array([r.theta for _, r in rows]).reshape(m, 3),
+        cov_c_rad2=np.array([r.cov for _, r in rows]).reshape(m, 3, 3),
+        confidence=np.array([r.confidence for _, r in rows]),
+        accepted=np.array([r.accepted for _, r in rows], dtype=bool),
+        reason=tuple(r.reason for _, r in rows),
+        components={k: np.array([r.comp[k] for _, r in rows]) for k in COMPONENTS},
+    )

@@ -1,0 +1,46 @@
+"""``diacube demo`` end to end on a short simulated survey with rendered images: the real
+image frontend, every applicable estimator, the smoothed estimates and the comparison."""
+
+import json
+
+import pytest
+
+from diacube.cli import main
+from diacube.estimators import ESTIMATORS
+from diacube.logs.estimates import read_estimates
+
+DEMO_TEST_DURATION_S = 8.0
+"""Short enough for the test budget (80 rendered frames), long enough for every estimator."""
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo") / "diacube-demo"
+    code = main(["demo", "--duration", str(DEMO_TEST_DURATION_S), "-o", str(out), "-q"])
+    return code, out
+
+
+def test_demo_writes_log_estimates_and_report(demo_run):
+    code, out = demo_run
+    assert code == 0
+    assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) >= sorted(
+        ["compare", "estimates.mcap", "summary.json", "survey.mcap"]
+    )
+    s = json.loads((out / "summary.json").read_text())
+    assert s["estimator"] == "batch" and s["attitude_error_deg"] is not None
+    assert s["camera"]["measurements"] > 0, "the demo log has images: the frontend must run"
+    assert read_estimates(out / "estimates.mcap").estimator == "batch"
+    compare = json.loads((out / "compare" / "summary.json").read_text())
+    assert list(compare) == list(ESTIMATORS), "a log with every sensor runs every estimator"
+    for name in ("attitude_error.png", "sensor_errors.png", "camera_confidence.png"):
+        assert (out / "compare" / name).read_bytes().startswith(PNG_SIGNATURE), name
+    assert "](camera_confidence.png)" in (out / "compare" / "report.md").read_text()
+
+
+def test_demo_rejects_a_bad_duration(tmp_path, capsys):
+    code = main(["demo", "--duration", "-5", "-o", str(tmp_path / "d"), "-q"])
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--duration" in err[0]
+    assert not (tmp_path / "d").exists()

@@ -1,0 +1,165 @@
+"""Gyro models: Earth rate in a static log, error-model inversion, seeds, options."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from diacube.errors import ConfigError
+from diacube.frames import earth_rate_n
+from diacube.sensors import GyroSpec, SensorErrors, SensorSpec
+from diacube.sim.gyro_model import (
+    bank_corr_times_s,
+    bias_instability_sigma_radps,
+    correction_matrix,
+    noise_free_spec,
+    quantize,
+)
+from diacube.sim.simulate import frame_indices, simulate_log
+from diacube.units import DEG, DPH, DPRH, PPM
+
+N_SIGMA = 4.0
+"""Mean checks hold to this many standard deviations of the mean."""
+EXACT_TOL_RADPS = 1e-12
+"""Noise-free inversion of the error model: only float rounding remains."""
+NOISE_STD_RTOL = 0.03
+"""Sample std of the ARW residual vs ARW / sqrt(dt) (120,000 samples: 0.2 % sigma)."""
+
+ZERO_ERRORS = SensorErrors(scale_factor_ppm=np.zeros(3), drift_dph=np.zeros(3))
+NO_BIAS_NOISE = SensorSpec(primary=GyroSpec(bias_instability_dph=0.0))
+
+
+def test_static_primaries_mean_is_earth_rate_within_arw():
+    """Zero errors and no bias instability: mean = R_nb^T omega_ie_n, sigma = ARW / sqrt(T)."""
+    duration = 600.0
+    log = simulate_log(
+        "static", duration, 2, images=False, sensors=NO_BIAS_NOISE, errors=ZERO_ERRORS
+    )
+    expected = log.truth.R_nb[0].T @ earth_rate_n(log.sensors.latitude_deg * DEG)
+    sigma = log.sensors.primary.arw_dprh * DPRH / np.sqrt(duration)
+    mean = log.primary.omega_b_radps.mean(axis=0)
+    assert_allclose(
+        mean / DPH,
+        expected / DPH,
+        rtol=0,
+        atol=N_SIGMA * sigma / DPH,
+        err_msg=f"static mean vs Earth rate, tol {N_SIGMA} x {sigma / DPH:.3f} deg/h",
+    )
+    assert np.linalg.norm(expected) / DPH > 10.0 * sigma / DPH  # the check has teeth
+
+
+def test_static_primaries_mean_includes_drift_with_errors_on():
+    duration = 600.0
+    log = simulate_log("static", duration, 4, images=False, sensors=NO_BIAS_NOISE)
+    errors = log.truth.errors
+    earth_b = log.truth.R_nb[0].T @ earth_rate_n(log.sensors.latitude_deg * DEG)
+    expected = np.linalg.solve(correction_matrix(errors), earth_b + errors.drift_dph * DPH)
+    sigma = log.sensors.primary.arw_dprh * DPRH / np.sqrt(duration)
+    mean = log.primary.omega_b_radps.mean(axis=0)
+    assert_allclose(mean / DPH, expected / DPH, rtol=0, atol=N_SIGMA * sigma / DPH)
+    assert np.abs(errors.drift_dph).max() > N_SIGMA * sigma / DPH
+
+
+def test_true_errors_give_back_true_rates_noise_free_exactly():
+    spec = SensorSpec(primary=GyroSpec(misalignment_sigma_urad=500.0))
+    log = simulate_log("survey", 120.0, 5, images=False, sensors=spec, noise_free=True)
+    errors = log.truth.errors
+    assert np.abs(errors.misalignment_urad).max() > 0.0
+    corrected = log.primary.omega_b_radps @ correction_matrix(errors).T - errors.drift_dph * DPH
+    assert_allclose(corrected, log.truth.omega_b_radps, rtol=0, atol=EXACT_TOL_RADPS)
+    a_b = log.sensors.secondary_axis_b
+    corrected_h = (
+        1.0 + errors.secondary_scale_factor_ppm * PPM
+    ) * log.secondary.omega_h_radps - errors.secondary_drift_dph * DPH
+    assert_allclose(corrected_h, log.truth.omega_b_radps @ a_b, rtol=0, atol=EXACT_TOL_RADPS)
+    # noise-free keeps the densities in the log's spec (estimators need them)
+    assert log.sensors.primary.arw_dprh == spec.primary.arw_dprh
+
+
+GIVEN_ERRORS = SensorErrors(
+    scale_factor_ppm=np.array([4000.0, -3000.0, 5000.0]),
+    drift_dph=np.array([15.0, -10.0, 20.0]),
+    secondary_scale_factor_ppm=8.0,
+    secondary_drift_dph=0.01,
+)
+
+
+def test_true_errors_give_back_true_rates_within_noise():
+    log = simulate_log("survey", 600.0, 6, images=False, errors=GIVEN_ERRORS)
+    errors, truth, sensors = log.truth.errors, log.truth, log.sensors
+    dt = 1.0 / sensors.primary.rate_hz
+    residual = (
+        log.primary.omega_b_radps @ correction_matrix(errors).T
+        - errors.drift_dph * DPH
+        - truth.omega_b_radps
+    )
+    sigma = sensors.primary.arw_dprh * DPRH / np.sqrt(dt)
+    assert_allclose(residual.std(axis=0), sigma, rtol=NOISE_STD_RTOL, atol=0)
+    members = np.count_nonzero(bank_corr_times_s(sensors.primary.bias_corr_time_s) >= dt)
+    bias_sigma = np.sqrt(members) * bias_instability_sigma_radps(sensors.primary)
+    mean_sigma = np.hypot(sigma / np.sqrt(len(residual)), bias_sigma)
+    assert_allclose(residual.mean(axis=0), 0.0, rtol=0, atol=N_SIGMA * mean_sigma)
+
+    res_h = (
+        (1.0 + errors.secondary_scale_factor_ppm * PPM) * log.secondary.omega_h_radps
+        - errors.secondary_drift_dph * DPH
+        - truth.omega_b_radps @ sensors.secondary_axis_b
+    )
+    sigma_h = sensors.secondary.arw_dprh * DPRH / np.sqrt(dt)
+    assert_allclose(res_h.std(), sigma_h, rtol=NOISE_STD_RTOL, atol=0)
+    # the raw rates carry the given scale factors: regression slope of raw error on rate
+    raw_err = log.primary.omega_b_radps - truth.omega_b_radps
+    w = truth.omega_b_radps - truth.omega_b_radps.mean(axis=0)
+    slope = (w * raw_err).sum(axis=0) / (w * w).sum(axis=0)
+    slope_se = sigma / np.sqrt((w * w).sum(axis=0))
+    s = GIVEN_ERRORS.scale_factor_ppm * PPM
+    assert_allclose(slope / PPM, -s / (1.0 + s) / PPM, rtol=0, atol=N_SIGMA * slope_se.max() / PPM)
+
+
+def test_same_seed_identical_log_different_seed_different_errors():
+    a = simulate_log("vehicle", 30.0, 11, images=False)
+    b = simulate_log("vehicle", 30.0, 11, images=False)
+    c = simulate_log("vehicle", 30.0, 12, images=False)
+    assert np.array_equal(a.primary.omega_b_radps, b.primary.omega_b_radps)
+    assert np.array_equal(a.secondary.omega_h_radps, b.secondary.omega_h_radps)
+    assert np.array_equal(a.truth.R_nb, b.truth.R_nb)
+    assert np.array_equal(a.truth.errors.scale_factor_ppm, b.truth.errors.scale_factor_ppm)
+    assert not np.any(a.truth.errors.scale_factor_ppm == c.truth.errors.scale_factor_ppm)
+    assert not np.any(a.truth.errors.drift_dph == c.truth.errors.drift_dph)
+    assert a.truth.errors.focal_error_ppm != c.truth.errors.focal_error_ppm
+    assert not np.array_equal(a.primary.omega_b_radps, c.primary.omega_b_radps)
+    assert_allclose(a.sensors.initial_q_nb_wxyz, c.sensors.initial_q_nb_wxyz, rtol=0, atol=0)
+
+
+def test_noise_free_spec_zeroes_densities_only():
+    spec = noise_free_spec(SensorSpec())
+    for g in (spec.primary, spec.secondary):
+        assert g.arw_dprh == g.bias_instability_dph == g.rate_rw_dph_per_rth == 0.0
+    assert spec.camera.pixel_noise_px == 0.0
+    assert spec.primary.scale_factor_sigma_ppm == SensorSpec().primary.scale_factor_sigma_ppm
+
+
+def test_quantization_keeps_the_angle_within_one_lsb():
+    rng = np.random.default_rng(0)
+    omega = rng.normal(0.0, 0.1, (5000, 3))
+    q = 1e-5
+    out = quantize(omega, q, 200.0)
+    lsb_counts = out * (1.0 / 200.0) / q
+    assert_allclose(lsb_counts, np.round(lsb_counts), rtol=0, atol=1e-6)
+    angle_err = np.cumsum(out - omega, axis=0) / 200.0
+    assert np.abs(angle_err).max() <= 0.5 * q + 1e-12
+
+
+def test_rates_and_camera_frames_on_gyro_stamps():
+    spec = SensorSpec(secondary=dataclasses.replace(SensorSpec().secondary, rate_hz=100.0))
+    log = simulate_log("survey", 10.0, images=False, sensors=spec)
+    assert len(log.primary.t_s) == 2000 and len(log.secondary.t_s) == 1000
+    assert_allclose(log.secondary.t_s, log.primary.t_s[::2], rtol=0, atol=0)
+    idx = frame_indices(2000, 200.0, 10.0)
+    assert np.array_equal(idx, np.arange(0, 2000, 20))
+    bad = SensorSpec(secondary=dataclasses.replace(SensorSpec().secondary, rate_hz=150.0))
+    with pytest.raises(ConfigError, match="must divide"):
+        simulate_log("survey", 10.0, images=False, sensors=bad)
+    with pytest.raises(ConfigError, match="unknown scenario 'nope'"):
+        simulate_log("nope", 10.0, images=False)
