@@ -26,8 +26,9 @@ class GyroSpec:
     """Data sheet of one gyro (or a triad: the same figures on every axis).
 
     The ``*_sigma_*`` fields are 1-sigma priors of the constant errors; the others are
-    noise densities. Bias instability is simulated as a first-order Gauss-Markov process of
-    correlation time ``bias_corr_time_s`` whose Allan floor equals ``bias_instability_dph``.
+    noise densities. Bias instability ``B`` is the Allan-deviation floor (``0.664 B``); the
+    simulator makes it flicker-like, a sum of first-order Gauss-Markov processes whose
+    longest correlation time is ``bias_corr_time_s`` (see ``diacube.sim.gyro_model``).
     """
 
     rate_hz: float = 200.0

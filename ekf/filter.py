@@ -44,6 +44,7 @@ E = slice(3, 11)
 N_BASE = 13
 _DIAG_S = (np.arange(3, 6), np.arange(3, 6))
 _DIAG_BG = (np.arange(6, 9), np.arange(6, 9))
+NOT_CLONED = "reference not cloned (ekf.max_clones references open)"
 MAX_CLONES = 32
 """Upper bound of ``EkfConfig.max_clones``."""
 _EYE = {n: np.eye(n) for n in range(N_BASE, N_BASE + 3 * MAX_CLONES + 1, 3)}
@@ -297,6 +298,7 @@ def run_filter(
     last_loop = 0
     R_bc = spec.R_bc
 
+    earth_turn: dict[float, np.ndarray] = {}
     i_prev = 0
     for ev in events:
         if ev > i_prev:
@@ -318,7 +320,9 @@ def run_filter(
             seg_start.append(i_prev)
             seg_R.append(st.R_nb)
             dR_tau[i_prev : ev + 1] = prop.dR
-            st.R_nb = so3_exp_vector(-w_ie * T) @ st.R_nb @ prop.dR[-1]
+            if T not in earth_turn:
+                earth_turn[T] = so3_exp_vector(-w_ie * T)
+            st.R_nb = earth_turn[T] @ st.R_nb @ prop.dR[-1]
             omega_c_sub[seg] = prop.omega_c_b_radps
             omega_hc_sub[seg] = (1.0 + st.s_h) * omega_h_sub[seg] - st.b_h
             n = len(st.x)
@@ -338,51 +342,61 @@ def run_filter(
             st.P = Phi @ st.P @ Phi.T + Q
             i_prev = ev
 
+        rows: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        n = len(st.x)
+        finished = []
         for m in test_at.get(ev, []):
             key = float(cam.meas.t_ref_s[m])
             remaining[key] -= 1
             if key not in st.clone_slot:
-                ekf_rejects["reference not cloned"] = ekf_rejects.get("reference not cloned", 0) + 1
-            else:
-                lin = linearize_camera(
-                    cam.meas.theta_meas_c[m],
-                    cam.meas.cov_c_rad2[m],
-                    R_bc,
-                    st.clone_R[key],
-                    st.R_nb,
-                    st.f_e,
-                )
-                H = np.zeros((3, len(st.x)))
-                H[:, ATT] = lin.J_att
-                j = st.clone_slot[key]
-                H[:, j : j + 3] = lin.J_clone
-                H[:, FE] = lin.J_fe
-                st.update(H, -lin.r0, lin.R_noise, est)
-                used += 1
-            if remaining[key] == 0 and key in st.clone_slot:
-                st.remove_clone(key)
+                ekf_rejects[NOT_CLONED] = ekf_rejects.get(NOT_CLONED, 0) + 1
+                continue
+            lin = linearize_camera(
+                cam.meas.theta_meas_c[m],
+                cam.meas.cov_c_rad2[m],
+                R_bc,
+                st.clone_R[key],
+                st.R_nb,
+                st.f_e,
+            )
+            H = np.zeros((3, n))
+            H[:, ATT] = lin.J_att
+            j = st.clone_slot[key]
+            H[:, j : j + 3] = lin.J_clone
+            H[:, FE] = lin.J_fe
+            rows.append((H, -lin.r0, lin.R_noise))
+            used += 1
+            if remaining[key] == 0:
+                finished.append(key)
 
-        if ev in loop_set:
-            if (
-                options.use_secondary
-                and secondary is not None
-                and cum_cov[ev] == cum_cov[last_loop]
-            ):
-                T = tl.tau_s[ev] - tl.tau_s[last_loop]
-                z, c_sh, c_bh = delta_observation(
-                    cum_omega[ev] - cum_omega[last_loop],
-                    cum_h[ev] - cum_h[last_loop],
-                    T,
-                    st.s,
-                    st.b_g,
-                    st.s_h,
-                    st.b_h,
-                    a,
-                )
-                H = np.zeros((1, len(st.x)))
-                H[0, Y], H[0, SH], H[0, BH] = 1.0, c_sh, c_bh
-                st.update(H, np.array([z]), np.array([[sigma_h**2 * T]]), est)
-                delta_updates += 1
+        is_loop = ev in loop_set
+        if (
+            is_loop
+            and options.use_secondary
+            and secondary is not None
+            and cum_cov[ev] == cum_cov[last_loop]
+        ):
+            T = tl.tau_s[ev] - tl.tau_s[last_loop]
+            z, c_sh, c_bh = delta_observation(
+                cum_omega[ev] - cum_omega[last_loop],
+                cum_h[ev] - cum_h[last_loop],
+                T,
+                st.s,
+                st.b_g,
+                st.s_h,
+                st.b_h,
+                a,
+            )
+            H = np.zeros((1, n))
+            H[0, Y], H[0, SH], H[0, BH] = 1.0, c_sh, c_bh
+            rows.append((H, np.array([z]), np.array([[sigma_h**2 * T]])))
+            delta_updates += 1
+        if rows:
+            st.update(*_stack(rows), est)
+        for key in finished:
+            st.remove_clone(key)
+
+        if is_loop:
             st.feedback()
             st.reset_accumulator()
             keyframes.record(float(tl.tau_s[ev]), st)
@@ -390,12 +404,12 @@ def run_filter(
 
         if ev in ref_at:
             key = ref_at[ev]
-            if remaining.get(key, 0) > 0 and key not in st.clone_slot:
-                if len(st.clone_slot) < config.max_clones:
-                    st.add_clone(key)
-                else:
-                    ekf_rejects["too many references"] = ekf_rejects.get("too many references", 0)
-                    ekf_rejects["too many references"] += remaining[key]
+            if (
+                remaining.get(key, 0) > 0
+                and key not in st.clone_slot
+                and len(st.clone_slot) < config.max_clones
+            ):
+                st.add_clone(key)
 
     camera = cam.stats(used, ekf_rejects)
 
@@ -418,6 +432,21 @@ def run_filter(
         delta_updates=delta_updates,
         warnings=tuple(warnings + cam.warnings),
     )
+
+
+def _stack(rows: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Stack independent observations ``(H, innovation, R)`` into one (block-diagonal R)."""
+    if len(rows) == 1:
+        return rows[0]
+    H = np.vstack([r[0] for r in rows])
+    z = np.concatenate([r[1] for r in rows])
+    R = np.zeros((len(z), len(z)))
+    i = 0
+    for r in rows:
+        m = len(r[1])
+        R[i : i + m, i : i + m] = r[2]
+        i += m
+    return H, z, R
 
 
 def _nominal_attitudes(

@@ -30,6 +30,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from diacube.frames import so3_log
 
@@ -70,24 +71,13 @@ def exp_and_right_jacobian(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return _EYE3 + a * K + bK2, _EYE3 - b * K + c * K2
 
 
-def so3_exp_small(phi: np.ndarray) -> np.ndarray:
-    """Batched ``Exp(phi)`` (Rodrigues), with a series when every ``|phi|`` is below 0.01 rad.
+def so3_exp_batch(phi: np.ndarray) -> np.ndarray:
+    """Batched ``Exp(phi)`` (rad, (K, 3)) -> (K, 3, 3), through scipy's unit quaternions.
 
-    The series ``sin t / t = 1 - t^2/6 + t^4/120``, ``(1 - cos t) / t^2 = 1/2 - t^2/24 +
-    t^4/720`` is exact to 1e-16 there (gyro substeps are that small); larger angles take
-    :func:`exp_and_right_jacobian`.
-
-    Args:
-        phi: rotation vectors, rad, (K, 3).
+    Cheaper than :func:`exp_and_right_jacobian` on short batches (about half the numpy calls)
+    and exact to rounding.
     """
-    t2 = (phi * phi).sum(axis=1)
-    if t2.max() >= 1e-4:
-        return exp_and_right_jacobian(phi)[0]
-    a = (1.0 - t2 / 6.0 * (1.0 - t2 / 20.0))[:, None, None]
-    b = (0.5 - t2 / 24.0 * (1.0 - t2 / 30.0))[:, None, None]
-    K = np.concatenate([phi, np.zeros((len(phi), 1))], axis=1)[:, _SKEW_INDEX] * _SKEW_SIGN
-    K2 = phi[:, :, None] * phi[:, None, :] - t2[:, None, None] * _EYE3
-    return _EYE3 + a * K + b * K2
+    return Rotation.from_rotvec(phi).as_matrix()
 
 
 def so3_exp_vector(phi: np.ndarray) -> np.ndarray:
@@ -189,7 +179,7 @@ def propagate_interval(
         omega_int = omega_c + (kappa * (omega_hc - omega_c @ a))[:, None] * a
     else:
         omega_int = omega_c
-    P = cumulative_products(so3_exp_small(omega_int * dt_s[:, None]))
+    P = cumulative_products(so3_exp_batch(omega_int * dt_s[:, None]))
     n = len(dt_s)
     dR = np.empty((n + 1, 3, 3))
     dR[0] = _EYE3

@@ -55,14 +55,15 @@ def delta_residual(
         H: secondary angle sums, rad, (n,).
         W: primary angle sums, rad, (n, 3).
         T: interval lengths, s, (n,).
-        p: [s, m], (9,).
+        p: [s, m], (9,) or per interval (n, 9).
         b_g: primary drift per interval, rad/s, (n, 3).
         s_h, b_h: secondary scale-factor error (fraction) and drift (rad/s).
         axis_b: secondary axis a_b, (3,).
         arw_primary_radprs, arw_secondary_radprs: ARW densities, rad/sqrt(s).
     """
     G = rate_jacobian(W)
-    primary = W + G @ p - b_g * T[:, None]
+    p = np.broadcast_to(p, (len(T), 9))
+    primary = W + np.einsum("nij,nj->ni", G, p) - b_g * T[:, None]
     r = (1.0 + s_h) * H - b_h * T - primary @ axis_b
     return DeltaLinear(
         r=r,

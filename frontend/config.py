@@ -21,6 +21,8 @@ class FrontendConfig:
         tracking_sigma_px: nominal KLT error 1-sigma; a rotation fit whose residuals exceed
             it significantly triggers the parallax test.
         model_test_alpha: significance level of the pure-rotation tests (chi-square, F).
+        min_parallax_px: smallest excess residual of the rotation model over the
+            two-view model that counts as parallax (with the F-test, frontend/parallax.py).
         refine_angle_deg: re-warp and re-track when the estimate differs from the
             prediction by more than this.
         max_rotation_fov_fraction: reference kept while the rotation from it is below this
@@ -56,6 +58,7 @@ class FrontendConfig:
     min_inliers: int = 30
     tracking_sigma_px: float = 0.15
     model_test_alpha: float = 1e-3
+    min_parallax_px: float = 0.5
     refine_angle_deg: float = 0.5
     max_rotation_fov_fraction: float = 0.25
     min_tracked_fraction: float = 0.3

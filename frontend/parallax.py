@@ -3,16 +3,23 @@
 A nearby scene seen from a translating camera (parallax) is not related by a rotation.
 Two statistical tests on residuals decide, not a flag:
 
+The rotation model is the focal-consistent one of :mod:`.rotation` (step 3: rotation and
+focal ratio, 4 parameters; without the focal ratio a 0.5 % focal error alone leaves
+0.4 px residuals at 15 deg and fails the tests).
+
 1. Chi-square screen of the rotation fit: with the nominal KLT error ``sigma`` (config
-   ``tracking_sigma_px``), ``T = sum_i |e_i|^2 / sigma^2 ~ chi2(2 m - 3)`` over the ``m``
+   ``tracking_sigma_px``), ``T = sum_i |e_i|^2 / sigma^2 ~ chi2(2 m - 4)`` over the ``m``
    RANSAC inliers. A low inlier ratio or ``P(chi2 > T) < alpha`` sends the frame to 2.
 2. Nested F-test, on the inliers of a two-view fit (pycolmap LO-RANSAC relative pose,
    ``cam2_from_cam1 = (R_21, t_21)``, DESIGN §5). With noise in the test image only, the
-   rotation model leaves ``2 m - 3`` degrees of freedom (residual sum ``RSS_R``), the
+   rotation model leaves ``2 m - 4`` degrees of freedom (residual sum ``RSS_R``), the
    essential model with one free depth per point ``m - 5`` (``RSS_E``: squared distances to
    the epipolar lines ``l_i = [t]_x R_21 x_ref``). Under pure rotation
-   ``F = ((RSS_R - RSS_E) / (m + 2)) / (RSS_E / (m - 5)) ~ F(m + 2, m - 5)``; the rotation
-   model is rejected when ``P(F' > F) < alpha``. The parallax is reported as the RMS of the
+   ``F = ((RSS_R - RSS_E) / (m + 1)) / (RSS_E / (m - 5)) ~ F(m + 1, m - 5)``; the rotation
+   model is rejected when ``P(F' > F) < alpha`` AND the excess residual is practically
+   significant, ``sqrt((RSS_R - RSS_E) / m) > min_parallax_px`` (with hundreds of points
+   the F-test alone flags sub-0.1 px systematic effects of rendering or tracking at
+   large rotations). The parallax is reported as the RMS of the
    rotation-model residuals on those points (px).
 
 When rejected, the rotation ``R_cref_ctest = R_21^T`` of the two-view model is used, with
@@ -28,7 +35,7 @@ from scipy import stats
 
 from diacube.frames import skew, so3_exp, so3_log
 from diacube.frontend.bearings import CameraModel
-from diacube.frontend.rotation import image_residuals, refine_rotation, right_jacobian_inv
+from diacube.frontend.rotation import refine_rotation, refine_rotation_focal, right_jacobian_inv
 
 _MIN_POINTS = 12
 """Fewest two-view inliers for the F-test and the two-view rotation."""
@@ -63,7 +70,7 @@ def chi2_screen(residuals_px: np.ndarray, sigma_px: float, alpha: float) -> bool
     if m < 3:
         return False
     T = float(np.sum(residuals_px**2)) / sigma_px**2
-    return bool(stats.chi2.sf(T, 2 * m - 3) >= alpha)
+    return bool(stats.chi2.sf(T, 2 * m - 4) >= alpha)
 
 
 def epipolar_distances(
@@ -85,6 +92,8 @@ def test_two_view(
     threshold_px: float,
     alpha: float,
     seed: int,
+    focal_error_sigma: float,
+    min_parallax_px: float,
 ) -> ParallaxTest | None:
     """Two-view fit and nested F-test (module docstring); None if the two-view fit fails."""
     f = camera.focal_px
@@ -115,13 +124,15 @@ def test_two_view(
     b1, b2 = b_ref[inl], b_test[inl]
     rss_e = float(np.sum(epipolar_distances(R_21, t_21, b1, b2, f) ** 2))
     R_rot, _ = refine_rotation(R_init, b1, b2, f)
-    e_rot, _ = image_residuals(R_rot, b1, b2, f)
+    sigma = np.sqrt(max(rss_e / (m - 5), 1e-12))
+    *_, e_rot = refine_rotation_focal(R_rot, b1, b2, f, sigma, focal_error_sigma)
     rss_r = float(np.sum(e_rot**2))
-    F = ((rss_r - rss_e) / (m + 2)) / max(rss_e / (m - 5), 1e-300)
-    p_value = float(stats.f.sf(F, m + 2, m - 5))
+    F = ((rss_r - rss_e) / (m + 1)) / max(rss_e / (m - 5), 1e-300)
+    p_value = float(stats.f.sf(F, m + 1, m - 5))
     cov = _two_view_covariance(R_21, t_21, b1, b2, f, rss_e / (m - 5))
+    excess_px = float(np.sqrt(max(rss_r - rss_e, 0.0) / m))
     return ParallaxTest(
-        pure_rotation=p_value >= alpha,
+        pure_rotation=p_value >= alpha or excess_px <= min_parallax_px,
         p_value=p_value,
         parallax_px=float(np.sqrt(rss_r / m)),
         R_cref_ctest=R_21.T,

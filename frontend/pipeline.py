@@ -167,17 +167,13 @@ class Frontend:
         if fit is None:
             row.reason = "few_tracks"
             return row
-        R, cov_ls, inliers, two_view, parallax_px = self._select_model(fit, b_ref, b_test)
+        R, theta, cov_ls, kappa, inliers, two_view, parallax_px = self._select_model(
+            fit, b_ref, b_test
+        )
         if R is None:
             row.reason = "parallax"
             row.comp["parallax_px"] = parallax_px
             return row
-        theta, kappa = so3_log(R), 1.0
-        if not two_view:
-            theta, cov_ls, kappa = refine_rotation_focal(
-                R, b_ref[inliers], b_test[inliers], cam.focal_px,
-                max(fit.sigma_px, 1e-3), cfg.focal_error_sigma,
-            )
         n_inl = int(inliers.sum())
         texture = conf.texture_score(min(tex, ref.texture_fraction), cfg)
         warped_half = self.warp_half.warp(cv2.pyrDown(norm), R)
@@ -208,31 +204,32 @@ class Frontend:
         return row
 
     def _select_model(self, fit: RotationFit, b_ref: np.ndarray, b_test: np.ndarray):
-        """Pure rotation unless the tests of :mod:`.parallax` reject it.
+        """Pure rotation (focal-consistent fit) unless the tests of :mod:`.parallax` reject it.
 
-        Returns (R or None, covariance, inlier mask, two_view flag, parallax_px).
+        Returns (R or None, theta_meas, covariance, kappa, inlier mask, two_view flag,
+        parallax_px).
         """
-        cfg = self.config
+        cfg, cam = self.config, self.camera
         inl = fit.inliers
+        theta, cov, kappa, e = refine_rotation_focal(
+            fit.R_cref_ctest, b_ref[inl], b_test[inl], cam.focal_px, max(fit.sigma_px, 1e-3),
+            cfg.focal_error_sigma,
+        )
+        rotation = (fit.R_cref_ctest, theta, cov, kappa, inl, False)
         ratio = inl.sum() / len(inl)
-        screen_ok = chi2_screen(fit.residuals_px[inl], cfg.tracking_sigma_px, cfg.model_test_alpha)
+        screen_ok = chi2_screen(e, cfg.tracking_sigma_px, cfg.model_test_alpha)
         if screen_ok and ratio >= conf.INLIER_RATIO_FULL:
-            return fit.R_cref_ctest, fit.cov_theta_rad2, inl, False, 0.0
+            return (*rotation, 0.0)
         test = test_two_view(
-            b_ref,
-            b_test,
-            fit.R_cref_ctest,
-            self.camera,
-            cfg.ransac_threshold_px,
-            cfg.model_test_alpha,
-            cfg.seed,
+            b_ref, b_test, fit.R_cref_ctest, cam, cfg.ransac_threshold_px,
+            cfg.model_test_alpha, cfg.seed, cfg.focal_error_sigma, cfg.min_parallax_px,
         )
         if test is None or test.pure_rotation:
-            parallax = 0.0 if test is None else test.parallax_px
-            return fit.R_cref_ctest, fit.cov_theta_rad2, inl, False, parallax
+            return (*rotation, 0.0 if test is None else test.parallax_px)
         if test.inliers.sum() < cfg.min_inliers:
-            return None, None, inl, True, test.parallax_px
-        return test.R_cref_ctest, test.cov_theta_rad2, test.inliers, True, test.parallax_px
+            return None, None, None, 1.0, inl, True, test.parallax_px
+        R2 = test.R_cref_ctest
+        return R2, so3_log(R2), test.cov_theta_rad2, 1.0, test.inliers, True, test.parallax_px
 
     # ----------------------------------------------------------------------------------
     def _update_reference(

@@ -169,30 +169,38 @@ def refine_rotation_focal(
     sigma_px: float,
     focal_error_sigma: float,
     iterations: int = 3,
-) -> tuple[np.ndarray, np.ndarray, float]:
+) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
     """Joint Gauss-Newton over (R, kappa) with the kappa prior (module docstring, step 3).
 
     Returns:
-        ``(theta_meas, cov_theta_meas, kappa)``: the contract's measurement
-        ``diag(1/kappa, 1/kappa, 1) Log R``, its (3, 3) covariance, and ``kappa``.
+        ``(theta_meas, cov_theta_meas, kappa, residuals_px)``: the contract's measurement
+        ``diag(1/kappa, 1/kappa, 1) Log R``, its (3, 3) covariance, ``kappa``, and the
+        (N, 2) residuals of the focal model at the solution.
     """
     x_ref = b_ref[:, :2] / b_ref[:, 2:3]
     x_test = b_test[:, :2] / b_test[:, 2:3]
     kappa = 1.0
     w_prior = sigma_px / focal_error_sigma  # prior residual in pixel units
+    def cost(e: np.ndarray, k: float) -> float:
+        return float(np.sum(e**2)) + (w_prior * (k - 1.0)) ** 2
+
+    e, J = _focal_residuals(R, kappa, x_ref, x_test, focal_px)
     for _ in range(iterations):
-        e, J = _focal_residuals(R, kappa, x_ref, x_test, focal_px)
         J2 = J.reshape(-1, 4)
         H = J2.T @ J2
         g = J2.T @ e.ravel()
         H[3, 3] += w_prior**2
         g[3] += w_prior**2 * (kappa - 1.0)
         step = -np.linalg.solve(H, g)
-        R = R @ so3_exp(step[:3])
-        kappa += step[3]
+        for _halving in range(4):  # backtracking: never accept a cost increase
+            R_new, k_new = R @ so3_exp(step[:3]), kappa + step[3]
+            e_new, J_new = _focal_residuals(R_new, k_new, x_ref, x_test, focal_px)
+            if cost(e_new, k_new) <= cost(e, kappa):
+                R, kappa, e, J = R_new, k_new, e_new, J_new
+                break
+            step = 0.5 * step
         if np.linalg.norm(step) < 1e-12:
             break
-    e, J = _focal_residuals(R, kappa, x_ref, x_test, focal_px)
     J2 = J.reshape(-1, 4)
     H = J2.T @ J2
     H[3, 3] += w_prior**2
@@ -202,7 +210,7 @@ def refine_rotation_focal(
     G = np.zeros((3, 4))
     G[:, :3] = np.diag(scale) @ right_jacobian_inv(theta)
     G[:, 3] = -theta * np.array([1.0, 1.0, 0.0]) / kappa**2
-    return scale * theta, G @ cov_x @ G.T, float(kappa)
+    return scale * theta, G @ cov_x @ G.T, float(kappa), e
 
 
 def fit_rotation(

@@ -5,4 +5,46 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class SmootherConfig:
-    """Options of the factor-graph smoothers."""
+    """Options of the factor-graph smoothers (iSAM2, fixed-lag, batch).
+
+    Attributes:
+        keyframe_interval_s: keyframe spacing where there is no camera frame, s.
+        robust_loss: camera-factor loss, 'huber', 'cauchy' or 'none'.
+        robust_threshold: loss threshold on the whitened residual norm (sigmas).
+        estimate_secondary_errors: estimate the secondary gyro's s_h and b_h (patent fig. 5);
+            off: they are held at zero.
+        estimate_misalignment: estimate the primaries' 6 off-diagonal misalignments.
+        misalignment_prior_urad: misalignment prior when the data sheet gives none, urad.
+        scale_factor_rw_ppm_per_rth: scale-factor random walk, ppm/sqrt(h) (0: constant).
+        drift_rw_dph_per_rth: drift random walk, deg/h/sqrt(h); negative: from the data sheet
+            (bias instability and rate random walk).
+        constant_link_sigma_rel: sigma of the link of constant errors between keyframes,
+            relative to their prior sigma.
+        unknown_attitude_sigma_deg: initial-attitude prior sigma when the log gives none
+            (the initial attitude is then taken as identity; a warning says so).
+        batch_max_iterations: Gauss-Newton iterations of the batch smoother at most.
+        batch_tolerance: stop when the largest increment, relative to the prior sigmas,
+            falls below this.
+        fixed_lag_s: window of the fixed-lag smoother, s (camera references older than the
+            window are rejected and counted).
+        isam2_preintegration_chunk: keyframes preintegrated at once at the latest estimate.
+        isam2_wildfire_threshold: iSAM2 partial back-substitution threshold.
+        causal_covariances: compute the causal marginal covariances at every keyframe.
+    """
+
+    keyframe_interval_s: float = 0.1
+    robust_loss: str = "huber"
+    robust_threshold: float = 3.0
+    estimate_secondary_errors: bool = True
+    estimate_misalignment: bool = False
+    misalignment_prior_urad: float = 1000.0
+    scale_factor_rw_ppm_per_rth: float = 0.0
+    drift_rw_dph_per_rth: float = -1.0
+    constant_link_sigma_rel: float = 1e-7
+    unknown_attitude_sigma_deg: float = 10.0
+    batch_max_iterations: int = 8
+    batch_tolerance: float = 1e-7
+    fixed_lag_s: float = 40.0
+    isam2_preintegration_chunk: int = 10
+    isam2_wildfire_threshold: float = 1e-6
+    causal_covariances: bool = True

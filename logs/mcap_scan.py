@@ -277,13 +277,20 @@ def _read_records(data: bytes, schemas, channels, keep_data, out) -> int:
             raise ValueError("record overruns its chunk")
         if op == _OP_MESSAGE:
             size = 9 + length
-            k = min(RUN_LOOKAHEAD, (end - pos) // size)
-            if k >= _MIN_RUN:
-                rows = buf[pos : pos + k * size].reshape(k, size)
-                same = (rows[:, 0] == _OP_MESSAGE) & (rows[:, 1:9] == rows[0, 1:9]).all(axis=1)
-                r = k if same.all() else int(np.argmin(same))
-            else:
-                r = 1
+            r = 1
+            nxt = pos + size
+            if (
+                nxt + 9 <= end
+                and data[nxt] == op
+                and data[nxt + 1 : nxt + 9] == data[pos + 1 : pos + 9]
+            ):
+                for lookahead in (_MIN_RUN * 8, RUN_LOOKAHEAD):
+                    k = min(lookahead, (end - pos) // size)
+                    rows = buf[pos : pos + k * size].reshape(k, size)
+                    same = (rows[:, 0] == _OP_MESSAGE) & (rows[:, 1:9] == rows[0, 1:9]).all(axis=1)
+                    r = k if same.all() else int(np.argmin(same))
+                    if r < k:
+                        break
             if r >= _MIN_RUN:
                 rows = rows[:r]
                 ids = rows[:, 9:11].copy().view("<u2").ravel()

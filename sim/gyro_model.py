@@ -85,11 +85,18 @@ def noise_free_spec(spec: SensorSpec) -> SensorSpec:
     )
 
 
-def draw_errors(spec: SensorSpec, rng: np.random.Generator) -> SensorErrors:
+DEFAULT_FOCAL_ERROR_PPM = 5000.0
+"""Simulated focal error f_e (0.5 %, issue 2): fixed, not drawn, unless configured."""
+
+
+def draw_errors(
+    spec: SensorSpec, rng: np.random.Generator, focal_error_ppm: float = DEFAULT_FOCAL_ERROR_PPM
+) -> SensorErrors:
     """Constant sensor errors drawn from the data sheet's 1-sigma values.
 
     Scale factors, drifts (each primary axis), misalignments (off-diagonal, only when
-    ``misalignment_sigma_urad > 0``), secondary scale factor and drift, focal error.
+    ``misalignment_sigma_urad > 0``), secondary scale factor and drift. The focal error is
+    ``focal_error_ppm`` (default 0.5 %), not drawn.
     """
     p, s = spec.primary, spec.secondary
     misalignment = np.zeros((3, 3))
@@ -102,7 +109,7 @@ def draw_errors(spec: SensorSpec, rng: np.random.Generator) -> SensorErrors:
         misalignment_urad=misalignment,
         secondary_scale_factor_ppm=float(rng.normal(0.0, s.scale_factor_sigma_ppm)),
         secondary_drift_dph=float(rng.normal(0.0, s.bias_sigma_dph)),
-        focal_error_ppm=float(rng.normal(0.0, spec.camera.focal_error_sigma_ppm)),
+        focal_error_ppm=float(focal_error_ppm),
     )
 
 
@@ -116,29 +123,25 @@ def noise(
 ) -> np.ndarray:
     """Time-varying gyro error ``b_bi + b_rrw + n_arw`` (rad/s), shape (n, axes).
 
-    Sampled at ``spec.rate_hz``; each sample is the mean over its interval (module docstring).
-    The random draws are made in a fixed order even when a density is zero, so one seed
-    gives the same sequence for any spec.
+    Sampled at ``spec.rate_hz``; each sample is the mean over its interval (module
+    docstring). Zeros when ``noise_free``.
     """
-    dt = 1.0 / spec.rate_hz
-    corr_times = bank_corr_times_s(spec.bias_corr_time_s)
-    corr_times = corr_times[corr_times >= dt]
-    white = rng.standard_normal((n, axes))
-    gm_drive = rng.standard_normal((len(corr_times), n, axes))
-    rrw_drive = rng.standard_normal((n, axes))
     if noise_free:
         return np.zeros((n, axes))
-    out = white * (spec.arw_dprh * DPRH / np.sqrt(dt))
+    dt = 1.0 / spec.rate_hz
+    out = rng.standard_normal((n, axes)) * (spec.arw_dprh * DPRH / np.sqrt(dt))
     sigma = bias_instability_sigma_radps(spec)
     if sigma > 0.0:
-        for T, drive in zip(corr_times, gm_drive, strict=True):
+        corr_times = bank_corr_times_s(spec.bias_corr_time_s)
+        for T in corr_times[corr_times >= dt]:
             phi = np.exp(-dt / T)
-            w = drive * (sigma * np.sqrt(1.0 - phi * phi))
-            w[0] = drive[0] * sigma
+            w = rng.standard_normal((n, axes)) * (sigma * np.sqrt(1.0 - phi * phi))
+            w[0] *= 1.0 / np.sqrt(1.0 - phi * phi)  # stationary start: b_i[0] ~ N(0, sigma^2)
             out += lfilter([1.0], [1.0, -phi], w, axis=0)
     if spec.rate_rw_dph_per_rth > 0.0:
-        k = spec.rate_rw_dph_per_rth * DPH_PER_RTH
-        out += np.cumsum(rrw_drive * (k * np.sqrt(dt)), axis=0) - rrw_drive[:1] * k * np.sqrt(dt)
+        step = rng.standard_normal((n, axes)) * (spec.rate_rw_dph_per_rth * DPH_PER_RTH)
+        step[0] = 0.0
+        out += np.cumsum(step * np.sqrt(dt), axis=0)
     return out
 
 

@@ -46,7 +46,9 @@ ESTIMATORS = {
 
 @functools.cache
 def _log(seed: int, noise_free: bool):
-    log = simulate_log("survey", DURATION_S, seed, images=False, noise_free=noise_free, progress=False)
+    log = simulate_log(
+        "survey", DURATION_S, seed, images=False, noise_free=noise_free, progress=False
+    )
     sigma = {"sigma_perp_deg": 0.0, "sigma_axial_deg": 0.0} if noise_free else {}
     return log, truth_fed_rotations(log, seed, **sigma)
 
@@ -158,13 +160,16 @@ def test_table_diacube_only_corrects_scale_factor_but_one_drift_axis_only():
     assert np.all(np.abs(f["ds"]) < CORRECTED_FRACTION * f["s_prior"]), f["ds"] / PPM
     assert np.all(sig_s < CORRECTED_FRACTION * f["s_prior"]), sig_s / PPM
     err_a, sig_a = _along(f["db"], f["P_bg"], f["a"])
-    assert abs(err_a) < CORRECTED_FRACTION * f["b_prior"] and sig_a < CORRECTED_FRACTION * f["b_prior"]
+    assert (
+        abs(err_a) < CORRECTED_FRACTION * f["b_prior"] and sig_a < CORRECTED_FRACTION * f["b_prior"]
+    )
     for u in (f["R_bc"][:, 0], f["R_bc"][:, 1]):  # perpendicular to the secondary axis
         _, sig_u = _along(f["db"], f["P_bg"], u)
         assert sig_u > UNCORRECTED_FRACTION * f["b_prior"], f"drift sigma {sig_u / DPH} deg/h"
-    assert "b_g_radps (the two axes perpendicular to the secondary axis)" in _result(
-        "diacube-only", 0
-    ).unobservable
+    assert (
+        "b_g_radps (the two axes perpendicular to the secondary axis)"
+        in _result("diacube-only", 0).unobservable
+    )
 
 
 def test_table_camera_primaries_corrects_drift_but_scale_factor_less_than_full():
@@ -179,7 +184,6 @@ def test_table_camera_primaries_corrects_drift_but_scale_factor_less_than_full()
     _, sig_axis = _scale_about(f["ds"], f["P_s"], f["a"])
     _, sig_axis_full = _scale_about(full["ds"], full["P_s"], full["a"])
     assert sig_axis > CAMERA_SCALE_RATIO_MIN * sig_axis_full, (sig_axis / PPM, sig_axis_full / PPM)
-
 
 
 @pytest.mark.parametrize("name", ["ekf", "ekf-fig5", "ekf-fig6"])

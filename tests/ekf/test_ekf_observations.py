@@ -85,7 +85,9 @@ def test_camera_residual_is_zero_at_the_truth():
 def test_right_jacobian_inverse_is_the_inverse(seed):
     phi = np.random.default_rng(seed).normal(0, 0.7, 3)
     for p in (phi, phi * 1e-6):
-        assert_allclose(right_jacobian_inverse(p) @ right_jacobian(p), np.eye(3), rtol=0, atol=1e-12)
+        assert_allclose(
+            right_jacobian_inverse(p) @ right_jacobian(p), np.eye(3), rtol=0, atol=1e-12
+        )
 
 
 def test_delta_observation_is_linear_in_the_errors():
@@ -101,7 +103,9 @@ def test_delta_observation_is_linear_in_the_errors():
     z_true, _, _ = delta_observation(omega_meas * T, omega_h * T, T, s, b, s_h, b_h, a)
     assert abs(z_true) < 1e-15
     s_hat, b_hat, sh_hat, bh_hat = s - 1e-4, b + 2 * DPH, s_h - 3e-6, b_h + 0.004 * DPH
-    z, c_sh, c_bh = delta_observation(omega_meas * T, omega_h * T, T, s_hat, b_hat, sh_hat, bh_hat, a)
+    z, c_sh, c_bh = delta_observation(
+        omega_meas * T, omega_h * T, T, s_hat, b_hat, sh_hat, bh_hat, a
+    )
     omega_c = (1 + s_hat) * omega_meas - b_hat
     y = a @ (omega_true - omega_c) * T
     expected = y + c_sh * (s_h - sh_hat) + c_bh * (b_h - bh_hat)

@@ -8,7 +8,7 @@ from diacube.ekf.propagation import (
     cumulative_products,
     exp_and_right_jacobian,
     propagate_interval,
-    so3_exp_small,
+    so3_exp_batch,
     so3_exp_vector,
     so3_log_matrix,
 )
@@ -33,11 +33,13 @@ def _interval(rng, n=40, rate_dps=25.0):
 @pytest.mark.parametrize("seed", range(3))
 def test_exp_and_jacobian_match_scipy_and_numerical_derivative(seed):
     rng = np.random.default_rng(seed)
-    phi = np.concatenate([rng.normal(0, 1.0, (5, 3)), rng.normal(0, 1e-6, (3, 3)), np.zeros((1, 3))])
+    phi = np.concatenate(
+        [rng.normal(0, 1.0, (5, 3)), rng.normal(0, 1e-6, (3, 3)), np.zeros((1, 3))]
+    )
     R, Jr = exp_and_right_jacobian(phi)
     assert_allclose(R, so3_exp(phi), rtol=0, atol=ROT_TOL)
     small = phi * 1e-3
-    assert_allclose(so3_exp_small(small), so3_exp(small), rtol=0, atol=ROT_TOL)
+    assert_allclose(so3_exp_batch(small), so3_exp(small), rtol=0, atol=ROT_TOL)
     for p, R_i in zip(phi, R, strict=True):
         assert_allclose(so3_exp_vector(p), R_i, rtol=0, atol=ROT_TOL)
         assert_allclose(so3_log_matrix(R_i), so3_log(R_i), rtol=0, atol=1e-10)
@@ -139,4 +141,3 @@ def test_interval_noise_matches_per_sample_covariance_propagation(kappa_value):
         Qk = np.diag([sp**2 / dt[k]] * 3 + [sh**2 / dt[k]])
         P = F @ P @ F.T + G @ Qk @ G.T
     assert_allclose(prop.Q_att_y, P, rtol=0, atol=COV_REL_TOL * np.abs(P).max())
-

@@ -14,7 +14,13 @@ def test_running_integral_of_piecewise_constant_rates_is_exact():
     v = np.array([[1.0, 2.0], [3.0, -1.0], [5.0, 0.5], [7.0, 9.0]])
     tau = np.array([0.0, 0.05, 0.1, 0.2, 0.3])
     expected = np.array(
-        [[0.0, 0.0], [0.05, 0.1], [0.1, 0.2], [0.1 + 0.3, 0.2 - 0.1], [0.1 + 0.45 + 0.25, 0.2 - 0.15 + 0.025]]
+        [
+            [0.0, 0.0],
+            [0.05, 0.1],
+            [0.1, 0.2],
+            [0.1 + 0.3, 0.2 - 0.1],
+            [0.1 + 0.45 + 0.25, 0.2 - 0.15 + 0.025],
+        ]
     )
     assert_allclose(running_integral(t, v, tau), expected, rtol=0, atol=INT_TOL)
     assert_allclose(running_integral(t, v[:, 0], tau), expected[:, 0], rtol=0, atol=INT_TOL)

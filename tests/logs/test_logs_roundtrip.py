@@ -274,3 +274,25 @@ def test_estimates_round_trip(tmp_path):
         topics = {c.topic for c in reader.get_summary().channels.values()}
     assert "/estimate/causal/drift_sigma_dph" in topics
     assert "/estimate/attitude" in topics and "/estimate/angular_velocity_fused" in topics
+
+
+def test_interleaved_equal_size_messages_of_two_topics(tmp_path):
+    """A run of equal-size records spanning two channels is split per channel, in order."""
+    path = tmp_path / "mix.mcap"
+    rng = np.random.default_rng(6)
+    n = 300
+    a, b = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
+    with Ros2McapWriter(path) as w:
+        for k in range(n):
+            t = k * 5_000_000
+            for topic, v in (("/gyro/secondary", a[k]), ("/other", b[k])):
+                msg = {
+                    "header": header(t, "f"),
+                    "vector": dict(zip("xyz", v.tolist(), strict=True)),
+                }
+                w.write(topic, ros2_schemas.VECTOR3_STAMPED, msg, t)
+    log = read_log(path, TopicMap(truth_angular_velocity="/other", truth_attitude=""))
+    assert_array_equal(log.secondary.omega_h_radps, a[:, 0])
+    assert_array_equal(log.secondary.t_s, np.arange(n) / 200.0)
+    assert log.truth is None  # rate without attitude: ignored with a warning
+    assert any("truth needs both" in w for w in log.warnings)

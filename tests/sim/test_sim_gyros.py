@@ -62,7 +62,9 @@ def test_static_primaries_mean_includes_drift_with_errors_on():
 
 
 def test_true_errors_give_back_true_rates_noise_free_exactly():
-    spec = SensorSpec(primary=GyroSpec(misalignment_sigma_urad=500.0))
+    spec = SensorSpec(
+        primary=GyroSpec(misalignment_sigma_urad=500.0), secondary_axis_b=np.array([0.6, 0, 0.8])
+    )
     log = simulate_log("survey", 120.0, 5, images=False, sensors=spec, noise_free=True)
     errors = log.truth.errors
     assert np.abs(errors.misalignment_urad).max() > 0.0

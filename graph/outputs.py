@@ -1,0 +1,113 @@
+"""Full-rate outputs of a smoother solution (issue 3 "Results").
+
+- corrected primary rates ``omega_c = (I + diag(s) + M) omega_meas - b_g`` at every primary
+  sample, with the states of the keyframe interval the sample falls in;
+- fused body rate: minimum-variance combination of the corrected primaries (white noise
+  ``sigma_p^2 / dt_p I``) and the corrected secondary ``y = (1 + s_h) omega_h - b_h``
+  (``sigma_h^2 / dt_h``) along ``a_b``:
+  ``omega_f = omega_c + a_b K (y - a_b . omega_c)``, ``K = P / (P + R)``; this generalises
+  the patent's recomposed triad (fig. 6) to any secondary axis and noise ratio;
+- attitude at every primary sample: the corrected rates integrated from each keyframe
+  attitude (DESIGN §2 kinematics, Earth rate included), so it meets the next keyframe.
+"""
+
+import numpy as np
+
+from diacube.factors import so3
+from diacube.factors.gyro import correction_matrix
+from diacube.graph.problem import Problem
+from diacube.logs.streams import Log
+from diacube.results import KeyframeStates
+from diacube.units import DPRH
+
+CHUNK = 2000
+"""Intervals per vectorised block."""
+
+
+def keyframe_states(problem: Problem, R: np.ndarray, X: np.ndarray, P: np.ndarray):
+    """:class:`KeyframeStates` from attitudes, error states and their covariances.
+
+    The attitude covariance is mapped to the right perturbation about ``R``
+    (``Jr(dtheta) P Jr(dtheta)^T``); terms absent from the state keep prior mean and variance.
+    """
+    lay, sig = problem.layout, problem.sigmas
+    K = len(R)
+    Jr = so3.right_jacobian(X[:, lay.att])
+    P_att = Jr @ P[:, lay.att, lay.att] @ np.swapaxes(Jr, 1, 2)
+
+    def scalar(idx, prior_sigma):
+        if idx is None:
+            return np.zeros(K), np.full(K, prior_sigma**2)
+        return X[:, idx], P[:, idx, idx]
+
+    s_h, var_s_h = scalar(lay.s_h, sig.secondary_scale_factor)
+    b_h, var_b_h = scalar(lay.b_h, sig.secondary_drift_radps)
+    f_e, var_f_e = scalar(lay.f_e, sig.focal_error)
+    return KeyframeStates(
+        t_s=problem.intervals.t_kf_s,
+        R_nb=R,
+        P_att_rad2=P_att,
+        s=X[:, lay.s],
+        P_s=P[:, lay.s, lay.s],
+        b_g_radps=X[:, lay.drift],
+        P_bg=P[:, lay.drift, lay.drift],
+        s_h=s_h,
+        var_s_h=var_s_h,
+        b_h_radps=b_h,
+        var_b_h=var_b_h,
+        f_e=f_e,
+        var_f_e=var_f_e,
+    )
+
+
+def full_rate(problem: Problem, log: Log, states: KeyframeStates, X: np.ndarray):
+    """Corrected rates, fused rates and attitudes at every primary sample.
+
+    Returns:
+        t_s (N,), omega_corrected (N, 3), omega_fused (N, 3), R_nb (N, 3, 3).
+    """
+    iv, lay = problem.intervals, problem.layout
+    t_p, omega_p = log.primary.t_s, log.primary.omega_b_radps
+    N = len(t_p)
+    K = len(iv.t_kf_s)
+    kidx = np.clip(np.searchsorted(iv.t_kf_s, t_p, side="right") - 1, 0, K - 2)
+    n_inner = int(np.searchsorted(t_p, iv.t_kf_s[-1]))
+    omega_c = np.empty((N, 3))
+    R_out = np.empty((N, 3, 3))
+    R_out[n_inner:] = states.R_nb[-1]
+    for k0 in range(0, K - 1, CHUNK):
+        k1 = min(k0 + CHUNK, K - 1)
+        a = int(np.searchsorted(kidx, k0))
+        b = N if k1 == K - 1 else int(np.searchsorted(kidx, k1))
+        C = correction_matrix(lay.p_of(X[k0]))
+        omega_c[a:b] = omega_p[a:b] @ C.T - X[kidx[a:b], lay.drift]
+        om, dt = iv.padded(k0, k1)
+        w = om @ C.T - X[k0:k1, None, lay.drift]
+        E = so3.exp(w * dt[..., None])
+        tau = np.cumsum(dt, axis=1) - dt
+        cur = states.R_nb[k0:k1].copy()
+        R_seg = np.empty((*dt.shape, 3, 3))
+        for i in range(dt.shape[1]):
+            R_seg[:, i] = cur
+            cur = cur @ E[:, i]
+        R_seg = np.swapaxes(so3.exp(tau[..., None] * problem.omega_ie_n), -1, -2) @ R_seg
+        b = min(b, n_inner)
+        first = iv.seg_first[k0:k1]
+        seg = iv.sample_seg[a:b]
+        kk = np.searchsorted(first, seg, side="right") - 1
+        R_out[a:b] = R_seg[kk, seg - first[kk]]
+    omega_f = omega_c.copy()
+    sec = log.secondary
+    if sec is not None and len(sec.t_s) > 1 and problem.use_delta:
+        j = np.searchsorted(sec.t_s, t_p, side="right") - 1
+        ok = (j >= 0) & (j < len(sec.t_s) - 1)
+        j = np.clip(j, 0, len(sec.t_s) - 2)
+        y = (1.0 + states.s_h[kidx]) * sec.omega_h_radps[j] - states.b_h_radps[kidx]
+        dt_p = np.median(np.diff(t_p)) if N > 1 else 1.0
+        dt_h = np.median(np.diff(sec.t_s))
+        P_var = max(problem.arw_primary, 1e-12 * DPRH) ** 2 / dt_p
+        R_var = max(problem.arw_secondary, 1e-12 * DPRH) ** 2 / dt_h
+        gain = P_var / (P_var + R_var)
+        innov = y - omega_c @ problem.axis_b
+        omega_f[ok] += gain * innov[ok, None] * problem.axis_b[None, :]
+    return t_p, omega_c, omega_f, R_out
