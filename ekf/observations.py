@@ -14,12 +14,34 @@ Camera (patent eq. 7-8, fig. 4-5 steps 205-206; convention of frontend/measureme
 ``R_rel = R_bc^T R_ref^T R_test R_bc``; it is zero for the true state.
 """
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from diacube.ekf.propagation import so3_exp_vector, so3_log_matrix
-from diacube.frames import skew
+
+_EYE3 = np.eye(3)
+
+
+def _skew_and_angle(phi: np.ndarray) -> tuple[np.ndarray, float]:
+    x, y, z = phi
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]]), math.sqrt(x * x + y * y + z * z)
+
+
+def exp_and_right_jacobian_vector(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``Exp(phi)`` and ``Jr(phi)`` of one rotation vector (rad, (3,)), sharing ``[phi]x``.
+
+    Same formulas as :func:`diacube.ekf.propagation.exp_and_right_jacobian`.
+    """
+    K, t = _skew_and_angle(phi)
+    K2 = K @ K
+    if t < 1e-4:
+        a, b, c = 1.0 - t * t / 6.0, 0.5 - t * t / 24.0, 1.0 / 6.0 - t * t / 120.0
+    else:
+        sin_t, cos_t = math.sin(t), math.cos(t)
+        a, b, c = sin_t / t, (1.0 - cos_t) / t**2, (t - sin_t) / t**3
+    return _EYE3 + a * K + b * K2, _EYE3 - b * K + c * K2
 
 
 def right_jacobian(phi: np.ndarray) -> np.ndarray:
@@ -28,13 +50,7 @@ def right_jacobian(phi: np.ndarray) -> np.ndarray:
     Args:
         phi: rotation vector, rad, (3,).
     """
-    t = float(np.linalg.norm(phi))
-    K = skew(phi)
-    if t < 1e-4:
-        b, c = 0.5 - t * t / 24.0, 1.0 / 6.0 - t * t / 120.0
-    else:
-        b, c = (1.0 - np.cos(t)) / t**2, (t - np.sin(t)) / t**3
-    return np.eye(3) - b * K + c * K @ K
+    return exp_and_right_jacobian_vector(phi)[1]
 
 
 def right_jacobian_inverse(phi: np.ndarray) -> np.ndarray:
@@ -43,14 +59,12 @@ def right_jacobian_inverse(phi: np.ndarray) -> np.ndarray:
     Args:
         phi: rotation vector, rad, (3,).
     """
-    t = float(np.linalg.norm(phi))
-    K = skew(phi)
-    c = (
-        1.0 / 12.0 + t**2 / 720.0
-        if t < 1e-4
-        else 1.0 / t**2 - (1.0 + np.cos(t)) / (2.0 * t * np.sin(t))
-    )
-    return np.eye(3) + 0.5 * K + c * K @ K
+    K, t = _skew_and_angle(phi)
+    if t < 1e-4:
+        c = 1.0 / 12.0 + t**2 / 720.0
+    else:
+        c = 1.0 / t**2 - (1.0 + math.cos(t)) / (2.0 * t * math.sin(t))
+    return _EYE3 + 0.5 * K + c * (K @ K)
 
 
 @dataclass(frozen=True, eq=False)
@@ -109,7 +123,7 @@ def linearize_camera(
     """
     F = np.array([1.0 + f_e, 1.0 + f_e, 1.0])
     phi = F * theta_meas_c
-    E_phi, Jr_phi = so3_exp_vector(phi), right_jacobian(phi)
+    E_phi, Jr_phi = exp_and_right_jacobian_vector(phi)
     R_rel = R_bc.T @ R_nb_ref.T @ R_nb_test @ R_bc
     E0 = E_phi.T @ R_rel
     r0 = so3_log_matrix(E0)

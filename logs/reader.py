@@ -366,7 +366,7 @@ def _merge_source(r: _Reader, record: dict[str, str]) -> None:
         raise LogFormatError(f"invalid JSON ({exc.msg})", r.where, "diacube.source") from exc
     for key, count in skipped.items():
         r.skipped[key] = r.skipped.get(key, 0) + int(count)
-    r.warnings[:0] = [str(w) for w in warnings]
+    r.warnings[:0] = [str(w) for w in warnings if str(w) not in r.warnings]
 
 
 def _sensor_spec(r: _Reader, meta, p_t, s_t, c_t) -> SensorSpec:

@@ -72,6 +72,21 @@ _DEFS = {
         "float64 focal_error_ppm\n"
         "float64 focal_error_sigma_ppm\n"
     ),
+    "diacube_msgs/msg/RelativeRotation": (
+        "# Camera relative rotation (frontend output, diacube.frontend.measurements):\n"
+        "# header.stamp = test image time, t_ref = reference image time;\n"
+        "# theta_meas_c = Log(R_cref_ctest) through the nominal focal, rad, reference camera\n"
+        "# frame; covariance row-major 3x3, rad^2; reason empty when accepted.\n"
+        "std_msgs/Header header\n"
+        "builtin_interfaces/Time t_ref\n"
+        "float64[3] theta_meas_c\n"
+        "float64[9] cov_c_rad2\n"
+        "float64 confidence\n"
+        "bool accepted\n"
+        "string reason\n"
+        "string[] component_names\n"
+        "float64[] component_values\n"
+    ),
 }
 
 _DEPENDENCIES = {
@@ -83,6 +98,7 @@ _DEPENDENCIES = {
     "sensor_msgs/msg/CameraInfo": ["std_msgs/Header", "sensor_msgs/RegionOfInterest"],
     "diacube_msgs/msg/KeyframeState": ["std_msgs/Header"],
     "diacube_msgs/msg/ScalarErrors": ["std_msgs/Header"],
+    "diacube_msgs/msg/RelativeRotation": ["std_msgs/Header", "builtin_interfaces/Time"],
 }
 
 IMU = "sensor_msgs/msg/Imu"
@@ -92,6 +108,7 @@ COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 KEYFRAME_STATE = "diacube_msgs/msg/KeyframeState"
 SCALAR_ERRORS = "diacube_msgs/msg/ScalarErrors"
+RELATIVE_ROTATION = "diacube_msgs/msg/RelativeRotation"
 
 SCHEMA_NAMES = (
     IMU,
@@ -101,6 +118,7 @@ SCHEMA_NAMES = (
     CAMERA_INFO,
     KEYFRAME_STATE,
     SCALAR_ERRORS,
+    RELATIVE_ROTATION,
 )
 """The message types a diacube writer can write."""
 

@@ -296,3 +296,35 @@ def test_interleaved_equal_size_messages_of_two_topics(tmp_path):
     assert_array_equal(log.secondary.t_s, np.arange(n) / 200.0)
     assert log.truth is None  # rate without attitude: ignored with a warning
     assert any("truth needs both" in w for w in log.warnings)
+
+
+@pytest.mark.parametrize("schema", ros2_schemas.SCHEMA_NAMES)
+def test_every_embedded_definition_parses(schema):
+    """Each embedded definition is complete (all dependencies) for mcap-ros2's parser."""
+    text = ros2_schemas.msgdef(schema)
+    assert schema in generate_dynamic(schema, text)
+    assert schema in serialize_dynamic(schema, text)
+
+
+def test_relative_rotation_message_round_trip(tmp_path):
+    path = tmp_path / "rr.mcap"
+    msg = {
+        "header": header(2_500_000_000, "camera"),
+        "t_ref": {"sec": 1, "nanosec": 5},
+        "theta_meas_c": [1e-3, -2e-3, 3e-4],
+        "cov_c_rad2": [1e-8, 0, 0, 0, 1e-8, 0, 0, 0, 4e-8],
+        "confidence": 0.9,
+        "accepted": True,
+        "reason": "",
+        "component_names": ["texture", "residual"],
+        "component_values": [0.8, 0.95],
+    }
+    with Ros2McapWriter(path) as w:
+        w.write("/frontend/relative_rotation", ros2_schemas.RELATIVE_ROTATION, msg, 2_500_000_000)
+    with open(path, "rb") as f:
+        ((_, _, _, back),) = make_reader(
+            f, decoder_factories=[DecoderFactory()]
+        ).iter_decoded_messages()
+    assert back.t_ref.nanosec == 5 and back.accepted is True
+    assert list(back.theta_meas_c) == msg["theta_meas_c"]
+    assert list(back.component_names) == ["texture", "residual"]

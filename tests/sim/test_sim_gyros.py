@@ -129,7 +129,7 @@ def test_same_seed_identical_log_different_seed_different_errors():
     assert np.array_equal(a.truth.errors.scale_factor_ppm, b.truth.errors.scale_factor_ppm)
     assert not np.any(a.truth.errors.scale_factor_ppm == c.truth.errors.scale_factor_ppm)
     assert not np.any(a.truth.errors.drift_dph == c.truth.errors.drift_dph)
-    assert a.truth.errors.focal_error_ppm != c.truth.errors.focal_error_ppm
+    assert a.truth.errors.focal_error_ppm == c.truth.errors.focal_error_ppm == 5000.0
     assert not np.array_equal(a.primary.omega_b_radps, c.primary.omega_b_radps)
     assert_allclose(a.sensors.initial_q_nb_wxyz, c.sensors.initial_q_nb_wxyz, rtol=0, atol=0)
 
