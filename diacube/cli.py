@@ -501,6 +501,59 @@ def allan(
     print(f"wrote {output / 'allan.png'} and {output / 'noise.toml'}")
 
 
+# --- frontend (owner: frontend) --------------------------------------------------------------
+@app.command()
+def frontend(
+    log: Annotated[Path, typer.Argument(help="MCAP log with camera frames.")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Output rotations MCAP.")],
+    config: Annotated[
+        Path | None, typer.Option("--config", help="Run config TOML ([frontend] section).")
+    ] = None,
+    quiet: Quiet = False,
+) -> None:
+    """Run the image frontend alone: relative rotations, confidence and reasons as MCAP,
+    plus a PNG plot of confidence and rotation error (where truth exists) beside OUTPUT."""
+    from collections import Counter
+
+    import numpy as np
+
+    from diacube.config import RunConfig, load_config
+    from diacube.errors import EstimationError
+    from diacube.frontend.evaluation import expected_theta_meas, rotation_errors
+    from diacube.frontend.output import plot_rotations, write_rotations_mcap
+    from diacube.frontend.pipeline import run_frontend
+    from diacube.logs.reader import read_log
+    from diacube.testing import truth_attitude_at
+    from diacube.units import DEG, PPM
+
+    _set_quiet(quiet)
+    run_config = load_config(config) if config is not None else RunConfig()
+    data = read_log(log)
+    if data.camera is None:
+        raise EstimationError("log has no camera frames", str(log), "/camera/image/compressed")
+    rotations = run_frontend(data.camera, run_config.frontend, progress=not quiet)
+    errors = None
+    if data.truth is not None and len(data.truth.t_s) > 1:
+        f_e = 0.0
+        if data.truth.errors is not None and np.isfinite(data.truth.errors.focal_error_ppm):
+            f_e = data.truth.errors.focal_error_ppm * PPM
+        expected = expected_theta_meas(
+            rotations, lambda t: truth_attitude_at(data, t), data.sensors.R_bc, f_e
+        )
+        errors = rotation_errors(rotations, expected)
+    plot = output.with_suffix(".png")
+    write_rotations_mcap(output, rotations, run_config.frontend, data.t0_ns)
+    plot_rotations(plot, rotations, errors)
+    counts = Counter(r or "accepted" for r in rotations.reason)
+    print(f"{len(rotations)} test images: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    if errors is not None and rotations.accepted.any():
+        acc = rotations.accepted
+        perp = np.median(np.abs(errors[acc, :2])) / DEG
+        axial = np.median(np.abs(errors[acc, 2])) / DEG
+        print(f"median error vs truth: perpendicular {perp:.4f} deg, axial {axial:.4f} deg")
+    print(f"rotations: {output}, plot: {plot}")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point: run the app, turn DiacubeError into a one-line error and exit code 2."""
     try:

@@ -52,6 +52,14 @@ def jacobian_factors(
         (k1, k2), (A1, A2) = keys, blocks
         for n in range(len(rhs)):
             out.append(gtsam.JacobianFactor(int(k1[n]), A1[n], int(k2[n]), A2[n], rhs[n], unit))
+    elif len(blocks) == 3:
+        (k1, k2, k3), (A1, A2, A3) = keys, blocks
+        for n in range(len(rhs)):
+            out.append(
+                gtsam.JacobianFactor(
+                    int(k1[n]), A1[n], int(k2[n]), A2[n], int(k3[n]), A3[n], rhs[n], unit
+                )
+            )
     else:
-        raise ValueError("jacobian_factors: 1 or 2 keys per factor")
+        raise ValueError("jacobian_factors: 1 to 3 keys per factor")
     return out

@@ -80,7 +80,7 @@ def registered_correlation(hp_ref: np.ndarray, hp_warp: np.ndarray, valid: np.nd
     ok = block_sum(nv) >= _MIN_BLOCK_VALID * area
     if not ok.any():
         return 0.0
-    num, den = block_sum(ab), np.sqrt(block_sum(aa) * block_sum(bb))
+    num, den = block_sum(ab), np.sqrt(np.maximum(block_sum(aa) * block_sum(bb), 0.0))
     ncc = np.where(den > 0, num / np.maximum(den, 1e-12), 0.0)
     return float(np.median(ncc[ok]))
 

@@ -8,13 +8,21 @@ reports), split into the two components perpendicular to the optical axis (x, y)
 one about it (z).
 """
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import stats
 
-from diacube.frames import so3_log
+from diacube.frames import so3_exp, so3_log
+from diacube.frontend.config import FrontendConfig
 from diacube.frontend.measurements import RelativeRotations
+from diacube.logs.streams import CameraFrames
+from diacube.sensors import SensorSpec
+from diacube.units import DEG
+
+RENDER_FOCAL_ERROR = 0.005
+"""Focal error of :func:`render_and_run` sequences (the simulator's default, 0.5 %)."""
 
 
 def expected_theta_meas(
@@ -44,3 +52,66 @@ def nees_interval(m: int, level: float = 0.95) -> tuple[float, float]:
     """Two-sided ``level`` interval of the SUM of ``m`` NEES values, chi2(3 m)."""
     a = (1.0 - level) / 2.0
     return float(stats.chi2.ppf(a, 3 * m)), float(stats.chi2.ppf(1.0 - a, 3 * m))
+
+
+def survey_attitude(
+    amplitude_deg: Sequence[float] = (12.0, 9.0, 15.0),
+    freq_hz: Sequence[float] = (0.16, 0.1, 0.075),
+) -> Callable[[np.ndarray], np.ndarray]:
+    """``R_nb(t) = R_0 Exp(a sin(2 pi f t))``: smooth rotations about all three body axes
+    (rates up to about 12 deg/s with the defaults)."""
+    R0 = so3_exp(np.array([0.2, -0.3, 0.7]))
+    amp = np.asarray(amplitude_deg, float) * DEG
+    fr = np.asarray(freq_hz, float)
+
+    def attitude_at(t_s: np.ndarray) -> np.ndarray:
+        t = np.atleast_1d(np.asarray(t_s, float))
+        return R0 @ so3_exp(amp * np.sin(2 * np.pi * fr * t[:, None]))
+
+    return attitude_at
+
+
+@dataclass(frozen=True, eq=False)
+class RenderedRun:
+    """A rendered sequence, the frontend's output on it and the errors against truth.
+
+    Attributes:
+        camera: the rendered frames.
+        attitude_at: truth ``R_nb(t)``.
+        rotations: frontend output.
+        errors_rad: ``theta_meas - theta_expected`` (M, 3).
+        seconds: frontend run time.
+    """
+
+    camera: CameraFrames
+    attitude_at: Callable[[np.ndarray], np.ndarray]
+    rotations: RelativeRotations
+    errors_rad: np.ndarray
+    seconds: float
+
+
+def render_and_run(
+    duration_s: float,
+    effects: Sequence = (),
+    panorama: np.ndarray | None = None,
+    seed: int = 1,
+    config: FrontendConfig | None = None,
+    attitude_at: Callable[[np.ndarray], np.ndarray] | None = None,
+    rate_hz: float = 10.0,
+) -> RenderedRun:
+    """Render a sequence (default sensors, focal error RENDER_FOCAL_ERROR) and run the
+    frontend on it."""
+    import time
+
+    from diacube.frontend.pipeline import run_frontend
+    from diacube.sim.camera import render_camera
+
+    spec = SensorSpec()
+    attitude_at = attitude_at or survey_attitude()
+    t = np.arange(0.0, duration_s, 1.0 / rate_hz)
+    cam = render_camera(t, attitude_at, spec, RENDER_FOCAL_ERROR, list(effects), seed, panorama)
+    start = time.perf_counter()
+    rot = run_frontend(cam, config or FrontendConfig(), progress=False)
+    seconds = time.perf_counter() - start
+    expected = expected_theta_meas(rot, attitude_at, spec.R_bc, RENDER_FOCAL_ERROR)
+    return RenderedRun(cam, attitude_at, rot, rotation_errors(rot, expected), seconds)

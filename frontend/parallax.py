@@ -9,7 +9,8 @@ focal ratio, 4 parameters; without the focal ratio a 0.5 % focal error alone lea
 
 1. Chi-square screen of the rotation fit: with the nominal KLT error ``sigma`` (config
    ``tracking_sigma_px``), ``T = sum_i |e_i|^2 / sigma^2 ~ chi2(2 m - 4)`` over the ``m``
-   RANSAC inliers. A low inlier ratio or ``P(chi2 > T) < alpha`` sends the frame to 2.
+   RANSAC inliers. A low inlier ratio, or ``P(chi2 > T) < alpha`` with an RMS residual
+   above ``min_parallax_px``, sends the frame to 2.
 2. Nested F-test, on the inliers of a two-view fit (pycolmap LO-RANSAC relative pose,
    ``cam2_from_cam1 = (R_21, t_21)``, DESIGN §5). With noise in the test image only, the
    rotation model leaves ``2 m - 4`` degrees of freedom (residual sum ``RSS_R``), the

@@ -20,8 +20,8 @@ parts), ``n_tracked``, ``n_inliers``, ``sigma_px`` (fit residual 1-sigma), ``par
 ``kappa = f_nom / f_true`` of the focal-consistent fit, :mod:`.rotation` step 3).
 
 Reasons: ``decode_error``, ``no_reference`` (no usable reference image yet), ``few_tracks``,
-``few_inliers``, ``parallax`` (rotation model rejected and no usable two-view fit),
-``low_confidence``.
+``few_inliers``, ``parallax`` (rotation model rejected, and the two-view fit unusable or
+below the confidence gate), ``low_confidence``.
 """
 
 from dataclasses import dataclass, field
@@ -198,7 +198,8 @@ class Frontend:
         if n_inl < cfg.min_inliers:
             row.reason = "few_inliers"
         elif c < cfg.confidence_threshold:
-            row.reason = "low_confidence"
+            # With parallax the infinite-homography registration cannot hold.
+            row.reason = "parallax" if two_view else "low_confidence"
         else:
             row.accepted = True
         return row
@@ -217,8 +218,11 @@ class Frontend:
         )
         rotation = (fit.R_cref_ctest, theta, cov, kappa, inl, False)
         ratio = inl.sum() / len(inl)
+        rms_px = float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
         screen_ok = chi2_screen(e, cfg.tracking_sigma_px, cfg.model_test_alpha)
-        if screen_ok and ratio >= conf.INLIER_RATIO_FULL:
+        if ratio >= conf.INLIER_RATIO_FULL and (screen_ok or rms_px <= cfg.min_parallax_px):
+            # Most points fit a rotation, with residuals consistent with noise or too small
+            # to be a parallax that matters: no two-view test needed.
             return (*rotation, 0.0)
         test = test_two_view(
             b_ref, b_test, fit.R_cref_ctest, cam, cfg.ransac_threshold_px,

@@ -15,11 +15,8 @@ class SmootherConfig:
             off: they are held at zero.
         estimate_misalignment: estimate the primaries' 6 off-diagonal misalignments.
         misalignment_prior_urad: misalignment prior when the data sheet gives none, urad.
-        scale_factor_rw_ppm_per_rth: scale-factor random walk, ppm/sqrt(h) (0: constant).
         drift_rw_dph_per_rth: drift random walk, deg/h/sqrt(h); negative: from the data sheet
             (bias instability and rate random walk).
-        constant_link_sigma_rel: sigma of the link of constant errors between keyframes,
-            relative to their prior sigma.
         unknown_attitude_sigma_deg: initial-attitude prior sigma when the log gives none
             (the initial attitude is then taken as identity; a warning says so).
         batch_max_iterations: Gauss-Newton iterations of the batch smoother at most.
@@ -38,9 +35,7 @@ class SmootherConfig:
     estimate_secondary_errors: bool = True
     estimate_misalignment: bool = False
     misalignment_prior_urad: float = 1000.0
-    scale_factor_rw_ppm_per_rth: float = 0.0
     drift_rw_dph_per_rth: float = -1.0
-    constant_link_sigma_rel: float = 1e-7
     unknown_attitude_sigma_deg: float = 10.0
     batch_max_iterations: int = 8
     batch_tolerance: float = 1e-7

@@ -1,19 +1,26 @@
-"""Layout of the per-keyframe error-state vector ``x_k`` (see :mod:`diacube.graph.keys`).
+"""Layout of the graph variables: per-keyframe state ``x_k`` and the constants ``c``.
 
-``x_k = [dtheta (3), b_g (3), s (3), m (6, optional), s_h, b_h (optional), f_e (optional)]``:
-``dtheta`` is the right perturbation of the attitude about the nominal ``R_nb``
-(``R = R_nominal Exp(dtheta)``); the others are the sensor errors themselves (SI).
-Entries after ``b_g`` are the constants, linked between keyframes.
+``x_k = [dtheta (3), b_g (3)]``: ``dtheta`` is the right perturbation of the attitude about
+its nominal (``R = R_nominal Exp(dtheta)``), ``b_g`` the primary drift (rad/s).
+``c = [s (3), m (6, optional), s_h, b_h (optional), f_e (optional)]``: the constant errors
+(fractions, rad/s), one key for the whole log.
 """
 
 from dataclasses import dataclass
 
 import numpy as np
 
+STATE_DIM = 6
+"""Length of x_k."""
+ATT = slice(0, 3)
+"""dtheta in x_k."""
+DRIFT = slice(3, 6)
+"""b_g in x_k."""
+
 
 @dataclass(frozen=True)
-class StateLayout:
-    """Which optional blocks the state has; indices of every block.
+class ConstLayout:
+    """Which optional constants are estimated, and where they sit in ``c``.
 
     Attributes:
         misalignment: m (6) present.
@@ -27,40 +34,35 @@ class StateLayout:
 
     @property
     def dim(self) -> int:
-        return 9 + 6 * self.misalignment + 2 * self.secondary + self.focal
+        return 3 + 6 * self.misalignment + 2 * self.secondary + self.focal
 
-    att = slice(0, 3)
-    drift = slice(3, 6)
-    s = slice(6, 9)
+    @property
+    def s(self) -> slice:
+        return slice(0, 3)
 
     @property
     def m(self) -> slice:
-        return slice(9, 9 + 6 * self.misalignment)
+        return slice(3, 3 + 6 * self.misalignment)
 
     @property
     def s_h(self) -> int | None:
-        return 9 + 6 * self.misalignment if self.secondary else None
+        return 3 + 6 * self.misalignment if self.secondary else None
 
     @property
     def b_h(self) -> int | None:
-        return 10 + 6 * self.misalignment if self.secondary else None
+        return 4 + 6 * self.misalignment if self.secondary else None
 
     @property
     def f_e(self) -> int | None:
         return self.dim - 1 if self.focal else None
 
     @property
-    def p_index(self) -> np.ndarray:
-        """State indices of the active entries of p = [s, m]."""
-        return np.arange(6, 9 + 6 * self.misalignment)
-
-    @property
     def p_active(self) -> np.ndarray:
-        """Which of the 9 entries of p are estimated."""
+        """Entries of p = [s, m] that are estimated (they are the first ones of c)."""
         return np.arange(3 + 6 * self.misalignment)
 
-    def p_of(self, x: np.ndarray) -> np.ndarray:
-        """Full p (9,) from state vector(s) (..., dim): inactive entries zero."""
-        p = np.zeros((*x.shape[:-1], 9))
-        p[..., self.p_active] = x[..., self.p_index]
+    def p_of(self, c: np.ndarray) -> np.ndarray:
+        """Full p (9,) from the constants (inactive entries zero)."""
+        p = np.zeros(9)
+        p[self.p_active] = c[self.p_active]
         return p

@@ -15,6 +15,7 @@ import numpy as np
 
 from diacube.factors import so3
 from diacube.factors.gyro import correction_matrix
+from diacube.graph.layout import ATT, DRIFT
 from diacube.graph.problem import Problem
 from diacube.logs.streams import Log
 from diacube.results import KeyframeStates
@@ -24,33 +25,37 @@ CHUNK = 2000
 """Intervals per vectorised block."""
 
 
-def keyframe_states(problem: Problem, R: np.ndarray, X: np.ndarray, P: np.ndarray):
-    """:class:`KeyframeStates` from attitudes, error states and their covariances.
+def keyframe_states(problem: Problem, R, X, P, C, P_c) -> KeyframeStates:
+    """:class:`KeyframeStates` from attitudes, states, constants and their covariances.
+
+    Args:
+        R: (K, 3, 3); X: ``[dtheta, b_g]`` (K, 6); P: (K, 6, 6); C: constants per keyframe
+            (K, n_c); P_c: (K, n_c, n_c).
 
     The attitude covariance is mapped to the right perturbation about ``R``
-    (``Jr(dtheta) P Jr(dtheta)^T``); terms absent from the state keep prior mean and variance.
+    (``Jr(dtheta) P Jr(dtheta)^T``); terms not estimated keep prior mean and variance.
     """
     lay, sig = problem.layout, problem.sigmas
     K = len(R)
-    Jr = so3.right_jacobian(X[:, lay.att])
-    P_att = Jr @ P[:, lay.att, lay.att] @ np.swapaxes(Jr, 1, 2)
+    Jr = so3.right_jacobian(X[:, ATT])
+    P_att = Jr @ P[:, ATT, ATT] @ np.swapaxes(Jr, 1, 2)
 
     def scalar(idx, prior_sigma):
         if idx is None:
             return np.zeros(K), np.full(K, prior_sigma**2)
-        return X[:, idx], P[:, idx, idx]
+        return C[:, idx], P_c[:, idx, idx]
 
     s_h, var_s_h = scalar(lay.s_h, sig.secondary_scale_factor)
     b_h, var_b_h = scalar(lay.b_h, sig.secondary_drift_radps)
     f_e, var_f_e = scalar(lay.f_e, sig.focal_error)
     return KeyframeStates(
-        t_s=problem.intervals.t_kf_s,
+        t_s=problem.intervals.t_kf_s[:K],
         R_nb=R,
         P_att_rad2=P_att,
-        s=X[:, lay.s],
-        P_s=P[:, lay.s, lay.s],
-        b_g_radps=X[:, lay.drift],
-        P_bg=P[:, lay.drift, lay.drift],
+        s=C[:, lay.s],
+        P_s=P_c[:, lay.s, lay.s],
+        b_g_radps=X[:, DRIFT],
+        P_bg=P[:, DRIFT, DRIFT],
         s_h=s_h,
         var_s_h=var_s_h,
         b_h_radps=b_h,
@@ -60,7 +65,7 @@ def keyframe_states(problem: Problem, R: np.ndarray, X: np.ndarray, P: np.ndarra
     )
 
 
-def full_rate(problem: Problem, log: Log, states: KeyframeStates, X: np.ndarray):
+def full_rate(problem: Problem, log: Log, states: KeyframeStates, C: np.ndarray):
     """Corrected rates, fused rates and attitudes at every primary sample.
 
     Returns:
@@ -79,10 +84,10 @@ def full_rate(problem: Problem, log: Log, states: KeyframeStates, X: np.ndarray)
         k1 = min(k0 + CHUNK, K - 1)
         a = int(np.searchsorted(kidx, k0))
         b = N if k1 == K - 1 else int(np.searchsorted(kidx, k1))
-        C = correction_matrix(lay.p_of(X[k0]))
-        omega_c[a:b] = omega_p[a:b] @ C.T - X[kidx[a:b], lay.drift]
+        M = correction_matrix(lay.p_of(C[k0]))
+        omega_c[a:b] = omega_p[a:b] @ M.T - states.b_g_radps[kidx[a:b]]
         om, dt = iv.padded(k0, k1)
-        w = om @ C.T - X[k0:k1, None, lay.drift]
+        w = om @ M.T - states.b_g_radps[k0:k1, None, :]
         E = so3.exp(w * dt[..., None])
         tau = np.cumsum(dt, axis=1) - dt
         cur = states.R_nb[k0:k1].copy()

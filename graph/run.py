@@ -26,12 +26,12 @@ from diacube.factors.random_walk import drift_rw_density
 from diacube.frames import earth_rate_n, matrix_from_quat_wxyz
 from diacube.frontend.measurements import RelativeRotations
 from diacube.graph.keyframes import build_intervals, keyframe_index
-from diacube.graph.layout import StateLayout
+from diacube.graph.layout import ConstLayout
 from diacube.graph.outputs import full_rate, keyframe_states
 from diacube.graph.problem import CameraMeasurements, Problem
 from diacube.logs.streams import Log
 from diacube.results import CameraStats, EstimationResult
-from diacube.units import DEG, DPRH, PPM
+from diacube.units import DEG, DPRH
 
 UNOBSERVABLE_NO_CAMERA = ("f_e", "b_g_perp_secondary_axis")
 """Without camera: the focal error, and the drift directions perpendicular to a_b."""
@@ -104,7 +104,7 @@ def _prepare(log: Log, rotations: RelativeRotations | None, config: RunConfig):
     for topic, count in log.skipped.items():
         warnings.append(f"reader skipped {count} samples ({topic})")
 
-    layout = StateLayout(
+    layout = ConstLayout(
         misalignment=cfg.estimate_misalignment,
         secondary=secondary is not None and cfg.estimate_secondary_errors,
         focal=has_camera,
@@ -120,16 +120,6 @@ def _prepare(log: Log, rotations: RelativeRotations | None, config: RunConfig):
             f"with {cfg.unknown_attitude_sigma_deg:g} deg sigma; absolute attitude and Earth-rate "
             "compensation unreliable"
         )
-    const_prior = np.concatenate(
-        [
-            np.full(3, sig.scale_factor),
-            np.full(6 * layout.misalignment, sig.misalignment_rad),
-            np.array([sig.secondary_scale_factor, sig.secondary_drift_radps] * layout.secondary),
-            np.array([sig.focal_error] * layout.focal),
-        ]
-    )
-    const_rw = np.zeros_like(const_prior)
-    const_rw[:3] = cfg.scale_factor_rw_ppm_per_rth * PPM / 60.0
     problem = Problem(
         intervals=intervals,
         camera=cam,
@@ -140,8 +130,6 @@ def _prepare(log: Log, rotations: RelativeRotations | None, config: RunConfig):
         arw_secondary=spec.secondary.arw_dprh * DPRH,
         use_delta=secondary is not None,
         drift_q=drift_rw_density(spec.primary, cfg.drift_rw_dph_per_rth),
-        const_link_sigma=np.maximum(cfg.constant_link_sigma_rel * const_prior, 1e-15),
-        const_rw=const_rw,
         axis_b=spec.secondary_axis_b,
         R_bc=spec.R_bc,
         omega_ie_n=earth_rate_n(spec.latitude_deg * DEG),
@@ -156,9 +144,9 @@ def _prepare(log: Log, rotations: RelativeRotations | None, config: RunConfig):
     return problem, stats, warnings, tuple(dict.fromkeys(unobservable))
 
 
-def _result(name, problem, log, stats, warnings, unobservable, R, X, P, t_start, causal=None):
-    states = keyframe_states(problem, R, X, P)
-    t_s, omega_c, omega_f, R_gyro = full_rate(problem, log, states, X)
+def _result(name, problem, log, stats, warnings, unobservable, sol, t_start, causal=None):
+    states = keyframe_states(problem, sol.R_nb, sol.X, sol.P, sol.c, sol.P_c)
+    t_s, omega_c, omega_f, R_gyro = full_rate(problem, log, states, sol.c)
     return EstimationResult(
         estimator=name,
         keyframes=states,
@@ -184,7 +172,7 @@ def run_batch(
     problem, stats, warnings, unobs = _prepare(log, rotations, config)
     sol = solve_batch(problem)
     _count_downweighted(sol.camera_weights, warnings)
-    return _result("batch", problem, log, stats, warnings, unobs, sol.R_nb, sol.X, sol.P, t_start)
+    return _result("batch", problem, log, stats, warnings, unobs, sol, t_start)
 
 
 def run_isam2(
@@ -197,10 +185,7 @@ def run_isam2(
     problem, stats, warnings, unobs = _prepare(log, rotations, config)
     sol = solve_isam2(problem)
     _count_downweighted(sol.camera_weights, warnings)
-    causal = keyframe_states(problem, sol.R_causal, sol.X_causal, sol.P_causal)
-    return _result(
-        "isam2", problem, log, stats, warnings, unobs, sol.R_nb, sol.X, sol.P, t_start, causal
-    )
+    return _result("isam2", problem, log, stats, warnings, unobs, sol, t_start, _causal(problem, sol))
 
 
 def run_fixed_lag(
@@ -222,10 +207,13 @@ def run_fixed_lag(
             reasons,
         )
     _count_downweighted(sol.camera_weights, warnings)
-    causal = keyframe_states(problem, sol.R_causal, sol.X_causal, sol.P_causal)
-    return _result(
-        "fixed-lag", problem, log, stats, warnings, unobs, sol.R_nb, sol.X, sol.P, t_start, causal
-    )
+    causal = _causal(problem, sol)
+    return _result("fixed-lag", problem, log, stats, warnings, unobs, sol, t_start, causal)
+
+
+def _causal(problem, sol):
+    c = sol.causal
+    return keyframe_states(problem, c.R_nb, c.X, c.P, c.c, c.P_c)
 
 
 def _count_downweighted(weights: np.ndarray, warnings: list[str]) -> None:

@@ -1,8 +1,8 @@
 """Vectorised CDR encoding and decoding of "header + fixed float64 fields" ROS 2 messages.
 
-``sensor_msgs/msg/Imu`` (37 doubles), ``geometry_msgs/msg/Vector3Stamped`` (3) and
-``geometry_msgs/msg/QuaternionStamped`` (4) are a ``std_msgs/Header`` followed only by
-float64 values. In little-endian CDR (ROS 2's XCDR1, encapsulation ``00 01 00 00``) such a
+``sensor_msgs/msg/Imu`` (37 doubles), ``geometry_msgs/msg/Vector3Stamped`` (3),
+``geometry_msgs/msg/QuaternionStamped`` (4) and diacube's ``KeyframeState`` (43) and
+``ScalarErrors`` (6) are a ``std_msgs/Header`` followed only by float64 values. In little-endian CDR (ROS 2's XCDR1, encapsulation ``00 01 00 00``) such a
 message is, with offsets counted after the 4-byte encapsulation header::
 
     int32 sec @0 | uint32 nanosec @4 | uint32 len @8 | frame_id bytes + NUL @12 |
@@ -20,8 +20,11 @@ N_DOUBLES = {
     "sensor_msgs/msg/Imu": 37,
     "geometry_msgs/msg/Vector3Stamped": 3,
     "geometry_msgs/msg/QuaternionStamped": 4,
+    "diacube_msgs/msg/KeyframeState": 43,
+    "diacube_msgs/msg/ScalarErrors": 6,
 }
-"""Float64 count after the header, per message type with a fast path."""
+"""Float64 count after the header, per message type with a fast path (fixed-size float64
+arrays such as ``float64[9]`` are contiguous doubles in CDR, with no length prefix)."""
 
 IMU_ANGULAR_VELOCITY = slice(13, 16)
 """Indices of angular_velocity x, y, z among the 37 Imu doubles (after orientation, cov)."""

@@ -31,7 +31,7 @@ from diacube.errors import LogFormatError
 from diacube.frames import matrix_from_quat_wxyz, quat_wxyz_from_matrix
 from diacube.logs import cdr_fast, ros2_schemas
 from diacube.logs.mcap_scan import scan
-from diacube.logs.mcap_writer import Ros2McapWriter, header
+from diacube.logs.mcap_writer import Ros2McapWriter
 from diacube.logs.streams import Log
 from diacube.logs.writer import FORMAT_VERSION, FRAME_BODY, FRAME_NED, stamps_ns
 from diacube.results import CameraStats, EstimationResult, KeyframeStates
@@ -55,43 +55,42 @@ def _write_keyframes(w: Ros2McapWriter, prefix: str, kf: KeyframeStates, t0_ns: 
     w.write_stamped(f"{prefix}scale_factor_sigma_ppm", v3, t, FRAME_BODY, _sigma_diag(kf.P_s) / PPM)
     w.write_stamped(f"{prefix}drift_dph", v3, t, FRAME_BODY, kf.b_g_radps / DPH)
     w.write_stamped(f"{prefix}drift_sigma_dph", v3, t, FRAME_BODY, _sigma_diag(kf.P_bg) / DPH)
-    q = quat_wxyz_from_matrix(kf.R_nb)
-    for k, t_k in enumerate(t.tolist()):
-        hdr = header(t_k, FRAME_BODY)
-        w.write(
-            f"{prefix}scalar_errors",
-            ros2_schemas.SCALAR_ERRORS,
-            {
-                "header": hdr,
-                "secondary_scale_factor_ppm": float(kf.s_h[k] / PPM),
-                "secondary_scale_factor_sigma_ppm": float(np.sqrt(max(kf.var_s_h[k], 0)) / PPM),
-                "secondary_drift_dph": float(kf.b_h_radps[k] / DPH),
-                "secondary_drift_sigma_dph": float(np.sqrt(max(kf.var_b_h[k], 0)) / DPH),
-                "focal_error_ppm": float(kf.f_e[k] / PPM),
-                "focal_error_sigma_ppm": float(np.sqrt(max(kf.var_f_e[k], 0)) / PPM),
-            },
-            t_k,
-        )
-        w.write(
-            f"{prefix}keyframes",
-            ros2_schemas.KEYFRAME_STATE,
-            {
-                "header": hdr,
-                "q_nb_wxyz": q[k].tolist(),
-                "p_att_rad2": kf.P_att_rad2[k].ravel().tolist(),
-                "s": kf.s[k].tolist(),
-                "p_s": kf.P_s[k].ravel().tolist(),
-                "b_g_radps": kf.b_g_radps[k].tolist(),
-                "p_bg": kf.P_bg[k].ravel().tolist(),
-                "s_h": float(kf.s_h[k]),
-                "var_s_h": float(kf.var_s_h[k]),
-                "b_h_radps": float(kf.b_h_radps[k]),
-                "var_b_h": float(kf.var_b_h[k]),
-                "f_e": float(kf.f_e[k]),
-                "var_f_e": float(kf.var_f_e[k]),
-            },
-            t_k,
-        )
+    sd = np.sqrt(np.clip(np.column_stack([kf.var_s_h, kf.var_b_h, kf.var_f_e]), 0.0, None))
+    scalars = np.column_stack(
+        [
+            kf.s_h / PPM,
+            sd[:, 0] / PPM,
+            kf.b_h_radps / DPH,
+            sd[:, 1] / DPH,
+            kf.f_e / PPM,
+            sd[:, 2] / PPM,
+        ]
+    )
+    w.write_stamped(f"{prefix}scalar_errors", ros2_schemas.SCALAR_ERRORS, t, FRAME_BODY, scalars)
+    w.write_stamped(
+        f"{prefix}keyframes", ros2_schemas.KEYFRAME_STATE, t, FRAME_BODY, _state_values(kf)
+    )
+
+
+def _state_values(kf: KeyframeStates) -> np.ndarray:
+    """(K, 43) KeyframeState fields in definition order."""
+    k = len(kf.t_s)
+    return np.column_stack(
+        [
+            quat_wxyz_from_matrix(kf.R_nb),
+            kf.P_att_rad2.reshape(k, 9),
+            kf.s,
+            kf.P_s.reshape(k, 9),
+            kf.b_g_radps,
+            kf.P_bg.reshape(k, 9),
+            kf.s_h,
+            kf.var_s_h,
+            kf.b_h_radps,
+            kf.var_b_h,
+            kf.f_e,
+            kf.var_f_e,
+        ]
+    )
 
 
 def write_estimates(path: str | os.PathLike, result: EstimationResult, log: Log) -> None:
@@ -140,31 +139,25 @@ def _read_keyframes(sc, topic: str, t0: int, where: str) -> KeyframeStates | Non
     data = sc.topics.get(topic)
     if data is None:
         return None
-    from mcap_ros2._dynamic import generate_dynamic
-
-    decode = generate_dynamic(data.schema_name, data.schema_text)[data.schema_name]
-    msgs = [decode(raw) for raw in data.messages()]
-    if not msgs:
-        raise LogFormatError("no keyframe message", where, topic)
-
-    def arr(name: str, shape: tuple) -> np.ndarray:
-        return np.array([getattr(m, name) for m in msgs], float).reshape(len(msgs), *shape)
-
-    t_ns = np.array([m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in msgs])
+    decoded = cdr_fast.decode_blocks(data.blocks(), cdr_fast.N_DOUBLES[ros2_schemas.KEYFRAME_STATE])
+    if decoded is None or not len(decoded[0]):
+        raise LogFormatError("missing or undecodable keyframe states", where, topic)
+    t_ns, v = decoded
+    k = len(t_ns)
     return KeyframeStates(
         t_s=(t_ns - t0) / 1e9,
-        R_nb=matrix_from_quat_wxyz(arr("q_nb_wxyz", (4,))),
-        P_att_rad2=arr("p_att_rad2", (3, 3)),
-        s=arr("s", (3,)),
-        P_s=arr("p_s", (3, 3)),
-        b_g_radps=arr("b_g_radps", (3,)),
-        P_bg=arr("p_bg", (3, 3)),
-        s_h=arr("s_h", ()),
-        var_s_h=arr("var_s_h", ()),
-        b_h_radps=arr("b_h_radps", ()),
-        var_b_h=arr("var_b_h", ()),
-        f_e=arr("f_e", ()),
-        var_f_e=arr("var_f_e", ()),
+        R_nb=matrix_from_quat_wxyz(v[:, 0:4]),
+        P_att_rad2=v[:, 4:13].reshape(k, 3, 3),
+        s=v[:, 13:16],
+        P_s=v[:, 16:25].reshape(k, 3, 3),
+        b_g_radps=v[:, 25:28],
+        P_bg=v[:, 28:37].reshape(k, 3, 3),
+        s_h=v[:, 37],
+        var_s_h=v[:, 38],
+        b_h_radps=v[:, 39],
+        var_b_h=v[:, 40],
+        f_e=v[:, 41],
+        var_f_e=v[:, 42],
     )
 
 

@@ -281,3 +281,36 @@ def _occlude(img: np.ndarray, fraction: float, age_s: float, pano: np.ndarray) -
     out = img.copy()
     out[:, cols] = patch
     return out
+
+
+def render_plane_view(
+    texture: np.ndarray,
+    K: np.ndarray,
+    width_px: int,
+    height_px: int,
+    R_wc: np.ndarray,
+    c_w_m: np.ndarray,
+    plane_depth_m: float,
+    texel_m: float,
+) -> np.ndarray:
+    """Pinhole view of a textured plane ``z_w = plane_depth_m`` (a scene NOT at infinity).
+
+    The camera at ``c_w_m`` with attitude ``R_wc`` sees along the ray ``d_w = R_wc K^-1 p``
+    the plane point ``X = c + lambda d_w``, ``lambda = (depth - c_z) / d_wz``, whose
+    texture pixel is ``(X_x, X_y) / texel_m`` from the texture centre. Translating the
+    camera gives parallax; used to test the frontend's model selection.
+
+    Returns:
+        (H, W) float32 grey image; rays missing the plane are 0.
+    """
+    tex = np.asarray(texture, np.float32)
+    u, v = np.meshgrid(np.arange(width_px, dtype=np.float64), np.arange(height_px))
+    rays = np.stack([u, v, np.ones_like(u)], axis=-1) @ np.linalg.inv(K).T @ np.asarray(R_wc).T
+    c = np.asarray(c_w_m, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lam = (plane_depth_m - c[2]) / rays[..., 2]
+    X = c[:2] + lam[..., None] * rays[..., :2]
+    map_x = (X[..., 0] / texel_m + (tex.shape[1] - 1) / 2).astype(np.float32)
+    map_y = (X[..., 1] / texel_m + (tex.shape[0] - 1) / 2).astype(np.float32)
+    map_x[~(lam > 0)] = -1.0
+    return cv2.remap(tex, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)

@@ -16,6 +16,8 @@ SURVEY_DURATION_S = 150.0
 SCALE_REDUCTION = 10.0
 """The scale-factor error must end below the prior sigma divided by this."""
 ESTIMATOR = "ekf"
+"""Estimator of the error-path tests (fast)."""
+SMOOTHER = "batch"
 
 
 @pytest.fixture(scope="module")
@@ -50,13 +52,13 @@ def test_smooth_writes_estimates_and_summary_that_beat_the_prior(logs, tmp_path,
     log, paths = logs
     out, js = tmp_path / "est.mcap", tmp_path / "s.json"
     code = main(
-        ["smooth", str(paths["survey"]), "-e", ESTIMATOR, "-o", str(out)]
+        ["smooth", str(paths["survey"]), "-e", SMOOTHER, "-o", str(out)]
         + ["--summary-json", str(js), "--quiet"]
     )
     assert code == 0
     _only(tmp_path, ["est.mcap", "s.json"])
     s = json.loads(js.read_text())
-    assert s["estimator"] == ESTIMATOR and s["log"] == str(paths["survey"])
+    assert s["estimator"] == SMOOTHER and s["log"] == str(paths["survey"])
     assert s["duration_s"] == pytest.approx(SURVEY_DURATION_S, abs=0.01)
     truth = np.array(s["scale_factor_ppm"]["truth"])
     err = np.abs(np.array(s["scale_factor_ppm"]["estimate"]) - truth)
@@ -64,7 +66,7 @@ def test_smooth_writes_estimates_and_summary_that_beat_the_prior(logs, tmp_path,
     assert np.all(err < prior_ppm / SCALE_REDUCTION), f"|error| {err} ppm, prior {prior_ppm} ppm"
     assert s["attitude_error_deg"]["heading"]["rms"] > 0
     back = read_estimates(out)
-    assert back.estimator == ESTIMATOR and len(back.t_gyro_s) == len(log.primary.t_s)
+    assert back.estimator == SMOOTHER and len(back.t_gyro_s) == len(log.primary.t_s)
     stdout = capsys.readouterr().out
     assert "scale factor x (ppm)" in stdout and "heading error" in stdout
 

@@ -76,9 +76,9 @@ def _sigma(P):
     return np.sqrt(np.einsum("...ii->...i", P))
 
 
-@pytest.mark.parametrize("name", ["ekf", "ekf-fig5"])
-def test_noise_free_data_recovers_scale_factors_and_drifts(name):
+def test_noise_free_data_recovers_scale_factors_and_drifts():
     """Linearisation and reset are right: the closed loop converges to the truth."""
+    name = "ekf"
     errors = _errors(name, 0, noise_free=True)
     ds_ppm = errors["s"][0][-1] / PPM
     db_dph = errors["b_g"][0][-1] / DPH

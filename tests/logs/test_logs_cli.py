@@ -130,3 +130,19 @@ def test_allan_segment_and_errors(static_log, tmp_path, capsys):
         assert main(["allan", str(path), "-o", str(bad), "--segment", seg]) == 2
         assert msg in _error_line(capsys)
         assert not bad.exists()
+
+
+def test_import_euroc_bad_input_leaves_no_output(tmp_path, capsys):
+    out = tmp_path / "o.mcap"
+    assert main(["import", "euroc", str(tmp_path / "nope"), "-o", str(out)]) == 2
+    assert "no such folder" in _error_line(capsys)
+    imu0 = tmp_path / "ds" / "mav0" / "imu0"
+    imu0.mkdir(parents=True)
+    (imu0 / "data.csv").write_text("#timestamp,wx,wy,wz\n100,0.1,0.2\n")
+    assert main(["import", "euroc", str(tmp_path / "ds"), "-o", str(out)]) == 2
+    assert str(imu0 / "data.csv") in _error_line(capsys)
+    (imu0 / "data.csv").write_text("#timestamp,wx,wy,wz,ax,ay,az\n100,0.1,0.2,0.3,0,0,9.8\n")
+    (imu0 / "sensor.yaml").write_text("%YAML:1.0\nrate_hz: [200\n")
+    assert main(["import", "euroc", str(tmp_path / "ds"), "-o", str(out)]) == 2
+    assert "invalid YAML" in _error_line(capsys)
+    assert not out.exists() and not list(tmp_path.glob(".o.mcap*"))

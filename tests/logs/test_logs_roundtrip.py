@@ -133,7 +133,23 @@ def _generic_fields(schema: str, msg) -> list[float]:
     if schema == ros2_schemas.QUATERNION_STAMPED:
         q = msg.quaternion
         return [q.x, q.y, q.z, q.w]
-    return [msg.vector.x, msg.vector.y, msg.vector.z]
+    if schema == ros2_schemas.VECTOR3_STAMPED:
+        return [msg.vector.x, msg.vector.y, msg.vector.z]
+    out = []
+    for name, size in _float_fields(schema):
+        value = getattr(msg, name)
+        out.extend(value if size else [value])
+    return out
+
+
+def _float_fields(schema: str) -> list[tuple[str, int]]:
+    """(name, array size or 0) of the float64 fields of a diacube_msgs definition."""
+    fields = []
+    for line in ros2_schemas.msgdef(schema).split("=" * 80)[0].splitlines():
+        if line.startswith("float64"):
+            kind, name = line.split()
+            fields.append((name, int(kind[8:-1]) if "[" in kind else 0))
+    return fields
 
 
 def _as_dict(schema: str, msg) -> dict:
@@ -155,7 +171,13 @@ def _as_dict(schema: str, msg) -> dict:
         }
     if schema == ros2_schemas.QUATERNION_STAMPED:
         return {"header": hdr, "quaternion": dict(zip(("x", "y", "z", "w"), v, strict=True))}
-    return {"header": hdr, "vector": dict(zip(("x", "y", "z"), v, strict=True))}
+    if schema == ros2_schemas.VECTOR3_STAMPED:
+        return {"header": hdr, "vector": dict(zip(("x", "y", "z"), v, strict=True))}
+    out, i = {"header": hdr}, 0
+    for name, size in _float_fields(schema):
+        out[name] = v[i : i + size] if size else v[i]
+        i += max(size, 1)
+    return out
 
 
 def test_big_endian_cdr_falls_back_to_generic_decoder():
@@ -181,11 +203,14 @@ def test_files_are_valid_indexed_mcap(tmp_path):
         assert counts["/imu/primary"] == 30_000
         assert counts["/camera/image/compressed"] == 3
         assert len(summary.chunk_indexes) > 1
-        omega = [
-            [m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z]
-            for _, _, _, m in reader.iter_decoded_messages(topics=["/imu/primary"])
-        ]
-        assert_array_equal(np.array(omega), log.primary.omega_b_radps)
+        stamps = [m.log_time for _, _, m in reader.iter_messages(topics=["/imu/primary"])]
+        assert_array_equal(np.array(stamps), stamps_ns(log.primary.t_s))
+        omega = []
+        for _, _, _, m in reader.iter_decoded_messages(topics=["/imu/primary"], reverse=True):
+            omega.append([m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z])
+            if len(omega) == 1000:  # the generic decoder is slow: check the last chunk's end
+                break
+        assert_array_equal(np.array(omega), log.primary.omega_b_radps[::-1][:1000])
         names = {m.name for m in reader.iter_metadata()}
         assert {"diacube.log", "diacube.sensors", "diacube.truth"} <= names
 
@@ -328,3 +353,32 @@ def test_relative_rotation_message_round_trip(tmp_path):
     assert back.t_ref.nanosec == 5 and back.accepted is True
     assert list(back.theta_meas_c) == msg["theta_meas_c"]
     assert list(back.component_names) == ["texture", "residual"]
+
+
+def test_log_written_by_mcap_ros2_writer_is_read(tmp_path):
+    """The docs/log_format.md recipe: a third-party writer (mcap-ros2's own) works."""
+    from mcap_ros2.writer import Writer
+
+    rng = np.random.default_rng(7)
+    t_ns = np.cumsum(rng.integers(4_000_000, 6_000_000, size=200)) + 1_600_000_000 * 10**9
+    omega = rng.normal(size=(200, 3))
+    path = tmp_path / "third_party.mcap"
+    with open(path, "wb") as f, Writer(f) as w:
+        imu = w.register_msgdef(ros2_schemas.IMU, ros2_schemas.msgdef(ros2_schemas.IMU))
+        for t, (wx, wy, wz) in zip(t_ns.tolist(), omega.tolist(), strict=True):
+            msg = {
+                "header": {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": "b"},
+                "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+                "orientation_covariance": [-1.0] + [0.0] * 8,
+                "angular_velocity": {"x": wx, "y": wy, "z": wz},
+                "angular_velocity_covariance": [0.0] * 9,
+                "linear_acceleration": {"x": 0.0, "y": 0.0, "z": 0.0},
+                "linear_acceleration_covariance": [-1.0] + [0.0] * 8,
+            }
+            w.write_message("/imu/primary", imu, msg, log_time=t)
+        w.add_metadata("diacube.sensors", {"latitude_deg": "47.4"})
+    log = read_log(path)
+    assert log.t0_ns == t_ns[0]
+    assert_array_equal(log.t0_ns + np.rint(log.primary.t_s * 1e9).astype(np.int64), t_ns)
+    assert_array_equal(log.primary.omega_b_radps, omega)
+    assert log.sensors.latitude_deg == 47.4

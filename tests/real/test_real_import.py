@@ -28,6 +28,8 @@ XSENS = REAL / "imutk_xsens_multipos" / "xsens_gyro.mat"
 
 ROBOT_LOCALIZATION_IMU_COUNTS = {"test1_mcap": 11865, "test2_mcap": 3061}
 """Imu messages per recording (README.txt of robot_localization_bags)."""
+GENERIC_CHECK_MESSAGES = 1500
+"""Messages compared with the (slow, ~100 µs/msg) generic decoder."""
 XIO_PEAK_DPS = 365.0
 XIO_PEAK_TOL_DPS = 1.0
 XSENS_SCALE_RADPS_PER_COUNT = 1.0 / 6258.0
@@ -132,21 +134,20 @@ def test_robot_localization_bags_read_through_mapping(name, capsys):
         assert len(log.primary.t_s) == ROBOT_LOCALIZATION_IMU_COUNTS[name]
         assert log.secondary is None and log.camera is None and log.truth is None
         assert any("no diacube.sensors metadata" in w for w in log.warnings)
-    # the fast decoder agrees with mcap-ros2's generic decoder on real messages
+    # the fast decoder agrees with mcap-ros2's generic decoder on real messages (file order;
+    # these recordings have no skipped sample)
+    assert log.skipped == {}
     with open(folder / f"{name}.mcap", "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        ref = [
-            (
-                m.header.stamp.sec * 10**9 + m.header.stamp.nanosec,
-                [m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z],
-            )
-            for _, _, _, m in reader.iter_decoded_messages(topics=["/imu/data"])
-        ]
-    t_ref = np.array([r[0] for r in ref])
-    order = np.argsort(t_ref, kind="stable")
-    kept = np.concatenate([[True], np.diff(t_ref[order]) > 0])
-    assert_array_equal(_stamps(log, log.primary), t_ref[order][kept])
-    assert_array_equal(log.primary.omega_b_radps, np.array([r[1] for r in ref])[order][kept])
+        ref = []
+        for _, _, _, m in reader.iter_decoded_messages(topics=["/imu/data"], log_time_order=False):
+            v = m.angular_velocity
+            ref.append((m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, [v.x, v.y, v.z]))
+            if len(ref) == GENERIC_CHECK_MESSAGES:
+                break
+    k = len(ref)
+    assert_array_equal(_stamps(log, log.primary)[:k], [r[0] for r in ref])
+    assert_array_equal(log.primary.omega_b_radps[:k], [r[1] for r in ref])
     assert main(["inspect", str(folder), "--topic", "primary=/imu/data"]) == 0
     out = capsys.readouterr().out
     assert f"{ROBOT_LOCALIZATION_IMU_COUNTS[name]} samples" in out

@@ -1,0 +1,10 @@
+"""Rendered camera sequences shared by the frontend tests (real renderer, real JPEG frames)."""
+
+import pytest
+
+from diacube.frontend.evaluation import RenderedRun, render_and_run
+
+
+@pytest.fixture(scope="session")
+def textured_sequence() -> RenderedRun:
+    return render_and_run(15.0)
