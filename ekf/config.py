@@ -13,10 +13,13 @@ class EkfConfig:
             elapsed interval is applied, the estimated errors are fed back into the
             corrected rates and the attitude, and the error state is reset.
         loop_at_camera_frames: close the loop at every accepted camera test time as well.
-        drift_rw_scale: multiplier on the drift random-walk density derived from the data
-            sheet (rate random walk plus the bias-instability Gauss-Markov process,
-            ``q = rate_rw^2 + 2 sigma_gm^2 / tau``); 0 makes the drifts constant.
+        drift_rw_scale: multiplier on the drift random-walk density (variance per second)
+            derived from the data sheet as the smoothers do (rate random walk plus the
+            bias-instability Gauss-Markov driving density ``2 B^2 / T``); 0 makes the
+            drifts constant.
         scale_factor_rw_ppm_per_rth: random walk of the primary scale factors, ppm/sqrt(h).
+        unknown_attitude_sigma_deg: initial-attitude sigma when the log gives no initial
+            attitude (the filter then starts from identity and warns), deg.
         max_clones: largest number of simultaneous camera reference clones; a reference
             beyond it is not cloned and its measurements are rejected (counted).
     """
@@ -25,4 +28,5 @@ class EkfConfig:
     loop_at_camera_frames: bool = False
     drift_rw_scale: float = 1.0
     scale_factor_rw_ppm_per_rth: float = 0.0
+    unknown_attitude_sigma_deg: float = 10.0
     max_clones: int = 4

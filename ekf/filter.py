@@ -30,11 +30,12 @@ from diacube.ekf.observations import delta_observation, linearize_camera
 from diacube.ekf.propagation import exp_and_right_jacobian, propagate_interval, so3_exp_vector
 from diacube.ekf.timeline import build_timeline, gap_mask, running_integral
 from diacube.errors import ConfigError
+from diacube.factors.random_walk import drift_rw_density
 from diacube.frames import earth_rate_n, skew
 from diacube.frontend.measurements import RelativeRotations
 from diacube.results import CameraStats, KeyframeStates
 from diacube.sensors import GyroSpec, SensorSpec
-from diacube.units import DEG, DPH, DPH_PER_RTH, DPRH, PPM
+from diacube.units import DEG, DPH, DPRH, PPM
 
 ATT = slice(0, 3)
 S = slice(3, 6)
@@ -42,32 +43,23 @@ BG = slice(6, 9)
 SH, BH, FE, Y = 9, 10, 11, 12
 E = slice(3, 11)
 N_BASE = 13
-_DIAG_S = (np.arange(3, 6), np.arange(3, 6))
-_DIAG_BG = (np.arange(6, 9), np.arange(6, 9))
+_ATT_Y = np.ix_([0, 1, 2, Y], [0, 1, 2, Y])
+_DIAG_RW = (np.r_[S, BG, BH], np.r_[S, BG, BH])
 NOT_CLONED = "reference not cloned (ekf.max_clones references open)"
 MAX_CLONES = 32
 """Upper bound of ``EkfConfig.max_clones``."""
 _EYE = {n: np.eye(n) for n in range(N_BASE, N_BASE + 3 * MAX_CLONES + 1, 3)}
 
-FLICKER_FLOOR = 0.664
-"""Allan floor of bias instability B: ``min ADEV = 0.664 B`` (IEEE Std 952-1997, App. C)."""
-GM_ADEV_PEAK = 0.6174
-"""Peak ADEV of a unit-sigma first-order Gauss-Markov process (at tau = 1.89 T)."""
-
 
 def drift_psd(spec: GyroSpec, scale: float) -> float:
-    """Random-walk density of a drift, (rad/s)^2/s: ``rate_rw^2 + 2 sigma_gm^2 / T``.
+    """Random-walk density of a drift, (rad/s)^2/s, times ``scale``.
 
-    The bias instability B is read as the Gauss-Markov process of correlation time
-    ``T = bias_corr_time_s`` whose ADEV peak is the floor ``0.664 B``:
-    ``sigma_gm = 0.664 B / 0.6174``; ``2 sigma_gm^2 / T`` is its driving density, which the
-    filter carries as a random walk.
+    The data sheet is read as the smoothers read it
+    (:func:`diacube.factors.random_walk.drift_rw_density`: rate random walk plus the
+    bias instability as a Gauss-Markov driving density ``2 B^2 / T``), so the EKF and the
+    factor graphs compare on the same noise model.
     """
-    q = (spec.rate_rw_dph_per_rth * DPH_PER_RTH) ** 2
-    if spec.bias_corr_time_s > 0.0:
-        sigma_gm = FLICKER_FLOOR * spec.bias_instability_dph * DPH / GM_ADEV_PEAK
-        q += 2.0 * sigma_gm**2 / spec.bias_corr_time_s
-    return scale * q
+    return scale * drift_rw_density(spec) ** 2
 
 
 @dataclass(frozen=True)
@@ -118,6 +110,8 @@ class _State:
     def feedback(self) -> None:
         """Inject the error state into the nominal values and reset it (steps 212, 216)."""
         x = self.x
+        if not x.any():
+            return
         G = _EYE[len(x)].copy()
         self.R_nb = self.R_nb @ so3_exp_vector(x[ATT])
         G[ATT, ATT] -= 0.5 * skew(x[ATT])
@@ -203,6 +197,7 @@ def run_filter(
     q_b = drift_psd(spec.primary, config.drift_rw_scale)
     q_bh = drift_psd(spec.secondary, config.drift_rw_scale)
     q_s = (config.scale_factor_rw_ppm_per_rth * PPM / 60.0) ** 2
+    q_rw = np.array([q_s] * 3 + [q_b] * 3 + [q_bh])
 
     # --- events -----------------------------------------------------------------------------
     if not config.loop_rate_hz > 0.0:
@@ -331,13 +326,8 @@ def run_filter(
             Phi[ATT, E] = prop.Phi_att_e
             Phi[Y, E] = prop.Phi_y_e
             Q = np.zeros((n, n))
-            Q[ATT, ATT] = prop.Q_att_y[:3, :3]
-            Q[ATT, Y] = prop.Q_att_y[:3, 3]
-            Q[Y, ATT] = prop.Q_att_y[3, :3]
-            Q[Y, Y] = prop.Q_att_y[3, 3]
-            Q[_DIAG_S] = q_s * T
-            Q[_DIAG_BG] = q_b * T
-            Q[BH, BH] = q_bh * T
+            Q[_ATT_Y] = prop.Q_att_y
+            Q[_DIAG_RW] = q_rw * T
             st.x = Phi @ st.x
             st.P = Phi @ st.P @ Phi.T + Q
             i_prev = ev

@@ -13,6 +13,7 @@ The filter is causal: ``keyframes`` and ``causal`` both hold the filtered states
 instants.
 """
 
+import dataclasses
 import time
 
 import numpy as np
@@ -97,9 +98,11 @@ def _run(
     warnings: list[str] = []
     if spec.initial_q_nb_wxyz is None:
         R0 = np.eye(3)
+        sigma_deg = config.ekf.unknown_attitude_sigma_deg
+        spec = dataclasses.replace(spec, initial_attitude_sigma_deg=sigma_deg)
         warnings.append(
-            "log states no initial attitude: starting from identity with sigma "
-            f"{spec.initial_attitude_sigma_deg} deg"
+            f"log states no initial attitude: starting from identity with sigma {sigma_deg} deg"
+            " (no levelling or gyrocompassing: absolute attitude unreliable)"
         )
     else:
         R0 = matrix_from_quat_wxyz(spec.initial_q_nb_wxyz)

@@ -34,8 +34,9 @@ class CameraModel:
 
     @classmethod
     def from_info(cls, info: CameraInfo) -> "CameraModel":
-        return cls(np.asarray(info.K, float), np.asarray(info.D, float), info.width_px,
-                   info.height_px)
+        return cls(
+            np.asarray(info.K, float), np.asarray(info.D, float), info.width_px, info.height_px
+        )
 
     @property
     def distorted(self) -> bool:
@@ -58,8 +59,9 @@ class CameraModel:
         """
         S = np.diag([scale, scale, 1.0])
         S[:2, 2] = 0.5 * scale - 0.5
-        return CameraModel(S @ self.K, self.D, round(self.width_px * scale),
-                           round(self.height_px * scale))
+        return CameraModel(
+            S @ self.K, self.D, round(self.width_px * scale), round(self.height_px * scale)
+        )
 
     def bearings(self, pts_px: np.ndarray) -> np.ndarray:
         """Unit bearings (N, 3) of distorted pixel positions (N, 2)."""

@@ -49,9 +49,8 @@ def save_rotations(path: Path, rotations: RelativeRotations) -> None:
     arrays = {name: getattr(rotations, name) for name in _FIELDS}
     arrays["reason"] = np.array(rotations.reason, dtype=str)
     arrays.update({f"component.{k}": v for k, v in rotations.components.items()})
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez(f, **arrays)
 
 
 def load_rotations(path: Path) -> RelativeRotations:

@@ -61,26 +61,21 @@ def registered_correlation(hp_ref: np.ndarray, hp_warp: np.ndarray, valid: np.nd
 
     Returns 0 when no block has enough valid pixels.
     """
+    br, bc = _BLOCKS
     h, w = hp_ref.shape
-    rows = np.linspace(0, h, _BLOCKS[0] + 1).astype(int)
-    cols = np.linspace(0, w, _BLOCKS[1] + 1).astype(int)
-    a = hp_ref * valid
-    b = hp_warp * valid
-    ab, aa, bb, nv = (
-        cv2.integral(x.astype(np.float64))
-        for x in (a * b, a * a, b * b, valid.astype(np.float64))
-    )
+    h, w = h - h % br, w - w % bc
 
-    def block_sum(s: np.ndarray) -> np.ndarray:
-        return s[rows[1:]][:, cols[1:]] - s[rows[:-1]][:, cols[1:]] - s[rows[1:]][:, cols[:-1]] + (
-            s[rows[:-1]][:, cols[:-1]]
-        )
+    def block_sum(x: np.ndarray) -> np.ndarray:
+        return x[:h, :w].reshape(br, h // br, bc, w // bc).sum(axis=(1, 3), dtype=np.float64)
 
-    area = np.outer(np.diff(rows), np.diff(cols))
-    ok = block_sum(nv) >= _MIN_BLOCK_VALID * area
+    v = valid.astype(np.float32)
+    a = hp_ref * v
+    b = hp_warp * v
+    ok = block_sum(v) >= _MIN_BLOCK_VALID * (h // br) * (w // bc)
     if not ok.any():
         return 0.0
-    num, den = block_sum(ab), np.sqrt(np.maximum(block_sum(aa) * block_sum(bb), 0.0))
+    num = block_sum(a * b)
+    den = np.sqrt(np.maximum(block_sum(a * a) * block_sum(b * b), 0.0))
     ncc = np.where(den > 0, num / np.maximum(den, 1e-12), 0.0)
     return float(np.median(ncc[ok]))
 

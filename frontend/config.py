@@ -46,7 +46,7 @@ class FrontendConfig:
         seed: RANSAC sampling seed.
     """
 
-    max_corners: int = 200
+    max_corners: int = 150
     corner_quality: float = 0.01
     min_corner_distance_px: float = 12.0
     min_reference_corners: int = 60

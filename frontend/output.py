@@ -119,8 +119,9 @@ def plot_rotations(
     if errors_rad is not None:
         ax = axes[1, 0]
         sigma = np.sqrt(np.diagonal(rotations.cov_c_rad2, axis1=1, axis2=2))
-        for k, (name, color) in enumerate(zip("xyz", ("tab:blue", "tab:orange", "tab:purple"),
-                                              strict=True)):
+        for k, (name, color) in enumerate(
+            zip("xyz", ("tab:blue", "tab:orange", "tab:purple"), strict=True)
+        ):
             ax.plot(t[acc], np.degrees(errors_rad[acc, k]), ".", color=color, label=f"err {name}")
             ax.plot(t[acc], np.degrees(sigma[acc, k]), "-", color=color, lw=0.5, alpha=0.6)
         ax.set_ylabel("error, deg (lines: 1 sigma)")

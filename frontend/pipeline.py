@@ -29,14 +29,19 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from diacube.frames import so3_exp, so3_log
 from diacube.frontend import confidence as conf
 from diacube.frontend.bearings import CameraModel
 from diacube.frontend.config import FrontendConfig
 from diacube.frontend.measurements import RelativeRotations
 from diacube.frontend.parallax import chi2_screen, test_two_view
 from diacube.frontend.reference import Reference, keep_after_accepted, make_reference
-from diacube.frontend.rotation import RotationFit, fit_rotation, refine_rotation_focal
+from diacube.frontend.rotation import (
+    RotationFit,
+    exp3,
+    fit_rotation,
+    log3,
+    refine_rotation_focal,
+)
 from diacube.frontend.tracking import normalize_image, track
 from diacube.frontend.warp import InfiniteWarp
 from diacube.logs.streams import CameraFrames
@@ -126,7 +131,7 @@ class Frontend:
     def _predict(self, t_s: float) -> np.ndarray:
         t_last, R_last = self._last
         dt = min(t_s - t_last, _MAX_PREDICTION_S)
-        return R_last @ so3_exp(self._omega_c * dt)
+        return R_last @ exp3(self._omega_c * dt)
 
     # ----------------------------------------------------------------------------------
     def _track_and_fit(self, norm: np.ndarray, R_pred: np.ndarray):
@@ -148,17 +153,23 @@ class Frontend:
         if n < cfg.min_inliers:
             return None, b_ref, b_test, n
         fit = fit_rotation(
-            b_ref, b_test, cam.focal_px, cfg.ransac_threshold_px, cfg.ransac_iterations, self.rng
+            b_ref,
+            b_test,
+            cam.focal_px,
+            cfg.ransac_threshold_px,
+            cfg.ransac_iterations,
+            self.rng,
+            R_prior=R_pred,
         )
         return fit, b_ref, b_test, n
 
     def _measure(self, t_s: float, norm: np.ndarray, tex: float) -> _Row:
-        cfg, cam, ref = self.config, self.camera, self.reference
+        cfg, ref = self.config, self.reference
         row = _Row(t_ref=ref.t_s)
         R_pred = self._predict(t_s)
         fit, b_ref, b_test, n = self._track_and_fit(norm, R_pred)
         if fit is not None:
-            off = np.linalg.norm(so3_log(R_pred.T @ fit.R_cref_ctest))
+            off = np.linalg.norm(log3(R_pred.T @ fit.R_cref_ctest))
             if off > np.radians(cfg.refine_angle_deg):
                 fit2, b2r, b2t, n2 = self._track_and_fit(norm, fit.R_cref_ctest)
                 if fit2 is not None:
@@ -213,7 +224,11 @@ class Frontend:
         cfg, cam = self.config, self.camera
         inl = fit.inliers
         theta, cov, kappa, e = refine_rotation_focal(
-            fit.R_cref_ctest, b_ref[inl], b_test[inl], cam.focal_px, max(fit.sigma_px, 1e-3),
+            fit.R_cref_ctest,
+            b_ref[inl],
+            b_test[inl],
+            cam.focal_px,
+            max(fit.sigma_px, 1e-3),
             cfg.focal_error_sigma,
         )
         rotation = (fit.R_cref_ctest, theta, cov, kappa, inl, False)
@@ -225,30 +240,38 @@ class Frontend:
             # to be a parallax that matters: no two-view test needed.
             return (*rotation, 0.0)
         test = test_two_view(
-            b_ref, b_test, fit.R_cref_ctest, cam, cfg.ransac_threshold_px,
-            cfg.model_test_alpha, cfg.seed, cfg.focal_error_sigma, cfg.min_parallax_px,
+            b_ref,
+            b_test,
+            fit.R_cref_ctest,
+            cam,
+            cfg.ransac_threshold_px,
+            cfg.model_test_alpha,
+            cfg.seed,
+            cfg.focal_error_sigma,
+            cfg.min_parallax_px,
         )
         if test is None or test.pure_rotation:
             return (*rotation, 0.0 if test is None else test.parallax_px)
         if test.inliers.sum() < cfg.min_inliers:
             return None, None, None, 1.0, inl, True, test.parallax_px
         R2 = test.R_cref_ctest
-        return R2, so3_log(R2), test.cov_theta_rad2, 1.0, test.inliers, True, test.parallax_px
+        return R2, log3(R2), test.cov_theta_rad2, 1.0, test.inliers, True, test.parallax_px
 
     # ----------------------------------------------------------------------------------
     def _update_reference(
         self, index: int, t_s: float, norm: np.ndarray, tex: float, row: _Row
     ) -> None:
         if row.accepted:
-            R = so3_exp(row.theta)
+            R = exp3(row.theta)
             t_last, R_last = self._last
             if t_s > t_last:
-                self._omega_c = so3_log(R_last.T @ R) / (t_s - t_last)
+                self._omega_c = log3(R_last.T @ R) / (t_s - t_last)
             self._last = (t_s, R)
             angle = float(np.linalg.norm(row.theta))
             n_tracked = int(row.comp["n_tracked"])
-            if not keep_after_accepted(angle, n_tracked, self.reference, t_s, self.camera,
-                                       self.config):
+            if not keep_after_accepted(
+                angle, n_tracked, self.reference, t_s, self.camera, self.config
+            ):
                 self._set_reference(index, t_s, norm, tex)
             return
         # Rejected: a usable current image means the relation to the reference failed.

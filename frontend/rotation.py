@@ -30,7 +30,35 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diacube.frames import skew, so3_exp, so3_log
+from diacube.frames import skew, so3_log
+
+
+def exp3(theta: np.ndarray) -> np.ndarray:
+    """Rodrigues ``Exp`` of ONE rotation vector (3,) -> (3, 3); the frontend's hot loops call
+    it thousands of times, where the vectorised :func:`diacube.frames.so3_exp` (scipy)
+    costs ~20 us of overhead per call."""
+    phi = float(np.sqrt(theta @ theta))
+    W = skew(theta)
+    if phi < 1e-8:
+        return np.eye(3) + W
+    return np.eye(3) + (np.sin(phi) / phi) * W + ((1.0 - np.cos(phi)) / phi**2) * (W @ W)
+
+
+def log3(R: np.ndarray) -> np.ndarray:
+    """``Log`` of ONE rotation (3, 3) -> (3,), the inverse of :func:`exp3` (angles < pi;
+    near pi it defers to :func:`diacube.frames.so3_log`)."""
+    c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
+    phi = float(np.arccos(c))
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if phi < 1e-8:
+        return 0.5 * v
+    if phi > np.pi - 1e-3:
+        return so3_log(R)
+    return (phi / (2.0 * np.sin(phi))) * v
+
+
+PRIOR_INLIER_FRACTION = 0.8
+"""A predicted rotation explaining this fraction of the points replaces RANSAC."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -126,7 +154,7 @@ def refine_rotation(
         JtJ = J2.T @ J2
         Jte = J2.T @ e.ravel()
         d = -np.linalg.solve(JtJ, Jte)
-        R = R @ so3_exp(d)
+        R = R @ exp3(d)
         if np.linalg.norm(d) < 1e-10:
             break
     e, J = image_residuals(R, b_ref, b_test, focal_px)
@@ -168,7 +196,7 @@ def refine_rotation_focal(
     focal_px: float,
     sigma_px: float,
     focal_error_sigma: float,
-    iterations: int = 3,
+    iterations: int = 2,
 ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
     """Joint Gauss-Newton over (R, kappa) with the kappa prior (module docstring, step 3).
 
@@ -181,6 +209,7 @@ def refine_rotation_focal(
     x_test = b_test[:, :2] / b_test[:, 2:3]
     kappa = 1.0
     w_prior = sigma_px / focal_error_sigma  # prior residual in pixel units
+
     def cost(e: np.ndarray, k: float) -> float:
         return float(np.sum(e**2)) + (w_prior * (k - 1.0)) ** 2
 
@@ -193,7 +222,7 @@ def refine_rotation_focal(
         g[3] += w_prior**2 * (kappa - 1.0)
         step = -np.linalg.solve(H, g)
         for _halving in range(4):  # backtracking: never accept a cost increase
-            R_new, k_new = R @ so3_exp(step[:3]), kappa + step[3]
+            R_new, k_new = R @ exp3(step[:3]), kappa + step[3]
             e_new, J_new = _focal_residuals(R_new, k_new, x_ref, x_test, focal_px)
             if cost(e_new, k_new) <= cost(e, kappa):
                 R, kappa, e, J = R_new, k_new, e_new, J_new
@@ -205,7 +234,7 @@ def refine_rotation_focal(
     H = J2.T @ J2
     H[3, 3] += w_prior**2
     cov_x = sigma_px**2 * np.linalg.inv(H)
-    theta = so3_log(R)
+    theta = log3(R)
     scale = np.array([1.0 / kappa, 1.0 / kappa, 1.0])
     G = np.zeros((3, 4))
     G[:, :3] = np.diag(scale) @ right_jacobian_inv(theta)
@@ -220,12 +249,25 @@ def fit_rotation(
     threshold_px: float,
     iterations: int,
     rng: np.random.Generator,
+    R_prior: np.ndarray | None = None,
 ) -> RotationFit | None:
-    """RANSAC + Gauss-Newton rotation fit (module docstring); None with fewer than 3 points."""
+    """RANSAC + Gauss-Newton rotation fit (module docstring); None with fewer than 3 points.
+
+    With ``R_prior`` (a predicted rotation), RANSAC is skipped when the prior alone already
+    has at least PRIOR_INLIER_FRACTION of the points within the threshold.
+    """
     n = len(b_ref)
     if n < 3:
         return None
-    R, inl = ransac_rotation(b_ref, b_test, threshold_px / focal_px, iterations, rng)
+    inl = None
+    if R_prior is not None:
+        e, _ = image_residuals(R_prior, b_ref, b_test, focal_px)
+        inl = np.sum(e**2, axis=1) < threshold_px**2
+        R = R_prior
+        if inl.mean() < PRIOR_INLIER_FRACTION:
+            inl = None
+    if inl is None:
+        R, inl = ransac_rotation(b_ref, b_test, threshold_px / focal_px, iterations, rng)
     if inl.sum() < 3:
         return None
     R, _ = refine_rotation(R, b_ref[inl], b_test[inl], focal_px, iterations=2)
@@ -238,7 +280,7 @@ def fit_rotation(
     m = int(inl.sum())
     sigma2 = float(np.sum(e[inl] ** 2)) / max(2 * m - 3, 1)
     cov_d = sigma2 * np.linalg.inv(JtJ)
-    Jri = right_jacobian_inv(so3_log(R))
+    Jri = right_jacobian_inv(log3(R))
     return RotationFit(
         R_cref_ctest=R,
         inliers=inl,

@@ -62,12 +62,14 @@ def track(
         "criteria": _LK_CRITERIA,
     }
     p0 = pts_ref.reshape(-1, 1, 2)
-    p1, st1, _ = cv2.calcOpticalFlowPyrLK(img_ref, img_warped, p0, p0.copy(), **lk,
-                                          flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+    p1, st1, _ = cv2.calcOpticalFlowPyrLK(
+        img_ref, img_warped, p0, p0.copy(), **lk, flags=cv2.OPTFLOW_USE_INITIAL_FLOW
+    )
     # The backward track starts at the true answer's neighbourhood: one level suffices.
     lk["maxLevel"] = min(1, config.klt_levels)
-    p0b, st2, _ = cv2.calcOpticalFlowPyrLK(img_warped, img_ref, p1, p0.copy(), **lk,
-                                           flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+    p0b, st2, _ = cv2.calcOpticalFlowPyrLK(
+        img_warped, img_ref, p1, p0.copy(), **lk, flags=cv2.OPTFLOW_USE_INITIAL_FLOW
+    )
     fb = np.linalg.norm((p0b - p0).reshape(-1, 2), axis=1)
     ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < config.fb_max_px)
     return p1.reshape(-1, 2), ok

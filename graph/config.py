@@ -38,7 +38,7 @@ class SmootherConfig:
     drift_rw_dph_per_rth: float = -1.0
     unknown_attitude_sigma_deg: float = 10.0
     batch_max_iterations: int = 8
-    batch_tolerance: float = 1e-7
+    batch_tolerance: float = 1e-5
     fixed_lag_s: float = 40.0
     isam2_preintegration_chunk: int = 10
     isam2_wildfire_threshold: float = 1e-6

@@ -31,6 +31,10 @@ CORRECTED_FRACTION = 0.1
 """A term is 'corrected' when its final error and sigma fall below this fraction of the prior."""
 UNCORRECTED_FRACTION = 0.7
 """A term is 'not corrected' when its final sigma stays above this fraction of the prior."""
+EARLY_S = 120.0
+"""The batch-vs-EKF comparison window at the start of the log."""
+BATCH_EARLY_RATIO_MAX = 0.5
+"""Batch attitude RMS over the first EARLY_S over the EKF's, at most (issue 5)."""
 CAMERA_SCALE_RATIO_MIN = 2.0
 """camera-primaries scale-factor sigma about the optical axis over the full EKF's, at least."""
 
@@ -194,3 +198,59 @@ def test_table_full_estimators_correct_scale_factor_and_drift(name):
     assert np.all(np.abs(f["db"]) < CORRECTED_FRACTION * f["b_prior"]), f["db"] / DPH
     assert np.all(_sigma(f["P_bg"]) < CORRECTED_FRACTION * f["b_prior"])
     assert _result(name, 0).unobservable == ()
+
+
+# --- batch smoother vs EKF (issue 5) ---------------------------------------------------------
+
+
+@functools.cache
+def _batch(seed: int):
+    from diacube.graph.run import run_batch
+
+    log, rotations = _log(seed, False)
+    return run_batch(log, rotations, RunConfig())
+
+
+def _attitude_error_from_start(log, k):
+    """Attitude error with the estimate's initial offset removed (aligned at the first keyframe).
+
+    The absolute attitude is observable only through the initial prior (plus a little
+    gyrocompassing through the camera), so a smoother may shift the whole trajectory by a
+    constant rotation within that prior; the filter cannot move its past. What the smoother
+    carries back is the attitude change since the start.
+    """
+    R_true = truth_attitude_at(log, k.t_s)
+    align = R_true[0] @ k.R_nb[0].T
+    return so3_log(np.einsum("kji,kjl->kil", align @ k.R_nb, R_true))
+
+
+def test_batch_attitude_error_over_the_first_two_minutes_is_at_most_half_the_ekfs():
+    log, _ = _log(0, False)
+    rms = {}
+    for name, result in (("ekf", _result("ekf", 0)), ("batch", _batch(0))):
+        k = result.keyframes
+        early = k.t_s <= k.t_s[0] + EARLY_S
+        rms[name] = float(np.sqrt(np.mean(_attitude_error_from_start(log, k)[early] ** 2)))
+    assert rms["batch"] <= BATCH_EARLY_RATIO_MAX * rms["ekf"], (
+        f"attitude RMS over the first {EARLY_S:.0f} s (rad): batch {rms['batch']:.3g}, "
+        f"EKF {rms['ekf']:.3g}, allowed ratio {BATCH_EARLY_RATIO_MAX}"
+    )
+
+
+def test_batch_and_ekf_agree_within_their_sigmas_at_the_end():
+    ekf = _result("ekf", 0).keyframes
+    batch = _batch(0).keyframes
+    assert abs(ekf.t_s[-1] - batch.t_s[-1]) < 1e-9
+    for name, a, Pa, b, Pb in (
+        ("s", ekf.s[-1], ekf.P_s[-1], batch.s[-1], batch.P_s[-1]),
+        ("b_g", ekf.b_g_radps[-1], ekf.P_bg[-1], batch.b_g_radps[-1], batch.P_bg[-1]),
+        (
+            "att",
+            np.zeros(3),
+            ekf.P_att_rad2[-1],
+            so3_log(ekf.R_nb[-1].T @ batch.R_nb[-1]),
+            batch.P_att_rad2[-1],
+        ),
+    ):
+        sigma = np.sqrt(np.diag(Pa) + np.diag(Pb))
+        assert np.all(np.abs(a - b) < N_SIGMA * sigma), f"{name}: {np.abs(a - b) / sigma} sigmas"

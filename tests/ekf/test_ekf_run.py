@@ -105,6 +105,14 @@ def test_camera_times_between_gyro_samples_are_split_exactly():
     att_off = _errors(log, off)[2]
     assert abs(att_on - att_off) < SPLIT_ATT_TOL_DEG, (att_on, att_off)
     assert len(off.R_nb_gyro) == len(log.primary.t_s)
+    # the loop may also close at the camera frames (between gyro samples)
+    at_frames = ekf_run.run_ekf(
+        log,
+        truth_fed_rotations(log, 5, t_frames_s=t_frames),
+        RunConfig(ekf=EkfConfig(loop_at_camera_frames=True)),
+    )
+    assert np.all(np.isin(np.round(t_frames[1:], 9), np.round(at_frames.keyframes.t_s, 9)))
+    assert abs(_errors(log, at_frames)[2] - att_off) < SPLIT_ATT_TOL_DEG
 
 
 def test_log_without_secondary_runs_with_a_warning_and_lists_what_it_cannot_observe():
@@ -169,6 +177,8 @@ def test_initial_attitude_missing_warns_and_sensor_overrides_apply():
     result = ekf_run.run_primaries_only(no_q, None, RunConfig())
     assert any("no initial attitude" in w for w in result.warnings)
     assert_allclose(result.R_nb_gyro[0], np.eye(3), rtol=0, atol=0)
+    sigma0 = np.sqrt(np.diag(result.keyframes.P_att_rad2[0])) / DEG
+    assert_allclose(sigma0, EkfConfig().unknown_attitude_sigma_deg, rtol=1e-12, atol=0)
     config = RunConfig(sensor_overrides={"primary": {"scale_factor_sigma_ppm": 1000.0}})
     k = ekf_run.run_primaries_only(log, None, config).keyframes
     assert_allclose(np.sqrt(np.diag(k.P_s[-1])) / PPM, 1000.0, rtol=1e-9, atol=0)

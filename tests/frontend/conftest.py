@@ -7,4 +7,4 @@ from diacube.frontend.evaluation import RenderedRun, render_and_run
 
 @pytest.fixture(scope="session")
 def textured_sequence() -> RenderedRun:
-    return render_and_run(15.0)
+    return render_and_run(12.0)

@@ -43,7 +43,10 @@ def test_euroc_static_frames() -> None:
         gyro_c.append(log.sensors.R_bc.T @ theta_b)
     gyro_c = np.array(gyro_c)
     np.testing.assert_allclose(
-        rot.theta_meas_c / DEG, gyro_c / DEG, rtol=0, atol=GYRO_AGREEMENT_TOL_DEG,
+        rot.theta_meas_c / DEG,
+        gyro_c / DEG,
+        rtol=0,
+        atol=GYRO_AGREEMENT_TOL_DEG,
         err_msg="camera vs gyro rotation (deg)",
     )
     static = np.linalg.norm(gyro_c, axis=1) < STATIC_GYRO_DEG * DEG

@@ -1,0 +1,197 @@
+"""Image frontend: speed vs JPEG decode, accuracy, and alternative methods side by side.
+
+One rendered 640x480 sequence (survey-like rotations, focal error 0.5 %, default noise), in
+one process:
+
+- JPEG decode time per frame alone, and the frontend's time per frame without decoding
+  (``run_frontend`` wall time minus the decode time), and their ratio (target <= 3);
+- the frontend's median errors vs truth (perpendicular / axial, targets 0.01 / 0.03 deg)
+  and NEES mean (3 when the covariance is consistent);
+- alternatives on the same (reference, test) pairs the frontend chose:
+  ``klt_kabsch``: plain pyramidal KLT from the reference (no registration, no focal fit)
+  with the same RANSAC + Gauss-Newton rotation; ``essential``: the same tracks through
+  OpenCV ``findEssentialMat`` + ``recoverPose`` (the essential-matrix-only route); ``ecc``:
+  ECC homography alignment (``cv2.findTransformECC``) of the reference onto the test image,
+  rotation ``R = orth(K^-1 H K)^T``, initialised from the previous pair. Each with its time
+  per frame and median errors.
+"""
+
+import time
+
+import cv2
+import numpy as np
+
+from diacube.benchmarks.rows import BenchRow
+from diacube.frames import so3_log
+from diacube.frontend import evaluation
+from diacube.frontend.bearings import CameraModel
+from diacube.frontend.config import FrontendConfig
+from diacube.frontend.pipeline import decode
+from diacube.frontend.rotation import fit_rotation, kabsch
+from diacube.units import DEG
+
+FRONTEND_DECODE_RATIO_TARGET = 3.0
+"""Issue 4: frontend time per frame <= 3x the JPEG decode time."""
+PERP_TARGET_DEG = 0.01
+AXIAL_TARGET_DEG = 0.03
+DURATION_S = {True: 10.0, False: 40.0}
+"""Sequence length (quick, full)."""
+ALT_PAIRS = {True: 20, False: 60}
+"""Pairs measured by the alternative methods."""
+BENCH = "frontend"
+
+
+def _medians(err_rad: np.ndarray) -> tuple[float, float]:
+    return (
+        float(np.median(np.abs(err_rad[:, :2])) / DEG),
+        float(np.median(np.abs(err_rad[:, 2])) / DEG),
+    )
+
+
+def _klt_tracks(img_ref, img_test, cfg: FrontendConfig):
+    p0 = cv2.goodFeaturesToTrack(
+        img_ref, cfg.max_corners, cfg.corner_quality, cfg.min_corner_distance_px, blockSize=7
+    )
+    lk = {"winSize": (21, 21), "maxLevel": 4}
+    p1, st, _ = cv2.calcOpticalFlowPyrLK(img_ref, img_test, p0, None, **lk)
+    p0b, st2, _ = cv2.calcOpticalFlowPyrLK(img_test, img_ref, p1, None, **lk)
+    ok = (st.ravel() == 1) & (st2.ravel() == 1)
+    ok &= np.linalg.norm((p0b - p0).reshape(-1, 2), axis=1) < cfg.fb_max_px
+    return p0.reshape(-1, 2)[ok], p1.reshape(-1, 2)[ok]
+
+
+def _alternatives(run: evaluation.RenderedRun, n_pairs: int) -> dict[str, tuple]:
+    cam = run.camera
+    model = CameraModel.from_info(cam.info)
+    K = model.K
+    cfg = FrontendConfig()
+    rot = run.rotations
+    idx_of = {round(t * 1e6): k for k, t in enumerate(cam.t_s)}
+    images = [decode(d) for d in cam.data]
+    pairs = [i for i in range(len(rot)) if rot.accepted[i]][:n_pairs]
+    expected = rot.theta_meas_c - run.errors_rad
+    rng = np.random.default_rng(0)
+    out = {}
+    # klt_kabsch and essential share the tracks (tracking time counted in both).
+    errs_k, errs_e, t_track, t_k, t_e = [], [], 0.0, 0.0, 0.0
+    for i in pairs:
+        a = images[idx_of[round(rot.t_ref_s[i] * 1e6)]]
+        b = images[idx_of[round(rot.t_test_s[i] * 1e6)]]
+        s = time.perf_counter()
+        p0, p1 = _klt_tracks(a, b, cfg)
+        t_track += time.perf_counter() - s
+        s = time.perf_counter()
+        fit = fit_rotation(
+            model.bearings(p0),
+            model.bearings(p1),
+            model.focal_px,
+            cfg.ransac_threshold_px,
+            cfg.ransac_iterations,
+            rng,
+        )
+        t_k += time.perf_counter() - s
+        errs_k.append(so3_log(fit.R_cref_ctest) - expected[i])
+        s = time.perf_counter()
+        E, _ = cv2.findEssentialMat(p0, p1, K, cv2.RANSAC, 0.999, cfg.ransac_threshold_px)
+        _, R21, _, _ = cv2.recoverPose(E[:3], p0, p1, K)
+        t_e += time.perf_counter() - s
+        errs_e.append(so3_log(R21.T) - expected[i])
+    n = len(pairs)
+    out["klt_kabsch"] = ((t_track + t_k) / n, np.array(errs_k))
+    out["essential"] = ((t_track + t_e) / n, np.array(errs_e))
+    # ECC: homography of the reference onto the test image, warm-started from the last pair.
+    errs, t_ecc = [], 0.0
+    H = np.eye(3, dtype=np.float32)
+    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-5)
+    last_ref = None
+    for i in pairs:
+        a = images[idx_of[round(rot.t_ref_s[i] * 1e6)]]
+        b = images[idx_of[round(rot.t_test_s[i] * 1e6)]]
+        if last_ref != rot.t_ref_s[i]:
+            H = np.eye(3, dtype=np.float32)
+            last_ref = rot.t_ref_s[i]
+        s = time.perf_counter()
+        try:
+            _, H = cv2.findTransformECC(
+                cv2.pyrDown(a), cv2.pyrDown(b), H, cv2.MOTION_HOMOGRAPHY, criteria, None, 5
+            )
+        except cv2.error:
+            H = np.eye(3, dtype=np.float32)
+        t_ecc += time.perf_counter() - s
+        S = np.diag([0.5, 0.5, 1.0])
+        S[:2, 2] = -0.25
+        H_full = np.linalg.inv(S) @ H.astype(float) @ S  # test px -> reference px
+        M = np.linalg.inv(K) @ H_full @ K  # ~ R_cref_ctest^T up to scale
+        R = kabsch(M.T[None], np.eye(3)[None])[0].T  # nearest rotation to M, transposed
+        errs.append(so3_log(R) - expected[i])
+    out["ecc"] = (t_ecc / n, np.array(errs))
+    return out
+
+
+def run(quick: bool = False) -> list[BenchRow]:
+    """Measure the frontend and the alternatives on one rendered sequence."""
+    seq = evaluation.render_and_run(DURATION_S[quick])
+    cam, rot = seq.camera, seq.rotations
+    s = time.perf_counter()
+    for d in cam.data:
+        decode(d)
+    decode_s = (time.perf_counter() - s) / len(cam.data)
+    # Repeat the frontend run now that the decode was timed (same process, warm caches).
+    from diacube.frontend.pipeline import run_frontend
+
+    s = time.perf_counter()
+    run_frontend(cam, FrontendConfig(), progress=False)
+    total_s = (time.perf_counter() - s) / len(cam.data)
+    frontend_s = total_s - decode_s
+    perp, axial = _medians(seq.errors_rad[rot.accepted])
+    acc = rot.accepted
+    nees = evaluation.nees(rot.subset(acc), seq.errors_rad[acc])
+    note = f"{len(cam.data)} frames 640x480 JPEG q90, rendered survey-like rotations"
+    rows = [
+        BenchRow(BENCH, "decode_ms_per_frame", decode_s * 1e3, "ms", note=note),
+        BenchRow(BENCH, "frontend_ms_per_frame_excl_decode", frontend_s * 1e3, "ms", note=note),
+        BenchRow(BENCH, "frontend_fps_incl_decode", 1.0 / total_s, "frames/s", note=note),
+        BenchRow(
+            BENCH,
+            "frontend_over_decode",
+            frontend_s / decode_s,
+            "ratio",
+            target=FRONTEND_DECODE_RATIO_TARGET,
+            note=note,
+        ),
+        BenchRow(
+            BENCH,
+            "median_error_perp_deg",
+            perp,
+            "deg",
+            "accuracy",
+            PERP_TARGET_DEG,
+            note="frontend",
+        ),
+        BenchRow(
+            BENCH,
+            "median_error_axial_deg",
+            axial,
+            "deg",
+            "accuracy",
+            AXIAL_TARGET_DEG,
+            note="frontend",
+        ),
+        BenchRow(BENCH, "nees_mean", float(nees.mean()), "1", "accuracy", note="3 when consistent"),
+        BenchRow(BENCH, "accepted_fraction", float(acc.mean()), "1", "accuracy"),
+    ]
+    for name, (sec, err) in _alternatives(seq, ALT_PAIRS[quick]).items():
+        p, a = _medians(err)
+        alt = f"alternative {name}, {len(err)} pairs"
+        rows += [
+            BenchRow(BENCH, f"{name}_ms_per_frame_excl_decode", sec * 1e3, "ms", note=alt),
+            BenchRow(BENCH, f"{name}_median_error_perp_deg", p, "deg", "accuracy", note=alt),
+            BenchRow(BENCH, f"{name}_median_error_axial_deg", a, "deg", "accuracy", note=alt),
+        ]
+    for r in rows:
+        print(f"{r.name:42s} {r.value:10.4f} {r.unit:8s} {r.note}")
+    return rows
+
+
+if __name__ == "__main__":
+    run(quick=True)

@@ -1,0 +1,89 @@
+"""Fixed-lag smoother: ``gtsam.IncrementalFixedLagSmoother`` over a bounded window (DESIGN §5).
+
+Same factors and linearisation as :mod:`diacube.graph.isam`; keyframes older than
+``fixed_lag_s`` are marginalised, so memory and cost per update stay flat over the log.
+The constants' timestamp is re-sent with every update (otherwise they would be
+marginalised once out of the lag) and ``findUnusedFactorSlots`` is on (DESIGN §5 pitfalls).
+A keyframe's reported estimate is the one it had when it left the window (lag-smoothed);
+camera measurements whose reference keyframe already left the window are rejected and
+counted.
+"""
+
+import dataclasses
+
+import gtsam
+import numpy as np
+
+from diacube.graph.batch import Solution
+from diacube.graph.isam import IncrementalGraph, _Collector
+from diacube.graph.keys import CONST_KEY, state_key
+from diacube.graph.problem import Problem
+
+
+class FixedLagGraph(IncrementalGraph):
+    """IncrementalFixedLagSmoother with exactly linear factors (no relinearisation), QR."""
+
+    def __init__(self, problem: Problem, on_leave):
+        super().__init__(problem)
+        params = gtsam.ISAM2Params()
+        params.enableRelinearization = False
+        params.setFactorization("QR")
+        params.evaluateNonlinearError = False
+        params.findUnusedFactorSlots = True
+        self.lag = problem.config.fixed_lag_s
+        self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag, params)
+        self.weights = np.ones(len(problem.camera.i))
+        self.rejected_outside_window = 0
+        self.oldest = 0
+        self.on_leave = on_leave
+        self.t = problem.intervals.t_kf_s
+
+    def update(self, g, values, k) -> None:
+        t_now = self.t[k]
+        while self.oldest < k and self.t[self.oldest] < t_now - self.lag:
+            self.on_leave(self.oldest)
+            self.oldest += 1
+        stamps = gtsam.FixedLagSmootherKeyTimestampMap()
+        for key in values.keys():
+            stamps.insert((key, t_now))
+        if not values.exists(CONST_KEY):
+            stamps.insert((CONST_KEY, t_now))
+        self.smoother.update(g, values, stamps)
+
+    def estimate(self, key: int) -> np.ndarray:
+        return self.smoother.calculateEstimateVector(key)
+
+    def available(self, k: int) -> bool:
+        return k >= self.oldest
+
+    def covariance(self, key: int) -> np.ndarray:
+        return self.smoother.marginalCovariance(key)
+
+
+def solve_fixed_lag(problem: Problem) -> Solution:
+    """Run the fixed-lag smoother over the log (causal solution in ``Solution.causal``)."""
+    K, n_c = problem.K, problem.layout.dim
+    final = _Collector(K, n_c)
+    causal = _Collector(K, n_c)
+    want_cov = problem.config.causal_covariances
+
+    def read(k, out, with_cov=True):
+        R, x = graph.state(k)
+        c = graph.constants()
+        sx, sc = graph.sx, graph.sc
+        if with_cov:
+            P = graph.covariance(state_key(k)) * np.outer(sx, sx)
+            Pc = graph.covariance(CONST_KEY) * np.outer(sc, sc)
+        else:
+            P, Pc = np.zeros((6, 6)), np.zeros((n_c, n_c))
+        out.put(k, R, x, P, c, Pc)
+
+    graph = FixedLagGraph(problem, lambda k: read(k, final))
+    graph.run(lambda k: read(k, causal, want_cov))
+    for k in range(graph.oldest, K):
+        read(k, final)
+    return dataclasses.replace(
+        final.solution(graph.weights),
+        causal=causal.solution(graph.weights),
+        rejected_outside_window=graph.rejected_outside_window,
+    )
