@@ -23,8 +23,9 @@ FIXED_LAG_MEMORY_RATIO_MAX = 1.2
 
 _CHILD = """
 import json, resource, sys, time
+import numpy as np
 from diacube.config import RunConfig
-from diacube.graph.run import run_batch, run_isam2, run_fixed_lag
+from diacube.graph.run import _prepare, run_batch, run_isam2, run_fixed_lag
 from diacube.sim.simulate import simulate_log
 from diacube.testing import truth_fed_rotations
 name, duration = sys.argv[1], float(sys.argv[2])
@@ -32,12 +33,17 @@ log = simulate_log("survey", duration, 0, images=False, progress=False)
 rot = truth_fed_rotations(log, 0)
 base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 t = time.perf_counter()
-res = {"batch": run_batch, "isam2": run_isam2, "fixed-lag": run_fixed_lag}[name](log, rot, RunConfig())
+run = {"batch": run_batch, "isam2": run_isam2, "fixed-lag": run_fixed_lag}[name]
+res = run(log, rot, RunConfig())
 dt = time.perf_counter() - t
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-out = res.omega_corrected_b_radps.nbytes * 5 + res.keyframes.R_nb.nbytes * 8
+def arrays(obj):
+    return sum(v.nbytes for v in vars(obj).values() if isinstance(v, np.ndarray))
+out = arrays(res) + arrays(res.keyframes) + (arrays(res.causal) if res.causal else 0)
+inp = arrays(_prepare(log, rot, RunConfig())[0].intervals)
 print(json.dumps({"time_s": dt, "peak_mib": peak / 1024, "base_mib": base / 1024,
-                  "output_mib": out / 2**20, "keyframes": len(res.keyframes.t_s)}))
+                  "output_mib": out / 2**20, "input_repr_mib": inp / 2**20,
+                  "keyframes": len(res.keyframes.t_s)}))
 """
 
 
@@ -77,7 +83,11 @@ def _custom_vs_builtin(n: int) -> tuple[float, float]:
     lg.add(gtsam.JacobianFactor(0, np.eye(3) * 10, np.zeros(3), unit))
     for _ in range(2):
         for k in range(n - 1):
-            lg.add(gtsam.JacobianFactor(k, -np.eye(3) * 10, k + 1, np.eye(3) * 10, np.full(3, 10.0), unit))
+            lg.add(
+                gtsam.JacobianFactor(
+                    k, -np.eye(3) * 10, k + 1, np.eye(3) * 10, np.full(3, 10.0), unit
+                )
+            )
         lg.optimize()
     return t_custom, time.perf_counter() - t
 
@@ -87,7 +97,9 @@ def run(quick: bool = False) -> list[BenchRow]:
     short = 120.0 if quick else 600.0
     a, b = _child("batch", short), _child("batch", 2 * short)
     ratio = b["time_s"] / a["time_s"]
-    print(f"batch {short:.0f} s log: {a['time_s']:.2f} s, {2 * short:.0f} s log: {b['time_s']:.2f} s")
+    print(
+        f"batch {short:.0f} s log: {a['time_s']:.2f} s, {2 * short:.0f} s log: {b['time_s']:.2f} s"
+    )
     rows.append(BenchRow("smoother", "batch_scaling_ratio", ratio, "ratio", "speed",
                          SCALING_RATIO_MAX, note=f"{short:.0f} s vs {2 * short:.0f} s survey"))  # fmt: skip
     hour = 600.0 if quick else 3600.0
@@ -98,14 +110,20 @@ def run(quick: bool = False) -> list[BenchRow]:
                              target if not quick else None, note="survey, 10 Hz camera"))  # fmt: skip
     m_short, m_long = (120.0, 480.0) if quick else (600.0, 2400.0)
     ma, mb = _child("fixed-lag", m_short), _child("fixed-lag", m_long)
-    work = [(m["peak_mib"] - m["base_mib"] - m["output_mib"]) for m in (ma, mb)]
-    print(f"fixed-lag working memory {m_short:.0f} s: {work[0]:.1f} MiB, {m_long:.0f} s: {work[1]:.1f} MiB")
+    work = [m["peak_mib"] - m["base_mib"] - m["output_mib"] - m["input_repr_mib"] for m in (ma, mb)]
+    total = [m["peak_mib"] - m["base_mib"] for m in (ma, mb)]
+    print(f"fixed-lag peak RSS over baseline {total[0]:.1f} / {total[1]:.1f} MiB (incl. outputs)")
+    print(
+        f"fixed-lag working memory {m_short:.0f} s: {work[0]:.1f} MiB, {m_long:.0f} s: {work[1]:.1f} MiB"
+    )
     rows.append(BenchRow("smoother", "fixed_lag_memory_ratio", work[1] / max(work[0], 1e-3), "ratio",
                          "memory", FIXED_LAG_MEMORY_RATIO_MAX,
-                         note="peak RSS over the post-simulation baseline, minus the result arrays"))  # fmt: skip
+                         note="peak RSS over the post-simulation baseline minus result arrays and interval arrays"))  # fmt: skip
     n = 1000 if quick else 4000
     t_custom, t_ours = _custom_vs_builtin(n)
-    print(f"{n}-step chain: CustomFactor+GaussNewton {t_custom:.2f} s, built-in linear loop {t_ours:.2f} s")
+    print(
+        f"{n}-step chain: CustomFactor+GaussNewton {t_custom:.2f} s, built-in linear loop {t_ours:.2f} s"
+    )
     rows.append(BenchRow("smoother", f"customfactor_chain_{n}_s", t_custom, "s", "speed"))
     rows.append(BenchRow("smoother", f"builtin_chain_{n}_s", t_ours, "s", "speed"))
     return rows

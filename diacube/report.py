@@ -25,7 +25,7 @@ from diacube.units import DEG, DPH, PPM
 BAND_SIGMA = 3.0
 """Half-width of the uncertainty bands, in sigma."""
 
-MAX_PLOT_POINTS = 4000
+MAX_PLOT_POINTS = 2000
 """Gyro-rate curves are decimated to at most this many points per line."""
 
 BAND_ZOOM = 3.0
@@ -79,6 +79,39 @@ def _pyplot():
     return plt
 
 
+def _figure(
+    nrows: int,
+    ncols: int,
+    *,
+    width_in: float,
+    row_in: float,
+    top_in: float,
+    bottom_in: float,
+    left_in: float = 0.9,
+    right_in: float = 0.3,
+    hspace: float = 0.35,
+    wspace: float = 0.22,
+):
+    """A figure of ``nrows x ncols`` axes (sharex, squeezed never) with margins in inches.
+
+    A fixed layout: matplotlib's constrained layout took seconds per figure of 27 panels.
+    """
+    plt = _pyplot()
+    height_in = top_in + bottom_in + nrows * row_in
+    fig, axes = plt.subplots(
+        nrows, ncols, figsize=(width_in, height_in), sharex=True, squeeze=False
+    )
+    fig.subplots_adjust(
+        left=left_in / width_in,
+        right=1.0 - right_in / width_in,
+        top=1.0 - top_in / height_in,
+        bottom=bottom_in / height_in,
+        hspace=hspace,
+        wspace=wspace,
+    )
+    return fig, axes
+
+
 def _decimate(n: int) -> slice:
     return slice(None, None, max(1, int(np.ceil(n / MAX_PLOT_POINTS))))
 
@@ -111,13 +144,8 @@ def plot_attitude_errors(results: Sequence[EstimationResult], log: Log, path: st
         return False
     plt = _pyplot()
     t0 = _t0(log, results)
-    fig, axes = plt.subplots(
-        len(results),
-        3,
-        figsize=(13, 1.9 * len(results) + 1.0),
-        sharex=True,
-        squeeze=False,
-        layout="constrained",
+    fig, axes = _figure(
+        len(results), 3, width_in=13.0, row_in=1.9, top_in=0.95, bottom_in=0.55, left_in=1.0
     )
     for row, (result, err, color) in enumerate(
         zip(results, errors, _colors(len(results)), strict=True)
@@ -126,10 +154,11 @@ def plot_attitude_errors(results: Sequence[EstimationResult], log: Log, path: st
         sigma_deg = BAND_SIGMA * ypr_sigma_rad(kf.R_nb, kf.P_att_rad2) / DEG
         for col, axis in enumerate(AXES_YPR):
             ax = axes[row, col]
+            dk = _decimate(len(kf.t_s))
             ax.fill_between(
-                kf.t_s - t0,
-                -sigma_deg[:, col],
-                sigma_deg[:, col],
+                kf.t_s[dk] - t0,
+                -sigma_deg[dk, col],
+                sigma_deg[dk, col],
                 color=color,
                 alpha=0.18,
                 linewidth=0,
@@ -163,8 +192,13 @@ def plot_attitude_errors(results: Sequence[EstimationResult], log: Log, path: st
                 bbox={"facecolor": "white", "alpha": 0.7, "linewidth": 0},
             )
     handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside upper right", ncols=2, fontsize=9)
-    fig.suptitle("Attitude error vs truth (shaded: +-3 sigma of the estimator's covariance)")
+    fig.legend(handles, labels, loc="upper right", ncols=2, fontsize=9)
+    fig.suptitle(
+        "Attitude error vs truth (shaded: +-3 sigma of the estimator's covariance)",
+        x=0.4,
+        y=1.0 - 0.15 / fig.get_figheight(),
+        va="top",
+    )
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return True
@@ -237,7 +271,7 @@ def plot_sensor_errors(results: Sequence[EstimationResult], log: Log, path: str 
     plt = _pyplot()
     t0 = _t0(log, results)
     colors = _colors(len(results))
-    fig, axes = plt.subplots(3, 3, figsize=(14, 10), sharex=True, layout="constrained")
+    fig, axes = _figure(3, 3, width_in=14.0, row_in=2.9, top_in=0.6, bottom_in=1.0)
     for ax, (title, unit, factor, getter, truth) in zip(
         axes.ravel(), _sensor_terms(log), strict=True
     ):
@@ -246,7 +280,8 @@ def plot_sensor_errors(results: Sequence[EstimationResult], log: Log, path: str 
             kf = result.keyframes
             est, var = getter(kf)
             sig = BAND_SIGMA * np.sqrt(np.maximum(var, 0.0)) / factor
-            curves.append((result.estimator, color, kf.t_s - t0, est / factor, sig))
+            d = _decimate(len(kf.t_s))
+            curves.append((result.estimator, color, kf.t_s[d] - t0, est[d] / factor, sig[d]))
         truth_values = truth[1] if isinstance(truth, tuple) else truth
         values = [_settled(t, est) for _, _, t, est, _ in curves]
         values += [np.ravel(truth_values)] if truth is not None else []
@@ -283,7 +318,7 @@ def plot_sensor_errors(results: Sequence[EstimationResult], log: Log, path: str 
     for ax in axes[-1]:
         ax.set_xlabel("time since log start (s)")
     handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside lower center", ncols=min(len(labels), 6))
+    fig.legend(handles, labels, loc="lower center", ncols=min(len(labels), 6))
     fig.suptitle("Sensor-error estimates vs truth (shaded: +-3 sigma; dashed: truth)", fontsize=12)
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -323,8 +358,8 @@ def plot_camera_confidence(rotations: RelativeRotations, t0_s: float, path: str 
     plt = _pyplot()
     unit, px, other = _split_components(rotations.components)
     nrows = 1 + bool(unit) + bool(px or other)
-    fig, axes = plt.subplots(
-        nrows, 1, figsize=(12, 2.8 * nrows + 0.8), sharex=True, squeeze=False, layout="constrained"
+    fig, axes = _figure(
+        nrows, 1, width_in=12.0, row_in=2.8, top_in=0.45, bottom_in=0.6, right_in=0.9
     )
     ax = axes[0, 0]
     t = rotations.t_test_s - t0_s

@@ -21,5 +21,7 @@ def robust_weights(e: np.ndarray, loss: str, k: float) -> np.ndarray:
         return np.where(e <= k, 1.0, k / np.maximum(e, 1e-300))
     if loss == "cauchy":
         return 1.0 / (1.0 + (e / k) ** 2)
-    raise ConfigError(f"unknown robust loss {loss!r} (choose from {', '.join(LOSSES)})",
-                      field="smoother.robust_loss")
+    raise ConfigError(
+        f"unknown robust loss {loss!r} (choose from {', '.join(LOSSES)})",
+        field="smoother.robust_loss",
+    )

@@ -8,7 +8,7 @@ Every function takes stacks (..., 3) / (..., 3, 3) and switches to Taylor series
 
 import numpy as np
 
-from diacube.frames import so3_exp, so3_log
+from diacube.frames import so3_log
 
 _SMALL = 1e-4
 
@@ -24,8 +24,16 @@ def skew_batch(v: np.ndarray) -> np.ndarray:
 
 
 def exp(phi: np.ndarray) -> np.ndarray:
-    """``Exp(phi)``: (..., 3) -> (..., 3, 3)."""
-    return so3_exp(phi)
+    """``Exp(phi)`` by Rodrigues' formula: (..., 3) -> (..., 3, 3)."""
+    phi = np.asarray(phi, dtype=float)
+    t2 = np.sum(phi * phi, axis=-1)
+    t = np.sqrt(t2)
+    small = t < _SMALL
+    ts = np.where(small, 1.0, t)
+    a = np.where(small, 1.0 - t2 / 6.0, np.sin(ts) / ts)
+    b = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(ts)) / ts**2)
+    K = skew_batch(phi)
+    return np.eye(3) + a[..., None, None] * K + b[..., None, None] * (K @ K)
 
 
 def log(R: np.ndarray) -> np.ndarray:

@@ -14,6 +14,8 @@ class FrontendConfig:
         min_reference_corners: an image with fewer corners cannot become the reference.
         klt_window_px: KLT window side.
         klt_levels: KLT pyramid levels above the base image.
+        klt_recovery_levels: levels of the retry when tracking is lost (after an outage
+            the predicted rotation can be off by several degrees).
         fb_max_px: largest forward-backward KLT disagreement of a kept track.
         ransac_threshold_px: inlier threshold of the rotation RANSAC (image distance).
         ransac_iterations: 2-point hypotheses drawn per image.
@@ -52,6 +54,7 @@ class FrontendConfig:
     min_reference_corners: int = 60
     klt_window_px: int = 15
     klt_levels: int = 2
+    klt_recovery_levels: int = 4
     fb_max_px: float = 0.3
     ransac_threshold_px: float = 1.0
     ransac_iterations: int = 100

@@ -24,7 +24,7 @@ Reasons: ``decode_error``, ``no_reference`` (no usable reference image yet), ``f
 below the confidence gate), ``low_confidence``.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -134,9 +134,11 @@ class Frontend:
         return R_last @ exp3(self._omega_c * dt)
 
     # ----------------------------------------------------------------------------------
-    def _track_and_fit(self, norm: np.ndarray, R_pred: np.ndarray):
-        """Register with ``R_pred``, track, fit. Returns (fit or None, b_ref, b_test, n)."""
-        ref, cfg, cam = self.reference, self.config, self.camera
+    def _track_and_fit(self, norm: np.ndarray, R_pred: np.ndarray, levels: int | None = None):
+        """Register with ``R_pred``, track (``levels`` pyramid levels, default the config's),
+        fit. Returns (fit or None, b_ref, b_test, n)."""
+        ref, cam = self.reference, self.camera
+        cfg = self.config if levels is None else replace(self.config, klt_levels=levels)
         q = self.warp.map_points(ref.pts_px, R_pred)
         margin = cfg.klt_window_px / 2 + 1
         inside = (
@@ -168,6 +170,9 @@ class Frontend:
         row = _Row(t_ref=ref.t_s)
         R_pred = self._predict(t_s)
         fit, b_ref, b_test, n = self._track_and_fit(norm, R_pred)
+        if fit is None and n < cfg.min_inliers:
+            # Lost track (a poor prediction after an outage): retry with a deeper pyramid.
+            fit, b_ref, b_test, n = self._track_and_fit(norm, R_pred, cfg.klt_recovery_levels)
         if fit is not None:
             off = np.linalg.norm(log3(R_pred.T @ fit.R_cref_ctest))
             if off > np.radians(cfg.refine_angle_deg):

@@ -15,7 +15,7 @@ import gtsam
 import numpy as np
 
 from diacube.factors import so3
-from diacube.graph.keys import CONST_KEY, state_key
+from diacube.graph.keys import const_key, state_key
 from diacube.graph.layout import ATT, DRIFT, STATE_DIM
 from diacube.graph.problem import Problem
 
@@ -49,14 +49,14 @@ class Solution:
     rejected_outside_window: int = 0
 
 
-def dead_reckoning(problem: Problem, X: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """Attitudes from the prior attitude and the primaries corrected by (X, c): (K, 3, 3)."""
+def dead_reckoning(problem: Problem, X: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """Attitudes from the prior attitude and the primaries corrected by (X, C): (K, 3, 3)."""
     K = problem.K
     R = np.empty((K, 3, 3))
     R[0] = problem.R_prior
-    p = problem.layout.p_of(c)
     for k0 in range(0, K - 1, CHUNK):
         k1 = min(k0 + CHUNK, K - 1)
+        p = problem.layout.p_of(C[problem.block[k0]])
         pre = problem.preintegrate(k0, k1, p, X[k0:k1, DRIFT])
         Et = np.swapaxes(problem.earth_rotation(pre.dT), 1, 2)
         for k in range(k0, k1):
@@ -64,21 +64,29 @@ def dead_reckoning(problem: Problem, X: np.ndarray, c: np.ndarray) -> np.ndarray
     return R
 
 
-def linearize(problem: Problem, R: np.ndarray, X: np.ndarray, c: np.ndarray) -> tuple:
-    """All factors at (R, X, c) with zero dtheta: the linear graph and the camera weights."""
+def linearize(problem: Problem, R: np.ndarray, X: np.ndarray, C: np.ndarray) -> tuple:
+    """All factors at (R, X, C) with zero dtheta: the linear graph and the camera weights.
+
+    Args:
+        R: attitudes (K, 3, 3); X: states (K, 6); C: constants per block (n_blocks, n_c).
+    """
     K = problem.K
+    block = problem.block
     I3 = np.broadcast_to(np.eye(3), (CHUNK, 3, 3))
-    p = problem.layout.p_of(c)
     g = gtsam.GaussianFactorGraph()
-    for f in problem.prior_factors(R[0], X[0], c, np.eye(3)):
+    for f in problem.prior_factors(R[0], X[0], C[0], np.eye(3)):
+        g.add(f)
+    js = np.arange(problem.n_blocks - 1)
+    for f in problem.const_link_factors(js, C[js], C[js + 1]):
         g.add(f)
     for k0 in range(0, K - 1, CHUNK):
         k1 = min(k0 + CHUNK, K - 1)
         ks = np.arange(k0, k1)
         n = len(ks)
+        p = problem.layout.p_of(C[block[k0]])
         pre = problem.preintegrate(k0, k1, p, X[ks, DRIFT])
         for f in problem.gyro_factors(
-            ks, pre, p, X[ks, DRIFT], R[ks], R[ks + 1], X[ks], c, I3[:n], I3[:n]
+            ks, pre, p, X[ks, DRIFT], R[ks], R[ks + 1], X[ks], C[block[ks]], I3[:n], I3[:n]
         ):
             g.add(f)
         for f in problem.link_factors(ks, X[ks], X[ks + 1]):
@@ -89,7 +97,7 @@ def linearize(problem: Problem, R: np.ndarray, X: np.ndarray, c: np.ndarray) -> 
         ms = np.arange(m0, min(m0 + CHUNK, len(cam.i)))
         n = len(ms)
         factors, weights[ms] = problem.camera_factors(
-            ms, R[cam.i[ms]], R[cam.j[ms]], c, I3[:n], I3[:n]
+            ms, R[cam.i[ms]], R[cam.j[ms]], C[block[cam.j[ms]]], I3[:n], I3[:n]
         )
         for f in factors:
             g.add(f)
@@ -108,30 +116,31 @@ def marginal_covariances(bayes_tree: gtsam.GaussianBayesTree, keys: list[int]) -
 
 def solve_batch(problem: Problem) -> Solution:
     """Gauss-Newton to convergence, then the marginal covariances of every keyframe state."""
-    K, n_c = problem.K, problem.layout.dim
+    K, n_c, J = problem.K, problem.layout.dim, problem.n_blocks
     X = np.zeros((K, STATE_DIM))
-    c = np.zeros(n_c)
-    R = dead_reckoning(problem, X, c)
+    C = np.zeros((J, n_c))
+    R = dead_reckoning(problem, X, C)
     sx, sc = problem.scale_x, problem.scale_c
     keys = [state_key(k) for k in range(K)]
+    ckeys = [const_key(j) for j in range(J)]
     ordering = None
-    it = 0
+    iterations = 0
     for it in range(1, problem.config.batch_max_iterations + 1):
-        g, weights = linearize(problem, R, X, c)
+        iterations = it
+        g, weights = linearize(problem, R, X, C)
         if ordering is None:
             ordering = gtsam.Ordering.ColamdGaussianFactorGraph(g)
         delta = g.optimize(ordering, gtsam.EliminateQR)
         D = np.array([delta.at(key) for key in keys])
-        dc = delta.at(CONST_KEY)
+        DC = np.array([delta.at(key) for key in ckeys])
         R = R @ so3.exp(D[:, ATT] * sx[ATT])
         X[:, DRIFT] += D[:, DRIFT] * sx[DRIFT]
-        c = c + dc * sc
-        if max(np.max(np.abs(D)), np.max(np.abs(dc))) < problem.config.batch_tolerance:
+        C = C + DC * sc
+        if max(np.max(np.abs(D)), np.max(np.abs(DC))) < problem.config.batch_tolerance:
             break
-    g, weights = linearize(problem, R, X, c)
+    g, weights = linearize(problem, R, X, C)
     bt = g.eliminateMultifrontal(ordering, gtsam.EliminateQR)
     P = marginal_covariances(bt, keys) * sx[None, :, None] * sx[None, None, :]
-    P_c = marginal_covariances(bt, [CONST_KEY])[0] * sc[:, None] * sc[None, :]
-    return Solution(
-        R, X, P, np.repeat(c[None], K, axis=0), np.repeat(P_c[None], K, axis=0), weights, it
-    )
+    P_c = marginal_covariances(bt, ckeys) * sc[None, :, None] * sc[None, None, :]
+    block = problem.block
+    return Solution(R, X, P, C[block], P_c[block], weights, iterations)

@@ -19,13 +19,18 @@ class SmootherConfig:
             (bias instability and rate random walk).
         unknown_attitude_sigma_deg: initial-attitude prior sigma when the log gives none
             (the initial attitude is then taken as identity; a warning says so).
+        const_block_s: length of the blocks sharing one constants key, s.
+        const_link_sigma_rel: 1-sigma of the link between consecutive constants blocks,
+            relative to the prior sigmas (1e-5 over 360 one-hour blocks: 2e-4 prior sigma).
         batch_max_iterations: Gauss-Newton iterations of the batch smoother at most.
         batch_tolerance: stop when the largest increment, relative to the prior sigmas,
             falls below this.
         fixed_lag_s: window of the fixed-lag smoother, s (camera references older than the
             window are rejected and counted).
-        isam2_preintegration_chunk: keyframes preintegrated at once at the latest estimate.
-        isam2_wildfire_threshold: iSAM2 partial back-substitution threshold.
+        isam2_update_keyframes: keyframes added per iSAM2 / fixed-lag update (1: the causal
+            estimate of each keyframe uses data up to it; n: up to the end of its batch).
+        isam2_wildfire_threshold: iSAM2 partial back-substitution threshold, in prior-sigma
+            units (the final estimate is always fully back-substituted).
         causal_covariances: compute the causal marginal covariances at every keyframe.
     """
 
@@ -37,9 +42,11 @@ class SmootherConfig:
     misalignment_prior_urad: float = 1000.0
     drift_rw_dph_per_rth: float = -1.0
     unknown_attitude_sigma_deg: float = 10.0
+    const_block_s: float = 10.0
+    const_link_sigma_rel: float = 1e-5
     batch_max_iterations: int = 8
     batch_tolerance: float = 1e-5
     fixed_lag_s: float = 40.0
-    isam2_preintegration_chunk: int = 10
-    isam2_wildfire_threshold: float = 1e-6
+    isam2_update_keyframes: int = 10
+    isam2_wildfire_threshold: float = 0.1
     causal_covariances: bool = True

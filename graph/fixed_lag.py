@@ -16,7 +16,7 @@ import numpy as np
 
 from diacube.graph.batch import Solution
 from diacube.graph.isam import IncrementalGraph, _Collector
-from diacube.graph.keys import CONST_KEY, state_key
+from diacube.graph.keys import const_key, state_key
 from diacube.graph.problem import Problem
 
 
@@ -44,10 +44,11 @@ class FixedLagGraph(IncrementalGraph):
             self.on_leave(self.oldest)
             self.oldest += 1
         stamps = gtsam.FixedLagSmootherKeyTimestampMap()
-        for key in values.keys():
-            stamps.insert((key, t_now))
-        if not values.exists(CONST_KEY):
-            stamps.insert((CONST_KEY, t_now))
+        for key in values.keys():  # noqa: SIM118 (gtsam.Values)
+            stamps.insert((key, t_now))  # a batch spans < 1 s: one stamp for all its keys
+        ck = const_key(int(self.problem.block[k]))
+        if not values.exists(ck):
+            stamps.insert((ck, t_now))
         self.smoother.update(g, values, stamps)
 
     def estimate(self, key: int) -> np.ndarray:
@@ -69,11 +70,11 @@ def solve_fixed_lag(problem: Problem) -> Solution:
 
     def read(k, out, with_cov=True):
         R, x = graph.state(k)
-        c = graph.constants()
+        c = graph.constants(k)
         sx, sc = graph.sx, graph.sc
         if with_cov:
             P = graph.covariance(state_key(k)) * np.outer(sx, sx)
-            Pc = graph.covariance(CONST_KEY) * np.outer(sc, sc)
+            Pc = graph.covariance(const_key(int(problem.block[k]))) * np.outer(sc, sc)
         else:
             P, Pc = np.zeros((6, 6)), np.zeros((n_c, n_c))
         out.put(k, R, x, P, c, Pc)

@@ -11,15 +11,14 @@ The causal estimate and covariance of each keyframe are read right after its upd
 the smoothed ones at the end (full back-substitution).
 """
 
+import dataclasses
+
 import gtsam
 import numpy as np
 
-import dataclasses
-
 from diacube.factors import so3
-from diacube.factors.gyro import Preintegrated
 from diacube.graph.batch import Solution
-from diacube.graph.keys import CONST_KEY, state_key
+from diacube.graph.keys import const_key, state_key
 from diacube.graph.layout import ATT, DRIFT, STATE_DIM
 from diacube.graph.problem import Problem
 
@@ -42,8 +41,9 @@ class IncrementalGraph:
         x = z * self.sx
         return self.R_nom[k] @ so3.exp(x[ATT]), x
 
-    def constants(self) -> np.ndarray:
-        return self.estimate(CONST_KEY) * self.sc
+    def constants(self, k: int) -> np.ndarray:
+        """Current constants (SI) of keyframe k's block."""
+        return self.estimate(const_key(int(self.problem.block[k]))) * self.sc
 
     def lcf(self, factor: gtsam.JacobianFactor, points: dict[int, np.ndarray]):
         values = gtsam.Values()
@@ -52,91 +52,109 @@ class IncrementalGraph:
         return gtsam.LinearContainerFactor(factor, values)
 
     def run(self, on_keyframe=None) -> None:
-        """Add the keyframes one by one; ``on_keyframe(k)`` after each update."""
+        """Add the keyframes in batches of ``isam2_update_keyframes``; ``on_keyframe(k)`` after.
+
+        Each batch is linearised at the estimate of its first keyframe, the new attitudes
+        predicted by the preintegrated gyro (dead reckoning from that estimate).
+        """
         pb = self.problem
-        K, chunk = pb.K, max(1, pb.config.isam2_preintegration_chunk)
-        cam = pb.camera
-        lay = pb.layout
+        K, chunk = pb.K, max(1, pb.config.isam2_update_keyframes)
+        cam, lay, block = pb.camera, pb.layout, pb.block
+        sx, sc = self.sx, self.sc
         c = np.zeros(lay.dim)
         x0 = np.zeros(STATE_DIM)
         self.R_nom[0] = pb.R_prior
         g = gtsam.NonlinearFactorGraph()
-        z0, zc = x0 / self.sx, c / self.sc
         f_x, f_c = pb.prior_factors(pb.R_prior, x0, c, np.eye(3))
-        g.add(self.lcf(f_x, {state_key(0): z0}))
-        g.add(self.lcf(f_c, {CONST_KEY: zc}))
+        g.add(self.lcf(f_x, {state_key(0): x0 / sx}))
+        g.add(self.lcf(f_c, {const_key(0): c / sc}))
         values = gtsam.Values()
-        values.insert(state_key(0), z0)
-        values.insert(CONST_KEY, zc)
+        values.insert(state_key(0), x0 / sx)
+        values.insert(const_key(0), c / sc)
         self.update(g, values, 0)
         if on_keyframe:
             on_keyframe(0)
         m_next = 0
-        I3 = np.eye(3)[None]
         for k0 in range(0, K - 1, chunk):
             k1 = min(k0 + chunk, K - 1)
-            R_k, x_k = self.state(k0)
-            c = self.constants()
+            ks = np.arange(k0, k1)
+            n = len(ks)
+            R_0, x_0 = self.state(k0)
+            c = self.constants(k0)
+            z_c = c / sc
             p_pre = lay.p_of(c)
-            b_pre = np.repeat(x_k[None, DRIFT], k1 - k0, axis=0)
-            pre_all = pb.preintegrate(k0, k1, p_pre, b_pre)
-            E_t = np.swapaxes(pb.earth_rotation(pre_all.dT), 1, 2)
-            for k in range(k0, k1):
-                i = k - k0
-                if k > k0:
-                    R_k, x_k = self.state(k)
-                    c = self.constants()
-                pre = _take(pre_all, i)
-                du = pre.J_p[0] @ (lay.p_of(c) - p_pre) + pre.J_b[0] @ (x_k[DRIFT] - b_pre[i])
-                R_k1 = E_t[i] @ R_k @ pre.dR[0] @ so3.exp(du)
-                self.R_nom[k + 1] = R_k1
-                x_k1 = np.concatenate([np.zeros(3), x_k[DRIFT]])
-                Jr_k = so3.right_jacobian(x_k[ATT])[None]
-                R_nom_k_lin = R_k[None]
-                ks = np.array([k])
-                z_k, z_k1, z_c = x_k / self.sx, x_k1 / self.sx, c / self.sc
-                pts = {state_key(k): z_k, state_key(k + 1): z_k1, CONST_KEY: z_c}
-                g = gtsam.NonlinearFactorGraph()
-                (fg,) = pb.gyro_factors(
-                    ks, pre, p_pre, b_pre[i : i + 1], R_nom_k_lin, R_k1[None], x_k[None], c,
-                    Jr_k, I3,
-                )  # fmt: skip
-                g.add(self.lcf(fg, pts))
-                (fl,) = pb.link_factors(ks, x_k[None], x_k1[None])
-                g.add(self.lcf(fl, {state_key(k): z_k, state_key(k + 1): z_k1}))
-                m_end = m_next
-                while m_end < len(cam.j) and cam.j[m_end] == k + 1:
-                    m_end += 1
-                if m_end > m_next:
-                    self.add_camera(g, np.arange(m_next, m_end), R_k1, c, pts)
-                    m_next = m_end
-                values = gtsam.Values()
-                values.insert(state_key(k + 1), z_k1)
-                self.update(g, values, k + 1)
-                if on_keyframe:
-                    on_keyframe(k + 1)
+            b_pre = np.repeat(x_0[None, DRIFT], n, axis=0)
+            pre = pb.preintegrate(k0, k1, p_pre, b_pre)
+            E_t = np.swapaxes(pb.earth_rotation(pre.dT), 1, 2)
+            R = np.empty((n + 1, 3, 3))
+            R[0] = R_0
+            for i in range(n):
+                R[i + 1] = E_t[i] @ R[i] @ pre.dR[i]
+            self.R_nom[k0 + 1 : k1 + 1] = R[1:]
+            X = np.zeros((n + 1, STATE_DIM))
+            X[0] = x_0
+            X[1:, DRIFT] = x_0[DRIFT]
+            Z = X / sx
+            Jr = np.repeat(np.eye(3)[None], n + 1, axis=0)
+            Jr[0] = so3.right_jacobian(x_0[ATT])
+            g = gtsam.NonlinearFactorGraph()
+            values = gtsam.Values()
+            for k in range(k0 + 1, k1 + 1):
+                values.insert(state_key(k), Z[k - k0])
+                if block[k] != block[k - 1]:
+                    ck, ck1 = const_key(int(block[k - 1])), const_key(int(block[k]))
+                    (fc,) = pb.const_link_factors(np.array([block[k - 1]]), c[None], c[None])
+                    g.add(self.lcf(fc, {ck: z_c, ck1: z_c}))
+                    values.insert(ck1, z_c)
+            C = np.repeat(c[None], n, axis=0)
+            gyro = pb.gyro_factors(ks, pre, p_pre, b_pre, R[:-1], R[1:], X[:-1], C, Jr[:-1], Jr[1:])
+            links = pb.link_factors(ks, X[:-1], X[1:])
+            for i, (fg, fl) in enumerate(zip(gyro, links, strict=True)):
+                k = k0 + i
+                a, b = state_key(k), state_key(k + 1)
+                g.add(self.lcf(fg, {a: Z[i], b: Z[i + 1], const_key(int(block[k])): z_c}))
+                g.add(self.lcf(fl, {a: Z[i], b: Z[i + 1]}))
+            m_end = m_next
+            while m_end < len(cam.j) and cam.j[m_end] <= k1:
+                m_end += 1
+            if m_end > m_next:
+                self.add_camera(g, np.arange(m_next, m_end), k0, R, X, Jr, c)
+                m_next = m_end
+            self.update(g, values, k1)
+            if on_keyframe:
+                for k in range(k0 + 1, k1 + 1):
+                    on_keyframe(k)
 
-    def add_camera(self, g, ms, R_j, c, pts) -> None:
-        pb, cam = self.problem, self.problem.camera
+    def add_camera(self, g, ms, k0, R, X, Jr, c) -> None:
+        """Camera factors with test keyframes in this batch (``R, X, Jr`` from ``k0`` on)."""
+        pb, cam, sx = self.problem, self.problem.camera, self.sx
+        keep = []
         for m in ms:
-            i = int(cam.i[m])
-            if not self.available(i):
+            if self.available(int(cam.i[m])):
+                keep.append(m)
+            else:
                 self.rejected_outside_window += 1
-                continue
-            R_i, x_i = self.state(i)
-            (f,), w = pb.camera_factors(
-                np.array([m]), R_i[None], R_j[None], c,
-                so3.right_jacobian(x_i[ATT])[None], np.eye(3)[None],
-            )  # fmt: skip
-            self.weights[m] = w[0]
-            points = {state_key(i): x_i / self.sx, CONST_KEY: pts[CONST_KEY]}
-            points[state_key(int(cam.j[m]))] = pts[state_key(int(cam.j[m]))]
+        if not keep:
+            return
+        ms = np.array(keep)
+        n = len(ms)
+        R_i, X_i, Jr_i = np.empty((n, 3, 3)), np.empty((n, STATE_DIM)), np.empty((n, 3, 3))
+        for a, m in enumerate(ms):
+            i = int(cam.i[m])
+            if i >= k0:
+                R_i[a], X_i[a], Jr_i[a] = R[i - k0], X[i - k0], Jr[i - k0]
+            else:
+                R_i[a], X_i[a] = self.state(i)
+                Jr_i[a] = so3.right_jacobian(X_i[a, ATT])
+        jl = cam.j[ms] - k0
+        factors, w = pb.camera_factors(ms, R_i, R[jl], np.repeat(c[None], n, axis=0), Jr_i, Jr[jl])
+        self.weights[ms] = w
+        z_c = c / self.sc
+        for a, (f, m) in enumerate(zip(factors, ms, strict=True)):
+            i, j = int(cam.i[m]), int(cam.j[m])
+            points = {state_key(i): X_i[a] / sx, state_key(j): X[j - k0] / sx}
+            points[const_key(int(pb.block[j]))] = z_c
             g.add(self.lcf(f, points))
-
-
-def _take(pre: Preintegrated, i: int) -> Preintegrated:
-    s = slice(i, i + 1)
-    return Preintegrated(pre.dR[s], pre.J_b[s], pre.J_p[s], pre.cov[s], pre.cross_h[s], pre.dT[s])
 
 
 class Isam2Graph(IncrementalGraph):
@@ -179,24 +197,25 @@ def solve_isam2(problem: Problem) -> Solution:
 
     def on_keyframe(k):
         R, x = graph.state(k)
-        c = graph.constants()
+        c = graph.constants(k)
+        ck = const_key(int(problem.block[k]))
         P = graph.covariance(state_key(k)) * np.outer(sx, sx) if want_cov else np.zeros((6, 6))
-        Pc = graph.covariance(CONST_KEY) * np.outer(sc, sc) if want_cov else np.zeros((n_c, n_c))
+        Pc = graph.covariance(ck) * np.outer(sc, sc) if want_cov else np.zeros((n_c, n_c))
         causal.put(k, R, x, P, c, Pc)
 
     graph.run(on_keyframe)
     best = graph.isam.calculateBestEstimate()
     final = _Collector(K, n_c)
-    zc = best.atVector(CONST_KEY)
-    Pc = graph.covariance(CONST_KEY) * np.outer(sc, sc)
+    P_c = {}
     for k in range(K - 1, -1, -1):
         x = best.atVector(state_key(k)) * sx
         R = graph.R_nom[k] @ so3.exp(x[ATT])
         P = graph.covariance(state_key(k)) * np.outer(sx, sx)
-        final.put(k, R, x, P, zc * sc, Pc)
-    return dataclasses.replace(
-        final.solution(graph.weights), causal=causal.solution(graph.weights)
-    )
+        j = int(problem.block[k])
+        if j not in P_c:
+            P_c[j] = graph.covariance(const_key(j)) * np.outer(sc, sc)
+        final.put(k, R, x, P, best.atVector(const_key(j)) * sc, P_c[j])
+    return dataclasses.replace(final.solution(graph.weights), causal=causal.solution(graph.weights))
 
 
 class _Collector:

@@ -10,6 +10,7 @@ piecewise-constant rates.
 """
 
 from dataclasses import dataclass
+from itertools import pairwise
 
 import numpy as np
 
@@ -71,7 +72,7 @@ def keyframe_times(t_first_s: float, t_last_s: float, t_camera_s: np.ndarray, st
     cam = cam[(cam >= t_first_s) & (cam <= t_last_s)]
     base = np.unique(np.concatenate([[t_first_s, t_last_s], cam]))
     out = [base[:1]]
-    for a, b in zip(base[:-1], base[1:], strict=True):
+    for a, b in pairwise(base):
         n = int(np.ceil((b - a) / step_s - 1e-9))
         out.append(np.linspace(a, b, n + 1)[1:] if n > 1 else np.array([b]))
     t = np.concatenate(out)

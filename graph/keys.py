@@ -2,15 +2,21 @@
 
 Each keyframe k has one vector variable ``state_key(k)``, ``[dtheta (3), b_g (3)]`` (GTSAM's
 Python ``JacobianFactor`` takes at most three keys: x_k, x_k+1 and the constants). The
-constant errors are one vector variable ``CONST_KEY`` (layout in :mod:`diacube.graph.layout`).
+constant errors ``[s, m, s_h, b_h, f_e]`` are one vector variable per block of
+``smoother.const_block_s`` seconds, ``const_key(j)``, linked tightly from block to block:
+a single key for the whole log is connected to every factor, which made GTSAM's batch
+elimination super-linear (36k keyframes 2.8 s, 72k 10.7 s) and every iSAM2 update O(N)
+(38 ms per keyframe at 6,000 keyframes).
 """
 
 import gtsam
-
-CONST_KEY = gtsam.symbol("c", 0)
-"""Key of the constant sensor errors ``[s, m, s_h, b_h, f_e]``."""
 
 
 def state_key(k: int) -> int:
     """Key of keyframe k's ``[dtheta, b_g]``."""
     return gtsam.symbol("x", k)
+
+
+def const_key(j: int) -> int:
+    """Key of the constants of block j."""
+    return gtsam.symbol("c", j)

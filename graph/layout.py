@@ -3,7 +3,7 @@
 ``x_k = [dtheta (3), b_g (3)]``: ``dtheta`` is the right perturbation of the attitude about
 its nominal (``R = R_nominal Exp(dtheta)``), ``b_g`` the primary drift (rad/s).
 ``c = [s (3), m (6, optional), s_h, b_h (optional), f_e (optional)]``: the constant errors
-(fractions, rad/s), one key for the whole log.
+(fractions, rad/s), one key per block of keyframes (:mod:`diacube.graph.keys`).
 """
 
 from dataclasses import dataclass
@@ -62,7 +62,8 @@ class ConstLayout:
         return np.arange(3 + 6 * self.misalignment)
 
     def p_of(self, c: np.ndarray) -> np.ndarray:
-        """Full p (9,) from the constants (inactive entries zero)."""
-        p = np.zeros(9)
-        p[self.p_active] = c[self.p_active]
+        """Full p (..., 9) from constants (..., n_c) (inactive entries zero)."""
+        c = np.asarray(c)
+        p = np.zeros((*c.shape[:-1], 9))
+        p[..., self.p_active] = c[..., self.p_active]
         return p

@@ -11,6 +11,7 @@ magnitude (rad vs rad/s vs fraction).
 """
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import gtsam
 import numpy as np
@@ -24,7 +25,7 @@ from diacube.factors.priors import PriorSigmas, attitude_prior_residual
 from diacube.factors.robust import robust_weights
 from diacube.graph.config import SmootherConfig
 from diacube.graph.keyframes import Intervals
-from diacube.graph.keys import CONST_KEY, state_key
+from diacube.graph.keys import const_key, state_key
 from diacube.graph.layout import ATT, DRIFT, STATE_DIM, ConstLayout
 
 COV_FLOOR_RAD2 = 1e-20
@@ -59,17 +60,27 @@ class Problem:
     omega_ie_n: np.ndarray
     R_prior: np.ndarray
 
+    @cached_property
+    def block(self) -> np.ndarray:
+        """Constants block of every keyframe (K,)."""
+        t = self.intervals.t_kf_s
+        return np.floor((t - t[0]) / self.config.const_block_s).astype(int)
+
+    @property
+    def n_blocks(self) -> int:
+        return int(self.block[-1]) + 1
+
     @property
     def K(self) -> int:
         return len(self.intervals.t_kf_s)
 
-    @property
+    @cached_property
     def scale_x(self) -> np.ndarray:
         """Prior sigmas of x_k (6,): the graph's unit of each entry."""
         s = self.sigmas
         return np.array([s.attitude_rad] * 3 + [s.drift_radps] * 3)
 
-    @property
+    @cached_property
     def scale_c(self) -> np.ndarray:
         """Prior sigmas of c (n_c,)."""
         lay, s = self.layout, self.sigmas
@@ -121,13 +132,14 @@ class Problem:
             ks: interval indices (n,).
             pre: their preintegration, done at ``p_pre`` (9,) and ``b_pre`` (n, 3).
             R_k, R_k1: attitudes at the linearisation point (n, 3, 3).
-            x_k: states at the linearisation point (n, 6); c: constants (n_c,).
+            x_k: states at the linearisation point (n, 6); c: constants of each interval's
+                block (n, n_c).
             Jr_k, Jr_k1: ``Jr(dtheta)`` of both keyframes (n, 3, 3).
         """
         lay, n = self.layout, len(ks)
         p_lin = lay.p_of(c)
         b_lin = x_k[:, DRIFT]
-        u = np.einsum("nij,j->ni", pre.J_p, p_lin - p_pre)
+        u = np.einsum("nij,nj->ni", pre.J_p, p_lin - p_pre)
         u += np.einsum("nij,nj->ni", pre.J_b, b_lin - b_pre)
         r, J_k, J_k1, J_u = gyro_residual(R_k, R_k1, pre.dR, u, self.earth_rotation(pre.dT))
         with_h = self.use_delta & self.intervals.has_h[ks]
@@ -144,8 +156,8 @@ class Problem:
         cov[:, :3, :3] = pre.cov + COV_FLOOR_RAD2 * np.eye(3)
         cov[:, 3, 3] = 1.0
         if with_h.any():
-            s_h = c[lay.s_h] if lay.secondary else 0.0
-            b_h = c[lay.b_h] if lay.secondary else 0.0
+            s_h = c[:, lay.s_h] if lay.secondary else 0.0
+            b_h = c[:, lay.b_h] if lay.secondary else 0.0
             d = delta_residual(
                 self.intervals.H[ks], self.intervals.W[ks], pre.dT, p_lin, b_lin,
                 s_h, b_h, self.axis_b, self.arw_primary, self.arw_secondary,
@@ -164,7 +176,7 @@ class Problem:
             sel = np.flatnonzero(m == rows)
             if len(sel) == 0:
                 continue
-            keys = [_keys(ks[sel]), _keys(ks[sel] + 1), np.full(len(sel), CONST_KEY)]
+            keys = [_keys(ks[sel]), _keys(ks[sel] + 1), self.const_keys(ks[sel])]
             blocks = [A_k[sel, :rows], A_k1[sel, :rows], A_c[sel, :rows]]
             factors, _ = self._factors(keys, blocks, res[sel, :rows], cov[sel, :rows, :rows])
             for f, s in zip(factors, sel, strict=True):
@@ -176,7 +188,9 @@ class Problem:
     ) -> list[gtsam.JacobianFactor]:
         """Drift random walk ``b_k+1 - b_k ~ N(0, q^2 dT)`` (exactly linear)."""
         n = len(ks)
-        sig = np.maximum(self.drift_q * np.sqrt(self.intervals.dT[ks]), 1e-6 * self.sigmas.drift_radps)
+        sig = np.maximum(
+            self.drift_q * np.sqrt(self.intervals.dT[ks]), 1e-6 * self.sigmas.drift_radps
+        )
         S = np.zeros((3, STATE_DIM))
         S[:, DRIFT] = np.eye(3)
         A_k = np.broadcast_to(-S, (n, 3, STATE_DIM)) / sig[:, None, None] * self.scale_x
@@ -199,10 +213,14 @@ class Problem:
             The factors and the robust weights (n,).
         """
         lay, cam, n = self.layout, self.camera, len(ms)
-        f_e = c[lay.f_e] if lay.focal else 0.0
-        r, J_i, J_j, J_f, cov = epsilon_residual(
-            R_i, R_j, cam.theta_meas_c[ms], cam.cov_c_rad2[ms], f_e, self.R_bc
-        )
+        f_e = c[:, lay.f_e] if lay.focal else np.zeros(n)
+        r, J_f, cov = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3, 3))
+        J_i, J_j = np.zeros((n, 3, 3)), np.zeros((n, 3, 3))
+        for fe in np.unique(f_e):
+            g = np.flatnonzero(f_e == fe)
+            r[g], J_i[g], J_j[g], J_f[g], cov[g] = epsilon_residual(
+                R_i[g], R_j[g], cam.theta_meas_c[ms[g]], cam.cov_c_rad2[ms[g]], fe, self.R_bc
+            )
         A_i = np.zeros((n, 3, STATE_DIM))
         A_j = np.zeros((n, 3, STATE_DIM))
         A_c = np.zeros((n, 3, lay.dim))
@@ -211,7 +229,7 @@ class Problem:
         if lay.focal:
             A_c[:, :, lay.f_e] = J_f
         cfg = self.config
-        keys = [_keys(cam.i[ms]), _keys(cam.j[ms]), np.full(n, CONST_KEY)]
+        keys = [_keys(cam.i[ms]), _keys(cam.j[ms]), self.const_keys(cam.j[ms])]
         factors, e = self._factors(
             keys, [A_i, A_j, A_c], r, cov,
             weights=lambda e: robust_weights(e, cfg.robust_loss, cfg.robust_threshold),
@@ -227,11 +245,30 @@ class Problem:
         J = np.eye(STATE_DIM)
         J[ATT, ATT] = so3.right_jacobian_inv(r[ATT]) @ Jr_0
         sx, sc = self.scale_x, self.scale_c
-        fx = jacobian_factors([_keys(np.array([0]))], [(J / sx[:, None] * sx)[None]], (-r / sx)[None])
-        fc = jacobian_factors(
-            [np.array([CONST_KEY])], [np.eye(len(sc))[None]], (-c / sc)[None]
+        fx = jacobian_factors(
+            [_keys(np.array([0]))], [(J / sx[:, None] * sx)[None]], (-r / sx)[None]
         )
+        fc = jacobian_factors([np.array([const_key(0)])], [np.eye(len(sc))[None]], (-c / sc)[None])
         return fx + fc
+
+    def const_keys(self, ks: np.ndarray) -> np.ndarray:
+        """Constants keys of keyframes ``ks``."""
+        return np.array([const_key(int(j)) for j in self.block[ks]], dtype=np.int64)
+
+    def const_link_factors(
+        self, js: np.ndarray, c_j: np.ndarray, c_j1: np.ndarray
+    ) -> list[gtsam.JacobianFactor]:
+        """``c_j+1 - c_j ~ N(0, (rel sigma_prior)^2)`` between consecutive blocks (linear)."""
+        n, sc = len(js), self.scale_c
+        sig = self.config.const_link_sigma_rel * sc
+        I = np.eye(len(sc))
+        A_j = np.broadcast_to(-I / sig[:, None] * sc, (n, len(sc), len(sc)))
+        A_j1 = np.broadcast_to(I / sig[:, None] * sc, (n, len(sc), len(sc)))
+        keys = [
+            np.array([const_key(int(j)) for j in js]),
+            np.array([const_key(int(j) + 1) for j in js]),
+        ]
+        return jacobian_factors(keys, [A_j, A_j1], -(c_j1 - c_j) / sig)
 
 
 def _keys(ks: np.ndarray) -> np.ndarray:

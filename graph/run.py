@@ -14,6 +14,7 @@ When the log gives none, the first keyframe is anchored at identity with
 absolute attitude, and the Earth-rate compensation that depends on it, are then unreliable.
 """
 
+import dataclasses
 import time
 from collections import Counter
 
@@ -53,7 +54,9 @@ def _prepare(log: Log, rotations: RelativeRotations | None, config: RunConfig):
 
     reasons: Counter[str] = Counter()
     n_meas = 0 if rotations is None else len(rotations)
-    cam = CameraMeasurements(np.zeros(0, int), np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 3, 3)))
+    cam = CameraMeasurements(
+        np.zeros(0, int), np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 3, 3))
+    )
     if rotations is not None and n_meas:
         acc = np.asarray(rotations.accepted, dtype=bool)
         for r, a in zip(rotations.reason, acc, strict=True):
@@ -70,7 +73,9 @@ def _prepare(log: Log, rotations: RelativeRotations | None, config: RunConfig):
         if use.any()
         else np.zeros(0)
     )
-    secondary = log.secondary if (log.secondary is not None and len(log.secondary.t_s) > 1) else None
+    secondary = (
+        log.secondary if (log.secondary is not None and len(log.secondary.t_s) > 1) else None
+    )
     intervals = build_intervals(log.primary, secondary, t_cam, cfg.keyframe_interval_s)
     if use.any():
         i = keyframe_index(intervals.t_kf_s, rotations.t_ref_s[use])
@@ -98,7 +103,9 @@ def _prepare(log: Log, rotations: RelativeRotations | None, config: RunConfig):
         unobservable += UNOBSERVABLE_NO_SECONDARY
     elif not intervals.has_h.all():
         n = int(np.sum(~intervals.has_h))
-        warnings.append(f"secondary gyro missing over {n} keyframe intervals: no delta factor there")
+        warnings.append(
+            f"secondary gyro missing over {n} keyframe intervals: no delta factor there"
+        )
     if secondary is None and not has_camera:
         unobservable += ["s", "b_g"]
     for topic, count in log.skipped.items():
@@ -114,7 +121,7 @@ def _prepare(log: Log, rotations: RelativeRotations | None, config: RunConfig):
         R_prior = matrix_from_quat_wxyz(spec.initial_q_nb_wxyz)
     else:
         R_prior = np.eye(3)
-        sig = type(sig)(**{**sig.__dict__, "attitude_rad": cfg.unknown_attitude_sigma_deg * DEG})
+        sig = dataclasses.replace(sig, attitude_rad=cfg.unknown_attitude_sigma_deg * DEG)
         warnings.append(
             "initial attitude unknown (diacube.sensors.initial_q_nb_wxyz): anchored at identity "
             f"with {cfg.unknown_attitude_sigma_deg:g} deg sigma; absolute attitude and Earth-rate "
@@ -162,9 +169,7 @@ def _result(name, problem, log, stats, warnings, unobservable, sol, t_start, cau
     )
 
 
-def run_batch(
-    log: Log, rotations: RelativeRotations | None, config: RunConfig
-) -> EstimationResult:
+def run_batch(log: Log, rotations: RelativeRotations | None, config: RunConfig) -> EstimationResult:
     """Fixed-interval batch smoothing of the whole log (:mod:`diacube.graph.batch`)."""
     from diacube.graph.batch import solve_batch
 
@@ -175,9 +180,7 @@ def run_batch(
     return _result("batch", problem, log, stats, warnings, unobs, sol, t_start)
 
 
-def run_isam2(
-    log: Log, rotations: RelativeRotations | None, config: RunConfig
-) -> EstimationResult:
+def run_isam2(log: Log, rotations: RelativeRotations | None, config: RunConfig) -> EstimationResult:
     """Incremental iSAM2 smoothing: causal estimate at every keyframe and the final smoothed one."""
     from diacube.graph.isam import solve_isam2
 
@@ -185,7 +188,9 @@ def run_isam2(
     problem, stats, warnings, unobs = _prepare(log, rotations, config)
     sol = solve_isam2(problem)
     _count_downweighted(sol.camera_weights, warnings)
-    return _result("isam2", problem, log, stats, warnings, unobs, sol, t_start, _causal(problem, sol))
+    return _result(
+        "isam2", problem, log, stats, warnings, unobs, sol, t_start, _causal(problem, sol)
+    )
 
 
 def run_fixed_lag(

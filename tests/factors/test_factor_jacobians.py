@@ -39,7 +39,7 @@ def test_gyro_residual_jacobians(seed, size):
     E = so3.exp(1e-5 * rng.standard_normal(3))
     R_k1 = E.T @ R_k @ dR @ so3.exp(size * 0.1 * rng.standard_normal(3))
     u0 = size * 0.1 * rng.standard_normal(3)
-    r, J_k, J_k1, J_u = gyro_residual(R_k[None], R_k1[None], dR[None], u0[None], E)
+    _r, J_k, J_k1, J_u = gyro_residual(R_k[None], R_k1[None], dR[None], u0[None], E)
 
     def f_k(d):
         return gyro_residual((R_k @ so3.exp(d))[None], R_k1[None], dR[None], u0[None], E)[0][0]
@@ -106,13 +106,17 @@ def test_epsilon_residual_jacobians(seed, size):
     theta = so3.log(R_bc.T @ R_i.T @ R_j @ R_bc) / np.array([1 + f_e, 1 + f_e, 1.0])
     theta = theta + size * 0.01 * rng.standard_normal(3)
     cov = np.eye(3)[None] * 1e-8
-    r, J_i, J_j, J_f, _ = epsilon_residual(R_i[None], R_j[None], theta[None], cov, f_e, R_bc)
+    _r, J_i, J_j, J_f, _ = epsilon_residual(R_i[None], R_j[None], theta[None], cov, f_e, R_bc)
 
     def f_i(d):
-        return epsilon_residual((R_i @ so3.exp(d))[None], R_j[None], theta[None], cov, f_e, R_bc)[0][0]
+        return epsilon_residual((R_i @ so3.exp(d))[None], R_j[None], theta[None], cov, f_e, R_bc)[
+            0
+        ][0]
 
     def f_j(d):
-        return epsilon_residual(R_i[None], (R_j @ so3.exp(d))[None], theta[None], cov, f_e, R_bc)[0][0]
+        return epsilon_residual(R_i[None], (R_j @ so3.exp(d))[None], theta[None], cov, f_e, R_bc)[
+            0
+        ][0]
 
     def f_f(x):
         return epsilon_residual(R_i[None], R_j[None], theta[None], cov, x[0], R_bc)[0][0]

@@ -81,7 +81,9 @@ def test_nees_consistency_over_seeds():
         )
         res = run_batch(log, truth_fed_rotations(log, seed), RunConfig())
         kf, e = res.keyframes, log.truth.errors
-        err = np.concatenate([kf.s[-1] - e.scale_factor_ppm * PPM, kf.b_g_radps[-1] - e.drift_dph * DPH])
+        err = np.concatenate(
+            [kf.s[-1] - e.scale_factor_ppm * PPM, kf.b_g_radps[-1] - e.drift_dph * DPH]
+        )
         P = np.zeros((6, 6))
         P[:3, :3], P[3:, 3:] = kf.P_s[-1], kf.P_bg[-1]
         nees.append(err @ np.linalg.solve(P, err))
@@ -120,13 +122,14 @@ def test_incremental_agree_with_batch(survey_60s, run):
     assert np.all(np.isfinite(res.causal.P_s))
 
 
-def test_missing_sensors(survey_60s):
-    log, rot = survey_60s
+def test_missing_sensors():
     short = simulate_log("survey", 10.0, 5, images=False, progress=False)
     no_cam = run_batch(short, None, RunConfig())
     assert any("no camera" in w for w in no_cam.warnings)
     assert "f_e" in no_cam.unobservable
-    no_sec = run_batch(dataclasses.replace(short, secondary=None), truth_fed_rotations(short), RunConfig())
+    no_sec = run_batch(
+        dataclasses.replace(short, secondary=None), truth_fed_rotations(short), RunConfig()
+    )
     assert any("no secondary" in w for w in no_sec.warnings)
     assert "s_h" in no_sec.unobservable
     with pytest.raises(EstimationError, match="no primary"):
