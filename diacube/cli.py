@@ -128,7 +128,7 @@ Jobs = Annotated[
 ]
 ESTIMATOR_NAMES = ", ".join(ESTIMATORS)
 DEMO_SCENARIO = "survey"
-DEMO_DURATION_S = 120.0
+DEMO_DURATION_S = 90.0
 DEMO_ESTIMATOR = "batch"
 
 

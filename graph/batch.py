@@ -125,6 +125,7 @@ def solve_batch(problem: Problem) -> Solution:
     ckeys = [const_key(j) for j in range(J)]
     ordering = None
     iterations = 0
+    converged = False
     for it in range(1, problem.config.batch_max_iterations + 1):
         iterations = it
         g, weights = linearize(problem, R, X, C)
@@ -136,9 +137,12 @@ def solve_batch(problem: Problem) -> Solution:
         R = R @ so3.exp(D[:, ATT] * sx[ATT])
         X[:, DRIFT] += D[:, DRIFT] * sx[DRIFT]
         C = C + DC * sc
-        if max(np.max(np.abs(D)), np.max(np.abs(DC))) < problem.config.batch_tolerance:
+        converged = max(np.max(np.abs(D)), np.max(np.abs(DC))) < problem.config.batch_tolerance
+        if converged:
             break
-    g, weights = linearize(problem, R, X, C)
+    if not converged:
+        g, weights = linearize(problem, R, X, C)
+    # converged: the last linear system (increment below tolerance) gives the covariances
     bt = g.eliminateMultifrontal(ordering, gtsam.EliminateQR)
     P = marginal_covariances(bt, keys) * sx[None, :, None] * sx[None, None, :]
     P_c = marginal_covariances(bt, ckeys) * sc[None, :, None] * sc[None, None, :]

@@ -11,7 +11,7 @@ from scipy.stats import chi2
 from diacube.config import RunConfig
 from diacube.errors import EstimationError
 from diacube.graph.run import run_batch, run_fixed_lag, run_isam2
-from diacube.sensors import MEMS_TRIAD, SensorSpec
+from diacube.sensors import MEMS_TRIAD, SensorErrors, SensorSpec
 from diacube.sim.simulate import simulate_log
 from diacube.testing import truth_fed_rotations
 from diacube.units import DPH, PPM
@@ -134,3 +134,22 @@ def test_missing_sensors():
     assert "s_h" in no_sec.unobservable
     with pytest.raises(EstimationError, match="no primary"):
         run_batch(dataclasses.replace(short, primary=None), None, RunConfig())
+
+
+def test_misalignment_estimation_noise_free():
+    M = np.zeros((3, 3))
+    M[0, 1], M[1, 2], M[2, 0] = 300.0, -200.0, 150.0
+    errors = SensorErrors(
+        scale_factor_ppm=np.array([3000.0, -2000.0, 1000.0]),
+        drift_dph=np.array([10.0, -5.0, 3.0]),
+        misalignment_urad=M,
+        focal_error_ppm=2000.0,
+    )
+    log = simulate_log(
+        "survey", 60.0, 0, images=False, progress=False, noise_free=True, errors=errors
+    )
+    rot = truth_fed_rotations(log, 0, sigma_perp_deg=0.0, sigma_axial_deg=0.0)
+    smoother = dataclasses.replace(RunConfig().smoother, estimate_misalignment=True)
+    res = run_batch(log, rot, RunConfig(smoother=smoother, sensor_overrides=LOW_NOISE))
+    s_err = res.keyframes.s[-1] / PPM - errors.scale_factor_ppm
+    assert_allclose(s_err, 0, rtol=0, atol=SCALE_TOL_PPM, err_msg=f"s error ppm {s_err}")

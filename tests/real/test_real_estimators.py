@@ -189,7 +189,7 @@ def test_robot_localization_smooth_rosbag2_folder(tmp_path):
 @pytest.mark.parametrize("estimator", ["ekf", "isam2", "fixed-lag"])
 def test_robot_localization_other_estimators(estimator):
     full = read_log(BAGS / "test2_mcap", TopicMap(primary=IMU_TOPIC))
-    keep = full.primary.t_s < ROBOT_SEGMENT_S
+    keep = full.primary.t_s < full.primary.t_s[0] + ROBOT_SEGMENT_S
     log = dataclasses.replace(
         full, primary=PrimaryGyro(full.primary.t_s[keep], full.primary.omega_b_radps[keep])
     )
@@ -311,7 +311,7 @@ def test_euroc_static_bias_vs_static_mean(estimator, euroc, euroc_bias):
                 raises=AssertionError,
                 reason="physical: the z bias at the start of MH_01 (static-window gyro mean "
                 "0.0781, camera-based estimates 0.0779-0.0781 +- 0.0005 rad/s) differs from "
-                "the gt0 b_w 0.0758 rad/s, recorded 250 s later, by 2.1-2.3e-3 rad/s",
+                "the gt0 b_w 0.0758 rad/s, recorded 250 s later, by 2.1-2.4e-3 rad/s",
             ),
         ),
     ],
