@@ -103,7 +103,7 @@ def prepare_log(
 
     config = load_config(config_path) if config_path is not None else RunConfig()
     topics = resolve_topic_map(topics_path, list(topic_overrides or []))
-    if not Path(log_path).is_file():
+    if not Path(log_path).exists():
         raise LogFormatError("file not found", str(log_path))
     log = read_log(log_path, topics=topics)
     log = dataclasses.replace(log, sensors=config.apply_sensor_overrides(log.sensors))
@@ -167,6 +167,10 @@ def run_estimators(
     Returns:
         Results in the order of ``names``. The first failure is raised (the others are
         cancelled).
+
+    Workers are spawned, not forked (they start clean of the parent's GTSAM/OpenCV thread
+    state), so a script calling this with ``jobs > 1`` needs the
+    ``if __name__ == "__main__":`` guard.
     """
     from diacube.progress import Progress
 

@@ -293,7 +293,7 @@ def plot_sensor_errors(results: Sequence[EstimationResult], log: Log, path: str 
             if np.median(sig) > 2.0 * (high - low + 2.0 * pad):
                 off_scale.append(f"{name} {_short(float(np.median(sig)))}")
             else:
-                ax.fill_between(t, est - sig, est + sig, color=color, alpha=0.15, linewidth=0)
+                ax.fill_between(t, est - sig, est + sig, color=color, alpha=0.08, linewidth=0)
             ax.plot(t, est, color=color, linewidth=1.3, label=name)
         if isinstance(truth, tuple):
             d = _decimate(len(truth[0]))

@@ -154,8 +154,9 @@ class _State:
             if j > i:
                 self.clone_slot[k] = j - 3
 
-    def update(self, H: np.ndarray, innovation: np.ndarray, R: np.ndarray, gain_mask) -> float:
-        """Schmidt-Kalman update (Joseph form); returns the squared Mahalanobis innovation."""
+    def update(self, H: np.ndarray, innovation: np.ndarray, R: np.ndarray, gain_mask) -> None:
+        """Schmidt-Kalman update (Joseph form): consider states (``gain_mask`` False) keep
+        their estimate; their uncertainty stays in ``P`` and weighs the others' gains."""
         PHt = self.P @ H.T
         S_inv = np.linalg.inv(H @ PHt + R)
         K = PHt @ S_inv
@@ -164,7 +165,6 @@ class _State:
         self.x = self.x + K @ nu
         IKH = _EYE[len(self.x)] - K @ H
         self.P = IKH @ self.P @ IKH.T + K @ R @ K.T
-        return float(nu @ S_inv @ nu)
 
 
 def run_filter(

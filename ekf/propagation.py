@@ -209,7 +209,7 @@ def propagate_interval(
     Phi_y_e[0:3] = a * (dt_s @ omega_meas_b_radps)
     Phi_y_e[3:6] = -a * T
     Q = np.empty((4, 4))
-    Q[:3, :3] = RT @ Q_int @ RT.T
+    Q[:3, :3] = RT @ Q_int @ RT.T if recompose else Q_int  # RT Q_int RT^T = Q_int for sp2 T I
     Q[:3, 3] = Q[3, :3] = RT @ cross
     Q[3, 3] = sp2 * T
     return IntervalPropagation(

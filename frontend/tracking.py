@@ -12,7 +12,7 @@ import numpy as np
 
 from diacube.frontend.config import FrontendConfig
 
-_LK_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01)
+_LK_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.001)
 
 
 def normalize_image(img: np.ndarray) -> np.ndarray:

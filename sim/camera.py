@@ -55,10 +55,6 @@ _EXPOSURE_PERIOD_S = 4.0
 """Period of the gain oscillation of an 'exposure' effect, s."""
 _EXPOSURE_MAX_LOG_GAIN = np.log(3.0)
 """Peak log-gain of an 'exposure' effect of strength 1 (gain from 1/3 to 3)."""
-_NOISE_BANK_SIZE = 6
-"""Noise images drawn once per call; each frame uses a random window of one of them."""
-_NOISE_MARGIN_PX = 64
-"""Margin of the noise images, so windows at random offsets differ frame to frame."""
 _PAD_PX = 2
 """Panorama padding: wrapped columns (360 deg) and replicated rows (poles)."""
 
@@ -169,10 +165,7 @@ def render_camera(
     rays_c = pixel_rays_c(camera_matrix(f_true, cam.width_px, cam.height_px), D, *shape[::-1])
     pano = pad_panorama(procedural_panorama(0) if panorama is None else panorama)
     rng = np.random.default_rng(seed)
-    noise_bank = image_noise_dn * rng.standard_normal(
-        (_NOISE_BANK_SIZE, shape[0] + _NOISE_MARGIN_PX, shape[1] + _NOISE_MARGIN_PX),
-        dtype=np.float32,
-    )
+    noise = np.empty(shape, np.float32)
     R_bc = np.asarray(sensors.R_bc)
     data = []
     for t in track(t_frames_s, "rendering camera frames"):
@@ -180,9 +173,13 @@ def render_camera(
         img = _expose(pano, rays_c, attitude_at, R_bc, float(t), exposure_s, f_true)
         for effect in active:
             img = _apply_effect(img, effect, float(t), rng, pano)
-        k = rng.integers(_NOISE_BANK_SIZE)
-        dy, dx = rng.integers(_NOISE_MARGIN_PX, size=2)
-        img += noise_bank[k, dy : dy + shape[0], dx : dx + shape[1]]
+        if image_noise_dn > 0:
+            # Independent noise per frame (a shifted copy of one noise pattern would be
+            # texture that moves, and pull the tracked motion). OpenCV's generator is
+            # 3x faster than numpy's; it is seeded per frame from ``rng``, so reproducible.
+            cv2.setRNGSeed(int(rng.integers(2**31)))
+            cv2.randn(noise, 0.0, float(image_noise_dn))
+            img += noise
         img8 = np.clip(img + 0.5, 0, 255).astype(np.uint8)
         ok, buf = cv2.imencode(".jpg", img8, [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
         if not ok:
@@ -246,7 +243,8 @@ def _apply_effect(
 
 
 def _directional_blur(img: np.ndarray, length_px: float, angle_rad: float) -> np.ndarray:
-    """Blur along a line of ``length_px`` at ``angle_rad``, centred (keeps the image centroid)."""
+    """Blur along a line of ``length_px`` at ``angle_rad``, point-symmetric about the kernel
+    centre (the image is smeared, not shifted)."""
     if length_px < 1.0:
         return img
     size = int(np.ceil(length_px)) | 1
@@ -261,6 +259,9 @@ def _directional_blur(img: np.ndarray, length_px: float, angle_rad: float) -> np
         1.0,
         1,
     )
+    # Point-symmetric about the centre, so the blurred image is not shifted (a rasterised
+    # line can be off-centre by half a pixel, which would bias the frame's rotation).
+    kernel += kernel[::-1, ::-1]
     kernel /= kernel.sum()
     return cv2.filter2D(img, -1, kernel, borderType=cv2.BORDER_REFLECT)
 

@@ -44,3 +44,20 @@ def test_demo_rejects_a_bad_duration(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--duration" in err[0]
     assert not (tmp_path / "d").exists()
+
+
+def test_smooth_on_the_demo_log_reuses_the_frontend_cache(demo_run, tmp_path):
+    code, out = demo_run
+    assert code == 0
+    cache = out / "survey.mcap.diacube-cache"
+    before = {p.name: p.stat().st_mtime_ns for p in cache.iterdir()}
+    assert len(before) == 1, "the demo ran the frontend once and cached it beside the log"
+    js = tmp_path / "s.json"
+    code = main(
+        ["smooth", str(out / "survey.mcap"), "-e", "camera-primaries", "-q"]
+        + ["-o", str(tmp_path / "e.mcap"), "--summary-json", str(js)]
+    )
+    assert code == 0
+    assert {p.name: p.stat().st_mtime_ns for p in cache.iterdir()} == before
+    s = json.loads(js.read_text())
+    assert s["camera"]["accepted"] > 0 and "s_h" in " ".join(s["unobservable"])

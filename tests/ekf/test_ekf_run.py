@@ -182,3 +182,18 @@ def test_initial_attitude_missing_warns_and_sensor_overrides_apply():
     config = RunConfig(sensor_overrides={"primary": {"scale_factor_sigma_ppm": 1000.0}})
     k = ekf_run.run_primaries_only(log, None, config).keyframes
     assert_allclose(np.sqrt(np.diag(k.P_s[-1])) / PPM, 1000.0, rtol=1e-9, atol=0)
+
+
+def test_ekf_section_of_a_run_config_sets_the_filter_options(tmp_path):
+    from diacube.config import load_config
+
+    path = tmp_path / "run.toml"
+    path.write_text("[ekf]\nloop_rate_hz = 5.0\nloop_at_camera_frames = true\nmax_clones = 2\n")
+    config = load_config(path)
+    assert config.ekf == EkfConfig(loop_rate_hz=5.0, loop_at_camera_frames=True, max_clones=2)
+    log, rotations = _case()
+    k = ekf_run.run_ekf(log, rotations, config).keyframes
+    assert len(k.t_s) >= DURATION_S * 5.0
+    path.write_text("[ekf]\nloop_rate = 5.0\n")
+    with pytest.raises(ConfigError, match="unknown key 'loop_rate'"):
+        load_config(path)

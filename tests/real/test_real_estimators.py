@@ -173,12 +173,6 @@ def test_robot_localization_smooth(name, estimator, tmp_path, capsys):
     _assert_outputs(result, log, f"{name} {estimator}")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="diacube/pipeline.py prepare_log: `if not Path(log_path).is_file()` refuses a "
-    "rosbag2 folder that read_log accepts (fix: .exists()); remove this mark once fixed",
-)
 def test_robot_localization_smooth_rosbag2_folder(tmp_path):
     out, _ = _smooth(
         BAGS / "test2_mcap", "primaries-only", tmp_path, "--topic", "primary=/imu/data"
