@@ -4,7 +4,8 @@ One rendered 640x480 sequence (survey-like rotations, focal error 0.5 %, default
 one process:
 
 - JPEG decode time per frame alone, and the frontend's time per frame without decoding
-  (``run_frontend`` wall time minus the decode time), and their ratio (target <= 3);
+  (``run_frontend`` time minus the decode time), and their ratio (target <= 3), in wall
+  time and in process CPU time;
 - the frontend's median errors vs truth (perpendicular / axial, targets 0.01 / 0.03 deg)
   and NEES mean (3 when the covariance is consistent);
 - alternatives on the same (reference, test) pairs the frontend chose:
@@ -132,17 +133,18 @@ def run(quick: bool = False) -> list[BenchRow]:
     """Measure the frontend and the alternatives on one rendered sequence."""
     seq = evaluation.render_and_run(DURATION_S[quick])
     cam, rot = seq.camera, seq.rotations
-    s = time.perf_counter()
-    for d in cam.data:
-        decode(d)
-    decode_s = (time.perf_counter() - s) / len(cam.data)
-    # Repeat the frontend run now that the decode was timed (same process, warm caches).
     from diacube.frontend.pipeline import run_frontend
 
-    s = time.perf_counter()
+    n = len(cam.data)
+    s, c = time.perf_counter(), time.process_time()
+    for d in cam.data:
+        decode(d)
+    decode_s, decode_cpu = (time.perf_counter() - s) / n, (time.process_time() - c) / n
+    # Repeat the frontend run now that the decode was timed (same process, warm caches).
+    s, c = time.perf_counter(), time.process_time()
     run_frontend(cam, FrontendConfig(), progress=False)
-    total_s = (time.perf_counter() - s) / len(cam.data)
-    frontend_s = total_s - decode_s
+    total_s, total_cpu = (time.perf_counter() - s) / n, (time.process_time() - c) / n
+    frontend_s, frontend_cpu = total_s - decode_s, total_cpu - decode_cpu
     perp, axial = _medians(seq.errors_rad[rot.accepted])
     acc = rot.accepted
     nees = evaluation.nees(rot.subset(acc), seq.errors_rad[acc])
@@ -157,7 +159,15 @@ def run(quick: bool = False) -> list[BenchRow]:
             frontend_s / decode_s,
             "ratio",
             target=FRONTEND_DECODE_RATIO_TARGET,
-            note=note,
+            note=note + ", wall time",
+        ),
+        BenchRow(
+            BENCH,
+            "frontend_over_decode_cpu",
+            frontend_cpu / decode_cpu,
+            "ratio",
+            target=FRONTEND_DECODE_RATIO_TARGET,
+            note=note + ", process CPU time (steadier on a shared machine)",
         ),
         BenchRow(
             BENCH,

@@ -18,6 +18,10 @@ class EkfConfig:
             bias-instability Gauss-Markov driving density ``2 B^2 / T``); 0 makes the
             drifts constant.
         scale_factor_rw_ppm_per_rth: random walk of the primary scale factors, ppm/sqrt(h).
+        camera_reference_share: fraction of each camera measurement's covariance that is the
+            reference image's own error, common to all measurements from that reference; it
+            is carried by the reference clone (so those measurements are correlated) and the
+            rest is each measurement's own. 0 takes the measurements as independent.
         unknown_attitude_sigma_deg: initial-attitude sigma when the log gives no initial
             attitude (the filter then starts from identity and warns), deg.
         max_clones: largest number of simultaneous camera reference clones; a reference
@@ -28,5 +32,6 @@ class EkfConfig:
     loop_at_camera_frames: bool = False
     drift_rw_scale: float = 1.0
     scale_factor_rw_ppm_per_rth: float = 0.0
+    camera_reference_share: float = 0.0
     unknown_attitude_sigma_deg: float = 10.0
     max_clones: int = 4

@@ -12,7 +12,9 @@ camera reference times appended:
   exact accumulator of the primary-noise part), the camera relative rotation since the
   reference image against the clone taken at the reference time
   (:mod:`diacube.ekf.observations`); only accepted camera measurements, with their
-  covariance.
+  covariance (optionally a share of it carried by the reference clone:
+  ``EkfConfig.camera_reference_share``). Several references may be open at once (up to
+  ``max_clones``); a clone is marginalised after its last measurement.
 - Closed loop (steps 212, 216; claim 17): at each loop instant the estimated errors are fed
   back into the corrected rates, the attitude and the clones, and the error state is reset
   (``P <- G P G^T``, ``G_att = I - [dtheta/2]x``).
@@ -132,13 +134,19 @@ class _State:
         self.P[Y, :] = 0.0
         self.P[:, Y] = 0.0
 
-    def add_clone(self, key: float) -> None:
-        """Stochastic clone of the attitude error (and nominal attitude) at a reference time."""
+    def add_clone(self, key: float, reference_cov_b: np.ndarray) -> None:
+        """Stochastic clone of the attitude error (and nominal attitude) at a reference time.
+
+        ``reference_cov_b`` (rad^2, body axes) is the reference image's own error, common to
+        every measurement from it: it is added to the clone only, so those measurements are
+        correlated through the clone instead of being taken as independent.
+        """
         n = len(self.x)
         J = np.zeros((n + 3, n))
         J[:n, :n] = np.eye(n)
         J[n:, ATT] = np.eye(3)
         self.P = J @ self.P @ J.T
+        self.P[n:, n:] += reference_cov_b
         self.x = J @ self.x
         self.clone_R[key] = self.R_nb.copy()
         self.clone_slot[key] = n
@@ -278,13 +286,18 @@ def run_filter(
     test_at: dict[int, list[int]] = {}
     ref_at: dict[int, float] = {}
     remaining: dict[float, int] = {}
+    ref_cov_c: dict[float, np.ndarray] = {}
+    share = config.camera_reference_share
+    if not 0.0 <= share < 1.0:
+        raise ConfigError(f"must be in [0, 1), got {share}", field="ekf.camera_reference_share")
     if cam.meas is not None:
         for m, i in enumerate(tl.boundary_index(cam.meas.t_test_s)):
             test_at.setdefault(int(i), []).append(m)
         for t_r, i in zip(ref_t, tl.boundary_index(ref_t), strict=True):
             ref_at[int(i)] = float(t_r)
-        for t_r in cam.meas.t_ref_s:
+        for t_r, cov in zip(cam.meas.t_ref_s, cam.meas.cov_c_rad2, strict=True):
             remaining[float(t_r)] = remaining.get(float(t_r), 0) + 1
+            ref_cov_c.setdefault(float(t_r), cov)
     loop_set = {int(i) for i in loop_idx}
     events = sorted(loop_set | set(test_at) | set(ref_at) | {0})
     used = 0
@@ -343,7 +356,7 @@ def run_filter(
                 continue
             lin = linearize_camera(
                 cam.meas.theta_meas_c[m],
-                cam.meas.cov_c_rad2[m],
+                (1.0 - share) * cam.meas.cov_c_rad2[m],
                 R_bc,
                 st.clone_R[key],
                 st.R_nb,
@@ -399,7 +412,7 @@ def run_filter(
                 and key not in st.clone_slot
                 and len(st.clone_slot) < config.max_clones
             ):
-                st.add_clone(key)
+                st.add_clone(key, share * R_bc @ ref_cov_c[key] @ R_bc.T)
 
     camera = cam.stats(used, ekf_rejects)
 

@@ -16,6 +16,11 @@ class FrontendConfig:
         klt_levels: KLT pyramid levels above the base image.
         klt_recovery_levels: levels of the retry when tracking is lost (after an outage
             the predicted rotation can be off by several degrees).
+        register_angle_deg: below this predicted rotation from the reference, KLT tracks
+            on the raw test image from the predicted positions; above it, on the test image
+            registered with the predicted rotation (the translation-only KLT window then
+            holds under large rolls; the resampling biases KLT towards the prediction by
+            about 0.01 px, which matters only at rest).
         fb_max_px: largest forward-backward KLT disagreement of a kept track.
         ransac_threshold_px: inlier threshold of the rotation RANSAC (image distance).
         ransac_iterations: 2-point hypotheses drawn per image.
@@ -55,6 +60,7 @@ class FrontendConfig:
     klt_window_px: int = 15
     klt_levels: int = 2
     klt_recovery_levels: int = 4
+    register_angle_deg: float = 1.0
     fb_max_px: float = 0.3
     ransac_threshold_px: float = 1.0
     ransac_iterations: int = 100
@@ -73,6 +79,6 @@ class FrontendConfig:
     ncc_full: float = 0.7
     inliers_full: int = 100
     sigma_floor_deg: float = 0.0005
-    covariance_scale: float = 1.3
+    covariance_scale: float = 1.0
     focal_error_sigma: float = 0.01
     seed: int = 0

@@ -3,10 +3,11 @@
 Per test image (every frame after the first):
 
 1. decode, normalise grey levels, measure texture (:mod:`.confidence`);
-2. predict ``R_cref_ctest`` from the last estimate at the last angular rate, register the
-   test image onto the reference with it (:mod:`.warp`) and KLT-track the reference corners
-   into the registered image, forward-backward checked (:mod:`.tracking`); map the tracks
-   back to the test image and to bearings (:mod:`.bearings`);
+2. predict ``R_cref_ctest`` from the last estimate at the last angular rate; KLT-track the
+   reference corners from their predicted positions, forward-backward checked
+   (:mod:`.tracking`), in the raw test image for small rotations from the reference, else in
+   the test image registered onto the reference with the prediction (:mod:`.warp`, tracks
+   mapped back); tracks to bearings (:mod:`.bearings`);
 3. RANSAC + Gauss-Newton rotation (:mod:`.rotation`); one more pass when the prediction
    was off by more than ``refine_angle_deg``;
 4. model test: pure rotation vs two-view geometry (:mod:`.parallax`);
@@ -147,10 +148,17 @@ class Frontend:
             & (q[:, 1] > margin)
             & (q[:, 1] < cam.height_px - 1 - margin)
         )
-        warped = self.warp.warp(norm, R_pred)
-        pts_w, ok = track(ref.image, warped, ref.pts_px[inside], cfg)
-        b_ref = ref.bearings[inside][ok]
-        b_test = cam.bearings(self.warp.map_points(pts_w[ok], R_pred))
+        if np.linalg.norm(log3(R_pred)) < np.radians(cfg.register_angle_deg):
+            # Small rotation from the reference: track on the raw test image from the
+            # predicted positions (resampling it would bias KLT towards the prediction).
+            pts_t, ok = track(ref.image, norm, ref.pts_px[inside], cfg, pts_init=q[inside])
+            b_ref = ref.bearings[inside][ok]
+            b_test = cam.bearings(pts_t[ok])
+        else:
+            warped = self.warp.warp(norm, R_pred)
+            pts_w, ok = track(ref.image, warped, ref.pts_px[inside], cfg)
+            b_ref = ref.bearings[inside][ok]
+            b_test = cam.bearings(self.warp.map_points(pts_w[ok], R_pred))
         n = len(b_ref)
         if n < cfg.min_inliers:
             return None, b_ref, b_test, n

@@ -41,7 +41,11 @@ def detect_corners(img: np.ndarray, config: FrontendConfig) -> np.ndarray:
 
 
 def track(
-    img_ref: np.ndarray, img_warped: np.ndarray, pts_ref: np.ndarray, config: FrontendConfig
+    img_ref: np.ndarray,
+    img_warped: np.ndarray,
+    pts_ref: np.ndarray,
+    config: FrontendConfig,
+    pts_init: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Track reference corners into the registered test image.
 
@@ -62,8 +66,9 @@ def track(
         "criteria": _LK_CRITERIA,
     }
     p0 = pts_ref.reshape(-1, 1, 2)
+    init = p0.copy() if pts_init is None else pts_init.reshape(-1, 1, 2).astype(np.float32)
     p1, st1, _ = cv2.calcOpticalFlowPyrLK(
-        img_ref, img_warped, p0, p0.copy(), **lk, flags=cv2.OPTFLOW_USE_INITIAL_FLOW
+        img_ref, img_warped, p0, init, **lk, flags=cv2.OPTFLOW_USE_INITIAL_FLOW
     )
     # The backward track starts at the true answer's neighbourhood: one level suffices.
     lk["maxLevel"] = min(1, config.klt_levels)

@@ -21,6 +21,8 @@ from diacube.graph.problem import Problem
 
 CHUNK = 2000
 """Intervals linearised per vectorised block (bounds the temporaries)."""
+REPREINTEGRATE_SIGMA = 0.01
+"""Preintegrate again when p or b_g moved more than this many prior sigmas."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,14 +66,21 @@ def dead_reckoning(problem: Problem, X: np.ndarray, C: np.ndarray) -> np.ndarray
     return R
 
 
-def linearize(problem: Problem, R: np.ndarray, X: np.ndarray, C: np.ndarray) -> tuple:
+def linearize(
+    problem: Problem, R: np.ndarray, X: np.ndarray, C: np.ndarray, cache: dict | None = None
+) -> tuple:
     """All factors at (R, X, C) with zero dtheta: the linear graph and the camera weights.
 
     Args:
         R: attitudes (K, 3, 3); X: states (K, 6); C: constants per block (n_blocks, n_c).
+        cache: preintegrations per chunk, reused while (p, b_g) moved less than
+            ``REPREINTEGRATE_SIGMA`` prior sigmas since they were computed (the gyro
+            factor's first-order correction covers the difference exactly to first order).
     """
     K = problem.K
     block = problem.block
+    cache = {} if cache is None else cache
+    sx, sc = problem.scale_x, problem.scale_c
     I3 = np.broadcast_to(np.eye(3), (CHUNK, 3, 3))
     g = gtsam.GaussianFactorGraph()
     for f in problem.prior_factors(R[0], X[0], C[0], np.eye(3)):
@@ -79,14 +88,24 @@ def linearize(problem: Problem, R: np.ndarray, X: np.ndarray, C: np.ndarray) -> 
     js = np.arange(problem.n_blocks - 1)
     for f in problem.const_link_factors(js, C[js], C[js + 1]):
         g.add(f)
+    lay = problem.layout
     for k0 in range(0, K - 1, CHUNK):
         k1 = min(k0 + CHUNK, K - 1)
         ks = np.arange(k0, k1)
         n = len(ks)
-        p = problem.layout.p_of(C[block[k0]])
-        pre = problem.preintegrate(k0, k1, p, X[ks, DRIFT])
+        c_now, b_now = C[block[k0]], X[ks, DRIFT]
+        hit = cache.get(k0)
+        if (
+            hit is None
+            or np.max(np.abs(c_now[lay.p_active] - hit[0][lay.p_active]) / sc[lay.p_active])
+            > REPREINTEGRATE_SIGMA
+            or np.max(np.abs(b_now - hit[1]) / sx[DRIFT]) > REPREINTEGRATE_SIGMA
+        ):
+            hit = (c_now.copy(), b_now.copy(), problem.preintegrate(k0, k1, lay.p_of(c_now), b_now))
+            cache[k0] = hit
+        c_pre, b_pre, pre = hit
         for f in problem.gyro_factors(
-            ks, pre, p, X[ks, DRIFT], R[ks], R[ks + 1], X[ks], C[block[ks]], I3[:n], I3[:n]
+            ks, pre, lay.p_of(c_pre), b_pre, R[ks], R[ks + 1], X[ks], C[block[ks]], I3[:n], I3[:n]
         ):
             g.add(f)
         for f in problem.link_factors(ks, X[ks], X[ks + 1]):
@@ -124,11 +143,12 @@ def solve_batch(problem: Problem) -> Solution:
     keys = [state_key(k) for k in range(K)]
     ckeys = [const_key(j) for j in range(J)]
     ordering = None
+    cache: dict = {}
     iterations = 0
     converged = False
     for it in range(1, problem.config.batch_max_iterations + 1):
         iterations = it
-        g, weights = linearize(problem, R, X, C)
+        g, weights = linearize(problem, R, X, C, cache)
         if ordering is None:
             ordering = gtsam.Ordering.ColamdGaussianFactorGraph(g)
         delta = g.optimize(ordering, gtsam.EliminateQR)
@@ -141,7 +161,7 @@ def solve_batch(problem: Problem) -> Solution:
         if converged:
             break
     if not converged:
-        g, weights = linearize(problem, R, X, C)
+        g, weights = linearize(problem, R, X, C, cache)
     # converged: the last linear system (increment below tolerance) gives the covariances
     bt = g.eliminateMultifrontal(ordering, gtsam.EliminateQR)
     P = marginal_covariances(bt, keys) * sx[None, :, None] * sx[None, None, :]

@@ -197,3 +197,15 @@ def test_ekf_section_of_a_run_config_sets_the_filter_options(tmp_path):
     path.write_text("[ekf]\nloop_rate = 5.0\n")
     with pytest.raises(ConfigError, match="unknown key 'loop_rate'"):
         load_config(path)
+
+
+def test_reference_share_correlates_measurements_through_the_clone():
+    """A shared reference error weakens what one reference's measurements tell together."""
+    log, rotations = _case()
+    base = ekf_run.run_camera_primaries(log, rotations, RunConfig()).keyframes
+    shared = ekf_run.run_camera_primaries(
+        log, rotations, RunConfig(ekf=EkfConfig(camera_reference_share=0.5))
+    ).keyframes
+    assert np.all(np.diag(shared.P_bg[-1]) > np.diag(base.P_bg[-1]))
+    with pytest.raises(ConfigError, match="camera_reference_share"):
+        ekf_run.run_ekf(log, rotations, RunConfig(ekf=EkfConfig(camera_reference_share=1.0)))
