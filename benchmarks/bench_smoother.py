@@ -20,9 +20,11 @@ SCALING_RATIO_MAX = 2.3
 BATCH_1H_MAX_S = 60.0
 ISAM2_1H_MAX_S = 120.0
 FIXED_LAG_MEMORY_RATIO_MAX = 1.2
+FIXED_LAG_SHORT_S = 600.0
+FIXED_LAG_LONG_S = 2400.0
 
 _CHILD = """
-import json, resource, sys, time
+import gc, json, os, sys, threading, time
 import numpy as np
 from diacube.config import RunConfig
 from diacube.graph.run import _prepare, run_batch, run_isam2, run_fixed_lag
@@ -31,17 +33,28 @@ from diacube.testing import truth_fed_rotations
 name, duration = sys.argv[1], float(sys.argv[2])
 log = simulate_log("survey", duration, 0, images=False, progress=False)
 rot = truth_fed_rotations(log, 0)
-base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+def rss():
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+gc.collect()
+base = rss()
+peak = [base]
+done = threading.Event()
+def sample():
+    while not done.wait(0.02):
+        peak[0] = max(peak[0], rss())
+threading.Thread(target=sample, daemon=True).start()
 t = time.perf_counter()
 run = {"batch": run_batch, "isam2": run_isam2, "fixed-lag": run_fixed_lag}[name]
 res = run(log, rot, RunConfig())
 dt = time.perf_counter() - t
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+done.set()
+peak = max(peak[0], rss())
 def arrays(obj):
     return sum(v.nbytes for v in vars(obj).values() if isinstance(v, np.ndarray))
 out = arrays(res) + arrays(res.keyframes) + (arrays(res.causal) if res.causal else 0)
 inp = arrays(_prepare(log, rot, RunConfig())[0].intervals)
-print(json.dumps({"time_s": dt, "peak_mib": peak / 1024, "base_mib": base / 1024,
+print(json.dumps({"time_s": dt, "peak_mib": peak / 2**20, "base_mib": base / 2**20,
                   "output_mib": out / 2**20, "input_repr_mib": inp / 2**20,
                   "keyframes": len(res.keyframes.t_s)}))
 """
@@ -108,7 +121,7 @@ def run(quick: bool = False) -> list[BenchRow]:
         print(f"{name} {hour:.0f} s log ({r['keyframes']} keyframes): {r['time_s']:.1f} s")
         rows.append(BenchRow("smoother", f"{name}_{hour:.0f}s_log_s", r["time_s"], "s", "speed",
                              target if not quick else None, note="survey, 10 Hz camera"))  # fmt: skip
-    m_short, m_long = (120.0, 480.0) if quick else (600.0, 2400.0)
+    m_short, m_long = (120.0, 480.0) if quick else (FIXED_LAG_SHORT_S, FIXED_LAG_LONG_S)
     ma, mb = _child("fixed-lag", m_short), _child("fixed-lag", m_long)
     work = [m["peak_mib"] - m["base_mib"] - m["output_mib"] - m["input_repr_mib"] for m in (ma, mb)]
     total = [m["peak_mib"] - m["base_mib"] for m in (ma, mb)]
@@ -118,7 +131,8 @@ def run(quick: bool = False) -> list[BenchRow]:
     )
     rows.append(BenchRow("smoother", "fixed_lag_memory_ratio", work[1] / max(work[0], 1e-3), "ratio",
                          "memory", FIXED_LAG_MEMORY_RATIO_MAX,
-                         note="peak RSS over the post-simulation baseline minus result arrays and interval arrays"))  # fmt: skip
+                         note="peak current RSS (sampled) over the post-simulation baseline, minus the result "
+                         "arrays and the per-interval input arrays (both O(log length))"))  # fmt: skip
     n = 1000 if quick else 4000
     t_custom, t_ours = _custom_vs_builtin(n)
     print(
