@@ -110,8 +110,10 @@ def prepare_log(
     rotations = None
     if log.camera is not None and len(log.camera.t_s) > 1:
         from diacube.frontend.cache import load_or_run
+        from diacube.frontend.pipeline import for_estimators
 
-        rotations = load_or_run(log_path, log, config.frontend, progress=progress)
+        measured = load_or_run(log_path, log, config.frontend, progress=progress)
+        rotations = for_estimators(measured, config.frontend)
     return PreparedLog(str(log_path), log, config, rotations)
 
 

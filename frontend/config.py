@@ -51,6 +51,10 @@ class FrontendConfig:
         focal_error_sigma: prior 1-sigma (fraction) of the focal error in the
             focal-consistent rotation fit (frontend/rotation.py, step 3).
         seed: RANSAC sampling seed.
+        shared_sigma_perp_deg: 1-sigma of the error shared by all measurements against one
+            reference, perpendicular to the optical axis, added to the covariances handed
+            to the estimators (RelativeRotations.with_shared_error), deg.
+        shared_sigma_axial_deg: the same about the optical axis, deg.
     """
 
     max_corners: int = 150
@@ -82,3 +86,5 @@ class FrontendConfig:
     covariance_scale: float = 1.0
     focal_error_sigma: float = 0.01
     seed: int = 0
+    shared_sigma_perp_deg: float = 0.002
+    shared_sigma_axial_deg: float = 0.03

@@ -69,3 +69,28 @@ class RelativeRotations:
             reason=tuple(self.reason[i] for i in idx),
             components={k: v[idx] for k, v in self.components.items()},
         )
+
+    def with_shared_error(
+        self, sigma_perp_rad: float, sigma_axial_rad: float
+    ) -> "RelativeRotations":
+        """Covariances for estimators that treat the measurements as independent.
+
+        All measurements against one reference image share that image's error (its
+        features, interpolation and compression), so their errors are correlated and
+        independent use over-counts their information, most of all about the optical
+        axis, where the camera and the secondary gyro together make the absolute attitude
+        weakly observable through the Earth rate. Adding
+        ``diag(sigma_perp^2, sigma_perp^2, sigma_axial^2)`` to every covariance keeps such
+        estimators consistent (docs/frontend.md, "Shared reference error").
+        """
+        extra = np.diag([sigma_perp_rad**2, sigma_perp_rad**2, sigma_axial_rad**2])
+        return RelativeRotations(
+            t_ref_s=self.t_ref_s,
+            t_test_s=self.t_test_s,
+            theta_meas_c=self.theta_meas_c,
+            cov_c_rad2=self.cov_c_rad2 + extra,
+            confidence=self.confidence,
+            accepted=self.accepted,
+            reason=self.reason,
+            components=self.components,
+        )

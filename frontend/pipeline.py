@@ -326,3 +326,11 @@ def run_frontend(
         reason=tuple(r.reason for _, r in rows),
         components={k: np.array([r.comp[k] for _, r in rows]) for k in COMPONENTS},
     )
+
+
+def for_estimators(rotations: RelativeRotations, config: FrontendConfig) -> RelativeRotations:
+    """``rotations`` with the shared reference error of ``config`` added to the covariances:
+    what every estimator is handed (RelativeRotations.with_shared_error)."""
+    return rotations.with_shared_error(
+        np.radians(config.shared_sigma_perp_deg), np.radians(config.shared_sigma_axial_deg)
+    )

@@ -5,7 +5,7 @@ import pytest
 
 from diacube.config import RunConfig
 from diacube.frontend.config import FrontendConfig
-from diacube.frontend.pipeline import run_frontend
+from diacube.frontend.pipeline import for_estimators, run_frontend
 from diacube.graph.run import run_batch
 from diacube.sim.simulate import simulate_log
 from diacube.testing import truth_fed_rotations
@@ -24,7 +24,10 @@ def test_degraded_scenario_frontend_vs_truth_fed() -> None:
     assert 0 < rot.accepted.sum() < len(rot), "the degraded segments must be gated out"
     truth = log.truth.errors
     norms = {}
-    for name, rotations in (("frontend", rot), ("truth_fed", truth_fed_rotations(log, seed=3))):
+    for name, rotations in (
+        ("frontend", for_estimators(rot, FrontendConfig())),
+        ("truth_fed", truth_fed_rotations(log, seed=3)),
+    ):
         kf = run_batch(log, rotations, RunConfig()).keyframes
         norms[name] = (
             np.linalg.norm(kf.s[-1] / PPM - truth.scale_factor_ppm),
