@@ -11,6 +11,10 @@ class SmootherConfig:
         keyframe_interval_s: keyframe spacing where there is no camera frame, s.
         robust_loss: camera-factor loss, 'huber', 'cauchy' or 'none'.
         robust_threshold: loss threshold on the whitened residual norm (sigmas).
+        robust_warmup_measurements: iSAM2 / fixed-lag weigh a camera factor once, when it is
+            added, at the estimate of that moment; the first this many measurements get unit
+            weight, since before them the drifts are still at their priors and every residual
+            looks like an outlier (batch re-weighs at every iteration and needs no warm-up).
         estimate_secondary_errors: estimate the secondary gyro's s_h and b_h (patent fig. 5);
             off: they are held at zero.
         estimate_misalignment: estimate the primaries' 6 off-diagonal misalignments.
@@ -37,6 +41,7 @@ class SmootherConfig:
     keyframe_interval_s: float = 0.1
     robust_loss: str = "huber"
     robust_threshold: float = 3.0
+    robust_warmup_measurements: int = 20
     estimate_secondary_errors: bool = True
     estimate_misalignment: bool = False
     misalignment_prior_urad: float = 1000.0

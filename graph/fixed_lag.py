@@ -32,8 +32,6 @@ class FixedLagGraph(IncrementalGraph):
         params.findUnusedFactorSlots = True
         self.lag = problem.config.fixed_lag_s
         self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag, params)
-        self.weights = np.ones(len(problem.camera.i))
-        self.rejected_outside_window = 0
         self.oldest = 0
         self.on_leave = on_leave
         self.t = problem.intervals.t_kf_s

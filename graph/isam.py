@@ -33,6 +33,9 @@ class IncrementalGraph:
         self.problem = problem
         self.R_nom = np.empty((problem.K, 3, 3))
         self.sx, self.sc = problem.scale_x, problem.scale_c
+        self.weights = np.ones(len(problem.camera.i))
+        self.camera_added = 0
+        self.rejected_outside_window = 0
 
     # estimates in SI from graph units
     def state(self, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -147,8 +150,12 @@ class IncrementalGraph:
                 R_i[a], X_i[a] = self.state(i)
                 Jr_i[a] = so3.right_jacobian(X_i[a, ATT])
         jl = cam.j[ms] - k0
-        factors, w = pb.camera_factors(ms, R_i, R[jl], np.repeat(c[None], n, axis=0), Jr_i, Jr[jl])
+        robust = self.camera_added >= pb.config.robust_warmup_measurements
+        factors, w = pb.camera_factors(
+            ms, R_i, R[jl], np.repeat(c[None], n, axis=0), Jr_i, Jr[jl], robust=robust
+        )
         self.weights[ms] = w
+        self.camera_added += n
         z_c = c / self.sc
         for a, (f, m) in enumerate(zip(factors, ms, strict=True)):
             i, j = int(cam.i[m]), int(cam.j[m])
@@ -171,8 +178,6 @@ class Isam2Graph(IncrementalGraph):
         gauss.setWildfireThreshold(problem.config.isam2_wildfire_threshold)
         params.setOptimizationParams(gauss)
         self.isam = gtsam.ISAM2(params)
-        self.weights = np.ones(len(problem.camera.i))
-        self.rejected_outside_window = 0
 
     def update(self, g, values, k) -> None:
         self.isam.update(g, values)

@@ -206,8 +206,10 @@ class Problem:
         c: np.ndarray,
         Jr_i: np.ndarray,
         Jr_j: np.ndarray,
+        robust: bool = True,
     ) -> tuple[list[gtsam.JacobianFactor], np.ndarray]:
-        """Epsilon factors of measurements ``ms`` on (x_i, x_j, c), IRLS-weighted at this point.
+        """Epsilon factors of measurements ``ms`` on (x_i, x_j, c), IRLS-weighted at this point
+        (unit weights when ``robust`` is false).
 
         Returns:
             The factors and the robust weights (n,).
@@ -229,12 +231,18 @@ class Problem:
         if lay.focal:
             A_c[:, :, lay.f_e] = J_f
         cfg = self.config
+
+        def weigh(e: np.ndarray) -> np.ndarray:
+            if not robust:
+                return np.ones_like(e)
+            return robust_weights(e, cfg.robust_loss, cfg.robust_threshold)
+
         keys = [_keys(cam.i[ms]), _keys(cam.j[ms]), self.const_keys(cam.j[ms])]
         factors, e = self._factors(
             keys, [A_i, A_j, A_c], r, cov,
-            weights=lambda e: robust_weights(e, cfg.robust_loss, cfg.robust_threshold),
+            weights=weigh,
         )  # fmt: skip
-        return factors, robust_weights(e, cfg.robust_loss, cfg.robust_threshold)
+        return factors, weigh(e)
 
     def prior_factors(
         self, R_0: np.ndarray, x_0: np.ndarray, c: np.ndarray, Jr_0: np.ndarray
