@@ -11,6 +11,36 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+UNOBSERVABLE_TERMS = {
+    "s": "primary scale factors",
+    "b_g": "primary drifts, all axes",
+    "b_g_perp_secondary_axis": "primary drifts perpendicular to the secondary axis",
+    "s_h": "secondary scale factor",
+    "b_h": "secondary drift",
+    "f_e": "camera focal error",
+}
+"""Names of the error terms an estimator may report as unobservable (the same for all)."""
+
+
+def unobservable_terms(secondary: bool, camera: bool) -> tuple[str, ...]:
+    """What the sensors present cannot observe (DESIGN §3, the patent's closing table).
+
+    Primaries alone observe nothing; delta (secondary) observes the scale factors and the
+    drift along ``a_b`` only; the camera observes the drifts and the focal error. Without
+    the camera, the secondary's scale factor is common-mode with the primaries' along
+    ``a_b``, so it stays at its prior.
+    """
+    terms: list[str] = []
+    if not secondary and not camera:
+        terms += ["s", "b_g"]
+    elif not camera:
+        terms += ["b_g_perp_secondary_axis", "s_h"]
+    if not secondary:
+        terms += ["s_h", "b_h"]
+    if not camera:
+        terms.append("f_e")
+    return tuple(dict.fromkeys(terms))
+
 
 @dataclass(frozen=True, eq=False)
 class KeyframeStates:

@@ -24,15 +24,7 @@ from diacube.errors import EstimationError
 from diacube.frames import matrix_from_quat_wxyz
 from diacube.frontend.measurements import RelativeRotations
 from diacube.logs.streams import Log
-from diacube.results import EstimationResult
-
-UNOBS_S = "s"
-UNOBS_BG = "b_g_radps"
-UNOBS_BG_PERP = "b_g_radps (the two axes perpendicular to the secondary axis)"
-UNOBS_S_H_COMMON = "s_h (common mode with s, without the camera)"
-UNOBS_S_H = "s_h"
-UNOBS_B_H = "b_h_radps"
-UNOBS_F_E = "f_e"
+from diacube.results import EstimationResult, unobservable_terms
 
 
 def run_ekf(log: Log, rotations: RelativeRotations | None, config: RunConfig) -> EstimationResult:
@@ -139,23 +131,7 @@ def _run(
         omega_fused_b_radps=out.omega_fused_b_radps,
         R_nb_gyro=out.R_nb_gyro,
         camera=out.camera,
-        unobservable=_unobservable(used_secondary, used_camera, options),
+        unobservable=unobservable_terms(used_secondary, used_camera),
         warnings=tuple(warnings),
         runtime_s=time.perf_counter() - start,
     )
-
-
-def _unobservable(secondary: bool, camera: bool, options: FilterOptions) -> tuple[str, ...]:
-    """Error terms the sensors used cannot observe (DESIGN §3, the patent's closing table)."""
-    terms: list[str] = []
-    if not secondary and not camera:
-        terms += [UNOBS_S, UNOBS_BG]
-    elif secondary and not camera:
-        terms.append(UNOBS_BG_PERP)
-        if options.estimate_secondary_and_focal:
-            terms.append(UNOBS_S_H_COMMON)
-    if not secondary:
-        terms += [UNOBS_S_H, UNOBS_B_H]
-    if not camera:
-        terms.append(UNOBS_F_E)
-    return tuple(terms)

@@ -31,13 +31,8 @@ from diacube.graph.layout import ConstLayout
 from diacube.graph.outputs import full_rate, keyframe_states
 from diacube.graph.problem import CameraMeasurements, Problem
 from diacube.logs.streams import Log
-from diacube.results import CameraStats, EstimationResult
+from diacube.results import CameraStats, EstimationResult, unobservable_terms
 from diacube.units import DEG, DPRH
-
-UNOBSERVABLE_NO_CAMERA = ("f_e", "b_g_perp_secondary_axis")
-"""Without camera: the focal error, and the drift directions perpendicular to a_b."""
-UNOBSERVABLE_NO_SECONDARY = ("s_h", "b_h")
-"""Without secondary gyro: its own errors."""
 
 
 def _prepare(log: Log, rotations: RelativeRotations | None, config: RunConfig):
@@ -97,17 +92,14 @@ def _prepare(log: Log, rotations: RelativeRotations | None, config: RunConfig):
             if secondary is not None
             else "no camera measurements and no secondary gyro: primaries only, errors unobservable"
         )
-        unobservable += UNOBSERVABLE_NO_CAMERA
-    if secondary is None:
+    if secondary is None and has_camera:
         warnings.append("no secondary gyro: camera-only correction, secondary errors not estimated")
-        unobservable += UNOBSERVABLE_NO_SECONDARY
     elif not intervals.has_h.all():
         n = int(np.sum(~intervals.has_h))
         warnings.append(
             f"secondary gyro missing over {n} keyframe intervals: no delta factor there"
         )
-    if secondary is None and not has_camera:
-        unobservable += ["s", "b_g"]
+    unobservable += unobservable_terms(secondary is not None, has_camera)
     for topic, count in log.skipped.items():
         warnings.append(f"reader skipped {count} samples ({topic})")
 

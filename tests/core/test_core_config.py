@@ -27,8 +27,11 @@ def test_sensor_spec_metadata_round_trip_is_exact():
 
 
 def test_sensor_errors_round_trip_and_unknown_key_error():
-    errors = SensorErrors(scale_factor_ppm=np.array([1.0, 2.0, 3.0]),
-                          drift_dph=np.array([-4.0, 5.0, 6.0]), focal_error_ppm=5000.0)
+    errors = SensorErrors(
+        scale_factor_ppm=np.array([1.0, 2.0, 3.0]),
+        drift_dph=np.array([-4.0, 5.0, 6.0]),
+        focal_error_ppm=5000.0,
+    )
     back = SensorErrors.from_metadata(errors.to_metadata())
     assert_array_equal(back.scale_factor_ppm, errors.scale_factor_ppm)
     assert back.focal_error_ppm == 5000.0

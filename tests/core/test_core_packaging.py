@@ -23,10 +23,14 @@ def test_every_package_folder_is_listed_and_mapped():
         if folder.name in {"tests", ".venv"} or ".venv" in folder.parts:
             continue
         assert folder in mapped, f"{folder.relative_to(ROOT)} has __init__.py but no package-dir"
-        assert mapped[folder] in packages, f"{mapped[folder]} missing from [tool.setuptools].packages"
+        assert mapped[folder] in packages, (
+            f"{mapped[folder]} missing from [tool.setuptools].packages"
+        )
 
 
-@pytest.mark.parametrize("bare", ["graph", "factors", "frontend", "logs", "ekf", "sim", "benchmarks"])
+@pytest.mark.parametrize(
+    "bare", ["graph", "factors", "frontend", "logs", "ekf", "sim", "benchmarks"]
+)
 def test_bare_top_level_modules_are_not_importable(bare):
     import importlib.util
 

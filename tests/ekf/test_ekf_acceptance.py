@@ -170,10 +170,7 @@ def test_table_diacube_only_corrects_scale_factor_but_one_drift_axis_only():
     for u in (f["R_bc"][:, 0], f["R_bc"][:, 1]):  # perpendicular to the secondary axis
         _, sig_u = _along(f["db"], f["P_bg"], u)
         assert sig_u > UNCORRECTED_FRACTION * f["b_prior"], f"drift sigma {sig_u / DPH} deg/h"
-    assert (
-        "b_g_radps (the two axes perpendicular to the secondary axis)"
-        in _result("diacube-only", 0).unobservable
-    )
+    assert "b_g_perp_secondary_axis" in _result("diacube-only", 0).unobservable
 
 
 def test_table_camera_primaries_corrects_drift_but_scale_factor_less_than_full():

@@ -45,7 +45,7 @@ def test_ekf_on_a_real_log_without_secondary_or_camera_warns_and_stays_at_the_pr
     result = run_ekf(euroc_log, None, RunConfig())
     assert any("no secondary gyro" in w for w in result.warnings)
     assert any("no accepted camera" in w for w in result.warnings)
-    assert {"s", "b_g_radps", "f_e"} <= set(result.unobservable)
+    assert {"s", "b_g", "f_e"} <= set(result.unobservable)
     assert np.isfinite(result.R_nb_gyro).all()
     k = result.keyframes
     spec = euroc_log.sensors

@@ -120,7 +120,7 @@ def test_log_without_secondary_runs_with_a_warning_and_lists_what_it_cannot_obse
     no_secondary = dataclasses.replace(log, secondary=None)
     result = ekf_run.run_ekf(no_secondary, rotations, RunConfig())
     assert any("no secondary gyro" in w for w in result.warnings)
-    assert {"s_h", "b_h_radps"} <= set(result.unobservable)
+    assert {"s_h", "b_h"} <= set(result.unobservable)
     fig6 = ekf_run.run_ekf_fig6(no_secondary, rotations, RunConfig())
     assert any("recomposition needs the secondary" in w for w in fig6.warnings)
 

@@ -92,9 +92,8 @@ def _smooth(log_path: Path, estimator: str, out_dir: Path, *extra: str) -> tuple
 
 
 def _terms(result: EstimationResult) -> set[str]:
-    """Unobservable term names, with the EKF's unit suffix dropped ('b_g_radps' -> 'b_g'):
-    the EKF and the smoothers spell them differently."""
-    return {t.split(" ")[0].removesuffix("_radps") for t in result.unobservable}
+    """Unobservable term names (one vocabulary for all estimators: results.UNOBSERVABLE_TERMS)."""
+    return set(result.unobservable)
 
 
 def _sigmas(P: np.ndarray) -> np.ndarray:
