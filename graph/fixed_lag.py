@@ -15,7 +15,7 @@ import gtsam
 import numpy as np
 
 from diacube.graph.batch import Solution
-from diacube.graph.isam import IncrementalGraph, _Collector
+from diacube.graph.isam import IncrementalGraph, _Collector, linear_isam2_params
 from diacube.graph.keys import const_key, state_key
 from diacube.graph.problem import Problem
 
@@ -25,11 +25,7 @@ class FixedLagGraph(IncrementalGraph):
 
     def __init__(self, problem: Problem, on_leave):
         super().__init__(problem)
-        params = gtsam.ISAM2Params()
-        params.enableRelinearization = False
-        params.setFactorization("QR")
-        params.evaluateNonlinearError = False
-        params.findUnusedFactorSlots = True
+        params = linear_isam2_params(find_unused_factor_slots=True)
         self.lag = problem.config.fixed_lag_s
         self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag, params)
         self.oldest = 0

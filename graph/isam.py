@@ -23,6 +23,17 @@ from diacube.graph.layout import ATT, DRIFT, STATE_DIM
 from diacube.graph.problem import Problem
 
 
+def linear_isam2_params(find_unused_factor_slots: bool) -> gtsam.ISAM2Params:
+    """ISAM2 parameters for exactly linear factors: no relinearisation, QR factorisation
+    (Cholesky fails on the badly conditioned high-grade secondary gyro rows)."""
+    params = gtsam.ISAM2Params()
+    params.enableRelinearization = False
+    params.setFactorization("QR")
+    params.evaluateNonlinearError = False
+    params.findUnusedFactorSlots = find_unused_factor_slots
+    return params
+
+
 class IncrementalGraph:
     """Shared incremental machinery of the iSAM2 and fixed-lag smoothers.
 
@@ -169,11 +180,7 @@ class Isam2Graph(IncrementalGraph):
 
     def __init__(self, problem: Problem):
         super().__init__(problem)
-        params = gtsam.ISAM2Params()
-        params.enableRelinearization = False
-        params.setFactorization("QR")
-        params.evaluateNonlinearError = False
-        params.findUnusedFactorSlots = False
+        params = linear_isam2_params(find_unused_factor_slots=False)
         gauss = gtsam.ISAM2GaussNewtonParams()
         gauss.setWildfireThreshold(problem.config.isam2_wildfire_threshold)
         params.setOptimizationParams(gauss)
