@@ -26,6 +26,7 @@ class SmootherConfig:
         const_block_s: length of the blocks sharing one constants key, s.
         const_link_sigma_rel: 1-sigma of the link between consecutive constants blocks,
             relative to the prior sigmas (1e-5 over 360 one-hour blocks: 2e-4 prior sigma).
+        scale_factor_rw_ppm_per_rth: scale-factor random walk, ppm/sqrt(h) (0: constant).
         batch_max_iterations: Gauss-Newton iterations of the batch smoother at most.
         batch_tolerance: stop when the largest increment, relative to the prior sigmas,
             falls below this.
@@ -49,6 +50,7 @@ class SmootherConfig:
     unknown_attitude_sigma_deg: float = 10.0
     const_block_s: float = 10.0
     const_link_sigma_rel: float = 1e-5
+    scale_factor_rw_ppm_per_rth: float = 0.0
     batch_max_iterations: int = 8
     batch_tolerance: float = 1e-5
     fixed_lag_s: float = 40.0

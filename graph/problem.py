@@ -27,6 +27,7 @@ from diacube.graph.config import SmootherConfig
 from diacube.graph.keyframes import Intervals
 from diacube.graph.keys import const_key, state_key
 from diacube.graph.layout import ATT, DRIFT, STATE_DIM, ConstLayout
+from diacube.units import HOUR, PPM
 
 COV_FLOOR_RAD2 = 1e-20
 """Added to every gyro-factor covariance so a zero-ARW data sheet stays solvable."""
@@ -266,9 +267,14 @@ class Problem:
     def const_link_factors(
         self, js: np.ndarray, c_j: np.ndarray, c_j1: np.ndarray
     ) -> list[gtsam.JacobianFactor]:
-        """``c_j+1 - c_j ~ N(0, (rel sigma_prior)^2)`` between consecutive blocks (linear)."""
-        n, sc = len(js), self.scale_c
-        sig = self.config.const_link_sigma_rel * sc
+        """``c_j+1 - c_j ~ N(0, (rel sigma_prior)^2)`` between consecutive blocks (linear);
+        the scale factors add a random walk ``q^2 T_block`` when
+        ``scale_factor_rw_ppm_per_rth`` is set (DESIGN §3: constant or a slow random walk)."""
+        n, sc, cfg = len(js), self.scale_c, self.config
+        sig = cfg.const_link_sigma_rel * sc
+        q_s = cfg.scale_factor_rw_ppm_per_rth * PPM / np.sqrt(HOUR)
+        s = self.layout.s
+        sig[s] = np.sqrt(sig[s] ** 2 + q_s**2 * cfg.const_block_s)
         I = np.eye(len(sc))
         A_j = np.broadcast_to(-I / sig[:, None] * sc, (n, len(sc), len(sc)))
         A_j1 = np.broadcast_to(I / sig[:, None] * sc, (n, len(sc), len(sc)))

@@ -10,6 +10,7 @@ from scipy.stats import chi2
 
 from diacube.config import RunConfig
 from diacube.errors import EstimationError
+from diacube.graph.config import SmootherConfig
 from diacube.graph.run import run_batch, run_fixed_lag, run_isam2
 from diacube.sensors import MEMS_TRIAD, SensorErrors, SensorSpec
 from diacube.sim.simulate import simulate_log
@@ -153,3 +154,18 @@ def test_misalignment_estimation_noise_free():
     res = run_batch(log, rot, RunConfig(smoother=smoother, sensor_overrides=LOW_NOISE))
     s_err = res.keyframes.s[-1] / PPM - errors.scale_factor_ppm
     assert_allclose(s_err, 0, rtol=0, atol=SCALE_TOL_PPM, err_msg=f"s error ppm {s_err}")
+
+
+def test_scale_factor_random_walk_lets_the_scale_factor_drift():
+    """With a scale-factor random walk the sigmas at the log's two ends grow (each end sees
+    less of the other's data) and the estimate may vary along the log; constant otherwise."""
+    log = simulate_log("survey", 60.0, 2, images=False, progress=False)
+    rot = truth_fed_rotations(log, 0)
+    const = run_batch(log, rot, RunConfig()).keyframes
+    rw_config = SmootherConfig(scale_factor_rw_ppm_per_rth=2000.0)
+    walk = run_batch(log, rot, RunConfig(smoother=rw_config)).keyframes
+    sig_const = np.sqrt(np.diag(const.P_s[0]))
+    sig_walk = np.sqrt(np.diag(walk.P_s[0]))
+    assert np.ptp(const.s, axis=0).max() / PPM < 1.0, "constant scale factor must not vary"
+    assert (sig_walk > 1.1 * sig_const).all(), f"{sig_walk / PPM} vs {sig_const / PPM} ppm"
+    assert np.ptp(walk.s, axis=0).max() / PPM > 1.0
