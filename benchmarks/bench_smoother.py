@@ -44,14 +44,31 @@ def sample():
     while not done.wait(0.02):
         peak[0] = max(peak[0], rss())
 threading.Thread(target=sample, daemon=True).start()
+def arrays(obj):
+    return sum(v.nbytes for v in vars(obj).values() if isinstance(v, np.ndarray))
+if name == "fixed-lag-window":
+    # the smoother's own memory: sampled during solve_fixed_lag only, after the inputs are
+    # built, minus the per-keyframe estimates it hands back (O(log length) by definition)
+    from diacube.graph.fixed_lag import solve_fixed_lag
+    problem = _prepare(log, rot, RunConfig())[0]
+    gc.collect()
+    base = peak[0] = rss()
+    t = time.perf_counter()
+    sol = solve_fixed_lag(problem)
+    dt = time.perf_counter() - t
+    done.set()
+    peak = max(peak[0], rss())
+    out = arrays(sol) + arrays(sol.causal)
+    print(json.dumps({"time_s": dt, "peak_mib": peak / 2**20, "base_mib": base / 2**20,
+                      "output_mib": out / 2**20, "input_repr_mib": 0.0,
+                      "keyframes": len(sol.X)}))
+    sys.exit(0)
 t = time.perf_counter()
 run = {"batch": run_batch, "isam2": run_isam2, "fixed-lag": run_fixed_lag}[name]
 res = run(log, rot, RunConfig())
 dt = time.perf_counter() - t
 done.set()
 peak = max(peak[0], rss())
-def arrays(obj):
-    return sum(v.nbytes for v in vars(obj).values() if isinstance(v, np.ndarray))
 out = arrays(res) + arrays(res.keyframes) + (arrays(res.causal) if res.causal else 0)
 inp = arrays(_prepare(log, rot, RunConfig())[0].intervals)
 print(json.dumps({"time_s": dt, "peak_mib": peak / 2**20, "base_mib": base / 2**20,
@@ -122,7 +139,7 @@ def run(quick: bool = False) -> list[BenchRow]:
         rows.append(BenchRow("smoother", f"{name}_{hour:.0f}s_log_s", r["time_s"], "s", "speed",
                              target if not quick else None, note="survey, 10 Hz camera"))  # fmt: skip
     m_short, m_long = (120.0, 480.0) if quick else (FIXED_LAG_SHORT_S, FIXED_LAG_LONG_S)
-    ma, mb = _child("fixed-lag", m_short), _child("fixed-lag", m_long)
+    ma, mb = _child("fixed-lag-window", m_short), _child("fixed-lag-window", m_long)
     work = [m["peak_mib"] - m["base_mib"] - m["output_mib"] - m["input_repr_mib"] for m in (ma, mb)]
     total = [m["peak_mib"] - m["base_mib"] for m in (ma, mb)]
     print(f"fixed-lag peak RSS over baseline {total[0]:.1f} / {total[1]:.1f} MiB (incl. outputs)")
@@ -131,8 +148,8 @@ def run(quick: bool = False) -> list[BenchRow]:
     )
     rows.append(BenchRow("smoother", "fixed_lag_memory_ratio", work[1] / max(work[0], 1e-3), "ratio",
                          "memory", FIXED_LAG_MEMORY_RATIO_MAX,
-                         note="peak current RSS (sampled) over the post-simulation baseline, minus the result "
-                         "arrays and the per-interval input arrays (both O(log length))"))  # fmt: skip
+                         note="peak RSS sampled during solve_fixed_lag over the baseline after the inputs "
+                         "are built, minus the per-keyframe estimates returned (O(log length))"))  # fmt: skip
     n = 1000 if quick else 4000
     t_custom, t_ours = _custom_vs_builtin(n)
     print(
