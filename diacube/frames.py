@@ -14,6 +14,8 @@ yaw/pitch/roll of ``R_nb``. Attitude kinematics with Earth rate:
 ``R_nb(t+dt) = Exp(-omega_ie_n dt) R_nb(t) Exp(omega_ib_b dt)``.
 """
 
+import math
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -33,6 +35,55 @@ def skew(v: np.ndarray) -> np.ndarray:
     """Cross-product matrix ``[v]x`` with ``skew(a) @ b == cross(a, b)``."""
     x, y, z = v
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def skew_batch(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrices of vectors (..., 3) -> (..., 3, 3)."""
+    v = np.asarray(v, dtype=float)
+    out = np.zeros((*v.shape, 3))
+    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
+    return out
+
+
+def exp_one(phi: np.ndarray) -> np.ndarray:
+    """``Exp(phi)`` of ONE rotation vector (3,) by Rodrigues' formula, (3, 3).
+
+    ``Exp = I + (sin t / t) K + ((1 - cos t) / t^2) K^2``, ``K = [phi]x``, ``t = |phi|``. For hot
+    loops over single rotations, where the vectorised :func:`so3_exp` costs ~20 us per call.
+    """
+    x, y, z = phi
+    t2 = x * x + y * y + z * z
+    if t2 < 1e-8:
+        a, b = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
+    else:
+        t = math.sqrt(t2)
+        a, b = math.sin(t) / t, (1.0 - math.cos(t)) / t2
+    K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return np.eye(3) + a * K + b * (K @ K)
+
+
+def log_one(R: np.ndarray) -> np.ndarray:
+    """``Log(R)`` of ONE rotation matrix, rad, (3,); angles near pi go through :func:`so3_log`."""
+    cos_t = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+    v = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if cos_t < -0.99:
+        return so3_log(R)
+    t = math.acos(min(1.0, cos_t))
+    return v * (1.0 + t * t / 6.0 if t < 1e-4 else t / math.sin(t))
+
+
+def right_jacobian_inv_one(phi: np.ndarray) -> np.ndarray:
+    """``Jr^-1(phi) = I + K/2 + (1/t^2 - (1 + cos t) / (2 t sin t)) K^2`` of ONE rotation
+    vector (3,) (Forster et al. 2017): ``Exp(phi + Jr^-1 d) = Exp(phi) Exp(d)`` to first order."""
+    K = skew(phi)
+    t = math.sqrt(float(phi @ phi))
+    if t < 1e-4:
+        c = 1.0 / 12.0 + t**2 / 720.0
+    else:
+        c = 1.0 / t**2 - (1.0 + math.cos(t)) / (2.0 * t * math.sin(t))
+    return np.eye(3) + 0.5 * K + c * (K @ K)
 
 
 def so3_exp(theta: np.ndarray) -> np.ndarray:

@@ -29,11 +29,11 @@ import numpy as np
 
 from diacube.ekf.config import EkfConfig
 from diacube.ekf.observations import delta_observation, linearize_camera
-from diacube.ekf.propagation import exp_and_right_jacobian, propagate_interval, so3_exp_vector
+from diacube.ekf.propagation import exp_and_right_jacobian, propagate_interval
 from diacube.ekf.timeline import build_timeline, gap_mask, running_integral
 from diacube.errors import ConfigError
 from diacube.factors.random_walk import drift_rw_density
-from diacube.frames import earth_rate_n, skew
+from diacube.frames import earth_rate_n, exp_one, skew
 from diacube.frontend.measurements import RelativeRotations
 from diacube.results import CameraStats, KeyframeStates
 from diacube.sensors import GyroSpec, SensorSpec
@@ -115,10 +115,10 @@ class _State:
         if not x.any():
             return
         G = _EYE[len(x)].copy()
-        self.R_nb = self.R_nb @ so3_exp_vector(x[ATT])
+        self.R_nb = self.R_nb @ exp_one(x[ATT])
         G[ATT, ATT] -= 0.5 * skew(x[ATT])
         for key, i in self.clone_slot.items():
-            self.clone_R[key] = self.clone_R[key] @ so3_exp_vector(x[i : i + 3])
+            self.clone_R[key] = self.clone_R[key] @ exp_one(x[i : i + 3])
             G[i : i + 3, i : i + 3] -= 0.5 * skew(x[i : i + 3])
         self.s = self.s + x[S]
         self.b_g = self.b_g + x[BG]
@@ -329,7 +329,7 @@ def run_filter(
             seg_R.append(st.R_nb)
             dR_tau[i_prev : ev + 1] = prop.dR
             if T not in earth_turn:
-                earth_turn[T] = so3_exp_vector(-w_ie * T)
+                earth_turn[T] = exp_one(-w_ie * T)
             st.R_nb = earth_turn[T] @ st.R_nb @ prop.dR[-1]
             omega_c_sub[seg] = prop.omega_c_b_radps
             omega_hc_sub[seg] = (1.0 + st.s_h) * omega_h_sub[seg] - st.b_h

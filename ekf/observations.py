@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diacube.ekf.propagation import so3_exp_vector, so3_log_matrix
+from diacube.frames import exp_one, log_one, right_jacobian_inv_one
 
 _EYE3 = np.eye(3)
 
@@ -53,20 +53,6 @@ def right_jacobian(phi: np.ndarray) -> np.ndarray:
     return exp_and_right_jacobian_vector(phi)[1]
 
 
-def right_jacobian_inverse(phi: np.ndarray) -> np.ndarray:
-    """``Jr^-1(phi) = I + K/2 + (1/t^2 - (1 + cos t) / (2 t sin t)) K^2`` (Forster et al. 2017).
-
-    Args:
-        phi: rotation vector, rad, (3,).
-    """
-    K, t = _skew_and_angle(phi)
-    if t < 1e-4:
-        c = 1.0 / 12.0 + t**2 / 720.0
-    else:
-        c = 1.0 / t**2 - (1.0 + math.cos(t)) / (2.0 * t * math.sin(t))
-    return _EYE3 + 0.5 * K + c * (K @ K)
-
-
 @dataclass(frozen=True, eq=False)
 class CameraLinearization:
     """Camera residual at the nominal state and its Jacobians.
@@ -96,7 +82,7 @@ def camera_residual(
     """``Log(Exp(F(f_e) theta_meas_c)^T R_bc^T R_ref^T R_test R_bc)`` (module doc), rad, (3,)."""
     F = np.array([1.0 + f_e, 1.0 + f_e, 1.0])
     R_rel = R_bc.T @ R_nb_ref.T @ R_nb_test @ R_bc
-    return so3_log_matrix(so3_exp_vector(F * theta_meas_c).T @ R_rel)
+    return log_one(exp_one(F * theta_meas_c).T @ R_rel)
 
 
 def linearize_camera(
@@ -126,8 +112,8 @@ def linearize_camera(
     E_phi, Jr_phi = exp_and_right_jacobian_vector(phi)
     R_rel = R_bc.T @ R_nb_ref.T @ R_nb_test @ R_bc
     E0 = E_phi.T @ R_rel
-    r0 = so3_log_matrix(E0)
-    Jinv = right_jacobian_inverse(r0)
+    r0 = log_one(E0)
+    Jinv = right_jacobian_inv_one(r0)
     J_meas = -Jinv @ E0.T @ Jr_phi
     u = np.array([theta_meas_c[0], theta_meas_c[1], 0.0])
     J_theta = J_meas * F

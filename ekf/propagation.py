@@ -26,13 +26,10 @@ The delta accumulator ``y = int a_b . (omega_true - omega_c) dt = int a_b . (D d
 shares the primary noise ``n_p`` with the attitude error (exact cross-covariance).
 """
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
-
-from diacube.frames import so3_log
 
 N_SENSOR_ERRORS = 8
 """Columns of ``x_e``: ds (3), db (3), ds_h, db_h."""
@@ -78,29 +75,6 @@ def so3_exp_batch(phi: np.ndarray) -> np.ndarray:
     and exact to rounding.
     """
     return Rotation.from_rotvec(phi).as_matrix()
-
-
-def so3_exp_vector(phi: np.ndarray) -> np.ndarray:
-    """``Exp(phi)`` of one rotation vector (rad, (3,)) by Rodrigues' formula, (3, 3)."""
-    x, y, z = phi
-    t2 = x * x + y * y + z * z
-    if t2 < 1e-8:
-        a, b = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
-    else:
-        t = math.sqrt(t2)
-        a, b = math.sin(t) / t, (1.0 - math.cos(t)) / t2
-    K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-    return _EYE3 + a * K + b * (K @ K)
-
-
-def so3_log_matrix(R: np.ndarray) -> np.ndarray:
-    """``Log(R)`` of one rotation matrix, rad, (3,); angles near pi go through scipy."""
-    cos_t = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
-    v = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if cos_t < -0.99:
-        return so3_log(R)
-    t = math.acos(min(1.0, cos_t))
-    return v * (1.0 + t * t / 6.0 if t < 1e-4 else t / math.sin(t))
 
 
 def cumulative_products(G: np.ndarray) -> np.ndarray:

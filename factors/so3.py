@@ -8,19 +8,9 @@ Every function takes stacks (..., 3) / (..., 3, 3) and switches to Taylor series
 
 import numpy as np
 
-from diacube.frames import so3_log
+from diacube.frames import skew_batch, so3_log
 
 _SMALL = 1e-4
-
-
-def skew_batch(v: np.ndarray) -> np.ndarray:
-    """Cross-product matrices of a stack of vectors: (..., 3) -> (..., 3, 3)."""
-    v = np.asarray(v, dtype=float)
-    out = np.zeros((*v.shape[:-1], 3, 3))
-    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
-    return out
 
 
 def exp(phi: np.ndarray) -> np.ndarray:

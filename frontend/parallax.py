@@ -34,9 +34,9 @@ import numpy as np
 import pycolmap
 from scipy import stats
 
-from diacube.frames import skew, so3_exp, so3_log
+from diacube.frames import right_jacobian_inv_one, skew, so3_exp, so3_log
 from diacube.frontend.bearings import CameraModel
-from diacube.frontend.rotation import refine_rotation, refine_rotation_focal, right_jacobian_inv
+from diacube.frontend.rotation import refine_rotation, refine_rotation_focal
 
 _MIN_POINTS = 12
 """Fewest two-view inliers for the F-test and the two-view rotation."""
@@ -162,5 +162,5 @@ def _two_view_covariance(
     r0 = residual(np.zeros(5))
     J = np.stack([(residual(h * np.eye(5)[k]) - r0) / h for k in range(5)], axis=1)
     cov_d = sigma2 * np.linalg.pinv(J.T @ J)[:3, :3]
-    Jri = right_jacobian_inv(so3_log(R))
+    Jri = right_jacobian_inv_one(so3_log(R))
     return Jri @ cov_d @ Jri.T

@@ -30,32 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diacube.frames import skew, so3_log
-
-
-def exp3(theta: np.ndarray) -> np.ndarray:
-    """Rodrigues ``Exp`` of ONE rotation vector (3,) -> (3, 3); the frontend's hot loops call
-    it thousands of times, where the vectorised :func:`diacube.frames.so3_exp` (scipy)
-    costs ~20 us of overhead per call."""
-    phi = float(np.sqrt(theta @ theta))
-    W = skew(theta)
-    if phi < 1e-8:
-        return np.eye(3) + W
-    return np.eye(3) + (np.sin(phi) / phi) * W + ((1.0 - np.cos(phi)) / phi**2) * (W @ W)
-
-
-def log3(R: np.ndarray) -> np.ndarray:
-    """``Log`` of ONE rotation (3, 3) -> (3,), the inverse of :func:`exp3` (angles < pi;
-    near pi it defers to :func:`diacube.frames.so3_log`)."""
-    c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
-    phi = float(np.arccos(c))
-    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if phi < 1e-8:
-        return 0.5 * v
-    if phi > np.pi - 1e-3:
-        return so3_log(R)
-    return (phi / (2.0 * np.sin(phi))) * v
-
+from diacube.frames import exp_one, log_one, right_jacobian_inv_one, skew_batch
 
 PRIOR_INLIER_FRACTION = 0.8
 """A predicted rotation explaining this fraction of the points replaces RANSAC."""
@@ -122,26 +97,8 @@ def image_residuals(
     dpi = np.zeros((len(v), 2, 3))
     dpi[:, 0, 0] = dpi[:, 1, 1] = 1.0 / v[:, 2]
     dpi[:, :, 2] = -pv / v[:, 2:3]
-    J = focal_px * dpi @ _skew_batch(v)
+    J = focal_px * dpi @ skew_batch(v)
     return e, J
-
-
-def _skew_batch(v: np.ndarray) -> np.ndarray:
-    out = np.zeros((*v.shape, 3))
-    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
-    return out
-
-
-def right_jacobian_inv(theta: np.ndarray) -> np.ndarray:
-    """``Jr^-1(theta)`` of SO(3): ``Exp(theta + Jr^-1 d) = Exp(theta) Exp(d)`` to first order."""
-    phi = float(np.linalg.norm(theta))
-    W = skew(theta)
-    if phi < 1e-6:
-        return np.eye(3) + 0.5 * W
-    c = 1.0 / phi**2 - (1.0 + np.cos(phi)) / (2.0 * phi * np.sin(phi))
-    return np.eye(3) + 0.5 * W + c * W @ W
 
 
 def refine_rotation(
@@ -154,7 +111,7 @@ def refine_rotation(
         JtJ = J2.T @ J2
         Jte = J2.T @ e.ravel()
         d = -np.linalg.solve(JtJ, Jte)
-        R = R @ exp3(d)
+        R = R @ exp_one(d)
         if np.linalg.norm(d) < 1e-10:
             break
     e, J = image_residuals(R, b_ref, b_test, focal_px)
@@ -183,7 +140,7 @@ def _focal_residuals(
     dpi[:, 0, 0] = dpi[:, 1, 1] = 1.0 / v[:, 2]
     dpi[:, :, 2] = -pv / v[:, 2:3]
     J = np.zeros((len(v), 2, 4))
-    J[:, :, :3] = (focal_px / kappa) * dpi @ _skew_batch(v)
+    J[:, :, :3] = (focal_px / kappa) * dpi @ skew_batch(v)
     h = 1e-6
     J[:, :, 3] = (res(kappa + h)[0] - res(kappa - h)[0]) / (2 * h)
     return e, J
@@ -222,7 +179,7 @@ def refine_rotation_focal(
         g[3] += w_prior**2 * (kappa - 1.0)
         step = -np.linalg.solve(H, g)
         for _halving in range(4):  # backtracking: never accept a cost increase
-            R_new, k_new = R @ exp3(step[:3]), kappa + step[3]
+            R_new, k_new = R @ exp_one(step[:3]), kappa + step[3]
             e_new, J_new = _focal_residuals(R_new, k_new, x_ref, x_test, focal_px)
             if cost(e_new, k_new) <= cost(e, kappa):
                 R, kappa, e, J = R_new, k_new, e_new, J_new
@@ -234,10 +191,10 @@ def refine_rotation_focal(
     H = J2.T @ J2
     H[3, 3] += w_prior**2
     cov_x = sigma_px**2 * np.linalg.inv(H)
-    theta = log3(R)
+    theta = log_one(R)
     scale = np.array([1.0 / kappa, 1.0 / kappa, 1.0])
     G = np.zeros((3, 4))
-    G[:, :3] = np.diag(scale) @ right_jacobian_inv(theta)
+    G[:, :3] = np.diag(scale) @ right_jacobian_inv_one(theta)
     G[:, 3] = -theta * np.array([1.0, 1.0, 0.0]) / kappa**2
     return scale * theta, G @ cov_x @ G.T, float(kappa), e
 
@@ -280,7 +237,7 @@ def fit_rotation(
     m = int(inl.sum())
     sigma2 = float(np.sum(e[inl] ** 2)) / max(2 * m - 3, 1)
     cov_d = sigma2 * np.linalg.inv(JtJ)
-    Jri = right_jacobian_inv(log3(R))
+    Jri = right_jacobian_inv_one(log_one(R))
     return RotationFit(
         R_cref_ctest=R,
         inliers=inl,

@@ -9,9 +9,14 @@ from diacube.ekf.observations import (
     delta_observation,
     linearize_camera,
     right_jacobian,
-    right_jacobian_inverse,
 )
-from diacube.frames import DEFAULT_SECONDARY_AXIS_B, default_R_bc, so3_exp, so3_log
+from diacube.frames import (
+    DEFAULT_SECONDARY_AXIS_B,
+    default_R_bc,
+    right_jacobian_inv_one,
+    so3_exp,
+    so3_log,
+)
 from diacube.units import DEG, DPH
 
 JAC_TOL = 1e-6
@@ -86,7 +91,7 @@ def test_right_jacobian_inverse_is_the_inverse(seed):
     phi = np.random.default_rng(seed).normal(0, 0.7, 3)
     for p in (phi, phi * 1e-6):
         assert_allclose(
-            right_jacobian_inverse(p) @ right_jacobian(p), np.eye(3), rtol=0, atol=1e-12
+            right_jacobian_inv_one(p) @ right_jacobian(p), np.eye(3), rtol=0, atol=1e-12
         )
 
 

@@ -9,10 +9,8 @@ from diacube.ekf.propagation import (
     exp_and_right_jacobian,
     propagate_interval,
     so3_exp_batch,
-    so3_exp_vector,
-    so3_log_matrix,
 )
-from diacube.frames import DEFAULT_SECONDARY_AXIS_B, so3_exp, so3_log
+from diacube.frames import DEFAULT_SECONDARY_AXIS_B, exp_one, log_one, so3_exp, so3_log
 from diacube.units import DPH, DPRH
 
 ROT_TOL = 1e-13
@@ -41,8 +39,8 @@ def test_exp_and_jacobian_match_scipy_and_numerical_derivative(seed):
     small = phi * 1e-3
     assert_allclose(so3_exp_batch(small), so3_exp(small), rtol=0, atol=ROT_TOL)
     for p, R_i in zip(phi, R, strict=True):
-        assert_allclose(so3_exp_vector(p), R_i, rtol=0, atol=ROT_TOL)
-        assert_allclose(so3_log_matrix(R_i), so3_log(R_i), rtol=0, atol=1e-10)
+        assert_allclose(exp_one(p), R_i, rtol=0, atol=ROT_TOL)
+        assert_allclose(log_one(R_i), so3_log(R_i), rtol=0, atol=1e-10)
     eps = 1e-6
     for p, J in zip(phi, Jr, strict=True):
         num = np.empty((3, 3))
