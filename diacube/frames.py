@@ -15,9 +15,10 @@ yaw/pitch/roll of ``R_nb``. Attitude kinematics with Earth rate:
 """
 
 import math
+from collections.abc import Callable
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+from scipy.spatial.transform import Rotation, Slerp
 
 OMEGA_E_RADPS = 7.292115e-5
 """Earth rotation rate (WGS-84), rad/s."""
@@ -113,6 +114,20 @@ def matrix_from_quat_wxyz(q: np.ndarray) -> np.ndarray:
     q = np.asarray(q, dtype=float)
     R = Rotation.from_quat(q.reshape(-1, 4), scalar_first=True).as_matrix()
     return R.reshape((*q.shape[:-1], 3, 3))
+
+
+def rotation_interpolator(t_s: np.ndarray, R: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+    """``at(t_query_s) -> R`` (M, 3, 3): slerp between samples ``R`` (N, 3, 3) at ``t_s`` (N,),
+    queries clipped to the span. Between samples this is ``R[k] Exp(u Log(R[k]^T R[k+1]))``:
+    a constant rate over the interval. Build once, query many times."""
+    t_s = np.asarray(t_s, dtype=float)
+    slerp = Slerp(t_s, Rotation.from_matrix(R))
+
+    def at(t_query_s: np.ndarray) -> np.ndarray:
+        t_query_s = np.clip(np.asarray(t_query_s, dtype=float), t_s[0], t_s[-1])
+        return slerp(np.atleast_1d(t_query_s)).as_matrix()
+
+    return at
 
 
 def ypr_from_matrix(R_nb: np.ndarray) -> np.ndarray:

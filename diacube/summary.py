@@ -14,10 +14,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
 
 from diacube.atomic import atomic_path
-from diacube.frames import attitude_error_ypr
+from diacube.frames import attitude_error_ypr, rotation_interpolator
 from diacube.logs.streams import Log
 from diacube.results import EstimationResult
 from diacube.units import DEG, DPH, PPM
@@ -57,7 +56,7 @@ def attitude_error_rad(result: EstimationResult, log: Log) -> tuple[np.ndarray, 
         if len(truth.t_s) < 2 or not inside.any():
             return None
         t_s, R_est = t_s[inside], R_est[inside]
-        R_true = Slerp(truth.t_s, Rotation.from_matrix(truth.R_nb))(t_s).as_matrix()
+        R_true = rotation_interpolator(truth.t_s, truth.R_nb)(t_s)
     return t_s, attitude_error_ypr(R_est, R_true)
 
 

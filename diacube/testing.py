@@ -6,10 +6,9 @@ realistic noise, so estimators can be tested independently of image processing.
 """
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
 
 from diacube.errors import EstimationError
-from diacube.frames import so3_exp, so3_log
+from diacube.frames import rotation_interpolator, so3_exp, so3_log
 from diacube.frontend.measurements import RelativeRotations
 from diacube.logs.streams import Log
 from diacube.units import DEG, PPM
@@ -24,8 +23,7 @@ def truth_attitude_at(log: Log, t_s: np.ndarray) -> np.ndarray:
     """Truth ``R_nb`` at arbitrary times (slerp between truth samples), shape (N, 3, 3)."""
     if log.truth is None:
         raise EstimationError("log has no truth streams", log.source, "/truth/attitude")
-    slerp = Slerp(log.truth.t_s, Rotation.from_matrix(log.truth.R_nb))
-    return slerp(np.clip(t_s, log.truth.t_s[0], log.truth.t_s[-1])).as_matrix()
+    return rotation_interpolator(log.truth.t_s, log.truth.R_nb)(t_s)
 
 
 def truth_fed_rotations(

@@ -35,6 +35,7 @@ from diacube.errors import ConfigError
 from diacube.factors.random_walk import drift_rw_density
 from diacube.frames import earth_rate_n, exp_one, skew
 from diacube.frontend.measurements import RelativeRotations
+from diacube.fusion import fuse_secondary
 from diacube.results import CameraStats, KeyframeStates
 from diacube.sensors import GyroSpec, SensorSpec
 from diacube.units import DEG, DPH, DPRH, PPM
@@ -420,10 +421,14 @@ def run_filter(
     first_sub = np.minimum(tl.boundary_of_sample, L - 1)
     omega_c = omega_c_sub[first_sub]
     omega_c[-1] = (1.0 + st.s) * omega_meas_b_radps[-1] - st.b_g
-    w = sigma_p**2 / (sigma_p**2 + sigma_h**2)
-    fused_sub = omega_c_sub + (w * covered * (omega_hc_sub - omega_c_sub @ a))[:, None] * a
-    omega_fused = fused_sub[first_sub]
-    omega_fused[-1] = omega_c[-1] + ((w * covered[-1] * (omega_hc_sub[-1] - omega_c[-1] @ a)) * a)
+    omega_fused = fuse_secondary(
+        omega_c,
+        omega_hc_sub[first_sub],
+        a,
+        sigma_p**2,
+        sigma_h**2,
+        valid=covered[first_sub],
+    )
     return FilterOutput(
         keyframes=keyframes.states(),
         omega_corrected_b_radps=omega_c,

@@ -2,11 +2,8 @@
 
 - corrected primary rates ``omega_c = (I + diag(s) + M) omega_meas - b_g`` at every primary
   sample, with the states of the keyframe interval the sample falls in;
-- fused body rate: minimum-variance combination of the corrected primaries (white noise
-  ``sigma_p^2 / dt_p I``) and the corrected secondary ``y = (1 + s_h) omega_h - b_h``
-  (``sigma_h^2 / dt_h``) along ``a_b``:
-  ``omega_f = omega_c + a_b K (y - a_b . omega_c)``, ``K = P / (P + R)``; this generalises
-  the patent's recomposed triad (fig. 6) to any secondary axis and noise ratio;
+- fused body rate (:mod:`diacube.fusion`), primaries' white noise ``sigma_p^2 / dt_p`` and
+  secondary's ``sigma_h^2 / dt_h``;
 - attitude at every primary sample: the corrected rates integrated from each keyframe
   attitude (DESIGN §2 kinematics, Earth rate included), so it meets the next keyframe.
 """
@@ -15,6 +12,7 @@ import numpy as np
 
 from diacube.factors import so3
 from diacube.factors.gyro import correction_matrix
+from diacube.fusion import fuse_secondary
 from diacube.graph.layout import ATT, DRIFT
 from diacube.graph.problem import Problem
 from diacube.logs.streams import Log
@@ -101,7 +99,7 @@ def full_rate(problem: Problem, log: Log, states: KeyframeStates, C: np.ndarray)
         seg = iv.sample_seg[a:b]
         kk = np.searchsorted(first, seg, side="right") - 1
         R_out[a:b] = R_seg[kk, seg - first[kk]]
-    omega_f = omega_c.copy()
+    omega_f = omega_c
     sec = log.secondary
     if sec is not None and len(sec.t_s) > 1 and problem.use_delta:
         j = np.searchsorted(sec.t_s, t_p, side="right") - 1
@@ -112,7 +110,5 @@ def full_rate(problem: Problem, log: Log, states: KeyframeStates, C: np.ndarray)
         dt_h = np.median(np.diff(sec.t_s))
         P_var = max(problem.arw_primary, 1e-12 * DPRH) ** 2 / dt_p
         R_var = max(problem.arw_secondary, 1e-12 * DPRH) ** 2 / dt_h
-        gain = P_var / (P_var + R_var)
-        innov = y - omega_c @ problem.axis_b
-        omega_f[ok] += gain * innov[ok, None] * problem.axis_b[None, :]
+        omega_f = fuse_secondary(omega_c, y, problem.axis_b, P_var, R_var, valid=ok)
     return t_p, omega_c, omega_f, R_out

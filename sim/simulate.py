@@ -16,7 +16,12 @@ import dataclasses
 import numpy as np
 
 from diacube.errors import ConfigError
-from diacube.frames import earth_rate_n, matrix_from_ypr, quat_wxyz_from_matrix
+from diacube.frames import (
+    earth_rate_n,
+    matrix_from_ypr,
+    quat_wxyz_from_matrix,
+    rotation_interpolator,
+)
 from diacube.logs.streams import Log, PrimaryGyro, SecondaryGyro, Truth
 from diacube.progress import Progress
 from diacube.sensors import SensorErrors, SensorSpec
@@ -27,7 +32,7 @@ from diacube.sim.gyro_model import (
     secondary_measurements,
 )
 from diacube.sim.scenarios import get_scenario
-from diacube.sim.truth import attitude_interpolator, inertial_rates, integrate_truth
+from diacube.sim.truth import inertial_rates, integrate_truth
 from diacube.units import DEG, PPM
 
 
@@ -138,7 +143,7 @@ def simulate_log(
         camera = _render(
             spec_scenario.camera_effects(n_p / p_hz),
             t_p[frame_indices(n_p, p_hz, sensors.camera.rate_hz)],
-            attitude_interpolator(np.arange(n_p + 1) / p_hz, R_p),
+            rotation_interpolator(np.arange(n_p + 1) / p_hz, R_p),
             noise_free_spec(sensors) if noise_free else sensors,
             errors,
             int(streams[3].generate_state(1)[0]),

@@ -20,7 +20,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
 
 from diacube.frames import matrix_from_quat_wxyz, quat_wxyz_from_matrix
 from diacube.sim.profile import RateProfile
@@ -192,19 +191,3 @@ def integrate_truth(
     q_nb = cumulative_products(quat_wxyz_from_matrix(np.asarray(R_nb0, dtype=float)), d)
     omega_b = _inertial_rates_q(q_nb, omega_ie_n, dt)
     return TruthTrajectory(t_s=t_s[:-1], R_nb=matrix_from_quat_wxyz(q_nb), omega_b_radps=omega_b)
-
-
-def attitude_interpolator(t_s: np.ndarray, R_nb: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
-    """``attitude_at(t_s) -> R_nb`` (N, 3, 3): slerp between truth samples (clipped to the span).
-
-    Between samples this is ``R_nb[k] Exp(u Log(R_nb[k]^T R_nb[k+1]))``: constant rate relative
-    to n over the interval, within (omega dt)^2 of the sub-stepped truth.
-    """
-    t_s = np.asarray(t_s, dtype=float)
-    slerp = Slerp(t_s, Rotation.from_matrix(R_nb))
-
-    def attitude_at(t_query_s: np.ndarray) -> np.ndarray:
-        t_query_s = np.clip(np.asarray(t_query_s, dtype=float), t_s[0], t_s[-1])
-        return slerp(np.atleast_1d(t_query_s)).as_matrix()
-
-    return attitude_at
