@@ -6,6 +6,7 @@ handled once here. Rotations estimated through the nominal K are what the contra
 ``theta_meas_c`` asks for (frontend/measurements.py).
 """
 
+import functools
 from dataclasses import dataclass
 
 import cv2
@@ -38,7 +39,7 @@ class CameraModel:
             np.asarray(info.K, float), np.asarray(info.D, float), info.width_px, info.height_px
         )
 
-    @property
+    @functools.cached_property
     def distorted(self) -> bool:
         return bool(np.any(self.D != 0))
 

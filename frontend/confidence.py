@@ -12,7 +12,8 @@ components in [0, 1], combined by product (any failing component vetoes):
   the normalised cross-correlation ``rho`` of the high-passed images. For zero-mean
   unit-variance images the mean squared difference is ``2 (1 - rho)``, so this is the
   patent's subtraction residual made independent of exposure and contrast. It is the
-  median over a grid of blocks (robust to occluders up to half the image), mapped
+  median over a grid of blocks (robust to occluders up to half the image) that lie wholly
+  inside the registered overlap (their corners map into the test image), mapped
   linearly from ``ncc_zero`` (score 0) to ``ncc_full`` (score 1). A correlation score alone
   is not a confidence index (DESIGN §5: ECC converged on an unrelated image), hence the
   product with the geometric terms;
@@ -33,17 +34,15 @@ _HIGHPASS_SIGMA_PX = 2.0
 """High-pass: image minus its Gaussian blur of this sigma (half-resolution pixels)."""
 _BLOCKS = (6, 8)
 """Grid of blocks (rows, columns) over which the correlation's median is taken."""
-_MIN_BLOCK_VALID = 0.5
-"""A block counts when this fraction of its pixels is inside the registered overlap."""
 
 
 def exploitable_fraction(img_half: np.ndarray, gradient_dn: float) -> float:
     """Fraction of pixels of a half-resolution image (``cv2.pyrDown``) whose Sobel gradient
     magnitude exceeds ``gradient_dn`` grey levels per FULL-resolution pixel."""
     gx, gy = cv2.spatialGradient(img_half)
-    g2 = gx.astype(np.int32) ** 2 + gy.astype(np.int32) ** 2
+    g = cv2.magnitude(gx.astype(np.float32), gy.astype(np.float32))
     # The 3x3 Sobel of a ramp of slope 1 DN/px is 8; one half-resolution px spans 2 px.
-    return float(np.mean(g2 > (16.0 * gradient_dn) ** 2))
+    return cv2.countNonZero(cv2.compare(g, 16.0 * gradient_dn, cv2.CMP_GT)) / g.size
 
 
 def texture_score(fraction: float, config: FrontendConfig) -> float:
@@ -51,31 +50,44 @@ def texture_score(fraction: float, config: FrontendConfig) -> float:
 
 
 def highpass(img_half: np.ndarray) -> np.ndarray:
-    """float32 high-pass of a half-resolution image (image minus Gaussian blur)."""
+    """float32 high-pass of a half-resolution image (image minus Gaussian blur, +-3 sigma)."""
     f = img_half.astype(np.float32)
-    return f - cv2.GaussianBlur(f, (0, 0), _HIGHPASS_SIGMA_PX)
+    k = 2 * int(np.ceil(3 * _HIGHPASS_SIGMA_PX)) + 1
+    return f - cv2.GaussianBlur(f, (k, k), _HIGHPASS_SIGMA_PX)
 
 
-def registered_correlation(hp_ref: np.ndarray, hp_warp: np.ndarray, valid: np.ndarray) -> float:
-    """Median over blocks of the normalised cross-correlation of two high-passed images.
+def block_corners_px(shape: tuple[int, int]) -> np.ndarray:
+    """Corners ``(rows + 1, cols + 1, 2)`` (x, y px) of the correlation blocks of an image of
+    ``shape`` (pixel edges; the last partial row and column of blocks are dropped)."""
+    br, bc = _BLOCKS
+    h, w = shape[0] // br, shape[1] // bc
+    x, y = np.meshgrid(np.arange(bc + 1) * w - 0.5, np.arange(br + 1) * h - 0.5)
+    return np.stack([x, y], axis=-1)
 
-    Returns 0 when no block has enough valid pixels.
+
+def registered_correlation(
+    hp_ref: np.ndarray, hp_warp: np.ndarray, corners_inside: np.ndarray
+) -> float:
+    """Median normalised cross-correlation of two high-passed images over the blocks whose
+    four corners (:func:`block_corners_px`) are inside the registered overlap.
+
+    Returns 0 when no block is.
     """
     br, bc = _BLOCKS
+    c = corners_inside
+    ok = c[:-1, :-1] & c[:-1, 1:] & c[1:, :-1] & c[1:, 1:]
+    if not ok.any():
+        return 0.0
     h, w = hp_ref.shape
     h, w = h - h % br, w - w % bc
 
-    def block_sum(x: np.ndarray) -> np.ndarray:
-        return x[:h, :w].reshape(br, h // br, bc, w // bc).sum(axis=(1, 3), dtype=np.float64)
+    def block_mean(x: np.ndarray) -> np.ndarray:
+        # INTER_AREA over an integer factor is the exact block average.
+        return cv2.resize(x, (bc, br), interpolation=cv2.INTER_AREA).astype(np.float64)
 
-    v = valid.astype(np.float32)
-    a = hp_ref * v
-    b = hp_warp * v
-    ok = block_sum(v) >= _MIN_BLOCK_VALID * (h // br) * (w // bc)
-    if not ok.any():
-        return 0.0
-    num = block_sum(a * b)
-    den = np.sqrt(np.maximum(block_sum(a * a) * block_sum(b * b), 0.0))
+    a, b = hp_ref[:h, :w], hp_warp[:h, :w]
+    num = block_mean(a * b)
+    den = np.sqrt(np.maximum(block_mean(a * a) * block_mean(b * b), 0.0))
     ncc = np.where(den > 0, num / np.maximum(den, 1e-12), 0.0)
     return float(np.median(ncc[ok]))
 

@@ -28,6 +28,7 @@ the marginal covariance of its rotation from the Gauss-Newton information of the
 residuals over (rotation, translation direction) (``sigma^2 = RSS_E / (m - 5)``).
 """
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -71,7 +72,13 @@ def chi2_screen(residuals_px: np.ndarray, sigma_px: float, alpha: float) -> bool
     if m < 3:
         return False
     T = float(np.sum(residuals_px**2)) / sigma_px**2
-    return bool(stats.chi2.sf(T, 2 * m - 4) >= alpha)
+    return T <= _chi2_upper(2 * m - 4, alpha)
+
+
+@functools.lru_cache(maxsize=4096)
+def _chi2_upper(dof: int, alpha: float) -> float:
+    """Upper ``alpha`` quantile of chi2(dof): ``P(chi2 > T) >= alpha`` iff ``T <=`` it."""
+    return float(stats.chi2.isf(alpha, dof))
 
 
 def epipolar_distances(
@@ -126,8 +133,8 @@ def test_two_view(
     rss_e = float(np.sum(epipolar_distances(R_21, t_21, b1, b2, f) ** 2))
     R_rot, _ = refine_rotation(R_init, b1, b2, f)
     sigma = np.sqrt(max(rss_e / (m - 5), 1e-12))
-    *_, e_rot = refine_rotation_focal(R_rot, b1, b2, f, sigma, focal_error_sigma)
-    rss_r = float(np.sum(e_rot**2))
+    focal = refine_rotation_focal(R_rot, b1, b2, f, sigma, focal_error_sigma)
+    rss_r = float(np.sum(focal.residuals_px**2))
     F = ((rss_r - rss_e) / (m + 1)) / max(rss_e / (m - 5), 1e-300)
     p_value = float(stats.f.sf(F, m + 1, m - 5))
     cov = _two_view_covariance(R_21, t_21, b1, b2, f, rss_e / (m - 5))

@@ -64,6 +64,9 @@ _REJECTED_SIGMA_RAD = 1.0
 """Covariance 1-sigma of rows without a rotation estimate (never used: not accepted)."""
 _MAX_PREDICTION_S = 1.0
 """The angular rate is extrapolated at most this long."""
+_OVERLAP_MARGIN_PX = 6.0
+"""Residual blocks must map this far inside the test image (half-resolution px): the
+high-pass of the zero border of the registered image reaches about 3 sigma = 6 px in."""
 
 
 @dataclass
@@ -75,6 +78,22 @@ class _Row:
     accepted: bool = False
     reason: str = ""
     comp: dict = field(default_factory=lambda: dict.fromkeys(COMPONENTS, 0.0))
+
+
+@dataclass(frozen=True, eq=False)
+class _Frame:
+    """One decoded image as the frontend uses it.
+
+    Attributes:
+        norm: grey levels normalised against exposure (KLT).
+        half: raw half-resolution image (``cv2.pyrDown``; texture and residual, whose
+            measures are gain-free).
+        texture_fraction: its exploitable-pixel fraction.
+    """
+
+    norm: np.ndarray
+    half: np.ndarray
+    texture_fraction: float
 
 
 def decode(data: bytes) -> np.ndarray | None:
@@ -95,6 +114,9 @@ class Frontend:
         self.config = config
         self.warp = InfiniteWarp(camera)
         self.warp_half = InfiniteWarp(camera.scaled(0.5))
+        self._block_corners = conf.block_corners_px(
+            (self.warp_half.camera.height_px, self.warp_half.camera.width_px)
+        )
         self.rng = np.random.default_rng(config.seed)
         self.reference: Reference | None = None
         self._last: tuple[float, np.ndarray] | None = None  # (t, R_cref_ctest) accepted
@@ -107,21 +129,27 @@ class Frontend:
             return _Row(t_ref=self._t_ref(t_s), reason="decode_error")
         if img.shape != (self.camera.height_px, self.camera.width_px):
             return _Row(t_ref=self._t_ref(t_s), reason="decode_error")
-        norm = normalize_image(img)
-        tex = conf.exploitable_fraction(cv2.pyrDown(img), self.config.texture_gradient_dn)
+        half = cv2.pyrDown(img)
+        frame = _Frame(
+            normalize_image(img),
+            half,
+            conf.exploitable_fraction(half, self.config.texture_gradient_dn),
+        )
         if self.reference is None:
             first = index == 0
-            self._set_reference(index, t_s, norm, tex)
+            self._set_reference(index, t_s, frame)
             return None if first else _Row(t_ref=t_s, reason="no_reference")
-        row = self._measure(t_s, norm, tex)
-        self._update_reference(index, t_s, norm, tex, row)
+        row = self._measure(t_s, frame)
+        self._update_reference(index, t_s, frame, row)
         return row
 
     def _t_ref(self, t_s: float) -> float:
         return self.reference.t_s if self.reference is not None else t_s
 
-    def _set_reference(self, index: int, t_s: float, norm: np.ndarray, tex: float) -> bool:
-        ref = make_reference(index, t_s, norm, tex, self.camera, self.config)
+    def _set_reference(self, index: int, t_s: float, frame: _Frame) -> bool:
+        ref = make_reference(
+            index, t_s, frame.norm, frame.half, frame.texture_fraction, self.camera, self.config
+        )
         if ref is None:
             return False
         self.reference = ref
@@ -139,7 +167,7 @@ class Frontend:
         fit. Returns (fit or None, b_ref, b_test, n)."""
         ref, cam = self.reference, self.camera
         cfg = self.config if levels is None else replace(self.config, klt_levels=levels)
-        q = self.warp.map_points(ref.pts_px, R_pred)
+        q = cam.project(ref.bearings @ R_pred)  # predicted positions in the test image
         margin = cfg.klt_window_px / 2 + 1
         inside = (
             (q[:, 0] > margin)
@@ -157,7 +185,8 @@ class Frontend:
             warped = self.warp.warp(norm, R_pred)
             pts_w, ok = track(ref.image, warped, ref.pts_px[inside], cfg)
             b_ref = ref.bearings[inside][ok]
-            b_test = cam.bearings(self.warp.map_points(pts_w[ok], R_pred))
+            # W(p) = I_test(h(p)): a point p of the registered image has the bearing R^T b(p).
+            b_test = cam.bearings(pts_w[ok]) @ R_pred
         n = len(b_ref)
         if n < cfg.min_inliers:
             return None, b_ref, b_test, n
@@ -172,8 +201,8 @@ class Frontend:
         )
         return fit, b_ref, b_test, n
 
-    def _measure(self, t_s: float, norm: np.ndarray, tex: float) -> _Row:
-        cfg, ref = self.config, self.reference
+    def _measure(self, t_s: float, frame: _Frame) -> _Row:
+        cfg, ref, norm = self.config, self.reference, frame.norm
         row = _Row(t_ref=ref.t_s)
         R_pred = self._predict(t_s)
         fit, b_ref, b_test, n = self._track_and_fit(norm, R_pred)
@@ -198,10 +227,10 @@ class Frontend:
             row.comp["parallax_px"] = parallax_px
             return row
         n_inl = int(inliers.sum())
-        texture = conf.texture_score(min(tex, ref.texture_fraction), cfg)
-        warped_half = self.warp_half.warp(cv2.pyrDown(norm), R)
-        valid = self.warp_half.valid_mask(R, margin_px=6.0)
-        ncc = conf.registered_correlation(ref.highpass_half, conf.highpass(warped_half), valid)
+        texture = conf.texture_score(min(frame.texture_fraction, ref.texture_fraction), cfg)
+        warped_half = self.warp_half.warp(frame.half, R)
+        inside = self.warp_half.inside(self._block_corners, R, _OVERLAP_MARGIN_PX)
+        ncc = conf.registered_correlation(ref.highpass_half, conf.highpass(warped_half), inside)
         residual = conf.residual_score(ncc, cfg)
         inl_score = conf.inlier_score(n_inl, n, cfg)
         c = conf.combine(texture, residual, inl_score)
@@ -235,7 +264,7 @@ class Frontend:
         """
         cfg, cam = self.config, self.camera
         inl = fit.inliers
-        theta, cov, kappa, e = refine_rotation_focal(
+        focal = refine_rotation_focal(
             fit.R_cref_ctest,
             b_ref[inl],
             b_test[inl],
@@ -243,7 +272,15 @@ class Frontend:
             max(fit.sigma_px, 1e-3),
             cfg.focal_error_sigma,
         )
-        rotation = (fit.R_cref_ctest, theta, cov, kappa, inl, False)
+        e = focal.residuals_px
+        rotation = (
+            fit.R_cref_ctest,
+            focal.theta_meas,
+            focal.cov_theta_meas_rad2,
+            focal.kappa,
+            inl,
+            False,
+        )
         ratio = inl.sum() / len(inl)
         rms_px = float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
         screen_ok = chi2_screen(e, cfg.tracking_sigma_px, cfg.model_test_alpha)
@@ -270,9 +307,7 @@ class Frontend:
         return R2, log_one(R2), test.cov_theta_rad2, 1.0, test.inliers, True, test.parallax_px
 
     # ----------------------------------------------------------------------------------
-    def _update_reference(
-        self, index: int, t_s: float, norm: np.ndarray, tex: float, row: _Row
-    ) -> None:
+    def _update_reference(self, index: int, t_s: float, frame: _Frame, row: _Row) -> None:
         if row.accepted:
             R = exp_one(row.theta)
             t_last, R_last = self._last
@@ -284,10 +319,10 @@ class Frontend:
             if not keep_after_accepted(
                 angle, n_tracked, self.reference, t_s, self.camera, self.config
             ):
-                self._set_reference(index, t_s, norm, tex)
+                self._set_reference(index, t_s, frame)
             return
         # Rejected: a usable current image means the relation to the reference failed.
-        self._set_reference(index, t_s, norm, tex)
+        self._set_reference(index, t_s, frame)
 
 
 def run_frontend(

@@ -16,7 +16,6 @@ against the old one.
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from diacube.frontend.bearings import CameraModel
@@ -52,14 +51,16 @@ def make_reference(
     index: int,
     t_s: float,
     image: np.ndarray,
+    image_half: np.ndarray,
     texture_fraction: float,
     camera: CameraModel,
     config: FrontendConfig,
 ) -> Reference | None:
-    """The image as a reference, or None when it has too few corners or too little texture."""
+    """The image (normalised, and raw at half resolution) as a reference, or None when it
+    has too few corners or too little texture."""
     if texture_fraction < 0.5 * config.texture_full_fraction:
         return None
-    pts = detect_corners(image, config)
+    pts = detect_corners(image_half, config)
     if len(pts) < config.min_reference_corners:
         return None
     return Reference(
@@ -68,7 +69,7 @@ def make_reference(
         image=image,
         pts_px=pts,
         bearings=camera.bearings(pts),
-        highpass_half=highpass(cv2.pyrDown(image)),
+        highpass_half=highpass(image_half),
         texture_fraction=texture_fraction,
     )
 

@@ -10,9 +10,7 @@ Model: ``b_test_i = R^T b_ref_i`` with ``R = R_cref_ctest``. Robust estimate in 
    ``e_i = f (pi(R^T b_ref_i) - pi(b_test_i))``, ``pi(v) = (v_x / v_z, v_y / v_z)``, and the
    right perturbation ``R <- R Exp(d)``: ``de_i/dd = f dpi/dv [v]_x`` with ``v = R^T b_ref_i``.
 
-The covariance of ``d`` is ``sigma^2 (sum J_i^T J_i)^-1`` with ``sigma^2`` estimated from
-the residuals (``sum |e|^2 / (2 N - 3)``); it is mapped to the rotation vector
-``theta = Log R`` with the inverse right Jacobian: ``cov_theta = Jr^-1 cov_d Jr^-T``.
+The residual 1-sigma is estimated as ``sigma^2 = sum |e|^2 / (2 N - 3)`` over the inliers.
 
 3. Focal consistency. Through a focal that is wrong by ``f_e`` the image motion of a
    rotation is not a rotation: the constant flow term scales by ``1 / (1 + f_e)`` but the
@@ -30,10 +28,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diacube.frames import exp_one, log_one, right_jacobian_inv_one, skew_batch
+from diacube.frames import exp_one, log_one, right_jacobian_inv_one
 
 PRIOR_INLIER_FRACTION = 0.8
 """A predicted rotation explaining this fraction of the points replaces RANSAC."""
+PRIOR_THRESHOLD_FACTOR = 3.0
+"""The predicted rotation explains a point within this multiple of the inlier threshold
+(a prediction from the last rate is off by a pixel or two under angular acceleration; the
+inliers are re-selected at the threshold after the first Gauss-Newton step)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -43,16 +45,12 @@ class RotationFit:
     Attributes:
         R_cref_ctest: (3, 3) rotation.
         inliers: (N,) bool mask over the input correspondences.
-        residuals_px: (N, 2) image-plane residuals of every correspondence.
         sigma_px: residual 1-sigma estimated on the inliers.
-        cov_theta_rad2: (3, 3) covariance of ``Log R_cref_ctest``.
     """
 
     R_cref_ctest: np.ndarray
     inliers: np.ndarray
-    residuals_px: np.ndarray
     sigma_px: float
-    cov_theta_rad2: np.ndarray
 
 
 def kabsch(b_ref: np.ndarray, b_test: np.ndarray) -> np.ndarray:
@@ -86,35 +84,47 @@ def ransac_rotation(
     return R[best], inl[best]
 
 
+def _interaction(u: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """``dpi(v)/dv [v]_x`` (N, 2, 3) at image coordinates ``(u, w) = pi(v)``: the classic
+    rotational interaction matrix ``[[u w, -(1 + u^2), w], [1 + w^2, -u w, -u]]``."""
+    L = np.empty((len(u), 2, 3))
+    L[:, 0, 0] = u * w
+    L[:, 1, 1] = -L[:, 0, 0]
+    L[:, 0, 1] = -1.0 - u * u
+    L[:, 0, 2] = w
+    L[:, 1, 0] = 1.0 + w * w
+    L[:, 1, 2] = -u
+    return L
+
+
 def image_residuals(
     R: np.ndarray, b_ref: np.ndarray, b_test: np.ndarray, focal_px: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Residuals ``e`` (N, 2) px and Jacobians ``de/dd`` (N, 2, 3) (module docstring)."""
     v = b_ref @ R
     pv = v[:, :2] / v[:, 2:3]
-    pt = b_test[:, :2] / b_test[:, 2:3]
-    e = focal_px * (pv - pt)
-    dpi = np.zeros((len(v), 2, 3))
-    dpi[:, 0, 0] = dpi[:, 1, 1] = 1.0 / v[:, 2]
-    dpi[:, :, 2] = -pv / v[:, 2:3]
-    J = focal_px * dpi @ skew_batch(v)
-    return e, J
+    e = focal_px * (pv - b_test[:, :2] / b_test[:, 2:3])
+    return e, focal_px * _interaction(pv[:, 0], pv[:, 1])
+
+
+def _gauss_newton_step(e: np.ndarray, J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Step ``d = -(J^T J)^-1 J^T e`` and ``J^T J`` of stacked residuals (N, 2), (N, 2, k)."""
+    J2 = J.reshape(-1, J.shape[-1])
+    JtJ = J2.T @ J2
+    return -np.linalg.solve(JtJ, J2.T @ e.ravel()), JtJ
 
 
 def refine_rotation(
     R: np.ndarray, b_ref: np.ndarray, b_test: np.ndarray, focal_px: float, iterations: int = 3
 ) -> tuple[np.ndarray, np.ndarray]:
     """Gauss-Newton on SO(3); returns the rotation and ``sum J^T J`` at the solution."""
+    e, J = image_residuals(R, b_ref, b_test, focal_px)
     for _ in range(iterations):
-        e, J = image_residuals(R, b_ref, b_test, focal_px)
-        J2 = J.reshape(-1, 3)
-        JtJ = J2.T @ J2
-        Jte = J2.T @ e.ravel()
-        d = -np.linalg.solve(JtJ, Jte)
+        d, _ = _gauss_newton_step(e, J)
         R = R @ exp_one(d)
+        e, J = image_residuals(R, b_ref, b_test, focal_px)
         if np.linalg.norm(d) < 1e-10:
             break
-    e, J = image_residuals(R, b_ref, b_test, focal_px)
     J2 = J.reshape(-1, 3)
     return R, J2.T @ J2
 
@@ -124,26 +134,38 @@ def _focal_residuals(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Residuals (N, 2) px and Jacobians (N, 2, 4) over (d, kappa) of the focal model.
 
-    ``e = f (pi(R^T n([kappa x_ref, 1])) / kappa - x_test)`` with nominal normalised
-    coordinates ``x``; the kappa column by central differences.
+    ``e = f (pi(R^T [kappa x_ref, 1]) / kappa - x_test)`` with nominal normalised
+    coordinates ``x`` (pi is scale-free, so the bearing needs no normalisation);
+    ``de/dkappa = f (dpi/dv R^T [x_ref, 0] / kappa - pi(v) / kappa^2)``.
+    """
+    a = x_ref @ R[:2]  # rows R^T [x_ref, 0]
+    v = kappa * a + R[2]
+    pv = v[:, :2] / v[:, 2:3]
+    e = focal_px * (pv / kappa - x_test)
+    J = np.empty((len(v), 2, 4))
+    J[:, :, :3] = (focal_px / kappa) * _interaction(pv[:, 0], pv[:, 1])
+    dpi_a = (a[:, :2] - pv * a[:, 2:3]) / v[:, 2:3]
+    J[:, :, 3] = focal_px * (dpi_a / kappa - pv / kappa**2)
+    return e, J
+
+
+@dataclass(frozen=True, eq=False)
+class FocalFit:
+    """Result of :func:`refine_rotation_focal`.
+
+    Attributes:
+        theta_meas: the contract's measurement ``diag(1/kappa, 1/kappa, 1) Log R``, rad.
+        cov_theta_meas_rad2: its (3, 3) covariance (kappa marginalised).
+        kappa: focal ratio ``f_nom / f_true``.
+        residuals_px: (N, 2) residuals of the focal model at the solution.
+        sigma_px: residual 1-sigma, ``sum |e|^2 / (2 N - 4)``.
     """
 
-    def res(k: float) -> tuple[np.ndarray, np.ndarray]:
-        b = np.concatenate([k * x_ref, np.ones((len(x_ref), 1))], axis=1)
-        v = b @ R
-        pv = v[:, :2] / v[:, 2:3]
-        return focal_px * (pv / k - x_test), v
-
-    e, v = res(kappa)
-    pv = v[:, :2] / v[:, 2:3]
-    dpi = np.zeros((len(v), 2, 3))
-    dpi[:, 0, 0] = dpi[:, 1, 1] = 1.0 / v[:, 2]
-    dpi[:, :, 2] = -pv / v[:, 2:3]
-    J = np.zeros((len(v), 2, 4))
-    J[:, :, :3] = (focal_px / kappa) * dpi @ skew_batch(v)
-    h = 1e-6
-    J[:, :, 3] = (res(kappa + h)[0] - res(kappa - h)[0]) / (2 * h)
-    return e, J
+    theta_meas: np.ndarray
+    cov_theta_meas_rad2: np.ndarray
+    kappa: float
+    residuals_px: np.ndarray
+    sigma_px: float
 
 
 def refine_rotation_focal(
@@ -154,13 +176,11 @@ def refine_rotation_focal(
     sigma_px: float,
     focal_error_sigma: float,
     iterations: int = 2,
-) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+) -> FocalFit:
     """Joint Gauss-Newton over (R, kappa) with the kappa prior (module docstring, step 3).
 
-    Returns:
-        ``(theta_meas, cov_theta_meas, kappa, residuals_px)``: the contract's measurement
-        ``diag(1/kappa, 1/kappa, 1) Log R``, its (3, 3) covariance, ``kappa``, and the
-        (N, 2) residuals of the focal model at the solution.
+    ``sigma_px`` (the plain fit's residual 1-sigma) weighs the prior during the iterations;
+    the covariance uses the focal model's own residual 1-sigma at the solution.
     """
     x_ref = b_ref[:, :2] / b_ref[:, 2:3]
     x_test = b_test[:, :2] / b_test[:, 2:3]
@@ -187,16 +207,17 @@ def refine_rotation_focal(
             step = 0.5 * step
         if np.linalg.norm(step) < 1e-12:
             break
+    sigma2 = float(np.sum(e**2)) / max(2 * len(e) - 4, 1)
     J2 = J.reshape(-1, 4)
     H = J2.T @ J2
-    H[3, 3] += w_prior**2
-    cov_x = sigma_px**2 * np.linalg.inv(H)
+    H[3, 3] += sigma2 / focal_error_sigma**2
+    cov_x = sigma2 * np.linalg.inv(H)
     theta = log_one(R)
     scale = np.array([1.0 / kappa, 1.0 / kappa, 1.0])
     G = np.zeros((3, 4))
     G[:, :3] = np.diag(scale) @ right_jacobian_inv_one(theta)
     G[:, 3] = -theta * np.array([1.0, 1.0, 0.0]) / kappa**2
-    return scale * theta, G @ cov_x @ G.T, float(kappa), e
+    return FocalFit(scale * theta, G @ cov_x @ G.T, float(kappa), e, float(np.sqrt(sigma2)))
 
 
 def fit_rotation(
@@ -211,37 +232,34 @@ def fit_rotation(
     """RANSAC + Gauss-Newton rotation fit (module docstring); None with fewer than 3 points.
 
     With ``R_prior`` (a predicted rotation), RANSAC is skipped when the prior alone already
-    has at least PRIOR_INLIER_FRACTION of the points within the threshold.
+    has at least PRIOR_INLIER_FRACTION of the points within PRIOR_THRESHOLD_FACTOR times the
+    threshold. Two Gauss-Newton
+    steps on the inliers, which are re-selected after the first.
     """
     n = len(b_ref)
     if n < 3:
         return None
     inl = None
     if R_prior is not None:
-        e, _ = image_residuals(R_prior, b_ref, b_test, focal_px)
-        inl = np.sum(e**2, axis=1) < threshold_px**2
         R = R_prior
+        e, J = image_residuals(R, b_ref, b_test, focal_px)
+        inl = np.sum(e**2, axis=1) < (PRIOR_THRESHOLD_FACTOR * threshold_px) ** 2
         if inl.mean() < PRIOR_INLIER_FRACTION:
             inl = None
     if inl is None:
         R, inl = ransac_rotation(b_ref, b_test, threshold_px / focal_px, iterations, rng)
+        e, J = image_residuals(R, b_ref, b_test, focal_px)
     if inl.sum() < 3:
         return None
-    R, _ = refine_rotation(R, b_ref[inl], b_test[inl], focal_px, iterations=2)
-    e, _ = image_residuals(R, b_ref, b_test, focal_px)
+    d, _ = _gauss_newton_step(e[inl], J[inl])
+    R = R @ exp_one(d)
+    e, J = image_residuals(R, b_ref, b_test, focal_px)
     new_inl = np.sum(e**2, axis=1) < threshold_px**2
     if new_inl.sum() >= 3:
         inl = new_inl
-    R, JtJ = refine_rotation(R, b_ref[inl], b_test[inl], focal_px, iterations=2)
-    e, _ = image_residuals(R, b_ref, b_test, focal_px)
+        d, _ = _gauss_newton_step(e[inl], J[inl])
+        R = R @ exp_one(d)
+        e = image_residuals(R, b_ref, b_test, focal_px)[0]
     m = int(inl.sum())
     sigma2 = float(np.sum(e[inl] ** 2)) / max(2 * m - 3, 1)
-    cov_d = sigma2 * np.linalg.inv(JtJ)
-    Jri = right_jacobian_inv_one(log_one(R))
-    return RotationFit(
-        R_cref_ctest=R,
-        inliers=inl,
-        residuals_px=e,
-        sigma_px=float(np.sqrt(sigma2)),
-        cov_theta_rad2=Jri @ cov_d @ Jri.T,
-    )
+    return RotationFit(R_cref_ctest=R, inliers=inl, sigma_px=float(np.sqrt(sigma2)))

@@ -22,22 +22,25 @@ def normalize_image(img: np.ndarray) -> np.ndarray:
     return cv2.convertScaleAbs(img, alpha=gain, beta=128.0 - gain * float(mean[0, 0]))
 
 
-def detect_corners(img: np.ndarray, config: FrontendConfig) -> np.ndarray:
-    """Shi-Tomasi corners (N, 2) float32, at least a KLT window away from the border."""
-    margin = config.klt_window_px
-    mask = np.zeros(img.shape, np.uint8)
+def detect_corners(img_half: np.ndarray, config: FrontendConfig) -> np.ndarray:
+    """Shi-Tomasi corners (N, 2) float32 in FULL-resolution pixels, detected on the
+    half-resolution image (``cv2.pyrDown``; four times cheaper, and KLT only needs textured
+    spots), at least a KLT window away from the full-resolution border."""
+    margin = (config.klt_window_px + 1) // 2
+    mask = np.zeros(img_half.shape, np.uint8)
     mask[margin:-margin, margin:-margin] = 255
     pts = cv2.goodFeaturesToTrack(
-        img,
+        img_half,
         maxCorners=config.max_corners,
         qualityLevel=config.corner_quality,
-        minDistance=config.min_corner_distance_px,
+        minDistance=config.min_corner_distance_px / 2,
         mask=mask,
-        blockSize=7,
+        blockSize=5,
     )
     if pts is None:
         return np.zeros((0, 2), np.float32)
-    return pts.reshape(-1, 2).astype(np.float32)
+    # pyrDown pixel centres: p_full + 0.5 = 2 (p_half + 0.5).
+    return (2.0 * pts.reshape(-1, 2) + 0.5).astype(np.float32)
 
 
 def track(
@@ -71,7 +74,7 @@ def track(
         img_ref, img_warped, p0, init, **lk, flags=cv2.OPTFLOW_USE_INITIAL_FLOW
     )
     # The backward track starts at the true answer's neighbourhood: one level suffices.
-    lk["maxLevel"] = min(1, config.klt_levels)
+    lk["maxLevel"] = 0
     p0b, st2, _ = cv2.calcOpticalFlowPyrLK(
         img_warped, img_ref, p1, p0.copy(), **lk, flags=cv2.OPTFLOW_USE_INITIAL_FLOW
     )

@@ -34,11 +34,6 @@ class InfiniteWarp:
         """``K R^T K^-1``: reference pixel to test pixel (no distortion)."""
         return self.camera.K @ R_cref_ctest.T @ self._K_inv
 
-    def map_points(self, pts_ref_px: np.ndarray, R_cref_ctest: np.ndarray) -> np.ndarray:
-        """``h(p)``: reference pixels (N, 2) -> test pixels (N, 2)."""
-        b = self.camera.bearings(pts_ref_px) @ R_cref_ctest  # rows: R^T b
-        return self.camera.project(b)
-
     def warp(self, img_test: np.ndarray, R_cref_ctest: np.ndarray) -> np.ndarray:
         """``W = I_test o h``; pixels mapped outside the test image are 0."""
         if self._rays is None:
@@ -62,12 +57,20 @@ class InfiniteWarp:
             borderValue=0,
         )
 
-    def valid_mask(self, R_cref_ctest: np.ndarray, margin_px: float = 0.0) -> np.ndarray:
-        """Output pixels whose ``h(p)`` lies inside the test image by ``margin_px``, bool."""
+    def inside(
+        self, pts_ref_px: np.ndarray, R_cref_ctest: np.ndarray, margin_px: float = 0.0
+    ) -> np.ndarray:
+        """Whether reference pixels (..., 2) map inside the test image by ``margin_px``."""
+        shape = pts_ref_px.shape[:-1]
+        b = self.camera.bearings(pts_ref_px.reshape(-1, 2)) @ R_cref_ctest  # rows: R^T b
+        front = b[:, 2] > 1e-6
+        q = self.camera.project(np.where(front[:, None], b, np.array([0.0, 0.0, 1.0])))
         W, H = self.camera.width_px, self.camera.height_px
-        ones = np.full((H, W), 255, np.uint8)
-        if margin_px > 0:
-            m = int(np.ceil(margin_px))
-            ones[:m] = ones[-m:] = 0
-            ones[:, :m] = ones[:, -m:] = 0
-        return self.warp(ones, R_cref_ctest) == 255
+        ok = (
+            front
+            & (q[:, 0] >= margin_px)
+            & (q[:, 0] <= W - 1 - margin_px)
+            & (q[:, 1] >= margin_px)
+            & (q[:, 1] <= H - 1 - margin_px)
+        )
+        return ok.reshape(shape)
