@@ -3,9 +3,11 @@
 One rendered 640x480 sequence (survey-like rotations, focal error 0.5 %, default noise), in
 one process:
 
-- JPEG decode time per frame alone, and the frontend's time per frame without decoding
-  (``run_frontend`` time minus the decode time), and their ratio (target <= 3), in wall
-  time and in process CPU time;
+- JPEG decode time per frame and the frontend's time per frame without decoding, both
+  timed frame by frame inside ``run_frontend`` (``FrontendTiming``: the two parts see the
+  same machine load), and their ratio (target <= 3 on wall time, i.e. throughput; the
+  process CPU-time ratio is reported beside it), from the fastest of REPEATS runs; the
+  decode back to back (warm caches) for reference;
 - the frontend's median errors vs truth (perpendicular / axial, targets 0.01 / 0.03 deg)
   and NEES mean (3 when the covariance is consistent);
 - alternatives on the same (reference, test) pairs the frontend chose:
@@ -27,7 +29,7 @@ from diacube.frames import so3_log
 from diacube.frontend import evaluation
 from diacube.frontend.bearings import CameraModel
 from diacube.frontend.config import FrontendConfig
-from diacube.frontend.pipeline import decode
+from diacube.frontend.pipeline import FrontendTiming, decode, run_frontend
 from diacube.frontend.rotation import fit_rotation, kabsch
 from diacube.units import DEG
 
@@ -37,6 +39,8 @@ PERP_TARGET_DEG = 0.01
 AXIAL_TARGET_DEG = 0.03
 DURATION_S = {True: 10.0, False: 40.0}
 """Sequence length (quick, full)."""
+REPEATS = 3
+"""Frontend runs; the fastest is reported."""
 ALT_PAIRS = {True: 20, False: 60}
 """Pairs measured by the alternative methods."""
 BENCH = "frontend"
@@ -133,24 +137,36 @@ def run(quick: bool = False) -> list[BenchRow]:
     """Measure the frontend and the alternatives on one rendered sequence."""
     seq = evaluation.render_and_run(DURATION_S[quick])
     cam, rot = seq.camera, seq.rotations
-    from diacube.frontend.pipeline import run_frontend
-
     n = len(cam.data)
-    s, c = time.perf_counter(), time.process_time()
+    # Decode alone, back to back (caches warm: the fastest decode can be).
+    s = time.perf_counter()
     for d in cam.data:
         decode(d)
-    decode_s, decode_cpu = (time.perf_counter() - s) / n, (time.process_time() - c) / n
-    # Repeat the frontend run now that the decode was timed (same process, warm caches).
-    s, c = time.perf_counter(), time.process_time()
-    run_frontend(cam, FrontendConfig(), progress=False)
-    total_s, total_cpu = (time.perf_counter() - s) / n, (time.process_time() - c) / n
-    frontend_s, frontend_cpu = total_s - decode_s, total_cpu - decode_cpu
+    decode_alone_s = (time.perf_counter() - s) / n
+    # The frontend times its decode and its processing frame by frame, so both parts see
+    # the same machine load; the fastest of REPEATS runs.
+    runs = []
+    for _ in range(REPEATS):
+        timing = FrontendTiming()
+        run_frontend(cam, FrontendConfig(), progress=False, timing=timing)
+        runs.append(timing)
+    best = min(runs, key=lambda r: r.decode_s + r.process_s)
+    decode_s, frontend_s = best.decode_s / n, best.process_s / n
+    decode_cpu, frontend_cpu = best.decode_cpu_s / n, best.process_cpu_s / n
+    total_s = decode_s + frontend_s
     perp, axial = _medians(seq.errors_rad[rot.accepted])
     acc = rot.accepted
     nees = evaluation.nees(rot.subset(acc), seq.errors_rad[acc])
     note = f"{len(cam.data)} frames 640x480 JPEG q90, rendered survey-like rotations"
     rows = [
-        BenchRow(BENCH, "decode_ms_per_frame", decode_s * 1e3, "ms", note=note),
+        BenchRow(BENCH, "decode_ms_per_frame", decode_s * 1e3, "ms", note=note + ", in the run"),
+        BenchRow(
+            BENCH,
+            "decode_alone_ms_per_frame",
+            decode_alone_s * 1e3,
+            "ms",
+            note=note + ", back to back (warm caches)",
+        ),
         BenchRow(BENCH, "frontend_ms_per_frame_excl_decode", frontend_s * 1e3, "ms", note=note),
         BenchRow(BENCH, "frontend_fps_incl_decode", 1.0 / total_s, "frames/s", note=note),
         BenchRow(
@@ -166,8 +182,8 @@ def run(quick: bool = False) -> list[BenchRow]:
             "frontend_over_decode_cpu",
             frontend_cpu / decode_cpu,
             "ratio",
-            target=FRONTEND_DECODE_RATIO_TARGET,
-            note=note + ", process CPU time (steadier on a shared machine)",
+            note=note + ", process CPU time: OpenCV runs KLT and warps on every core, the "
+            "decode on one (the target is on throughput, the wall-time ratio)",
         ),
         BenchRow(
             BENCH,

@@ -521,7 +521,7 @@ def frontend(
     from diacube.errors import EstimationError
     from diacube.frontend.evaluation import expected_theta_meas, rotation_errors
     from diacube.frontend.output import plot_rotations, write_rotations_mcap
-    from diacube.frontend.pipeline import run_frontend
+    from diacube.frontend.pipeline import FrontendTiming, run_frontend
     from diacube.logs.reader import read_log
     from diacube.testing import truth_attitude_at
     from diacube.units import DEG, PPM
@@ -531,7 +531,8 @@ def frontend(
     data = read_log(log)
     if data.camera is None:
         raise EstimationError("log has no camera frames", str(log), "/camera/image/compressed")
-    rotations = run_frontend(data.camera, run_config.frontend, progress=not quiet)
+    timing = FrontendTiming()
+    rotations = run_frontend(data.camera, run_config.frontend, progress=not quiet, timing=timing)
     errors = None
     if data.truth is not None and len(data.truth.t_s) > 1:
         f_e = 0.0
@@ -546,6 +547,11 @@ def frontend(
     plot_rotations(plot, rotations, errors)
     counts = Counter(r or "accepted" for r in rotations.reason)
     print(f"{len(rotations)} test images: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    n = max(timing.frames, 1)
+    print(
+        f"time per frame: decode {1e3 * timing.decode_s / n:.2f} ms, "
+        f"frontend {1e3 * timing.process_s / n:.2f} ms"
+    )
     if errors is not None and rotations.accepted.any():
         acc = rotations.accepted
         perp = np.median(np.abs(errors[acc, :2])) / DEG

@@ -54,25 +54,33 @@ def exp_one(phi: np.ndarray) -> np.ndarray:
     ``Exp = I + (sin t / t) K + ((1 - cos t) / t^2) K^2``, ``K = [phi]x``, ``t = |phi|``. For hot
     loops over single rotations, where the vectorised :func:`so3_exp` costs ~20 us per call.
     """
-    x, y, z = phi
+    x, y, z = np.asarray(phi, dtype=float).tolist()  # Python floats: no numpy scalar overhead
     t2 = x * x + y * y + z * z
     if t2 < 1e-8:
         a, b = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
     else:
         t = math.sqrt(t2)
         a, b = math.sin(t) / t, (1.0 - math.cos(t)) / t2
-    K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-    return np.eye(3) + a * K + b * (K @ K)
+    # I + a K + b K^2 written out (K^2 = phi phi^T - t^2 I).
+    bxy, bxz, byz = b * x * y, b * x * z, b * y * z
+    return np.array(
+        [
+            [1.0 - b * (y * y + z * z), bxy - a * z, bxz + a * y],
+            [bxy + a * z, 1.0 - b * (x * x + z * z), byz - a * x],
+            [bxz - a * y, byz + a * x, 1.0 - b * (x * x + y * y)],
+        ]
+    )
 
 
 def log_one(R: np.ndarray) -> np.ndarray:
     """``Log(R)`` of ONE rotation matrix, rad, (3,); angles near pi go through :func:`so3_log`."""
-    cos_t = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
-    v = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = np.asarray(R, dtype=float).tolist()
+    cos_t = 0.5 * (r00 + r11 + r22 - 1.0)
     if cos_t < -0.99:
         return so3_log(R)
     t = math.acos(min(1.0, cos_t))
-    return v * (1.0 + t * t / 6.0 if t < 1e-4 else t / math.sin(t))
+    k = 0.5 * (1.0 + t * t / 6.0 if t < 1e-4 else t / math.sin(t))
+    return np.array([k * (r21 - r12), k * (r02 - r20), k * (r10 - r01)])
 
 
 def right_jacobian_inv_one(phi: np.ndarray) -> np.ndarray:

@@ -30,8 +30,6 @@ from diacube.frontend.config import FrontendConfig
 
 INLIER_RATIO_FULL = 0.6
 """Inlier ratio giving full credit (a 30 % occluder leaves about 0.7)."""
-_HIGHPASS_SIGMA_PX = 2.0
-"""High-pass: image minus its Gaussian blur of this sigma (half-resolution pixels)."""
 _BLOCKS = (6, 8)
 """Grid of blocks (rows, columns) over which the correlation's median is taken."""
 
@@ -50,10 +48,11 @@ def texture_score(fraction: float, config: FrontendConfig) -> float:
 
 
 def highpass(img_half: np.ndarray) -> np.ndarray:
-    """float32 high-pass of a half-resolution image (image minus Gaussian blur, +-3 sigma)."""
+    """float32 high-pass of a half-resolution image: the image minus its low-pass
+    ``pyrUp(pyrDown(img))`` (one Laplacian-pyramid level, Burt and Adelson 1983)."""
     f = img_half.astype(np.float32)
-    k = 2 * int(np.ceil(3 * _HIGHPASS_SIGMA_PX)) + 1
-    return f - cv2.GaussianBlur(f, (k, k), _HIGHPASS_SIGMA_PX)
+    h, w = f.shape
+    return f - cv2.pyrUp(cv2.pyrDown(f), dstsize=(w, h))
 
 
 def block_corners_px(shape: tuple[int, int]) -> np.ndarray:

@@ -8,7 +8,8 @@ class FrontendConfig:
     """Options of the image frontend (docs/frontend.md).
 
     Attributes:
-        max_corners: corners detected on a reference image.
+        max_corners: corners detected on a reference image (at half resolution; 100 keep
+            the median error 10x below the targets, and the KLT time is proportional).
         corner_quality: Shi-Tomasi quality level, relative to the best corner.
         min_corner_distance_px: minimum distance between corners.
         min_reference_corners: an image with fewer corners cannot become the reference.
@@ -19,8 +20,9 @@ class FrontendConfig:
         register_angle_deg: below this predicted rotation from the reference, KLT tracks
             on the raw test image from the predicted positions; above it, on the test image
             registered with the predicted rotation (the translation-only KLT window then
-            holds under large rolls; the resampling biases KLT towards the prediction by
-            about 0.01 px, which matters only at rest).
+            holds under large rolls: at 10-20 deg from the reference it halves the error;
+            below 4 deg the raw image is as accurate, and at rest the resampling would bias
+            KLT towards the prediction by about 0.01 px).
         fb_max_px: largest forward-backward KLT disagreement of a kept track.
         ransac_threshold_px: inlier threshold of the rotation RANSAC (image distance).
         ransac_iterations: 2-point hypotheses drawn per image.
@@ -57,14 +59,14 @@ class FrontendConfig:
         shared_sigma_axial_deg: the same about the optical axis, deg.
     """
 
-    max_corners: int = 150
+    max_corners: int = 100
     corner_quality: float = 0.01
     min_corner_distance_px: float = 12.0
-    min_reference_corners: int = 60
-    klt_window_px: int = 15
-    klt_levels: int = 2
+    min_reference_corners: int = 40
+    klt_window_px: int = 11
+    klt_levels: int = 1
     klt_recovery_levels: int = 4
-    register_angle_deg: float = 1.0
+    register_angle_deg: float = 4.0
     fb_max_px: float = 0.3
     ransac_threshold_px: float = 1.0
     ransac_iterations: int = 100
@@ -81,8 +83,8 @@ class FrontendConfig:
     texture_full_fraction: float = 0.3
     ncc_zero: float = 0.2
     ncc_full: float = 0.7
-    inliers_full: int = 100
-    sigma_floor_deg: float = 0.0005
+    inliers_full: int = 60
+    sigma_floor_deg: float = 0.0003
     covariance_scale: float = 1.0
     focal_error_sigma: float = 0.01
     seed: int = 0

@@ -25,6 +25,7 @@ Reasons: ``decode_error``, ``no_reference`` (no usable reference image yet), ``f
 below the confidence gate), ``low_confidence``.
 """
 
+import time
 from dataclasses import dataclass, field, replace
 
 import cv2
@@ -325,8 +326,29 @@ class Frontend:
         self._set_reference(index, t_s, frame)
 
 
+@dataclass
+class FrontendTiming:
+    """Where :func:`run_frontend` spent its time, measured frame by frame (so both parts see
+    the same machine load).
+
+    Attributes:
+        frames: frames processed.
+        decode_s, decode_cpu_s: JPEG decoding, wall and process CPU seconds.
+        process_s, process_cpu_s: everything else (the frontend proper).
+    """
+
+    frames: int = 0
+    decode_s: float = 0.0
+    decode_cpu_s: float = 0.0
+    process_s: float = 0.0
+    process_cpu_s: float = 0.0
+
+
 def run_frontend(
-    camera: CameraFrames, config: FrontendConfig, progress: bool = True
+    camera: CameraFrames,
+    config: FrontendConfig,
+    progress: bool = True,
+    timing: FrontendTiming | None = None,
 ) -> RelativeRotations:
     """Relative rotations of every test image of a camera stream (module docstring).
 
@@ -334,6 +356,7 @@ def run_frontend(
         camera: encoded frames and CameraInfo (nominal K, plumb_bob D).
         config: frontend options.
         progress: show a progress bar (on a terminal, unless --quiet).
+        timing: if given, accumulates the decode and processing times.
 
     Returns:
         One row per frame after the first; rejected rows have ``accepted`` False, a reason,
@@ -341,12 +364,23 @@ def run_frontend(
     """
     model = CameraModel.from_info(camera.info)
     fe = Frontend(model, config)
+    timing = FrontendTiming() if timing is None else timing
     rows: list[tuple[float, _Row]] = []
     frames = enumerate(zip(camera.t_s, camera.data, strict=True))
     if progress:
         frames = track_progress(frames, "frontend", total=len(camera.t_s))
+    clock, cpu = time.perf_counter, time.process_time
     for k, (t, data) in frames:
-        row = fe.process(k, float(t), decode(data))
+        t0, c0 = clock(), cpu()
+        img = decode(data)
+        t1, c1 = clock(), cpu()
+        row = fe.process(k, float(t), img)
+        t2, c2 = clock(), cpu()
+        timing.frames += 1
+        timing.decode_s += t1 - t0
+        timing.decode_cpu_s += c1 - c0
+        timing.process_s += t2 - t1
+        timing.process_cpu_s += c2 - c1
         if row is not None:
             rows.append((float(t), row))
     m = len(rows)

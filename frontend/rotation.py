@@ -198,10 +198,11 @@ def refine_rotation_focal(
         H[3, 3] += w_prior**2
         g[3] += w_prior**2 * (kappa - 1.0)
         step = -np.linalg.solve(H, g)
+        cost_now = cost(e, kappa)
         for _halving in range(4):  # backtracking: never accept a cost increase
             R_new, k_new = R @ exp_one(step[:3]), kappa + step[3]
             e_new, J_new = _focal_residuals(R_new, k_new, x_ref, x_test, focal_px)
-            if cost(e_new, k_new) <= cost(e, kappa):
+            if cost(e_new, k_new) <= cost_now:
                 R, kappa, e, J = R_new, k_new, e_new, J_new
                 break
             step = 0.5 * step
@@ -233,8 +234,8 @@ def fit_rotation(
 
     With ``R_prior`` (a predicted rotation), RANSAC is skipped when the prior alone already
     has at least PRIOR_INLIER_FRACTION of the points within PRIOR_THRESHOLD_FACTOR times the
-    threshold. Two Gauss-Newton
-    steps on the inliers, which are re-selected after the first.
+    threshold. One Gauss-Newton step on the inliers, which are then re-selected (the
+    focal-consistent fit, :func:`refine_rotation_focal`, iterates from there).
     """
     n = len(b_ref)
     if n < 3:
@@ -253,13 +254,10 @@ def fit_rotation(
         return None
     d, _ = _gauss_newton_step(e[inl], J[inl])
     R = R @ exp_one(d)
-    e, J = image_residuals(R, b_ref, b_test, focal_px)
+    e = image_residuals(R, b_ref, b_test, focal_px)[0]
     new_inl = np.sum(e**2, axis=1) < threshold_px**2
     if new_inl.sum() >= 3:
         inl = new_inl
-        d, _ = _gauss_newton_step(e[inl], J[inl])
-        R = R @ exp_one(d)
-        e = image_residuals(R, b_ref, b_test, focal_px)[0]
     m = int(inl.sum())
     sigma2 = float(np.sum(e[inl] ** 2)) / max(2 * m - 3, 1)
     return RotationFit(R_cref_ctest=R, inliers=inl, sigma_px=float(np.sqrt(sigma2)))
