@@ -205,6 +205,13 @@ class Frontend:
     def _measure(self, t_s: float, frame: _Frame) -> _Row:
         cfg, ref, norm = self.config, self.reference, frame.norm
         row = _Row(t_ref=ref.t_s)
+        texture = conf.texture_score(min(frame.texture_fraction, ref.texture_fraction), cfg)
+        if texture < cfg.confidence_threshold:
+            # The other components are at most 1: the index cannot reach the gate, so the
+            # frame (lens cap, fog) is rejected without tracking.
+            row.comp["texture"] = texture
+            row.reason = "low_confidence"
+            return row
         R_pred = self._predict(t_s)
         fit, b_ref, b_test, n = self._track_and_fit(norm, R_pred)
         if fit is None and n < cfg.min_inliers:
@@ -228,7 +235,6 @@ class Frontend:
             row.comp["parallax_px"] = parallax_px
             return row
         n_inl = int(inliers.sum())
-        texture = conf.texture_score(min(frame.texture_fraction, ref.texture_fraction), cfg)
         warped_half = self.warp_half.warp(frame.half, R)
         inside = self.warp_half.inside(self._block_corners, R, _OVERLAP_MARGIN_PX)
         ncc = conf.registered_correlation(ref.highpass_half, conf.highpass(warped_half), inside)
