@@ -4,12 +4,15 @@ Cache file: ``<log>.diacube-cache/frontend-<key>.npz``, ``key`` = SHA-256 (16 he
 of the log file's resolved path, size and modification time (ns), the FrontendConfig
 values and :data:`CACHE_VERSION`. Changing the log, the config or the frontend's
 algorithm version therefore misses the cache. Written atomically; an unreadable cache file
-is recomputed and replaced; an unwritable folder only skips caching.
+is recomputed and replaced; an unwritable folder only skips caching. The folder keeps the
+:data:`MAX_CACHE_FILES` most recently used results (runs with other configs, or of an
+earlier version of the log, would otherwise pile up).
 """
 
 import dataclasses
 import hashlib
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -21,8 +24,10 @@ from diacube.frontend.measurements import RelativeRotations
 from diacube.frontend.pipeline import run_frontend
 from diacube.logs.streams import Log
 
-CACHE_VERSION = "frontend-1"
+CACHE_VERSION = "frontend-2"
 """Bump when the frontend's output for the same input changes."""
+MAX_CACHE_FILES = 8
+"""Results kept per log; the least recently used beyond this are removed."""
 _FIELDS = ("t_ref_s", "t_test_s", "theta_meas_c", "cov_c_rad2", "confidence", "accepted")
 
 
@@ -77,12 +82,22 @@ def load_or_run(
     path = cache_path(Path(log_path), config)
     if path.is_file():
         try:
-            return load_rotations(path)
+            rotations = load_rotations(path)
+            os.utime(path)  # most recently used
+            return rotations
         except (OSError, ValueError, KeyError):
-            pass  # damaged cache file: recompute and replace it
+            pass  # damaged cache file (or read-only folder): recompute
     rotations = run_frontend(log.camera, config, progress=progress)
     try:
         save_rotations(path, rotations)
+        _evict(path.parent)
     except OSError:
         pass  # read-only folder: no cache, same result
     return rotations
+
+
+def _evict(folder: Path) -> None:
+    """Remove all but the MAX_CACHE_FILES most recently used results in ``folder``."""
+    files = sorted(folder.glob("frontend-*.npz"), key=lambda f: f.stat().st_mtime_ns)
+    for stale in files[:-MAX_CACHE_FILES]:
+        stale.unlink(missing_ok=True)
