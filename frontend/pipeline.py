@@ -44,7 +44,7 @@ from diacube.frontend.rotation import (
     refine_rotation_focal,
 )
 from diacube.frontend.tracking import normalize_image, track
-from diacube.frontend.warp import InfiniteWarp
+from diacube.frontend.warp import InfiniteWarp, within_image
 from diacube.logs.streams import CameraFrames
 from diacube.progress import track as track_progress
 
@@ -67,7 +67,8 @@ _MAX_PREDICTION_S = 1.0
 """The angular rate is extrapolated at most this long."""
 _OVERLAP_MARGIN_PX = 6.0
 """Residual blocks must map this far inside the test image (half-resolution px): the
-high-pass of the zero border of the registered image reaches about 3 sigma = 6 px in."""
+high-pass of the zero border of the registered image (5-tap pyramid kernels at half and
+quarter resolution) reaches about 6 px in."""
 
 
 @dataclass
@@ -169,13 +170,7 @@ class Frontend:
         ref, cam = self.reference, self.camera
         cfg = self.config if levels is None else replace(self.config, klt_levels=levels)
         q = cam.project(ref.bearings @ R_pred)  # predicted positions in the test image
-        margin = cfg.klt_window_px / 2 + 1
-        inside = (
-            (q[:, 0] > margin)
-            & (q[:, 0] < cam.width_px - 1 - margin)
-            & (q[:, 1] > margin)
-            & (q[:, 1] < cam.height_px - 1 - margin)
-        )
+        inside = within_image(q, cam, cfg.klt_window_px / 2 + 1)
         if np.linalg.norm(log_one(R_pred)) < np.radians(cfg.register_angle_deg):
             # Small rotation from the reference: track on the raw test image from the
             # predicted positions (resampling it would bias KLT towards the prediction).

@@ -73,7 +73,7 @@ def track(
     p1, st1, _ = cv2.calcOpticalFlowPyrLK(
         img_ref, img_warped, p0, init, **lk, flags=cv2.OPTFLOW_USE_INITIAL_FLOW
     )
-    # The backward track starts at the true answer's neighbourhood: one level suffices.
+    # The backward track starts at the true answer's neighbourhood: the base level suffices.
     lk["maxLevel"] = 0
     p0b, st2, _ = cv2.calcOpticalFlowPyrLK(
         img_warped, img_ref, p1, p0.copy(), **lk, flags=cv2.OPTFLOW_USE_INITIAL_FLOW

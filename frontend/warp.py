@@ -65,12 +65,15 @@ class InfiniteWarp:
         b = self.camera.bearings(pts_ref_px.reshape(-1, 2)) @ R_cref_ctest  # rows: R^T b
         front = b[:, 2] > 1e-6
         q = self.camera.project(np.where(front[:, None], b, np.array([0.0, 0.0, 1.0])))
-        W, H = self.camera.width_px, self.camera.height_px
-        ok = (
-            front
-            & (q[:, 0] >= margin_px)
-            & (q[:, 0] <= W - 1 - margin_px)
-            & (q[:, 1] >= margin_px)
-            & (q[:, 1] <= H - 1 - margin_px)
-        )
-        return ok.reshape(shape)
+        return (front & within_image(q, self.camera, margin_px)).reshape(shape)
+
+
+def within_image(pts_px: np.ndarray, camera: CameraModel, margin_px: float) -> np.ndarray:
+    """Whether pixel positions (N, 2) lie at least ``margin_px`` inside the image."""
+    W, H = camera.width_px, camera.height_px
+    return (
+        (pts_px[:, 0] >= margin_px)
+        & (pts_px[:, 0] <= W - 1 - margin_px)
+        & (pts_px[:, 1] >= margin_px)
+        & (pts_px[:, 1] <= H - 1 - margin_px)
+    )
