@@ -5,14 +5,13 @@ of the log file's resolved path, size and modification time (ns), the FrontendCo
 values and :data:`CACHE_VERSION`. Changing the log, the config or the frontend's
 algorithm version therefore misses the cache. Written atomically; an unreadable cache file
 is recomputed and replaced; an unwritable folder only skips caching. The folder keeps the
-:data:`MAX_CACHE_FILES` most recently used results (runs with other configs, or of an
-earlier version of the log, would otherwise pile up).
+:data:`MAX_CACHE_FILES` most recently computed results (runs with other configs, or of an
+earlier version of the log, would otherwise pile up); a hit leaves its file untouched.
 """
 
 import dataclasses
 import hashlib
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +26,7 @@ from diacube.logs.streams import Log
 CACHE_VERSION = "frontend-2"
 """Bump when the frontend's output for the same input changes."""
 MAX_CACHE_FILES = 8
-"""Results kept per log; the least recently used beyond this are removed."""
+"""Results kept per log; older ones (by file time) are removed when a new one is written."""
 _FIELDS = ("t_ref_s", "t_test_s", "theta_meas_c", "cov_c_rad2", "confidence", "accepted")
 
 
@@ -82,11 +81,9 @@ def load_or_run(
     path = cache_path(Path(log_path), config)
     if path.is_file():
         try:
-            rotations = load_rotations(path)
-            os.utime(path)  # most recently used
-            return rotations
+            return load_rotations(path)
         except (OSError, ValueError, KeyError):
-            pass  # damaged cache file (or read-only folder): recompute
+            pass  # damaged cache file: recompute and replace it
     rotations = run_frontend(log.camera, config, progress=progress)
     try:
         save_rotations(path, rotations)
@@ -97,7 +94,7 @@ def load_or_run(
 
 
 def _evict(folder: Path) -> None:
-    """Remove all but the MAX_CACHE_FILES most recently used results in ``folder``."""
+    """Remove all but the MAX_CACHE_FILES most recently written results in ``folder``."""
     files = sorted(folder.glob("frontend-*.npz"), key=lambda f: f.stat().st_mtime_ns)
     for stale in files[:-MAX_CACHE_FILES]:
         stale.unlink(missing_ok=True)

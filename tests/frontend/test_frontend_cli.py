@@ -64,18 +64,16 @@ def test_cache_hit_and_invalidation(log_path: Path, monkeypatch) -> None:
     assert cache.cache_path(log_path, other) != cache.cache_path(log_path, cfg)
 
 
-def test_cache_keeps_the_most_recently_used(log_path: Path, monkeypatch) -> None:
+def test_cache_keeps_the_most_recently_computed(log_path: Path, monkeypatch) -> None:
     log = read_log(log_path)
     kept = cache.load_or_run(log_path, log, FrontendConfig(), progress=False)
     monkeypatch.setattr(cache, "run_frontend", lambda *a, **k: kept)
     configs = [FrontendConfig(seed=s) for s in range(1, cache.MAX_CACHE_FILES + 3)]
     for cfg in configs:
-        cache.load_or_run(log_path, log, cfg, progress=False)
         time.sleep(0.01)  # file times have a clock-tick granularity
-        cache.load_or_run(log_path, log, FrontendConfig(), progress=False)  # keep it in use
-        time.sleep(0.01)
+        cache.load_or_run(log_path, log, cfg, progress=False)
     folder = cache.cache_path(log_path, FrontendConfig()).parent
     assert len(list(folder.glob("frontend-*.npz"))) == cache.MAX_CACHE_FILES
-    assert cache.cache_path(log_path, FrontendConfig()).is_file()
-    assert cache.cache_path(log_path, configs[-1]).is_file()
+    assert all(cache.cache_path(log_path, c).is_file() for c in configs[-cache.MAX_CACHE_FILES :])
     assert not cache.cache_path(log_path, configs[0]).is_file()
+    assert not cache.cache_path(log_path, FrontendConfig()).is_file()
