@@ -18,10 +18,10 @@ import tempfile
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from diacube.benchmarks.rows import BenchRow
+from diacube.frontend.pipeline import decode
 from diacube.logs import ros2_schemas
 from diacube.logs.reader import read_log
 from diacube.logs.topics import TopicMap
@@ -160,12 +160,7 @@ def run(quick: bool = False) -> list[BenchRow]:
         path_img = folder / "images.mcap"
         write_log(path_img, log_img)
         frames = read_log(path_img).camera
-        decode_s = _best_of(
-            lambda: [
-                cv2.imdecode(np.frombuffer(d, np.uint8), cv2.IMREAD_GRAYSCALE) for d in frames.data
-            ],
-            repeats,
-        )
+        decode_s = _best_of(lambda: [decode(d) for d in frames.data], repeats)
         rows += [
             BenchRow(
                 "reader",

@@ -116,8 +116,12 @@ class Frontend:
         self.config = config
         self.warp = InfiniteWarp(camera)
         self.warp_half = InfiniteWarp(camera.scaled(0.5))
-        self._block_corners = conf.block_corners_px(
+        corners = conf.block_corners_px(
             (self.warp_half.camera.height_px, self.warp_half.camera.width_px)
+        )
+        # Bearings of the residual blocks' corners (fixed per camera).
+        self._block_bearings = self.warp_half.camera.bearings(corners.reshape(-1, 2)).reshape(
+            (*corners.shape[:-1], 3)
         )
         self.rng = np.random.default_rng(config.seed)
         self.reference: Reference | None = None
@@ -231,7 +235,7 @@ class Frontend:
             return row
         n_inl = int(inliers.sum())
         warped_half = self.warp_half.warp(frame.half, R)
-        inside = self.warp_half.inside(self._block_corners, R, _OVERLAP_MARGIN_PX)
+        inside = self.warp_half.inside(self._block_bearings, R, _OVERLAP_MARGIN_PX)
         ncc = conf.registered_correlation(ref.highpass_half, conf.highpass(warped_half), inside)
         residual = conf.residual_score(ncc, cfg)
         inl_score = conf.inlier_score(n_inl, n, cfg)

@@ -58,11 +58,11 @@ class InfiniteWarp:
         )
 
     def inside(
-        self, pts_ref_px: np.ndarray, R_cref_ctest: np.ndarray, margin_px: float = 0.0
+        self, b_ref: np.ndarray, R_cref_ctest: np.ndarray, margin_px: float = 0.0
     ) -> np.ndarray:
-        """Whether reference pixels (..., 2) map inside the test image by ``margin_px``."""
-        shape = pts_ref_px.shape[:-1]
-        b = self.camera.bearings(pts_ref_px.reshape(-1, 2)) @ R_cref_ctest  # rows: R^T b
+        """Whether reference bearings (..., 3) map inside the test image by ``margin_px``."""
+        shape = b_ref.shape[:-1]
+        b = b_ref.reshape(-1, 3) @ R_cref_ctest  # rows: R^T b
         front = b[:, 2] > 1e-6
         q = self.camera.project(np.where(front[:, None], b, np.array([0.0, 0.0, 1.0])))
         return (front & within_image(q, self.camera, margin_px)).reshape(shape)
