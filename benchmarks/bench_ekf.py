@@ -14,9 +14,9 @@ import time
 
 import numpy as np
 
+from diacube.app.config import RunConfig
+from diacube.app.registry import ESTIMATORS, get_estimator
 from diacube.benchmarks.rows import BenchRow
-from diacube.config import RunConfig
-from diacube.estimators import ESTIMATORS, get_estimator
 from diacube.frames import so3_log
 from diacube.sim.simulate import simulate_log
 from diacube.testing import truth_attitude_at, truth_fed_rotations

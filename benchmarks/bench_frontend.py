@@ -24,9 +24,9 @@ import time
 import cv2
 import numpy as np
 
+from diacube.app import frontend_evaluation as evaluation
 from diacube.benchmarks.rows import BenchRow
 from diacube.frames import so3_log
-from diacube.frontend import evaluation
 from diacube.frontend.bearings import CameraModel
 from diacube.frontend.config import FrontendConfig
 from diacube.frontend.pipeline import FrontendTiming, decode, run_frontend
@@ -34,7 +34,7 @@ from diacube.frontend.rotation import fit_rotation, kabsch
 from diacube.units import DEG
 
 FRONTEND_DECODE_RATIO_TARGET = 3.0
-"""Issue 4: frontend time per frame <= 3x the JPEG decode time."""
+"""Target: frontend time per frame <= 3x the JPEG decode time."""
 PERP_TARGET_DEG = 0.01
 AXIAL_TARGET_DEG = 0.03
 DURATION_S = {True: 10.0, False: 40.0}

@@ -1,4 +1,4 @@
-"""Log reader and writer throughput, and log file size per hour (issue 2).
+"""Log reader and writer throughput, and log file size per hour.
 
 Measured in one process on the same simulated ``survey`` logs (seed 0):
 
@@ -30,7 +30,7 @@ from diacube.sim.simulate import simulate_log
 from diacube.units import HOUR
 
 READ_IMU_TARGET_MSG_PER_S = 100_000.0
-"""Issue 2: reading >= 100,000 Imu messages/s."""
+"""Target: reading >= 100,000 Imu messages/s."""
 SCENARIO = "survey"
 SEED = 0
 NO_IMAGES_LOG_S = {True: 120.0, False: 900.0}

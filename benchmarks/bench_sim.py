@@ -8,7 +8,7 @@ Measured in one process on the same scenario and seed:
   so the time per hour is extrapolated; the note says from how long);
 - file size per hour written with ``diacube.logs.writer.write_log``: without images from the
   full hour, with images extrapolated from the shorter log;
-- accuracy: re-integrating the true rates sample by sample (DESIGN §2 kinematics) vs the
+- accuracy: re-integrating the true rates sample by sample (docs/design.md §2 kinematics) vs the
   truth attitude at the end of the hour (target 1e-9 rad; full mode only).
 """
 
@@ -27,7 +27,7 @@ from diacube.sim.truth import integrate_truth
 from diacube.units import DEG, HOUR
 
 SIM_1H_NO_IMAGES_TARGET_S = 60.0
-"""Issue 2: simulating one hour without images takes < 60 s."""
+"""Target: simulating one hour without images takes < 60 s."""
 TRUTH_CONSISTENCY_TARGET_RAD = 1e-9
 """Integrated true rates vs truth attitude after one hour."""
 SCENARIO = "survey"

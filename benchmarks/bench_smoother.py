@@ -1,9 +1,9 @@
-"""Smoother speed, scaling and memory (issue 3 performance targets), measured side by side.
+"""Smoother speed, scaling and memory, measured side by side.
 
 Rows: batch time ratio for a log twice as long (target <= 2.3), 1-h batch and iSAM2 times
 (targets 60 s / 120 s), fixed-lag peak RSS for 10 vs 40 min (target within 20 %, measured in
 subprocesses), and a Python ``CustomFactor`` inside GTSAM's Gauss-Newton vs our
-built-in-JacobianFactor loop on the same chain (DESIGN §5). ``quick`` shortens every log.
+built-in-JacobianFactor loop on the same chain (docs/design.md §5). ``quick`` shortens every log.
 """
 
 import json
@@ -26,7 +26,7 @@ FIXED_LAG_LONG_S = 2400.0
 _CHILD = """
 import gc, json, os, sys, threading, time
 import numpy as np
-from diacube.config import RunConfig
+from diacube.graph.config import SmootherConfig
 from diacube.graph.run import _prepare, run_batch, run_isam2, run_fixed_lag
 from diacube.sim.simulate import simulate_log
 from diacube.testing import truth_fed_rotations
@@ -50,7 +50,7 @@ if name == "fixed-lag-window":
     # the smoother's own memory: sampled during solve_fixed_lag only, after the inputs are
     # built, minus the per-keyframe estimates it hands back (O(log length) by definition)
     from diacube.graph.fixed_lag import solve_fixed_lag
-    problem = _prepare(log, rot, RunConfig())[0]
+    problem = _prepare(log, rot, SmootherConfig())[0]
     gc.collect()
     base = peak[0] = rss()
     t = time.perf_counter()
@@ -65,12 +65,12 @@ if name == "fixed-lag-window":
     sys.exit(0)
 t = time.perf_counter()
 run = {"batch": run_batch, "isam2": run_isam2, "fixed-lag": run_fixed_lag}[name]
-res = run(log, rot, RunConfig())
+res = run(log, rot, SmootherConfig())
 dt = time.perf_counter() - t
 done.set()
 peak = max(peak[0], rss())
 out = arrays(res) + arrays(res.keyframes) + (arrays(res.causal) if res.causal else 0)
-inp = arrays(_prepare(log, rot, RunConfig())[0].intervals)
+inp = arrays(_prepare(log, rot, SmootherConfig())[0].intervals)
 print(json.dumps({"time_s": dt, "peak_mib": peak / 2**20, "base_mib": base / 2**20,
                   "output_mib": out / 2**20, "input_repr_mib": inp / 2**20,
                   "keyframes": len(res.keyframes.t_s)}))

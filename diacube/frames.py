@@ -1,4 +1,4 @@
-"""Frames and rotation helpers (DESIGN §2).
+"""Frames and rotation helpers (docs/design.md §2).
 
 Frame letters, defined once:
 

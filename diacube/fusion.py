@@ -1,4 +1,4 @@
-"""Fused body rate: corrected primaries and corrected secondary, minimum variance (issue 3).
+"""Fused body rate: corrected primaries and corrected secondary, minimum variance.
 
 Along the secondary axis ``a_b`` the corrected primaries (white noise of variance ``var_p``
 per axis) and the corrected secondary rate ``y = (1 + s_h) omega_h - b_h`` (variance

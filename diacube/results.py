@@ -23,7 +23,7 @@ UNOBSERVABLE_TERMS = {
 
 
 def unobservable_terms(secondary: bool, camera: bool) -> tuple[str, ...]:
-    """What the sensors present cannot observe (DESIGN §3, the patent's closing table).
+    """What the sensors present cannot observe (docs/design.md §3, the patent's closing table).
 
     Primaries alone observe nothing; delta (secondary) observes the scale factors and the
     drift along ``a_b`` only; the camera observes the drifts and the focal error. Without

@@ -3,7 +3,7 @@
 :class:`SensorSpec` is what a log says about its sensors: the MCAP metadata record
 ``diacube.sensors``. The simulator draws errors from it and the estimators take their
 priors and noise densities from it. :class:`SensorErrors` is the truth record
-``diacube.truth`` (simulated logs only). Error model (DESIGN §2, patent eq. 2):
+``diacube.truth`` (simulated logs only). Error model (docs/design.md §2, patent eq. 2):
 
 - primaries: ``omega_true_b = (I + diag(s) + M) @ omega_meas_b - b_g``;
 - secondary: ``a_b . omega_true_b = (1 + s_h) * omega_meas_h - b_h``;
@@ -43,7 +43,7 @@ class GyroSpec:
 
 
 MEMS_TRIAD = GyroSpec()
-"""Primary triad defaults: MEMS class of DESIGN §1."""
+"""Primary triad defaults: MEMS class of docs/design.md §1."""
 
 HRG_SECONDARY = GyroSpec(
     rate_hz=200.0,
@@ -53,7 +53,7 @@ HRG_SECONDARY = GyroSpec(
     bias_instability_dph=0.0005,
     bias_corr_time_s=300.0,
 )
-"""Secondary gyro defaults: hemispherical resonator gyro class of DESIGN §1."""
+"""Secondary gyro defaults: hemispherical resonator gyro class of docs/design.md §1."""
 
 
 @dataclass(frozen=True)
@@ -168,6 +168,21 @@ class SensorErrors:
             return cls(**kwargs)
         except (TypeError, ValueError) as exc:
             raise LogFormatError(str(exc), where, "diacube.truth") from exc
+
+
+def override_spec(spec: SensorSpec, overrides: dict[str, dict[str, float]]) -> SensorSpec:
+    """``spec`` with per-sensor field overrides applied.
+
+    Args:
+        spec: the log's sensor record.
+        overrides: sensor name ('primary', 'secondary', 'camera') to field values that
+            replace those of that sensor (for example from a run config's ``[sensors.*]``).
+    """
+    changes = {
+        name: dataclasses.replace(getattr(spec, name), **values)
+        for name, values in overrides.items()
+    }
+    return dataclasses.replace(spec, **changes) if changes else spec
 
 
 def _fields(obj) -> dict:

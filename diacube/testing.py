@@ -9,8 +9,8 @@ import numpy as np
 
 from diacube.errors import EstimationError
 from diacube.frames import rotation_interpolator, so3_exp, so3_log
-from diacube.frontend.measurements import RelativeRotations
-from diacube.logs.streams import Log
+from diacube.relative_rotations import RelativeRotations
+from diacube.streams import Log
 from diacube.units import DEG, PPM
 
 TRUTH_FED_SIGMA_PERP_DEG = 0.01
@@ -38,7 +38,7 @@ def truth_fed_rotations(
 ) -> RelativeRotations:
     """Camera relative rotations from the truth attitude (stand-in for the frontend).
 
-    For each test frame j with reference frame i (DESIGN §3, patent eq. 7-8):
+    For each test frame j with reference frame i (docs/design.md §3, patent eq. 7-8):
     ``theta_true_c = Log(R_bc^T R_nb_i^T R_nb_j R_bc)``,
     ``theta_meas_c = diag(1 + f_e, 1 + f_e, 1)^-1 theta_true_c + noise`` with the truth
     focal error ``f_e`` and Gaussian noise of

@@ -2,6 +2,8 @@
 
 from dataclasses import dataclass
 
+from diacube.validation import bounded, check_fields
+
 
 @dataclass(frozen=True)
 class EkfConfig:
@@ -28,10 +30,13 @@ class EkfConfig:
             beyond it is not cloned and its measurements are rejected (counted).
     """
 
-    loop_rate_hz: float = 10.0
+    loop_rate_hz: float = bounded(10.0, 0.0, 10000.0, lo_open=True)
     loop_at_camera_frames: bool = False
-    drift_rw_scale: float = 1.0
-    scale_factor_rw_ppm_per_rth: float = 0.0
-    camera_reference_share: float = 0.0
-    unknown_attitude_sigma_deg: float = 10.0
-    max_clones: int = 4
+    drift_rw_scale: float = bounded(1.0, 0.0, None)
+    scale_factor_rw_ppm_per_rth: float = bounded(0.0, 0.0, None)
+    camera_reference_share: float = bounded(0.0, 0.0, 1.0, hi_open=True)
+    unknown_attitude_sigma_deg: float = bounded(10.0, 0.0, 180.0, lo_open=True)
+    max_clones: int = bounded(4, 1, 1000)
+
+    def __post_init__(self) -> None:
+        check_fields(self)

@@ -34,8 +34,8 @@ from diacube.ekf.timeline import build_timeline, gap_mask, running_integral
 from diacube.errors import ConfigError
 from diacube.factors.random_walk import drift_rw_density
 from diacube.frames import earth_rate_n, exp_one, skew
-from diacube.frontend.measurements import RelativeRotations
 from diacube.fusion import fuse_secondary
+from diacube.relative_rotations import RelativeRotations
 from diacube.results import CameraStats, KeyframeStates
 from diacube.sensors import GyroSpec, SensorSpec
 from diacube.units import DEG, DPH, DPRH, PPM

@@ -1,12 +1,12 @@
 """The filter's two observations: delta over a loop interval and the camera relative rotation.
 
-Delta (patent eq. 3, fig. 4-5 steps 202-208; DESIGN §3): over the loop interval
+Delta (patent eq. 3, fig. 4-5 steps 202-208; docs/design.md §3): over the loop interval
 ``[t_a, t_b]`` of length ``T`` with ``Omega = int omega_meas dt`` and ``H = int omega_h dt``,
 ``z = (1 + s_h_hat) H - b_h_hat T - a_b . ((1 + s_hat) * Omega - b_hat T)
 = y - H ds_h + T db_h + v``, ``v ~ N(0, sigma_h^2 T)``, where ``y`` is the accumulator state
 of :mod:`diacube.ekf.propagation`.
 
-Camera (patent eq. 7-8, fig. 4-5 steps 205-206; convention of frontend/measurements.py):
+Camera (patent eq. 7-8, fig. 4-5 steps 205-206; convention of diacube/relative_rotations.py):
 ``Exp(F(f_e) theta_meas_c) = R_bc^T R_nb(t_ref)^T R_nb(t_test) R_bc``,
 ``F(f_e) = diag(1 + f_e, 1 + f_e, 1)``. With the nominal attitudes, the clone error
 ``c`` at ``t_ref`` and the current error ``dtheta`` (right perturbations) the residual is

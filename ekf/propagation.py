@@ -1,6 +1,6 @@
 """Batched propagation of the nominal attitude and the error state over one filter interval.
 
-Kinematics (DESIGN §2, logs/streams.py sample convention): with the rate ``omega_k``
+Kinematics (docs/design.md §2, diacube/streams.py sample convention): with the rate ``omega_k``
 held over substep k of length ``dt_k``,
 ``R_nb(k+1) = Exp(-omega_ie_n dt_k) R_nb(k) Gamma_k``, ``Gamma_k = Exp(phi_k)``,
 ``phi_k = omega_int_k dt_k``. The Earth-rate factor is on the left and commutes with itself,

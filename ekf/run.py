@@ -1,6 +1,7 @@
 """Estimator entry points of the filter family: the patent's EKF (figs. 4-6) and the references.
 
-Every function is ``run(log, rotations, config) -> EstimationResult`` (diacube/estimators.py).
+Every function is ``run(log, rotations, config) -> EstimationResult`` with an
+:class:`~diacube.ekf.config.EkfConfig` (registry: :mod:`diacube.app.registry`).
 The reference estimators of the patent's closing table are the fig. 4 filter with parts
 switched off, not separate code:
 
@@ -18,22 +19,22 @@ import time
 
 import numpy as np
 
-from diacube.config import RunConfig
+from diacube.ekf.config import EkfConfig
 from diacube.ekf.filter import FilterOptions, run_filter
 from diacube.errors import EstimationError
 from diacube.frames import matrix_from_quat_wxyz
-from diacube.frontend.measurements import RelativeRotations
-from diacube.logs.streams import Log
+from diacube.relative_rotations import RelativeRotations
 from diacube.results import EstimationResult, unobservable_terms
+from diacube.streams import Log
 
 
-def run_ekf(log: Log, rotations: RelativeRotations | None, config: RunConfig) -> EstimationResult:
+def run_ekf(log: Log, rotations: RelativeRotations | None, config: EkfConfig) -> EstimationResult:
     """The patent's fig. 4 filter: attitude, primary scale factors and drifts (claims 8-17)."""
     return _run("ekf", log, rotations, config, FilterOptions())
 
 
 def run_ekf_fig5(
-    log: Log, rotations: RelativeRotations | None, config: RunConfig
+    log: Log, rotations: RelativeRotations | None, config: EkfConfig
 ) -> EstimationResult:
     """Fig. 5: the state also holds the secondary scale factor, drift and camera focal error."""
     return _run(
@@ -42,7 +43,7 @@ def run_ekf_fig5(
 
 
 def run_ekf_fig6(
-    log: Log, rotations: RelativeRotations | None, config: RunConfig
+    log: Log, rotations: RelativeRotations | None, config: EkfConfig
 ) -> EstimationResult:
     """Fig. 6: fig. 5 integrating the recomposed triad (corrected secondary axis + 2 primaries)."""
     options = FilterOptions(estimate_secondary_and_focal=True, recompose=True)
@@ -50,7 +51,7 @@ def run_ekf_fig6(
 
 
 def run_primaries_only(
-    log: Log, rotations: RelativeRotations | None, config: RunConfig
+    log: Log, rotations: RelativeRotations | None, config: EkfConfig
 ) -> EstimationResult:
     """Raw primaries integrated, no correction (the fig. 4 filter without observations)."""
     options = FilterOptions(use_secondary=False, use_camera=False)
@@ -58,14 +59,14 @@ def run_primaries_only(
 
 
 def run_diacube_only(
-    log: Log, rotations: RelativeRotations | None, config: RunConfig
+    log: Log, rotations: RelativeRotations | None, config: EkfConfig
 ) -> EstimationResult:
     """Primaries + secondary gyro ("diacubo"), no camera: the fig. 4 filter without camera."""
     return _run("diacube-only", log, rotations, config, FilterOptions(use_camera=False))
 
 
 def run_camera_primaries(
-    log: Log, rotations: RelativeRotations | None, config: RunConfig
+    log: Log, rotations: RelativeRotations | None, config: EkfConfig
 ) -> EstimationResult:
     """Primaries + camera, no secondary gyro: the fig. 4 filter without delta."""
     return _run("camera-primaries", log, rotations, config, FilterOptions(use_secondary=False))
@@ -75,7 +76,7 @@ def _run(
     name: str,
     log: Log,
     rotations: RelativeRotations | None,
-    config: RunConfig,
+    config: EkfConfig,
     options: FilterOptions,
 ) -> EstimationResult:
     start = time.perf_counter()
@@ -86,11 +87,11 @@ def _run(
         raise EstimationError(
             "primary gyro times are not strictly increasing", log.source or None, "primary.t_s"
         )
-    spec = config.apply_sensor_overrides(log.sensors)
+    spec = log.sensors
     warnings: list[str] = []
     if spec.initial_q_nb_wxyz is None:
         R0 = np.eye(3)
-        sigma_deg = config.ekf.unknown_attitude_sigma_deg
+        sigma_deg = config.unknown_attitude_sigma_deg
         spec = dataclasses.replace(spec, initial_attitude_sigma_deg=sigma_deg)
         warnings.append(
             f"log states no initial attitude: starting from identity with sigma {sigma_deg} deg"
@@ -112,9 +113,7 @@ def _run(
             warnings.append("no accepted camera measurements: running without the camera")
     secondary = (log.secondary.t_s, log.secondary.omega_h_radps) if has_secondary else None
 
-    out = run_filter(
-        t, log.primary.omega_b_radps, secondary, rotations, spec, R0, config.ekf, options
-    )
+    out = run_filter(t, log.primary.omega_b_radps, secondary, rotations, spec, R0, config, options)
     warnings.extend(out.warnings)
     if out.camera.rejected:
         warnings.append(

@@ -1,6 +1,6 @@
 """The filter's time grid: gyro samples split at loop and camera instants.
 
-Rates are piecewise constant (logs/streams.py: ``omega[k]`` holds over
+Rates are piecewise constant (diacube/streams.py: ``omega[k]`` holds over
 ``[t_s[k], t_s[k+1])``), so splitting a sample at an event time ``t`` into
 ``[t_s[k], t)`` and ``[t, t_s[k+1])`` with the same rate is exact. A secondary stream with its
 own stamps is resampled onto the substeps as its exact mean over each substep

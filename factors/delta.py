@@ -1,4 +1,4 @@
-"""Delta factor: secondary gyro vs primaries over one keyframe interval (patent eq. 3, DESIGN §3).
+"""Delta factor: secondary gyro vs primaries over one keyframe interval (patent eq. 3, docs/design.md §3).
 
 ``delta = corrected secondary angle - a_b . corrected primary angle`` over ``[t_k, t_k+1]``:
 ``r = (1 + s_h) H - b_h T - a_b^T (W + G(W) p - b_g T)``, with the sums

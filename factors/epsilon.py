@@ -1,4 +1,4 @@
-"""Epsilon factor: camera relative rotation vs the attitude keyframes (patent eq. 7-8, DESIGN §3).
+"""Epsilon factor: camera relative rotation vs the attitude keyframes (patent eq. 7-8, docs/design.md §3).
 
 ``r = Log(Exp(F(f_e) theta_meas)^T R_bc^T R_nb_i^T R_nb_j R_bc)``,
 ``F(f_e) = diag(1 + f_e, 1 + f_e, 1)`` (patent claim 12: focal error). With ``Z = Exp(F theta)``,

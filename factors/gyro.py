@@ -1,6 +1,6 @@
 """Gyro factor: preintegrated corrected primary rates between two attitude keyframes.
 
-DESIGN §3 (Forster et al. 2017 on-manifold preintegration, extended to the scale factor and
+docs/design.md §3 (Forster et al. 2017 on-manifold preintegration, extended to the scale factor and
 misalignment). Corrected rate (patent eq. 2):
 ``omega_i = (I + diag(s) + M) omega_meas_i - b_g = omega_meas_i + G(omega_meas_i) p - b_g``,
 with ``p = [s (3), m (6)]`` and ``m = [M01, M02, M10, M12, M20, M21]``. Over one interval
@@ -12,7 +12,7 @@ with ``p = [s (3), m (6)]`` and ``m = [M01, M02, M10, M12, M20, M21]``. Over one
 ``c <- E_i^T c + Jr_i a sigma^2 dt_i`` (covariance with the delta residual, axis a),
 
 ``E_i = Exp(omega_i dt_i)``, ``Jr_i = Jr(omega_i dt_i)``: ``d/ds`` accumulates like ``d/db``
-weighted by ``diag(omega_meas)``. Earth rate (DESIGN §2): ``R_{k+1} = Exp(-w_ie dT) R_k dR``,
+weighted by ``diag(omega_meas)``. Earth rate (docs/design.md §2): ``R_{k+1} = Exp(-w_ie dT) R_k dR``,
 so the residual is ``r = Log(dR(p, b)^T R_k^T Exp(w_ie dT) R_{k+1})`` with right-perturbation
 Jacobians ``dr/dth_{k+1} = Jr^-1(r)``, ``dr/dth_k = -Jr^-1(r) D^T`` (``D = R_k^T E R_{k+1}``),
 ``dr/du = -Jr^-1(r) Exp(r)^T Jr(u)`` for ``u = J_p dp + J_b db``.

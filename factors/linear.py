@@ -1,4 +1,4 @@
-"""Whitened linear factors: the GTSAM form every diacube factor takes (DESIGN §5, STYLE §4).
+"""Whitened linear factors: the GTSAM form every diacube factor takes (docs/design.md §5, STYLE §4).
 
 A factor linearised at a point has ``r(x0 + d) ~ r0 + sum_i J_i d_i`` with residual
 covariance ``Sigma = L L^T``; it enters GTSAM as ``JacobianFactor`` on the increments d with

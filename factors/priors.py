@@ -1,4 +1,4 @@
-"""Priors from the log's sensor record (DESIGN §3): data-sheet sigmas converted to SI.
+"""Priors from the log's sensor record (docs/design.md §3): data-sheet sigmas converted to SI.
 
 Constant errors are zero-mean with the data-sheet 1-sigma: scale factors
 (``scale_factor_sigma_ppm``), misalignments (``misalignment_sigma_urad``), drift

@@ -1,4 +1,4 @@
-"""Random walks between consecutive keyframes: drift, and the constant errors (DESIGN §3).
+"""Random walks between consecutive keyframes: drift, and the constant errors (docs/design.md §3).
 
 Drift: ``b_{k+1} - b_k ~ N(0, q^2 dT)``. The data sheet gives bias instability B with
 correlation time T_c and a rate random walk K; the estimator models the drift as a random

@@ -1,4 +1,4 @@
-"""Batched SO(3) calculus for the factors: Exp, Log and right Jacobians (DESIGN §3).
+"""Batched SO(3) calculus for the factors: Exp, Log and right Jacobians (docs/design.md §3).
 
 Right Jacobian (Forster et al. 2017, eq. 8): ``Exp(phi + dphi) ~ Exp(phi) Exp(Jr(phi) dphi)``,
 ``Jr(phi) = I - (1 - cos t) / t^2 [phi]x + (t - sin t) / t^3 [phi]x^2`` with ``t = |phi|``;

@@ -3,7 +3,7 @@
 ``b = normalize([x, y, 1])``, ``(x, y) = undistort(K^-1 [u, v, 1], D)`` (plumb_bob, OpenCV).
 Everything downstream (rotation fit, warps) works on bearings, so lens distortion is
 handled once here. Rotations estimated through the nominal K are what the contract
-``theta_meas_c`` asks for (frontend/measurements.py).
+``theta_meas_c`` asks for (diacube/relative_rotations.py).
 """
 
 import functools
@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from diacube.logs.streams import CameraInfo
+from diacube.streams import CameraInfo
 
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 30, 1e-9)
 """Iterate undistortion to convergence (OpenCV's default stops after 5 iterations)."""

@@ -19,9 +19,9 @@ import numpy as np
 from diacube.atomic import atomic_path
 from diacube.errors import EstimationError
 from diacube.frontend.config import FrontendConfig
-from diacube.frontend.measurements import RelativeRotations
 from diacube.frontend.pipeline import run_frontend
-from diacube.logs.streams import Log
+from diacube.relative_rotations import RelativeRotations
+from diacube.streams import Log
 
 CACHE_VERSION = "frontend-2"
 """Bump when the frontend's output for the same input changes."""

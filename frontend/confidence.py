@@ -15,7 +15,7 @@ components in [0, 1], combined by product (any failing component vetoes):
   median over a grid of blocks (robust to occluders up to half the image) that lie wholly
   inside the registered overlap (their corners map into the test image), mapped
   linearly from ``ncc_zero`` (score 0) to ``ncc_full`` (score 1). A correlation score alone
-  is not a confidence index (DESIGN §5: ECC converged on an unrelated image), hence the
+  is not a confidence index (docs/design.md §5: ECC converged on an unrelated image), hence the
   product with the geometric terms;
 - ``inliers``: ``min(1, ratio / INLIER_RATIO_FULL) min(1, n / inliers_full)`` with the
   RANSAC inlier ratio over the tracked points and the inlier count ``n``.

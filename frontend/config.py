@@ -2,6 +2,8 @@
 
 from dataclasses import dataclass
 
+from diacube.validation import bounded, check_fields
+
 
 @dataclass(frozen=True)
 class FrontendConfig:
@@ -59,34 +61,37 @@ class FrontendConfig:
         shared_sigma_axial_deg: the same about the optical axis, deg.
     """
 
-    max_corners: int = 100
-    corner_quality: float = 0.01
-    min_corner_distance_px: float = 12.0
-    min_reference_corners: int = 40
-    klt_window_px: int = 11
-    klt_levels: int = 1
-    klt_recovery_levels: int = 4
-    register_angle_deg: float = 4.0
-    fb_max_px: float = 0.3
-    ransac_threshold_px: float = 1.0
-    ransac_iterations: int = 100
-    min_inliers: int = 30
-    tracking_sigma_px: float = 0.15
-    model_test_alpha: float = 1e-3
-    min_parallax_px: float = 0.5
-    refine_angle_deg: float = 0.5
-    max_rotation_fov_fraction: float = 0.25
-    min_tracked_fraction: float = 0.3
-    max_reference_age_s: float = 0.0
-    confidence_threshold: float = 0.5
-    texture_gradient_dn: float = 3.0
-    texture_full_fraction: float = 0.3
-    ncc_zero: float = 0.2
-    ncc_full: float = 0.7
-    inliers_full: int = 60
-    sigma_floor_deg: float = 0.0003
-    covariance_scale: float = 1.0
-    focal_error_sigma: float = 0.01
-    seed: int = 0
-    shared_sigma_perp_deg: float = 0.002
-    shared_sigma_axial_deg: float = 0.03
+    max_corners: int = bounded(100, 8, 100000)
+    corner_quality: float = bounded(0.01, 0.0, 1.0, lo_open=True)
+    min_corner_distance_px: float = bounded(12.0, 0.0, None)
+    min_reference_corners: int = bounded(40, 3, 100000)
+    klt_window_px: int = bounded(11, 3, 255)
+    klt_levels: int = bounded(1, 0, 10)
+    klt_recovery_levels: int = bounded(4, 0, 10)
+    register_angle_deg: float = bounded(4.0, 0.0, 180.0)
+    fb_max_px: float = bounded(0.3, 0.0, None, lo_open=True)
+    ransac_threshold_px: float = bounded(1.0, 0.0, None, lo_open=True)
+    ransac_iterations: int = bounded(100, 1, 1000000)
+    min_inliers: int = bounded(30, 2, 100000)
+    tracking_sigma_px: float = bounded(0.15, 0.0, None, lo_open=True)
+    model_test_alpha: float = bounded(1e-3, 0.0, 1.0, lo_open=True, hi_open=True)
+    min_parallax_px: float = bounded(0.5, 0.0, None)
+    refine_angle_deg: float = bounded(0.5, 0.0, 180.0)
+    max_rotation_fov_fraction: float = bounded(0.25, 0.0, 1.0, lo_open=True)
+    min_tracked_fraction: float = bounded(0.3, 0.0, 1.0)
+    max_reference_age_s: float = bounded(0.0, 0.0, None)
+    confidence_threshold: float = bounded(0.5, 0.0, 1.0)
+    texture_gradient_dn: float = bounded(3.0, 0.0, None)
+    texture_full_fraction: float = bounded(0.3, 0.0, 1.0, lo_open=True)
+    ncc_zero: float = bounded(0.2, -1.0, 1.0)
+    ncc_full: float = bounded(0.7, -1.0, 1.0)
+    inliers_full: int = bounded(60, 1, 1000000)
+    sigma_floor_deg: float = bounded(0.0003, 0.0, None)
+    covariance_scale: float = bounded(1.0, 0.0, None, lo_open=True)
+    focal_error_sigma: float = bounded(0.01, 0.0, 1.0, lo_open=True)
+    seed: int = bounded(0, 0, 2**63 - 1)
+    shared_sigma_perp_deg: float = bounded(0.002, 0.0, None)
+    shared_sigma_axial_deg: float = bounded(0.03, 0.0, None)
+
+    def __post_init__(self) -> None:
+        check_fields(self)

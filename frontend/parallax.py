@@ -12,7 +12,7 @@ focal ratio, 4 parameters; without the focal ratio a 0.5 % focal error alone lea
    RANSAC inliers. A low inlier ratio, or ``P(chi2 > T) < alpha`` with an RMS residual
    above ``min_parallax_px``, sends the frame to 2.
 2. Nested F-test, on the inliers of a two-view fit (pycolmap LO-RANSAC relative pose,
-   ``cam2_from_cam1 = (R_21, t_21)``, DESIGN §5). With noise in the test image only, the
+   ``cam2_from_cam1 = (R_21, t_21)``, docs/design.md §5). With noise in the test image only, the
    rotation model leaves ``2 m - 4`` degrees of freedom (residual sum ``RSS_R``), the
    essential model with one free depth per point ``m - 5`` (``RSS_E``: squared distances to
    the epipolar lines ``l_i = [t]_x R_21 x_ref``). Under pure rotation

@@ -1,4 +1,4 @@
-"""The image frontend: camera frames -> relative rotations with confidence (issue 4).
+"""The image frontend: camera frames -> relative rotations with confidence.
 
 Per test image (every frame after the first):
 
@@ -15,7 +15,7 @@ Per test image (every frame after the first):
 6. reference policy (:mod:`.reference`).
 
 Output rows carry ``theta_meas_c = Log R_cref_ctest`` through the nominal K
-(frontend/measurements.py), components ``texture``, ``residual``, ``inliers`` (confidence
+(diacube/relative_rotations.py), components ``texture``, ``residual``, ``inliers`` (confidence
 parts), ``n_tracked``, ``n_inliers``, ``sigma_px`` (fit residual 1-sigma), ``parallax_px``,
 ``two_view`` (1 when the two-view rotation was used), ``focal_ratio`` (the nuisance
 ``kappa = f_nom / f_true`` of the focal-consistent fit, :mod:`.rotation` step 3).
@@ -35,7 +35,6 @@ from diacube.frames import exp_one, log_one
 from diacube.frontend import confidence as conf
 from diacube.frontend.bearings import CameraModel
 from diacube.frontend.config import FrontendConfig
-from diacube.frontend.measurements import RelativeRotations
 from diacube.frontend.parallax import chi2_screen, test_two_view
 from diacube.frontend.reference import Reference, keep_after_accepted, make_reference
 from diacube.frontend.rotation import (
@@ -45,8 +44,9 @@ from diacube.frontend.rotation import (
 )
 from diacube.frontend.tracking import normalize_image, track
 from diacube.frontend.warp import InfiniteWarp, within_image
-from diacube.logs.streams import CameraFrames
 from diacube.progress import track as track_progress
+from diacube.relative_rotations import RelativeRotations
+from diacube.streams import CameraFrames
 
 COMPONENTS = (
     "texture",

@@ -1,7 +1,7 @@
 """Relative rotation from bearing correspondences of a scene at infinity.
 
 Model: ``b_test_i = R^T b_ref_i`` with ``R = R_cref_ctest``. Robust estimate in two steps
-(DESIGN §5: best of the methods tried, 0.037 deg median on 200 matches with 20 % outliers):
+(docs/design.md §5: best of the methods tried, 0.037 deg median on 200 matches with 20 % outliers):
 
 1. RANSAC over 2-point Kabsch/Wahba hypotheses: ``M = sum b_ref b_test^T = U S V^T``,
    ``R = U diag(1, 1, det(U V^T)) V^T`` (Kabsch 1976, Markley 1988), scored by the count of

@@ -1,4 +1,4 @@
-"""Factor-graph smoothers (iSAM2, fixed-lag, batch) of the diacube model (DESIGN §3, §5).
+"""Factor-graph smoothers (iSAM2, fixed-lag, batch) of the diacube model (docs/design.md §3, §5).
 
 Entry points: :func:`diacube.graph.run.run_batch`, :func:`~diacube.graph.run.run_isam2`,
 :func:`~diacube.graph.run.run_fixed_lag`, each ``(log, rotations, config) ->

@@ -1,4 +1,4 @@
-"""Batch smoother: fixed-interval smoothing of the whole log by Gauss-Newton (DESIGN §5).
+"""Batch smoother: fixed-interval smoothing of the whole log by Gauss-Newton (docs/design.md §5).
 
 Our own loop on Python-owned arrays: linearise every factor at the current estimate
 (vectorised numpy, :mod:`diacube.graph.problem`), solve the linear graph of built-in

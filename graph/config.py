@@ -2,6 +2,8 @@
 
 from dataclasses import dataclass
 
+from diacube.validation import bounded, check_fields
+
 
 @dataclass(frozen=True)
 class SmootherConfig:
@@ -39,21 +41,24 @@ class SmootherConfig:
         causal_covariances: compute the causal marginal covariances at every keyframe.
     """
 
-    keyframe_interval_s: float = 0.1
-    robust_loss: str = "huber"
-    robust_threshold: float = 3.0
-    robust_warmup_measurements: int = 20
+    keyframe_interval_s: float = bounded(0.1, 0.001, 3600.0)
+    robust_loss: str = bounded("huber", choices=("huber", "cauchy", "none"))
+    robust_threshold: float = bounded(3.0, 0.0, None, lo_open=True)
+    robust_warmup_measurements: int = bounded(20, 0, None)
     estimate_secondary_errors: bool = True
     estimate_misalignment: bool = False
-    misalignment_prior_urad: float = 1000.0
-    drift_rw_dph_per_rth: float = -1.0
-    unknown_attitude_sigma_deg: float = 10.0
-    const_block_s: float = 10.0
-    const_link_sigma_rel: float = 1e-5
-    scale_factor_rw_ppm_per_rth: float = 0.0
-    batch_max_iterations: int = 8
-    batch_tolerance: float = 1e-5
-    fixed_lag_s: float = 40.0
-    isam2_update_keyframes: int = 10
-    isam2_wildfire_threshold: float = 0.1
+    misalignment_prior_urad: float = bounded(1000.0, 0.0, None, lo_open=True)
+    drift_rw_dph_per_rth: float = bounded(-1.0, None, None)
+    unknown_attitude_sigma_deg: float = bounded(10.0, 0.0, 180.0, lo_open=True)
+    const_block_s: float = bounded(10.0, 0.0, None, lo_open=True)
+    const_link_sigma_rel: float = bounded(1e-5, 0.0, None, lo_open=True)
+    scale_factor_rw_ppm_per_rth: float = bounded(0.0, 0.0, None)
+    batch_max_iterations: int = bounded(8, 1, 1000)
+    batch_tolerance: float = bounded(1e-5, 0.0, None, lo_open=True)
+    fixed_lag_s: float = bounded(40.0, 0.0, None, lo_open=True)
+    isam2_update_keyframes: int = bounded(10, 1, 100000)
+    isam2_wildfire_threshold: float = bounded(0.1, 0.0, None)
     causal_covariances: bool = True
+
+    def __post_init__(self) -> None:
+        check_fields(self)

@@ -1,9 +1,9 @@
-"""Fixed-lag smoother: ``gtsam.IncrementalFixedLagSmoother`` over a bounded window (DESIGN §5).
+"""Fixed-lag smoother: ``gtsam.IncrementalFixedLagSmoother`` over a bounded window (docs/design.md §5).
 
 Same factors and linearisation as :mod:`diacube.graph.isam`; keyframes older than
 ``fixed_lag_s`` are marginalised, so memory and cost per update stay flat over the log.
 The constants' timestamp is re-sent with every update (otherwise they would be
-marginalised once out of the lag) and ``findUnusedFactorSlots`` is on (DESIGN §5 pitfalls).
+marginalised once out of the lag) and ``findUnusedFactorSlots`` is on (docs/design.md §5 pitfalls).
 A keyframe's reported estimate is the one it had when it left the window (lag-smoothed);
 camera measurements whose reference keyframe already left the window are rejected and
 counted.

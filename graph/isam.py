@@ -1,10 +1,10 @@
-"""iSAM2 smoother: incremental, one keyframe per update (DESIGN §5).
+"""iSAM2 smoother: incremental, one keyframe per update (docs/design.md §5).
 
 Each new keyframe's factors are linearised at the current estimate (the new attitude
 predicted by the gyro factor) and enter ``gtsam.ISAM2`` as ``LinearContainerFactor``s of
 built-in ``JacobianFactor``s: every factor is exactly linear in the graph variables, so
 iSAM2's relinearisation has nothing to do and is disabled (the 10-64 ppm left by the
-default relinearisation thresholds in DESIGN §5 does not arise); what remains is the
+default relinearisation thresholds in docs/design.md §5 does not arise); what remains is the
 linearisation point each factor got when it was added, which the causal estimate makes
 close. Factorisation is QR (the HRG-grade delta rows make Cholesky ill-conditioned).
 The causal estimate and covariance of each keyframe are read right after its update;

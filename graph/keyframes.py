@@ -1,9 +1,9 @@
-"""Keyframe grid and per-interval gyro data (DESIGN §3, issue 3 "Keyframes").
+"""Keyframe grid and per-interval gyro data (docs/design.md §3).
 
 Keyframes are the camera measurement times (reference and test images) plus one every
 ``keyframe_interval_s`` where there is no image, between the first and last primary sample.
 A keyframe may fall between two gyro samples (real logs): the sample's constant rate
-(``omega[k]`` over ``[t[k], t[k+1])``, :mod:`diacube.logs.streams`) is then split at the
+(``omega[k]`` over ``[t[k], t[k+1])``, :mod:`diacube.streams`) is then split at the
 keyframe time, so every interval is a list of *segments* with a rate and a length.
 Sums for the delta factor come from the cumulative angle of each gyro, which is exact for
 piecewise-constant rates.
@@ -14,7 +14,7 @@ from itertools import pairwise
 
 import numpy as np
 
-from diacube.logs.streams import PrimaryGyro, SecondaryGyro
+from diacube.streams import PrimaryGyro, SecondaryGyro
 
 SNAP_S = 1e-6
 """Keyframe times this close to a primary sample time are moved onto it."""

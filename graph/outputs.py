@@ -1,11 +1,11 @@
-"""Full-rate outputs of a smoother solution (issue 3 "Results").
+"""Full-rate outputs of a smoother solution.
 
 - corrected primary rates ``omega_c = (I + diag(s) + M) omega_meas - b_g`` at every primary
   sample, with the states of the keyframe interval the sample falls in;
 - fused body rate (:mod:`diacube.fusion`), primaries' white noise ``sigma_p^2 / dt_p`` and
   secondary's ``sigma_h^2 / dt_h``;
 - attitude at every primary sample: the corrected rates integrated from each keyframe
-  attitude (DESIGN §2 kinematics, Earth rate included), so it meets the next keyframe.
+  attitude (docs/design.md §2 kinematics, Earth rate included), so it meets the next keyframe.
 """
 
 import numpy as np
@@ -15,8 +15,8 @@ from diacube.factors.gyro import correction_matrix
 from diacube.fusion import fuse_secondary
 from diacube.graph.layout import ATT, DRIFT
 from diacube.graph.problem import Problem
-from diacube.logs.streams import Log
 from diacube.results import KeyframeStates
+from diacube.streams import Log
 from diacube.units import DPRH
 
 CHUNK = 2000

@@ -1,4 +1,4 @@
-"""The smoothing problem of one log and its linearised factors (DESIGN §3 and §5).
+"""The smoothing problem of one log and its linearised factors (docs/design.md §3 and §5).
 
 Every factor is linearised at a point (attitudes ``R_k``, states ``x_k = [dtheta, b_g]``,
 constants ``c``) by the pure functions of :mod:`diacube.factors` and whitened into
@@ -269,7 +269,7 @@ class Problem:
     ) -> list[gtsam.JacobianFactor]:
         """``c_j+1 - c_j ~ N(0, (rel sigma_prior)^2)`` between consecutive blocks (linear);
         the scale factors add a random walk ``q^2 T_block`` when
-        ``scale_factor_rw_ppm_per_rth`` is set (DESIGN §3: constant or a slow random walk)."""
+        ``scale_factor_rw_ppm_per_rth`` is set (docs/design.md §3: constant or a slow random walk)."""
         n, sc, cfg = len(js), self.scale_c, self.config
         sig = cfg.const_link_sigma_rel * sc
         q_s = cfg.scale_factor_rw_ppm_per_rth * PPM / np.sqrt(HOUR)

@@ -1,7 +1,8 @@
-"""Entry points of the factor-graph estimators (registry: :mod:`diacube.estimators`).
+"""Entry points of the factor-graph estimators (registry: :mod:`diacube.app.registry`).
 
 ``run_isam2``, ``run_fixed_lag``, ``run_batch``: ``(log, rotations, config) ->
-EstimationResult``. Inputs are checked here: no primaries is an
+EstimationResult`` with a :class:`~diacube.graph.config.SmootherConfig` (sensor overrides are
+applied to ``log.sensors`` by the caller). Inputs are checked here: no primaries is an
 :class:`~diacube.errors.EstimationError`; no camera measurements or no secondary gyro run
 with a warning and name the unobservable terms. Rejected camera measurements (``accepted``
 False) are counted by reason and not used; accepted ones whose times fall outside the
@@ -20,29 +21,29 @@ from collections import Counter
 
 import numpy as np
 
-from diacube.config import RunConfig
 from diacube.errors import EstimationError
 from diacube.factors.priors import prior_sigmas
 from diacube.factors.random_walk import drift_rw_density
 from diacube.frames import earth_rate_n, matrix_from_quat_wxyz
-from diacube.frontend.measurements import RelativeRotations
+from diacube.graph.config import SmootherConfig
 from diacube.graph.keyframes import build_intervals, keyframe_index
 from diacube.graph.layout import ConstLayout
 from diacube.graph.outputs import full_rate, keyframe_states
 from diacube.graph.problem import CameraMeasurements, Problem
-from diacube.logs.streams import Log
+from diacube.relative_rotations import RelativeRotations
 from diacube.results import CameraStats, EstimationResult, unobservable_terms
+from diacube.streams import Log
 from diacube.units import DEG, DPRH
 
 
-def _prepare(log: Log, rotations: RelativeRotations | None, config: RunConfig):
+def _prepare(log: Log, rotations: RelativeRotations | None, config: SmootherConfig):
     """Problem, camera stats, warnings and unobservable names for one log."""
-    cfg = config.smoother
+    cfg = config
     if log.primary is None or len(log.primary.t_s) < 2:
         raise EstimationError("log has no primary gyro samples", log.source or None, "primary")
     if np.any(np.diff(log.primary.t_s) <= 0.0):
         raise EstimationError("primary time stamps not increasing", log.source or None, "primary")
-    spec = config.apply_sensor_overrides(log.sensors)
+    spec = log.sensors
     warnings: list[str] = []
     unobservable: list[str] = []
     t0, t1 = log.primary.t_s[0], log.primary.t_s[-1]
@@ -161,7 +162,9 @@ def _result(name, problem, log, stats, warnings, unobservable, sol, t_start, cau
     )
 
 
-def run_batch(log: Log, rotations: RelativeRotations | None, config: RunConfig) -> EstimationResult:
+def run_batch(
+    log: Log, rotations: RelativeRotations | None, config: SmootherConfig
+) -> EstimationResult:
     """Fixed-interval batch smoothing of the whole log (:mod:`diacube.graph.batch`)."""
     from diacube.graph.batch import solve_batch
 
@@ -172,7 +175,9 @@ def run_batch(log: Log, rotations: RelativeRotations | None, config: RunConfig) 
     return _result("batch", problem, log, stats, warnings, unobs, sol, t_start)
 
 
-def run_isam2(log: Log, rotations: RelativeRotations | None, config: RunConfig) -> EstimationResult:
+def run_isam2(
+    log: Log, rotations: RelativeRotations | None, config: SmootherConfig
+) -> EstimationResult:
     """Incremental iSAM2 smoothing: causal estimate at every keyframe and the final smoothed one."""
     from diacube.graph.isam import solve_isam2
 
@@ -186,7 +191,7 @@ def run_isam2(log: Log, rotations: RelativeRotations | None, config: RunConfig) 
 
 
 def run_fixed_lag(
-    log: Log, rotations: RelativeRotations | None, config: RunConfig
+    log: Log, rotations: RelativeRotations | None, config: SmootherConfig
 ) -> EstimationResult:
     """Fixed-lag smoothing with a bounded window of ``smoother.fixed_lag_s`` seconds."""
     from diacube.graph.fixed_lag import solve_fixed_lag

@@ -7,7 +7,7 @@ stream (dt spread over 5 %) is analysed as if regular at that rate, with a note 
 (samples are not resampled).
 
 ``noise.toml`` has the sections ``[sensors.primary]`` and ``[sensors.secondary]`` of
-:func:`diacube.config.load_config` (``diacube smooth --config``): ``arw_dprh``,
+:func:`diacube.app.config.load_config` (``diacube smooth --config``): ``arw_dprh``,
 ``bias_instability_dph`` and ``rate_rw_dph_per_rth`` where the curve shows them, each the
 mean over the primary axes; the per-axis figures are in comments.
 """
@@ -21,7 +21,7 @@ import numpy as np
 from diacube.allan import NoiseFit, fit_noise, overlapping_adev
 from diacube.atomic import atomic_path
 from diacube.errors import ConfigError, LogFormatError
-from diacube.logs.streams import Log
+from diacube.streams import Log
 from diacube.units import DPH, DPH_PER_RTH, DPRH
 
 IRREGULAR_DT_SPREAD = 0.05

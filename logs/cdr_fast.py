@@ -9,7 +9,7 @@ message is, with offsets counted after the 4-byte encapsulation header::
     padding to a multiple of 8 | m float64
 
 so the doubles are always the last ``8 m`` bytes. The generic pure-Python decoder of
-mcap-ros2-support costs about 30 µs per message (DESIGN §5); these numpy paths decode a
+mcap-ros2-support costs about 30 µs per message (docs/design.md §5); these numpy paths decode a
 whole topic at once. Anything else (big-endian CDR, other layouts) returns None and the
 caller falls back to the generic decoder; ``tests/logs`` checks both agree.
 """

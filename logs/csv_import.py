@@ -22,8 +22,8 @@ import numpy as np
 
 from diacube.errors import LogFormatError
 from diacube.logs.reader import choose_t0_ns, stream_stats
-from diacube.logs.streams import Log, PrimaryGyro
 from diacube.sensors import SensorSpec
+from diacube.streams import Log, PrimaryGyro
 from diacube.units import DEG
 
 TIME_UNITS_NS = {"s": 1e9, "ms": 1e6, "us": 1e3, "ns": 1.0}

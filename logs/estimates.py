@@ -32,9 +32,9 @@ from diacube.frames import matrix_from_quat_wxyz, quat_wxyz_from_matrix
 from diacube.logs import cdr_fast, ros2_schemas
 from diacube.logs.mcap_scan import scan
 from diacube.logs.mcap_writer import Ros2McapWriter
-from diacube.logs.streams import Log
 from diacube.logs.writer import FORMAT_VERSION, FRAME_BODY, FRAME_NED, stamps_ns
 from diacube.results import CameraStats, EstimationResult, KeyframeStates
+from diacube.streams import Log
 from diacube.units import DPH, PPM
 
 ATTITUDE = "/estimate/attitude"

@@ -1,4 +1,4 @@
-"""Import an EuRoC / ASL dataset folder as a diacube log (issue 6).
+"""Import an EuRoC / ASL dataset folder as a diacube log.
 
 Layout read (``DIR`` or ``DIR/mav0``)::
 
@@ -26,7 +26,7 @@ Mapping:
 - truth (ground truth present): ``R_nb = diag(1, -1, -1) R_RS`` (the EuRoC world frame R
   is z-up; n is its z-down local-level twin, heading referenced to R's x axis, not north);
   true body rate from consecutive ground-truth attitudes, ``omega[k] = Log(R_k^T R_k+1) /
-  dt`` (the sample convention of diacube.logs.streams; Earth rate not included); the
+  dt`` (the sample convention of diacube.streams; Earth rate not included); the
   per-sample gyro bias ``b_w`` as ``Truth.b_g_radps`` (EuRoC's ``w_true = w_meas - b_w`` is
   the diacube correction convention) and ``SensorErrors.drift_dph`` = its mean. EuRoC gives
   no scale factor, misalignment, secondary or focal truth: those fields are NaN (unknown).
@@ -39,8 +39,8 @@ import numpy as np
 from diacube.errors import LogFormatError
 from diacube.frames import matrix_from_quat_wxyz, so3_log
 from diacube.logs.reader import choose_t0_ns
-from diacube.logs.streams import CameraFrames, CameraInfo, Log, PrimaryGyro, Truth
 from diacube.sensors import CameraSpec, GyroSpec, SensorErrors, SensorSpec
+from diacube.streams import CameraFrames, CameraInfo, Log, PrimaryGyro, Truth
 from diacube.units import DPH, DPH_PER_RTH, DPRH
 
 EUROC_LATITUDE_DEG = 47.378

@@ -31,9 +31,9 @@ from diacube.errors import LogFormatError
 from diacube.frames import matrix_from_quat_wxyz
 from diacube.logs import cdr_fast, ros2_schemas
 from diacube.logs.mcap_scan import Scan, TopicData, scan
-from diacube.logs.streams import CameraFrames, CameraInfo, Log, PrimaryGyro, SecondaryGyro, Truth
 from diacube.logs.topics import TopicMap
 from diacube.sensors import SensorErrors, SensorSpec
+from diacube.streams import CameraFrames, CameraInfo, Log, PrimaryGyro, SecondaryGyro, Truth
 
 GAP_FACTOR = 3.0
 """A gap is an interval longer than GAP_FACTOR times the median sample interval."""

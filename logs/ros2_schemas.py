@@ -73,7 +73,7 @@ _DEFS = {
         "float64 focal_error_sigma_ppm\n"
     ),
     "diacube_msgs/msg/RelativeRotation": (
-        "# Camera relative rotation (frontend output, diacube.frontend.measurements):\n"
+        "# Camera relative rotation (frontend output, diacube.relative_rotations):\n"
         "# header.stamp = test image time, t_ref = reference image time;\n"
         "# theta_meas_c = Log(R_cref_ctest) through the nominal focal, rad, reference camera\n"
         "# frame; covariance row-major 3x3, rad^2; reason empty when accepted.\n"

@@ -1,4 +1,4 @@
-"""Write a :class:`~diacube.logs.streams.Log` as a self-describing ROS 2 MCAP file.
+"""Write a :class:`~diacube.streams.Log` as a self-describing ROS 2 MCAP file.
 
 Topics and types: docs/log_format.md. Every message's MCAP log time equals its header stamp,
 ``stamp_ns = log.t0_ns + round(t_s * 1e9)`` (numpy ``rint``: half to even), which
@@ -15,8 +15,8 @@ import numpy as np
 from diacube.frames import quat_wxyz_from_matrix
 from diacube.logs import ros2_schemas
 from diacube.logs.mcap_writer import Ros2McapWriter, header
-from diacube.logs.streams import CameraFrames, Log
 from diacube.logs.topics import TopicMap
+from diacube.streams import CameraFrames, Log
 
 FORMAT_VERSION = 1
 """Version of the diacube log layout, in the ``diacube.log`` metadata record."""

@@ -1,13 +1,13 @@
 """Camera renderer: pinhole views of a scene at infinity, with sensor effects and degradations.
 
 Each frame at time ``t`` is a pinhole view of an equirectangular panorama in n
-(:mod:`diacube.sim.panorama`) with camera attitude ``R_nc(t) = R_nb(t) R_bc`` (DESIGN §2).
+(:mod:`diacube.sim.panorama`) with camera attitude ``R_nc(t) = R_nb(t) R_bc`` (docs/design.md §2).
 A pixel ``p`` (distorted, OpenCV convention, pixel centres at integers) sees the direction
 
 ``d_n = R_nc normalize(undistort(K_true^-1 [p, 1], D))``,
 ``K_true = [[f_true, 0, c_x], [0, f_true, c_y], [0, 0, 1]]``, ``f_true = f_nom / (1 + f_e)``,
 
-so with the NOMINAL ``K`` carried by :class:`~diacube.logs.streams.CameraInfo`, rotations
+so with the NOMINAL ``K`` carried by :class:`~diacube.streams.CameraInfo`, rotations
 perpendicular to the optical axis look ``1 / (1 + f_e)`` times their true size:
 ``theta_true_c = diag(1 + f_e, 1 + f_e, 1) theta_meas_c`` (diacube.sensors). Two frames of a
 scene at infinity are related by the infinite homography ``K R_cref_ctest^T K^-1`` (no
@@ -24,11 +24,11 @@ from collections.abc import Callable, Sequence
 import cv2
 import numpy as np
 
-from diacube.logs.streams import CameraFrames, CameraInfo
 from diacube.progress import track
 from diacube.sensors import SensorSpec
 from diacube.sim.camera_effects import CameraEffect
 from diacube.sim.panorama import direction_to_pixel, procedural_panorama
+from diacube.streams import CameraFrames, CameraInfo
 
 DEFAULT_EXPOSURE_S = 0.004
 """Exposure time of a normal frame, s (its motion blur is rendered from the true motion)."""

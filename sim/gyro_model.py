@@ -1,4 +1,4 @@
-"""Gyro measurement models: primary triad and secondary gyro from a SensorSpec (DESIGN §2).
+"""Gyro measurement models: primary triad and secondary gyro from a SensorSpec (docs/design.md §2).
 
 Raw rates invert the correction model of :mod:`diacube.sensors` (patent eq. 2):
 
@@ -86,7 +86,7 @@ def noise_free_spec(spec: SensorSpec) -> SensorSpec:
 
 
 DEFAULT_FOCAL_ERROR_PPM = 5000.0
-"""Simulated focal error f_e (0.5 %, issue 2): fixed, not drawn, unless configured."""
+"""Simulated focal error f_e (0.5 %): fixed, not drawn, unless configured."""
 
 
 def draw_errors(

@@ -1,4 +1,4 @@
-"""Simulate a whole log: truth, primary and secondary gyros, camera frames (DESIGN §2).
+"""Simulate a whole log: truth, primary and secondary gyros, camera frames (docs/design.md §2).
 
 :func:`simulate_log` is the one entry point (``diacube simulate``, the demo, tests and
 benchmarks). The truth is integrated on the grid of the faster gyro; primary and secondary
@@ -22,7 +22,6 @@ from diacube.frames import (
     quat_wxyz_from_matrix,
     rotation_interpolator,
 )
-from diacube.logs.streams import Log, PrimaryGyro, SecondaryGyro, Truth
 from diacube.progress import Progress
 from diacube.sensors import SensorErrors, SensorSpec
 from diacube.sim.gyro_model import (
@@ -33,6 +32,7 @@ from diacube.sim.gyro_model import (
 )
 from diacube.sim.scenarios import get_scenario
 from diacube.sim.truth import inertial_rates, integrate_truth
+from diacube.streams import Log, PrimaryGyro, SecondaryGyro, Truth
 from diacube.units import DEG, PPM
 
 

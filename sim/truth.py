@@ -1,6 +1,6 @@
 """Truth attitude ``R_nb(t)`` (NED) from a commanded rate profile, and the true inertial rates.
 
-Integration (DESIGN §2): each output interval ``[t_k, t_k+1)`` of length ``dt`` is split into
+Integration (docs/design.md §2): each output interval ``[t_k, t_k+1)`` of length ``dt`` is split into
 ``M = ceil(internal_rate_hz * dt)`` sub-steps of ``h = dt / M`` (>= 1 kHz). The commanded rate
 relative to n is held at its sub-step midpoint value, so each sub-step is closed-form:
 ``R_nb(t + h) = R_nb(t) Exp(omega_nb_b(t + h/2) h)`` (n is Earth-fixed). Intervals inside a
@@ -9,8 +9,8 @@ products batched over intervals, then a blocked prefix product over intervals), 
 Python loop per step.
 
 The true inertial body rate of interval k is the constant rate that reproduces the truth
-exactly under the kinematics of DESIGN §2 and the sample convention of
-:mod:`diacube.logs.streams`:
+exactly under the kinematics of docs/design.md §2 and the sample convention of
+:mod:`diacube.streams`:
 ``R_nb[k+1] = Exp(-omega_ie_n dt) R_nb[k] Exp(omega_b[k] dt)``, i.e.
 ``omega_b[k] = Log(R_nb[k]^T Exp(omega_ie_n dt) R_nb[k+1]) / dt``.
 """
@@ -144,7 +144,7 @@ def interval_rotations(
 def inertial_rates(R_nb: np.ndarray, omega_ie_n: np.ndarray, dt_s: float) -> np.ndarray:
     """``omega_b[k] = Log(R_nb[k]^T Exp(omega_ie_n dt) R_nb[k+1]) / dt`` for R_nb (N + 1, 3, 3).
 
-    The exact inverse of the DESIGN §2 kinematics for a constant rate per interval; (N, 3).
+    The exact inverse of the docs/design.md §2 kinematics for a constant rate per interval; (N, 3).
     """
     q = quat_wxyz_from_matrix(R_nb)
     return _inertial_rates_q(q, omega_ie_n, dt_s)

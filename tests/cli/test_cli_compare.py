@@ -6,10 +6,10 @@ import json
 import numpy as np
 import pytest
 
-import diacube.report
-from diacube.cli import main
+import diacube.app.report
+from diacube.app.cli import main
+from diacube.app.pipeline import applicable_estimators
 from diacube.logs.writer import write_log
-from diacube.pipeline import applicable_estimators
 from diacube.sim.simulate import simulate_log
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -85,7 +85,7 @@ def test_failure_while_writing_leaves_no_folder(survey, tmp_path, monkeypatch):
     def broken(*args, **kwargs):
         raise RuntimeError("disk full")
 
-    monkeypatch.setattr(diacube.report, "plot_sensor_errors", broken)
+    monkeypatch.setattr(diacube.app.report, "plot_sensor_errors", broken)
     out = tmp_path / "cmp"
     with pytest.raises(RuntimeError, match="disk full"):
         main(["compare", str(path), "--estimators", "primaries-only", "-o", str(out), "-q"])

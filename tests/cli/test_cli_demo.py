@@ -5,8 +5,8 @@ import json
 
 import pytest
 
-from diacube.cli import main
-from diacube.estimators import ESTIMATORS
+from diacube.app.cli import main
+from diacube.app.registry import ESTIMATORS
 from diacube.logs.estimates import read_estimates
 
 DEMO_TEST_DURATION_S = 8.0

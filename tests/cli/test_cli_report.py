@@ -1,14 +1,14 @@
-"""Comparison report (diacube.report): PNG plots a person can open and report.md."""
+"""Comparison report (diacube.app.report): PNG plots a person can open and report.md."""
 
 import dataclasses
 
 import pytest
 
-from diacube.config import RunConfig
-from diacube.estimators import get_estimator
-from diacube.report import ATTITUDE_PNG, CAMERA_PNG, SENSORS_PNG, write_report
+from diacube.app.config import RunConfig
+from diacube.app.registry import get_estimator
+from diacube.app.report import ATTITUDE_PNG, CAMERA_PNG, SENSORS_PNG, write_report
+from diacube.app.summary import summarize
 from diacube.sim.simulate import simulate_log
-from diacube.summary import summarize
 from diacube.testing import truth_fed_rotations
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

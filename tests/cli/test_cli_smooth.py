@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from diacube.cli import main
+from diacube.app.cli import main
 from diacube.logs.estimates import read_estimates
 from diacube.logs.writer import write_log
 from diacube.sim.simulate import simulate_log

@@ -1,4 +1,4 @@
-"""Run summary (diacube.summary): stable keys, truth comparison, JSON, tables.
+"""Run summary (diacube.app.summary): stable keys, truth comparison, JSON, tables.
 
 Results come from real estimators on simulated logs; the attitude-error figures are
 checked against cases whose answer is known in closed form.
@@ -12,14 +12,10 @@ import pytest
 from numpy.testing import assert_allclose
 from rich.console import Console
 
-from diacube.config import RunConfig
-from diacube.estimators import get_estimator
-from diacube.frames import so3_exp, ypr_from_matrix
-from diacube.logs.streams import PrimaryGyro
-from diacube.report import ypr_sigma_rad
-from diacube.sensors import SensorErrors
-from diacube.sim.simulate import simulate_log
-from diacube.summary import (
+from diacube.app.config import RunConfig
+from diacube.app.registry import get_estimator
+from diacube.app.report import ypr_sigma_rad
+from diacube.app.summary import (
     comparison_rows,
     comparison_table,
     summarize,
@@ -27,6 +23,10 @@ from diacube.summary import (
     term_error,
     write_summary_json,
 )
+from diacube.frames import so3_exp, ypr_from_matrix
+from diacube.sensors import SensorErrors
+from diacube.sim.simulate import simulate_log
+from diacube.streams import PrimaryGyro
 from diacube.units import DEG, DPH
 
 ATT_TOL_DEG = 1e-4

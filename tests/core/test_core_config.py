@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
 
+from diacube.app.config import RunConfig, load_config
 from diacube.atomic import atomic_path
-from diacube.config import RunConfig, load_config
 from diacube.errors import ConfigError, LogFormatError
 from diacube.frames import matrix_from_ypr
 from diacube.sensors import SensorErrors, SensorSpec
@@ -97,3 +97,35 @@ def test_atomic_path_leaves_nothing_on_failure(tmp_path):
     with atomic_path(target) as tmp:
         tmp.write_bytes(b"whole")
     assert target.read_bytes() == b"whole"
+
+
+@pytest.mark.parametrize(
+    ("text", "key", "accepted"),
+    [
+        ("[ekf]\nmax_clones = 2.5\n", "ekf.max_clones", "an integer in [1, 1000]"),
+        ("[smoother]\nkeyframe_interval_s = -1\n", "smoother.keyframe_interval_s", "[0.001, 3600]"),
+        ("[smoother]\nrobust_loss = 'tukey'\n", "smoother.robust_loss", "'huber', 'cauchy'"),
+        ("[frontend]\nconfidence_threshold = 1.5\n", "frontend.confidence_threshold", "[0, 1]"),
+        ("[ekf]\nloop_rate_hz = 0\n", "ekf.loop_rate_hz", "(0, 10000]"),
+        ("[ekf]\nloop_rate_hz = inf\n", "ekf.loop_rate_hz", "(0, 10000]"),
+    ],
+)
+def test_value_out_of_range_is_one_line_naming_file_key_and_range(tmp_path, text, key, accepted):
+    path = tmp_path / "run.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_config(path)
+    line = str(err.value)
+    assert "\n" not in line and line.startswith(f"{path}: {key}: expected"), line
+    assert accepted in line, line
+
+
+def test_bad_config_value_exits_2_before_reading_the_log(tmp_path, capsys):
+    from diacube.app.cli import main
+
+    path = tmp_path / "run.toml"
+    path.write_text("[smoother]\nkeyframe_interval_s = -1\n")
+    out = tmp_path / "o.mcap"
+    code = main(["smooth", str(tmp_path / "missing.mcap"), "--config", str(path), "-o", str(out)])
+    assert code == 2 and not out.exists()
+    assert "smoother.keyframe_interval_s" in capsys.readouterr().err

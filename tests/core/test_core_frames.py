@@ -1,4 +1,4 @@
-"""Rotation helpers and frame conventions of diacube.frames (DESIGN §2)."""
+"""Rotation helpers and frame conventions of diacube.frames (docs/design.md §2)."""
 
 import numpy as np
 import pytest

@@ -41,6 +41,6 @@ def test_bare_top_level_modules_are_not_importable(bare):
 
 
 def test_console_entry_point_runs_help():
-    from diacube.cli import main
+    from diacube.app.cli import main
 
     assert main(["--help"]) == 0

@@ -1,4 +1,4 @@
-"""Acceptance of the EKF baseline and the reference estimators on simulated logs (issue 5).
+"""Acceptance of the EKF baseline and the reference estimators on simulated logs.
 
 Simulated `survey` logs without images; the camera is the truth-fed stand-in
 (:func:`diacube.testing.truth_fed_rotations`). Errors are true minus estimated.
@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from diacube.config import RunConfig
 from diacube.ekf import run as ekf_run
+from diacube.ekf.config import EkfConfig
 from diacube.frames import so3_log
+from diacube.graph.config import SmootherConfig
 from diacube.sim.simulate import simulate_log
 from diacube.testing import truth_attitude_at, truth_fed_rotations
 from diacube.units import DPH, PPM
@@ -34,7 +35,7 @@ UNCORRECTED_FRACTION = 0.7
 EARLY_S = 120.0
 """The batch-vs-EKF comparison window at the start of the log."""
 BATCH_EARLY_RATIO_MAX = 0.5
-"""Batch attitude RMS over the first EARLY_S over the EKF's, at most (issue 5)."""
+"""Batch attitude RMS over the first EARLY_S over the EKF's, at most."""
 CAMERA_SCALE_RATIO_MIN = 2.0
 """camera-primaries scale-factor sigma about the optical axis over the full EKF's, at least."""
 
@@ -60,7 +61,7 @@ def _log(seed: int, noise_free: bool):
 @functools.cache
 def _result(name: str, seed: int, noise_free: bool = False):
     log, rotations = _log(seed, noise_free)
-    return ESTIMATORS[name](log, rotations, RunConfig())
+    return ESTIMATORS[name](log, rotations, EkfConfig())
 
 
 def _errors(name: str, seed: int, noise_free: bool = False):
@@ -197,7 +198,7 @@ def test_table_full_estimators_correct_scale_factor_and_drift(name):
     assert _result(name, 0).unobservable == ()
 
 
-# --- batch smoother vs EKF (issue 5) ---------------------------------------------------------
+# --- batch smoother vs EKF ---------------------------------------------------------
 
 
 @functools.cache
@@ -205,7 +206,7 @@ def _batch(seed: int):
     from diacube.graph.run import run_batch
 
     log, rotations = _log(seed, False)
-    return run_batch(log, rotations, RunConfig())
+    return run_batch(log, rotations, SmootherConfig())
 
 
 def _attitude_error_from_start(log, k):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from diacube.config import RunConfig
+from diacube.ekf.config import EkfConfig
 from diacube.ekf.run import run_ekf, run_primaries_only
 from diacube.frames import earth_rate_n, so3_exp, so3_log
 from diacube.units import PPM
@@ -30,7 +30,7 @@ def euroc_log():
 
 def test_primaries_only_on_a_real_log_is_the_exact_integration_of_the_raw_rates(euroc_log):
     log = euroc_log
-    result = run_primaries_only(log, None, RunConfig())
+    result = run_primaries_only(log, None, EkfConfig())
     t, omega = log.primary.t_s, log.primary.omega_b_radps
     w_ie = earth_rate_n(np.radians(log.sensors.latitude_deg))
     R = result.R_nb_gyro[0]
@@ -42,7 +42,7 @@ def test_primaries_only_on_a_real_log_is_the_exact_integration_of_the_raw_rates(
 
 
 def test_ekf_on_a_real_log_without_secondary_or_camera_warns_and_stays_at_the_priors(euroc_log):
-    result = run_ekf(euroc_log, None, RunConfig())
+    result = run_ekf(euroc_log, None, EkfConfig())
     assert any("no secondary gyro" in w for w in result.warnings)
     assert any("no accepted camera" in w for w in result.warnings)
     assert {"s", "b_g", "f_e"} <= set(result.unobservable)

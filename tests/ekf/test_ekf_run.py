@@ -7,14 +7,15 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from diacube.config import RunConfig
+from diacube.app.config import RunConfig
+from diacube.app.registry import ESTIMATORS, get_estimator
 from diacube.ekf import run as ekf_run
 from diacube.ekf.config import EkfConfig
 from diacube.errors import ConfigError, EstimationError
-from diacube.estimators import ESTIMATORS, get_estimator
 from diacube.frames import so3_log
-from diacube.logs.streams import Log, PrimaryGyro, SecondaryGyro
+from diacube.sensors import override_spec
 from diacube.sim.simulate import simulate_log
+from diacube.streams import Log, PrimaryGyro, SecondaryGyro
 from diacube.testing import truth_attitude_at, truth_fed_rotations
 from diacube.units import DEG, DPH, PPM
 
@@ -74,7 +75,7 @@ def test_every_filter_estimator_returns_the_result_contract(name):
 
 def test_corrected_and_fused_rates_follow_the_final_estimates():
     log, rotations = _case()
-    result = ekf_run.run_ekf_fig5(log, rotations, RunConfig())
+    result = ekf_run.run_ekf_fig5(log, rotations, EkfConfig())
     k = result.keyframes
     expected = (1 + k.s[-1]) * log.primary.omega_b_radps[-1] - k.b_g_radps[-1]
     assert_allclose(result.omega_corrected_b_radps[-1], expected, rtol=0, atol=1e-15)
@@ -86,8 +87,8 @@ def test_corrected_and_fused_rates_follow_the_final_estimates():
 
 def test_same_input_gives_identical_results():
     log, rotations = _case()
-    a = ekf_run.run_ekf(log, rotations, RunConfig())
-    b = ekf_run.run_ekf(log, rotations, RunConfig())
+    a = ekf_run.run_ekf(log, rotations, EkfConfig())
+    b = ekf_run.run_ekf(log, rotations, EkfConfig())
     assert_array_equal(a.R_nb_gyro, b.R_nb_gyro)
     assert_array_equal(a.keyframes.P_s, b.keyframes.P_s)
 
@@ -97,9 +98,9 @@ def test_camera_times_between_gyro_samples_are_split_exactly():
     log, _ = _case()
     t_frames = np.arange(0.0025, DURATION_S - 0.1, 0.1)
     on = ekf_run.run_ekf(
-        log, truth_fed_rotations(log, 5, t_frames_s=t_frames - 0.0025), RunConfig()
+        log, truth_fed_rotations(log, 5, t_frames_s=t_frames - 0.0025), EkfConfig()
     )
-    off = ekf_run.run_ekf(log, truth_fed_rotations(log, 5, t_frames_s=t_frames), RunConfig())
+    off = ekf_run.run_ekf(log, truth_fed_rotations(log, 5, t_frames_s=t_frames), EkfConfig())
     assert off.camera.accepted == len(t_frames) - 1
     att_on = _errors(log, on)[2]
     att_off = _errors(log, off)[2]
@@ -109,7 +110,7 @@ def test_camera_times_between_gyro_samples_are_split_exactly():
     at_frames = ekf_run.run_ekf(
         log,
         truth_fed_rotations(log, 5, t_frames_s=t_frames),
-        RunConfig(ekf=EkfConfig(loop_at_camera_frames=True)),
+        EkfConfig(loop_at_camera_frames=True),
     )
     assert np.all(np.isin(np.round(t_frames[1:], 9), np.round(at_frames.keyframes.t_s, 9)))
     assert abs(_errors(log, at_frames)[2] - att_off) < SPLIT_ATT_TOL_DEG
@@ -118,16 +119,16 @@ def test_camera_times_between_gyro_samples_are_split_exactly():
 def test_log_without_secondary_runs_with_a_warning_and_lists_what_it_cannot_observe():
     log, rotations = _case()
     no_secondary = dataclasses.replace(log, secondary=None)
-    result = ekf_run.run_ekf(no_secondary, rotations, RunConfig())
+    result = ekf_run.run_ekf(no_secondary, rotations, EkfConfig())
     assert any("no secondary gyro" in w for w in result.warnings)
     assert {"s_h", "b_h"} <= set(result.unobservable)
-    fig6 = ekf_run.run_ekf_fig6(no_secondary, rotations, RunConfig())
+    fig6 = ekf_run.run_ekf_fig6(no_secondary, rotations, EkfConfig())
     assert any("recomposition needs the secondary" in w for w in fig6.warnings)
 
 
 def test_log_without_camera_or_with_rejected_measurements_counts_them():
     log, rotations = _case()
-    result = ekf_run.run_ekf(log, None, RunConfig())
+    result = ekf_run.run_ekf(log, None, EkfConfig())
     assert any("no accepted camera" in w for w in result.warnings)
     assert "f_e" in result.unobservable
     rejected = np.arange(len(rotations)) % 4 == 0
@@ -136,7 +137,7 @@ def test_log_without_camera_or_with_rejected_measurements_counts_them():
         accepted=~rejected,
         reason=tuple("low confidence" if r else "" for r in rejected),
     )
-    result = ekf_run.run_ekf(log, gated, RunConfig())
+    result = ekf_run.run_ekf(log, gated, EkfConfig())
     assert result.camera.measurements == len(rotations)
     assert result.camera.rejected_by_reason["low confidence"] == rejected.sum()
     # measurements whose reference image was rejected cannot be used either
@@ -152,7 +153,7 @@ def test_secondary_with_its_own_stamps_and_a_gap():
     log100 = dataclasses.replace(
         log, secondary=SecondaryGyro(t_s=t_h[keep], omega_h_radps=w_h[keep])
     )
-    result = ekf_run.run_diacube_only(log100, rotations, RunConfig())
+    result = ekf_run.run_diacube_only(log100, rotations, EkfConfig())
     assert any("secondary gyro missing" in w for w in result.warnings)
     ds_ppm, _, _ = _errors(log100, result)
     assert np.all(np.abs(ds_ppm) < SCALE_TOL_PPM), ds_ppm
@@ -161,12 +162,12 @@ def test_secondary_with_its_own_stamps_and_a_gap():
 def test_no_primaries_is_an_estimation_error():
     log, rotations = _case()
     with pytest.raises(EstimationError, match="no primary gyro"):
-        ekf_run.run_ekf(dataclasses.replace(log, primary=None), rotations, RunConfig())
+        ekf_run.run_ekf(dataclasses.replace(log, primary=None), rotations, EkfConfig())
     bad = Log(sensors=log.sensors, primary=PrimaryGyro(np.array([0.0, 0.0]), np.zeros((2, 3))))
     with pytest.raises(EstimationError, match="not strictly increasing"):
-        ekf_run.run_ekf(bad, None, RunConfig())
+        ekf_run.run_ekf(bad, None, EkfConfig())
     with pytest.raises(ConfigError, match="loop_rate_hz"):
-        ekf_run.run_ekf(log, None, RunConfig(ekf=EkfConfig(loop_rate_hz=0.0)))
+        ekf_run.run_ekf(log, None, EkfConfig(loop_rate_hz=0.0))
 
 
 def test_initial_attitude_missing_warns_and_sensor_overrides_apply():
@@ -174,25 +175,27 @@ def test_initial_attitude_missing_warns_and_sensor_overrides_apply():
     no_q = dataclasses.replace(
         log, sensors=dataclasses.replace(log.sensors, initial_q_nb_wxyz=None)
     )
-    result = ekf_run.run_primaries_only(no_q, None, RunConfig())
+    result = ekf_run.run_primaries_only(no_q, None, EkfConfig())
     assert any("no initial attitude" in w for w in result.warnings)
     assert_allclose(result.R_nb_gyro[0], np.eye(3), rtol=0, atol=0)
     sigma0 = np.sqrt(np.diag(result.keyframes.P_att_rad2[0])) / DEG
     assert_allclose(sigma0, EkfConfig().unknown_attitude_sigma_deg, rtol=1e-12, atol=0)
-    config = RunConfig(sensor_overrides={"primary": {"scale_factor_sigma_ppm": 1000.0}})
-    k = ekf_run.run_primaries_only(log, None, config).keyframes
+    wide = dataclasses.replace(
+        log, sensors=override_spec(log.sensors, {"primary": {"scale_factor_sigma_ppm": 1000.0}})
+    )
+    k = ekf_run.run_primaries_only(wide, None, EkfConfig()).keyframes
     assert_allclose(np.sqrt(np.diag(k.P_s[-1])) / PPM, 1000.0, rtol=1e-9, atol=0)
 
 
 def test_ekf_section_of_a_run_config_sets_the_filter_options(tmp_path):
-    from diacube.config import load_config
+    from diacube.app.config import load_config
 
     path = tmp_path / "run.toml"
     path.write_text("[ekf]\nloop_rate_hz = 5.0\nloop_at_camera_frames = true\nmax_clones = 2\n")
     config = load_config(path)
     assert config.ekf == EkfConfig(loop_rate_hz=5.0, loop_at_camera_frames=True, max_clones=2)
     log, rotations = _case()
-    k = ekf_run.run_ekf(log, rotations, config).keyframes
+    k = ekf_run.run_ekf(log, rotations, config.ekf).keyframes
     assert len(k.t_s) >= DURATION_S * 5.0
     path.write_text("[ekf]\nloop_rate = 5.0\n")
     with pytest.raises(ConfigError, match="unknown key 'loop_rate'"):
@@ -202,10 +205,10 @@ def test_ekf_section_of_a_run_config_sets_the_filter_options(tmp_path):
 def test_reference_share_correlates_measurements_through_the_clone():
     """A shared reference error weakens what one reference's measurements tell together."""
     log, rotations = _case()
-    base = ekf_run.run_camera_primaries(log, rotations, RunConfig()).keyframes
+    base = ekf_run.run_camera_primaries(log, rotations, EkfConfig()).keyframes
     shared = ekf_run.run_camera_primaries(
-        log, rotations, RunConfig(ekf=EkfConfig(camera_reference_share=0.5))
+        log, rotations, EkfConfig(camera_reference_share=0.5)
     ).keyframes
     assert np.all(np.diag(shared.P_bg[-1]) > np.diag(base.P_bg[-1]))
     with pytest.raises(ConfigError, match="camera_reference_share"):
-        ekf_run.run_ekf(log, rotations, RunConfig(ekf=EkfConfig(camera_reference_share=1.0)))
+        ekf_run.run_ekf(log, rotations, EkfConfig(camera_reference_share=1.0))

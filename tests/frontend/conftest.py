@@ -2,7 +2,7 @@
 
 import pytest
 
-from diacube.frontend.evaluation import RenderedRun, render_and_run
+from diacube.app.frontend_evaluation import RenderedRun, render_and_run
 
 
 @pytest.fixture(scope="session")

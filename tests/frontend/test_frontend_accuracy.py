@@ -1,17 +1,17 @@
-"""Textured scene at infinity: accuracy and covariance consistency (issue 4)."""
+"""Textured scene at infinity: accuracy and covariance consistency."""
 
 import numpy as np
 
-from diacube.frontend import evaluation
-from diacube.frontend.evaluation import RenderedRun
+from diacube.app import frontend_evaluation as evaluation
+from diacube.app.frontend_evaluation import RenderedRun
 from diacube.units import DEG
 
 PERP_TOL_DEG = 0.01
-"""Median error about the two axes perpendicular to the optical axis (issue 4)."""
+"""Median error about the two axes perpendicular to the optical axis."""
 AXIAL_TOL_DEG = 0.03
-"""Median error about the optical axis (issue 4)."""
+"""Median error about the optical axis."""
 MAX_REJECTED_FRACTION = 0.05
-"""Good frames rejected at most (issue 4)."""
+"""Good frames rejected at most."""
 
 
 def test_textured_scene_accuracy(textured_sequence: RenderedRun) -> None:

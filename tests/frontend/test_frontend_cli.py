@@ -6,11 +6,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from diacube.cli import main
+from diacube.app.cli import main
 from diacube.frontend import cache
 from diacube.frontend.config import FrontendConfig
-from diacube.frontend.output import read_rotations_mcap
 from diacube.logs.reader import read_log
+from diacube.logs.rotations_mcap import read_rotations_mcap
 from diacube.logs.writer import write_log
 from diacube.sim.simulate import simulate_log
 

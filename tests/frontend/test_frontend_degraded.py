@@ -1,18 +1,18 @@
-"""Degraded segments, a moving occluder and a real photograph as scene (issue 4)."""
+"""Degraded segments, a moving occluder and a real photograph as scene."""
 
 import numpy as np
 import pytest
 from skimage import data as skdata
 
-from diacube.frontend.evaluation import render_and_run
+from diacube.app.frontend_evaluation import render_and_run
 from diacube.sim.camera_effects import CameraEffect
 from diacube.sim.panorama import panorama_from_image
 from diacube.units import DEG
 
 OUTLIER_SIGMA = 5.0
-"""No accepted measurement may be off by more than this many sigma (issue 4)."""
+"""No accepted measurement may be off by more than this many sigma."""
 MAX_GOOD_REJECTED_FRACTION = 0.05
-"""Good frames rejected at most (issue 4)."""
+"""Good frames rejected at most."""
 PERP_TOL_DEG = 0.01
 AXIAL_TOL_DEG = 0.03
 

@@ -3,16 +3,16 @@
 import numpy as np
 import pytest
 
-from diacube.config import RunConfig
 from diacube.frontend.config import FrontendConfig
 from diacube.frontend.pipeline import for_estimators, run_frontend
+from diacube.graph.config import SmootherConfig
 from diacube.graph.run import run_batch
 from diacube.sim.simulate import simulate_log
 from diacube.testing import truth_fed_rotations
 from diacube.units import DPH, PPM
 
 RATIO_TOL = 1.5
-"""Real-frontend errors at most this times the truth-fed ones (issue 4)."""
+"""Real-frontend errors at most this times the truth-fed ones."""
 DURATION_S = 40.0
 """Covers the fog segment (10-22 s) and part of the low-texture one (28-38 s)."""
 
@@ -28,7 +28,7 @@ def test_degraded_scenario_frontend_vs_truth_fed() -> None:
         ("frontend", for_estimators(rot, FrontendConfig())),
         ("truth_fed", truth_fed_rotations(log, seed=3)),
     ):
-        kf = run_batch(log, rotations, RunConfig()).keyframes
+        kf = run_batch(log, rotations, SmootherConfig()).keyframes
         norms[name] = (
             np.linalg.norm(kf.s[-1] / PPM - truth.scale_factor_ppm),
             np.linalg.norm(kf.b_g_radps[-1] / DPH - truth.drift_dph),

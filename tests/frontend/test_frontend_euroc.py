@@ -12,7 +12,7 @@ from diacube.units import DEG
 
 EUROC = Path("/work/shared/data/real/euroc_mh01_kimera/MicroEurocDataset")
 IDENTITY_TOL_DEG = 0.05
-"""Relative rotation of a static camera (issue 4)."""
+"""Relative rotation of a static camera."""
 GYRO_AGREEMENT_TOL_DEG = 0.03
 """Camera vs bias-corrected gyro rotation over the same interval: the 5 ms IMU sampling
 (intervals rounded to samples) at rates up to 2 deg/s is already 0.01 deg."""

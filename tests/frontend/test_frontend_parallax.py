@@ -6,9 +6,9 @@ import numpy as np
 from diacube.frames import so3_exp, so3_log
 from diacube.frontend.config import FrontendConfig
 from diacube.frontend.pipeline import run_frontend
-from diacube.logs.streams import CameraFrames, CameraInfo
 from diacube.sim.camera import camera_matrix, render_plane_view
 from diacube.sim.panorama import procedural_panorama
+from diacube.streams import CameraFrames, CameraInfo
 from diacube.units import DEG
 
 TWO_VIEW_TOL_DEG = 0.2

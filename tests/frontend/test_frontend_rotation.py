@@ -4,10 +4,10 @@ bearings with noise and outliers, and the frame-by-frame timing of ``run_fronten
 import numpy as np
 import pytest
 
+from diacube.app.frontend_evaluation import survey_attitude
 from diacube.frames import exp_one, so3_exp, so3_log
 from diacube.frontend import rotation
 from diacube.frontend.config import FrontendConfig
-from diacube.frontend.evaluation import survey_attitude
 from diacube.frontend.pipeline import FrontendTiming, run_frontend
 from diacube.sensors import SensorSpec
 from diacube.sim.camera import render_camera

@@ -1,4 +1,4 @@
-"""Acceptance tests of the factor-graph smoothers (issue 3), on simulated logs (images=False)
+"""Acceptance tests of the factor-graph smoothers, on simulated logs (images=False)
 with truth-fed camera rotations (diacube.testing)."""
 
 import dataclasses
@@ -8,11 +8,10 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy.stats import chi2
 
-from diacube.config import RunConfig
 from diacube.errors import EstimationError
 from diacube.graph.config import SmootherConfig
 from diacube.graph.run import run_batch, run_fixed_lag, run_isam2
-from diacube.sensors import MEMS_TRIAD, SensorErrors, SensorSpec
+from diacube.sensors import MEMS_TRIAD, SensorErrors, SensorSpec, override_spec
 from diacube.sim.simulate import simulate_log
 from diacube.testing import truth_fed_rotations
 from diacube.units import DPH, PPM
@@ -38,6 +37,10 @@ LOW_NOISE = {
 """Noise-free logs: tell the estimator the noise is tiny so priors do not pull."""
 
 
+def _low_noise(log):
+    return dataclasses.replace(log, sensors=override_spec(log.sensors, LOW_NOISE))
+
+
 def _errors(res, log):
     kf, e = res.keyframes, log.truth.errors
     s_err = kf.s[-1] / PPM - e.scale_factor_ppm
@@ -48,7 +51,7 @@ def _errors(res, log):
 def test_noise_free_batch_recovers_truth():
     log = simulate_log("survey", 60.0, 3, images=False, noise_free=True, progress=False)
     rot = truth_fed_rotations(log, 0, sigma_perp_deg=0.0, sigma_axial_deg=0.0)
-    res = run_batch(log, rot, RunConfig(sensor_overrides=LOW_NOISE))
+    res = run_batch(_low_noise(log), rot, SmootherConfig())
     s_err, b_err, _, _ = _errors(res, log)
     f_err = res.keyframes.f_e[-1] / PPM - log.truth.errors.focal_error_ppm
     assert_allclose(s_err, 0, rtol=0, atol=SCALE_TOL_PPM, err_msg=f"s error ppm {s_err}")
@@ -64,7 +67,7 @@ def survey_10min():
 
 def test_survey_errors_reduced_and_consistent(survey_10min):
     log, rot = survey_10min
-    res = run_batch(log, rot, RunConfig())
+    res = run_batch(log, rot, SmootherConfig())
     s_err, b_err, s_sig, b_sig = _errors(res, log)
     spec = log.sensors.primary
     assert np.all(s_sig <= spec.scale_factor_sigma_ppm / REDUCTION), f"s sigma {s_sig}"
@@ -80,7 +83,7 @@ def test_nees_consistency_over_seeds():
         log = simulate_log(
             "survey", NEES_DURATION_S, seed, images=False, sensors=sensors, progress=False
         )
-        res = run_batch(log, truth_fed_rotations(log, seed), RunConfig())
+        res = run_batch(log, truth_fed_rotations(log, seed), SmootherConfig())
         kf, e = res.keyframes, log.truth.errors
         err = np.concatenate(
             [kf.s[-1] - e.scale_factor_ppm * PPM, kf.b_g_radps[-1] - e.drift_dph * DPH]
@@ -95,7 +98,7 @@ def test_nees_consistency_over_seeds():
 
 def test_static_scale_factors_unobservable_drifts_observed():
     log = simulate_log("static", 60.0, 2, images=False, progress=False)
-    res = run_batch(log, truth_fed_rotations(log, 2), RunConfig())
+    res = run_batch(log, truth_fed_rotations(log, 2), SmootherConfig())
     _, _, s_sig, b_sig = _errors(res, log)
     spec = log.sensors.primary
     assert np.all(s_sig > 0.5 * spec.scale_factor_sigma_ppm), f"s sigma {s_sig}"
@@ -111,7 +114,7 @@ def survey_60s():
 @pytest.mark.parametrize("run", [run_isam2, run_fixed_lag])
 def test_incremental_agree_with_batch(survey_60s, run):
     log, rot = survey_60s
-    cfg = RunConfig(smoother=dataclasses.replace(RunConfig().smoother, fixed_lag_s=20.0))
+    cfg = SmootherConfig(fixed_lag_s=20.0)
     ref = run_batch(log, rot, cfg).keyframes
     res = run(log, rot, cfg)
     kf = res.keyframes
@@ -125,16 +128,16 @@ def test_incremental_agree_with_batch(survey_60s, run):
 
 def test_missing_sensors():
     short = simulate_log("survey", 10.0, 5, images=False, progress=False)
-    no_cam = run_batch(short, None, RunConfig())
+    no_cam = run_batch(short, None, SmootherConfig())
     assert any("no camera" in w for w in no_cam.warnings)
     assert "f_e" in no_cam.unobservable
     no_sec = run_batch(
-        dataclasses.replace(short, secondary=None), truth_fed_rotations(short), RunConfig()
+        dataclasses.replace(short, secondary=None), truth_fed_rotations(short), SmootherConfig()
     )
     assert any("no secondary" in w for w in no_sec.warnings)
     assert "s_h" in no_sec.unobservable
     with pytest.raises(EstimationError, match="no primary"):
-        run_batch(dataclasses.replace(short, primary=None), None, RunConfig())
+        run_batch(dataclasses.replace(short, primary=None), None, SmootherConfig())
 
 
 def test_misalignment_estimation_noise_free():
@@ -150,8 +153,8 @@ def test_misalignment_estimation_noise_free():
         "survey", 60.0, 0, images=False, progress=False, noise_free=True, errors=errors
     )
     rot = truth_fed_rotations(log, 0, sigma_perp_deg=0.0, sigma_axial_deg=0.0)
-    smoother = dataclasses.replace(RunConfig().smoother, estimate_misalignment=True)
-    res = run_batch(log, rot, RunConfig(smoother=smoother, sensor_overrides=LOW_NOISE))
+    smoother = SmootherConfig(estimate_misalignment=True)
+    res = run_batch(_low_noise(log), rot, smoother)
     s_err = res.keyframes.s[-1] / PPM - errors.scale_factor_ppm
     assert_allclose(s_err, 0, rtol=0, atol=SCALE_TOL_PPM, err_msg=f"s error ppm {s_err}")
 
@@ -161,9 +164,9 @@ def test_scale_factor_random_walk_lets_the_scale_factor_drift():
     less of the other's data) and the estimate may vary along the log; constant otherwise."""
     log = simulate_log("survey", 60.0, 2, images=False, progress=False)
     rot = truth_fed_rotations(log, 0)
-    const = run_batch(log, rot, RunConfig()).keyframes
+    const = run_batch(log, rot, SmootherConfig()).keyframes
     rw_config = SmootherConfig(scale_factor_rw_ppm_per_rth=2000.0)
-    walk = run_batch(log, rot, RunConfig(smoother=rw_config)).keyframes
+    walk = run_batch(log, rot, rw_config).keyframes
     sig_const = np.sqrt(np.diag(const.P_s[0]))
     sig_walk = np.sqrt(np.diag(walk.P_s[0]))
     assert np.ptp(const.s, axis=0).max() / PPM < 1.0, "constant scale factor must not vary"

@@ -9,10 +9,10 @@ from diacube.errors import ConfigError, LogFormatError
 from diacube.logs import ros2_schemas
 from diacube.logs.mcap_writer import Ros2McapWriter, header
 from diacube.logs.reader import read_log
-from diacube.logs.streams import Log, PrimaryGyro, SecondaryGyro
 from diacube.logs.topics import TopicMap, load_topic_map, resolve_topic_map
 from diacube.logs.writer import imu_values, write_log
 from diacube.sensors import SensorSpec
+from diacube.streams import Log, PrimaryGyro, SecondaryGyro
 
 IMU = ros2_schemas.IMU
 V3 = ros2_schemas.VECTOR3_STAMPED

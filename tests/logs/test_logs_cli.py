@@ -1,4 +1,4 @@
-"""`diacube inspect`, `import csv` and `allan` through diacube.cli.main: exit codes, one-line
+"""`diacube inspect`, `import csv` and `allan` through diacube.app.cli.main: exit codes, one-line
 errors, no partial output, and the Allan fit on a simulated static log."""
 
 import tomllib
@@ -7,16 +7,16 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from diacube.cli import main
-from diacube.config import load_config
+from diacube.app.cli import main
+from diacube.app.config import load_config
 from diacube.logs.reader import read_log
-from diacube.logs.streams import Log, PrimaryGyro
 from diacube.logs.writer import write_log
 from diacube.sensors import SensorSpec
+from diacube.streams import Log, PrimaryGyro
 from diacube.units import DEG
 
 ARW_REL_TOL = 0.10
-"""Allan fit vs configured angle random walk (issue 2 and 6: within 10 %)."""
+"""Allan fit vs configured angle random walk (within 10 %)."""
 STATIC_DURATION_S = 300.0
 
 

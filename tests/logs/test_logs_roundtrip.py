@@ -13,11 +13,11 @@ from diacube.logs import cdr_fast, ros2_schemas
 from diacube.logs.estimates import read_estimates, write_estimates
 from diacube.logs.mcap_writer import Ros2McapWriter, header
 from diacube.logs.reader import read_log
-from diacube.logs.streams import CameraFrames, CameraInfo, Log, PrimaryGyro, SecondaryGyro, Truth
 from diacube.logs.topics import TopicMap
 from diacube.logs.writer import stamps_ns, write_log
 from diacube.results import CameraStats, EstimationResult, KeyframeStates
 from diacube.sensors import GyroSpec, SensorErrors, SensorSpec
+from diacube.streams import CameraFrames, CameraInfo, Log, PrimaryGyro, SecondaryGyro, Truth
 
 ROTATION_TOL = 1e-15
 """Matrix -> quaternion -> matrix round trip, per element (float64 rounding)."""

@@ -1,4 +1,4 @@
-"""Estimators on the real third-party recordings in ../shared/data/real (issue 6).
+"""Estimators on the real third-party recordings in ../shared/data/real.
 
 - Logs that lack sensors (robot_localization rosbag2 MCAPs, x-io and Xsens CSVs: primaries
   only) run through ``diacube smooth`` and the estimators: they name the unobservable terms,
@@ -6,7 +6,7 @@
   attitude at every primary sample.
 - EuRoC MH_01 (MicroEurocDataset): the primary gyro bias over the static start, estimated
   from the 10 static camera frames (epsilon), against the in-log static-window mean and the
-  ground-truth bias b_w of the ForOnlineAlignment excerpt (acceptance test of issue 6).
+  ground-truth bias b_w of the ForOnlineAlignment excerpt.
 - EuRoC ForOnlineAlignment (imu0 + gt0): the imported truth streams are usable (attitude
   errors of primaries-only integration vs ground truth).
 """
@@ -19,18 +19,18 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from diacube.cli import main
-from diacube.config import RunConfig
-from diacube.estimators import get_estimator
+from diacube.app.cli import main
+from diacube.app.config import RunConfig
+from diacube.app.pipeline import prepare_log
+from diacube.app.registry import get_estimator
+from diacube.app.summary import summarize
 from diacube.frames import quat_wxyz_from_matrix, so3_log
 from diacube.logs.estimates import read_estimates
 from diacube.logs.reader import read_log
-from diacube.logs.streams import Log, PrimaryGyro
 from diacube.logs.topics import TopicMap
-from diacube.pipeline import prepare_log
 from diacube.results import EstimationResult
 from diacube.sensors import SensorSpec
-from diacube.summary import summarize
+from diacube.streams import Log, PrimaryGyro
 from diacube.units import DEG, DPH, PPM
 
 REAL = Path(__file__).parents[2].parent / "shared" / "data" / "real"
@@ -68,7 +68,7 @@ ORTHO_TOL = 1e-9
 EUROC_STATIC_S = 4.5
 """The MAV rests on the ground for the first ~4.8 s of MicroEuroc imu0 (README.txt)."""
 BIAS_TOL_RADPS = 0.002
-"""Issue 6: estimated static bias vs the ground-truth b_w, per axis."""
+"""Target: estimated static bias vs the ground-truth b_w, per axis."""
 STATIC_MEAN_TOL_RADPS = 0.0015
 """Camera-based bias (0.45 s of frames) vs the mean gyro rate over the whole 4.5 s static
 window of the same log: the window mean itself moves by up to 1e-3 rad/s with the window

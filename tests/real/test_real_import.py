@@ -1,4 +1,4 @@
-"""Acceptance tests on the real third-party recordings in ../shared/data/real (issue 6):
+"""Acceptance tests on the real third-party recordings in ../shared/data/real:
 EuRoC import round trip, robot_localization rosbag2 MCAP via a topic mapping, CSV units."""
 
 from pathlib import Path
@@ -11,7 +11,7 @@ from mcap_ros2.decoder import DecoderFactory
 from numpy.testing import assert_allclose, assert_array_equal
 from scipy.spatial.transform import Rotation
 
-from diacube.cli import main
+from diacube.app.cli import main
 from diacube.logs.reader import read_log
 from diacube.logs.topics import TopicMap
 from diacube.units import DEG, DPH

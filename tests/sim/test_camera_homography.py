@@ -1,4 +1,4 @@
-"""Rendered frames of a scene at infinity obey the infinite homography (issue 2, Camera)."""
+"""Rendered frames of a scene at infinity obey the infinite homography."""
 
 import cv2
 import numpy as np
@@ -10,7 +10,7 @@ from diacube.sim.camera import camera_matrix, render_camera
 from diacube.units import DEG
 
 HOMOGRAPHY_TOL_PX = 0.5
-"""Largest allowed transfer error of a tracked corner (issue 2)."""
+"""Largest allowed transfer error of a tracked corner."""
 HOMOGRAPHY_MEDIAN_TOL_PX = 0.15
 """Median transfer error (KLT's translation-only window under rotation dominates it)."""
 FB_TOL_PX = 0.1

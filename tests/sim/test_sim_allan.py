@@ -1,4 +1,4 @@
-"""Allan deviation: a long static simulation recovers the configured noise (issue 2, 6)."""
+"""Allan deviation: a long static simulation recovers the configured noise."""
 
 import dataclasses
 
@@ -12,7 +12,7 @@ from diacube.sim.simulate import simulate_log
 from diacube.units import DPH_PER_RTH, DPRH
 
 NOISE_RTOL = 0.10
-"""Fitted ARW and bias instability vs configured (issue 2: within 10 %)."""
+"""Fitted ARW and bias instability vs configured (within 10 %)."""
 STATIC_HOURS = 8.0
 """Length of the static log: the floor is read at tau ~ 100-1500 s with >= 20 clusters."""
 RRW_RTOL = 0.25

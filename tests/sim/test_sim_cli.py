@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 from numpy.testing import assert_allclose
 
-from diacube.cli import main
+from diacube.app.cli import main
 from diacube.logs.reader import read_log
 from diacube.sim.simulate import simulate_log
 from diacube.units import PPM

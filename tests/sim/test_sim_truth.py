@@ -1,4 +1,4 @@
-"""Truth integration: exact consistency with the DESIGN §2 kinematics, scenario motions."""
+"""Truth integration: exact consistency with the docs/design.md §2 kinematics, scenario motions."""
 
 import numpy as np
 import pytest
@@ -12,19 +12,19 @@ from diacube.sim.truth import cumulative_products, integrate_truth, quat_exp, qu
 from diacube.units import DEG
 
 ATT_TOL_RAD = 1e-9
-"""Integrating the true rates must reproduce the truth attitude to this (issue 2)."""
+"""Integrating the true rates must reproduce the truth attitude to this."""
 ORTHO_TOL = 1e-12
 """Max |R^T R - I| of the truth attitudes."""
 TURN_ANGLE_TOL_RAD = 1e-9
 """Sub-stepped integration of a single-axis turn vs its closed-form angle."""
 STARE_MAX_DEG = 0.1
-"""stare: largest rotation within any 10 s window (issue 2)."""
+"""stare: largest rotation within any 10 s window."""
 CAMERA_RATE_MAX_DPS = 30.0
 """Rotation rates the 10 Hz frontend can follow."""
 
 
 def _integrate(R0: np.ndarray, omega_b: np.ndarray, omega_ie_n: np.ndarray, dt: float):
-    """R[k+1] = Exp(-omega_ie_n dt) R[k] Exp(omega_b[k] dt), sample by sample (DESIGN §2)."""
+    """R[k+1] = Exp(-omega_ie_n dt) R[k] Exp(omega_b[k] dt), sample by sample (docs/design.md §2)."""
     E_T = so3_exp(-omega_ie_n * dt)
     steps = so3_exp(omega_b * dt)
     out = np.empty((len(omega_b) + 1, 3, 3))

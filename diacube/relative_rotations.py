@@ -1,6 +1,6 @@
 """Camera relative-rotation measurements: the frontend's output, the estimators' input.
 
-Convention (DESIGN §3, patent eq. 7-8): for a reference image at ``t_ref`` and a test image at
+Convention (docs/design.md §3, patent eq. 7-8): for a reference image at ``t_ref`` and a test image at
 ``t_test``, ``theta_meas_c`` is the rotation vector of ``R_cref_ctest`` (test camera frame in
 the reference camera frame), computed through the NOMINAL focal length. With the focal error
 ``f_e``: ``Exp(diag(1 + f_e, 1 + f_e, 1) theta_meas_c) = R_bc^T R_nb(t_ref)^T R_nb(t_test) R_bc``.

@@ -113,7 +113,7 @@ def bench(
 
 
 # --- smooth, compare, demo (owner: outputs) --------------------------------------------------
-from diacube.estimators import ESTIMATORS  # light: names only, targets load lazily
+from diacube.app.registry import ESTIMATORS  # light: names only, targets load lazily
 
 ConfigPath = Annotated[Path | None, typer.Option("--config", help="Run config TOML.")]
 TopicsPath = Annotated[
@@ -158,9 +158,9 @@ def _write_smooth_outputs(output: Path, summary_json: Path | None, result, log, 
     """OUT.mcap and the summary JSON, both or neither (temp files renamed at the end)."""
     import contextlib
 
+    from diacube.app.summary import write_summary_json
     from diacube.atomic import atomic_path
     from diacube.logs.estimates import write_estimates
-    from diacube.summary import write_summary_json
 
     with atomic_path(output) as tmp_out, contextlib.ExitStack() as stack:
         write_estimates(tmp_out, result, log)
@@ -188,9 +188,9 @@ def smooth(
 
     Logs with a camera go through the image frontend first (cached beside the log).
     """
-    from diacube.pipeline import check_estimators, prepare_log, run_estimator
+    from diacube.app.pipeline import check_estimators, prepare_log, run_estimator
+    from diacube.app.summary import summarize, summary_table
     from diacube.progress import enabled
-    from diacube.summary import summarize, summary_table
 
     _set_quiet(quiet)
     check_estimators([estimator])
@@ -211,7 +211,7 @@ def smooth(
 
 
 def _estimator_names(text: str | None) -> list[str] | None:
-    from diacube.pipeline import check_estimators
+    from diacube.app.pipeline import check_estimators
 
     if text is None:
         return None
@@ -220,9 +220,9 @@ def _estimator_names(text: str | None) -> list[str] | None:
 
 def _compare_outputs(out_dir: Path, prepared, results, summaries) -> None:
     """DIR/summary.json, the plots and DIR/report.md, all or nothing."""
-    from diacube.pipeline import atomic_dir
-    from diacube.report import write_report
-    from diacube.summary import write_summary_json
+    from diacube.app.pipeline import atomic_dir
+    from diacube.app.report import write_report
+    from diacube.app.summary import write_summary_json
 
     with atomic_dir(out_dir) as tmp:
         write_summary_json(tmp / "summary.json", {s["estimator"]: s for s in summaries})
@@ -230,7 +230,7 @@ def _compare_outputs(out_dir: Path, prepared, results, summaries) -> None:
 
 
 def _print_comparison(summaries: list[dict], title: str) -> None:
-    from diacube.summary import comparison_table
+    from diacube.app.summary import comparison_table
 
     _console().print(comparison_table(summaries, title))
     for s in summaries:
@@ -255,13 +255,13 @@ def compare(
     quiet: Quiet = False,
 ) -> None:
     """Run several estimators on one log; write summary.json, plots and report.md."""
-    from diacube.pipeline import (
+    from diacube.app.pipeline import (
         applicable_estimators,
         check_output_dir,
         prepare_log,
         run_estimators,
     )
-    from diacube.summary import summarize
+    from diacube.app.summary import summarize
 
     _set_quiet(quiet)
     names = _estimator_names(estimators)
@@ -294,18 +294,18 @@ def demo(
     Writes into the demo folder: the simulated log, the smoothed estimates and summary
     (estimator batch), and compare/ with summary.json, plots and report.md.
     """
-    from diacube.atomic import atomic_path
-    from diacube.errors import ConfigError
-    from diacube.logs.writer import write_log
-    from diacube.pipeline import (
+    from diacube.app.pipeline import (
         applicable_estimators,
         check_output_dir,
         prepare_log,
         run_estimators,
     )
+    from diacube.app.summary import summarize, summary_table
+    from diacube.atomic import atomic_path
+    from diacube.errors import ConfigError
+    from diacube.logs.writer import write_log
     from diacube.progress import enabled
     from diacube.sim.simulate import simulate_log
-    from diacube.summary import summarize, summary_table
 
     _set_quiet(quiet)
     if not duration > 0:
@@ -514,15 +514,17 @@ def frontend(
     """Run the image frontend alone: relative rotations, confidence and reasons as MCAP,
     plus a PNG plot of confidence and rotation error (where truth exists) beside OUTPUT."""
     from collections import Counter
+    from dataclasses import asdict
 
     import numpy as np
 
-    from diacube.config import RunConfig, load_config
+    from diacube.app.config import RunConfig, load_config
+    from diacube.app.frontend_evaluation import expected_theta_meas, rotation_errors
+    from diacube.app.frontend_plot import plot_rotations
     from diacube.errors import EstimationError
-    from diacube.frontend.evaluation import expected_theta_meas, rotation_errors
-    from diacube.frontend.output import plot_rotations, write_rotations_mcap
     from diacube.frontend.pipeline import FrontendTiming, run_frontend
     from diacube.logs.reader import read_log
+    from diacube.logs.rotations_mcap import write_rotations_mcap
     from diacube.testing import truth_attitude_at
     from diacube.units import DEG, PPM
 
@@ -543,7 +545,7 @@ def frontend(
         )
         errors = rotation_errors(rotations, expected)
     plot = output.with_suffix(".png")
-    write_rotations_mcap(output, rotations, run_config.frontend, data.t0_ns)
+    write_rotations_mcap(output, rotations, asdict(run_config.frontend), data.t0_ns)
     plot_rotations(plot, rotations, errors)
     counts = Counter(r or "accepted" for r in rotations.reason)
     print(f"{len(rotations)} test images: " + ", ".join(f"{k} {v}" for k, v in counts.items()))

@@ -1,10 +1,13 @@
 """Registry of estimators: every name the CLI accepts, all with the same signature.
 
-``run(log, rotations, config) -> EstimationResult`` where ``rotations`` are the camera
-relative rotations (None when the log has no camera) and ``config`` a RunConfig.
-Entries are imported lazily so ``diacube --help`` stays fast.
+:func:`get_estimator` returns ``run(log, rotations, config) -> EstimationResult`` where
+``rotations`` are the camera relative rotations (None when the log has no camera) and
+``config`` a :class:`~diacube.app.config.RunConfig`: the sensor overrides are applied to the
+log's sensor record once, here, and the estimator gets its own config section
+(``smoother`` or ``ekf``). Entries are imported lazily so ``diacube --help`` stays fast.
 """
 
+import dataclasses
 import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -19,6 +22,11 @@ class EstimatorEntry:
     target: str
     kind: str
     description: str
+
+    @property
+    def section(self) -> str:
+        """The RunConfig section this estimator reads: ``smoother`` or ``ekf``."""
+        return "smoother" if self.kind == "smoother" else "ekf"
 
 
 ESTIMATORS: dict[str, EstimatorEntry] = {
@@ -59,10 +67,20 @@ ESTIMATORS: dict[str, EstimatorEntry] = {
 
 
 def get_estimator(name: str) -> Callable:
-    """The ``run`` function of estimator ``name``; ConfigError naming the choices otherwise."""
+    """The ``run(log, rotations, run_config)`` of estimator ``name``; ConfigError naming the
+    choices otherwise."""
     if name not in ESTIMATORS:
         raise ConfigError(
             f"unknown estimator {name!r} (choose from {', '.join(ESTIMATORS)})", field="--estimator"
         )
-    module, func = ESTIMATORS[name].target.split(":")
-    return getattr(importlib.import_module(module), func)
+    entry = ESTIMATORS[name]
+    module, func = entry.target.split(":")
+    solve = getattr(importlib.import_module(module), func)
+
+    def run(log, rotations, config):
+        log = dataclasses.replace(log, sensors=config.apply_sensor_overrides(log.sensors))
+        return solve(log, rotations, getattr(config, entry.section))
+
+    run.__name__ = run.__qualname__ = func
+    run.__doc__ = solve.__doc__
+    return run

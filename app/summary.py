@@ -1,9 +1,9 @@
 """Run summary: the stable JSON record of one estimation and its terminal tables.
 
 :func:`summarize` turns an :class:`~diacube.results.EstimationResult` into the dict whose
-keys are documented in ``docs/summary_json.md`` (issue 3, "CLI and outputs"). Values are
+keys are documented in ``docs/summary_json.md``. Values are
 in user units (deg, deg/h, ppm); sensor errors follow the correction convention of
-:mod:`diacube.sensors` (DESIGN §2, patent eq. 2); the error of an estimate is
+:mod:`diacube.sensors` (docs/design.md §2, patent eq. 2); the error of an estimate is
 ``estimate - truth``. Attitude errors are ``ypr(R_nb_est) - ypr(R_nb_true)`` over the
 primary sample times (:func:`diacube.frames.attitude_error_ypr`).
 """
@@ -17,8 +17,8 @@ import numpy as np
 
 from diacube.atomic import atomic_path
 from diacube.frames import attitude_error_ypr, rotation_interpolator
-from diacube.logs.streams import Log
 from diacube.results import EstimationResult
+from diacube.streams import Log
 from diacube.units import DEG, DPH, PPM
 
 AXES_YPR = ("heading", "pitch", "roll")

@@ -1,7 +1,7 @@
 """Run pipeline shared by ``diacube smooth``, ``compare`` and ``demo``.
 
-log file -> (config, topic map) -> typed :class:`~diacube.logs.streams.Log` -> image
-frontend through its cache (logs with a camera) -> estimator(s) (DESIGN §4). Several
+log file -> (config, topic map) -> typed :class:`~diacube.streams.Log` -> image
+frontend through its cache (logs with a camera) -> estimator(s) (docs/design.md §4). Several
 estimators run in a process pool; the frontend runs once, before, and its measurements
 are shared. Outputs are written all-or-nothing (:func:`atomic_dir`,
 :func:`diacube.atomic.atomic_path`).
@@ -17,13 +17,13 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from diacube.app.config import RunConfig, load_config
+from diacube.app.registry import ESTIMATORS, get_estimator
 from diacube.atomic import current_umask
-from diacube.config import RunConfig, load_config
 from diacube.errors import ConfigError, LogFormatError
-from diacube.estimators import ESTIMATORS, get_estimator
-from diacube.frontend.measurements import RelativeRotations
-from diacube.logs.streams import Log
+from diacube.relative_rotations import RelativeRotations
 from diacube.results import EstimationResult
+from diacube.streams import Log
 
 MAX_WORKERS = 2
 """Process-pool size cap for ``compare`` (this machine has 2 cores)."""

@@ -17,7 +17,7 @@ from diacube.ekf.config import EkfConfig
 from diacube.errors import ConfigError
 from diacube.frontend.config import FrontendConfig
 from diacube.graph.config import SmootherConfig
-from diacube.sensors import CameraSpec, GyroSpec, SensorSpec
+from diacube.sensors import CameraSpec, GyroSpec, SensorSpec, override_spec
 
 _SENSOR_SECTIONS = {"primary": GyroSpec, "secondary": GyroSpec, "camera": CameraSpec}
 
@@ -39,15 +39,12 @@ class RunConfig:
 
     def apply_sensor_overrides(self, spec: SensorSpec) -> SensorSpec:
         """``spec`` with the overrides of this config applied."""
-        changes = {
-            name: dataclasses.replace(getattr(spec, name), **values)
-            for name, values in self.sensor_overrides.items()
-        }
-        return dataclasses.replace(spec, **changes) if changes else spec
+        return override_spec(spec, self.sensor_overrides)
 
 
 def load_config(path: str | Path) -> RunConfig:
-    """Read a run config TOML; unknown sections or keys and wrong types raise ConfigError."""
+    """Read a run config TOML; unknown sections or keys, wrong types and values out of their
+    range (declared with the config fields) raise ConfigError naming the file and key."""
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
@@ -67,7 +64,10 @@ def load_config(path: str | Path) -> RunConfig:
             }
         elif name in sections:
             values = _check_table(sections[name], table, path, name)
-            kwargs[name] = sections[name](**values)
+            try:
+                kwargs[name] = sections[name](**values)
+            except ConfigError as exc:
+                raise ConfigError(exc.message, str(path), f"{name}.{exc.field}") from exc
         else:
             raise ConfigError(f"unknown section [{name}]", str(path), name)
     return RunConfig(**kwargs)

@@ -1,7 +1,7 @@
 """Frontend measurements against truth (tests, benchmarks, the ``frontend`` command's plot).
 
 The frontend measures through the NOMINAL focal, so the expected measurement is
-(diacube.sensors, DESIGN §2)
+(diacube.sensors, docs/design.md §2)
 ``theta_expected_c = diag(1 + f_e, 1 + f_e, 1)^-1 Log(R_bc^T R_nb(t_ref)^T R_nb(t_test) R_bc)``.
 Errors are ``theta_meas_c - theta_expected_c`` (the quantity whose covariance the frontend
 reports), split into the two components perpendicular to the optical axis (x, y) and the
@@ -16,9 +16,9 @@ from scipy import stats
 
 from diacube.frames import so3_exp, so3_log
 from diacube.frontend.config import FrontendConfig
-from diacube.frontend.measurements import RelativeRotations
-from diacube.logs.streams import CameraFrames
+from diacube.relative_rotations import RelativeRotations
 from diacube.sensors import SensorSpec
+from diacube.streams import CameraFrames
 from diacube.units import DEG
 
 RENDER_FOCAL_ERROR = 0.005

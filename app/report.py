@@ -1,6 +1,6 @@
 """Comparison report: PNG plots (matplotlib, Agg) and a ``report.md`` that embeds them.
 
-Plots (issue 5, "CLI"):
+Plots:
 
 - ``attitude_error.png``: heading/pitch/roll error vs time per estimator, with the
   +-3 sigma band of the keyframe attitude covariance mapped to heading/pitch/roll;
@@ -15,11 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
+from diacube.app.summary import AXES_YPR, COMPARISON_COLUMNS, attitude_error_rad, comparison_rows
 from diacube.frames import attitude_error_ypr, so3_exp
-from diacube.frontend.measurements import RelativeRotations
-from diacube.logs.streams import Log
+from diacube.relative_rotations import RelativeRotations
 from diacube.results import EstimationResult
-from diacube.summary import AXES_YPR, COMPARISON_COLUMNS, attitude_error_rad, comparison_rows
+from diacube.streams import Log
 from diacube.units import DEG, DPH, PPM
 
 BAND_SIGMA = 3.0
@@ -418,7 +418,7 @@ def plot_camera_confidence(rotations: RelativeRotations, t0_s: float, path: str 
 
 
 def markdown_table(summaries: Sequence[dict]) -> str:
-    """The comparison table (:func:`diacube.summary.comparison_rows`) as Markdown."""
+    """The comparison table (:func:`diacube.app.summary.comparison_rows`) as Markdown."""
     lines = [
         "| " + " | ".join(COMPARISON_COLUMNS) + " |",
         "|" + "|".join(["---"] + ["---:"] * (len(COMPARISON_COLUMNS) - 1)) + "|",

@@ -1,0 +1,5 @@
+import sys
+
+from diacube.app.cli import main
+
+sys.exit(main())

@@ -1,5 +1,0 @@
-import sys
-
-from diacube.cli import main
-
-sys.exit(main())
