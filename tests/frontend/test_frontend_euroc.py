@@ -10,7 +10,7 @@ from diacube.frontend.pipeline import run_frontend
 from diacube.logs.euroc import import_euroc
 from diacube.units import DEG
 
-EUROC = Path("/work/shared/data/real/euroc_mh01_kimera/MicroEurocDataset")
+EUROC = Path(__file__).parents[2].parent / "shared/data/real/euroc_mh01_kimera/MicroEurocDataset"
 IDENTITY_TOL_DEG = 0.05
 """Relative rotation of a static camera."""
 GYRO_AGREEMENT_TOL_DEG = 0.03

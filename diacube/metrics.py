@@ -1,0 +1,64 @@
+"""Error metrics shared by the summary, the report and the benchmark suite (docs/design.md §6).
+
+Attitude error as a rotation vector in the navigation frame (NED):
+``e_n = Log(R_nb_est R_nb_true^T)`` (a left error, in n: north, east, down components, and
+its angle ``|e_n|``). Euler-angle differences are not an attitude error: they mix axes during
+turns and blow up near 90 deg pitch. The maintenance figure is the error of the attitude
+relative to the start, ``Log((R_true0^T R_true)^T (R_est0^T R_est))`` (in body axes).
+
+Without accelerometers, a rotation about the Earth's spin axis is observable only through the
+initial-attitude prior: :func:`earth_axis_n` gives that direction in NED.
+
+Consistency: the normalised estimation error squared ``NEES = e^T P^-1 e`` of an n-dof
+estimate; the average over N independent trials, times N, is chi-square with N n dof when the
+covariance is honest (:func:`average_nees_interval`).
+"""
+
+import numpy as np
+from scipy import stats
+
+from diacube.frames import so3_log
+
+
+def attitude_error_n(R_nb_est: np.ndarray, R_nb_true: np.ndarray) -> np.ndarray:
+    """Rotation-vector attitude error in NED, rad: ``Log(R_est R_true^T)``, shape (..., 3)."""
+    R_err = np.einsum("...ij,...kj->...ik", R_nb_est, R_nb_true)
+    return so3_log(R_err)
+
+
+def relative_attitude_error(R_nb_est: np.ndarray, R_nb_true: np.ndarray) -> np.ndarray:
+    """Error of the attitude relative to the first sample, rad, body axes, shape (N, 3):
+    ``Log((R_true0^T R_true)^T (R_est0^T R_est))``."""
+    rel_true = np.einsum("ji,njk->nik", R_nb_true[0], R_nb_true)
+    rel_est = np.einsum("ji,njk->nik", R_nb_est[0], R_nb_est)
+    return so3_log(np.einsum("nji,njk->nik", rel_true, rel_est))
+
+
+def earth_axis_n(latitude_rad: float) -> np.ndarray:
+    """Unit vector of the Earth's spin axis in NED at ``latitude_rad``: ``[cos L, 0, -sin L]``."""
+    return np.array([np.cos(latitude_rad), 0.0, -np.sin(latitude_rad)])
+
+
+def nees(error: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """``e^T P^-1 e`` per row: ``error`` (..., n), ``cov`` (..., n, n)."""
+    error = np.asarray(error, dtype=float)
+    sol = np.linalg.solve(cov, error[..., None])[..., 0]
+    return np.einsum("...i,...i->...", error, sol)
+
+
+def average_nees_interval(n_trials: int, dof: int, level: float = 0.95) -> tuple[float, float]:
+    """Two-sided ``level`` interval of the AVERAGE NEES over ``n_trials`` trials of ``dof``
+    each: ``chi2.ppf([a, 1 - a], N dof) / N``."""
+    a = (1.0 - level) / 2.0
+    k = n_trials * dof
+    return float(stats.chi2.ppf(a, k) / n_trials), float(stats.chi2.ppf(1.0 - a, k) / n_trials)
+
+
+def mean_in_standard_errors(errors: np.ndarray) -> np.ndarray:
+    """Mean error over trials (axis 0) in units of its standard error, ``mean / (std/sqrt N)``
+    (0 where the spread is 0)."""
+    errors = np.asarray(errors, dtype=float)
+    n = errors.shape[0]
+    se = errors.std(axis=0, ddof=1) / np.sqrt(n) if n > 1 else np.zeros(errors.shape[1:])
+    mean = errors.mean(axis=0)
+    return np.divide(mean, se, out=np.zeros_like(mean), where=se > 0)
