@@ -2,8 +2,10 @@
 
 Plots:
 
-- ``attitude_error.png``: heading/pitch/roll error vs time per estimator, with the
-  +-3 sigma band of the keyframe attitude covariance mapped to heading/pitch/roll;
+- ``attitude_error.png``: NED attitude error ``Log(R_est R_true^T)`` (north, east, down) vs
+  time per estimator, with the +-3 sigma band of the keyframe attitude covariance in NED,
+  and the error angle with the angle of the attitude relative to the start
+  (docs/design.md §6);
 - ``sensor_errors.png``: scale-factor, drift, secondary and focal-error estimates vs
   truth with +-3 sigma bands;
 - ``camera_confidence.png``: the frontend's confidence index over time, accepted and
@@ -15,8 +17,15 @@ from pathlib import Path
 
 import numpy as np
 
-from diacube.app.summary import AXES_YPR, COMPARISON_COLUMNS, attitude_error_rad, comparison_rows
-from diacube.frames import attitude_error_ypr, so3_exp
+from diacube.app.summary import (
+    AXES_NED,
+    COMPARISON_COLUMNS,
+    UNOBSERVABLE_NOTE,
+    attitude_error_rad,
+    comparison_rows,
+    ned_covariance_rad2,
+    relative_attitude_error_rad,
+)
 from diacube.relative_rotations import RelativeRotations
 from diacube.results import EstimationResult
 from diacube.streams import Log
@@ -36,38 +45,16 @@ SETTLE_FRACTION = 0.1
 """Sensor panels scale their y axis on the estimates after this fraction of the log (the
 first seconds of a filter are transients)."""
 
-JACOBIAN_STEP_RAD = 1e-6
-"""Finite-difference step of the body-perturbation to heading/pitch/roll Jacobian."""
-
 ATTITUDE_PNG = "attitude_error.png"
 SENSORS_PNG = "sensor_errors.png"
 CAMERA_PNG = "camera_confidence.png"
 
 
-def ypr_sigma_rad(R_nb: np.ndarray, P_att_rad2: np.ndarray) -> np.ndarray:
-    """1-sigma of heading, pitch, roll from the body-perturbation attitude covariance.
-
-    With ``R_nb_true = R_nb Exp(dtheta_b)`` (diacube.results), the heading/pitch/roll
-    error is ``J dtheta_b`` to first order, ``J = d ypr(R_nb Exp(x)) / dx`` at x = 0
-    (central differences), so ``sigma_ypr = sqrt(diag(J P J^T))``.
-
-    Args:
-        R_nb: attitudes, (K, 3, 3).
-        P_att_rad2: their covariances, rad^2, (K, 3, 3).
-
-    Returns:
-        (K, 3) sigmas, rad.
-    """
-    R_nb = np.asarray(R_nb, dtype=float)
-    J = np.empty((len(R_nb), 3, 3))
-    for i in range(3):
-        step = np.zeros(3)
-        step[i] = JACOBIAN_STEP_RAD
-        plus = R_nb @ so3_exp(step)
-        minus = R_nb @ so3_exp(-step)
-        J[:, :, i] = attitude_error_ypr(plus, minus) / (2.0 * JACOBIAN_STEP_RAD)
-    P = J @ np.asarray(P_att_rad2, dtype=float) @ np.transpose(J, (0, 2, 1))
-    return np.sqrt(np.maximum(np.diagonal(P, axis1=1, axis2=2), 0.0))
+def ned_sigma_rad(R_nb: np.ndarray, P_att_rad2: np.ndarray) -> np.ndarray:
+    """1-sigma of the north, east, down attitude error, ``sqrt(diag(R P R^T))``
+    (:func:`diacube.app.summary.ned_covariance_rad2`), (K, 3) rad."""
+    P_n = ned_covariance_rad2(R_nb, P_att_rad2)
+    return np.sqrt(np.maximum(np.diagonal(P_n, axis1=-2, axis2=-1), 0.0))
 
 
 def _pyplot():
@@ -130,11 +117,13 @@ def _colors(n: int) -> list:
 
 
 def plot_attitude_errors(results: Sequence[EstimationResult], log: Log, path: str | Path) -> bool:
-    """Heading/pitch/roll error vs time: one row per estimator, one column per axis.
+    """NED attitude error vs time: one row per estimator; columns north, east, down, angle.
 
-    Each panel shows the error (deg) and the +-3 sigma band from the keyframe attitude
-    covariance (:func:`ypr_sigma_rad`). The y range follows the error and the median
-    band, so an initial prior does not flatten the curve.
+    The component panels show the error ``e_n = Log(R_est R_true^T)`` (deg) and the
+    +-3 sigma band from the keyframe attitude covariance in NED (:func:`ned_sigma_rad`);
+    the y range follows the error and the median band, so an initial prior does not
+    flatten the curve. The angle panel shows ``|e_n|`` and the angle of the attitude
+    relative to the start (docs/design.md §6).
 
     Returns:
         False (and no file) when the log has no truth attitude.
@@ -145,16 +134,16 @@ def plot_attitude_errors(results: Sequence[EstimationResult], log: Log, path: st
     plt = _pyplot()
     t0 = _t0(log, results)
     fig, axes = _figure(
-        len(results), 3, width_in=13.0, row_in=1.9, top_in=0.95, bottom_in=0.55, left_in=1.0
+        len(results), 4, width_in=16.0, row_in=1.9, top_in=0.95, bottom_in=0.55, left_in=1.0
     )
     for row, (result, err, color) in enumerate(
         zip(results, errors, _colors(len(results)), strict=True)
     ):
         kf = result.keyframes
-        sigma_deg = BAND_SIGMA * ypr_sigma_rad(kf.R_nb, kf.P_att_rad2) / DEG
-        for col, axis in enumerate(AXES_YPR):
+        sigma_deg = BAND_SIGMA * ned_sigma_rad(kf.R_nb, kf.P_att_rad2) / DEG
+        dk = _decimate(len(kf.t_s))
+        for col, axis in enumerate(AXES_NED):
             ax = axes[row, col]
-            dk = _decimate(len(kf.t_s))
             ax.fill_between(
                 kf.t_s[dk] - t0,
                 -sigma_deg[dk, col],
@@ -164,37 +153,52 @@ def plot_attitude_errors(results: Sequence[EstimationResult], log: Log, path: st
                 linewidth=0,
                 label=f"+-{BAND_SIGMA:g} sigma",
             )
-            peak = 0.0
+            peak, rms = 0.0, float("nan")
             if err is not None:
                 t_s, e_deg = err[0], err[1][:, col] / DEG
                 d = _decimate(len(t_s))
                 ax.plot(t_s[d] - t0, e_deg[d], color=color, linewidth=1.0, label="error")
                 peak = float(np.max(np.abs(e_deg)))
+                rms = float(np.sqrt(np.mean(e_deg**2)))
             band = float(np.median(sigma_deg[:, col])) if len(kf.t_s) else 0.0
             limit = 1.2 * max(peak, min(band, BAND_ZOOM * peak), 1e-6)
             ax.set_ylim(-limit, limit)
             ax.axhline(0.0, color="0.5", linewidth=0.5)
-            ax.grid(True, alpha=0.3)
+            _label_panel(ax, f"rms {rms:.3g} deg, median {BAND_SIGMA:g} sigma {band:.3g} deg")
             if row == 0:
                 ax.set_title(f"{axis} error (deg)")
-            if col == 0:
-                ax.set_ylabel(result.estimator, fontsize=10, fontweight="bold")
-            if row == len(results) - 1:
-                ax.set_xlabel("time since log start (s)")
-            rms = float(np.sqrt(np.mean(e_deg**2))) if err is not None else float("nan")
-            ax.text(
-                0.01,
-                0.97,
-                f"rms {rms:.3g} deg, median {BAND_SIGMA:g} sigma {band:.3g} deg",
-                transform=ax.transAxes,
-                va="top",
-                fontsize=8,
-                bbox={"facecolor": "white", "alpha": 0.7, "linewidth": 0},
+        ax = axes[row, 3]
+        if err is not None:
+            t_s, angle_deg = err[0], np.linalg.norm(err[1], axis=1) / DEG
+            rel = relative_attitude_error_rad(result, log)
+            rel_deg = np.linalg.norm(rel[1], axis=1) / DEG
+            d = _decimate(len(t_s))
+            ax.plot(t_s[d] - t0, angle_deg[d], color=color, linewidth=1.0, label="angle")
+            ax.plot(
+                t_s[d] - t0,
+                rel_deg[d],
+                color=color,
+                linestyle="--",
+                linewidth=1.0,
+                label="angle since start",
             )
+            ax.set_ylim(0.0, 1.2 * max(float(angle_deg.max()), float(rel_deg.max()), 1e-6))
+            _label_panel(
+                ax,
+                f"rms {np.sqrt(np.mean(angle_deg**2)):.3g} deg, "
+                f"since start {np.sqrt(np.mean(rel_deg**2)):.3g} deg",
+            )
+        if row == 0:
+            ax.set_title("error angle (deg)")
+        axes[row, 0].set_ylabel(result.estimator, fontsize=10, fontweight="bold")
+    for ax in axes[-1]:
+        ax.set_xlabel("time since log start (s)")
     handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="upper right", ncols=2, fontsize=9)
+    more, more_labels = axes[0, 3].get_legend_handles_labels()
+    fig.legend(handles + more, labels + more_labels, loc="upper right", ncols=4, fontsize=9)
     fig.suptitle(
-        "Attitude error vs truth (shaded: +-3 sigma of the estimator's covariance)",
+        "Attitude error Log(R_est R_true^T) in NED (shaded: +-3 sigma of the estimator's "
+        "covariance)",
         x=0.4,
         y=1.0 - 0.15 / fig.get_figheight(),
         va="top",
@@ -202,6 +206,19 @@ def plot_attitude_errors(results: Sequence[EstimationResult], log: Log, path: st
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return True
+
+
+def _label_panel(ax, text: str) -> None:
+    ax.grid(True, alpha=0.3)
+    ax.text(
+        0.01,
+        0.97,
+        text,
+        transform=ax.transAxes,
+        va="top",
+        fontsize=8,
+        bbox={"facecolor": "white", "alpha": 0.7, "linewidth": 0},
+    )
 
 
 def _sensor_terms(log: Log) -> list[tuple[str, str, float, object, object]]:
@@ -334,6 +351,10 @@ def _settled(t_s: np.ndarray, values: np.ndarray) -> np.ndarray:
 
 def _short(value: float) -> str:
     return f"{value:.2g}"
+
+
+def _short_deg(value: float | None) -> str:
+    return "-" if value is None else f"{value:.3g} deg"
 
 
 def _split_components(components: dict[str, np.ndarray]) -> tuple[dict, dict, dict]:
@@ -481,10 +502,21 @@ def write_report(
         "",
         "## Summary",
         "",
-        truth_note + " Attitude errors are heading/pitch/roll, deg; x real time is "
-        "log duration / runtime. Full figures: `summary.json`.",
+        truth_note + " Attitude errors are the rotation vector `Log(R_est R_true^T)` in NED "
+        "and its angle, deg, and the error of the attitude relative to the start; x real time "
+        "is log duration / runtime. Full figures: `summary.json`.",
         "",
         markdown_table(summaries),
+        "",
+        "## What the sensors cannot see",
+        "",
+        UNOBSERVABLE_NOTE + " (docs/design.md §6). Final 1-sigma about the Earth's spin axis "
+        "per estimator: "
+        + ", ".join(
+            f"{s['estimator']} {_short_deg(s['unobservable_direction']['sigma_deg']['final'])}"
+            for s in summaries
+        )
+        + ".",
         "",
     ]
     notes = [
@@ -505,9 +537,11 @@ def write_report(
             "## Attitude error",
             "",
             (
-                "Heading, pitch and roll error against truth over the log, one row per "
-                "estimator. The shaded band is +-3 sigma of the estimator's own attitude "
-                "covariance: a consistent estimator keeps its error inside it."
+                "North, east and down components of the attitude error against truth "
+                "(`Log(R_est R_true^T)`) over the log, one row per estimator, and the error "
+                "angle with the angle of the attitude relative to the start (dashed). The "
+                "shaded band is +-3 sigma of the estimator's own attitude covariance: a "
+                "consistent estimator keeps its error inside it."
             ),
             "",
             f"![attitude error]({ATTITUDE_PNG})",

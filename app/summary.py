@@ -4,8 +4,14 @@
 keys are documented in ``docs/summary_json.md``. Values are
 in user units (deg, deg/h, ppm); sensor errors follow the correction convention of
 :mod:`diacube.sensors` (docs/design.md §2, patent eq. 2); the error of an estimate is
-``estimate - truth``. Attitude errors are ``ypr(R_nb_est) - ypr(R_nb_true)`` over the
-primary sample times (:func:`diacube.frames.attitude_error_ypr`).
+``estimate - truth``. Attitude errors are rotation vectors in NED,
+``e_n = Log(R_nb_est R_nb_true^T)`` (north, east, down and the angle ``|e_n|``), and the
+error of the attitude relative to the start, over the primary sample times
+(:mod:`diacube.metrics`, docs/design.md §6). Heading/pitch/roll are not an attitude error.
+
+Without accelerometers, rotation about the Earth's spin axis is observable only through the
+initial attitude (docs/design.md §6): the summary names that direction and the estimator's
+sigma along it (:func:`earth_axis_sigma_rad`).
 """
 
 import json
@@ -16,23 +22,42 @@ from pathlib import Path
 import numpy as np
 
 from diacube.atomic import atomic_path
-from diacube.frames import attitude_error_ypr, rotation_interpolator
+from diacube.frames import rotation_interpolator
+from diacube.metrics import attitude_error_n, earth_axis_n, relative_attitude_error
 from diacube.results import EstimationResult
 from diacube.streams import Log
 from diacube.units import DEG, DPH, PPM
 
-AXES_YPR = ("heading", "pitch", "roll")
-"""Attitude error axes, in the order of :func:`diacube.frames.ypr_from_matrix`."""
+AXES_NED = ("north", "east", "down")
+"""Components of the attitude error vector ``e_n`` (NED)."""
+
+UNOBSERVABLE_DIRECTION = "rotation about the Earth's spin axis"
+UNOBSERVABLE_NOTE = (
+    "Without accelerometers, rotation about the Earth's spin axis is observable only through "
+    "the initial attitude"
+)
+"""What the sensors cannot see (docs/design.md §6), in words for the summary and tables."""
 
 SAME_TIME_TOL_S = 1e-6
 """Truth stamps within this of the gyro stamps are taken as the same instants."""
 
 
-def attitude_error_rad(result: EstimationResult, log: Log) -> tuple[np.ndarray, np.ndarray] | None:
-    """Heading/pitch/roll error of ``result.R_nb_gyro`` against the log's truth attitude.
+def _num(value: float) -> float | None:
+    """A JSON-safe float: None for NaN or infinity."""
+    value = float(value)
+    return value if math.isfinite(value) else None
 
-    ``err(t) = ypr(R_nb_est(t)) - ypr(R_nb_true(t))`` wrapped to (-pi, pi], at the primary
-    sample times. Simulated logs sample truth at those times; otherwise (imported ground
+
+def _vec(values: np.ndarray) -> list[float | None]:
+    return [_num(v) for v in np.asarray(values, dtype=float).ravel()]
+
+
+def attitude_pairs(
+    result: EstimationResult, log: Log
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Estimated and true attitude at the same instants: ``(t_s, R_nb_est, R_nb_true)``.
+
+    Simulated logs sample truth at the primary sample times; otherwise (imported ground
     truth) the truth is interpolated (slerp) and only gyro times inside the truth span
     are compared.
 
@@ -41,8 +66,8 @@ def attitude_error_rad(result: EstimationResult, log: Log) -> tuple[np.ndarray, 
         log: the log it was estimated from.
 
     Returns:
-        ``(t_s, err_rad)`` with shapes (M,), (M, 3), or None when the log has no truth
-        attitude or no gyro time falls inside it.
+        Shapes (M,), (M, 3, 3), (M, 3, 3), or None when the log has no truth attitude or
+        no gyro time falls inside it.
     """
     truth = log.truth
     t_s = np.asarray(result.t_gyro_s, dtype=float)
@@ -50,14 +75,113 @@ def attitude_error_rad(result: EstimationResult, log: Log) -> tuple[np.ndarray, 
         return None
     R_est = np.asarray(result.R_nb_gyro, dtype=float)
     if len(truth.t_s) == len(t_s) and np.allclose(truth.t_s, t_s, rtol=0, atol=SAME_TIME_TOL_S):
-        R_true = truth.R_nb
-    else:
-        inside = (t_s >= truth.t_s[0]) & (t_s <= truth.t_s[-1])
-        if len(truth.t_s) < 2 or not inside.any():
-            return None
-        t_s, R_est = t_s[inside], R_est[inside]
-        R_true = rotation_interpolator(truth.t_s, truth.R_nb)(t_s)
-    return t_s, attitude_error_ypr(R_est, R_true)
+        return t_s, R_est, truth.R_nb
+    inside = (t_s >= truth.t_s[0]) & (t_s <= truth.t_s[-1])
+    if len(truth.t_s) < 2 or not inside.any():
+        return None
+    t_s, R_est = t_s[inside], R_est[inside]
+    return t_s, R_est, rotation_interpolator(truth.t_s, truth.R_nb)(t_s)
+
+
+def attitude_error_rad(result: EstimationResult, log: Log) -> tuple[np.ndarray, np.ndarray] | None:
+    """NED attitude error of ``result.R_nb_gyro`` against the log's truth:
+    ``e_n(t) = Log(R_nb_est(t) R_nb_true(t)^T)`` (docs/design.md §6).
+
+    Returns:
+        ``(t_s, e_n_rad)`` with shapes (M,), (M, 3) (north, east, down), or None without
+        truth attitude (:func:`attitude_pairs`).
+    """
+    pairs = attitude_pairs(result, log)
+    if pairs is None:
+        return None
+    t_s, R_est, R_true = pairs
+    return t_s, attitude_error_n(R_est, R_true)
+
+
+def relative_attitude_error_rad(
+    result: EstimationResult, log: Log
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Error of the attitude relative to the first compared instant, body axes:
+    ``Log((R_true0^T R_true)^T (R_est0^T R_est))`` (the maintenance figure, docs/design.md §6).
+
+    Returns:
+        ``(t_s, e_rad)`` with shapes (M,), (M, 3), or None without truth attitude.
+    """
+    pairs = attitude_pairs(result, log)
+    if pairs is None:
+        return None
+    t_s, R_est, R_true = pairs
+    return t_s, relative_attitude_error(R_est, R_true)
+
+
+def ned_covariance_rad2(R_nb: np.ndarray, P_att_rad2: np.ndarray) -> np.ndarray:
+    """Covariance of the NED attitude error from the body-perturbation covariance.
+
+    With ``R_nb_true = R_nb Exp(dtheta_b)`` (diacube.results),
+    ``e_n = Log(R_nb R_nb_true^T) = -R_nb dtheta_b``, so ``P_n = R_nb P R_nb^T``.
+    Shapes (..., 3, 3).
+    """
+    R_nb = np.asarray(R_nb, dtype=float)
+    return R_nb @ np.asarray(P_att_rad2, dtype=float) @ np.swapaxes(R_nb, -1, -2)
+
+
+def earth_axis_sigma_rad(R_nb: np.ndarray, P_att_rad2: np.ndarray, latitude_rad: float):
+    """1-sigma of the attitude error along the Earth's spin axis ``u`` (NED,
+    :func:`diacube.metrics.earth_axis_n`): ``sqrt(u^T P_n u)`` per keyframe, rad."""
+    u = earth_axis_n(latitude_rad)
+    P_n = ned_covariance_rad2(R_nb, P_att_rad2)
+    return np.sqrt(np.maximum(np.einsum("i,...ij,j->...", u, P_n, u), 0.0))
+
+
+def _stats_deg(values_deg: np.ndarray) -> dict:
+    """``{rms, max, final}`` of a series: max of the absolute value, final signed."""
+    return {
+        "rms": _num(np.sqrt(np.mean(values_deg**2))),
+        "max": _num(np.max(np.abs(values_deg))),
+        "final": _num(values_deg[-1]),
+    }
+
+
+def attitude_summary(result: EstimationResult, log: Log) -> tuple[dict | None, dict | None]:
+    """``(attitude_error_deg, relative_attitude_error_deg)`` of the summary, None without
+    truth: per NED component and the angle ``{rms, max, final}``; relative: the angle."""
+    pairs = attitude_pairs(result, log)
+    if pairs is None:
+        return None, None
+    _, R_est, R_true = pairs
+    e_deg = attitude_error_n(R_est, R_true) / DEG
+    absolute = {axis: _stats_deg(e_deg[:, i]) for i, axis in enumerate(AXES_NED)}
+    absolute["angle"] = _stats_deg(np.linalg.norm(e_deg, axis=1))
+    rel_deg = np.linalg.norm(relative_attitude_error(R_est, R_true), axis=1) / DEG
+    return absolute, {"angle": _stats_deg(rel_deg)}
+
+
+def unobservable_direction(result: EstimationResult, log: Log) -> dict:
+    """The direction the sensors cannot see and the estimator's sigma along it.
+
+    ``u = earth_axis_n(latitude)``; sigma ``sqrt(u^T R P R^T u)`` at the first and the final
+    keyframe (the first one is the initial-attitude prior for a filter; an honest estimator
+    keeps the final one at the prior plus the relative error it accumulates, docs/design.md
+    §6); the final error along ``u`` when the log has truth attitude.
+    """
+    kf = result.keyframes
+    lat = log.sensors.latitude_deg * DEG
+    sigma = earth_axis_sigma_rad(kf.R_nb, kf.P_att_rad2, lat) / DEG if len(kf.t_s) else None
+    error = None
+    pairs = attitude_pairs(result, log)
+    if pairs is not None:
+        _, R_est, R_true = pairs
+        error = _num(earth_axis_n(lat) @ attitude_error_n(R_est[-1], R_true[-1]) / DEG)
+    return {
+        "name": UNOBSERVABLE_DIRECTION,
+        "axis_n": _vec(earth_axis_n(lat)),
+        "sigma_deg": {
+            "initial": None if sigma is None else _num(sigma[0]),
+            "final": None if sigma is None else _num(sigma[-1]),
+        },
+        "error_final_deg": error,
+        "note": UNOBSERVABLE_NOTE,
+    }
 
 
 def true_drift_radps(log: Log, t_s: float) -> np.ndarray | None:
@@ -72,16 +196,6 @@ def true_drift_radps(log: Log, t_s: float) -> np.ndarray | None:
     if truth.errors is not None:
         return truth.errors.drift_dph * DPH
     return None
-
-
-def _num(value: float) -> float | None:
-    """A JSON-safe float: None for NaN or infinity."""
-    value = float(value)
-    return value if math.isfinite(value) else None
-
-
-def _vec(values: np.ndarray) -> list[float | None]:
-    return [_num(v) for v in np.asarray(values, dtype=float).ravel()]
 
 
 def _term(estimate, variance, truth, unit: float) -> dict:
@@ -118,18 +232,7 @@ def summarize(result: EstimationResult, log: Log, log_path: str) -> dict:
     duration_s = float(log.duration_s)
     runtime_s = float(result.runtime_s)
 
-    attitude = None
-    att = attitude_error_rad(result, log)
-    if att is not None:
-        err_deg = att[1] / DEG
-        attitude = {
-            axis: {
-                "rms": _num(np.sqrt(np.mean(err_deg[:, i] ** 2))),
-                "max": _num(np.max(np.abs(err_deg[:, i]))),
-                "final": _num(err_deg[-1, i]),
-            }
-            for i, axis in enumerate(AXES_YPR)
-        }
+    attitude, relative = attitude_summary(result, log)
 
     last = -1
     skips = [f"{where}: skipped {n} samples" for where, n in log.skipped.items() if n]
@@ -141,6 +244,8 @@ def summarize(result: EstimationResult, log: Log, log_path: str) -> dict:
         "runtime_s": _num(runtime_s),
         "realtime_factor": _num(duration_s / runtime_s) if runtime_s > 0 else None,
         "attitude_error_deg": attitude,
+        "relative_attitude_error_deg": relative,
+        "unobservable_direction": unobservable_direction(result, log),
         "scale_factor_ppm": _term(
             kf.s[last],
             np.diag(kf.P_s[last]),
@@ -254,19 +359,28 @@ def summary_table(summary: dict):
                 "-" if term["truth"] is None else _fmt(term["truth"][i]),
                 "-" if err is None else _fmt(err[i]),
             )
+    table.add_section()
     att = summary["attitude_error_deg"]
     if att is not None:
-        table.add_section()
-        for axis in AXES_YPR:
-            e = att[axis]
+        for axis in (*AXES_NED, "angle"):
             table.add_row(
-                f"{axis} error (deg) rms / max / final",
-                "",
-                "",
-                "",
-                f"{_fmt(e['rms'])} / {_fmt(e['max'])} / {_fmt(e['final'])}",
+                f"attitude error {axis} (deg) rms / max / final", "", "", "", _stats_cell(att[axis])
             )
+        rel = summary["relative_attitude_error_deg"]["angle"]
+        table.add_row("attitude error since start, angle (deg)", "", "", "", _stats_cell(rel))
+    u = summary["unobservable_direction"]
+    table.add_row(
+        "about the Earth's spin axis (deg): sigma initial / final",
+        "",
+        f"{_fmt(u['sigma_deg']['initial'])} / {_fmt(u['sigma_deg']['final'])}",
+        "",
+        _fmt(u["error_final_deg"]),
+    )
     return table
+
+
+def _stats_cell(stats: dict) -> str:
+    return f"{_fmt(stats['rms'])} / {_fmt(stats['max'])} / {_fmt(stats['final'])}"
 
 
 def _caption(summary: dict) -> str:
@@ -278,13 +392,21 @@ def _caption(summary: dict) -> str:
         f"{_fmt(rtf)}x real time" if rtf is not None else "",
         f"camera {cam['accepted']}/{cam['measurements']} accepted",
     ]
-    return ", ".join(p for p in parts if p)
+    return ", ".join(p for p in parts if p) + f"\n{_unobservable_sentence(summary)}"
+
+
+def _unobservable_sentence(summary: dict) -> str:
+    """The sentence on what the sensors cannot see, with the estimator's final sigma."""
+    u = summary["unobservable_direction"]
+    sigma = _fmt(u["sigma_deg"]["final"])
+    return f"{UNOBSERVABLE_NOTE} (sigma {sigma} deg at the end)."
 
 
 COMPARISON_COLUMNS = (
     "estimator",
-    "att rms h/p/r (deg)",
-    "att max h/p/r (deg)",
+    "att angle rms / max (deg)",
+    "att since start rms (deg)",
+    "earth-axis sigma (deg)",
     "scale-factor err x/y/z (ppm)",
     "drift err x/y/z (deg/h)",
     "runtime (s)",
@@ -303,17 +425,19 @@ def comparison_rows(summaries: Sequence[dict]) -> list[tuple[str, ...]]:
     for s in summaries:
         att = s["attitude_error_deg"]
         if att is None:
-            rms = peak = "-"
+            angle = since_start = "-"
         else:
-            rms = _fmt3([att[a]["rms"] for a in AXES_YPR])
-            peak = _fmt3([att[a]["max"] for a in AXES_YPR])
+            angle = f"{_fmt(att['angle']['rms'])} / {_fmt(att['angle']['max'])}"
+            since_start = _fmt(s["relative_attitude_error_deg"]["angle"]["rms"])
+        earth_sigma = _fmt(s["unobservable_direction"]["sigma_deg"]["final"])
         sf, drift = s["scale_factor_ppm"], s["drift_dph"]
         sf_err, drift_err = term_error(sf), term_error(drift)
         rows.append(
             (
                 s["estimator"],
-                rms,
-                peak,
+                angle,
+                since_start,
+                earth_sigma,
                 _fmt3(sf["estimate"] if sf_err is None else sf_err),
                 _fmt3(drift["estimate"] if drift_err is None else drift_err),
                 _fmt(s["runtime_s"]),
@@ -331,11 +455,13 @@ def comparison_table(summaries: Sequence[dict], title: str = ""):
     table = Table(
         title=title or None,
         title_justify="left",
-        caption=None if has_truth else "no truth in the log: sensor cells are estimates",
+        caption=("" if has_truth else "no truth in the log: sensor cells are estimates\n")
+        + f"{UNOBSERVABLE_NOTE}: earth-axis sigma is each "
+        "estimator's final sigma about that axis.",
         caption_justify="left",
     )
     for i, name in enumerate(COMPARISON_COLUMNS):
-        if not has_truth and i in (3, 4):
+        if not has_truth and i in (4, 5):
             name = name.replace(" err ", " est ")
         table.add_column(name, justify="left" if i == 0 else "right")
     for row in comparison_rows(summaries):

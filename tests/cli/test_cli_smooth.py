@@ -64,11 +64,14 @@ def test_smooth_writes_estimates_and_summary_that_beat_the_prior(logs, tmp_path,
     err = np.abs(np.array(s["scale_factor_ppm"]["estimate"]) - truth)
     prior_ppm = log.sensors.primary.scale_factor_sigma_ppm
     assert np.all(err < prior_ppm / SCALE_REDUCTION), f"|error| {err} ppm, prior {prior_ppm} ppm"
-    assert s["attitude_error_deg"]["heading"]["rms"] > 0
+    assert s["attitude_error_deg"]["angle"]["rms"] > 0
+    assert s["relative_attitude_error_deg"]["angle"]["rms"] > 0
+    assert s["unobservable_direction"]["sigma_deg"]["final"] > 0
     back = read_estimates(out)
     assert back.estimator == SMOOTHER and len(back.t_gyro_s) == len(log.primary.t_s)
     stdout = capsys.readouterr().out
-    assert "scale factor x (ppm)" in stdout and "heading error" in stdout
+    assert "scale factor x (ppm)" in stdout and "attitude error angle" in stdout
+    assert "observable only through the initial attitude" in " ".join(stdout.split())
 
 
 def test_smooth_without_truth_has_null_truth_fields(logs, tmp_path):

@@ -387,6 +387,6 @@ def test_euroc_ground_truth_attitude_usable(tmp_path):
         summary = summarize(run(data, None, RunConfig()), data, str(log_path))
         att = summary["attitude_error_deg"]
         assert att is not None, "no attitude error against ground truth"
-        errors[label] = np.array([att[a]["max"] for a in ("heading", "pitch", "roll")])
+        errors[label] = np.array([att[a]["max"] for a in ("north", "east", "down")])
     assert (errors["b_w corrected"] < GT_BIAS_CORRECTED_ATT_TOL_DEG).all(), errors
     assert errors["raw"].max() > RAW_ATT_MIN_ERROR_DEG, errors
