@@ -24,9 +24,9 @@ def demo_run(tmp_path_factory):
 def test_demo_writes_log_estimates_and_report(demo_run):
     code, out = demo_run
     assert code == 0
-    assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) >= sorted(
-        ["compare", "estimates.mcap", "summary.json", "survey.mcap"]
-    )
+    names = {p.name for p in out.iterdir()}
+    expected = {"compare", "estimates.mcap", "summary.json", "survey.mcap"}
+    assert expected <= names and names - expected <= {"survey.mcap.diacube-cache"}, names
     s = json.loads((out / "summary.json").read_text())
     assert s["estimator"] == "batch" and s["attitude_error_deg"] is not None
     assert s["camera"]["measurements"] > 0, "the demo log has images: the frontend must run"

@@ -101,4 +101,9 @@ def test_run_frontend_times_decode_and_processing() -> None:
     rot = run_frontend(cam, FrontendConfig(), progress=False, timing=timing)
     assert timing.frames == len(t) == len(rot) + 1
     assert timing.decode_s > 0 and timing.process_s > 0
-    assert timing.decode_cpu_s >= 0 and timing.process_cpu_s >= 0
+    # CPU time is measured too: positive, and at most what two cores can spend in that wall time
+    for cpu, wall in (
+        (timing.decode_cpu_s, timing.decode_s),
+        (timing.process_cpu_s, timing.process_s),
+    ):
+        assert 0 < cpu <= 2.5 * wall + 0.02, (cpu, wall)
