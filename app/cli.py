@@ -48,6 +48,13 @@ def simulate(
     list_scenarios: Annotated[
         bool, typer.Option("--list", help="List scenarios and exit.")
     ] = False,
+    initial_attitude_sigma_deg: Annotated[
+        float,
+        typer.Option(
+            "--initial-attitude-sigma-deg",
+            help="1-sigma of the initial attitude handed to the estimators (drawn), deg.",
+        ),
+    ] = 1.0,
     quiet: Quiet = False,
 ) -> None:
     """Simulate a scenario and write it as an MCAP log."""
@@ -65,11 +72,23 @@ def simulate(
         raise ConfigError("an output file is required", field="--output")
     if not duration > 0.0:
         raise ConfigError(f"must be > 0 s, got {duration}", field="--duration")
+    if not initial_attitude_sigma_deg >= 0.0:
+        raise ConfigError(
+            f"must be >= 0 deg, got {initial_attitude_sigma_deg}",
+            field="--initial-attitude-sigma-deg",
+        )
 
     from diacube.logs.writer import write_log
     from diacube.sim.simulate import simulate_log
 
-    log = simulate_log(scenario, duration, seed, images=not no_images, progress=not quiet)
+    log = simulate_log(
+        scenario,
+        duration,
+        seed,
+        images=not no_images,
+        progress=not quiet,
+        initial_attitude_sigma_deg=initial_attitude_sigma_deg,
+    )
     write_log(output, log)
     if not quiet:
         n_frames = 0 if log.camera is None else len(log.camera.t_s)

@@ -6,8 +6,14 @@ are each sampled at their own spec rate (the rates must divide each other), came
 at the camera rate on primary sample stamps.
 
 Randomness: one ``numpy.random.SeedSequence(seed)`` is split into independent streams for
-the constant errors, the primary noise, the secondary noise and the camera, so the same
-seed gives an identical log and changing one stream's spec leaves the others unchanged.
+the constant errors, the primary noise, the secondary noise, the camera and the initial
+attitude handed to the estimators, so the same seed gives an identical log and changing one
+stream's spec leaves the others unchanged.
+
+Initial attitude (docs/design.md §2): the log states the attitude the estimators start from,
+``R0_given = Exp(e) R0_true`` with ``e ~ N(0, sigma^2 I)`` in NED, and that ``sigma``
+(``sensors.initial_attitude_sigma_deg``); the truth stays the truth. ``sigma = 0`` hands
+over the true initial attitude with the spec's stated sigma.
 """
 
 import contextlib
@@ -21,6 +27,7 @@ from diacube.frames import (
     matrix_from_ypr,
     quat_wxyz_from_matrix,
     rotation_interpolator,
+    so3_exp,
 )
 from diacube.progress import Progress
 from diacube.sensors import SensorErrors, SensorSpec
@@ -66,6 +73,7 @@ def simulate_log(
     panorama: np.ndarray | None = None,
     progress: bool = True,
     initial_ypr_deg: tuple[float, float, float] | None = None,
+    initial_attitude_sigma_deg: float = 1.0,
 ) -> Log:
     """Simulate ``duration_s`` of a named scenario.
 
@@ -83,11 +91,14 @@ def simulate_log(
         panorama: equirectangular scene for the renderer; default procedural.
         progress: show the truth progress bar (subject to ``diacube.progress`` quiet/TTY);
             the renderer's bar follows ``diacube.progress.set_quiet`` only.
-        initial_ypr_deg: initial heading/pitch/roll, deg; default the scenario's.
+        initial_ypr_deg: initial TRUE heading/pitch/roll, deg; default the scenario's.
+        initial_attitude_sigma_deg: 1-sigma per NED axis of the initial attitude handed to
+            the estimators, deg (0: the true one, with ``sensors``' stated sigma).
 
     Returns:
-        The log, with ``truth`` (attitude, true inertial rates, errors) and
-        ``sensors.initial_q_nb_wxyz`` set to the true initial attitude.
+        The log, with ``truth`` (attitude, true inertial rates, errors),
+        ``sensors.initial_q_nb_wxyz`` the drawn initial attitude ``Exp(e) R0_true`` and
+        ``sensors.initial_attitude_sigma_deg`` its sigma.
 
     Raises:
         ConfigError: unknown scenario, non-positive duration, incompatible rates.
@@ -95,8 +106,13 @@ def simulate_log(
     spec_scenario = get_scenario(scenario)
     if not duration_s > 0.0:
         raise ConfigError(f"duration must be > 0 s, got {duration_s}", field="duration")
+    if not initial_attitude_sigma_deg >= 0.0:
+        raise ConfigError(
+            f"must be >= 0 deg, got {initial_attitude_sigma_deg}",
+            field="initial_attitude_sigma_deg",
+        )
     sensors = SensorSpec() if sensors is None else sensors
-    streams = np.random.SeedSequence(seed).spawn(4)
+    streams = np.random.SeedSequence(seed).spawn(5)
     if errors is None:
         errors = draw_errors(sensors, np.random.default_rng(streams[0]))
 
@@ -151,13 +167,31 @@ def simulate_log(
             noise_free,
         )
 
+    given = _initial_attitude(
+        R_nb0, initial_attitude_sigma_deg, np.random.default_rng(streams[4]), sensors
+    )
     return Log(
-        sensors=dataclasses.replace(sensors, initial_q_nb_wxyz=quat_wxyz_from_matrix(R_nb0)),
+        sensors=given,
         primary=PrimaryGyro(t_s=t_p, omega_b_radps=omega_meas_b),
         secondary=SecondaryGyro(t_s=t_sec, omega_h_radps=omega_meas_h),
         camera=camera,
         truth=Truth(t_s=t_p, R_nb=R_p[:-1], omega_b_radps=omega_p, errors=errors),
         source=f"simulated:{scenario}:seed={seed}",
+    )
+
+
+def _initial_attitude(
+    R_nb0: np.ndarray, sigma_deg: float, rng: np.random.Generator, sensors: SensorSpec
+) -> SensorSpec:
+    """``sensors`` stating ``R0_given = Exp(e) R0_true``, ``e ~ N(0, sigma^2 I)`` (NED), and
+    ``sigma``; with ``sigma = 0`` the true attitude and the spec's own sigma."""
+    if sigma_deg == 0.0:
+        return dataclasses.replace(sensors, initial_q_nb_wxyz=quat_wxyz_from_matrix(R_nb0))
+    e_n = sigma_deg * DEG * rng.standard_normal(3)
+    return dataclasses.replace(
+        sensors,
+        initial_q_nb_wxyz=quat_wxyz_from_matrix(so3_exp(e_n) @ R_nb0),
+        initial_attitude_sigma_deg=float(sigma_deg),
     )
 
 

@@ -99,6 +99,7 @@ def test_attitude_error_of_a_known_drift_grows_linearly():
         noise_free=True,
         progress=False,
         initial_ypr_deg=(0.0, 0.0, 0.0),
+        initial_attitude_sigma_deg=0.0,  # closed-form error from the exact start
     )
     drift_dph = 36.0
     omega = log.truth.omega_b_radps + np.array([0.0, 0.0, drift_dph * DPH])
@@ -120,7 +121,15 @@ def test_attitude_error_of_a_known_drift_grows_linearly():
 
 
 def test_ideal_gyros_give_zero_attitude_error():
-    log = simulate_log("survey", 30.0, seed=1, images=False, noise_free=True, progress=False)
+    log = simulate_log(
+        "survey",
+        30.0,
+        seed=1,
+        images=False,
+        noise_free=True,
+        progress=False,
+        initial_attitude_sigma_deg=0.0,  # zero error needs the exact start
+    )
     ideal = dataclasses.replace(log, primary=PrimaryGyro(log.truth.t_s, log.truth.omega_b_radps))
     att = summarize(_run("primaries-only", ideal), ideal, "x.mcap")["attitude_error_deg"]
     worst = max(a["max"] for a in att.values())

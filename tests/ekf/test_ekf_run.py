@@ -33,7 +33,11 @@ FILTERS = [name for name, entry in ESTIMATORS.items() if entry.target.startswith
 
 @functools.cache
 def _case(seed: int = 3):
-    log = simulate_log("survey", DURATION_S, seed, images=False, progress=False)
+    # exact start: ATT_TOL_DEG bounds the error the filters add in a minute, and rotation
+    # about the Earth's spin axis is observable only through the initial attitude
+    log = simulate_log(
+        "survey", DURATION_S, seed, images=False, progress=False, initial_attitude_sigma_deg=0.0
+    )
     return log, truth_fed_rotations(log, seed)
 
 

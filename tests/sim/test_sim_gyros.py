@@ -131,7 +131,9 @@ def test_same_seed_identical_log_different_seed_different_errors():
     assert not np.any(a.truth.errors.drift_dph == c.truth.errors.drift_dph)
     assert a.truth.errors.focal_error_ppm == c.truth.errors.focal_error_ppm == 5000.0
     assert not np.array_equal(a.primary.omega_b_radps, c.primary.omega_b_radps)
-    assert_allclose(a.sensors.initial_q_nb_wxyz, c.sensors.initial_q_nb_wxyz, rtol=0, atol=0)
+    assert np.array_equal(a.sensors.initial_q_nb_wxyz, b.sensors.initial_q_nb_wxyz)
+    assert np.array_equal(a.truth.R_nb[0], c.truth.R_nb[0])  # the truth does not depend on it
+    assert not np.array_equal(a.sensors.initial_q_nb_wxyz, c.sensors.initial_q_nb_wxyz)
 
 
 def test_noise_free_spec_zeroes_densities_only():
