@@ -17,7 +17,11 @@ camera reference times appended:
   ``max_clones``); a clone is marginalised after its last measurement.
 - Closed loop (steps 212, 216; claim 17): at each loop instant the estimated errors are fed
   back into the corrected rates, the attitude and the clones, and the error state is reset
-  (``P <- G P G^T``, ``G_att = I - [dtheta/2]x``).
+  (``P <- G P G^T``, ``G_att = Exp(-dtheta)`` per attitude and clone: the reset that maps the
+  unobservable direction ``R^T u_ie`` of the old nominal exactly onto ``R'^T u_ie`` of the
+  new one, docs/design.md §6; the usual first-order ``I - [dtheta/2]x`` does not, and
+  every reset then hands the rotation about the Earth's spin axis a little of the
+  perpendicular directions' information, 0.2 % of its sigma over 120 s).
 - Fig. 4 estimates attitude, s and b_g only; s_h, b_h and f_e keep their prior and enter as
   Schmidt "consider" states (their prior uncertainty is carried in the covariance, their
   gain is zero). Fig. 5 and 6 estimate them.
@@ -33,7 +37,7 @@ from diacube.ekf.propagation import exp_and_right_jacobian, propagate_interval
 from diacube.ekf.timeline import build_timeline, gap_mask, running_integral
 from diacube.errors import ConfigError
 from diacube.factors.random_walk import drift_rw_density
-from diacube.frames import earth_rate_n, exp_one, skew
+from diacube.frames import earth_rate_n, exp_one
 from diacube.fusion import fuse_secondary
 from diacube.relative_rotations import RelativeRotations
 from diacube.results import CameraStats, KeyframeStates
@@ -117,10 +121,10 @@ class _State:
             return
         G = _EYE[len(x)].copy()
         self.R_nb = self.R_nb @ exp_one(x[ATT])
-        G[ATT, ATT] -= 0.5 * skew(x[ATT])
+        G[ATT, ATT] = exp_one(-x[ATT])
         for key, i in self.clone_slot.items():
             self.clone_R[key] = self.clone_R[key] @ exp_one(x[i : i + 3])
-            G[i : i + 3, i : i + 3] -= 0.5 * skew(x[i : i + 3])
+            G[i : i + 3, i : i + 3] = exp_one(-x[i : i + 3])
         self.s = self.s + x[S]
         self.b_g = self.b_g + x[BG]
         self.s_h += x[SH]
