@@ -29,7 +29,8 @@ class SmootherConfig:
         const_link_sigma_rel: 1-sigma of the link between consecutive constants blocks,
             relative to the prior sigmas (1e-5 over 360 one-hour blocks: 2e-4 prior sigma).
         scale_factor_rw_ppm_per_rth: scale-factor random walk, ppm/sqrt(h) (0: constant).
-        batch_max_iterations: Gauss-Newton iterations of the batch smoother at most.
+        batch_max_iterations: Gauss-Newton iterations of the batch smoother at most (and
+            relinearisation passes of iSAM2 / fixed-lag at the end of the log).
         batch_tolerance: stop when the largest increment, relative to the prior sigmas,
             falls below this.
         fixed_lag_s: window of the fixed-lag smoother, s (camera references older than the
@@ -38,6 +39,10 @@ class SmootherConfig:
             estimate of each keyframe uses data up to it; n: up to the end of its batch).
         isam2_wildfire_threshold: iSAM2 partial back-substitution threshold, in prior-sigma
             units (the final estimate is always fully back-substituted).
+        relinearize_threshold: iSAM2 / fixed-lag relinearise the factors of a keyframe or a
+            constants block when its attitude or constants estimate moved more than this
+            from their linearisation point, prior-sigma units (any component; GTSAM's
+            ``relinearizeThreshold``).
         causal_covariances: compute the causal marginal covariances at every keyframe.
     """
 
@@ -58,6 +63,7 @@ class SmootherConfig:
     fixed_lag_s: float = bounded(40.0, 0.0, None, lo_open=True)
     isam2_update_keyframes: int = bounded(10, 1, 100000)
     isam2_wildfire_threshold: float = bounded(0.1, 0.0, None)
+    relinearize_threshold: float = bounded(0.1, 0.0, None, lo_open=True)
     causal_covariances: bool = True
 
     def __post_init__(self) -> None:

@@ -1,6 +1,7 @@
 """Fixed-lag smoother: ``gtsam.IncrementalFixedLagSmoother`` over a bounded window (docs/design.md §5).
 
-Same factors and linearisation as :mod:`diacube.graph.isam`; keyframes older than
+Same factors, linearisation and relinearisation as :mod:`diacube.graph.isam` (factors
+of marginalised keyframes are no longer relinearised: they live on in the marginal); keyframes older than
 ``fixed_lag_s`` are marginalised, so memory and cost per update stay flat over the log.
 The constants' timestamp is re-sent with every update (otherwise they would be
 marginalised once out of the lag) and ``findUnusedFactorSlots`` is on (docs/design.md §5 pitfalls).
@@ -21,7 +22,7 @@ from diacube.graph.problem import Problem
 
 
 class FixedLagGraph(IncrementalGraph):
-    """IncrementalFixedLagSmoother with exactly linear factors (no relinearisation), QR."""
+    """IncrementalFixedLagSmoother on linear factors relinearised by :mod:`diacube.graph.isam`, QR."""
 
     def __init__(self, problem: Problem, on_leave):
         super().__init__(problem)
@@ -32,9 +33,10 @@ class FixedLagGraph(IncrementalGraph):
         self.on_leave = on_leave
         self.t = problem.intervals.t_kf_s
 
-    def update(self, g, values, k) -> None:
+    def update(self, g, values, k, remove):
         t_now = self.t[k]
         while self.oldest < k and self.t[self.oldest] < t_now - self.lag:
+            self.freeze_blanket(self.oldest)
             self.on_leave(self.oldest)
             self.oldest += 1
         stamps = gtsam.FixedLagSmootherKeyTimestampMap()
@@ -43,7 +45,8 @@ class FixedLagGraph(IncrementalGraph):
         ck = const_key(int(self.problem.block[k]))
         if not values.exists(ck):
             stamps.insert((ck, t_now))
-        self.smoother.update(g, values, stamps)
+        self.smoother.update(g, values, stamps, remove)
+        return self.smoother.getISAM2Result()
 
     def estimate(self, key: int) -> np.ndarray:
         return self.smoother.calculateEstimateVector(key)
@@ -53,6 +56,15 @@ class FixedLagGraph(IncrementalGraph):
 
     def covariance(self, key: int) -> np.ndarray:
         return self.smoother.marginalCovariance(key)
+
+    def linearization_point(self) -> gtsam.Values:
+        return self.smoother.getLinearizationPoint()
+
+    def delta(self) -> gtsam.VectorValues:
+        return self.smoother.getDelta()
+
+    def full_estimate(self) -> gtsam.Values:
+        return self.smoother.calculateEstimate()
 
 
 def solve_fixed_lag(problem: Problem) -> Solution:

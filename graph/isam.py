@@ -1,17 +1,27 @@
-"""iSAM2 smoother: incremental, one keyframe per update (docs/design.md §5).
+"""iSAM2 smoother: incremental, one batch of keyframes per update (docs/design.md §5).
 
-Each new keyframe's factors are linearised at the current estimate (the new attitude
-predicted by the gyro factor) and enter ``gtsam.ISAM2`` as ``LinearContainerFactor``s of
-built-in ``JacobianFactor``s: every factor is exactly linear in the graph variables, so
-iSAM2's relinearisation has nothing to do and is disabled (the 10-64 ppm left by the
-default relinearisation thresholds in docs/design.md §5 does not arise); what remains is the
-linearisation point each factor got when it was added, which the causal estimate makes
-close. Factorisation is QR (the HRG-grade delta rows make Cholesky ill-conditioned).
-The causal estimate and covariance of each keyframe are read right after its update;
-the smoothed ones at the end (full back-substitution).
+Each new keyframe's factors are linearised and enter ``gtsam.ISAM2`` as
+``LinearContainerFactor``s of built-in ``JacobianFactor``s; GTSAM's own relinearisation is
+disabled and done here instead, on those linear factors (what GTSAM's relinearisation does,
+Kaess et al. 2012 §5): every variable has one linearisation point ``theta`` and every
+factor on it is linearised there, so the linear system is one consistent linearisation
+(the rotation about the Earth's spin axis keeps exactly its prior information, as in the
+batch smoother). Before each update the variables whose estimate moved more than the
+threshold ``relinearize_threshold`` (prior sigmas, any component; for a keyframe its
+attitude: the drift enters the factors linearly up to the preintegration's first-order
+correction) from ``theta`` get
+``theta <- estimate``, and every factor on them that is not exactly linear (gyro, camera,
+attitude prior) is linearised again (re-preintegrated at the new point) and replaces the
+old one (``removeFactorIndices``). At the end the same is repeated with the full estimate
+and thresholds :data:`FINAL_THRESHOLD_FACTOR` times smaller until nothing moves (at most
+``batch_max_iterations`` passes), so a large initial error converges to the batch
+solution. Factorisation is QR (the HRG-grade delta rows make
+Cholesky ill-conditioned). The causal estimate and covariance of each keyframe are read
+right after its update; the smoothed ones at the end (full back-substitution).
 """
 
 import dataclasses
+from collections import defaultdict
 
 import gtsam
 import numpy as np
@@ -21,6 +31,13 @@ from diacube.graph.batch import Solution
 from diacube.graph.keys import const_key, state_key
 from diacube.graph.layout import ATT, DRIFT, STATE_DIM
 from diacube.graph.problem import Problem
+
+FINAL_THRESHOLD_FACTOR = 0.1
+"""The final relinearisation passes use thresholds this much smaller than those of the
+run: the run's thresholds keep the per-update cost low; the end of the log is where the
+smoothed estimate must match the batch solution (with a 1 deg attitude prior, 0.1 deg of
+linearisation error moved the scale factors by 0.25 sigma over 120 s, 0.02 deg by
+0.004 sigma)."""
 
 
 def linear_isam2_params(find_unused_factor_slots: bool) -> gtsam.ISAM2Params:
@@ -37,7 +54,9 @@ def linear_isam2_params(find_unused_factor_slots: bool) -> gtsam.ISAM2Params:
 class IncrementalGraph:
     """Shared incremental machinery of the iSAM2 and fixed-lag smoothers.
 
-    Holds the nominal attitudes; subclasses say how to update and read estimates.
+    Holds the nominal attitudes, the linearisation point ``theta`` of every variable (graph
+    units) and which factor sits at which graph index; subclasses say how to update and
+    read estimates (``update`` returns the ``ISAM2Result`` of the factors it was given).
     """
 
     def __init__(self, problem: Problem):
@@ -45,8 +64,19 @@ class IncrementalGraph:
         self.R_nom = np.empty((problem.K, 3, 3))
         self.sx, self.sc = problem.scale_x, problem.scale_c
         self.weights = np.ones(len(problem.camera.i))
+        self.robust = np.ones(len(problem.camera.i), dtype=bool)
         self.camera_added = 0
         self.rejected_outside_window = 0
+        self.theta_x = np.full((problem.K, STATE_DIM), np.nan)
+        self.theta_c = np.full((problem.n_blocks, problem.layout.dim), np.nan)
+        self.inserted_x = np.full((problem.K, STATE_DIM), np.nan)
+        self.inserted_c = np.full((problem.n_blocks, problem.layout.dim), np.nan)
+        self.index_of: dict[tuple[str, int], int] = {}
+        self.by_key: dict[int, set[tuple[str, int]]] = defaultdict(set)
+        self.frozen_x = np.zeros(problem.K, dtype=bool)
+        self.frozen_c = np.zeros(problem.n_blocks, dtype=bool)
+        self.relinearized = 0
+        self._pending: list[tuple[str, int] | None] = []
 
     # estimates in SI from graph units
     def state(self, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -59,33 +89,201 @@ class IncrementalGraph:
         """Current constants (SI) of keyframe k's block."""
         return self.estimate(const_key(int(self.problem.block[k]))) * self.sc
 
+    def lin_state(self, ks) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``R_nb``, ``x`` (SI) and ``Jr(dtheta)`` of keyframes ``ks`` (an index or an array)
+        at their linearisation points."""
+        x = self.theta_x[ks] * self.sx
+        return self.R_nom[ks] @ so3.exp(x[..., ATT]), x, so3.right_jacobian(x[..., ATT])
+
+    def insert(self, values: gtsam.Values, key: int, z: np.ndarray) -> None:
+        """A new variable, linearised where it is inserted."""
+        values.insert(key, z)
+        kind, index = _split_key(key)
+        theta, inserted = (
+            (self.theta_x, self.inserted_x) if kind == "x" else (self.theta_c, self.inserted_c)
+        )
+        theta[index] = inserted[index] = z
+
     def lcf(self, factor: gtsam.JacobianFactor, points: dict[int, np.ndarray]):
         values = gtsam.Values()
         for key, z in points.items():
             values.insert(key, z)
         return gtsam.LinearContainerFactor(factor, values)
 
+    def add(self, g, factor, points: dict[int, np.ndarray], record=None) -> None:
+        """Add ``factor`` (linearised at ``points``) to ``g``; ``record`` (kind, id) names a
+        factor that is not exactly linear, to be relinearised when one of its keys moves."""
+        g.add(self.lcf(factor, points))
+        self._pending.append(record)
+        if record is not None:
+            for key in points:
+                self.by_key[key].add(record)
+
+    def commit(self, result) -> None:
+        """Remember the graph index of each factor of the last update."""
+        for record, index in zip(self._pending, result.getNewFactorsIndices(), strict=True):
+            if record is not None:
+                self.index_of[record] = int(index)
+        self._pending = []
+
+    def estimates(self, full: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Indices and estimates (graph units) of the variables in the graph:
+        ``(blocks, z_c, keyframes, z_x)``; ``full``: back-substituted, else the linearisation
+        point plus iSAM2's current (partially updated, wildfire) delta."""
+        keys = np.array(list(self.linearization_point().keys()), dtype=np.uint64)
+        is_c = (keys >> np.uint64(56)) == np.uint64(ord("c"))
+        index = (keys & np.uint64((1 << 56) - 1)).astype(np.int64)
+        blocks, ks = index[is_c], index[~is_c]
+        n_c = self.problem.layout.dim
+        if full:
+            est = self.full_estimate()
+            z_c = np.array([est.atVector(const_key(int(j))) for j in blocks]).reshape(-1, n_c)
+            z_x = np.array([est.atVector(state_key(int(k))) for k in ks]).reshape(-1, STATE_DIM)
+            return blocks, z_c, ks, z_x
+        delta = self.delta().vector()
+        z_c = delta[: len(blocks) * n_c].reshape(-1, n_c) + self.inserted_c[blocks]
+        z_x = delta[len(blocks) * n_c :].reshape(-1, STATE_DIM) + self.inserted_x[ks]
+        return blocks, z_c, ks, z_x
+
+    def relinearize(self, g, full: bool = False) -> list[int]:
+        """Move the linearisation point of every variable whose estimate left it by more than
+        the threshold, add the factors on those variables linearised again to ``g`` and
+        return the graph indices of the factors they replace (module docstring)."""
+        pb = self.problem
+        cfg = pb.config
+        thr = cfg.relinearize_threshold * (FINAL_THRESHOLD_FACTOR if full else 1.0)
+        blocks, z_c, ks, z_x = self.estimates(full)
+        moved_c = np.max(np.abs(z_c - self.theta_c[blocks]), axis=1) > thr
+        moved_x = np.max(np.abs(z_x - self.theta_x[ks])[:, ATT], axis=1) > thr
+        moved_c &= ~self.frozen_c[blocks]
+        moved_x &= ~self.frozen_x[ks]
+        if not (moved_c.any() or moved_x.any()):
+            return []
+        self.theta_c[blocks[moved_c]] = z_c[moved_c]
+        self.theta_x[ks[moved_x]] = z_x[moved_x]
+        alive = {const_key(int(j)) for j in blocks} | {state_key(int(k)) for k in ks}
+        records: set[tuple[str, int]] = set()
+        moved = [const_key(int(j)) for j in blocks[moved_c]]
+        moved += [state_key(int(k)) for k in ks[moved_x]]
+        for key in moved:
+            records |= self.by_key[key]
+        remove = []
+        kept: dict[str, list[int]] = defaultdict(list)
+        for record in records:
+            index = self.index_of.pop(record)
+            if all(key in alive for key in self.record_keys(record)):
+                remove.append(index)
+                kept[record[0]].append(record[1])
+            else:  # marginalised with one of its keys (fixed-lag)
+                for key in self.record_keys(record):
+                    self.by_key[key].discard(record)
+        self.relinearized += len(remove)
+        if kept["prior"]:
+            self.add_prior(g)
+        self.add_gyro(g, np.array(sorted(kept["gyro"]), dtype=int))
+        self.add_camera_at_theta(g, np.array(sorted(kept["camera"]), dtype=int))
+        return remove
+
+    def freeze_blanket(self, k: int) -> None:
+        """Keyframe k is being marginalised (fixed-lag): the keys of its factors keep their
+        linearisation point from now on, the one the marginal factor was computed at (first
+        estimates, so the marginal and the factors left share one linearisation)."""
+        for record in self.by_key[state_key(k)]:
+            for key in self.record_keys(record):
+                kind, index = _split_key(key)
+                (self.frozen_x if kind == "x" else self.frozen_c)[index] = True
+
+    def record_keys(self, record: tuple[str, int]) -> tuple[int, ...]:
+        """Graph keys of a relinearisable factor."""
+        kind, n = record
+        pb = self.problem
+        if kind == "prior":
+            return (state_key(0),)
+        if kind == "gyro":
+            return state_key(n), state_key(n + 1), const_key(int(pb.block[n]))
+        i, j = int(pb.camera.i[n]), int(pb.camera.j[n])
+        return state_key(i), state_key(j), const_key(int(pb.block[j]))
+
+    def add_prior(self, g) -> None:
+        """Attitude/drift prior on x_0 at its linearisation point (the constants' prior is
+        exactly linear and added once)."""
+        pb = self.problem
+        R_0, x_0, Jr_0 = self.lin_state(0)
+        f_x, _ = pb.prior_factors(R_0, x_0, self.theta_c[0] * self.sc, Jr_0)
+        self.add(g, f_x, {state_key(0): self.theta_x[0]}, ("prior", 0))
+
+    def add_gyro(self, g, ks: np.ndarray) -> None:
+        """Gyro factors of intervals ``ks`` at the linearisation points of their keys,
+        preintegrated there (runs of consecutive intervals of one constants block at once)."""
+        if len(ks) == 0:
+            return
+        pb = self.problem
+        lay, block = pb.layout, pb.block
+        cut = np.flatnonzero((np.diff(ks) != 1) | (np.diff(block[ks]) != 0)) + 1
+        for run in np.split(ks, cut):
+            k0, k1 = int(run[0]), int(run[-1]) + 1
+            j = int(block[k0])
+            z_c = self.theta_c[j]
+            c = z_c * self.sc
+            p = lay.p_of(c)
+            R, X, Jr = self.lin_state(np.arange(k0, k1 + 1))
+            b = X[:-1, DRIFT]
+            pre = pb.preintegrate(k0, k1, p, b)
+            C = np.repeat(c[None], len(run), axis=0)
+            factors = pb.gyro_factors(run, pre, p, b, R[:-1], R[1:], X[:-1], C, Jr[:-1], Jr[1:])
+            for k, f in zip(run, factors, strict=True):
+                points = {
+                    state_key(int(k)): self.theta_x[k],
+                    state_key(int(k) + 1): self.theta_x[k + 1],
+                    const_key(j): z_c,
+                }
+                self.add(g, f, points, ("gyro", int(k)))
+
+    def add_camera_at_theta(self, g, ms: np.ndarray) -> None:
+        """Camera factors of measurements ``ms`` at the linearisation points of their keys,
+        each with the robust weighting it was added with."""
+        pb, cam = self.problem, self.problem.camera
+        for robust in (False, True):
+            sel = ms[self.robust[ms] == robust]
+            if len(sel) == 0:
+                continue
+            R_i, _, Jr_i = self.lin_state(cam.i[sel])
+            R_j, _, Jr_j = self.lin_state(cam.j[sel])
+            blocks = pb.block[cam.j[sel]]
+            factors, w = pb.camera_factors(
+                sel, R_i, R_j, self.theta_c[blocks] * self.sc, Jr_i, Jr_j, robust=robust
+            )
+            self.weights[sel] = w
+            for f, m, jb in zip(factors, sel, blocks, strict=True):
+                i, j = int(cam.i[m]), int(cam.j[m])
+                points = {
+                    state_key(i): self.theta_x[i],
+                    state_key(j): self.theta_x[j],
+                    const_key(int(jb)): self.theta_c[jb],
+                }
+                self.add(g, f, points, ("camera", int(m)))
+
     def run(self, on_keyframe=None) -> None:
         """Add the keyframes in batches of ``isam2_update_keyframes``; ``on_keyframe(k)`` after.
 
-        Each batch is linearised at the estimate of its first keyframe, the new attitudes
-        predicted by the preintegrated gyro (dead reckoning from that estimate).
+        Each batch first relinearises what moved (:meth:`relinearize`); its keyframes are
+        then linearised at the point of its first keyframe, the new attitudes predicted
+        by the preintegrated gyro (dead reckoning from that point). At the end the
+        relinearisation is repeated with the full estimate until nothing moves.
         """
         pb = self.problem
         K, chunk = pb.K, max(1, pb.config.isam2_update_keyframes)
         cam, lay, block = pb.camera, pb.layout, pb.block
         sx, sc = self.sx, self.sc
-        c = np.zeros(lay.dim)
-        x0 = np.zeros(STATE_DIM)
         self.R_nom[0] = pb.R_prior
         g = gtsam.NonlinearFactorGraph()
-        f_x, f_c = pb.prior_factors(pb.R_prior, x0, c, np.eye(3))
-        g.add(self.lcf(f_x, {state_key(0): x0 / sx}))
-        g.add(self.lcf(f_c, {const_key(0): c / sc}))
         values = gtsam.Values()
-        values.insert(state_key(0), x0 / sx)
-        values.insert(const_key(0), c / sc)
-        self.update(g, values, 0)
+        self.insert(values, state_key(0), np.zeros(STATE_DIM))
+        self.insert(values, const_key(0), np.zeros(lay.dim))
+        _, f_c = pb.prior_factors(pb.R_prior, np.zeros(STATE_DIM), np.zeros(lay.dim), np.eye(3))
+        self.add(g, f_c, {const_key(0): self.theta_c[0]})
+        self.add_prior(g)
+        self.commit(self.update(g, values, 0, []))
         if on_keyframe:
             on_keyframe(0)
         m_next = 0
@@ -93,55 +291,56 @@ class IncrementalGraph:
             k1 = min(k0 + chunk, K - 1)
             ks = np.arange(k0, k1)
             n = len(ks)
-            R_0, x_0 = self.state(k0)
-            c = self.constants(k0)
-            z_c = c / sc
-            p_pre = lay.p_of(c)
-            b_pre = np.repeat(x_0[None, DRIFT], n, axis=0)
-            pre = pb.preintegrate(k0, k1, p_pre, b_pre)
-            E_t = np.swapaxes(pb.earth_rotation(pre.dT), 1, 2)
-            R = np.empty((n + 1, 3, 3))
-            R[0] = R_0
-            for i in range(n):
-                R[i + 1] = E_t[i] @ R[i] @ pre.dR[i]
-            self.R_nom[k0 + 1 : k1 + 1] = R[1:]
-            X = np.zeros((n + 1, STATE_DIM))
-            X[0] = x_0
-            X[1:, DRIFT] = x_0[DRIFT]
-            Z = X / sx
-            Jr = np.repeat(np.eye(3)[None], n + 1, axis=0)
-            Jr[0] = so3.right_jacobian(x_0[ATT])
             g = gtsam.NonlinearFactorGraph()
+            remove = self.relinearize(g)
+            R_0, x_0, _ = self.lin_state(k0)
+            z_c = self.theta_c[block[k0]]
+            c = z_c * sc
+            b_0 = np.repeat(x_0[None, DRIFT], n, axis=0)
+            pre = pb.preintegrate(k0, k1, lay.p_of(c), b_0)
+            E_t = np.swapaxes(pb.earth_rotation(pre.dT), 1, 2)
+            R = R_0
             values = gtsam.Values()
-            for k in range(k0 + 1, k1 + 1):
-                values.insert(state_key(k), Z[k - k0])
+            for i, k in enumerate(range(k0 + 1, k1 + 1)):
+                R = E_t[i] @ R @ pre.dR[i]
+                self.R_nom[k] = R
+                z = np.zeros(STATE_DIM)
+                z[DRIFT] = x_0[DRIFT] / sx[DRIFT]
+                self.insert(values, state_key(k), z)
                 if block[k] != block[k - 1]:
                     ck, ck1 = const_key(int(block[k - 1])), const_key(int(block[k]))
+                    self.insert(values, ck1, z_c)
                     (fc,) = pb.const_link_factors(np.array([block[k - 1]]), c[None], c[None])
-                    g.add(self.lcf(fc, {ck: z_c, ck1: z_c}))
-                    values.insert(ck1, z_c)
-            C = np.repeat(c[None], n, axis=0)
-            gyro = pb.gyro_factors(ks, pre, p_pre, b_pre, R[:-1], R[1:], X[:-1], C, Jr[:-1], Jr[1:])
-            links = pb.link_factors(ks, X[:-1], X[1:])
-            for i, (fg, fl) in enumerate(zip(gyro, links, strict=True)):
-                k = k0 + i
-                a, b = state_key(k), state_key(k + 1)
-                g.add(self.lcf(fg, {a: Z[i], b: Z[i + 1], const_key(int(block[k])): z_c}))
-                g.add(self.lcf(fl, {a: Z[i], b: Z[i + 1]}))
+                    self.add(g, fc, {ck: z_c, ck1: z_c})
+            self.add_gyro(g, ks)
+            links = pb.link_factors(ks, self.theta_x[ks] * sx, self.theta_x[ks + 1] * sx)
+            for k, fl in zip(ks, links, strict=True):
+                points = {
+                    state_key(int(k)): self.theta_x[k],
+                    state_key(int(k) + 1): self.theta_x[k + 1],
+                }
+                self.add(g, fl, points)
             m_end = m_next
             while m_end < len(cam.j) and cam.j[m_end] <= k1:
                 m_end += 1
             if m_end > m_next:
-                self.add_camera(g, np.arange(m_next, m_end), k0, R, X, Jr, c)
+                self.add_camera(g, np.arange(m_next, m_end))
                 m_next = m_end
-            self.update(g, values, k1)
+            self.commit(self.update(g, values, k1, remove))
             if on_keyframe:
                 for k in range(k0 + 1, k1 + 1):
                     on_keyframe(k)
+        for _ in range(pb.config.batch_max_iterations):
+            g = gtsam.NonlinearFactorGraph()
+            remove = self.relinearize(g, full=True)
+            if not remove:
+                break
+            self.commit(self.update(g, gtsam.Values(), K - 1, remove))
 
-    def add_camera(self, g, ms, k0, R, X, Jr, c) -> None:
-        """Camera factors with test keyframes in this batch (``R, X, Jr`` from ``k0`` on)."""
-        pb, cam, sx = self.problem, self.problem.camera, self.sx
+    def add_camera(self, g, ms) -> None:
+        """New camera factors (test keyframes in this batch) whose reference is still in the
+        graph; the first ``robust_warmup_measurements`` get unit weight."""
+        pb, cam = self.problem, self.problem.camera
         keep = []
         for m in ms:
             if self.available(int(cam.i[m])):
@@ -151,28 +350,13 @@ class IncrementalGraph:
         if not keep:
             return
         ms = np.array(keep)
-        n = len(ms)
-        R_i, X_i, Jr_i = np.empty((n, 3, 3)), np.empty((n, STATE_DIM)), np.empty((n, 3, 3))
-        for a, m in enumerate(ms):
-            i = int(cam.i[m])
-            if i >= k0:
-                R_i[a], X_i[a], Jr_i[a] = R[i - k0], X[i - k0], Jr[i - k0]
-            else:
-                R_i[a], X_i[a] = self.state(i)
-                Jr_i[a] = so3.right_jacobian(X_i[a, ATT])
-        jl = cam.j[ms] - k0
-        robust = self.camera_added >= pb.config.robust_warmup_measurements
-        factors, w = pb.camera_factors(
-            ms, R_i, R[jl], np.repeat(c[None], n, axis=0), Jr_i, Jr[jl], robust=robust
-        )
-        self.weights[ms] = w
-        self.camera_added += n
-        z_c = c / self.sc
-        for a, (f, m) in enumerate(zip(factors, ms, strict=True)):
-            i, j = int(cam.i[m]), int(cam.j[m])
-            points = {state_key(i): X_i[a] / sx, state_key(j): X[j - k0] / sx}
-            points[const_key(int(pb.block[j]))] = z_c
-            g.add(self.lcf(f, points))
+        self.robust[ms] = self.camera_added >= pb.config.robust_warmup_measurements
+        self.camera_added += len(ms)
+        self.add_camera_at_theta(g, ms)
+
+
+def _split_key(key: int) -> tuple[str, int]:
+    return chr(key >> 56), key & ((1 << 56) - 1)
 
 
 class Isam2Graph(IncrementalGraph):
@@ -186,11 +370,20 @@ class Isam2Graph(IncrementalGraph):
         params.setOptimizationParams(gauss)
         self.isam = gtsam.ISAM2(params)
 
-    def update(self, g, values, k) -> None:
-        self.isam.update(g, values)
+    def update(self, g, values, k, remove):
+        return self.isam.update(g, values, remove)
 
     def estimate(self, key: int) -> np.ndarray:
         return self.isam.calculateEstimateVector(key)
+
+    def linearization_point(self) -> gtsam.Values:
+        return self.isam.getLinearizationPoint()
+
+    def delta(self) -> gtsam.VectorValues:
+        return self.isam.getDelta()
+
+    def full_estimate(self) -> gtsam.Values:
+        return self.isam.calculateEstimate()
 
     def available(self, k: int) -> bool:
         return True

@@ -1,0 +1,83 @@
+"""iSAM2 / fixed-lag relinearisation (diacube.graph.isam): the incremental smoothers end
+where the batch smoother ends, also from a 10 deg initial-attitude prior, and keep the
+rotation about the Earth's spin axis at its prior (docs/design.md §5, §6).
+
+Truth-fed camera on 60 s survey logs; differences in the batch solution's own sigmas.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from diacube.app.summary import earth_axis_sigma_rad, ned_covariance_rad2
+from diacube.graph.config import SmootherConfig
+from diacube.graph.run import run_batch, run_fixed_lag, run_isam2
+from diacube.metrics import attitude_error_n
+from diacube.sim.simulate import simulate_log
+from diacube.testing import truth_fed_rotations
+from diacube.units import DEG
+
+DURATION_S = 60.0
+AGREE_SIGMA = 0.2
+"""Largest |incremental - batch| at the end, in batch sigmas (issue acceptance)."""
+EARTH_AXIS_SIGMA_REL_TOL = 1e-3
+"""Sigma about the Earth's spin axis vs the batch smoother's, relative (before: iSAM2 0.4 %
+below at 120 s with a 1 deg prior, 82 % below with the 10 deg prior)."""
+
+
+def _log(unknown_attitude: bool):
+    if unknown_attitude:
+        # no initial attitude in the log: the 10 deg default prior at identity
+        log = simulate_log(
+            "survey", DURATION_S, 0, images=False, progress=False, initial_ypr_deg=(0, 0, 0)
+        )
+        log = dataclasses.replace(
+            log, sensors=dataclasses.replace(log.sensors, initial_q_nb_wxyz=None)
+        )
+    else:
+        log = simulate_log("survey", DURATION_S, 0, images=False, progress=False)
+    return log, truth_fed_rotations(log, 0)
+
+
+@pytest.fixture(scope="module", params=[False, True], ids=["prior-1deg", "prior-10deg"])
+def case(request):
+    log, rot = _log(request.param)
+    return request.param, log, rot, run_batch(log, rot, SmootherConfig()).keyframes
+
+
+def _differences_in_batch_sigmas(kf, ref) -> dict[str, np.ndarray]:
+    P_n = ned_covariance_rad2(ref.R_nb[-1], ref.P_att_rad2[-1])
+    return {
+        "attitude": attitude_error_n(kf.R_nb[-1], ref.R_nb[-1]) / np.sqrt(np.diag(P_n)),
+        "s": (kf.s[-1] - ref.s[-1]) / np.sqrt(np.diag(ref.P_s[-1])),
+        "b_g": (kf.b_g_radps[-1] - ref.b_g_radps[-1]) / np.sqrt(np.diag(ref.P_bg[-1])),
+        "f_e": np.atleast_1d((kf.f_e[-1] - ref.f_e[-1]) / np.sqrt(ref.var_f_e[-1])),
+    }
+
+
+def test_isam2_ends_at_the_batch_solution(case):
+    _, log, rot, ref = case
+    kf = run_isam2(log, rot, SmootherConfig()).keyframes
+    for name, d in _differences_in_batch_sigmas(kf, ref).items():
+        assert np.all(np.abs(d) < AGREE_SIGMA), f"isam2 - batch, {name}: {d} sigma"
+    lat = log.sensors.latitude_deg * DEG
+    sigma = earth_axis_sigma_rad(kf.R_nb[-1], kf.P_att_rad2[-1], lat)
+    sigma_ref = earth_axis_sigma_rad(ref.R_nb[-1], ref.P_att_rad2[-1], lat)
+    assert sigma == pytest.approx(sigma_ref, rel=EARTH_AXIS_SIGMA_REL_TOL)
+
+
+def test_fixed_lag_keeps_the_earth_axis_at_its_prior_and_ends_near_batch(case):
+    """The fixed-lag smoother marginalises its past at the linearisation point of that
+    moment (the keys next to the marginal keep it): its sigma about the Earth's axis stays
+    the batch one; its end agrees with batch within 0.2 sigma from the 1 deg prior (from
+    the 10 deg prior the marginalised first seconds were linearised far from the answer)."""
+    unknown, log, rot, ref = case
+    kf = run_fixed_lag(log, rot, SmootherConfig(fixed_lag_s=20.0)).keyframes
+    lat = log.sensors.latitude_deg * DEG
+    sigma = earth_axis_sigma_rad(kf.R_nb[-1], kf.P_att_rad2[-1], lat)
+    sigma_ref = earth_axis_sigma_rad(ref.R_nb[-1], ref.P_att_rad2[-1], lat)
+    assert sigma == pytest.approx(sigma_ref, rel=EARTH_AXIS_SIGMA_REL_TOL)
+    if not unknown:
+        for name, d in _differences_in_batch_sigmas(kf, ref).items():
+            assert np.all(np.abs(d) < AGREE_SIGMA), f"fixed-lag - batch, {name}: {d} sigma"
