@@ -81,3 +81,23 @@ def test_fixed_lag_keeps_the_earth_axis_at_its_prior_and_ends_near_batch(case):
     if not unknown:
         for name, d in _differences_in_batch_sigmas(kf, ref).items():
             assert np.all(np.abs(d) < AGREE_SIGMA), f"fixed-lag - batch, {name}: {d} sigma"
+
+
+EARTH_AXIS_GROWTH_REL_TOL = 2e-3
+"""Growth of the sigma about the Earth's spin axis above the prior over 60 s, relative
+(the relative error accumulated about that axis: 2e-4 measured)."""
+
+
+def test_batch_keeps_the_earth_axis_at_its_prior(case):
+    """Without accelerometers no sensor sees rotation about the Earth's spin axis: the
+    batch smoother's sigma there is the prior's at the first keyframe and no smaller
+    anywhere (docs/design.md §6)."""
+    unknown, log, _, ref = case
+    cfg = SmootherConfig()
+    prior_deg = (
+        cfg.unknown_attitude_sigma_deg if unknown else log.sensors.initial_attitude_sigma_deg
+    )
+    sigma = earth_axis_sigma_rad(ref.R_nb, ref.P_att_rad2, log.sensors.latitude_deg * DEG)
+    ratio = sigma / (prior_deg * DEG)
+    assert ratio.min() >= 1.0 - EARTH_AXIS_SIGMA_REL_TOL, f"fell to {ratio.min():.5f} of the prior"
+    assert ratio.max() <= 1.0 + EARTH_AXIS_GROWTH_REL_TOL, f"grew to {ratio.max():.5f}"
