@@ -1,11 +1,13 @@
 """Run configuration: one dataclass per module, composed into :class:`RunConfig`, read from TOML.
 
 A TOML file has sections ``[smoother]``, ``[ekf]``, ``[frontend]`` whose keys equal the
-field names of the module configs, and optionally ``[sensors.primary]``,
+field names of the module configs, ``[noise]`` (:class:`diacube.noise.ProcessNoise`, the
+process noise shared by the smoothers and the EKF), and optionally ``[sensors.primary]``,
 ``[sensors.secondary]``, ``[sensors.camera]`` (fields of :class:`diacube.sensors.GyroSpec` /
 :class:`~diacube.sensors.CameraSpec`) that override the log's ``diacube.sensors`` record,
 for example with noise figures from ``diacube allan``. An unknown section or key is an
-error naming the file and key.
+error naming the file and key; a noise key of the former ``[smoother]`` / ``[ekf]`` sections
+is an error saying where it moved (:data:`MOVED_KEYS`).
 """
 
 import dataclasses
@@ -17,9 +19,22 @@ from diacube.ekf.config import EkfConfig
 from diacube.errors import ConfigError
 from diacube.frontend.config import FrontendConfig
 from diacube.graph.config import SmootherConfig
+from diacube.noise import ProcessNoise
 from diacube.sensors import CameraSpec, GyroSpec, SensorSpec, override_spec
 
 _SENSOR_SECTIONS = {"primary": GyroSpec, "secondary": GyroSpec, "camera": CameraSpec}
+
+MOVED_KEYS = {
+    ("smoother", "drift_rw_dph_per_rth"): "moved to [noise] drift_rw_dph_per_rth",
+    ("smoother", "scale_factor_rw_ppm_per_rth"): "moved to [noise] scale_factor_rw_ppm_per_rth",
+    ("ekf", "scale_factor_rw_ppm_per_rth"): "moved to [noise] scale_factor_rw_ppm_per_rth",
+    ("ekf", "drift_rw_scale"): (
+        "replaced by [noise] drift_rw_dph_per_rth (deg/h/sqrt(h); negative: the data sheet's)"
+    ),
+    ("smoother", "noise"): "the process noise is the [noise] section",
+    ("ekf", "noise"): "the process noise is the [noise] section",
+}
+"""(section, key) of former keys -> where the value goes now."""
 
 
 @dataclass(frozen=True)
@@ -28,6 +43,8 @@ class RunConfig:
 
     Attributes:
         smoother, ekf, frontend: the module configs.
+        noise: process noise shared by the smoothers and the EKF; it replaces the ``noise``
+            of ``smoother`` and ``ekf``, so both sections always carry this one.
         sensor_overrides: per sensor ('primary', 'secondary', 'camera'), field values that
             replace those of the log's sensor record.
     """
@@ -36,6 +53,12 @@ class RunConfig:
     ekf: EkfConfig = field(default_factory=EkfConfig)
     frontend: FrontendConfig = field(default_factory=FrontendConfig)
     sensor_overrides: dict[str, dict[str, float]] = field(default_factory=dict)
+    noise: ProcessNoise = field(default_factory=ProcessNoise)
+
+    def __post_init__(self) -> None:
+        for name in ("smoother", "ekf"):
+            section = getattr(self, name)
+            object.__setattr__(self, name, dataclasses.replace(section, noise=self.noise))
 
     def apply_sensor_overrides(self, spec: SensorSpec) -> SensorSpec:
         """``spec`` with the overrides of this config applied."""
@@ -52,7 +75,12 @@ def load_config(path: str | Path) -> RunConfig:
         raise ConfigError("file not found", str(path)) from exc
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"invalid TOML ({exc})", str(path)) from exc
-    sections = {"smoother": SmootherConfig, "ekf": EkfConfig, "frontend": FrontendConfig}
+    sections = {
+        "smoother": SmootherConfig,
+        "ekf": EkfConfig,
+        "frontend": FrontendConfig,
+        "noise": ProcessNoise,
+    }
     kwargs = {}
     for name, table in data.items():
         if name == "sensors":
@@ -85,6 +113,8 @@ def _check_table(cls, table, path: Path, name: str) -> dict:
     table = _as_table(table, path, name)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     for key, value in table.items():
+        if (name, key) in MOVED_KEYS:
+            raise ConfigError(MOVED_KEYS[name, key], str(path), f"{name}.{key}")
         if key not in fields:
             raise ConfigError(f"unknown key {key!r}", str(path), f"{name}.{key}")
         default = getattr(cls(), key)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
-from diacube.frames import so3_exp, so3_log
+from diacube import so3
 from diacube.frontend.config import FrontendConfig
 from diacube.relative_rotations import RelativeRotations
 from diacube.sensors import SensorSpec
@@ -34,7 +34,7 @@ def expected_theta_meas(
     """``theta_expected_c`` (M, 3), rad, from the truth attitude ``R_nb`` at any times."""
     R_nc_ref = np.asarray(attitude_at(rotations.t_ref_s)) @ R_bc
     R_nc_test = np.asarray(attitude_at(rotations.t_test_s)) @ R_bc
-    theta_true = so3_log(np.swapaxes(R_nc_ref, -1, -2) @ R_nc_test)
+    theta_true = so3.log(np.swapaxes(R_nc_ref, -1, -2) @ R_nc_test)
     return theta_true / np.array([1.0 + focal_error, 1.0 + focal_error, 1.0])
 
 
@@ -60,13 +60,13 @@ def survey_attitude(
 ) -> Callable[[np.ndarray], np.ndarray]:
     """``R_nb(t) = R_0 Exp(a sin(2 pi f t))``: smooth rotations about all three body axes
     (rates up to about 12 deg/s with the defaults)."""
-    R0 = so3_exp(np.array([0.2, -0.3, 0.7]))
+    R0 = so3.exp(np.array([0.2, -0.3, 0.7]))
     amp = np.asarray(amplitude_deg, float) * DEG
     fr = np.asarray(freq_hz, float)
 
     def attitude_at(t_s: np.ndarray) -> np.ndarray:
         t = np.atleast_1d(np.asarray(t_s, float))
-        return R0 @ so3_exp(amp * np.sin(2 * np.pi * fr * t[:, None]))
+        return R0 @ so3.exp(amp * np.sin(2 * np.pi * fr * t[:, None]))
 
     return attitude_at
 

@@ -12,7 +12,6 @@ import dataclasses
 import os
 import shutil
 import tempfile
-import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -86,7 +85,9 @@ def prepare_log(
     topic_overrides: Sequence[str] | None = None,
     progress: bool = True,
 ) -> PreparedLog:
-    """Read the config and the log, apply the sensor overrides, run the frontend (cached).
+    """Read the config and the log, apply the sensor overrides (the one place they are
+    applied: the frontend, the estimators and the summary all see them), run the frontend
+    (cached).
 
     Args:
         log_path: MCAP log.
@@ -120,14 +121,9 @@ def prepare_log(
 def run_estimator(
     name: str, log: Log, rotations: RelativeRotations | None, config: RunConfig
 ) -> EstimationResult:
-    """Run one estimator; the wall-clock time fills ``runtime_s`` when it reports none."""
-    run = get_estimator(name)
-    start = time.perf_counter()
-    result = run(log, rotations, config)
-    wall_s = time.perf_counter() - start
-    if not result.runtime_s > 0:
-        result = dataclasses.replace(result, runtime_s=wall_s)
-    return result
+    """Run one registered estimator (it measures its own ``runtime_s``,
+    :mod:`diacube.estimator_base`)."""
+    return get_estimator(name)(log, rotations, config)
 
 
 def without_pixels(log: Log) -> Log:

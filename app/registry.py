@@ -2,12 +2,12 @@
 
 :func:`get_estimator` returns ``run(log, rotations, config) -> EstimationResult`` where
 ``rotations`` are the camera relative rotations (None when the log has no camera) and
-``config`` a :class:`~diacube.app.config.RunConfig`: the sensor overrides are applied to the
-log's sensor record once, here, and the estimator gets its own config section
-(``smoother`` or ``ekf``). Entries are imported lazily so ``diacube --help`` stays fast.
+``config`` a :class:`~diacube.app.config.RunConfig`, of which the estimator gets its own
+section (``smoother`` or ``ekf``). The log's sensor record must already carry the config's
+sensor overrides: :func:`diacube.app.pipeline.prepare_log` applies them, once, when it reads
+the log. Entries are imported lazily so ``diacube --help`` stays fast.
 """
 
-import dataclasses
 import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -78,7 +78,6 @@ def get_estimator(name: str) -> Callable:
     solve = getattr(importlib.import_module(module), func)
 
     def run(log, rotations, config):
-        log = dataclasses.replace(log, sensors=config.apply_sensor_overrides(log.sensors))
         return solve(log, rotations, getattr(config, entry.section))
 
     run.__name__ = run.__qualname__ = func

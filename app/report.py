@@ -15,8 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from diacube import so3
 from diacube.app.summary import AXES_YPR, COMPARISON_COLUMNS, attitude_error_rad, comparison_rows
-from diacube.frames import attitude_error_ypr, so3_exp
+from diacube.frames import attitude_error_ypr
 from diacube.relative_rotations import RelativeRotations
 from diacube.results import EstimationResult
 from diacube.streams import Log
@@ -63,8 +64,8 @@ def ypr_sigma_rad(R_nb: np.ndarray, P_att_rad2: np.ndarray) -> np.ndarray:
     for i in range(3):
         step = np.zeros(3)
         step[i] = JACOBIAN_STEP_RAD
-        plus = R_nb @ so3_exp(step)
-        minus = R_nb @ so3_exp(-step)
+        plus = R_nb @ so3.exp(step)
+        minus = R_nb @ so3.exp(-step)
         J[:, :, i] = attitude_error_ypr(plus, minus) / (2.0 * JACOBIAN_STEP_RAD)
     P = J @ np.asarray(P_att_rad2, dtype=float) @ np.transpose(J, (0, 2, 1))
     return np.sqrt(np.maximum(np.diagonal(P, axis1=1, axis2=2), 0.0))

@@ -14,10 +14,10 @@ import time
 
 import numpy as np
 
+from diacube import so3
 from diacube.app.config import RunConfig
 from diacube.app.registry import ESTIMATORS, get_estimator
 from diacube.benchmarks.rows import BenchRow
-from diacube.frames import so3_log
 from diacube.sim.simulate import simulate_log
 from diacube.testing import truth_attitude_at, truth_fed_rotations
 from diacube.units import DEG, DPH, HOUR, PPM
@@ -44,7 +44,7 @@ def _accuracy(log, result) -> dict[str, float]:
     truth = log.truth.errors
     ds = truth.scale_factor_ppm * PPM - k.s
     db = truth.drift_dph * DPH - k.b_g_radps
-    att = so3_log(np.einsum("kji,kjl->kil", k.R_nb, truth_attitude_at(log, k.t_s)))
+    att = so3.log(np.einsum("kji,kjl->kil", k.R_nb, truth_attitude_at(log, k.t_s)))
     inside = [
         np.abs(e) <= 3.0 * np.sqrt(np.einsum("kii->ki", P))
         for e, P in ((ds, k.P_s), (db, k.P_bg), (att, k.P_att_rad2))

@@ -24,9 +24,9 @@ import time
 import cv2
 import numpy as np
 
+from diacube import so3
 from diacube.app import frontend_evaluation as evaluation
 from diacube.benchmarks.rows import BenchRow
-from diacube.frames import so3_log
 from diacube.frontend.bearings import CameraModel
 from diacube.frontend.config import FrontendConfig
 from diacube.frontend.pipeline import FrontendTiming, decode, run_frontend
@@ -95,12 +95,12 @@ def _alternatives(run: evaluation.RenderedRun, n_pairs: int) -> dict[str, tuple]
             rng,
         )
         t_k += time.perf_counter() - s
-        errs_k.append(so3_log(fit.R_cref_ctest) - expected[i])
+        errs_k.append(so3.log(fit.R_cref_ctest) - expected[i])
         s = time.perf_counter()
         E, _ = cv2.findEssentialMat(p0, p1, K, cv2.RANSAC, 0.999, cfg.ransac_threshold_px)
         _, R21, _, _ = cv2.recoverPose(E[:3], p0, p1, K)
         t_e += time.perf_counter() - s
-        errs_e.append(so3_log(R21.T) - expected[i])
+        errs_e.append(so3.log(R21.T) - expected[i])
     n = len(pairs)
     out["klt_kabsch"] = ((t_track + t_k) / n, np.array(errs_k))
     out["essential"] = ((t_track + t_e) / n, np.array(errs_e))
@@ -128,7 +128,7 @@ def _alternatives(run: evaluation.RenderedRun, n_pairs: int) -> dict[str, tuple]
         H_full = np.linalg.inv(S) @ H.astype(float) @ S  # test px -> reference px
         M = np.linalg.inv(K) @ H_full @ K  # ~ R_cref_ctest^T up to scale
         R = kabsch(M.T[None], np.eye(3)[None])[0].T  # nearest rotation to M, transposed
-        errs.append(so3_log(R) - expected[i])
+        errs.append(so3.log(R) - expected[i])
     out["ecc"] = (t_ecc / n, np.array(errs))
     return out
 

@@ -25,9 +25,9 @@ from diacube.frontend.pipeline import decode
 from diacube.logs import ros2_schemas
 from diacube.logs.reader import read_log
 from diacube.logs.topics import TopicMap
-from diacube.logs.writer import imu_values, stamps_ns, write_log
+from diacube.logs.writer import imu_values, write_log
 from diacube.sim.simulate import simulate_log
-from diacube.units import HOUR
+from diacube.units import HOUR, stamps_ns
 
 READ_IMU_TARGET_MSG_PER_S = 100_000.0
 """Target: reading >= 100,000 Imu messages/s."""

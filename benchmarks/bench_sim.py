@@ -18,8 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
+from diacube import so3
 from diacube.benchmarks.rows import BenchRow
-from diacube.frames import earth_rate_n, matrix_from_ypr, so3_exp
+from diacube.frames import earth_rate_n, matrix_from_ypr
 from diacube.logs.writer import write_log
 from diacube.sim.scenarios import get_scenario
 from diacube.sim.simulate import simulate_log
@@ -55,9 +56,9 @@ def _consistency_rad(log) -> float:
     """Sample-by-sample integration of the true rates vs the truth's last attitude."""
     truth = log.truth
     dt = 1.0 / log.sensors.primary.rate_hz
-    E_T = so3_exp(-earth_rate_n(log.sensors.latitude_deg * DEG) * dt)
+    E_T = so3.exp(-earth_rate_n(log.sensors.latitude_deg * DEG) * dt)
     R = truth.R_nb[0]
-    for D in so3_exp(truth.omega_b_radps[:-1] * dt):
+    for D in so3.exp(truth.omega_b_radps[:-1] * dt):
         R = E_T @ R @ D
     M = R.T @ truth.R_nb[-1]
     return float(np.linalg.norm([M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1]]) / 2)

@@ -14,7 +14,6 @@ yaw/pitch/roll of ``R_nb``. Attitude kinematics with Earth rate:
 ``R_nb(t+dt) = Exp(-omega_ie_n dt) R_nb(t) Exp(omega_ib_b dt)``.
 """
 
-import math
 from collections.abc import Callable
 
 import numpy as np
@@ -30,84 +29,6 @@ DEFAULT_SECONDARY_AXIS_B = np.full(3, 1.0 / np.sqrt(3.0))
 def earth_rate_n(latitude_rad: float) -> np.ndarray:
     """Earth rate in NED: ``OMEGA_E [cos(lat), 0, -sin(lat)]`` (rad/s, shape (3,))."""
     return OMEGA_E_RADPS * np.array([np.cos(latitude_rad), 0.0, -np.sin(latitude_rad)])
-
-
-def skew(v: np.ndarray) -> np.ndarray:
-    """Cross-product matrix ``[v]x`` with ``skew(a) @ b == cross(a, b)``."""
-    x, y, z = v
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-
-
-def skew_batch(v: np.ndarray) -> np.ndarray:
-    """Cross-product matrices of vectors (..., 3) -> (..., 3, 3)."""
-    v = np.asarray(v, dtype=float)
-    out = np.zeros((*v.shape, 3))
-    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
-    return out
-
-
-def exp_one(phi: np.ndarray) -> np.ndarray:
-    """``Exp(phi)`` of ONE rotation vector (3,) by Rodrigues' formula, (3, 3).
-
-    ``Exp = I + (sin t / t) K + ((1 - cos t) / t^2) K^2``, ``K = [phi]x``, ``t = |phi|``. For hot
-    loops over single rotations, where the vectorised :func:`so3_exp` costs ~20 us per call.
-    """
-    x, y, z = np.asarray(phi, dtype=float).tolist()  # Python floats: no numpy scalar overhead
-    t2 = x * x + y * y + z * z
-    if t2 < 1e-8:
-        a, b = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
-    else:
-        t = math.sqrt(t2)
-        a, b = math.sin(t) / t, (1.0 - math.cos(t)) / t2
-    # I + a K + b K^2 written out (K^2 = phi phi^T - t^2 I).
-    bxy, bxz, byz = b * x * y, b * x * z, b * y * z
-    return np.array(
-        [
-            [1.0 - b * (y * y + z * z), bxy - a * z, bxz + a * y],
-            [bxy + a * z, 1.0 - b * (x * x + z * z), byz - a * x],
-            [bxz - a * y, byz + a * x, 1.0 - b * (x * x + y * y)],
-        ]
-    )
-
-
-def log_one(R: np.ndarray) -> np.ndarray:
-    """``Log(R)`` of ONE rotation matrix, rad, (3,); angles near pi go through :func:`so3_log`."""
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = np.asarray(R, dtype=float).tolist()
-    cos_t = 0.5 * (r00 + r11 + r22 - 1.0)
-    if cos_t < -0.99:
-        return so3_log(R)
-    t = math.acos(min(1.0, cos_t))
-    k = 0.5 * (1.0 + t * t / 6.0 if t < 1e-4 else t / math.sin(t))
-    return np.array([k * (r21 - r12), k * (r02 - r20), k * (r10 - r01)])
-
-
-def right_jacobian_inv_one(phi: np.ndarray) -> np.ndarray:
-    """``Jr^-1(phi) = I + K/2 + (1/t^2 - (1 + cos t) / (2 t sin t)) K^2`` of ONE rotation
-    vector (3,) (Forster et al. 2017): ``Exp(phi + Jr^-1 d) = Exp(phi) Exp(d)`` to first order."""
-    K = skew(phi)
-    t = math.sqrt(float(phi @ phi))
-    if t < 1e-4:
-        c = 1.0 / 12.0 + t**2 / 720.0
-    else:
-        c = 1.0 / t**2 - (1.0 + math.cos(t)) / (2.0 * t * math.sin(t))
-    return np.eye(3) + 0.5 * K + c * (K @ K)
-
-
-def so3_exp(theta: np.ndarray) -> np.ndarray:
-    """Rotation vector(s) (..., 3) to rotation matrix(es) (..., 3, 3)."""
-    return (
-        Rotation.from_rotvec(np.asarray(theta, dtype=float).reshape(-1, 3))
-        .as_matrix()
-        .reshape((*np.shape(theta)[:-1], 3, 3))
-    )
-
-
-def so3_log(R: np.ndarray) -> np.ndarray:
-    """Rotation matrix(es) (..., 3, 3) to rotation vector(s) (..., 3)."""
-    R = np.asarray(R, dtype=float)
-    return Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec().reshape((*R.shape[:-2], 3))
 
 
 def quat_wxyz_from_matrix(R: np.ndarray) -> np.ndarray:

@@ -17,13 +17,13 @@ covariance is honest (:func:`average_nees_interval`).
 import numpy as np
 from scipy import stats
 
-from diacube.frames import so3_log
+from diacube import so3
 
 
 def attitude_error_n(R_nb_est: np.ndarray, R_nb_true: np.ndarray) -> np.ndarray:
     """Rotation-vector attitude error in NED, rad: ``Log(R_est R_true^T)``, shape (..., 3)."""
     R_err = np.einsum("...ij,...kj->...ik", R_nb_est, R_nb_true)
-    return so3_log(R_err)
+    return so3.log(R_err)
 
 
 def relative_attitude_error(R_nb_est: np.ndarray, R_nb_true: np.ndarray) -> np.ndarray:
@@ -31,7 +31,7 @@ def relative_attitude_error(R_nb_est: np.ndarray, R_nb_true: np.ndarray) -> np.n
     ``Log((R_true0^T R_true)^T (R_est0^T R_est))``."""
     rel_true = np.einsum("ji,njk->nik", R_nb_true[0], R_nb_true)
     rel_est = np.einsum("ji,njk->nik", R_nb_est[0], R_nb_est)
-    return so3_log(np.einsum("nji,njk->nik", rel_true, rel_est))
+    return so3.log(np.einsum("nji,njk->nik", rel_true, rel_est))
 
 
 def earth_axis_n(latitude_rad: float) -> np.ndarray:

@@ -8,6 +8,10 @@ Sample-time convention for rates: ``omega[k]`` stamped ``t_s[k]`` is the (consta
 ``R_nb(t[k+1]) = Exp(-omega_ie_n dt) R_nb(t[k]) Exp(omega_b[k] dt)``, ``dt = t[k+1] - t[k]``.
 Simulated gyros output exactly that equivalent rate (the delta angle over the interval
 divided by dt), so integrating noise-free rates reproduces the truth attitude.
+
+Gaps: a sample interval longer than :data:`GAP_FACTOR` times the stream's median interval
+(:func:`gap_mask`). The reader reports them, and the EKF and the smoothers apply no delta
+over a secondary gap: all three use this one rule, so they see the same inputs.
 """
 
 from dataclasses import dataclass, field
@@ -15,6 +19,21 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from diacube.sensors import SensorErrors, SensorSpec
+
+GAP_FACTOR = 3.0
+"""A sample interval longer than this many times the median interval is a gap."""
+
+
+def gap_mask(t: np.ndarray) -> np.ndarray:
+    """Per sample interval ``[t[k], t[k+1])``: ``dt_k > GAP_FACTOR median(dt)``, (N-1,) bool.
+
+    ``t`` sorted, in any unit (float seconds or integer ns); no gaps when the median is 0.
+    """
+    dt = np.diff(np.asarray(t))
+    med = float(np.median(dt)) if len(dt) else 0.0
+    if not med > 0.0:
+        return np.zeros(len(dt), dtype=bool)
+    return dt > GAP_FACTOR * med
 
 
 def _check(name: str, value: np.ndarray, shape: tuple) -> np.ndarray:

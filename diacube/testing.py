@@ -5,10 +5,13 @@ rotations from a simulated log's TRUTH attitude, with the focal error applied an
 realistic noise, so estimators can be tested independently of image processing.
 """
 
+from collections.abc import Callable
+
 import numpy as np
 
+from diacube import so3
 from diacube.errors import EstimationError
-from diacube.frames import rotation_interpolator, so3_exp, so3_log
+from diacube.frames import rotation_interpolator
 from diacube.relative_rotations import RelativeRotations
 from diacube.streams import Log
 from diacube.units import DEG, PPM
@@ -82,7 +85,7 @@ def truth_fed_rotations(
     t_ref, t_test, theta = [], [], []
     i = 0
     for j in range(1, len(t_frames_s)):
-        theta_true = so3_log(R_nc[i].T @ R_nc[j])
+        theta_true = so3.log(R_nc[i].T @ R_nc[j])
         t_ref.append(t_frames_s[i])
         t_test.append(t_frames_s[j])
         theta.append(unscale * theta_true + sigma * rng.standard_normal(3))
@@ -104,4 +107,25 @@ def truth_fed_rotations(
 
 def rotation_from_measurement(theta_meas_c: np.ndarray, f_e: float) -> np.ndarray:
     """``Exp(diag(1 + f_e, 1 + f_e, 1) theta_meas_c)``: the corrected camera rotation (3, 3)."""
-    return so3_exp(np.array([1.0 + f_e, 1.0 + f_e, 1.0]) * theta_meas_c)
+    return so3.exp(np.array([1.0 + f_e, 1.0 + f_e, 1.0]) * theta_meas_c)
+
+
+def numerical_jacobian(
+    f: Callable[[np.ndarray], np.ndarray], x: np.ndarray, eps: float = 1e-6
+) -> np.ndarray:
+    """Central-difference Jacobian ``d f / d x`` at ``x``: ``(f(x + eps e_j) - f(x - eps e_j)) / 2 eps``.
+
+    Args:
+        f: maps a vector (n,) to an array of any shape S.
+        x: the point, (n,).
+        eps: step, in the unit of ``x``.
+
+    Returns:
+        (*S, n): the derivative with respect to ``x[j]`` in the last axis.
+    """
+    x = np.asarray(x, dtype=float)
+    cols = [
+        (np.asarray(f(x + eps * e)) - np.asarray(f(x - eps * e))) / (2.0 * eps)
+        for e in np.eye(len(x))
+    ]
+    return np.stack(cols, axis=-1)

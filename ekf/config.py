@@ -1,7 +1,8 @@
 """EKF configuration (section ``[ekf]`` of a run config TOML)."""
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+from diacube.noise import ProcessNoise
 from diacube.validation import bounded, check_fields
 
 
@@ -15,11 +16,6 @@ class EkfConfig:
             elapsed interval is applied, the estimated errors are fed back into the
             corrected rates and the attitude, and the error state is reset.
         loop_at_camera_frames: close the loop at every accepted camera test time as well.
-        drift_rw_scale: multiplier on the drift random-walk density (variance per second)
-            derived from the data sheet as the smoothers do (rate random walk plus the
-            bias-instability Gauss-Markov driving density ``2 B^2 / T``); 0 makes the
-            drifts constant.
-        scale_factor_rw_ppm_per_rth: random walk of the primary scale factors, ppm/sqrt(h).
         camera_reference_share: fraction of each camera measurement's covariance that is the
             reference image's own error, common to all measurements from that reference; it
             is carried by the reference clone (so those measurements are correlated) and the
@@ -28,15 +24,16 @@ class EkfConfig:
             attitude (the filter then starts from identity and warns), deg.
         max_clones: largest number of simultaneous camera reference clones; a reference
             beyond it is not cloned and its measurements are rejected (counted).
+        noise: drift and scale-factor random walks, shared with the smoothers (``[noise]``);
+            the secondary drift's random walk is its data sheet's.
     """
 
     loop_rate_hz: float = bounded(10.0, 0.0, 10000.0, lo_open=True)
     loop_at_camera_frames: bool = False
-    drift_rw_scale: float = bounded(1.0, 0.0, None)
-    scale_factor_rw_ppm_per_rth: float = bounded(0.0, 0.0, None)
     camera_reference_share: float = bounded(0.0, 0.0, 1.0, hi_open=True)
     unknown_attitude_sigma_deg: float = bounded(10.0, 0.0, 180.0, lo_open=True)
     max_clones: int = bounded(4, 1, 1000)
+    noise: ProcessNoise = field(default_factory=ProcessNoise)
 
     def __post_init__(self) -> None:
         check_fields(self)

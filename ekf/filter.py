@@ -1,9 +1,9 @@
 """The patent's closed-loop error-state Kalman filter (EP 3403054 section D, figs. 4-6).
 
-Error state (right attitude perturbation ``R_true = R_nom Exp(dtheta)``, true minus
-estimated for the sensor errors), with stochastic clones of the attitude error at the
-camera reference times appended:
-``x = [dtheta (3), ds (3), db_g (3), ds_h, db_h, df_e, y, c_1 (3), ..., c_m (3)]``.
+This module is the event loop. Error state with stochastic clones of the attitude error at
+the camera reference times (:mod:`diacube.ekf.state`):
+``x = [dtheta (3), ds (3), db_g (3), ds_h, db_h, df_e, y, c_1 (3), ..., c_m (3)]``;
+the update rows of the observations are built in :mod:`diacube.ekf.updates`.
 
 - Propagation at the gyro rate with the corrected rates (claim 14) or the recomposed triad
   (claim 16, fig. 6) and the Earth rate, in closed form per interval
@@ -27,42 +27,30 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from diacube import so3
 from diacube.ekf.config import EkfConfig
-from diacube.ekf.observations import delta_observation, linearize_camera
-from diacube.ekf.propagation import exp_and_right_jacobian, propagate_interval
-from diacube.ekf.timeline import build_timeline, gap_mask, running_integral
+from diacube.ekf.propagation import propagate_interval
+from diacube.ekf.state import (
+    BH,
+    FE,
+    MAX_CLONES,
+    N_BASE,
+    SH,
+    KeyframeLog,
+    initial_state,
+)
+from diacube.ekf.timeline import build_timeline, running_integral
+from diacube.ekf.updates import UpdateRows, camera_rows, delta_rows, stack_rows
 from diacube.errors import ConfigError
-from diacube.factors.random_walk import drift_rw_density
-from diacube.frames import earth_rate_n, exp_one, skew
+from diacube.estimator_base import REFERENCE_NOT_CLONED
+from diacube.frames import earth_rate_n
 from diacube.fusion import fuse_secondary
+from diacube.noise import data_sheet_drift_density
 from diacube.relative_rotations import RelativeRotations
-from diacube.results import CameraStats, KeyframeStates
-from diacube.sensors import GyroSpec, SensorSpec
-from diacube.units import DEG, DPH, DPRH, PPM
-
-ATT = slice(0, 3)
-S = slice(3, 6)
-BG = slice(6, 9)
-SH, BH, FE, Y = 9, 10, 11, 12
-E = slice(3, 11)
-N_BASE = 13
-_ATT_Y = np.ix_([0, 1, 2, Y], [0, 1, 2, Y])
-_DIAG_RW = (np.r_[S, BG, BH], np.r_[S, BG, BH])
-NOT_CLONED = "reference not cloned (ekf.max_clones references open)"
-MAX_CLONES = 32
-"""Upper bound of ``EkfConfig.max_clones``."""
-_EYE = {n: np.eye(n) for n in range(N_BASE, N_BASE + 3 * MAX_CLONES + 1, 3)}
-
-
-def drift_psd(spec: GyroSpec, scale: float) -> float:
-    """Random-walk density of a drift, (rad/s)^2/s, times ``scale``.
-
-    The data sheet is read as the smoothers read it
-    (:func:`diacube.factors.random_walk.drift_rw_density`: rate random walk plus the
-    bias instability as a Gauss-Markov driving density ``2 B^2 / T``), so the EKF and the
-    factor graphs compare on the same noise model.
-    """
-    return scale * drift_rw_density(spec) ** 2
+from diacube.results import KeyframeStates
+from diacube.sensors import SensorSpec
+from diacube.streams import gap_mask
+from diacube.units import DPRH
 
 
 @dataclass(frozen=True)
@@ -90,90 +78,10 @@ class FilterOutput:
     omega_corrected_b_radps: np.ndarray
     omega_fused_b_radps: np.ndarray
     R_nb_gyro: np.ndarray
-    camera: CameraStats
+    camera_used: int
+    camera_rejected: dict[str, int]
     delta_updates: int
     warnings: tuple[str, ...]
-
-
-@dataclass
-class _State:
-    """Mutable filter state (nominal values, error state, covariance, clones)."""
-
-    R_nb: np.ndarray
-    s: np.ndarray
-    b_g: np.ndarray
-    s_h: float
-    b_h: float
-    f_e: float
-    x: np.ndarray
-    P: np.ndarray
-    clone_R: dict
-    clone_slot: dict
-
-    def feedback(self) -> None:
-        """Inject the error state into the nominal values and reset it (steps 212, 216)."""
-        x = self.x
-        if not x.any():
-            return
-        G = _EYE[len(x)].copy()
-        self.R_nb = self.R_nb @ exp_one(x[ATT])
-        G[ATT, ATT] -= 0.5 * skew(x[ATT])
-        for key, i in self.clone_slot.items():
-            self.clone_R[key] = self.clone_R[key] @ exp_one(x[i : i + 3])
-            G[i : i + 3, i : i + 3] -= 0.5 * skew(x[i : i + 3])
-        self.s = self.s + x[S]
-        self.b_g = self.b_g + x[BG]
-        self.s_h += x[SH]
-        self.b_h += x[BH]
-        self.f_e += x[FE]
-        self.P = G @ self.P @ G.T
-        self.x = np.zeros_like(x)
-
-    def reset_accumulator(self) -> None:
-        """Start a new delta interval: ``y = 0`` exactly."""
-        self.x[Y] = 0.0
-        self.P[Y, :] = 0.0
-        self.P[:, Y] = 0.0
-
-    def add_clone(self, key: float, reference_cov_b: np.ndarray) -> None:
-        """Stochastic clone of the attitude error (and nominal attitude) at a reference time.
-
-        ``reference_cov_b`` (rad^2, body axes) is the reference image's own error, common to
-        every measurement from it: it is added to the clone only, so those measurements are
-        correlated through the clone instead of being taken as independent.
-        """
-        n = len(self.x)
-        J = np.zeros((n + 3, n))
-        J[:n, :n] = np.eye(n)
-        J[n:, ATT] = np.eye(3)
-        self.P = J @ self.P @ J.T
-        self.P[n:, n:] += reference_cov_b
-        self.x = J @ self.x
-        self.clone_R[key] = self.R_nb.copy()
-        self.clone_slot[key] = n
-
-    def remove_clone(self, key: float) -> None:
-        """Marginalise a clone whose measurements are all processed."""
-        i = self.clone_slot.pop(key)
-        del self.clone_R[key]
-        keep = np.r_[0:i, i + 3 : len(self.x)]
-        self.P = self.P[np.ix_(keep, keep)]
-        self.x = self.x[keep]
-        for k, j in self.clone_slot.items():
-            if j > i:
-                self.clone_slot[k] = j - 3
-
-    def update(self, H: np.ndarray, innovation: np.ndarray, R: np.ndarray, gain_mask) -> None:
-        """Schmidt-Kalman update (Joseph form): consider states (``gain_mask`` False) keep
-        their estimate; their uncertainty stays in ``P`` and weighs the others' gains."""
-        PHt = self.P @ H.T
-        S_inv = np.linalg.inv(H @ PHt + R)
-        K = PHt @ S_inv
-        K[~gain_mask[: len(self.x)]] = 0.0
-        nu = innovation - H @ self.x
-        self.x = self.x + K @ nu
-        IKH = _EYE[len(self.x)] - K @ H
-        self.P = IKH @ self.P @ IKH.T + K @ R @ K.T
 
 
 def run_filter(
@@ -192,7 +100,8 @@ def run_filter(
         t_gyro_s: primary sample times, s, (N,).
         omega_meas_b_radps: raw primary rates, rad/s, (N, 3).
         secondary: ``(t_s, omega_h_radps)`` of the secondary gyro, or None.
-        rotations: camera relative rotations (all, rejected included), or None.
+        rotations: the accepted camera measurements inside the primary span
+            (:func:`diacube.estimator_base.select_camera`), or None.
         spec: sensor data sheets (overrides applied).
         R_nb0: initial attitude, (3, 3).
         config: filter options.
@@ -203,9 +112,9 @@ def run_filter(
     t0, t_end = float(t_gyro_s[0]), float(t_gyro_s[-1])
     sigma_p = spec.primary.arw_dprh * DPRH
     sigma_h = spec.secondary.arw_dprh * DPRH
-    q_b = drift_psd(spec.primary, config.drift_rw_scale)
-    q_bh = drift_psd(spec.secondary, config.drift_rw_scale)
-    q_s = (config.scale_factor_rw_ppm_per_rth * PPM / 60.0) ** 2
+    q_b = config.noise.drift_density(spec.primary) ** 2
+    q_bh = data_sheet_drift_density(spec.secondary) ** 2
+    q_s = config.noise.scale_factor_density**2
     q_rw = np.array([q_s] * 3 + [q_b] * 3 + [q_bh])
 
     # --- events -----------------------------------------------------------------------------
@@ -216,11 +125,11 @@ def run_filter(
             f"must be in [0, {MAX_CLONES}], got {config.max_clones}", field="ekf.max_clones"
         )
     loop_t = np.append(np.arange(t0, t_end, 1.0 / config.loop_rate_hz)[1:], t_end)
-    cam = _select_camera(rotations, options.use_camera, t0, t_end)
-    if config.loop_at_camera_frames and cam.meas is not None:
-        loop_t = np.union1d(loop_t, cam.meas.t_test_s)
-    ref_t = np.unique(cam.meas.t_ref_s) if cam.meas is not None else np.zeros(0)
-    test_t = cam.meas.t_test_s if cam.meas is not None else np.zeros(0)
+    meas = rotations if options.use_camera else None
+    if config.loop_at_camera_frames and meas is not None:
+        loop_t = np.union1d(loop_t, meas.t_test_s)
+    ref_t = np.unique(meas.t_ref_s) if meas is not None else np.zeros(0)
+    test_t = meas.t_test_s if meas is not None else np.zeros(0)
     tl = build_timeline(t_gyro_s, np.concatenate([loop_t, ref_t, test_t]))
     dt = tl.dt_s
     L = len(dt)
@@ -248,29 +157,10 @@ def run_filter(
     cum_cov = np.concatenate([[0], np.cumsum(~covered)])
     kappa = (covered & options.recompose).astype(float)
 
-    # --- prior ------------------------------------------------------------------------------
-    prior = np.zeros(N_BASE)
-    prior[ATT] = (spec.initial_attitude_sigma_deg * DEG) ** 2
-    prior[S] = (spec.primary.scale_factor_sigma_ppm * PPM) ** 2
-    prior[BG] = (spec.primary.bias_sigma_dph * DPH) ** 2
-    prior[SH] = (spec.secondary.scale_factor_sigma_ppm * PPM) ** 2
-    prior[BH] = (spec.secondary.bias_sigma_dph * DPH) ** 2
-    prior[FE] = (spec.camera.focal_error_sigma_ppm * PPM) ** 2
     est = np.ones(N_BASE + 3 * config.max_clones, dtype=bool)
     if not options.estimate_secondary_and_focal:
         est[[SH, BH, FE]] = False
-    st = _State(
-        R_nb=np.asarray(R_nb0, dtype=float),
-        s=np.zeros(3),
-        b_g=np.zeros(3),
-        s_h=0.0,
-        b_h=0.0,
-        f_e=0.0,
-        x=np.zeros(N_BASE),
-        P=np.diag(prior),
-        clone_R={},
-        clone_slot={},
-    )
+    st = initial_state(spec, R_nb0)
 
     # --- outputs ----------------------------------------------------------------------------
     dR_tau = np.empty((L + 1, 3, 3))
@@ -279,7 +169,7 @@ def run_filter(
     seg_R: list[np.ndarray] = []
     omega_c_sub = np.empty((L, 3))
     omega_hc_sub = np.zeros(L)
-    keyframes = _KeyframeLog()
+    keyframes = KeyframeLog()
     keyframes.record(t0, st)
 
     w_ie = earth_rate_n(np.radians(spec.latitude_deg))
@@ -291,12 +181,12 @@ def run_filter(
     share = config.camera_reference_share
     if not 0.0 <= share < 1.0:
         raise ConfigError(f"must be in [0, 1), got {share}", field="ekf.camera_reference_share")
-    if cam.meas is not None:
-        for m, i in enumerate(tl.boundary_index(cam.meas.t_test_s)):
+    if meas is not None:
+        for m, i in enumerate(tl.boundary_index(meas.t_test_s)):
             test_at.setdefault(int(i), []).append(m)
         for t_r, i in zip(ref_t, tl.boundary_index(ref_t), strict=True):
             ref_at[int(i)] = float(t_r)
-        for t_r, cov in zip(cam.meas.t_ref_s, cam.meas.cov_c_rad2, strict=True):
+        for t_r, cov in zip(meas.t_ref_s, meas.cov_c_rad2, strict=True):
             remaining[float(t_r)] = remaining.get(float(t_r), 0) + 1
             ref_cov_c.setdefault(float(t_r), cov)
     loop_set = {int(i) for i in loop_idx}
@@ -330,45 +220,32 @@ def run_filter(
             seg_R.append(st.R_nb)
             dR_tau[i_prev : ev + 1] = prop.dR
             if T not in earth_turn:
-                earth_turn[T] = exp_one(-w_ie * T)
+                earth_turn[T] = so3.exp_one(-w_ie * T)
             st.R_nb = earth_turn[T] @ st.R_nb @ prop.dR[-1]
             omega_c_sub[seg] = prop.omega_c_b_radps
             omega_hc_sub[seg] = (1.0 + st.s_h) * omega_h_sub[seg] - st.b_h
-            n = len(st.x)
-            Phi = _EYE[n].copy()
-            Phi[ATT, ATT] = prop.Phi_att
-            Phi[ATT, E] = prop.Phi_att_e
-            Phi[Y, E] = prop.Phi_y_e
-            Q = np.zeros((n, n))
-            Q[_ATT_Y] = prop.Q_att_y
-            Q[_DIAG_RW] = q_rw * T
-            st.x = Phi @ st.x
-            st.P = Phi @ st.P @ Phi.T + Q
+            st.propagate(prop, q_rw * T)
             i_prev = ev
 
-        rows: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-        n = len(st.x)
+        rows: list[UpdateRows] = []
         finished = []
         for m in test_at.get(ev, []):
-            key = float(cam.meas.t_ref_s[m])
+            key = float(meas.t_ref_s[m])
             remaining[key] -= 1
             if key not in st.clone_slot:
-                ekf_rejects[NOT_CLONED] = ekf_rejects.get(NOT_CLONED, 0) + 1
+                ekf_rejects[REFERENCE_NOT_CLONED] = ekf_rejects.get(REFERENCE_NOT_CLONED, 0) + 1
                 continue
-            lin = linearize_camera(
-                cam.meas.theta_meas_c[m],
-                (1.0 - share) * cam.meas.cov_c_rad2[m],
-                R_bc,
-                st.clone_R[key],
-                st.R_nb,
-                st.f_e,
-            )
-            H = np.zeros((3, n))
-            H[:, ATT] = lin.J_att
             j = st.clone_slot[key]
-            H[:, j : j + 3] = lin.J_clone
-            H[:, FE] = lin.J_fe
-            rows.append((H, -lin.r0, lin.R_noise))
+            rows.append(
+                camera_rows(
+                    st,
+                    j,
+                    meas.theta_meas_c[m],
+                    (1.0 - share) * meas.cov_c_rad2[m],
+                    R_bc,
+                    st.clone_R[key],
+                )
+            )
             used += 1
             if remaining[key] == 0:
                 finished.append(key)
@@ -381,22 +258,19 @@ def run_filter(
             and cum_cov[ev] == cum_cov[last_loop]
         ):
             T = tl.tau_s[ev] - tl.tau_s[last_loop]
-            z, c_sh, c_bh = delta_observation(
-                cum_omega[ev] - cum_omega[last_loop],
-                cum_h[ev] - cum_h[last_loop],
-                T,
-                st.s,
-                st.b_g,
-                st.s_h,
-                st.b_h,
-                a,
+            rows.append(
+                delta_rows(
+                    st,
+                    cum_omega[ev] - cum_omega[last_loop],
+                    cum_h[ev] - cum_h[last_loop],
+                    T,
+                    a,
+                    sigma_h,
+                )
             )
-            H = np.zeros((1, n))
-            H[0, Y], H[0, SH], H[0, BH] = 1.0, c_sh, c_bh
-            rows.append((H, np.array([z]), np.array([[sigma_h**2 * T]])))
             delta_updates += 1
         if rows:
-            st.update(*_stack(rows), est)
+            st.update(*stack_rows(rows), est)
         for key in finished:
             st.remove_clone(key)
 
@@ -414,8 +288,6 @@ def run_filter(
                 and len(st.clone_slot) < config.max_clones
             ):
                 st.add_clone(key, share * R_bc @ ref_cov_c[key] @ R_bc.T)
-
-    camera = cam.stats(used, ekf_rejects)
 
     # --- full-rate outputs ------------------------------------------------------------------
     first_sub = np.minimum(tl.boundary_of_sample, L - 1)
@@ -436,25 +308,11 @@ def run_filter(
         R_nb_gyro=_nominal_attitudes(tl, dR_tau, seg_start, seg_R, st.R_nb, w_ie)[
             tl.boundary_of_sample
         ],
-        camera=camera,
+        camera_used=used,
+        camera_rejected=ekf_rejects,
         delta_updates=delta_updates,
-        warnings=tuple(warnings + cam.warnings),
+        warnings=tuple(warnings),
     )
-
-
-def _stack(rows: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Stack independent observations ``(H, innovation, R)`` into one (block-diagonal R)."""
-    if len(rows) == 1:
-        return rows[0]
-    H = np.vstack([r[0] for r in rows])
-    z = np.concatenate([r[1] for r in rows])
-    R = np.zeros((len(z), len(z)))
-    i = 0
-    for r in rows:
-        m = len(r[1])
-        R[i : i + m, i : i + m] = r[2]
-        i += m
-    return H, z, R
 
 
 def _nominal_attitudes(
@@ -470,89 +328,8 @@ def _nominal_attitudes(
     starts = np.asarray(seg_start, dtype=int)
     seg_of = np.repeat(np.arange(len(starts)), np.diff(np.append(starts, L)))
     ang = (tl.tau_s[:L] - tl.tau_s[starts][seg_of])[:, None] * -w_ie
-    E_n = exp_and_right_jacobian(ang)[0]
+    E_n = so3.exp(ang)
     out = np.empty((L + 1, 3, 3))
     out[:L] = E_n @ np.asarray(seg_R)[seg_of] @ dR_tau[:L]
     out[L] = R_end
     return out
-
-
-@dataclass
-class _CameraSelection:
-    """Accepted, in-range camera measurements and the counts of the others."""
-
-    meas: RelativeRotations | None
-    total: int
-    rejected_by_reason: dict
-    warnings: list
-
-    def stats(self, used: int, filter_rejects: dict) -> CameraStats:
-        reasons = dict(self.rejected_by_reason)
-        for reason, count in filter_rejects.items():
-            reasons[reason] = reasons.get(reason, 0) + count
-        return CameraStats(
-            measurements=self.total,
-            accepted=used,
-            rejected=self.total - used,
-            rejected_by_reason=reasons,
-        )
-
-
-def _select_camera(
-    rotations: RelativeRotations | None, use_camera: bool, t0: float, t_end: float
-) -> _CameraSelection:
-    if rotations is None or len(rotations) == 0:
-        return _CameraSelection(None, 0, {}, [])
-    total = len(rotations)
-    if not use_camera:
-        return _CameraSelection(None, total, {"camera not used by this estimator": total}, [])
-    reasons: dict[str, int] = {}
-    for r, ok in zip(rotations.reason, rotations.accepted, strict=True):
-        if not ok:
-            key = r or "rejected by the frontend"
-            reasons[key] = reasons.get(key, 0) + 1
-    accepted = np.asarray(rotations.accepted, dtype=bool)
-    in_range = (rotations.t_ref_s >= t0) & (rotations.t_test_s <= t_end)
-    ordered = rotations.t_ref_s < rotations.t_test_s
-    warnings = []
-    for mask, reason in (
-        (accepted & ~in_range, "outside the primary gyro stream"),
-        (accepted & in_range & ~ordered, "reference not before test"),
-    ):
-        if mask.any():
-            reasons[reason] = int(mask.sum())
-            warnings.append(f"{int(mask.sum())} camera measurements skipped: {reason}")
-    keep = accepted & in_range & ordered
-    meas = rotations.subset(keep) if keep.any() else None
-    return _CameraSelection(meas, total, reasons, warnings)
-
-
-class _KeyframeLog:
-    """Filtered states at the loop instants, collected as rows."""
-
-    def __init__(self) -> None:
-        self.rows: list[tuple] = []
-
-    def record(self, t_s: float, st: _State) -> None:
-        P = st.P
-        self.rows.append(
-            (
-                t_s,
-                st.R_nb.copy(),
-                P[ATT, ATT].copy(),
-                st.s.copy(),
-                P[S, S].copy(),
-                st.b_g.copy(),
-                P[BG, BG].copy(),
-                st.s_h,
-                P[SH, SH],
-                st.b_h,
-                P[BH, BH],
-                st.f_e,
-                P[FE, FE],
-            )
-        )
-
-    def states(self) -> KeyframeStates:
-        cols = list(zip(*self.rows, strict=True))
-        return KeyframeStates(*(np.array(c) for c in cols))

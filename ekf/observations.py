@@ -14,43 +14,13 @@ Camera (patent eq. 7-8, fig. 4-5 steps 205-206; convention of diacube/relative_r
 ``R_rel = R_bc^T R_ref^T R_test R_bc``; it is zero for the true state.
 """
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from diacube.frames import exp_one, log_one, right_jacobian_inv_one
+from diacube import so3
 
 _EYE3 = np.eye(3)
-
-
-def _skew_and_angle(phi: np.ndarray) -> tuple[np.ndarray, float]:
-    x, y, z = phi
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]]), math.sqrt(x * x + y * y + z * z)
-
-
-def exp_and_right_jacobian_vector(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``Exp(phi)`` and ``Jr(phi)`` of one rotation vector (rad, (3,)), sharing ``[phi]x``.
-
-    Same formulas as :func:`diacube.ekf.propagation.exp_and_right_jacobian`.
-    """
-    K, t = _skew_and_angle(phi)
-    K2 = K @ K
-    if t < 1e-4:
-        a, b, c = 1.0 - t * t / 6.0, 0.5 - t * t / 24.0, 1.0 / 6.0 - t * t / 120.0
-    else:
-        sin_t, cos_t = math.sin(t), math.cos(t)
-        a, b, c = sin_t / t, (1.0 - cos_t) / t**2, (t - sin_t) / t**3
-    return _EYE3 + a * K + b * K2, _EYE3 - b * K + c * K2
-
-
-def right_jacobian(phi: np.ndarray) -> np.ndarray:
-    """``Jr(phi) = I - ((1 - cos t) / t^2) K + ((t - sin t) / t^3) K^2`` (Forster et al. 2017).
-
-    Args:
-        phi: rotation vector, rad, (3,).
-    """
-    return exp_and_right_jacobian_vector(phi)[1]
 
 
 @dataclass(frozen=True, eq=False)
@@ -82,7 +52,7 @@ def camera_residual(
     """``Log(Exp(F(f_e) theta_meas_c)^T R_bc^T R_ref^T R_test R_bc)`` (module doc), rad, (3,)."""
     F = np.array([1.0 + f_e, 1.0 + f_e, 1.0])
     R_rel = R_bc.T @ R_nb_ref.T @ R_nb_test @ R_bc
-    return log_one(exp_one(F * theta_meas_c).T @ R_rel)
+    return so3.log_one(so3.exp_one(F * theta_meas_c).T @ R_rel)
 
 
 def linearize_camera(
@@ -109,11 +79,11 @@ def linearize_camera(
     """
     F = np.array([1.0 + f_e, 1.0 + f_e, 1.0])
     phi = F * theta_meas_c
-    E_phi, Jr_phi = exp_and_right_jacobian_vector(phi)
+    E_phi, Jr_phi = so3.exp_and_right_jacobian_one(phi)
     R_rel = R_bc.T @ R_nb_ref.T @ R_nb_test @ R_bc
     E0 = E_phi.T @ R_rel
-    r0 = log_one(E0)
-    Jinv = right_jacobian_inv_one(r0)
+    r0 = so3.log_one(E0)
+    Jinv = so3.right_jacobian_inv_one(r0)
     J_meas = -Jinv @ E0.T @ Jr_phi
     u = np.array([theta_meas_c[0], theta_meas_c[1], 0.0])
     J_theta = J_meas * F

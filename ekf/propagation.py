@@ -29,52 +29,14 @@ shares the primary noise ``n_p`` with the attitude error (exact cross-covariance
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+
+from diacube import so3
 
 N_SENSOR_ERRORS = 8
 """Columns of ``x_e``: ds (3), db (3), ds_h, db_h."""
 
 
-_SKEW_INDEX = np.array([[3, 2, 1], [2, 3, 0], [1, 0, 3]])
-_SKEW_SIGN = np.array([[0.0, -1.0, 1.0], [1.0, 0.0, -1.0], [-1.0, 1.0, 0.0]])
 _EYE3 = np.eye(3)
-
-
-def exp_and_right_jacobian(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Batched ``Exp(phi)`` and right Jacobian ``Jr(phi)`` of SO(3) (Rodrigues).
-
-    ``Exp = I + (sin t / t) K + ((1 - cos t) / t^2) K^2``,
-    ``Jr = I - ((1 - cos t) / t^2) K + ((t - sin t) / t^3) K^2``, ``K = [phi]x``, ``t = |phi|``
-    (Forster et al. 2017, eq. 8), with series near zero; ``K^2 = phi phi^T - t^2 I``.
-
-    Args:
-        phi: rotation vectors, rad, (K, 3).
-
-    Returns:
-        ``(Exp, Jr)``, each (K, 3, 3).
-    """
-    phi = np.asarray(phi, dtype=float)
-    t2 = np.einsum("ki,ki->k", phi, phi)
-    t = np.sqrt(t2)
-    small = t < 1e-4
-    ts = np.where(small, 1.0, t)
-    sin_t, cos_t = np.sin(ts), np.cos(ts)
-    a = np.where(small, 1.0 - t2 / 6.0, sin_t / ts)[:, None, None]
-    b = np.where(small, 0.5 - t2 / 24.0, (1.0 - cos_t) / (ts * ts))[:, None, None]
-    c = np.where(small, 1.0 / 6.0 - t2 / 120.0, (ts - sin_t) / (ts * ts * ts))[:, None, None]
-    K = np.concatenate([phi, np.zeros((len(phi), 1))], axis=1)[:, _SKEW_INDEX] * _SKEW_SIGN
-    K2 = phi[:, :, None] * phi[:, None, :] - t2[:, None, None] * _EYE3
-    bK2 = b * K2
-    return _EYE3 + a * K + bK2, _EYE3 - b * K + c * K2
-
-
-def so3_exp_batch(phi: np.ndarray) -> np.ndarray:
-    """Batched ``Exp(phi)`` (rad, (K, 3)) -> (K, 3, 3), through scipy's unit quaternions.
-
-    Cheaper than :func:`exp_and_right_jacobian` on short batches (about half the numpy calls)
-    and exact to rounding.
-    """
-    return Rotation.from_rotvec(phi).as_matrix()
 
 
 def cumulative_products(G: np.ndarray) -> np.ndarray:
@@ -153,7 +115,7 @@ def propagate_interval(
         omega_int = omega_c + (kappa * (omega_hc - omega_c @ a))[:, None] * a
     else:
         omega_int = omega_c
-    P = cumulative_products(so3_exp_batch(omega_int * dt_s[:, None]))
+    P = cumulative_products(so3.exp(omega_int * dt_s[:, None]))
     n = len(dt_s)
     dR = np.empty((n + 1, 3, 3))
     dR[0] = _EYE3

@@ -11,126 +11,101 @@ switched off, not separate code:
 - ``camera-primaries``: primaries + camera (no secondary).
 
 The filter is causal: ``keyframes`` and ``causal`` both hold the filtered states at the loop
-instants.
+instants. Input checks, initial attitude, camera selection, timing, warnings and the
+unobservable terms are the shared ones of :mod:`diacube.estimator_base`; a measurement whose
+reference could not be cloned is counted as ``reference_not_cloned``.
 """
-
-import dataclasses
-import time
-
-import numpy as np
 
 from diacube.ekf.config import EkfConfig
 from diacube.ekf.filter import FilterOptions, run_filter
-from diacube.errors import EstimationError
-from diacube.frames import matrix_from_quat_wxyz
+from diacube.estimator_base import Estimator, Inputs, Solved
 from diacube.relative_rotations import RelativeRotations
-from diacube.results import EstimationResult, unobservable_terms
+from diacube.results import EstimationResult
 from diacube.streams import Log
+
+
+class Filter(Estimator):
+    """One member of the filter family: the fig. 4 filter with the parts of ``options``."""
+
+    def __init__(self, name: str, options: FilterOptions) -> None:
+        self.name = name
+        self.options = options
+        self.uses_secondary = options.use_secondary
+        self.uses_camera = options.use_camera
+
+    def solve(self, inputs: Inputs, config: EkfConfig) -> Solved:
+        secondary = inputs.secondary
+        warnings = []
+        if self.options.recompose and secondary is None:
+            warnings.append(
+                "fig. 6 recomposition needs the secondary gyro: integrating the primaries"
+            )
+        out = run_filter(
+            inputs.primary.t_s,
+            inputs.primary.omega_b_radps,
+            None if secondary is None else (secondary.t_s, secondary.omega_h_radps),
+            inputs.camera.rotations,
+            inputs.sensors,
+            inputs.R_nb0,
+            config,
+            self.options,
+        )
+        return Solved(
+            keyframes=out.keyframes,
+            causal=out.keyframes,
+            omega_corrected_b_radps=out.omega_corrected_b_radps,
+            omega_fused_b_radps=out.omega_fused_b_radps,
+            R_nb_gyro=out.R_nb_gyro,
+            camera_used=out.camera_used,
+            delta_used=out.delta_updates > 0,
+            camera_rejected=out.camera_rejected,
+            warnings=tuple(warnings) + out.warnings,
+        )
+
+
+EKF = Filter("ekf", FilterOptions())
+EKF_FIG5 = Filter("ekf-fig5", FilterOptions(estimate_secondary_and_focal=True))
+EKF_FIG6 = Filter("ekf-fig6", FilterOptions(estimate_secondary_and_focal=True, recompose=True))
+PRIMARIES_ONLY = Filter("primaries-only", FilterOptions(use_secondary=False, use_camera=False))
+DIACUBE_ONLY = Filter("diacube-only", FilterOptions(use_camera=False))
+CAMERA_PRIMARIES = Filter("camera-primaries", FilterOptions(use_secondary=False))
 
 
 def run_ekf(log: Log, rotations: RelativeRotations | None, config: EkfConfig) -> EstimationResult:
     """The patent's fig. 4 filter: attitude, primary scale factors and drifts (claims 8-17)."""
-    return _run("ekf", log, rotations, config, FilterOptions())
+    return EKF.run(log, rotations, config)
 
 
 def run_ekf_fig5(
     log: Log, rotations: RelativeRotations | None, config: EkfConfig
 ) -> EstimationResult:
     """Fig. 5: the state also holds the secondary scale factor, drift and camera focal error."""
-    return _run(
-        "ekf-fig5", log, rotations, config, FilterOptions(estimate_secondary_and_focal=True)
-    )
+    return EKF_FIG5.run(log, rotations, config)
 
 
 def run_ekf_fig6(
     log: Log, rotations: RelativeRotations | None, config: EkfConfig
 ) -> EstimationResult:
     """Fig. 6: fig. 5 integrating the recomposed triad (corrected secondary axis + 2 primaries)."""
-    options = FilterOptions(estimate_secondary_and_focal=True, recompose=True)
-    return _run("ekf-fig6", log, rotations, config, options)
+    return EKF_FIG6.run(log, rotations, config)
 
 
 def run_primaries_only(
     log: Log, rotations: RelativeRotations | None, config: EkfConfig
 ) -> EstimationResult:
     """Raw primaries integrated, no correction (the fig. 4 filter without observations)."""
-    options = FilterOptions(use_secondary=False, use_camera=False)
-    return _run("primaries-only", log, rotations, config, options)
+    return PRIMARIES_ONLY.run(log, rotations, config)
 
 
 def run_diacube_only(
     log: Log, rotations: RelativeRotations | None, config: EkfConfig
 ) -> EstimationResult:
     """Primaries + secondary gyro ("diacubo"), no camera: the fig. 4 filter without camera."""
-    return _run("diacube-only", log, rotations, config, FilterOptions(use_camera=False))
+    return DIACUBE_ONLY.run(log, rotations, config)
 
 
 def run_camera_primaries(
     log: Log, rotations: RelativeRotations | None, config: EkfConfig
 ) -> EstimationResult:
     """Primaries + camera, no secondary gyro: the fig. 4 filter without delta."""
-    return _run("camera-primaries", log, rotations, config, FilterOptions(use_secondary=False))
-
-
-def _run(
-    name: str,
-    log: Log,
-    rotations: RelativeRotations | None,
-    config: EkfConfig,
-    options: FilterOptions,
-) -> EstimationResult:
-    start = time.perf_counter()
-    if log.primary is None or len(log.primary.t_s) < 2:
-        raise EstimationError("log has no primary gyro samples", log.source or None, "primary")
-    t = log.primary.t_s
-    if np.any(np.diff(t) <= 0.0):
-        raise EstimationError(
-            "primary gyro times are not strictly increasing", log.source or None, "primary.t_s"
-        )
-    spec = log.sensors
-    warnings: list[str] = []
-    if spec.initial_q_nb_wxyz is None:
-        R0 = np.eye(3)
-        sigma_deg = config.unknown_attitude_sigma_deg
-        spec = dataclasses.replace(spec, initial_attitude_sigma_deg=sigma_deg)
-        warnings.append(
-            f"log states no initial attitude: starting from identity with sigma {sigma_deg} deg"
-            " (no levelling or gyrocompassing: absolute attitude unreliable)"
-        )
-    else:
-        R0 = matrix_from_quat_wxyz(spec.initial_q_nb_wxyz)
-
-    has_secondary = log.secondary is not None and len(log.secondary.t_s) >= 2
-    if options.use_secondary and not has_secondary:
-        warnings.append("log has no secondary gyro: running without the delta observation")
-    if options.recompose and not has_secondary:
-        warnings.append("fig. 6 recomposition needs the secondary gyro: integrating the primaries")
-    has_camera = rotations is not None and bool(np.any(rotations.accepted))
-    if options.use_camera and not has_camera:
-        if rotations is None and log.camera is not None:
-            warnings.append("log has camera frames but no relative rotations: camera not used")
-        else:
-            warnings.append("no accepted camera measurements: running without the camera")
-    secondary = (log.secondary.t_s, log.secondary.omega_h_radps) if has_secondary else None
-
-    out = run_filter(t, log.primary.omega_b_radps, secondary, rotations, spec, R0, config, options)
-    warnings.extend(out.warnings)
-    if out.camera.rejected:
-        warnings.append(
-            f"{out.camera.rejected} of {out.camera.measurements} camera measurements not used"
-        )
-    used_secondary = options.use_secondary and out.delta_updates > 0
-    used_camera = options.use_camera and out.camera.accepted > 0
-    return EstimationResult(
-        estimator=name,
-        keyframes=out.keyframes,
-        causal=out.keyframes,
-        t_gyro_s=t,
-        omega_corrected_b_radps=out.omega_corrected_b_radps,
-        omega_fused_b_radps=out.omega_fused_b_radps,
-        R_nb_gyro=out.R_nb_gyro,
-        camera=out.camera,
-        unobservable=unobservable_terms(used_secondary, used_camera),
-        warnings=tuple(warnings),
-        runtime_s=time.perf_counter() - start,
-    )
+    return CAMERA_PRIMARIES.run(log, rotations, config)

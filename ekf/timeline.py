@@ -13,8 +13,6 @@ import numpy as np
 
 SNAP_TOL_S = 1e-7
 """An event this close to a gyro sample time is moved onto it (no degenerate substeps)."""
-GAP_FACTOR = 2.5
-"""A sample interval longer than this many times the median interval is a gap."""
 
 
 def running_integral(t_s: np.ndarray, values: np.ndarray, tau_s: np.ndarray) -> np.ndarray:
@@ -36,14 +34,6 @@ def running_integral(t_s: np.ndarray, values: np.ndarray, tau_s: np.ndarray) -> 
     k = np.clip(np.searchsorted(t_s, tau, side="right") - 1, 0, len(t_s) - 1)
     frac = tau - t_s[k]
     return cum[k] + values[k] * (frac if values.ndim == 1 else frac[:, None])
-
-
-def gap_mask(t_s: np.ndarray) -> np.ndarray:
-    """Per sample interval ``[t_s[k], t_s[k+1])``, whether it is a gap (:data:`GAP_FACTOR`), (N-1,)."""
-    dt = np.diff(t_s)
-    if len(dt) == 0:
-        return np.zeros(0, dtype=bool)
-    return dt > GAP_FACTOR * np.median(dt)
 
 
 @dataclass(frozen=True, eq=False)

@@ -11,7 +11,7 @@ residual through ``B = Jr^-1(r) Exp(r)^T Jr(F theta) F``: ``Sigma = B C B^T``.
 
 import numpy as np
 
-from diacube.factors import so3
+from diacube import so3
 
 _PERP = np.array([1.0, 1.0, 0.0])
 
@@ -43,14 +43,14 @@ def epsilon_residual(
         residual covariance (n, 3, 3).
     """
     phi = theta_meas_c * focal_scaling(f_e)
-    Z = so3.exp(phi)
+    Z, Jr_phi = so3.exp_and_right_jacobian(phi)
     D = R_bc.T @ np.swapaxes(R_i, -1, -2) @ R_j @ R_bc
     rot = np.swapaxes(Z, -1, -2) @ D
     r = so3.log(rot)
     Jri = so3.right_jacobian_inv(r)
     J_j = Jri @ R_bc.T
     J_i = -Jri @ np.swapaxes(D, -1, -2) @ R_bc.T
-    B = Jri @ np.swapaxes(rot, -1, -2) @ so3.right_jacobian(phi)
+    B = Jri @ np.swapaxes(rot, -1, -2) @ Jr_phi
     J_f = -np.einsum("nij,nj->ni", B, theta_meas_c * _PERP)
     Bf = B * focal_scaling(f_e)[None, None, :]
     cov = Bf @ cov_c_rad2 @ np.swapaxes(Bf, -1, -2)

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diacube.factors import so3
+from diacube import so3
 
 N_PRIMARY_PARAMS = 9
 """Length of p = [s (3), m (6)]."""
@@ -90,8 +90,7 @@ def preintegrate(
     n, L = dt_s.shape
     w = omega_meas_b @ correction_matrix(p).T - b_g[:, None, :]
     phi = w * dt_s[..., None]
-    E = so3.exp(phi)
-    Jr = so3.right_jacobian(phi)
+    E, Jr = so3.exp_and_right_jacobian(phi)
     G = rate_jacobian(omega_meas_b)
     dR = np.repeat(np.eye(3)[None], n, axis=0)
     J_b = np.zeros((n, 3, 3))

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diacube.factors import so3
+from diacube import so3
 from diacube.sensors import SensorSpec
 from diacube.units import DEG, DPH, PPM
 

@@ -1,28 +1,13 @@
 """Random walks between consecutive keyframes: drift, and the constant errors (docs/design.md §3).
 
-Drift: ``b_{k+1} - b_k ~ N(0, q^2 dT)``. The data sheet gives bias instability B with
-correlation time T_c and a rate random walk K; the estimator models the drift as a random
-walk of density ``q = sqrt(K^2 + 2 B^2 / T_c)`` (the short-term increment of a first-order
-Gauss-Markov process of sigma B and correlation time T_c, plus K). Constant errors (scale
+Drift: ``b_{k+1} - b_k ~ N(0, q^2 dT)`` with the density ``q`` of
+:class:`diacube.noise.ProcessNoise`. Constant errors (scale
 factors, misalignments, secondary errors, focal error) are carried by every keyframe and
 linked by ``c_{k+1} - c_k ~ N(0, sigma_link^2)`` with a tiny ``sigma_link`` (constant) or a
 scale-factor random walk when configured; both are exactly linear factors.
 """
 
 import numpy as np
-
-from diacube.sensors import GyroSpec
-from diacube.units import DPH, DPH_PER_RTH
-
-
-def drift_rw_density(spec: GyroSpec, override_dph_per_rth: float = -1.0) -> float:
-    """Drift random-walk density q, rad/s/sqrt(s) (override when ``>= 0``, in deg/h/sqrt(h))."""
-    if override_dph_per_rth >= 0.0:
-        return override_dph_per_rth * DPH_PER_RTH
-    rrw = spec.rate_rw_dph_per_rth * DPH_PER_RTH
-    bi = spec.bias_instability_dph * DPH
-    gm = 2.0 * bi**2 / spec.bias_corr_time_s if spec.bias_corr_time_s > 0.0 else 0.0
-    return float(np.sqrt(rrw**2 + gm))
 
 
 def link_sigmas(

@@ -35,7 +35,7 @@ import numpy as np
 import pycolmap
 from scipy import stats
 
-from diacube.frames import right_jacobian_inv_one, skew, so3_exp, so3_log
+from diacube import so3
 from diacube.frontend.bearings import CameraModel
 from diacube.frontend.rotation import refine_rotation, refine_rotation_focal
 
@@ -85,7 +85,7 @@ def epipolar_distances(
     R_21: np.ndarray, t_21: np.ndarray, b_ref: np.ndarray, b_test: np.ndarray, focal_px: float
 ) -> np.ndarray:
     """Distances (px) of the test points to their epipolar lines ``l = [t]_x R_21 x_ref``."""
-    E = skew(t_21 / np.linalg.norm(t_21)) @ R_21
+    E = so3.skew(t_21 / np.linalg.norm(t_21)) @ R_21
     x1 = b_ref / b_ref[:, 2:3]
     x2 = b_test / b_test[:, 2:3]
     lines = x1 @ E.T
@@ -159,9 +159,9 @@ def _two_view_covariance(
     R = R_21.T
 
     def residual(x: np.ndarray) -> np.ndarray:
-        R_x = R @ so3_exp(x[:3])
+        R_x = R @ so3.exp(x[:3])
         t_x = t + basis.T @ x[3:]
-        lines = (b1 / b1[:, 2:3]) @ (skew(t_x / np.linalg.norm(t_x)) @ R_x.T).T
+        lines = (b1 / b1[:, 2:3]) @ (so3.skew(t_x / np.linalg.norm(t_x)) @ R_x.T).T
         x2 = b2 / b2[:, 2:3]
         return f * np.sum(lines * x2, axis=1) / np.linalg.norm(lines[:, :2], axis=1)
 
@@ -169,5 +169,5 @@ def _two_view_covariance(
     r0 = residual(np.zeros(5))
     J = np.stack([(residual(h * np.eye(5)[k]) - r0) / h for k in range(5)], axis=1)
     cov_d = sigma2 * np.linalg.pinv(J.T @ J)[:3, :3]
-    Jri = right_jacobian_inv_one(so3_log(R))
+    Jri = so3.right_jacobian_inv_one(so3.log(R))
     return Jri @ cov_d @ Jri.T

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
-from diacube.frames import exp_one, log_one
+from diacube import so3
 from diacube.frontend import confidence as conf
 from diacube.frontend.bearings import CameraModel
 from diacube.frontend.config import FrontendConfig
@@ -165,7 +165,7 @@ class Frontend:
     def _predict(self, t_s: float) -> np.ndarray:
         t_last, R_last = self._last
         dt = min(t_s - t_last, _MAX_PREDICTION_S)
-        return R_last @ exp_one(self._omega_c * dt)
+        return R_last @ so3.exp_one(self._omega_c * dt)
 
     # ----------------------------------------------------------------------------------
     def _track_and_fit(self, norm: np.ndarray, R_pred: np.ndarray, levels: int | None = None):
@@ -175,7 +175,7 @@ class Frontend:
         cfg = self.config if levels is None else replace(self.config, klt_levels=levels)
         q = cam.project(ref.bearings @ R_pred)  # predicted positions in the test image
         inside = within_image(q, cam, cfg.klt_window_px / 2 + 1)
-        if np.linalg.norm(log_one(R_pred)) < np.radians(cfg.register_angle_deg):
+        if np.linalg.norm(so3.log_one(R_pred)) < np.radians(cfg.register_angle_deg):
             # Small rotation from the reference: track on the raw test image from the
             # predicted positions (resampling it would bias KLT towards the prediction).
             pts_t, ok = track(ref.image, norm, ref.pts_px[inside], cfg, pts_init=q[inside])
@@ -217,7 +217,7 @@ class Frontend:
             # Lost track (a poor prediction after an outage): retry with a deeper pyramid.
             fit, b_ref, b_test, n = self._track_and_fit(norm, R_pred, cfg.klt_recovery_levels)
         if fit is not None:
-            off = np.linalg.norm(log_one(R_pred.T @ fit.R_cref_ctest))
+            off = np.linalg.norm(so3.log_one(R_pred.T @ fit.R_cref_ctest))
             if off > np.radians(cfg.refine_angle_deg):
                 fit2, b2r, b2t, n2 = self._track_and_fit(norm, fit.R_cref_ctest)
                 if fit2 is not None:
@@ -310,15 +310,15 @@ class Frontend:
         if test.inliers.sum() < cfg.min_inliers:
             return None, None, None, 1.0, inl, True, test.parallax_px
         R2 = test.R_cref_ctest
-        return R2, log_one(R2), test.cov_theta_rad2, 1.0, test.inliers, True, test.parallax_px
+        return R2, so3.log_one(R2), test.cov_theta_rad2, 1.0, test.inliers, True, test.parallax_px
 
     # ----------------------------------------------------------------------------------
     def _update_reference(self, index: int, t_s: float, frame: _Frame, row: _Row) -> None:
         if row.accepted:
-            R = exp_one(row.theta)
+            R = so3.exp_one(row.theta)
             t_last, R_last = self._last
             if t_s > t_last:
-                self._omega_c = log_one(R_last.T @ R) / (t_s - t_last)
+                self._omega_c = so3.log_one(R_last.T @ R) / (t_s - t_last)
             self._last = (t_s, R)
             angle = float(np.linalg.norm(row.theta))
             n_tracked = int(row.comp["n_tracked"])

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diacube.frames import exp_one, log_one, right_jacobian_inv_one
+from diacube import so3
 
 PRIOR_INLIER_FRACTION = 0.8
 """A predicted rotation explaining this fraction of the points replaces RANSAC."""
@@ -121,7 +121,7 @@ def refine_rotation(
     e, J = image_residuals(R, b_ref, b_test, focal_px)
     for _ in range(iterations):
         d, _ = _gauss_newton_step(e, J)
-        R = R @ exp_one(d)
+        R = R @ so3.exp_one(d)
         e, J = image_residuals(R, b_ref, b_test, focal_px)
         if np.linalg.norm(d) < 1e-10:
             break
@@ -200,7 +200,7 @@ def refine_rotation_focal(
         step = -np.linalg.solve(H, g)
         cost_now = cost(e, kappa)
         for _halving in range(4):  # backtracking: never accept a cost increase
-            R_new, k_new = R @ exp_one(step[:3]), kappa + step[3]
+            R_new, k_new = R @ so3.exp_one(step[:3]), kappa + step[3]
             e_new, J_new = _focal_residuals(R_new, k_new, x_ref, x_test, focal_px)
             if cost(e_new, k_new) <= cost_now:
                 R, kappa, e, J = R_new, k_new, e_new, J_new
@@ -213,10 +213,10 @@ def refine_rotation_focal(
     H = J2.T @ J2
     H[3, 3] += sigma2 / focal_error_sigma**2
     cov_x = sigma2 * np.linalg.inv(H)
-    theta = log_one(R)
+    theta = so3.log_one(R)
     scale = np.array([1.0 / kappa, 1.0 / kappa, 1.0])
     G = np.zeros((3, 4))
-    G[:, :3] = np.diag(scale) @ right_jacobian_inv_one(theta)
+    G[:, :3] = np.diag(scale) @ so3.right_jacobian_inv_one(theta)
     G[:, 3] = -theta * np.array([1.0, 1.0, 0.0]) / kappa**2
     return FocalFit(scale * theta, G @ cov_x @ G.T, float(kappa), e, float(np.sqrt(sigma2)))
 
@@ -253,7 +253,7 @@ def fit_rotation(
     if inl.sum() < 3:
         return None
     d, _ = _gauss_newton_step(e[inl], J[inl])
-    R = R @ exp_one(d)
+    R = R @ so3.exp_one(d)
     e = image_residuals(R, b_ref, b_test, focal_px)[0]
     new_inl = np.sum(e**2, axis=1) < threshold_px**2
     if new_inl.sum() >= 3:

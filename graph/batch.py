@@ -9,46 +9,19 @@ stays close to linear in the log length. Marginal covariances come from the last
 linear system.
 """
 
-from dataclasses import dataclass
-
 import gtsam
 import numpy as np
 
-from diacube.factors import so3
+from diacube import so3
 from diacube.graph.keys import const_key, state_key
 from diacube.graph.layout import ATT, DRIFT, STATE_DIM
 from diacube.graph.problem import Problem
+from diacube.graph.solution import Solution
 
 CHUNK = 2000
 """Intervals linearised per vectorised block (bounds the temporaries)."""
 REPREINTEGRATE_SIGMA = 0.01
 """Preintegrate again when p or b_g moved more than this many prior sigmas."""
-
-
-@dataclass(frozen=True, eq=False)
-class Solution:
-    """Estimate at the keyframes.
-
-    Attributes:
-        R_nb: attitudes (K, 3, 3).
-        X: states ``[dtheta, b_g]`` (K, 6), dtheta about ``R_nb`` (zero for batch).
-        P: covariances of x_k (K, 6, 6).
-        c: constants (n_c,) per keyframe (K, n_c); P_c: (K, n_c, n_c).
-        camera_weights: robust weights of the camera measurements at the solution.
-        iterations: Gauss-Newton iterations (batch).
-        causal: the causal (filtered) solution, for the incremental smoothers.
-        rejected_outside_window: camera measurements whose reference left the window.
-    """
-
-    R_nb: np.ndarray
-    X: np.ndarray
-    P: np.ndarray
-    c: np.ndarray
-    P_c: np.ndarray
-    camera_weights: np.ndarray
-    iterations: int = 0
-    causal: "Solution | None" = None
-    rejected_outside_window: int = 0
 
 
 def dead_reckoning(problem: Problem, X: np.ndarray, C: np.ndarray) -> np.ndarray:

@@ -1,7 +1,8 @@
 """Smoother configuration (section ``[smoother]`` of a run config TOML)."""
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+from diacube.noise import ProcessNoise
 from diacube.validation import bounded, check_fields
 
 
@@ -21,14 +22,11 @@ class SmootherConfig:
             off: they are held at zero.
         estimate_misalignment: estimate the primaries' 6 off-diagonal misalignments.
         misalignment_prior_urad: misalignment prior when the data sheet gives none, urad.
-        drift_rw_dph_per_rth: drift random walk, deg/h/sqrt(h); negative: from the data sheet
-            (bias instability and rate random walk).
         unknown_attitude_sigma_deg: initial-attitude prior sigma when the log gives none
             (the initial attitude is then taken as identity; a warning says so).
         const_block_s: length of the blocks sharing one constants key, s.
         const_link_sigma_rel: 1-sigma of the link between consecutive constants blocks,
             relative to the prior sigmas (1e-5 over 360 one-hour blocks: 2e-4 prior sigma).
-        scale_factor_rw_ppm_per_rth: scale-factor random walk, ppm/sqrt(h) (0: constant).
         batch_max_iterations: Gauss-Newton iterations of the batch smoother at most.
         batch_tolerance: stop when the largest increment, relative to the prior sigmas,
             falls below this.
@@ -39,6 +37,7 @@ class SmootherConfig:
         isam2_wildfire_threshold: iSAM2 partial back-substitution threshold, in prior-sigma
             units (the final estimate is always fully back-substituted).
         causal_covariances: compute the causal marginal covariances at every keyframe.
+        noise: drift and scale-factor random walks, shared with the EKF (``[noise]``).
     """
 
     keyframe_interval_s: float = bounded(0.1, 0.001, 3600.0)
@@ -48,17 +47,16 @@ class SmootherConfig:
     estimate_secondary_errors: bool = True
     estimate_misalignment: bool = False
     misalignment_prior_urad: float = bounded(1000.0, 0.0, None, lo_open=True)
-    drift_rw_dph_per_rth: float = bounded(-1.0, None, None)
     unknown_attitude_sigma_deg: float = bounded(10.0, 0.0, 180.0, lo_open=True)
     const_block_s: float = bounded(10.0, 0.0, None, lo_open=True)
     const_link_sigma_rel: float = bounded(1e-5, 0.0, None, lo_open=True)
-    scale_factor_rw_ppm_per_rth: float = bounded(0.0, 0.0, None)
     batch_max_iterations: int = bounded(8, 1, 1000)
     batch_tolerance: float = bounded(1e-5, 0.0, None, lo_open=True)
     fixed_lag_s: float = bounded(40.0, 0.0, None, lo_open=True)
     isam2_update_keyframes: int = bounded(10, 1, 100000)
     isam2_wildfire_threshold: float = bounded(0.1, 0.0, None)
     causal_covariances: bool = True
+    noise: ProcessNoise = field(default_factory=ProcessNoise)
 
     def __post_init__(self) -> None:
         check_fields(self)

@@ -14,10 +14,10 @@ import dataclasses
 import gtsam
 import numpy as np
 
-from diacube.graph.batch import Solution
-from diacube.graph.isam import IncrementalGraph, _Collector, linear_isam2_params
+from diacube.graph.isam import IncrementalGraph, linear_isam2_params
 from diacube.graph.keys import const_key, state_key
 from diacube.graph.problem import Problem
+from diacube.graph.solution import Solution, SolutionCollector
 
 
 class FixedLagGraph(IncrementalGraph):
@@ -58,8 +58,8 @@ class FixedLagGraph(IncrementalGraph):
 def solve_fixed_lag(problem: Problem) -> Solution:
     """Run the fixed-lag smoother over the log (causal solution in ``Solution.causal``)."""
     K, n_c = problem.K, problem.layout.dim
-    final = _Collector(K, n_c)
-    causal = _Collector(K, n_c)
+    final = SolutionCollector(K, n_c)
+    causal = SolutionCollector(K, n_c)
     want_cov = problem.config.causal_covariances
 
     def read(k, out, with_cov=True):

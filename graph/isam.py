@@ -12,15 +12,16 @@ the smoothed ones at the end (full back-substitution).
 """
 
 import dataclasses
+from abc import ABC, abstractmethod
 
 import gtsam
 import numpy as np
 
-from diacube.factors import so3
-from diacube.graph.batch import Solution
+from diacube import so3
 from diacube.graph.keys import const_key, state_key
 from diacube.graph.layout import ATT, DRIFT, STATE_DIM
 from diacube.graph.problem import Problem
+from diacube.graph.solution import Solution, SolutionCollector
 
 
 def linear_isam2_params(find_unused_factor_slots: bool) -> gtsam.ISAM2Params:
@@ -34,10 +35,11 @@ def linear_isam2_params(find_unused_factor_slots: bool) -> gtsam.ISAM2Params:
     return params
 
 
-class IncrementalGraph:
+class IncrementalGraph(ABC):
     """Shared incremental machinery of the iSAM2 and fixed-lag smoothers.
 
-    Holds the nominal attitudes; subclasses say how to update and read estimates.
+    Holds the nominal attitudes and adds the keyframes (:meth:`run`); a subclass implements
+    the four abstract methods: how the graph is updated and how estimates are read.
     """
 
     def __init__(self, problem: Problem):
@@ -48,7 +50,22 @@ class IncrementalGraph:
         self.camera_added = 0
         self.rejected_outside_window = 0
 
-    # estimates in SI from graph units
+    @abstractmethod
+    def update(self, g: gtsam.NonlinearFactorGraph, values: gtsam.Values, k: int) -> None:
+        """Add the factors ``g`` and new variables ``values`` of keyframes up to ``k``."""
+
+    @abstractmethod
+    def estimate(self, key: int) -> np.ndarray:
+        """Current estimate of variable ``key``, graph units."""
+
+    @abstractmethod
+    def available(self, k: int) -> bool:
+        """Whether keyframe ``k``'s state is still in the graph (a camera reference may use it)."""
+
+    @abstractmethod
+    def covariance(self, key: int) -> np.ndarray:
+        """Current marginal covariance of variable ``key``, graph units."""
+
     def state(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Current ``R_nb`` and ``x_k`` (SI) of keyframe k."""
         z = self.estimate(state_key(k))
@@ -204,7 +221,7 @@ def solve_isam2(problem: Problem) -> Solution:
     graph = Isam2Graph(problem)
     K, n_c = problem.K, problem.layout.dim
     sx, sc = graph.sx, graph.sc
-    causal = _Collector(K, n_c)
+    causal = SolutionCollector(K, n_c)
     want_cov = problem.config.causal_covariances
 
     def on_keyframe(k):
@@ -217,7 +234,7 @@ def solve_isam2(problem: Problem) -> Solution:
 
     graph.run(on_keyframe)
     best = graph.isam.calculateBestEstimate()
-    final = _Collector(K, n_c)
+    final = SolutionCollector(K, n_c)
     P_c = {}
     for k in range(K - 1, -1, -1):
         x = best.atVector(state_key(k)) * sx
@@ -228,18 +245,3 @@ def solve_isam2(problem: Problem) -> Solution:
             P_c[j] = graph.covariance(const_key(j)) * np.outer(sc, sc)
         final.put(k, R, x, P, best.atVector(const_key(j)) * sc, P_c[j])
     return dataclasses.replace(final.solution(graph.weights), causal=causal.solution(graph.weights))
-
-
-class _Collector:
-    def __init__(self, K: int, n_c: int):
-        self.R = np.zeros((K, 3, 3))
-        self.X = np.zeros((K, STATE_DIM))
-        self.P = np.zeros((K, STATE_DIM, STATE_DIM))
-        self.C = np.zeros((K, n_c))
-        self.P_c = np.zeros((K, n_c, n_c))
-
-    def put(self, k, R, x, P, c, P_c) -> None:
-        self.R[k], self.X[k], self.P[k], self.C[k], self.P_c[k] = R, x, P, c, P_c
-
-    def solution(self, weights) -> Solution:
-        return Solution(self.R, self.X, self.P, self.C, self.P_c, weights)

@@ -14,12 +14,10 @@ from itertools import pairwise
 
 import numpy as np
 
-from diacube.streams import PrimaryGyro, SecondaryGyro
+from diacube.streams import PrimaryGyro, SecondaryGyro, gap_mask
 
 SNAP_S = 1e-6
 """Keyframe times this close to a primary sample time are moved onto it."""
-SECONDARY_GAP_FACTOR = 5.0
-"""A secondary sample interval longer than this many median intervals is a gap."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -114,7 +112,7 @@ def build_intervals(
         cum = np.interp(t_kf, t_h, theta_h)
         H = np.diff(cum)
         has_h = (t_kf[:-1] >= t_h[0]) & (t_kf[1:] <= t_h[-1])
-        gaps = np.flatnonzero(dt_h > SECONDARY_GAP_FACTOR * np.median(dt_h))
+        gaps = np.flatnonzero(gap_mask(t_h))
         for g in gaps:
             has_h &= ~((t_kf[1:] > t_h[g]) & (t_kf[:-1] < t_h[g + 1]))
         H = np.where(has_h, H, 0.0)

@@ -10,7 +10,7 @@
 
 import numpy as np
 
-from diacube.factors import so3
+from diacube import so3
 from diacube.factors.gyro import correction_matrix
 from diacube.fusion import fuse_secondary
 from diacube.graph.layout import ATT, DRIFT

@@ -16,7 +16,7 @@ from functools import cached_property
 import gtsam
 import numpy as np
 
-from diacube.factors import so3
+from diacube import so3
 from diacube.factors.delta import delta_residual
 from diacube.factors.epsilon import epsilon_residual
 from diacube.factors.gyro import Preintegrated, gyro_residual, preintegrate
@@ -27,7 +27,6 @@ from diacube.graph.config import SmootherConfig
 from diacube.graph.keyframes import Intervals
 from diacube.graph.keys import const_key, state_key
 from diacube.graph.layout import ATT, DRIFT, STATE_DIM, ConstLayout
-from diacube.units import HOUR, PPM
 
 COV_FLOOR_RAD2 = 1e-20
 """Added to every gyro-factor covariance so a zero-ARW data sheet stays solvable."""
@@ -269,10 +268,10 @@ class Problem:
     ) -> list[gtsam.JacobianFactor]:
         """``c_j+1 - c_j ~ N(0, (rel sigma_prior)^2)`` between consecutive blocks (linear);
         the scale factors add a random walk ``q^2 T_block`` when
-        ``scale_factor_rw_ppm_per_rth`` is set (docs/design.md §3: constant or a slow random walk)."""
+        ``noise.scale_factor_rw_ppm_per_rth`` is set (docs/design.md §3: constant or a slow random walk)."""
         n, sc, cfg = len(js), self.scale_c, self.config
         sig = cfg.const_link_sigma_rel * sc
-        q_s = cfg.scale_factor_rw_ppm_per_rth * PPM / np.sqrt(HOUR)
+        q_s = cfg.noise.scale_factor_density
         s = self.layout.s
         sig[s] = np.sqrt(sig[s] ** 2 + q_s**2 * cfg.const_block_s)
         I = np.eye(len(sc))

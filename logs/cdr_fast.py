@@ -16,6 +16,8 @@ caller falls back to the generic decoder; ``tests/logs`` checks both agree.
 
 import numpy as np
 
+from diacube.units import NS_PER_S
+
 N_DOUBLES = {
     "sensor_msgs/msg/Imu": 37,
     "geometry_msgs/msg/Vector3Stamped": 3,
@@ -28,8 +30,6 @@ arrays such as ``float64[9]`` are contiguous doubles in CDR, with no length pref
 
 IMU_ANGULAR_VELOCITY = slice(13, 16)
 """Indices of angular_velocity x, y, z among the 37 Imu doubles (after orientation, cov)."""
-
-_NS_PER_S = 1_000_000_000
 
 
 def _double_offset(frame_id_len: int) -> int:
@@ -56,7 +56,7 @@ def encode_array(t_ns: np.ndarray, frame_id: str, values: np.ndarray) -> np.ndar
     off = _double_offset(len(frame))
     buf = np.zeros((n, off + 8 * m), dtype=np.uint8)
     buf[:, 1] = 1
-    sec, nsec = np.divmod(t_ns, _NS_PER_S)
+    sec, nsec = np.divmod(t_ns, NS_PER_S)
     buf[:, 4:8] = sec.astype("<i4").view(np.uint8).reshape(n, 4)
     buf[:, 8:12] = nsec.astype("<u4").view(np.uint8).reshape(n, 4)
     buf[:, 12:16] = np.frombuffer(np.uint32(len(frame)).astype("<u4").tobytes(), np.uint8)
@@ -95,7 +95,7 @@ def decode_blocks(blocks: list[np.ndarray], n_doubles: int) -> tuple[np.ndarray,
             return None
         sec = buf[:, 4:8].copy().view("<i4").ravel().astype(np.int64)
         nsec = buf[:, 8:12].copy().view("<u4").ravel().astype(np.int64)
-        t_parts.append(sec * _NS_PER_S + nsec)
+        t_parts.append(sec * NS_PER_S + nsec)
         v_parts.append(buf[:, size - 8 * n_doubles :].copy().view("<f8"))
     if not t_parts:
         return np.zeros(0, np.int64), np.zeros((0, n_doubles))

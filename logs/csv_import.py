@@ -24,7 +24,7 @@ from diacube.errors import LogFormatError
 from diacube.logs.reader import choose_t0_ns, stream_stats
 from diacube.sensors import SensorSpec
 from diacube.streams import Log, PrimaryGyro
-from diacube.units import DEG
+from diacube.units import DEG, seconds_from_ns
 
 TIME_UNITS_NS = {"s": 1e9, "ms": 1e6, "us": 1e3, "ns": 1.0}
 GYRO_UNITS = ("rad/s", "deg/s", "counts")
@@ -178,7 +178,7 @@ def read_gyro_csv(path: str | Path, fmt: CsvFormat) -> Log:
         )
     return Log(
         sensors=spec,
-        primary=PrimaryGyro((t_ns - t0) / 1e9, omega),
+        primary=PrimaryGyro(seconds_from_ns(t_ns, t0), omega),
         source=where,
         skipped=skipped,
         t0_ns=t0,

@@ -32,10 +32,10 @@ from diacube.frames import matrix_from_quat_wxyz, quat_wxyz_from_matrix
 from diacube.logs import cdr_fast, ros2_schemas
 from diacube.logs.mcap_scan import scan
 from diacube.logs.mcap_writer import Ros2McapWriter
-from diacube.logs.writer import FORMAT_VERSION, FRAME_BODY, FRAME_NED, stamps_ns
+from diacube.logs.writer import FORMAT_VERSION, FRAME_BODY, FRAME_NED
 from diacube.results import CameraStats, EstimationResult, KeyframeStates
 from diacube.streams import Log
-from diacube.units import DPH, PPM
+from diacube.units import DPH, PPM, seconds_from_ns, stamps_ns
 
 ATTITUDE = "/estimate/attitude"
 ANGULAR_VELOCITY = "/estimate/angular_velocity"
@@ -145,7 +145,7 @@ def _read_keyframes(sc, topic: str, t0: int, where: str) -> KeyframeStates | Non
     t_ns, v = decoded
     k = len(t_ns)
     return KeyframeStates(
-        t_s=(t_ns - t0) / 1e9,
+        t_s=seconds_from_ns(t_ns, t0),
         R_nb=matrix_from_quat_wxyz(v[:, 0:4]),
         P_att_rad2=v[:, 4:13].reshape(k, 3, 3),
         s=v[:, 13:16],
@@ -198,7 +198,7 @@ def read_estimates(path: str | os.PathLike) -> EstimationResult:
     return EstimationResult(
         estimator=json.loads(meta["estimator"]),
         keyframes=keyframes,
-        t_gyro_s=(t_ns - t0) / 1e9,
+        t_gyro_s=seconds_from_ns(t_ns, t0),
         omega_corrected_b_radps=streams[ANGULAR_VELOCITY][1],
         omega_fused_b_radps=streams[ANGULAR_VELOCITY_FUSED][1],
         R_nb_gyro=matrix_from_quat_wxyz(q_xyzw[:, [3, 0, 1, 2]]),

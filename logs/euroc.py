@@ -36,12 +36,13 @@ from pathlib import Path
 
 import numpy as np
 
+from diacube import so3
 from diacube.errors import LogFormatError
-from diacube.frames import matrix_from_quat_wxyz, so3_log
+from diacube.frames import matrix_from_quat_wxyz
 from diacube.logs.reader import choose_t0_ns
 from diacube.sensors import CameraSpec, GyroSpec, SensorErrors, SensorSpec
 from diacube.streams import CameraFrames, CameraInfo, Log, PrimaryGyro, Truth
-from diacube.units import DPH, DPH_PER_RTH, DPRH
+from diacube.units import DPH, DPH_PER_RTH, DPRH, seconds_from_ns
 
 EUROC_LATITUDE_DEG = 47.378
 """ETH Zurich (machine hall of the EuRoC MAV recordings), deg north."""
@@ -151,7 +152,7 @@ def import_euroc(folder: str | Path) -> Log:
         R_bc = R_b_imu.T @ R_b_cam
         if len(t_cam):
             camera = CameraFrames(
-                (t_cam - t0) / 1e9, tuple(blobs), tuple(["png"] * len(blobs)), info
+                seconds_from_ns(t_cam, t0), tuple(blobs), tuple(["png"] * len(blobs)), info
             )
     spec = SensorSpec(
         primary=primary_spec,
@@ -164,7 +165,7 @@ def import_euroc(folder: str | Path) -> Log:
         truth = _truth(truth_raw, t0)
     return Log(
         sensors=spec,
-        primary=PrimaryGyro((t_imu - t0) / 1e9, gyro),
+        primary=PrimaryGyro(seconds_from_ns(t_imu, t0), gyro),
         camera=camera,
         truth=truth,
         source=str(Path(folder)),
@@ -239,10 +240,10 @@ def _read_truth(root: Path):
 def _truth(raw, t0: int) -> Truth:
     t_ns, v = raw
     R_nb = R_NED_FROM_EUROC_WORLD @ matrix_from_quat_wxyz(v[:, 3:7])
-    dt = np.diff(t_ns) / 1e9
+    dt = seconds_from_ns(np.diff(t_ns))
     omega = np.zeros((len(t_ns), 3))
     if len(t_ns) > 1:
-        omega[:-1] = so3_log(np.swapaxes(R_nb[:-1], 1, 2) @ R_nb[1:]) / dt[:, None]
+        omega[:-1] = so3.log(np.swapaxes(R_nb[:-1], 1, 2) @ R_nb[1:]) / dt[:, None]
         omega[-1] = omega[-2]
     b_w = v[:, 10:13]
     nan3 = np.full(3, np.nan)
@@ -254,4 +255,4 @@ def _truth(raw, t0: int) -> Truth:
         secondary_drift_dph=float("nan"),
         focal_error_ppm=float("nan"),
     )
-    return Truth((t_ns - t0) / 1e9, R_nb, omega, errors, b_w)
+    return Truth(seconds_from_ns(t_ns, t0), R_nb, omega, errors, b_w)

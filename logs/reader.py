@@ -13,7 +13,7 @@ Bad input (each case has a test in tests/logs):
 - a topic of the wrong type: LogFormatError naming the topic and its schema;
 - NaN/inf values, duplicate stamps, stamps going backwards: the sample is skipped and
   counted in ``Log.skipped['<topic>: <reason>']``;
-- gaps (dt > ``GAP_FACTOR`` x median dt): reported in ``Log.warnings`` (count, largest);
+- gaps (dt > :data:`diacube.streams.GAP_FACTOR` x median dt): reported in ``Log.warnings`` (count, largest);
 - truncated or corrupt file: what precedes the damage is kept and ``Log.warnings`` says
   where the file was cut and how many messages were recovered (:mod:`.mcap_scan`); a file
   with nothing readable is a LogFormatError naming it;
@@ -33,17 +33,23 @@ from diacube.logs import cdr_fast, ros2_schemas
 from diacube.logs.mcap_scan import Scan, TopicData, scan
 from diacube.logs.topics import TopicMap
 from diacube.sensors import SensorErrors, SensorSpec
-from diacube.streams import CameraFrames, CameraInfo, Log, PrimaryGyro, SecondaryGyro, Truth
-
-GAP_FACTOR = 3.0
-"""A gap is an interval longer than GAP_FACTOR times the median sample interval."""
+from diacube.streams import (
+    GAP_FACTOR,
+    CameraFrames,
+    CameraInfo,
+    Log,
+    PrimaryGyro,
+    SecondaryGyro,
+    Truth,
+    gap_mask,
+)
+from diacube.units import NS_PER_S, seconds_from_ns
 
 QUAT_NORM_TOL = 1e-3
 """A truth quaternion whose norm differs from 1 by more than this is skipped."""
 
-_NS = 1_000_000_000
 
-EPOCH_THRESHOLD_NS = 1_000_000 * _NS
+EPOCH_THRESHOLD_NS = 1_000_000 * NS_PER_S
 """Stamps at or beyond 1e6 s (11.6 days) are taken as epoch times: the log's time origin
 ``t0_ns`` becomes its first stamp, so float64 seconds keep sub-ns resolution; smaller stamps
 (simulated logs, CSV files counting from 0) keep t0_ns = 0 and their recorded times."""
@@ -73,15 +79,15 @@ def stream_stats(t_ns: np.ndarray, t0_ns: int = 0) -> StreamStats:
         return StreamStats(len(t_ns), 0.0, 0.0, 0, 0.0, 0.0)
     dt = np.diff(t_ns)
     med = float(np.median(dt))
-    gaps = dt > GAP_FACTOR * med if med > 0 else np.zeros(len(dt), bool)
+    gaps = gap_mask(t_ns)
     k = int(np.argmax(dt))
     return StreamStats(
         count=len(t_ns),
-        duration_s=(int(t_ns[-1]) - int(t_ns[0])) / _NS,
-        rate_hz=_NS / med if med > 0 else 0.0,
+        duration_s=float(seconds_from_ns(t_ns[-1], t_ns[0])),
+        rate_hz=NS_PER_S / med if med > 0 else 0.0,
         gaps=int(gaps.sum()),
-        largest_gap_s=float(dt[k]) / _NS if gaps.any() else 0.0,
-        largest_gap_at_s=(int(t_ns[k]) - t0_ns) / _NS if gaps.any() else 0.0,
+        largest_gap_s=float(seconds_from_ns(dt[k])) if gaps.any() else 0.0,
+        largest_gap_at_s=float(seconds_from_ns(t_ns[k], t0_ns)) if gaps.any() else 0.0,
     )
 
 
@@ -164,7 +170,7 @@ class _Reader:
         else:
             msgs = [m for m in self.decode_generic(name, data) if m is not None]
             t_ns = np.array(
-                [m.header.stamp.sec * _NS + m.header.stamp.nanosec for m in msgs], np.int64
+                [m.header.stamp.sec * NS_PER_S + m.header.stamp.nanosec for m in msgs], np.int64
             )
             values = np.array([_generic_values(schema_name, m) for m in msgs], float)
             values = values.reshape(len(msgs), -1)
@@ -211,7 +217,7 @@ class _Reader:
             if len(m.data) == 0:
                 self.skip(name, "empty image", 1)
                 continue
-            t_ns.append(m.header.stamp.sec * _NS + m.header.stamp.nanosec)
+            t_ns.append(m.header.stamp.sec * NS_PER_S + m.header.stamp.nanosec)
             blobs.append(bytes(m.data))
             formats.append(fmt)
         t_arr = np.array(t_ns, np.int64)
@@ -317,7 +323,7 @@ def read_log_scan(path: str | Path, topics: TopicMap | None = None) -> tuple[Log
         t0_ns = choose_t0_ns(min(firsts)) if firsts else 0
 
     def secs(t_ns: np.ndarray) -> np.ndarray:
-        return (t_ns - t0_ns) / 1e9
+        return seconds_from_ns(t_ns, t0_ns)
 
     for name, t in ((p_name, p_t), (s_name, s_t), (c_name, c_t)):
         if len(t):

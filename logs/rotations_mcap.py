@@ -19,8 +19,8 @@ import numpy as np
 
 from diacube.logs import ros2_schemas
 from diacube.logs.mcap_writer import Ros2McapWriter, header, stamp
-from diacube.logs.writer import stamps_ns
 from diacube.relative_rotations import RelativeRotations
+from diacube.units import NS_PER_S, seconds_from_ns, stamps_ns
 
 TOPIC = "/frontend/relative_rotation"
 FRAME_CAMERA = "camera"
@@ -77,7 +77,7 @@ def read_rotations_mcap(path: Path) -> RelativeRotations:
             rows.append(m)
 
     def sec(t) -> float:
-        return (t.sec * 1_000_000_000 + t.nanosec - t0) / 1e9
+        return float(seconds_from_ns(t.sec * NS_PER_S + t.nanosec, t0))
 
     names = list(rows[0].component_names) if rows else []
     return RelativeRotations(

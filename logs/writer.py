@@ -17,6 +17,7 @@ from diacube.logs import ros2_schemas
 from diacube.logs.mcap_writer import Ros2McapWriter, header
 from diacube.logs.topics import TopicMap
 from diacube.streams import CameraFrames, Log
+from diacube.units import stamps_ns
 
 FORMAT_VERSION = 1
 """Version of the diacube log layout, in the ``diacube.log`` metadata record."""
@@ -25,11 +26,6 @@ FRAME_BODY = "body"
 FRAME_SECONDARY = "secondary_axis"
 FRAME_CAMERA = "camera"
 FRAME_NED = "ned"
-
-
-def stamps_ns(t_s: np.ndarray, t0_ns: int = 0) -> np.ndarray:
-    """Integer-ns stamps of float-second times: ``t0_ns + rint(t_s * 1e9)``."""
-    return np.int64(t0_ns) + np.rint(np.asarray(t_s, dtype=float) * 1e9).astype(np.int64)
 
 
 def imu_values(omega_b_radps: np.ndarray) -> np.ndarray:

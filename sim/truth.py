@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from diacube import so3
 from diacube.frames import matrix_from_quat_wxyz, quat_wxyz_from_matrix
 from diacube.sim.profile import RateProfile
 
@@ -48,42 +49,6 @@ class TruthTrajectory:
     omega_b_radps: np.ndarray
 
 
-def quat_multiply(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Hamilton product ``p (x) q`` of quaternions [w, x, y, z] (..., 4); ``R(p q) = R(p) R(q)``."""
-    pw, px, py, pz = np.moveaxis(p, -1, 0)
-    qw, qx, qy, qz = np.moveaxis(q, -1, 0)
-    return np.stack(
-        [
-            pw * qw - px * qx - py * qy - pz * qz,
-            pw * qx + px * qw + py * qz - pz * qy,
-            pw * qy - px * qz + py * qw + pz * qx,
-            pw * qz + px * qy - py * qx + pz * qw,
-        ],
-        axis=-1,
-    )
-
-
-def quat_exp(theta: np.ndarray) -> np.ndarray:
-    """Rotation vector(s) (..., 3) to unit quaternion(s) [w, x, y, z]: ``[cos(a/2), sin(a/2) u]``."""
-    angle = np.linalg.norm(theta, axis=-1, keepdims=True)
-    half = 0.5 * angle
-    # sin(a/2)/a -> 1/2 - a^2/48 as a -> 0
-    k = np.where(
-        angle > 1e-8, np.sin(half) / np.where(angle > 1e-8, angle, 1.0), 0.5 - angle**2 / 48
-    )
-    return np.concatenate([np.cos(half), k * theta], axis=-1)
-
-
-def quat_log(q: np.ndarray) -> np.ndarray:
-    """Unit quaternion(s) (..., 4) to rotation vector(s) (..., 3), angle in [0, pi]."""
-    q = np.where(q[..., :1] < 0.0, -q, q)
-    v = q[..., 1:]
-    s = np.linalg.norm(v, axis=-1, keepdims=True)
-    angle = 2.0 * np.arctan2(s, q[..., :1])
-    k = np.where(s > 1e-12, angle / np.where(s > 1e-12, s, 1.0), 2.0 / q[..., :1])
-    return k * v
-
-
 def cumulative_products(q0: np.ndarray, d: np.ndarray) -> np.ndarray:
     """Prefix products ``q[0] = q0``, ``q[k+1] = q[k] (x) d[k]`` for d (N, 4) -> (N + 1, 4).
 
@@ -105,12 +70,12 @@ def cumulative_products(q0: np.ndarray, d: np.ndarray) -> np.ndarray:
     inner = np.empty_like(blocks)
     inner[:, 0] = blocks[:, 0]
     for j in range(1, block):
-        inner[:, j] = quat_multiply(inner[:, j - 1], blocks[:, j])
+        inner[:, j] = so3.quat_multiply(inner[:, j - 1], blocks[:, j])
     start = np.empty((n_blocks, 4))
     start[0] = q0
     for b in range(1, n_blocks):
-        start[b] = quat_multiply(start[b - 1], inner[b - 1, -1])
-    out[1:] = quat_multiply(start[:, None], inner).reshape(-1, 4)[:n]
+        start[b] = so3.quat_multiply(start[b - 1], inner[b - 1, -1])
+    out[1:] = so3.quat_multiply(start[:, None], inner).reshape(-1, 4)[:n]
     return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
@@ -133,10 +98,10 @@ def interval_rotations(
     if not moving.any():
         return d
     t_mid = t0_s[moving, None] + (np.arange(m) + 0.5) * h
-    steps = quat_exp(profile.rate(t_mid.ravel()) * h).reshape(-1, m, 4)
+    steps = so3.quat_exp(profile.rate(t_mid.ravel()) * h).reshape(-1, m, 4)
     prod = steps[:, 0]
     for j in range(1, m):
-        prod = quat_multiply(prod, steps[:, j])
+        prod = so3.quat_multiply(prod, steps[:, j])
     d[moving] = prod
     return d
 
@@ -151,9 +116,9 @@ def inertial_rates(R_nb: np.ndarray, omega_ie_n: np.ndarray, dt_s: float) -> np.
 
 
 def _inertial_rates_q(q_nb: np.ndarray, omega_ie_n: np.ndarray, dt_s: float) -> np.ndarray:
-    q_e = quat_exp(np.asarray(omega_ie_n, dtype=float) * dt_s)
+    q_e = so3.quat_exp(np.asarray(omega_ie_n, dtype=float) * dt_s)
     conj = q_nb[:-1] * np.array([1.0, -1.0, -1.0, -1.0])
-    return quat_log(quat_multiply(conj, quat_multiply(q_e, q_nb[1:]))) / dt_s
+    return so3.quat_log(so3.quat_multiply(conj, so3.quat_multiply(q_e, q_nb[1:]))) / dt_s
 
 
 def integrate_truth(

@@ -12,6 +12,7 @@ import pytest
 from numpy.testing import assert_allclose
 from rich.console import Console
 
+from diacube import so3
 from diacube.app.config import RunConfig
 from diacube.app.registry import get_estimator
 from diacube.app.report import ypr_sigma_rad
@@ -23,7 +24,7 @@ from diacube.app.summary import (
     term_error,
     write_summary_json,
 )
-from diacube.frames import so3_exp, ypr_from_matrix
+from diacube.frames import ypr_from_matrix
 from diacube.sensors import SensorErrors
 from diacube.sim.simulate import simulate_log
 from diacube.streams import PrimaryGyro
@@ -160,12 +161,12 @@ def test_non_finite_numbers_become_null(survey_log, tmp_path):
 @pytest.mark.parametrize("seed", range(3))
 def test_ypr_sigma_matches_monte_carlo(seed):
     rng = np.random.default_rng(seed)
-    R = so3_exp(rng.normal(size=3) * [1.5, 0.5, 0.8])[None]
+    R = so3.exp(rng.normal(size=3) * [1.5, 0.5, 0.8])[None]
     A = rng.normal(size=(3, 3)) * 0.01
     P = A @ A.T + np.eye(3) * 1e-6
     sigma = ypr_sigma_rad(R, P[None])[0]
     d = rng.multivariate_normal(np.zeros(3), P, size=20000)
-    errs = ypr_from_matrix(R[0] @ so3_exp(d)) - ypr_from_matrix(R[0])
+    errs = ypr_from_matrix(R[0] @ so3.exp(d)) - ypr_from_matrix(R[0])
     errs = (errs + np.pi) % (2 * np.pi) - np.pi
     mc = errs.std(axis=0)
     assert_allclose(sigma, mc, rtol=SIGMA_REL_TOL, err_msg=f"{sigma / DEG} vs MC {mc / DEG} deg")

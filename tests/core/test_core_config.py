@@ -10,6 +10,7 @@ from diacube.app.config import RunConfig, load_config
 from diacube.atomic import atomic_path
 from diacube.errors import ConfigError, LogFormatError
 from diacube.frames import matrix_from_ypr
+from diacube.noise import ProcessNoise
 from diacube.sensors import SensorErrors, SensorSpec
 
 
@@ -69,15 +70,35 @@ def test_config_errors_name_file_and_key(tmp_path, text, match):
 def test_every_module_config_field_loads_from_toml(tmp_path):
     cfg = RunConfig()
     lines = []
-    for section in ("smoother", "ekf", "frontend"):
+    for section in ("smoother", "ekf", "frontend", "noise"):
         sub = getattr(cfg, section)
         lines.append(f"[{section}]")
         for f in dataclasses.fields(sub):
             value = getattr(sub, f.name)
-            lines.append(f"{f.name} = {_toml(value)}")
+            if not dataclasses.is_dataclass(value):
+                lines.append(f"{f.name} = {_toml(value)}")
     path = tmp_path / "all.toml"
     path.write_text("\n".join(lines) + "\n")
     assert load_config(path) == cfg
+
+
+def test_noise_section_reaches_smoother_and_ekf_and_former_keys_say_where_they_went(tmp_path):
+    path = tmp_path / "run.toml"
+    path.write_text("[noise]\ndrift_rw_dph_per_rth = 0.02\nscale_factor_rw_ppm_per_rth = 5.0\n")
+    cfg = load_config(path)
+    expected = ProcessNoise(drift_rw_dph_per_rth=0.02, scale_factor_rw_ppm_per_rth=5.0)
+    assert cfg.noise == cfg.smoother.noise == cfg.ekf.noise == expected
+    for section, key, moved in (
+        ("smoother", "drift_rw_dph_per_rth", "moved to \\[noise\\] drift_rw_dph_per_rth"),
+        ("ekf", "drift_rw_scale", "replaced by \\[noise\\] drift_rw_dph_per_rth"),
+        ("ekf", "scale_factor_rw_ppm_per_rth", "moved to \\[noise\\]"),
+    ):
+        path.write_text(f"[{section}]\n{key} = 1.0\n")
+        with pytest.raises(ConfigError, match=rf"run\.toml: {section}\.{key}: {moved}"):
+            load_config(path)
+    path.write_text("[noise]\nscale_factor_rw_ppm_per_rth = -1.0\n")
+    with pytest.raises(ConfigError, match=r"noise\.scale_factor_rw_ppm_per_rth: expected a number"):
+        load_config(path)
 
 
 def _toml(value):

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
+from diacube import so3
 from diacube.frames import (
     DEFAULT_SECONDARY_AXIS_B,
     OMEGA_E_RADPS,
@@ -13,9 +14,6 @@ from diacube.frames import (
     matrix_from_quat_wxyz,
     matrix_from_ypr,
     quat_wxyz_from_matrix,
-    skew,
-    so3_exp,
-    so3_log,
     ypr_from_matrix,
 )
 
@@ -27,8 +25,8 @@ def test_exp_log_quaternion_and_ypr_round_trips(seed):
     rng = np.random.default_rng(seed)
     theta = rng.normal(size=(50, 3))
     theta *= np.minimum(1.0, 3.0 / np.linalg.norm(theta, axis=1))[:, None]
-    R = so3_exp(theta)
-    assert_allclose(so3_log(R), theta, rtol=0, atol=1e-10)
+    R = so3.exp(theta)
+    assert_allclose(so3.log(R), theta, rtol=0, atol=1e-10)
     assert_allclose(matrix_from_quat_wxyz(quat_wxyz_from_matrix(R)), R, rtol=0, atol=ROT_TOL_RAD)
     assert (quat_wxyz_from_matrix(R)[:, 0] >= 0).all()
     assert_allclose(matrix_from_ypr(ypr_from_matrix(R)), R, rtol=0, atol=1e-10)
@@ -36,11 +34,11 @@ def test_exp_log_quaternion_and_ypr_round_trips(seed):
 
 def test_skew_is_cross_product_and_exp_matches_rodrigues():
     a, b = np.array([0.3, -1.2, 2.0]), np.array([-0.7, 0.1, 0.4])
-    assert_allclose(skew(a) @ b, np.cross(a, b), rtol=0, atol=1e-15)
+    assert_allclose(so3.skew(a) @ b, np.cross(a, b), rtol=0, atol=1e-15)
     angle, axis = np.linalg.norm(a), a / np.linalg.norm(a)
-    K = skew(axis)
+    K = so3.skew(axis)
     rodrigues = np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
-    assert_allclose(so3_exp(a), rodrigues, rtol=0, atol=1e-14)
+    assert_allclose(so3.exp(a), rodrigues, rtol=0, atol=1e-14)
 
 
 def test_earth_rate_is_ned_and_of_earth_magnitude():

@@ -5,7 +5,7 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy import stats
 
-from diacube.frames import so3_exp
+from diacube import so3
 from diacube.metrics import (
     attitude_error_n,
     average_nees_interval,
@@ -19,22 +19,22 @@ from diacube.metrics import (
 @pytest.mark.parametrize("seed", range(3))
 def test_attitude_error_is_the_applied_ned_rotation(seed):
     rng = np.random.default_rng(seed)
-    R_true = so3_exp(rng.normal(size=(50, 3)))
+    R_true = so3.exp(rng.normal(size=(50, 3)))
     e_n = rng.normal(scale=0.01, size=(50, 3))
-    R_est = np.einsum("nij,njk->nik", so3_exp(e_n), R_true)
+    R_est = np.einsum("nij,njk->nik", so3.exp(e_n), R_true)
     assert_allclose(attitude_error_n(R_est, R_true), e_n, rtol=0, atol=1e-12)
 
 
 def test_attitude_error_stays_small_at_90_deg_pitch():
-    R_true = so3_exp(np.array([[0.0, np.pi / 2, 0.0]]))
-    R_est = so3_exp(np.array([[0.0, 0.0, 1e-3]])) @ R_true
+    R_true = so3.exp(np.array([[0.0, np.pi / 2, 0.0]]))
+    R_est = so3.exp(np.array([[0.0, 0.0, 1e-3]])) @ R_true
     assert_allclose(np.linalg.norm(attitude_error_n(R_est, R_true)), 1e-3, rtol=1e-9)
 
 
 def test_relative_error_ignores_a_constant_initial_offset():
     rng = np.random.default_rng(1)
-    R_true = so3_exp(rng.normal(size=(20, 3)))
-    R_est = np.einsum("ij,njk->nik", so3_exp(np.array([0.1, -0.2, 0.3])), R_true)
+    R_true = so3.exp(rng.normal(size=(20, 3)))
+    R_est = np.einsum("ij,njk->nik", so3.exp(np.array([0.1, -0.2, 0.3])), R_true)
     assert_allclose(relative_attitude_error(R_est, R_true), 0.0, rtol=0, atol=1e-12)
 
 

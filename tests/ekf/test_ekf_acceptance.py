@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
+from diacube import so3
 from diacube.ekf import run as ekf_run
 from diacube.ekf.config import EkfConfig
-from diacube.frames import so3_log
 from diacube.graph.config import SmootherConfig
 from diacube.sim.simulate import simulate_log
 from diacube.testing import truth_attitude_at, truth_fed_rotations
@@ -69,7 +69,7 @@ def _errors(name: str, seed: int, noise_free: bool = False):
     log, _ = _log(seed, noise_free)
     k = _result(name, seed, noise_free).keyframes
     truth = log.truth.errors
-    att = so3_log(np.einsum("kji,kjl->kil", k.R_nb, truth_attitude_at(log, k.t_s)))
+    att = so3.log(np.einsum("kji,kjl->kil", k.R_nb, truth_attitude_at(log, k.t_s)))
     return {
         "s": (truth.scale_factor_ppm * PPM - k.s, k.P_s),
         "b_g": (truth.drift_dph * DPH - k.b_g_radps, k.P_bg),
@@ -219,7 +219,7 @@ def _attitude_error_from_start(log, k):
     """
     R_true = truth_attitude_at(log, k.t_s)
     align = R_true[0] @ k.R_nb[0].T
-    return so3_log(np.einsum("kji,kjl->kil", align @ k.R_nb, R_true))
+    return so3.log(np.einsum("kji,kjl->kil", align @ k.R_nb, R_true))
 
 
 def test_batch_attitude_error_over_the_first_two_minutes_is_at_most_half_the_ekfs():
@@ -246,7 +246,7 @@ def test_batch_and_ekf_agree_within_their_sigmas_at_the_end():
             "att",
             np.zeros(3),
             ekf.P_att_rad2[-1],
-            so3_log(ekf.R_nb[-1].T @ batch.R_nb[-1]),
+            so3.log(ekf.R_nb[-1].T @ batch.R_nb[-1]),
             batch.P_att_rad2[-1],
         ),
     ):

@@ -4,44 +4,24 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from diacube.ekf.observations import (
-    camera_residual,
-    delta_observation,
-    linearize_camera,
-    right_jacobian,
-)
-from diacube.frames import (
-    DEFAULT_SECONDARY_AXIS_B,
-    default_R_bc,
-    right_jacobian_inv_one,
-    so3_exp,
-    so3_log,
-)
+from diacube import so3
+from diacube.ekf.observations import camera_residual, delta_observation, linearize_camera
+from diacube.frames import DEFAULT_SECONDARY_AXIS_B, default_R_bc
+from diacube.testing import numerical_jacobian
 from diacube.units import DEG, DPH
 
 JAC_TOL = 1e-6
 """Analytic vs central-difference Jacobian, absolute (rad per unit)."""
-EPS = 1e-6
-"""Central-difference step."""
 
 
 def _camera_case(rng, angle_deg):
     R_bc = default_R_bc()
-    R_ref = so3_exp(rng.normal(0, 1.0, 3))
-    R_test = R_ref @ so3_exp(np.radians(angle_deg) * rng.standard_normal(3))
+    R_ref = so3.exp(rng.normal(0, 1.0, 3))
+    R_test = R_ref @ so3.exp(np.radians(angle_deg) * rng.standard_normal(3))
     f_e = 0.01 * rng.standard_normal()
-    theta_true = so3_log(R_bc.T @ R_ref.T @ R_test @ R_bc)
+    theta_true = so3.log(R_bc.T @ R_ref.T @ R_test @ R_bc)
     theta_meas = theta_true / np.array([1 + f_e, 1 + f_e, 1.0]) + 1e-4 * rng.standard_normal(3)
     return R_bc, R_ref, R_test, f_e, theta_meas
-
-
-def _num_jac(fun, x0):
-    cols = []
-    for j in range(len(x0)):
-        d = np.zeros(len(x0))
-        d[j] = EPS
-        cols.append((fun(x0 + d) - fun(x0 - d)) / (2 * EPS))
-    return np.column_stack(cols)
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -55,10 +35,10 @@ def test_camera_jacobians_match_numerical_derivatives(seed, angle_deg):
     assert_allclose(lin.r0, camera_residual(theta, R_bc, R_ref, R_test, f_e), rtol=0, atol=1e-12)
 
     def r_att(d):
-        return camera_residual(theta, R_bc, R_ref, R_test @ so3_exp(d), f_e)
+        return camera_residual(theta, R_bc, R_ref, R_test @ so3.exp(d), f_e)
 
     def r_clone(d):
-        return camera_residual(theta, R_bc, R_ref @ so3_exp(d), R_test, f_e)
+        return camera_residual(theta, R_bc, R_ref @ so3.exp(d), R_test, f_e)
 
     def r_fe(d):
         return camera_residual(theta, R_bc, R_ref, R_test, f_e + d[0])
@@ -67,17 +47,19 @@ def test_camera_jacobians_match_numerical_derivatives(seed, angle_deg):
         return camera_residual(theta + d, R_bc, R_ref, R_test, f_e)
 
     z3 = np.zeros(3)
-    assert_allclose(lin.J_att, _num_jac(r_att, z3), rtol=0, atol=JAC_TOL, err_msg="J_att")
-    assert_allclose(lin.J_clone, _num_jac(r_clone, z3), rtol=0, atol=JAC_TOL, err_msg="J_clone")
-    assert_allclose(lin.J_fe, _num_jac(r_fe, np.zeros(1))[:, 0], rtol=0, atol=JAC_TOL)
-    J_meas = _num_jac(r_meas, z3)
+    assert_allclose(lin.J_att, numerical_jacobian(r_att, z3), rtol=0, atol=JAC_TOL, err_msg="J_att")
+    assert_allclose(
+        lin.J_clone, numerical_jacobian(r_clone, z3), rtol=0, atol=JAC_TOL, err_msg="J_clone"
+    )
+    assert_allclose(lin.J_fe, numerical_jacobian(r_fe, np.zeros(1))[:, 0], rtol=0, atol=JAC_TOL)
+    J_meas = numerical_jacobian(r_meas, z3)
     assert_allclose(lin.R_noise, J_meas @ cov @ J_meas.T, rtol=0, atol=1e-13)
 
 
 def test_camera_residual_is_zero_at_the_truth():
     rng = np.random.default_rng(11)
     R_bc, R_ref, R_test, f_e, _ = _camera_case(rng, 10.0)
-    theta_true = so3_log(R_bc.T @ R_ref.T @ R_test @ R_bc)
+    theta_true = so3.log(R_bc.T @ R_ref.T @ R_test @ R_bc)
     theta_meas = theta_true / np.array([1 + f_e, 1 + f_e, 1.0])
     r = camera_residual(theta_meas, R_bc, R_ref, R_test, f_e)
     assert_allclose(r, np.zeros(3), rtol=0, atol=1e-12)
@@ -91,7 +73,7 @@ def test_right_jacobian_inverse_is_the_inverse(seed):
     phi = np.random.default_rng(seed).normal(0, 0.7, 3)
     for p in (phi, phi * 1e-6):
         assert_allclose(
-            right_jacobian_inv_one(p) @ right_jacobian(p), np.eye(3), rtol=0, atol=1e-12
+            so3.right_jacobian_inv_one(p) @ so3.right_jacobian(p), np.eye(3), rtol=0, atol=1e-12
         )
 
 

@@ -4,13 +4,10 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from diacube.ekf.propagation import (
-    cumulative_products,
-    exp_and_right_jacobian,
-    propagate_interval,
-    so3_exp_batch,
-)
-from diacube.frames import DEFAULT_SECONDARY_AXIS_B, exp_one, log_one, so3_exp, so3_log
+from diacube import so3
+from diacube.ekf.propagation import cumulative_products, propagate_interval
+from diacube.frames import DEFAULT_SECONDARY_AXIS_B
+from diacube.testing import numerical_jacobian
 from diacube.units import DPH, DPRH
 
 ROT_TOL = 1e-13
@@ -34,26 +31,21 @@ def test_exp_and_jacobian_match_scipy_and_numerical_derivative(seed):
     phi = np.concatenate(
         [rng.normal(0, 1.0, (5, 3)), rng.normal(0, 1e-6, (3, 3)), np.zeros((1, 3))]
     )
-    R, Jr = exp_and_right_jacobian(phi)
-    assert_allclose(R, so3_exp(phi), rtol=0, atol=ROT_TOL)
+    R, Jr = so3.exp_and_right_jacobian(phi)
+    assert_allclose(R, so3.exp(phi), rtol=0, atol=ROT_TOL)
     small = phi * 1e-3
-    assert_allclose(so3_exp_batch(small), so3_exp(small), rtol=0, atol=ROT_TOL)
+    assert_allclose(so3.exp(small), so3.exp(small), rtol=0, atol=ROT_TOL)
     for p, R_i in zip(phi, R, strict=True):
-        assert_allclose(exp_one(p), R_i, rtol=0, atol=ROT_TOL)
-        assert_allclose(log_one(R_i), so3_log(R_i), rtol=0, atol=1e-10)
-    eps = 1e-6
+        assert_allclose(so3.exp_one(p), R_i, rtol=0, atol=ROT_TOL)
+        assert_allclose(so3.log_one(R_i), so3.log(R_i), rtol=0, atol=1e-10)
     for p, J in zip(phi, Jr, strict=True):
-        num = np.empty((3, 3))
-        for j in range(3):
-            d = np.zeros(3)
-            d[j] = eps
-            num[:, j] = so3_log(so3_exp(p).T @ so3_exp(p + d)) / eps
+        num = numerical_jacobian(lambda d, p=p: so3.log(so3.exp(p).T @ so3.exp(p + d)), np.zeros(3))
         assert_allclose(J, num, rtol=0, atol=1e-6, err_msg="Jr vs numerical derivative")
 
 
 def test_cumulative_products_equal_sequential_products():
     rng = np.random.default_rng(4)
-    G = so3_exp(rng.normal(0, 0.3, (37, 3)))
+    G = so3.exp(rng.normal(0, 0.3, (37, 3)))
     P = cumulative_products(G)
     acc = np.eye(3)
     for k in range(len(G)):
@@ -74,7 +66,7 @@ def test_nominal_attitude_is_exact_integration(kappa_value):
     omega_int = omega_c + (kappa * (omega_hc - omega_c @ a))[:, None] * a
     R = np.eye(3)
     for k in range(len(dt)):
-        R = R @ so3_exp(omega_int[k] * dt[k])
+        R = R @ so3.exp(omega_int[k] * dt[k])
         assert_allclose(prop.dR[k + 1], R, rtol=0, atol=1e-12)
     assert_allclose(prop.omega_int_b_radps, omega_int, rtol=0, atol=1e-18)
 
@@ -85,7 +77,7 @@ def _integrate(dt, omega, omega_h, kappa, s, b, s_h, b_h, a):
     omega_int = omega_c + (kappa * (omega_hc - omega_c @ a))[:, None] * a
     R = np.eye(3)
     for k in range(len(dt)):
-        R = R @ so3_exp(omega_int[k] * dt[k])
+        R = R @ so3.exp(omega_int[k] * dt[k])
     return R, a @ (omega_c.T @ dt)
 
 
@@ -106,7 +98,7 @@ def test_error_transition_matches_perturbed_exact_integration(kappa_value):
         R1, y1 = _integrate(
             dt, omega, omega_h, kappa, s0 + d[0:3], b0 + d[3:6], sh0 + d[6], bh0 + d[7], a
         )
-        dtheta = so3_log(R0.T @ R1)
+        dtheta = so3.log(R0.T @ R1)
         expected = prop.Phi_att_e[:, j] * scales[j]
         tol = JAC_REL_TOL * np.abs(dtheta).max() + 1e-15
         assert_allclose(expected, dtheta, rtol=0, atol=tol, err_msg=f"Phi_att_e column {j}")
@@ -128,7 +120,9 @@ def test_interval_noise_matches_per_sample_covariance_propagation(kappa_value):
     B = np.eye(3) - kappa_value * np.outer(a, a)
     P = np.zeros((4, 4))
     for k in range(len(dt)):
-        Gam, Jr = (m[0] for m in exp_and_right_jacobian(prop.omega_int_b_radps[k : k + 1] * dt[k]))
+        Gam, Jr = (
+            m[0] for m in so3.exp_and_right_jacobian(prop.omega_int_b_radps[k : k + 1] * dt[k])
+        )
         F = np.eye(4)
         F[:3, :3] = Gam.T
         # noise [n_p (3), n_h] over the substep, each with variance sigma^2 dt

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
+from diacube import so3
 from diacube.ekf.config import EkfConfig
 from diacube.ekf.run import run_ekf, run_primaries_only
-from diacube.frames import earth_rate_n, so3_exp, so3_log
+from diacube.frames import earth_rate_n
 from diacube.units import PPM
 
 EUROC = (
@@ -36,8 +37,8 @@ def test_primaries_only_on_a_real_log_is_the_exact_integration_of_the_raw_rates(
     R = result.R_nb_gyro[0]
     for k in range(len(t) - 1):
         dt = t[k + 1] - t[k]
-        R = so3_exp(-w_ie * dt) @ R @ so3_exp(omega[k] * dt)
-    err = np.linalg.norm(so3_log(R.T @ result.R_nb_gyro[-1]))
+        R = so3.exp(-w_ie * dt) @ R @ so3.exp(omega[k] * dt)
+    err = np.linalg.norm(so3.log(R.T @ result.R_nb_gyro[-1]))
     assert err < INTEGRATION_TOL_RAD, f"{err:.2e} rad after {t[-1] - t[0]:.0f} s of real data"
 
 

@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
+from diacube import so3
 from diacube.app.config import RunConfig
 from diacube.app.registry import ESTIMATORS, get_estimator
 from diacube.ekf import run as ekf_run
 from diacube.ekf.config import EkfConfig
 from diacube.errors import ConfigError, EstimationError
-from diacube.frames import so3_log
 from diacube.sensors import override_spec
 from diacube.sim.simulate import simulate_log
 from diacube.streams import Log, PrimaryGyro, SecondaryGyro
@@ -40,7 +40,7 @@ def _case(seed: int = 3):
 def _errors(log, result):
     k = result.keyframes
     truth = log.truth.errors
-    att = so3_log(np.einsum("kji,kjl->kil", k.R_nb, truth_attitude_at(log, k.t_s)))
+    att = so3.log(np.einsum("kji,kjl->kil", k.R_nb, truth_attitude_at(log, k.t_s)))
     return (
         (truth.scale_factor_ppm * PPM - k.s[-1]) / PPM,
         (truth.drift_dph * DPH - k.b_g_radps[-1]) / DPH,

@@ -3,7 +3,7 @@
 import numpy as np
 from numpy.testing import assert_allclose, assert_array_equal
 
-from diacube.ekf.timeline import SNAP_TOL_S, build_timeline, gap_mask, running_integral
+from diacube.ekf.timeline import SNAP_TOL_S, build_timeline, running_integral
 
 INT_TOL = 1e-12
 """Running-integral agreement, rad."""
@@ -36,8 +36,3 @@ def test_events_between_samples_split_the_step_and_keep_the_rate():
     assert_array_equal(tl.boundary_of_sample, [0, 1, 3, 4, 5, 6])
     assert_array_equal(tl.boundary_index(np.array([0.0075, 0.01 + 1e-9])), [2, 3])
     assert_allclose(tl.dt_s.sum(), t[-1] - t[0], rtol=0, atol=1e-15)
-
-
-def test_gap_mask_flags_long_intervals_only():
-    t = np.array([0.0, 0.01, 0.02, 0.1, 0.11])
-    assert_array_equal(gap_mask(t), [False, False, True, False])

@@ -4,25 +4,15 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from diacube.factors import so3
+from diacube import so3
 from diacube.factors.delta import delta_residual
 from diacube.factors.epsilon import epsilon_residual
 from diacube.factors.gyro import gyro_residual, preintegrate
 from diacube.frames import default_R_bc
+from diacube.testing import numerical_jacobian
 
 REL_TOL = 1e-6
 """Relative agreement of analytic and numerical Jacobians."""
-STEP = 1e-6
-"""Central-difference step (rad, or fraction)."""
-
-
-def _num(f, x0, step=STEP):
-    cols = []
-    for i in range(len(x0)):
-        d = np.zeros(len(x0))
-        d[i] = step
-        cols.append((f(x0 + d) - f(x0 - d)) / (2 * step))
-    return np.array(cols).T
 
 
 def _close(A, N, what):
@@ -50,9 +40,9 @@ def test_gyro_residual_jacobians(seed, size):
     def f_u(u):
         return gyro_residual(R_k[None], R_k1[None], dR[None], u[None], E)[0][0]
 
-    _close(J_k[0], _num(f_k, np.zeros(3)), "d r / d theta_k")
-    _close(J_k1[0], _num(f_k1, np.zeros(3)), "d r / d theta_k1")
-    _close(J_u[0], _num(f_u, u0), "d r / d u")
+    _close(J_k[0], numerical_jacobian(f_k, np.zeros(3)), "d r / d theta_k")
+    _close(J_k1[0], numerical_jacobian(f_k1, np.zeros(3)), "d r / d theta_k1")
+    _close(J_u[0], numerical_jacobian(f_u, u0), "d r / d u")
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -75,8 +65,8 @@ def test_preintegration_bias_and_scale_jacobians(seed):
         return so3.log(pre.dR[0].T @ d)
 
     # first-order Jacobians of the preintegration: agree to the curvature of the product
-    N_b = _num(log_dR_b, b0[0], step=1e-7)
-    N_p = _num(log_dR_p, p0, step=1e-7)
+    N_b = numerical_jacobian(log_dR_b, b0[0], eps=1e-7)
+    N_p = numerical_jacobian(log_dR_p, p0, eps=1e-7)
     assert_allclose(pre.J_b[0], N_b, rtol=0, atol=REL_TOL * np.abs(N_b).max() * 10)
     assert_allclose(pre.J_p[0], N_p, rtol=0, atol=REL_TOL * np.abs(N_p).max() * 10)
 
@@ -121,6 +111,6 @@ def test_epsilon_residual_jacobians(seed, size):
     def f_f(x):
         return epsilon_residual(R_i[None], R_j[None], theta[None], cov, x[0], R_bc)[0][0]
 
-    _close(J_i[0], _num(f_i, np.zeros(3)), "d r / d theta_i")
-    _close(J_j[0], _num(f_j, np.zeros(3)), "d r / d theta_j")
-    _close(J_f[0][:, None], _num(f_f, np.array([f_e])), "d r / d f_e")
+    _close(J_i[0], numerical_jacobian(f_i, np.zeros(3)), "d r / d theta_i")
+    _close(J_j[0], numerical_jacobian(f_j, np.zeros(3)), "d r / d theta_j")
+    _close(J_f[0][:, None], numerical_jacobian(f_f, np.array([f_e])), "d r / d f_e")

@@ -3,7 +3,7 @@
 import cv2
 import numpy as np
 
-from diacube.frames import so3_exp, so3_log
+from diacube import so3
 from diacube.frontend.config import FrontendConfig
 from diacube.frontend.pipeline import run_frontend
 from diacube.sim.camera import camera_matrix, render_plane_view
@@ -23,7 +23,7 @@ def _plane_sequence(n: int, step_m: float) -> tuple[CameraFrames, list[np.ndarra
     rng = np.random.default_rng(0)
     frames, truth = [], []
     for k in range(n):
-        R = so3_exp(np.array([0.2, -0.3, 0.5]) * DEG * k)
+        R = so3.exp(np.array([0.2, -0.3, 0.5]) * DEG * k)
         c = np.array([1.0, 0.5, 0.0]) * step_m * k
         img = render_plane_view(tex, K, 640, 480, R, c, 2.0, 0.0015)
         img8 = np.clip(img + rng.normal(0, 2, img.shape), 0, 255).astype(np.uint8)
@@ -45,7 +45,7 @@ def test_parallax_detected_and_handled() -> None:
         assert rot.components["parallax_px"][i] >= MIN_PARALLAX_PX
         if rot.accepted[i]:
             j, r = i + 1, round(rot.t_ref_s[i] * 10)
-            err = so3_log(truth[r].T @ truth[j]) - rot.theta_meas_c[i]
+            err = so3.log(truth[r].T @ truth[j]) - rot.theta_meas_c[i]
             assert np.abs(err).max() < TWO_VIEW_TOL_DEG * DEG
         else:
             assert rot.reason[i] == "parallax"

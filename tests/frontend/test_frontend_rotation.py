@@ -4,13 +4,14 @@ bearings with noise and outliers, and the frame-by-frame timing of ``run_fronten
 import numpy as np
 import pytest
 
+from diacube import so3
 from diacube.app.frontend_evaluation import survey_attitude
-from diacube.frames import exp_one, so3_exp, so3_log
 from diacube.frontend import rotation
 from diacube.frontend.config import FrontendConfig
 from diacube.frontend.pipeline import FrontendTiming, run_frontend
 from diacube.sensors import SensorSpec
 from diacube.sim.camera import render_camera
+from diacube.testing import numerical_jacobian
 from diacube.units import DEG
 
 FOCAL_PX = 500.0
@@ -26,19 +27,14 @@ def _bearings(rng: np.random.Generator, n: int) -> np.ndarray:
     return x / np.linalg.norm(x, axis=1, keepdims=True)
 
 
-def _numerical(f, x0: np.ndarray, h: float = 1e-6) -> np.ndarray:
-    cols = [(f(x0 + h * e) - f(x0 - h * e)) / (2 * h) for e in np.eye(len(x0))]
-    return np.stack(cols, axis=-1)
-
-
 def test_image_residual_jacobian_matches_numerical() -> None:
     rng = np.random.default_rng(3)
     b_ref = _bearings(rng, 20)
-    R = so3_exp(np.array([0.05, -0.08, 0.2]))
+    R = so3.exp(np.array([0.05, -0.08, 0.2]))
     b_test = _bearings(rng, 20)
     _, J = rotation.image_residuals(R, b_ref, b_test, FOCAL_PX)
-    J_num = _numerical(
-        lambda d: rotation.image_residuals(R @ exp_one(d), b_ref, b_test, FOCAL_PX)[0],
+    J_num = numerical_jacobian(
+        lambda d: rotation.image_residuals(R @ so3.exp_one(d), b_ref, b_test, FOCAL_PX)[0],
         np.zeros(3),
     )
     np.testing.assert_allclose(J, J_num, atol=JACOBIAN_RTOL * np.abs(J).max())
@@ -48,15 +44,15 @@ def test_focal_residual_jacobian_matches_numerical() -> None:
     rng = np.random.default_rng(4)
     b_ref, b_test = _bearings(rng, 20), _bearings(rng, 20)
     x_ref, x_test = b_ref[:, :2] / b_ref[:, 2:], b_test[:, :2] / b_test[:, 2:]
-    R, kappa = so3_exp(np.array([0.1, 0.04, -0.15])), 1.004
+    R, kappa = so3.exp(np.array([0.1, 0.04, -0.15])), 1.004
 
     def res(x: np.ndarray) -> np.ndarray:
-        R_x, kappa_x = R @ exp_one(x[:3]), kappa + x[3]
+        R_x, kappa_x = R @ so3.exp_one(x[:3]), kappa + x[3]
         e, _ = rotation._focal_residuals(R_x, kappa_x, x_ref, x_test, FOCAL_PX)
         return e
 
     _, J = rotation._focal_residuals(R, kappa, x_ref, x_test, FOCAL_PX)
-    J_num = _numerical(res, np.zeros(4))
+    J_num = numerical_jacobian(res, np.zeros(4))
     np.testing.assert_allclose(J, J_num, atol=JACOBIAN_RTOL * np.abs(J).max())
 
 
@@ -66,7 +62,7 @@ def test_fit_recovers_rotation_and_focal_ratio(with_prior: bool) -> None:
     rng = np.random.default_rng(5)
     n, kappa_true, sigma_px = 100, 1.005, 0.1
     theta_true = np.array([0.06, -0.09, 0.12])
-    R = so3_exp(theta_true)
+    R = so3.exp(theta_true)
     b_ref = _bearings(rng, n)
     x_ref = b_ref[:, :2] / b_ref[:, 2:]
     v = np.concatenate([kappa_true * x_ref, np.ones((n, 1))], 1) @ R
@@ -76,7 +72,7 @@ def test_fit_recovers_rotation_and_focal_ratio(with_prior: bool) -> None:
     gross = np.linalg.norm(offset_px, axis=1) > 3.0
     b_test = np.concatenate([x_test, np.ones((n, 1))], 1)
     b_test /= np.linalg.norm(b_test, axis=1, keepdims=True)
-    prior = R @ exp_one(np.array([1e-3, -1e-3, 5e-4])) if with_prior else None
+    prior = R @ so3.exp_one(np.array([1e-3, -1e-3, 5e-4])) if with_prior else None
     fit = rotation.fit_rotation(b_ref, b_test, FOCAL_PX, 1.0, 100, rng, R_prior=prior)
     assert fit is not None
     assert not np.any(fit.inliers & gross)
@@ -91,7 +87,7 @@ def test_fit_recovers_rotation_and_focal_ratio(with_prior: bool) -> None:
     sd = np.sqrt(np.diag(focal.cov_theta_meas_rad2))
     assert np.all(np.abs(focal.theta_meas - expected) < 4 * sd)
     assert focal.sigma_px == pytest.approx(sigma_px, rel=0.3)
-    assert np.linalg.norm(so3_log(fit.R_cref_ctest.T @ R)) < 0.05 * DEG
+    assert np.linalg.norm(so3.log(fit.R_cref_ctest.T @ R)) < 0.05 * DEG
 
 
 def test_run_frontend_times_decode_and_processing() -> None:

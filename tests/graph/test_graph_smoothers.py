@@ -11,6 +11,7 @@ from scipy.stats import chi2
 from diacube.errors import EstimationError
 from diacube.graph.config import SmootherConfig
 from diacube.graph.run import run_batch, run_fixed_lag, run_isam2
+from diacube.noise import ProcessNoise
 from diacube.sensors import MEMS_TRIAD, SensorErrors, SensorSpec, override_spec
 from diacube.sim.simulate import simulate_log
 from diacube.testing import truth_fed_rotations
@@ -129,7 +130,7 @@ def test_incremental_agree_with_batch(survey_60s, run):
 def test_missing_sensors():
     short = simulate_log("survey", 10.0, 5, images=False, progress=False)
     no_cam = run_batch(short, None, SmootherConfig())
-    assert any("no camera" in w for w in no_cam.warnings)
+    assert any("no accepted camera" in w for w in no_cam.warnings)
     assert "f_e" in no_cam.unobservable
     no_sec = run_batch(
         dataclasses.replace(short, secondary=None), truth_fed_rotations(short), SmootherConfig()
@@ -165,7 +166,7 @@ def test_scale_factor_random_walk_lets_the_scale_factor_drift():
     log = simulate_log("survey", 60.0, 2, images=False, progress=False)
     rot = truth_fed_rotations(log, 0)
     const = run_batch(log, rot, SmootherConfig()).keyframes
-    rw_config = SmootherConfig(scale_factor_rw_ppm_per_rth=2000.0)
+    rw_config = SmootherConfig(noise=ProcessNoise(scale_factor_rw_ppm_per_rth=2000.0))
     walk = run_batch(log, rot, rw_config).keyframes
     sig_const = np.sqrt(np.diag(const.P_s[0]))
     sig_walk = np.sqrt(np.diag(walk.P_s[0]))

@@ -8,16 +8,17 @@ from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
 from mcap_ros2.decoder import DecoderFactory
 from numpy.testing import assert_allclose, assert_array_equal
 
-from diacube.frames import so3_exp
+from diacube import so3
 from diacube.logs import cdr_fast, ros2_schemas
 from diacube.logs.estimates import read_estimates, write_estimates
 from diacube.logs.mcap_writer import Ros2McapWriter, header
 from diacube.logs.reader import read_log
 from diacube.logs.topics import TopicMap
-from diacube.logs.writer import stamps_ns, write_log
+from diacube.logs.writer import write_log
 from diacube.results import CameraStats, EstimationResult, KeyframeStates
 from diacube.sensors import GyroSpec, SensorErrors, SensorSpec
 from diacube.streams import CameraFrames, CameraInfo, Log, PrimaryGyro, SecondaryGyro, Truth
+from diacube.units import stamps_ns
 
 ROTATION_TOL = 1e-15
 """Matrix -> quaternion -> matrix round trip, per element (float64 rounding)."""
@@ -42,7 +43,7 @@ def _log(rng: np.random.Generator, n: int = 2000, t0_ns: int = 0, rate_hz: float
     )
     truth = Truth(
         t,
-        so3_exp(rng.normal(size=(n, 3))),
+        so3.exp(rng.normal(size=(n, 3))),
         omega * 0.99,
         errors,
         rng.normal(scale=1e-3, size=(n, 3)),
@@ -242,7 +243,7 @@ def _keyframes(rng, k: int) -> KeyframeStates:
 
     return KeyframeStates(
         t_s=np.arange(k) * 0.1,
-        R_nb=so3_exp(rng.normal(size=(k, 3))),
+        R_nb=so3.exp(rng.normal(size=(k, 3))),
         P_att_rad2=cov(1e-3),
         s=rng.normal(scale=1e-3, size=(k, 3)),
         P_s=cov(1e-4),
@@ -267,7 +268,7 @@ def test_estimates_round_trip(tmp_path):
         t_gyro_s=log.primary.t_s,
         omega_corrected_b_radps=rng.normal(size=(n, 3)),
         omega_fused_b_radps=rng.normal(size=(n, 3)),
-        R_nb_gyro=so3_exp(rng.normal(size=(n, 3))),
+        R_nb_gyro=so3.exp(rng.normal(size=(n, 3))),
         causal=_keyframes(rng, 20),
         camera=CameraStats(10, 8, 2, {"low confidence": 2}),
         unobservable=("secondary scale factor",),

@@ -19,12 +19,13 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
+from diacube import so3
 from diacube.app.cli import main
 from diacube.app.config import RunConfig
 from diacube.app.pipeline import prepare_log
 from diacube.app.registry import get_estimator
 from diacube.app.summary import summarize
-from diacube.frames import quat_wxyz_from_matrix, so3_log
+from diacube.frames import quat_wxyz_from_matrix
 from diacube.logs.estimates import read_estimates
 from diacube.logs.reader import read_log
 from diacube.logs.topics import TopicMap
@@ -149,7 +150,7 @@ def _assert_outputs(result: EstimationResult, log: Log, where: str) -> None:
 
 
 def _angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
-    return np.linalg.norm(so3_log(np.swapaxes(R_a, 1, 2) @ R_b), axis=1) / DEG
+    return np.linalg.norm(so3.log(np.swapaxes(R_a, 1, 2) @ R_b), axis=1) / DEG
 
 
 # --- robot_localization: rosbag2 MCAP, /imu/data only ---------------------------------------

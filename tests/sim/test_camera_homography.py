@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from diacube.frames import so3_exp
+from diacube import so3
 from diacube.sensors import SensorSpec
 from diacube.sim.camera import camera_matrix, render_camera
 from diacube.units import DEG
@@ -43,8 +43,8 @@ def _track(img0: np.ndarray, img1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 )
 def test_frames_related_by_infinite_homography(theta_deg, distortion) -> None:
     spec = SensorSpec()
-    R0_nb = so3_exp(np.array([0.3, -0.5, 1.1]))
-    R_cref_ctest = so3_exp(np.array(theta_deg) * DEG)
+    R0_nb = so3.exp(np.array([0.3, -0.5, 1.1]))
+    R_cref_ctest = so3.exp(np.array(theta_deg) * DEG)
     R_bc = spec.R_bc
     R1_nb = R0_nb @ R_bc @ R_cref_ctest @ R_bc.T
 

@@ -4,11 +4,12 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from diacube.frames import earth_rate_n, quat_wxyz_from_matrix, so3_exp, so3_log
+from diacube import so3
+from diacube.frames import earth_rate_n, quat_wxyz_from_matrix
 from diacube.sim.profile import Pause, RateProfile, Turn
 from diacube.sim.scenarios import SCENARIOS, get_scenario, list_scenarios
 from diacube.sim.simulate import simulate_log
-from diacube.sim.truth import cumulative_products, integrate_truth, quat_exp, quat_log
+from diacube.sim.truth import cumulative_products, integrate_truth
 from diacube.units import DEG
 
 ATT_TOL_RAD = 1e-9
@@ -25,8 +26,8 @@ CAMERA_RATE_MAX_DPS = 30.0
 
 def _integrate(R0: np.ndarray, omega_b: np.ndarray, omega_ie_n: np.ndarray, dt: float):
     """R[k+1] = Exp(-omega_ie_n dt) R[k] Exp(omega_b[k] dt), sample by sample (docs/design.md §2)."""
-    E_T = so3_exp(-omega_ie_n * dt)
-    steps = so3_exp(omega_b * dt)
+    E_T = so3.exp(-omega_ie_n * dt)
+    steps = so3.exp(omega_b * dt)
     out = np.empty((len(omega_b) + 1, 3, 3))
     out[0] = R = R0
     for k, D in enumerate(steps):
@@ -59,22 +60,22 @@ def test_substepped_turn_matches_closed_form_angle():
     """A 60 deg raised-cosine turn about x: the rate is sub-stepped, the angle is exact."""
     profile = RateProfile((Turn((1.0, 0.0, 0.0), 60.0, 5.0), Pause(1.0)))
     tr = integrate_truth(profile, np.eye(3), np.zeros(3), 200.0, 1000)
-    angle = so3_log(tr.R_nb[-1])
+    angle = so3.log(tr.R_nb[-1])
     # midpoint rule error of the 1 kHz sub-steps on a raised cosine: O(h^2), below 1e-9 rad
     assert_allclose(angle, [60.0 * DEG, 0.0, 0.0], rtol=0, atol=TURN_ANGLE_TOL_RAD)
 
 
 def test_cumulative_products_match_sequential_products():
     rng = np.random.default_rng(0)
-    d = quat_exp(rng.normal(0.0, 0.05, (1234, 3)))
-    q0 = quat_exp(np.array([0.3, -0.2, 0.1]))
+    d = so3.quat_exp(rng.normal(0.0, 0.05, (1234, 3)))
+    q0 = so3.quat_exp(np.array([0.3, -0.2, 0.1]))
     out = cumulative_products(q0, d)
     q = q0
     for k in range(len(d)):
         w0, v0 = q[0], q[1:]
         w1, v1 = d[k, 0], d[k, 1:]
         q = np.concatenate([[w0 * w1 - v0 @ v1], w0 * v1 + w1 * v0 + np.cross(v0, v1)])
-    assert_allclose(quat_log(out[-1]), quat_log(q), rtol=0, atol=1e-12)
+    assert_allclose(so3.quat_log(out[-1]), so3.quat_log(q), rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("name", list(SCENARIOS))
