@@ -21,13 +21,13 @@ import dataclasses
 
 import numpy as np
 
+from diacube import so3
 from diacube.errors import ConfigError
 from diacube.frames import (
     earth_rate_n,
     matrix_from_ypr,
     quat_wxyz_from_matrix,
     rotation_interpolator,
-    so3_exp,
 )
 from diacube.progress import Progress
 from diacube.sensors import SensorErrors, SensorSpec
@@ -190,7 +190,7 @@ def _initial_attitude(
     e_n = sigma_deg * DEG * rng.standard_normal(3)
     return dataclasses.replace(
         sensors,
-        initial_q_nb_wxyz=quat_wxyz_from_matrix(so3_exp(e_n) @ R_nb0),
+        initial_q_nb_wxyz=quat_wxyz_from_matrix(so3.exp(e_n) @ R_nb0),
         initial_attitude_sigma_deg=float(sigma_deg),
     )
 
