@@ -21,16 +21,17 @@ right after its update; the smoothed ones at the end (full back-substitution).
 """
 
 import dataclasses
+from abc import ABC, abstractmethod
 from collections import defaultdict
 
 import gtsam
 import numpy as np
 
-from diacube.factors import so3
-from diacube.graph.batch import Solution
+from diacube import so3
 from diacube.graph.keys import const_key, state_key
 from diacube.graph.layout import ATT, DRIFT, STATE_DIM
 from diacube.graph.problem import Problem
+from diacube.graph.solution import Solution, SolutionCollector
 
 FINAL_THRESHOLD_FACTOR = 0.1
 """The final relinearisation passes use thresholds this much smaller than those of the
@@ -51,12 +52,13 @@ def linear_isam2_params(find_unused_factor_slots: bool) -> gtsam.ISAM2Params:
     return params
 
 
-class IncrementalGraph:
+class IncrementalGraph(ABC):
     """Shared incremental machinery of the iSAM2 and fixed-lag smoothers.
 
     Holds the nominal attitudes, the linearisation point ``theta`` of every variable (graph
-    units) and which factor sits at which graph index; subclasses say how to update and
-    read estimates (``update`` returns the ``ISAM2Result`` of the factors it was given).
+    units) and which factor sits at which graph index, and adds the keyframes
+    (:meth:`run`); a subclass implements the abstract methods: how the graph is updated
+    (returning the ``ISAM2Result`` of the factors it was given) and how estimates are read.
     """
 
     def __init__(self, problem: Problem):
@@ -78,7 +80,37 @@ class IncrementalGraph:
         self.relinearized = 0
         self._pending: list[tuple[str, int] | None] = []
 
-    # estimates in SI from graph units
+    @abstractmethod
+    def update(
+        self, g: gtsam.NonlinearFactorGraph, values: gtsam.Values, k: int, remove: list[int]
+    ) -> gtsam.ISAM2Result:
+        """Add the factors ``g`` and new variables ``values`` of keyframes up to ``k``,
+        removing the factors at graph indices ``remove``; the result of that update."""
+
+    @abstractmethod
+    def estimate(self, key: int) -> np.ndarray:
+        """Current estimate of variable ``key``, graph units."""
+
+    @abstractmethod
+    def available(self, k: int) -> bool:
+        """Whether keyframe ``k``'s state is still in the graph (a camera reference may use it)."""
+
+    @abstractmethod
+    def covariance(self, key: int) -> np.ndarray:
+        """Current marginal covariance of variable ``key``, graph units."""
+
+    @abstractmethod
+    def linearization_point(self) -> gtsam.Values:
+        """The values the variables in the graph were inserted at (iSAM2's own theta)."""
+
+    @abstractmethod
+    def delta(self) -> gtsam.VectorValues:
+        """iSAM2's current delta from :meth:`linearization_point` (wildfire-updated)."""
+
+    @abstractmethod
+    def full_estimate(self) -> gtsam.Values:
+        """The fully back-substituted estimate of every variable in the graph."""
+
     def state(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Current ``R_nb`` and ``x_k`` (SI) of keyframe k."""
         z = self.estimate(state_key(k))
@@ -397,7 +429,7 @@ def solve_isam2(problem: Problem) -> Solution:
     graph = Isam2Graph(problem)
     K, n_c = problem.K, problem.layout.dim
     sx, sc = graph.sx, graph.sc
-    causal = _Collector(K, n_c)
+    causal = SolutionCollector(K, n_c)
     want_cov = problem.config.causal_covariances
 
     def on_keyframe(k):
@@ -410,7 +442,7 @@ def solve_isam2(problem: Problem) -> Solution:
 
     graph.run(on_keyframe)
     best = graph.isam.calculateBestEstimate()
-    final = _Collector(K, n_c)
+    final = SolutionCollector(K, n_c)
     P_c = {}
     for k in range(K - 1, -1, -1):
         x = best.atVector(state_key(k)) * sx
@@ -421,18 +453,3 @@ def solve_isam2(problem: Problem) -> Solution:
             P_c[j] = graph.covariance(const_key(j)) * np.outer(sc, sc)
         final.put(k, R, x, P, best.atVector(const_key(j)) * sc, P_c[j])
     return dataclasses.replace(final.solution(graph.weights), causal=causal.solution(graph.weights))
-
-
-class _Collector:
-    def __init__(self, K: int, n_c: int):
-        self.R = np.zeros((K, 3, 3))
-        self.X = np.zeros((K, STATE_DIM))
-        self.P = np.zeros((K, STATE_DIM, STATE_DIM))
-        self.C = np.zeros((K, n_c))
-        self.P_c = np.zeros((K, n_c, n_c))
-
-    def put(self, k, R, x, P, c, P_c) -> None:
-        self.R[k], self.X[k], self.P[k], self.C[k], self.P_c[k] = R, x, P, c, P_c
-
-    def solution(self, weights) -> Solution:
-        return Solution(self.R, self.X, self.P, self.C, self.P_c, weights)

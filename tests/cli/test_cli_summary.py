@@ -12,6 +12,7 @@ import pytest
 from numpy.testing import assert_allclose
 from rich.console import Console
 
+from diacube import so3
 from diacube.app.config import RunConfig
 from diacube.app.registry import get_estimator
 from diacube.app.report import ned_sigma_rad
@@ -24,7 +25,7 @@ from diacube.app.summary import (
     term_error,
     write_summary_json,
 )
-from diacube.frames import matrix_from_ypr, so3_exp
+from diacube.frames import matrix_from_ypr
 from diacube.metrics import attitude_error_n, earth_axis_n
 from diacube.sensors import SensorErrors
 from diacube.sim.simulate import simulate_log
@@ -148,7 +149,7 @@ def test_attitude_error_is_small_near_90_deg_pitch_where_euler_differences_blow_
     NED rotation vector stays 0.01 deg."""
     R_true = matrix_from_ypr(np.array([0.3, 89.9 * DEG, -0.2]))[None]
     e_n = np.array([0.0, 0.0, 0.01 * DEG])
-    R_est = so3_exp(e_n) @ R_true
+    R_est = so3.exp(e_n) @ R_true
     assert_allclose(attitude_error_n(R_est, R_true), e_n[None], rtol=0, atol=1e-12)
 
 
@@ -206,14 +207,14 @@ def test_ned_sigma_and_earth_axis_sigma_match_monte_carlo(seed):
     """Draw body perturbations from P, form ``R_true = R Exp(d)`` and measure the spread of
     ``Log(R R_true^T)`` per NED axis and along the Earth's spin axis."""
     rng = np.random.default_rng(seed)
-    R = so3_exp(rng.normal(size=3) * [1.5, 0.5, 0.8])[None]
+    R = so3.exp(rng.normal(size=3) * [1.5, 0.5, 0.8])[None]
     A = rng.normal(size=(3, 3)) * 0.01
     P = A @ A.T + np.eye(3) * 1e-6
     lat = 0.7
     sigma = ned_sigma_rad(R, P[None])[0]
     sigma_u = earth_axis_sigma_rad(R, P[None], lat)[0]
     d = rng.multivariate_normal(np.zeros(3), P, size=20000)
-    e_n = attitude_error_n(np.broadcast_to(R, (len(d), 3, 3)), R @ so3_exp(d))
+    e_n = attitude_error_n(np.broadcast_to(R, (len(d), 3, 3)), R @ so3.exp(d))
     mc = e_n.std(axis=0)
     assert_allclose(sigma, mc, rtol=SIGMA_REL_TOL, err_msg=f"{sigma / DEG} vs MC {mc / DEG} deg")
     mc_u = (e_n @ earth_axis_n(lat)).std()
