@@ -9,7 +9,8 @@ factor on it is linearised there, so the linear system is one consistent lineari
 batch smoother). Before each update the variables whose estimate moved more than the
 threshold ``relinearize_threshold`` (prior sigmas, any component; for a keyframe its
 attitude: the drift enters the factors linearly up to the preintegration's first-order
-correction) from ``theta`` get
+correction; for a constants block ``p`` and ``f_e``: ``s_h`` and ``b_h`` enter linearly)
+from ``theta`` get
 ``theta <- estimate``, and every factor on them that is not exactly linear (gyro, camera,
 attitude prior) is linearised again (re-preintegrated at the new point) and replaces the
 old one (``removeFactorIndices``). At the end the same is repeated with the full estimate
@@ -185,7 +186,8 @@ class IncrementalGraph(ABC):
         cfg = pb.config
         thr = cfg.relinearize_threshold * (FINAL_THRESHOLD_FACTOR if full else 1.0)
         blocks, z_c, ks, z_x = self.estimates(full)
-        moved_c = np.max(np.abs(z_c - self.theta_c[blocks]), axis=1) > thr
+        nonlinear = self.nonlinear_constants
+        moved_c = np.max(np.abs(z_c - self.theta_c[blocks])[:, nonlinear], axis=1) > thr
         moved_x = np.max(np.abs(z_x - self.theta_x[ks])[:, ATT], axis=1) > thr
         moved_c &= ~self.frozen_c[blocks]
         moved_x &= ~self.frozen_x[ks]
@@ -215,6 +217,16 @@ class IncrementalGraph(ABC):
         self.add_gyro(g, np.array(sorted(kept["gyro"]), dtype=int))
         self.add_camera_at_theta(g, np.array(sorted(kept["camera"]), dtype=int))
         return remove
+
+    @property
+    def nonlinear_constants(self) -> np.ndarray:
+        """Constants the factors depend on nonlinearly: the primaries' ``p`` (through the
+        preintegration) and ``f_e`` (camera); ``s_h``, ``b_h`` enter the delta rows linearly."""
+        lay = self.problem.layout
+        cols = list(lay.p_active)
+        if lay.focal:
+            cols.append(lay.f_e)
+        return np.array(cols, dtype=int)
 
     def freeze_blanket(self, k: int) -> None:
         """Keyframe k is being marginalised (fixed-lag): the keys of its factors keep their
