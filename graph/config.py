@@ -60,7 +60,7 @@ class SmootherConfig:
     fixed_lag_s: float = bounded(40.0, 0.0, None, lo_open=True)
     isam2_update_keyframes: int = bounded(10, 1, 100000)
     isam2_wildfire_threshold: float = bounded(0.1, 0.0, None)
-    relinearize_threshold: float = bounded(0.1, 0.0, None, lo_open=True)
+    relinearize_threshold: float = bounded(0.3, 0.0, None, lo_open=True)
     causal_covariances: bool = True
     noise: ProcessNoise = field(default_factory=ProcessNoise)
 

@@ -14,7 +14,7 @@ from ``theta`` get
 ``theta <- estimate``, and every factor on them that is not exactly linear (gyro, camera,
 attitude prior) is linearised again (re-preintegrated at the new point) and replaces the
 old one (``removeFactorIndices``). At the end the same is repeated with the full estimate
-and thresholds :data:`FINAL_THRESHOLD_FACTOR` times smaller until nothing moves (at most
+and the threshold :data:`FINAL_RELINEARIZE_THRESHOLD` until nothing moves (at most
 ``batch_max_iterations`` passes), so a large initial error converges to the batch
 solution. Factorisation is QR (the HRG-grade delta rows make
 Cholesky ill-conditioned). The causal estimate and covariance of each keyframe are read
@@ -29,17 +29,19 @@ import gtsam
 import numpy as np
 
 from diacube import so3
+from diacube.factors.gyro import N_PRIMARY_PARAMS, Preintegrated
+from diacube.graph.batch import REPREINTEGRATE_SIGMA
 from diacube.graph.keys import const_key, state_key
 from diacube.graph.layout import ATT, DRIFT, STATE_DIM
 from diacube.graph.problem import Problem
 from diacube.graph.solution import Solution, SolutionCollector
 
-FINAL_THRESHOLD_FACTOR = 0.1
-"""The final relinearisation passes use thresholds this much smaller than those of the
-run: the run's thresholds keep the per-update cost low; the end of the log is where the
-smoothed estimate must match the batch solution (with a 1 deg attitude prior, 0.1 deg of
-linearisation error moved the scale factors by 0.25 sigma over 120 s, 0.02 deg by
-0.004 sigma)."""
+FINAL_RELINEARIZE_THRESHOLD = 0.03
+"""Threshold of the final relinearisation passes, prior sigmas: the run's threshold keeps
+the per-update cost low; the end of the log is where the smoothed estimate must match the
+batch solution (with a 1 deg attitude prior, 120 s survey: the run's 0.3 alone left the
+scale factors 0.25 sigma from batch, 0.03 leaves 0.07 sigma in two passes, 0.01 0.003 sigma
+in six)."""
 
 
 def linear_isam2_params(find_unused_factor_slots: bool) -> gtsam.ISAM2Params:
@@ -76,6 +78,17 @@ class IncrementalGraph(ABC):
         self.inserted_c = np.full((problem.n_blocks, problem.layout.dim), np.nan)
         self.index_of: dict[tuple[str, int], int] = {}
         self.by_key: dict[int, set[tuple[str, int]]] = defaultdict(set)
+        n = problem.K - 1
+        self.pre_store = {
+            "dR": np.zeros((n, 3, 3)),
+            "J_b": np.zeros((n, 3, 3)),
+            "J_p": np.zeros((n, 3, N_PRIMARY_PARAMS)),
+            "cov": np.zeros((n, 3, 3)),
+            "cross_h": np.zeros((n, 3)),
+            "dT": np.zeros(n),
+        }
+        self.pre_p = np.full((n, N_PRIMARY_PARAMS), np.nan)
+        self.pre_b = np.full((n, 3), np.nan)
         self.frozen_x = np.zeros(problem.K, dtype=bool)
         self.frozen_c = np.zeros(problem.n_blocks, dtype=bool)
         self.relinearized = 0
@@ -184,7 +197,11 @@ class IncrementalGraph(ABC):
         return the graph indices of the factors they replace (module docstring)."""
         pb = self.problem
         cfg = pb.config
-        thr = cfg.relinearize_threshold * (FINAL_THRESHOLD_FACTOR if full else 1.0)
+        thr = (
+            min(cfg.relinearize_threshold, FINAL_RELINEARIZE_THRESHOLD)
+            if full
+            else cfg.relinearize_threshold
+        )
         blocks, z_c, ks, z_x = self.estimates(full)
         nonlinear = self.nonlinear_constants
         moved_c = np.max(np.abs(z_c - self.theta_c[blocks])[:, nonlinear], axis=1) > thr
@@ -257,8 +274,8 @@ class IncrementalGraph(ABC):
         self.add(g, f_x, {state_key(0): self.theta_x[0]}, ("prior", 0))
 
     def add_gyro(self, g, ks: np.ndarray) -> None:
-        """Gyro factors of intervals ``ks`` at the linearisation points of their keys,
-        preintegrated there (runs of consecutive intervals of one constants block at once)."""
+        """Gyro factors of intervals ``ks`` at the linearisation points of their keys (runs
+        of consecutive intervals of one constants block at once, :meth:`preintegration`)."""
         if len(ks) == 0:
             return
         pb = self.problem
@@ -272,9 +289,11 @@ class IncrementalGraph(ABC):
             p = lay.p_of(c)
             R, X, Jr = self.lin_state(np.arange(k0, k1 + 1))
             b = X[:-1, DRIFT]
-            pre = pb.preintegrate(k0, k1, p, b)
+            pre, p_pre, b_pre = self.preintegration(run, p, b)
             C = np.repeat(c[None], len(run), axis=0)
-            factors = pb.gyro_factors(run, pre, p, b, R[:-1], R[1:], X[:-1], C, Jr[:-1], Jr[1:])
+            factors = pb.gyro_factors(
+                run, pre, p_pre, b_pre, R[:-1], R[1:], X[:-1], C, Jr[:-1], Jr[1:]
+            )
             for k, f in zip(run, factors, strict=True):
                 points = {
                     state_key(int(k)): self.theta_x[k],
@@ -282,6 +301,33 @@ class IncrementalGraph(ABC):
                     const_key(j): z_c,
                 }
                 self.add(g, f, points, ("gyro", int(k)))
+
+    def preintegration(
+        self, ks: np.ndarray, p: np.ndarray, b: np.ndarray
+    ) -> tuple[Preintegrated, np.ndarray, np.ndarray]:
+        """Preintegration of consecutive intervals ``ks`` for linearisation at ``p`` (9,)
+        and drifts ``b`` (n, 3): the stored one of each interval while its point is within
+        ``REPREINTEGRATE_SIGMA`` prior sigmas (the gyro factor's first-order correction
+        covers the rest), else preintegrated again at ``(p, b)`` and stored.
+
+        Returns:
+            The preintegration and the points it was done at, (n, 9) and (n, 3).
+        """
+        pb, lay = self.problem, self.problem.layout
+        act = lay.p_active
+        near_p = np.abs(self.pre_p[ks][:, act] - p[act]) / self.sc[act] <= REPREINTEGRATE_SIGMA
+        near_b = np.abs(self.pre_b[ks] - b) / self.sx[DRIFT] <= REPREINTEGRATE_SIGMA
+        stale = ~(near_p.all(axis=1) & near_b.all(axis=1))
+        idx = np.flatnonzero(stale)
+        for sub in np.split(idx, np.flatnonzero(np.diff(idx) != 1) + 1) if len(idx) else []:
+            k0, k1 = int(ks[sub[0]]), int(ks[sub[-1]]) + 1
+            fresh = pb.preintegrate(k0, k1, p, b[sub])
+            for name, store in self.pre_store.items():
+                store[k0:k1] = getattr(fresh, name)
+            self.pre_p[k0:k1] = p
+            self.pre_b[k0:k1] = b[sub]
+        pre = Preintegrated(**{name: store[ks] for name, store in self.pre_store.items()})
+        return pre, self.pre_p[ks], self.pre_b[ks]
 
     def add_camera_at_theta(self, g, ms: np.ndarray) -> None:
         """Camera factors of measurements ``ms`` at the linearisation points of their keys,
