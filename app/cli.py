@@ -45,6 +45,14 @@ def simulate(
     no_images: Annotated[
         bool, typer.Option("--no-images", help="Gyros and truth only, no camera frames.")
     ] = False,
+    camera_time_offset_ms: Annotated[
+        float,
+        typer.Option(help="Camera latency, ms: a frame exposed at t is stamped t + X."),
+    ] = 0.0,
+    secondary_time_offset_ms: Annotated[
+        float,
+        typer.Option(help="Secondary gyro latency, ms: its samples are stamped Y late."),
+    ] = 0.0,
     list_scenarios: Annotated[
         bool, typer.Option("--list", help="List scenarios and exit.")
     ] = False,
@@ -69,7 +77,21 @@ def simulate(
     from diacube.logs.writer import write_log
     from diacube.sim.simulate import simulate_log
 
-    log = simulate_log(scenario, duration, seed, images=not no_images, progress=not quiet)
+    for name, value in (
+        ("--camera-time-offset-ms", camera_time_offset_ms),
+        ("--secondary-time-offset-ms", secondary_time_offset_ms),
+    ):
+        if not abs(value) < 1000.0:
+            raise ConfigError(f"must be within (-1000, 1000) ms, got {value}", field=name)
+    log = simulate_log(
+        scenario,
+        duration,
+        seed,
+        images=not no_images,
+        progress=not quiet,
+        camera_time_offset_ms=camera_time_offset_ms,
+        secondary_time_offset_ms=secondary_time_offset_ms,
+    )
     write_log(output, log)
     if not quiet:
         n_frames = 0 if log.camera is None else len(log.camera.t_s)

@@ -114,8 +114,9 @@ class EstimationResult:
         keyframes: final (smoothed, for smoothers) states at the keyframes.
         causal: filtered states (each keyframe estimated from data up to its time), or None
             when the estimator is a pure batch smoother.
-        t_gyro_s: primary sample times, (N,).
-        omega_corrected_b_radps: corrected primary rates, (N, 3).
+        t_gyro_s: primary sample times, (N,), in the ``hold`` sample convention
+            (:func:`diacube.streams.to_hold_convention`: restamped for ``previous`` logs).
+        omega_corrected_b_radps: corrected primary rates over ``[t_k, t_k+1)``, (N, 3).
         omega_fused_b_radps: minimum-variance fusion of corrected primaries and corrected
             secondary, (N, 3).
         R_nb_gyro: attitude at every primary sample, (N, 3, 3).

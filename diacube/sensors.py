@@ -9,6 +9,16 @@ priors and noise densities from it. :class:`SensorErrors` is the truth record
 - secondary: ``a_b . omega_true_b = (1 + s_h) * omega_meas_h - b_h``;
 - camera: ``theta_true_c = diag(1 + f_e, 1 + f_e, 1) @ theta_meas_c``; a renderer with
   nominal focal ``f_nom`` uses the true focal ``f_true = f_nom / (1 + f_e)``.
+
+Time offsets (latencies, docs/design.md §2): an image stamped ``t`` was exposed at primary
+time ``t - tau_c`` (``camera_time_offset_ms``); a secondary sample stamped ``t`` measured the
+rate at primary time ``t - tau_h`` (``secondary_time_offset_ms``). Positive: stamped late.
+
+Sample conventions (``GyroSpec.sample_convention``) say what a rate stamped ``t[k]`` is:
+``hold`` the constant rate over ``[t[k], t[k+1])`` (diacube's own logs), ``instant`` the
+instantaneous rate at ``t[k]`` (ROS drivers), ``previous`` the mean over ``(t[k-1], t[k]]``
+(integrating gyros). :mod:`diacube.streams` converts every stream to ``hold`` for the
+estimators.
 """
 
 import dataclasses
@@ -20,13 +30,17 @@ import numpy as np
 from diacube.errors import LogFormatError
 from diacube.frames import DEFAULT_SECONDARY_AXIS_B, default_R_bc
 
+SAMPLE_CONVENTIONS = ("hold", "instant", "previous")
+"""What a rate stamped ``t[k]`` stands for (module docstring)."""
+
 
 @dataclass(frozen=True)
 class GyroSpec:
     """Data sheet of one gyro (or a triad: the same figures on every axis).
 
     The ``*_sigma_*`` fields are 1-sigma priors of the constant errors; the others are
-    noise densities. Bias instability ``B`` is the Allan-deviation floor (``0.664 B``); the
+    noise densities. ``sample_convention`` is what a rate stamped ``t[k]`` stands for
+    (module docstring: ``hold``, ``instant`` or ``previous``). Bias instability ``B`` is the Allan-deviation floor (``0.664 B``); the
     simulator makes it flicker-like, a sum of first-order Gauss-Markov processes whose
     longest correlation time is ``bias_corr_time_s`` (see ``diacube.sim.gyro_model``).
     """
@@ -40,6 +54,14 @@ class GyroSpec:
     bias_corr_time_s: float = 100.0
     rate_rw_dph_per_rth: float = 0.0
     quantization_rad: float = 0.0
+    sample_convention: str = "hold"
+
+    def __post_init__(self) -> None:
+        if self.sample_convention not in SAMPLE_CONVENTIONS:
+            raise ValueError(
+                f"sample_convention must be one of {', '.join(SAMPLE_CONVENTIONS)}, "
+                f"got {self.sample_convention!r}"
+            )
 
 
 MEMS_TRIAD = GyroSpec()
@@ -58,7 +80,8 @@ HRG_SECONDARY = GyroSpec(
 
 @dataclass(frozen=True)
 class CameraSpec:
-    """Camera data sheet: nominal intrinsics and the prior on the focal error ``f_e``."""
+    """Camera data sheet: nominal intrinsics, the prior on the focal error ``f_e`` and the
+    prior on the camera-to-gyro time offset (latency) ``tau_c`` (module docstring)."""
 
     rate_hz: float = 10.0
     width_px: int = 640
@@ -66,6 +89,7 @@ class CameraSpec:
     focal_nominal_px: float = 500.0
     focal_error_sigma_ppm: float = 10000.0
     pixel_noise_px: float = 0.5
+    time_offset_sigma_ms: float = 20.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -138,6 +162,8 @@ class SensorErrors:
         secondary_scale_factor_ppm: s_h.
         secondary_drift_dph: b_h.
         focal_error_ppm: f_e.
+        camera_time_offset_ms: camera latency tau_c (module docstring).
+        secondary_time_offset_ms: secondary latency tau_h.
     """
 
     scale_factor_ppm: np.ndarray
@@ -146,6 +172,8 @@ class SensorErrors:
     secondary_scale_factor_ppm: float = 0.0
     secondary_drift_dph: float = 0.0
     focal_error_ppm: float = 0.0
+    camera_time_offset_ms: float = 0.0
+    secondary_time_offset_ms: float = 0.0
 
     def __post_init__(self) -> None:
         for name, shape in (
@@ -217,4 +245,7 @@ def _sub_dataclass(cls, values, where: str, name: str):
     unknown = set(values) - known
     if unknown:
         raise LogFormatError(f"unknown key {min(unknown)!r}", where, name)
-    return cls(**values)
+    try:
+        return cls(**values)
+    except (TypeError, ValueError) as exc:
+        raise LogFormatError(str(exc), where, name) from exc

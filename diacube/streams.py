@@ -8,8 +8,18 @@ Sample-time convention for rates: ``omega[k]`` stamped ``t_s[k]`` is the (consta
 ``R_nb(t[k+1]) = Exp(-omega_ie_n dt) R_nb(t[k]) Exp(omega_b[k] dt)``, ``dt = t[k+1] - t[k]``.
 Simulated gyros output exactly that equivalent rate (the delta angle over the interval
 divided by dt), so integrating noise-free rates reproduces the truth attitude.
+
+Other writers stamp rates differently (``GyroSpec.sample_convention``, docs/design.md §6);
+:func:`to_hold_convention` converts a log's gyro streams to the convention above, and every
+estimator calls it first:
+
+- ``instant`` (rate at ``t[k]``): ``omega_hold[k] = (omega[k] + omega[k+1]) / 2``, the
+  trapezoid mean over the interval (second order in dt); the last sample is kept as is;
+- ``previous`` (mean over ``(t[k-1], t[k]]``): the same values restamped one sample
+  earlier, ``t_hold[k] = t[k-1]`` (``t_hold[0] = t[0] - (t[1] - t[0])``): exact.
 """
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -146,3 +156,44 @@ class Log:
             if stream is not None and len(stream.t_s) > 1:
                 return float(stream.t_s[-1] - stream.t_s[0])
         return 0.0
+
+
+def hold_rates(
+    t_s: np.ndarray, omega: np.ndarray, convention: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(t_s, omega)`` of one gyro stream in the ``hold`` convention (module docstring).
+
+    Args:
+        t_s: stamps (N,); omega: rates (N,) or (N, axes).
+        convention: ``hold``, ``instant`` or ``previous`` (``GyroSpec.sample_convention``).
+    """
+    t_s, omega = np.asarray(t_s, dtype=float), np.asarray(omega, dtype=float)
+    if convention == "hold" or len(t_s) < 2:
+        return t_s, omega
+    if convention == "instant":
+        out = omega.copy()
+        out[:-1] = 0.5 * (omega[:-1] + omega[1:])
+        return t_s, out
+    if convention == "previous":
+        return np.concatenate([[2.0 * t_s[0] - t_s[1]], t_s[:-1]]), omega
+    raise ValueError(f"unknown sample convention {convention!r}")
+
+
+def to_hold_convention(log: Log) -> Log:
+    """``log`` with its primary and secondary streams in the ``hold`` convention, and the
+    sensor record saying so (unchanged when both already are)."""
+    spec = log.sensors
+    p_conv, s_conv = spec.primary.sample_convention, spec.secondary.sample_convention
+    if p_conv == "hold" and s_conv == "hold":
+        return log
+    primary, secondary = log.primary, log.secondary
+    if primary is not None:
+        primary = PrimaryGyro(*hold_rates(primary.t_s, primary.omega_b_radps, p_conv))
+    if secondary is not None:
+        secondary = SecondaryGyro(*hold_rates(secondary.t_s, secondary.omega_h_radps, s_conv))
+    sensors = dataclasses.replace(
+        spec,
+        primary=dataclasses.replace(spec.primary, sample_convention="hold"),
+        secondary=dataclasses.replace(spec.secondary, sample_convention="hold"),
+    )
+    return dataclasses.replace(log, sensors=sensors, primary=primary, secondary=secondary)

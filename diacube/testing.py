@@ -42,7 +42,10 @@ def truth_fed_rotations(
     ``theta_true_c = Log(R_bc^T R_nb_i^T R_nb_j R_bc)``,
     ``theta_meas_c = diag(1 + f_e, 1 + f_e, 1)^-1 theta_true_c + noise`` with the truth
     focal error ``f_e`` and Gaussian noise of
-    ``diag(sigma_perp, sigma_perp, sigma_axial)``. The reference stays while the
+    ``diag(sigma_perp, sigma_perp, sigma_axial)``. A frame stamped ``t`` is taken at the
+    truth attitude of ``t - tau_c``, the truth camera latency (``diacube.truth``
+    ``camera_time_offset_ms``); stamps whose exposure falls outside the truth are left
+    out. The reference stays while the
     rotation from it is below ``max_rotation_deg`` (default: a quarter of the horizontal
     field of view) and younger than ``max_reference_age_s``; then the current frame
     becomes the reference, as the frontend does.
@@ -54,26 +57,32 @@ def truth_fed_rotations(
             with a 1e-6 deg covariance floor).
         max_rotation_deg: reference-change threshold, deg.
         max_reference_age_s: reference-change age, s.
-        t_frames_s: frame times; default the log's camera stamps, else the camera rate.
+        t_frames_s: frame stamps; default the log's camera stamps, else the camera rate
+            over the truth span (shifted by ``tau_c``).
 
     Returns:
         All measurements accepted, confidence 1.
     """
     spec = log.sensors
+    if log.truth is None:
+        raise EstimationError("log has no truth streams", log.source, "/truth/attitude")
+    errors = log.truth.errors
+    tau_c = 0.0 if errors is None else errors.camera_time_offset_ms * 1e-3
+    t0, t1 = log.truth.t_s[0], log.truth.t_s[-1]
     if t_frames_s is None:
         if log.camera is not None:
             t_frames_s = log.camera.t_s
         else:
-            t0, t1 = log.truth.t_s[0], log.truth.t_s[-1]
-            t_frames_s = np.arange(t0, t1 + 1e-9, 1.0 / spec.camera.rate_hz)
+            t_frames_s = np.arange(t0, t1 + 1e-9, 1.0 / spec.camera.rate_hz) + tau_c
     t_frames_s = np.asarray(t_frames_s, dtype=float)
+    t_frames_s = t_frames_s[(t_frames_s - tau_c >= t0) & (t_frames_s - tau_c <= t1)]
     if max_rotation_deg is None:
         fov_deg = 2.0 * np.degrees(
             np.arctan(0.5 * spec.camera.width_px / spec.camera.focal_nominal_px)
         )
         max_rotation_deg = fov_deg / 4.0
-    f_e = 0.0 if log.truth.errors is None else log.truth.errors.focal_error_ppm * PPM
-    R_nc = truth_attitude_at(log, t_frames_s) @ spec.R_bc
+    f_e = 0.0 if errors is None else errors.focal_error_ppm * PPM
+    R_nc = truth_attitude_at(log, t_frames_s - tau_c) @ spec.R_bc
     rng = np.random.default_rng(seed)
     sigma = np.array([sigma_perp_deg, sigma_perp_deg, sigma_axial_deg]) * DEG
     cov = np.diag(np.maximum(sigma, 1e-6 * DEG) ** 2)

@@ -10,7 +10,8 @@ switched off, not separate code:
 - ``diacube-only``: primaries + secondary (no camera);
 - ``camera-primaries``: primaries + camera (no secondary).
 
-The filter is causal: ``keyframes`` and ``causal`` both hold the filtered states at the loop
+Gyro streams are first converted to the ``hold`` sample convention
+(:func:`diacube.streams.to_hold_convention`). The filter is causal: ``keyframes`` and ``causal`` both hold the filtered states at the loop
 instants.
 """
 
@@ -25,7 +26,7 @@ from diacube.errors import EstimationError
 from diacube.frames import matrix_from_quat_wxyz
 from diacube.relative_rotations import RelativeRotations
 from diacube.results import EstimationResult, unobservable_terms
-from diacube.streams import Log
+from diacube.streams import Log, to_hold_convention
 
 
 def run_ekf(log: Log, rotations: RelativeRotations | None, config: EkfConfig) -> EstimationResult:
@@ -80,6 +81,7 @@ def _run(
     options: FilterOptions,
 ) -> EstimationResult:
     start = time.perf_counter()
+    log = to_hold_convention(log)
     if log.primary is None or len(log.primary.t_s) < 2:
         raise EstimationError("log has no primary gyro samples", log.source or None, "primary")
     t = log.primary.t_s

@@ -2,7 +2,8 @@
 
 ``run_isam2``, ``run_fixed_lag``, ``run_batch``: ``(log, rotations, config) ->
 EstimationResult`` with a :class:`~diacube.graph.config.SmootherConfig` (sensor overrides are
-applied to ``log.sensors`` by the caller). Inputs are checked here: no primaries is an
+applied to ``log.sensors`` by the caller). Gyro streams are first converted to the ``hold`` sample convention
+(:func:`diacube.streams.to_hold_convention`). Inputs are checked here: no primaries is an
 :class:`~diacube.errors.EstimationError`; no camera measurements or no secondary gyro run
 with a warning and name the unobservable terms. Rejected camera measurements (``accepted``
 False) are counted by reason and not used; accepted ones whose times fall outside the
@@ -32,13 +33,14 @@ from diacube.graph.outputs import full_rate, keyframe_states
 from diacube.graph.problem import CameraMeasurements, Problem
 from diacube.relative_rotations import RelativeRotations
 from diacube.results import CameraStats, EstimationResult, unobservable_terms
-from diacube.streams import Log
+from diacube.streams import Log, to_hold_convention
 from diacube.units import DEG, DPRH
 
 
 def _prepare(log: Log, rotations: RelativeRotations | None, config: SmootherConfig):
-    """Problem, camera stats, warnings and unobservable names for one log."""
+    """Hold-convention log, problem, camera stats, warnings and unobservable names."""
     cfg = config
+    log = to_hold_convention(log)
     if log.primary is None or len(log.primary.t_s) < 2:
         raise EstimationError("log has no primary gyro samples", log.source or None, "primary")
     if np.any(np.diff(log.primary.t_s) <= 0.0):
@@ -141,7 +143,7 @@ def _prepare(log: Log, rotations: RelativeRotations | None, config: SmootherConf
         rejected=n_meas - len(cam.i),
         rejected_by_reason=dict(reasons),
     )
-    return problem, stats, warnings, tuple(dict.fromkeys(unobservable))
+    return log, problem, stats, warnings, tuple(dict.fromkeys(unobservable))
 
 
 def _result(name, problem, log, stats, warnings, unobservable, sol, t_start, causal=None):
@@ -169,7 +171,7 @@ def run_batch(
     from diacube.graph.batch import solve_batch
 
     t_start = time.perf_counter()
-    problem, stats, warnings, unobs = _prepare(log, rotations, config)
+    log, problem, stats, warnings, unobs = _prepare(log, rotations, config)
     sol = solve_batch(problem)
     _count_downweighted(sol.camera_weights, warnings)
     return _result("batch", problem, log, stats, warnings, unobs, sol, t_start)
@@ -182,7 +184,7 @@ def run_isam2(
     from diacube.graph.isam import solve_isam2
 
     t_start = time.perf_counter()
-    problem, stats, warnings, unobs = _prepare(log, rotations, config)
+    log, problem, stats, warnings, unobs = _prepare(log, rotations, config)
     sol = solve_isam2(problem)
     _count_downweighted(sol.camera_weights, warnings)
     return _result(
@@ -197,7 +199,7 @@ def run_fixed_lag(
     from diacube.graph.fixed_lag import solve_fixed_lag
 
     t_start = time.perf_counter()
-    problem, stats, warnings, unobs = _prepare(log, rotations, config)
+    log, problem, stats, warnings, unobs = _prepare(log, rotations, config)
     sol = solve_fixed_lag(problem)
     if sol.rejected_outside_window:
         reasons = dict(stats.rejected_by_reason)

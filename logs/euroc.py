@@ -21,7 +21,8 @@ Mapping:
   ``Log.skipped['cam0: frame missing on disk']``, not fatal;
 - sensor record: primary ``rate_hz``, ARW from the gyro noise density
   (rad/s/sqrt(Hz) = rad/sqrt(s) -> deg/sqrt(h)), rate random walk from
-  ``gyroscope_random_walk`` (rad/s^2/sqrt(Hz) -> deg/h/sqrt(h)), camera rate, resolution
+  ``gyroscope_random_walk`` (rad/s^2/sqrt(Hz) -> deg/h/sqrt(h)), sample convention
+  ``instant`` (imu0 samples are instantaneous rates, as Kalibr models them), camera rate, resolution
   and nominal focal ``fu``; drift prior EUROC_BIAS_SIGMA_DPH; latitude of ETH Zurich; no secondary gyro (the log lacks it);
 - truth (ground truth present): ``R_nb = diag(1, -1, -1) R_RS`` (the EuRoC world frame R
   is z-up; n is its z-down local-level twin, heading referenced to R's x axis, not north);
@@ -128,6 +129,7 @@ def import_euroc(folder: str | Path) -> Log:
         rate_hz=float(imu_yaml.get("rate_hz", GyroSpec.rate_hz)),
         arw_dprh=float(imu_yaml.get("gyroscope_noise_density", GyroSpec.arw_dprh * DPRH)) / DPRH,
         rate_rw_dph_per_rth=float(imu_yaml.get("gyroscope_random_walk", 0.0)) / DPH_PER_RTH,
+        sample_convention="instant",
     )
 
     cam = _read_camera(root, skipped, warnings)

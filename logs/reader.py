@@ -378,9 +378,12 @@ def _sensor_spec(r: _Reader, meta, p_t, s_t, c_t) -> SensorSpec:
         rate = stream_stats(t).rate_hz
         if rate > 0:
             rates[role] = replace(getattr(spec, role), rate_hz=round(rate, 6))
+    if "primary" in rates:
+        rates["primary"] = replace(rates["primary"], sample_convention="instant")
     r.warnings.append(
         "no diacube.sensors metadata: default sensor spec (MEMS primaries, HRG secondary, "
-        "default camera) with the measured rates"
+        "default camera) with the measured rates; primary rates taken as instantaneous "
+        "(sample_convention 'instant', as ROS drivers stamp sensor_msgs/Imu)"
     )
     return replace(spec, **rates)
 

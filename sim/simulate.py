@@ -5,6 +5,16 @@ benchmarks). The truth is integrated on the grid of the faster gyro; primary and
 are each sampled at their own spec rate (the rates must divide each other), camera frames
 at the camera rate on primary sample stamps.
 
+Time offsets (latencies, :mod:`diacube.sensors`): a camera frame exposed at primary time
+``t`` is stamped ``t + tau_c``, a secondary sample over ``[t, t + dt)`` is stamped
+``t + tau_h``; both are exact restampings of the same measurements (a negative offset drops
+the samples it would stamp before 0). The truth record carries ``tau_c`` and ``tau_h``.
+
+Sample conventions (``GyroSpec.sample_convention``, :mod:`diacube.streams`): ``hold`` writes
+the interval-equivalent rate at the interval start; ``previous`` the same rate stamped at the
+interval end; ``instant`` the true instantaneous inertial rate at the stamp,
+``omega_nb_b(t) + R_nb(t)^T omega_ie_n``, through the same error model.
+
 Randomness: one ``numpy.random.SeedSequence(seed)`` is split into independent streams for
 the constant errors, the primary noise, the secondary noise and the camera, so the same
 seed gives an identical log and changing one stream's spec leaves the others unchanged.
@@ -23,7 +33,7 @@ from diacube.frames import (
     rotation_interpolator,
 )
 from diacube.progress import Progress
-from diacube.sensors import SensorErrors, SensorSpec
+from diacube.sensors import GyroSpec, SensorErrors, SensorSpec
 from diacube.sim.gyro_model import (
     draw_errors,
     noise_free_spec,
@@ -66,6 +76,8 @@ def simulate_log(
     panorama: np.ndarray | None = None,
     progress: bool = True,
     initial_ypr_deg: tuple[float, float, float] | None = None,
+    camera_time_offset_ms: float | None = None,
+    secondary_time_offset_ms: float | None = None,
 ) -> Log:
     """Simulate ``duration_s`` of a named scenario.
 
@@ -84,6 +96,9 @@ def simulate_log(
         progress: show the truth progress bar (subject to ``diacube.progress`` quiet/TTY);
             the renderer's bar follows ``diacube.progress.set_quiet`` only.
         initial_ypr_deg: initial heading/pitch/roll, deg; default the scenario's.
+        camera_time_offset_ms: camera latency tau_c, ms; default that of ``errors`` (0 when
+            drawn).
+        secondary_time_offset_ms: secondary latency tau_h, ms; default that of ``errors``.
 
     Returns:
         The log, with ``truth`` (attitude, true inertial rates, errors) and
@@ -99,6 +114,12 @@ def simulate_log(
     streams = np.random.SeedSequence(seed).spawn(4)
     if errors is None:
         errors = draw_errors(sensors, np.random.default_rng(streams[0]))
+    offsets = {
+        "camera_time_offset_ms": camera_time_offset_ms,
+        "secondary_time_offset_ms": secondary_time_offset_ms,
+    }
+    errors = dataclasses.replace(errors, **{k: v for k, v in offsets.items() if v is not None})
+    tau_c, tau_h = errors.camera_time_offset_ms * 1e-3, errors.secondary_time_offset_ms * 1e-3
 
     p_hz, s_hz = sensors.primary.rate_hz, sensors.secondary.rate_hz
     base_hz = max(p_hz, s_hz)
@@ -128,10 +149,15 @@ def simulate_log(
     t_sec = np.arange(n_s) / s_hz
 
     omega_meas_b = primary_measurements(
-        omega_p, sensors.primary, errors, np.random.default_rng(streams[1]), noise_free=noise_free
+        _written_rates(omega_p, R_p, t_p, spec_scenario.profile, omega_ie_n, sensors.primary),
+        sensors.primary,
+        errors,
+        np.random.default_rng(streams[1]),
+        noise_free=noise_free,
     )
     omega_meas_h = secondary_measurements(
-        omega_s @ sensors.secondary_axis_b,
+        _written_rates(omega_s, R_s, t_sec, spec_scenario.profile, omega_ie_n, sensors.secondary)
+        @ sensors.secondary_axis_b,
         sensors.secondary,
         errors,
         np.random.default_rng(streams[2]),
@@ -143,6 +169,7 @@ def simulate_log(
         camera = _render(
             spec_scenario.camera_effects(n_p / p_hz),
             t_p[frame_indices(n_p, p_hz, sensors.camera.rate_hz)],
+            tau_c,
             rotation_interpolator(np.arange(n_p + 1) / p_hz, R_p),
             noise_free_spec(sensors) if noise_free else sensors,
             errors,
@@ -153,20 +180,46 @@ def simulate_log(
 
     return Log(
         sensors=dataclasses.replace(sensors, initial_q_nb_wxyz=quat_wxyz_from_matrix(R_nb0)),
-        primary=PrimaryGyro(t_s=t_p, omega_b_radps=omega_meas_b),
-        secondary=SecondaryGyro(t_s=t_sec, omega_h_radps=omega_meas_h),
+        primary=PrimaryGyro(t_s=_stamps(t_p, sensors.primary), omega_b_radps=omega_meas_b),
+        secondary=_secondary(_stamps(t_sec, sensors.secondary) + tau_h, omega_meas_h),
         camera=camera,
         truth=Truth(t_s=t_p, R_nb=R_p[:-1], omega_b_radps=omega_p, errors=errors),
         source=f"simulated:{scenario}:seed={seed}",
     )
 
 
-def _render(effects, t_frames_s, attitude_at, sensors, errors, seed, panorama, noise_free):
-    """Camera frames from :func:`diacube.sim.camera.render_camera` (imported on demand)."""
+def _written_rates(omega_hold, R_nb, t_s, profile, omega_ie_n, spec: GyroSpec) -> np.ndarray:
+    """True rates as the writer's sample convention stamps them (module docstring), (N, 3)."""
+    if spec.sample_convention != "instant":
+        return omega_hold
+    R = R_nb[: len(t_s)]
+    return profile.rate(t_s) + np.einsum("nji,j->ni", R, omega_ie_n)
+
+
+def _secondary(t_s: np.ndarray, omega_h: np.ndarray) -> SecondaryGyro:
+    keep = t_s >= 0.0
+    return SecondaryGyro(t_s=t_s[keep], omega_h_radps=omega_h[keep])
+
+
+def _stamps(t_s: np.ndarray, spec: GyroSpec) -> np.ndarray:
+    """Stamps of samples over ``[t_k, t_k + dt)``: the interval end for ``previous``."""
+    return t_s + 1.0 / spec.rate_hz if spec.sample_convention == "previous" else t_s
+
+
+def _render(effects, t_frames_s, tau_c, attitude_at, sensors, errors, seed, panorama, noise_free):
+    """Camera frames from :func:`diacube.sim.camera.render_camera` (imported on demand),
+    exposed at ``t_frames_s`` and stamped ``tau_c`` later."""
     from diacube.sim.camera import render_camera
 
     kwargs = {"image_noise_dn": 0.0} if noise_free else {}
     focal_error = errors.focal_error_ppm * PPM
-    return render_camera(
+    frames = render_camera(
         t_frames_s, attitude_at, sensors, focal_error, effects, seed, panorama, **kwargs
+    )
+    keep = np.flatnonzero(frames.t_s + tau_c >= 0.0)
+    return dataclasses.replace(
+        frames,
+        t_s=frames.t_s[keep] + tau_c,
+        data=tuple(frames.data[i] for i in keep),
+        format=tuple(frames.format[i] for i in keep),
     )

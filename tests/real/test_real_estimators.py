@@ -30,7 +30,7 @@ from diacube.logs.reader import read_log
 from diacube.logs.topics import TopicMap
 from diacube.results import EstimationResult
 from diacube.sensors import SensorSpec
-from diacube.streams import Log, PrimaryGyro
+from diacube.streams import Log, PrimaryGyro, to_hold_convention
 from diacube.units import DEG, DPH, PPM
 
 REAL = Path(__file__).parents[2].parent / "shared" / "data" / "real"
@@ -125,15 +125,17 @@ def _assert_priors_kept(result: EstimationResult, spec: SensorSpec, where: str) 
 
 
 def _assert_outputs(result: EstimationResult, log: Log, where: str) -> None:
-    """Corrected rates (= raw, errors at zero) and attitude at every primary sample."""
-    n = len(log.primary.t_s)
+    """Corrected rates (= raw in the hold convention, errors at zero) and attitude at every
+    primary sample."""
+    primary = to_hold_convention(log).primary
+    n = len(primary.t_s)
     assert len(result.t_gyro_s) == n, where
-    assert_allclose(result.t_gyro_s, log.primary.t_s, rtol=0, atol=1e-9, err_msg=where)
+    assert_allclose(result.t_gyro_s, primary.t_s, rtol=0, atol=1e-9, err_msg=where)
     for name in ("omega_corrected_b_radps", "omega_fused_b_radps", "R_nb_gyro"):
         assert np.isfinite(getattr(result, name)).all(), f"{where}: {name} not finite"
     assert_allclose(
         result.omega_corrected_b_radps,
-        log.primary.omega_b_radps,
+        primary.omega_b_radps,
         rtol=0,
         atol=RATE_TOL_RADPS,
         err_msg=f"{where}: corrected vs raw rates (rad/s)",
