@@ -17,9 +17,15 @@ import numpy as np
 
 from diacube.atomic import atomic_path
 from diacube.frames import attitude_error_ypr, rotation_interpolator
-from diacube.results import EstimationResult
+from diacube.results import EstimationResult, KeyframeStates
+from diacube.sensors import SensorErrors
 from diacube.streams import Log
 from diacube.units import DEG, DPH, PPM
+
+URAD = 1e-6
+"""1 urad in rad."""
+MS = 1e-3
+"""1 ms in s."""
 
 AXES_YPR = ("heading", "pitch", "roll")
 """Attitude error axes, in the order of :func:`diacube.frames.ypr_from_matrix`."""
@@ -97,6 +103,34 @@ def _term(estimate, variance, truth, unit: float) -> dict:
     }
 
 
+def _misalignment_term(kf: KeyframeStates, errors: SensorErrors | None) -> dict:
+    """``{estimate, sigma, truth}`` of the 3x3 misalignment ``M``, urad, row-major nested
+    lists; estimate and sigma None when the estimator does not estimate it."""
+    M, S = kf.misalignment_matrix_rad(), kf.misalignment_sigma_rad()
+
+    def rows(A, unit=1.0):
+        return None if A is None else [_vec(row) for row in np.asarray(A) / unit]
+
+    return {
+        "estimate": rows(M, URAD),
+        "sigma": rows(S, URAD),
+        "truth": None if errors is None else rows(errors.misalignment_urad),
+    }
+
+
+def _optional_term(value_s, var_s2, truth_ms: float | None) -> dict:
+    """``{estimate, sigma, truth}`` in ms of a time offset at the last keyframe; estimate and
+    sigma None when not estimated."""
+    if value_s is None:
+        return {"estimate": None, "sigma": None, "truth": _opt_num(truth_ms)}
+    term = _term(value_s[-1], var_s2[-1], None if truth_ms is None else truth_ms * MS, MS)
+    return term
+
+
+def _opt_num(value: float | None) -> float | None:
+    return None if value is None else _num(value)
+
+
 def summarize(result: EstimationResult, log: Log, log_path: str) -> dict:
     """The summary record of one estimation run (keys: docs/summary_json.md).
 
@@ -170,6 +204,13 @@ def summarize(result: EstimationResult, log: Log, log_path: str) -> dict:
             None if errors is None else errors.focal_error_ppm * PPM,
             PPM,
         ),
+        "misalignment_urad": _misalignment_term(kf, errors),
+        "camera_time_offset_ms": _optional_term(
+            kf.tau_c_s, kf.var_tau_c, None if errors is None else errors.camera_time_offset_ms
+        ),
+        "secondary_time_offset_ms": _optional_term(
+            kf.tau_h_s, kf.var_tau_h, None if errors is None else errors.secondary_time_offset_ms
+        ),
         "camera": {
             "measurements": int(result.camera.measurements),
             "accepted": int(result.camera.accepted),
@@ -234,7 +275,11 @@ def summary_table(summary: dict):
         ("secondary scale factor", summary["secondary"]["scale_factor_ppm"], "ppm", None),
         ("secondary drift", summary["secondary"]["drift_dph"], "deg/h", None),
         ("focal error", summary["focal_error_ppm"], "ppm", None),
+        ("camera time offset", summary["camera_time_offset_ms"], "ms", None),
+        ("secondary time offset", summary["secondary_time_offset_ms"], "ms", None),
     ]
+    if summary["misalignment_urad"]["estimate"] is not None:
+        rows.append(("misalignment", _flat_misalignment(summary), "urad", M_LABELS))
     for label, term, unit, axes in rows:
         err = term_error(term)
         if axes is None:
@@ -267,6 +312,20 @@ def summary_table(summary: dict):
                 f"{_fmt(e['rms'])} / {_fmt(e['max'])} / {_fmt(e['final'])}",
             )
     return table
+
+
+M_LABELS = ("xy", "xz", "yx", "yz", "zx", "zy")
+"""Off-diagonal entries of M in table rows."""
+
+
+def _flat_misalignment(summary: dict) -> dict:
+    """The misalignment term with its six off-diagonal entries as flat lists."""
+    term = summary["misalignment_urad"]
+    pick = [(0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1)]
+    return {
+        k: None if term[k] is None else [term[k][r][c] for r, c in pick]
+        for k in ("estimate", "sigma", "truth")
+    }
 
 
 def _caption(summary: dict) -> str:

@@ -22,6 +22,10 @@ UNOBSERVABLE_TERMS = {
 """Names of the error terms an estimator may report as unobservable (the same for all)."""
 
 
+MISALIGNMENT_INDEX = np.array([(0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1)])
+"""(row, column) in ``M`` of each entry of ``m`` (the order of ``diacube.factors.gyro``)."""
+
+
 def unobservable_terms(secondary: bool, camera: bool) -> tuple[str, ...]:
     """What the sensors present cannot observe (docs/design.md §3, the patent's closing table).
 
@@ -55,6 +59,13 @@ class KeyframeStates:
         s_h: secondary scale-factor error, (K,); var_s_h: (K,).
         b_h_radps: secondary drift, (K,); var_b_h: (K,).
         f_e: camera focal error, (K,); var_f_e: (K,).
+        m_rad: primary misalignments ``m = [M01, M02, M10, M12, M20, M21]`` of
+            ``I + diag(s) + M`` (rad), (K, 6), and their covariance ``P_m`` (K, 6, 6); None
+            when not estimated.
+        tau_c_s: camera-to-primary time offset (latency, :mod:`diacube.sensors`), s, (K,),
+            and its variance ``var_tau_c`` (K,); None when not estimated.
+        tau_h_s: secondary-to-primary time offset, s, (K,), and ``var_tau_h``; None when
+            not estimated.
     """
 
     t_s: np.ndarray
@@ -70,6 +81,12 @@ class KeyframeStates:
     var_b_h: np.ndarray
     f_e: np.ndarray
     var_f_e: np.ndarray
+    m_rad: np.ndarray | None = None
+    P_m: np.ndarray | None = None
+    tau_c_s: np.ndarray | None = None
+    var_tau_c: np.ndarray | None = None
+    tau_h_s: np.ndarray | None = None
+    var_tau_h: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         k = len(self.t_s)
@@ -88,11 +105,38 @@ class KeyframeStates:
             "f_e": (k,),
             "var_f_e": (k,),
         }
+        optional = {
+            ("m_rad", "P_m"): ((k, 6), (k, 6, 6)),
+            ("tau_c_s", "var_tau_c"): ((k,), (k,)),
+            ("tau_h_s", "var_tau_h"): ((k,), (k,)),
+        }
+        for (name, cov), (shape, cov_shape) in optional.items():
+            if (getattr(self, name) is None) != (getattr(self, cov) is None):
+                raise ValueError(f"KeyframeStates.{name} and {cov}: give both or neither")
+            if getattr(self, name) is not None:
+                shapes[name], shapes[cov] = shape, cov_shape
         for name, shape in shapes.items():
             value = np.asarray(getattr(self, name), dtype=float)
             if value.shape != shape:
                 raise ValueError(f"KeyframeStates.{name}: expected {shape}, got {value.shape}")
             object.__setattr__(self, name, value)
+
+    def misalignment_matrix_rad(self, k: int = -1) -> np.ndarray | None:
+        """Off-diagonal ``M`` (3, 3) at keyframe ``k``, rad; None when not estimated."""
+        if self.m_rad is None:
+            return None
+        M = np.zeros((3, 3))
+        M[MISALIGNMENT_INDEX[:, 0], MISALIGNMENT_INDEX[:, 1]] = self.m_rad[k]
+        return M
+
+    def misalignment_sigma_rad(self, k: int = -1) -> np.ndarray | None:
+        """1-sigma of each entry of ``M`` (3, 3) at keyframe ``k`` (0 on the diagonal)."""
+        if self.P_m is None:
+            return None
+        S = np.zeros((3, 3))
+        sd = np.sqrt(np.clip(np.diag(self.P_m[k]), 0.0, None))
+        S[MISALIGNMENT_INDEX[:, 0], MISALIGNMENT_INDEX[:, 1]] = sd
+        return S
 
 
 @dataclass(frozen=True)

@@ -60,6 +60,8 @@ def keyframe_states(problem: Problem, R, X, P, C, P_c) -> KeyframeStates:
         var_b_h=var_b_h,
         f_e=f_e,
         var_f_e=var_f_e,
+        m_rad=C[:, lay.m] if lay.misalignment else None,
+        P_m=P_c[:, lay.m, lay.m] if lay.misalignment else None,
     )
 
 

@@ -2,7 +2,7 @@
 
 ``sensor_msgs/msg/Imu`` (37 doubles), ``geometry_msgs/msg/Vector3Stamped`` (3),
 ``geometry_msgs/msg/QuaternionStamped`` (4) and diacube's ``KeyframeState`` (43) and
-``ScalarErrors`` (6) are a ``std_msgs/Header`` followed only by float64 values. In little-endian CDR (ROS 2's XCDR1, encapsulation ``00 01 00 00``) such a
+``ScalarErrors`` (6), ``Calibration`` (46) and ``TimeOffsets`` (4) are a ``std_msgs/Header`` followed only by float64 values. In little-endian CDR (ROS 2's XCDR1, encapsulation ``00 01 00 00``) such a
 message is, with offsets counted after the 4-byte encapsulation header::
 
     int32 sec @0 | uint32 nanosec @4 | uint32 len @8 | frame_id bytes + NUL @12 |
@@ -22,6 +22,8 @@ N_DOUBLES = {
     "geometry_msgs/msg/QuaternionStamped": 4,
     "diacube_msgs/msg/KeyframeState": 43,
     "diacube_msgs/msg/ScalarErrors": 6,
+    "diacube_msgs/msg/Calibration": 46,
+    "diacube_msgs/msg/TimeOffsets": 4,
 }
 """Float64 count after the header, per message type with a fast path (fixed-size float64
 arrays such as ``float64[9]`` are contiguous doubles in CDR, with no length prefix)."""

@@ -13,6 +13,10 @@ log's ``t0_ns``, so they line up with the input log:
   error f_e, each with its sigma);
 - at every keyframe, lossless: ``/estimate/keyframes`` (diacube_msgs/msg/KeyframeState:
   attitude, full covariances, SI);
+- at every keyframe, when the estimator estimates the misalignment or a time offset:
+  ``/estimate/calibration`` (diacube_msgs/msg/Calibration: misalignment m and its 6x6
+  covariance, camera and secondary time offsets with variances, SI, NaN where not estimated)
+  and ``/estimate/time_offset_ms`` (diacube_msgs/msg/TimeOffsets, ms with 1-sigma);
 - causal (filtered) estimates when the estimator provides them: the same keyframe topics
   under ``/estimate/causal/`` (``/estimate/causal/scale_factor_ppm``, ...).
 
@@ -69,6 +73,44 @@ def _write_keyframes(w: Ros2McapWriter, prefix: str, kf: KeyframeStates, t0_ns: 
     w.write_stamped(f"{prefix}scalar_errors", ros2_schemas.SCALAR_ERRORS, t, FRAME_BODY, scalars)
     w.write_stamped(
         f"{prefix}keyframes", ros2_schemas.KEYFRAME_STATE, t, FRAME_BODY, _state_values(kf)
+    )
+    calibration = _calibration_values(kf)
+    if calibration is not None:
+        w.write_stamped(
+            f"{prefix}calibration", ros2_schemas.CALIBRATION, t, FRAME_BODY, calibration
+        )
+        ms = np.column_stack(
+            [
+                calibration[:, 42],
+                np.sqrt(calibration[:, 43]),
+                calibration[:, 44],
+                np.sqrt(calibration[:, 45]),
+            ]
+        )
+        w.write_stamped(
+            f"{prefix}time_offset_ms", ros2_schemas.TIME_OFFSETS, t, FRAME_BODY, ms * 1e3
+        )
+
+
+def _calibration_values(kf: KeyframeStates) -> np.ndarray | None:
+    """(K, 46) Calibration fields in definition order (NaN where not estimated), or None
+    when none of them is estimated."""
+    if kf.m_rad is None and kf.tau_c_s is None and kf.tau_h_s is None:
+        return None
+    k = len(kf.t_s)
+
+    def col(value, shape):
+        return np.full((k, *shape), np.nan) if value is None else value
+
+    return np.column_stack(
+        [
+            col(kf.m_rad, (6,)),
+            col(kf.P_m, (6, 6)).reshape(k, 36),
+            col(kf.tau_c_s, ()),
+            col(kf.var_tau_c, ()),
+            col(kf.tau_h_s, ()),
+            col(kf.var_tau_h, ()),
+        ]
     )
 
 
@@ -144,6 +186,7 @@ def _read_keyframes(sc, topic: str, t0: int, where: str) -> KeyframeStates | Non
         raise LogFormatError("missing or undecodable keyframe states", where, topic)
     t_ns, v = decoded
     k = len(t_ns)
+    extra = _read_calibration(sc, topic.removesuffix("keyframes") + "calibration", t_ns, where)
     return KeyframeStates(
         t_s=(t_ns - t0) / 1e9,
         R_nb=matrix_from_quat_wxyz(v[:, 0:4]),
@@ -158,7 +201,29 @@ def _read_keyframes(sc, topic: str, t0: int, where: str) -> KeyframeStates | Non
         var_b_h=v[:, 40],
         f_e=v[:, 41],
         var_f_e=v[:, 42],
+        **extra,
     )
+
+
+def _read_calibration(sc, topic: str, t_ns: np.ndarray, where: str) -> dict:
+    """Optional KeyframeStates fields from ``topic``; a field all NaN was not estimated."""
+    data = sc.topics.get(topic)
+    if data is None:
+        return {}
+    decoded = cdr_fast.decode_blocks(data.blocks(), cdr_fast.N_DOUBLES[ros2_schemas.CALIBRATION])
+    if decoded is None or not np.array_equal(decoded[0], t_ns):
+        raise LogFormatError("undecodable or not on the keyframe stamps", where, topic)
+    v, k = decoded[1], len(t_ns)
+    fields = {
+        ("m_rad", "P_m"): (v[:, 0:6], v[:, 6:42].reshape(k, 6, 6)),
+        ("tau_c_s", "var_tau_c"): (v[:, 42], v[:, 43]),
+        ("tau_h_s", "var_tau_h"): (v[:, 44], v[:, 45]),
+    }
+    out = {}
+    for (name, cov), (value, variance) in fields.items():
+        if not np.isnan(value).all():
+            out[name], out[cov] = value, variance
+    return out
 
 
 def read_estimates(path: str | os.PathLike) -> EstimationResult:

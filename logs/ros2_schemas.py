@@ -72,6 +72,26 @@ _DEFS = {
         "float64 focal_error_ppm\n"
         "float64 focal_error_sigma_ppm\n"
     ),
+    "diacube_msgs/msg/Calibration": (
+        "# Misalignment and time offsets of one keyframe, SI units; NaN where not estimated.\n"
+        "# m_rad = [M01, M02, M10, M12, M20, M21] of I + diag(s) + M, p_m its 6x6 covariance\n"
+        "# (row-major); tau_c_s / tau_h_s camera / secondary latency behind the primaries.\n"
+        "std_msgs/Header header\n"
+        "float64[6] m_rad\n"
+        "float64[36] p_m\n"
+        "float64 tau_c_s\n"
+        "float64 var_tau_c\n"
+        "float64 tau_h_s\n"
+        "float64 var_tau_h\n"
+    ),
+    "diacube_msgs/msg/TimeOffsets": (
+        "# Time offsets (latency behind the primaries) with 1-sigma, ms; NaN: not estimated.\n"
+        "std_msgs/Header header\n"
+        "float64 camera_time_offset_ms\n"
+        "float64 camera_time_offset_sigma_ms\n"
+        "float64 secondary_time_offset_ms\n"
+        "float64 secondary_time_offset_sigma_ms\n"
+    ),
     "diacube_msgs/msg/RelativeRotation": (
         "# Camera relative rotation (frontend output, diacube.relative_rotations):\n"
         "# header.stamp = test image time, t_ref = reference image time;\n"
@@ -98,6 +118,8 @@ _DEPENDENCIES = {
     "sensor_msgs/msg/CameraInfo": ["std_msgs/Header", "sensor_msgs/RegionOfInterest"],
     "diacube_msgs/msg/KeyframeState": ["std_msgs/Header"],
     "diacube_msgs/msg/ScalarErrors": ["std_msgs/Header"],
+    "diacube_msgs/msg/Calibration": ["std_msgs/Header"],
+    "diacube_msgs/msg/TimeOffsets": ["std_msgs/Header"],
     "diacube_msgs/msg/RelativeRotation": ["std_msgs/Header", "builtin_interfaces/Time"],
 }
 
@@ -108,6 +130,8 @@ COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 KEYFRAME_STATE = "diacube_msgs/msg/KeyframeState"
 SCALAR_ERRORS = "diacube_msgs/msg/ScalarErrors"
+CALIBRATION = "diacube_msgs/msg/Calibration"
+TIME_OFFSETS = "diacube_msgs/msg/TimeOffsets"
 RELATIVE_ROTATION = "diacube_msgs/msg/RelativeRotation"
 
 SCHEMA_NAMES = (
@@ -118,6 +142,8 @@ SCHEMA_NAMES = (
     CAMERA_INFO,
     KEYFRAME_STATE,
     SCALAR_ERRORS,
+    CALIBRATION,
+    TIME_OFFSETS,
     RELATIVE_ROTATION,
 )
 """The message types a diacube writer can write."""
