@@ -476,6 +476,42 @@ def _print_import(log, output: Path) -> None:
     print(f"wrote {output}: {', '.join(parts)} samples, {log.duration_s:.3f} s")
 
 
+export_app = typer.Typer(help="Export estimates for other tools.", no_args_is_help=True)
+app.add_typer(export_app, name="export")
+
+
+@export_app.command("tum")
+def export_tum_cmd(
+    estimates: Annotated[Path, typer.Argument(help="Estimates MCAP (diacube smooth -o).")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Output TUM text file.")],
+    truth: Annotated[
+        Path | None, typer.Option(help="Input log: also write its truth attitude.")
+    ] = None,
+    truth_output: Annotated[
+        Path | None,
+        typer.Option(help="TUM file of the truth (default: OUTPUT's name + _truth.txt)."),
+    ] = None,
+) -> None:
+    """Attitude as a TUM trajectory (zero position), for evo_ape / evo_traj."""
+    from diacube.app.export import estimate_tum, truth_tum, write_tum
+    from diacube.logs.estimates import read_estimates, read_estimates_t0_ns
+    from diacube.logs.reader import read_log
+
+    _check_output_file(output, "--output")
+    lines = estimate_tum(read_estimates(estimates), read_estimates_t0_ns(estimates))
+    truth_lines = None
+    if truth is not None:
+        truth_output = truth_output or output.with_name(f"{output.stem}_truth.txt")
+        _check_output_file(truth_output, "--truth-output")
+        truth_lines = truth_tum(read_log(truth))
+    write_tum(output, lines)
+    print(f"wrote {output}: {len(lines)} poses")
+    if truth_lines is not None:
+        write_tum(truth_output, truth_lines)
+        print(f"wrote {truth_output}: {len(truth_lines)} poses")
+    print("attitude only (zero position); rotation about the Earth's axis: prior only")
+
+
 @app.command()
 def allan(
     log: Annotated[Path, typer.Argument(help="MCAP log, rosbag2 folder, or gyro CSV/text file.")],

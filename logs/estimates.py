@@ -273,3 +273,9 @@ def read_estimates(path: str | os.PathLike) -> EstimationResult:
         warnings=tuple(json.loads(meta["warnings"])),
         runtime_s=float(json.loads(meta["runtime_s"])),
     )
+
+
+def read_estimates_t0_ns(path: str | os.PathLike) -> int:
+    """``t0_ns`` of an estimates file (record ``diacube.log``; 0 when absent): absolute time
+    of ``t_s = 0``."""
+    return int(scan(path).metadata.get("diacube.log", {}).get("t0_ns", 0))
