@@ -56,6 +56,13 @@ def simulate(
     list_scenarios: Annotated[
         bool, typer.Option("--list", help="List scenarios and exit.")
     ] = False,
+    initial_attitude_sigma_deg: Annotated[
+        float,
+        typer.Option(
+            "--initial-attitude-sigma-deg",
+            help="1-sigma of the initial attitude handed to the estimators (drawn), deg.",
+        ),
+    ] = 1.0,
     quiet: Quiet = False,
 ) -> None:
     """Simulate a scenario and write it as an MCAP log."""
@@ -73,6 +80,11 @@ def simulate(
         raise ConfigError("an output file is required", field="--output")
     if not duration > 0.0:
         raise ConfigError(f"must be > 0 s, got {duration}", field="--duration")
+    if not initial_attitude_sigma_deg >= 0.0:
+        raise ConfigError(
+            f"must be >= 0 deg, got {initial_attitude_sigma_deg}",
+            field="--initial-attitude-sigma-deg",
+        )
 
     from diacube.logs.writer import write_log
     from diacube.sim.simulate import simulate_log
@@ -91,6 +103,7 @@ def simulate(
         progress=not quiet,
         camera_time_offset_ms=camera_time_offset_ms,
         secondary_time_offset_ms=secondary_time_offset_ms,
+        initial_attitude_sigma_deg=initial_attitude_sigma_deg,
     )
     write_log(output, log)
     if not quiet:

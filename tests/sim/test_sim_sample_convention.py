@@ -37,7 +37,7 @@ def _log(convention: str):
     )
     return simulate_log(
         "survey", DURATION_S, 0, images=False, sensors=spec, errors=ZERO_ERRORS,
-        noise_free=True, progress=False,
+        noise_free=True, progress=False, initial_attitude_sigma_deg=0.0,
     )  # fmt: skip
 
 
