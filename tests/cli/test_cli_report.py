@@ -5,8 +5,18 @@ import dataclasses
 import pytest
 
 from diacube.app.config import RunConfig
-from diacube.app.registry import get_estimator
-from diacube.app.report import ATTITUDE_PNG, CAMERA_PNG, SENSORS_PNG, write_report
+from diacube.app.palette import estimator_color
+from diacube.app.registry import ESTIMATORS, get_estimator
+from diacube.app.report import (
+    ATTITUDE_PNG,
+    CALIBRATION_PNG,
+    CAMERA_PNG,
+    NEES_PNG,
+    REJECTED_COLORS,
+    RELATIVE_PNG,
+    SENSORS_PNG,
+    write_report,
+)
 from diacube.app.summary import summarize
 from diacube.sim.simulate import simulate_log
 from diacube.testing import truth_fed_rotations
@@ -45,12 +55,14 @@ def _assert_png(path):
 def test_report_writes_readable_plots_and_markdown(runs, tmp_path):
     log, rotations, results, summaries = runs
     written = write_report(tmp_path, "survey.mcap", log, results, summaries, rotations)
-    assert {p.name for p in written} == {ATTITUDE_PNG, SENSORS_PNG, CAMERA_PNG, "report.md"}
-    for name in (ATTITUDE_PNG, SENSORS_PNG, CAMERA_PNG):
+    figures = (ATTITUDE_PNG, RELATIVE_PNG, NEES_PNG, SENSORS_PNG, CAMERA_PNG)
+    assert {p.name for p in written} == {*figures, "report.md"}
+    for name in figures:
         _assert_png(tmp_path / name)
     md = (tmp_path / "report.md").read_text()
-    for name in (ATTITUDE_PNG, SENSORS_PNG, CAMERA_PNG):
+    for name in figures:
         assert f"]({name})" in md
+    assert "Earth's spin axis is observable only through the initial-attitude prior" in md
     for r in results:
         assert f"| {r.estimator} |" in md
     assert "unobservable" in md  # primaries-only names what it cannot observe
@@ -65,3 +77,26 @@ def test_report_without_truth_or_camera_skips_those_plots(runs, tmp_path):
     _assert_png(tmp_path / SENSORS_PNG)
     md = (tmp_path / "report.md").read_text()
     assert "no truth" in md and "no camera" in md and ATTITUDE_PNG not in md
+
+
+def test_report_shows_the_calibration_when_estimated(runs, tmp_path):
+    log, rotations, _, _ = runs
+    from diacube.graph.config import SmootherConfig
+    from diacube.graph.run import run_batch
+
+    result = run_batch(log, rotations, SmootherConfig(estimate_misalignment=True))
+    summaries = [summarize(result, log, "survey.mcap")]
+    written = write_report(tmp_path, "survey.mcap", log, [result], summaries, rotations)
+    assert CALIBRATION_PNG in {p.name for p in written}
+    _assert_png(tmp_path / CALIBRATION_PNG)
+    assert f"]({CALIBRATION_PNG})" in (tmp_path / "report.md").read_text()
+
+
+def test_colours_fixed_per_estimator_and_rejections_never_green():
+    """An estimator's colour does not depend on which others a figure shows; rejected
+    camera markers avoid the accepted green and the batch smoother's green."""
+    colours = [estimator_color(n) for n in ESTIMATORS]
+    assert len(set(colours)) == len(ESTIMATORS), "two estimators share a colour"
+    for hex_colour in REJECTED_COLORS:
+        r, g, b = (int(hex_colour[i : i + 2], 16) for i in (1, 3, 5))
+        assert not (g > r and g > b), f"{hex_colour} is green"
