@@ -27,6 +27,7 @@ class PriorSigmas:
     secondary_scale_factor: float
     secondary_drift_radps: float
     focal_error: float
+    camera_time_offset_s: float = 0.02
 
 
 def prior_sigmas(spec: SensorSpec, misalignment_default_urad: float = 1000.0) -> PriorSigmas:
@@ -40,6 +41,7 @@ def prior_sigmas(spec: SensorSpec, misalignment_default_urad: float = 1000.0) ->
         secondary_scale_factor=spec.secondary.scale_factor_sigma_ppm * PPM,
         secondary_drift_radps=spec.secondary.bias_sigma_dph * DPH,
         focal_error=spec.camera.focal_error_sigma_ppm * PPM,
+        camera_time_offset_s=spec.camera.time_offset_sigma_ms * 1e-3,
     )
 
 

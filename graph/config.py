@@ -20,6 +20,8 @@ class SmootherConfig:
         estimate_secondary_errors: estimate the secondary gyro's s_h and b_h (patent fig. 5);
             off: they are held at zero.
         estimate_misalignment: estimate the primaries' 6 off-diagonal misalignments.
+        estimate_camera_time_offset: estimate the camera latency behind the primaries
+            (prior ``camera.time_offset_sigma_ms``; docs/design.md §3).
         misalignment_prior_urad: misalignment prior when the data sheet gives none, urad.
         drift_rw_dph_per_rth: drift random walk, deg/h/sqrt(h); negative: from the data sheet
             (bias instability and rate random walk).
@@ -47,6 +49,7 @@ class SmootherConfig:
     robust_warmup_measurements: int = bounded(20, 0, None)
     estimate_secondary_errors: bool = True
     estimate_misalignment: bool = False
+    estimate_camera_time_offset: bool = True
     misalignment_prior_urad: float = bounded(1000.0, 0.0, None, lo_open=True)
     drift_rw_dph_per_rth: float = bounded(-1.0, None, None)
     unknown_attitude_sigma_deg: float = bounded(10.0, 0.0, 180.0, lo_open=True)

@@ -2,8 +2,9 @@
 
 ``x_k = [dtheta (3), b_g (3)]``: ``dtheta`` is the right perturbation of the attitude about
 its nominal (``R = R_nominal Exp(dtheta)``), ``b_g`` the primary drift (rad/s).
-``c = [s (3), m (6, optional), s_h, b_h (optional), f_e (optional)]``: the constant errors
-(fractions, rad/s), one key per block of keyframes (:mod:`diacube.graph.keys`).
+``c = [s (3), m (6, optional), s_h, b_h (optional), f_e (optional), tau_c (optional)]``: the
+constant errors (fractions, rad/s) and the camera time offset (s), one key per block of
+keyframes (:mod:`diacube.graph.keys`).
 """
 
 from dataclasses import dataclass
@@ -26,15 +27,17 @@ class ConstLayout:
         misalignment: m (6) present.
         secondary: s_h and b_h present.
         focal: f_e present.
+        time_offset: tau_c, the camera latency behind the primaries, present.
     """
 
     misalignment: bool
     secondary: bool
     focal: bool
+    time_offset: bool = False
 
     @property
     def dim(self) -> int:
-        return 3 + 6 * self.misalignment + 2 * self.secondary + self.focal
+        return 3 + 6 * self.misalignment + 2 * self.secondary + self.focal + self.time_offset
 
     @property
     def s(self) -> slice:
@@ -54,7 +57,11 @@ class ConstLayout:
 
     @property
     def f_e(self) -> int | None:
-        return self.dim - 1 if self.focal else None
+        return 3 + 6 * self.misalignment + 2 * self.secondary if self.focal else None
+
+    @property
+    def tau_c(self) -> int | None:
+        return self.dim - 1 if self.time_offset else None
 
     @property
     def p_active(self) -> np.ndarray:

@@ -62,6 +62,8 @@ def keyframe_states(problem: Problem, R, X, P, C, P_c) -> KeyframeStates:
         var_f_e=var_f_e,
         m_rad=C[:, lay.m] if lay.misalignment else None,
         P_m=P_c[:, lay.m, lay.m] if lay.misalignment else None,
+        tau_c_s=C[:, lay.tau_c] if lay.time_offset else None,
+        var_tau_c=P_c[:, lay.tau_c, lay.tau_c] if lay.time_offset else None,
     )
 
 

@@ -19,10 +19,16 @@ import numpy as np
 from diacube.factors import so3
 from diacube.factors.delta import delta_residual
 from diacube.factors.epsilon import epsilon_residual
-from diacube.factors.gyro import Preintegrated, gyro_residual, preintegrate
+from diacube.factors.gyro import Preintegrated, correction_matrix, gyro_residual, preintegrate
 from diacube.factors.linear import jacobian_factors, whiten
 from diacube.factors.priors import PriorSigmas, attitude_prior_residual
 from diacube.factors.robust import robust_weights
+from diacube.factors.time_offset import (
+    cumulative_angle,
+    latency_rotation,
+    rate_at,
+    shifted_epsilon_residual,
+)
 from diacube.graph.config import SmootherConfig
 from diacube.graph.keyframes import Intervals
 from diacube.graph.keys import const_key, state_key
@@ -60,6 +66,13 @@ class Problem:
     R_bc: np.ndarray
     omega_ie_n: np.ndarray
     R_prior: np.ndarray
+    gyro_t_s: np.ndarray | None = None
+    gyro_omega_b: np.ndarray | None = None
+
+    @cached_property
+    def gyro_angle(self) -> np.ndarray:
+        """Cumulative raw primary angle at the gyro stamps (N, 3), for the latency rotation."""
+        return cumulative_angle(self.gyro_t_s, self.gyro_omega_b)
 
     @cached_property
     def block(self) -> np.ndarray:
@@ -93,6 +106,8 @@ class Problem:
             out[lay.b_h] = s.secondary_drift_radps
         if lay.focal:
             out[lay.f_e] = s.focal_error
+        if lay.time_offset:
+            out[lay.tau_c] = s.camera_time_offset_s
         return out
 
     def earth_rotation(self, dT: np.ndarray) -> np.ndarray:
@@ -218,12 +233,17 @@ class Problem:
         lay, cam, n = self.layout, self.camera, len(ms)
         f_e = c[:, lay.f_e] if lay.focal else np.zeros(n)
         r, J_f, cov = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3, 3))
-        J_i, J_j = np.zeros((n, 3, 3)), np.zeros((n, 3, 3))
+        J_i, J_j, J_tau = np.zeros((n, 3, 3)), np.zeros((n, 3, 3)), np.zeros((n, 3))
+        shift = self._latency(ms, c) if lay.time_offset else None
         for fe in np.unique(f_e):
             g = np.flatnonzero(f_e == fe)
-            r[g], J_i[g], J_j[g], J_f[g], cov[g] = epsilon_residual(
-                R_i[g], R_j[g], cam.theta_meas_c[ms[g]], cam.cov_c_rad2[ms[g]], fe, self.R_bc
-            )
+            meas = (cam.theta_meas_c[ms[g]], cam.cov_c_rad2[ms[g]], fe, self.R_bc)
+            if shift is None:
+                r[g], J_i[g], J_j[g], J_f[g], cov[g] = epsilon_residual(R_i[g], R_j[g], *meas)
+            else:
+                r[g], J_i[g], J_j[g], J_f[g], J_tau[g], cov[g] = shifted_epsilon_residual(
+                    R_i[g], R_j[g], *(a[g] for a in shift), *meas
+                )
         A_i = np.zeros((n, 3, STATE_DIM))
         A_j = np.zeros((n, 3, STATE_DIM))
         A_c = np.zeros((n, 3, lay.dim))
@@ -231,6 +251,8 @@ class Problem:
         A_j[:, :, ATT] = J_j @ Jr_j
         if lay.focal:
             A_c[:, :, lay.f_e] = J_f
+        if lay.time_offset:
+            A_c[:, :, lay.tau_c] = J_tau
         cfg = self.config
 
         def weigh(e: np.ndarray) -> np.ndarray:
@@ -244,6 +266,22 @@ class Problem:
             weights=weigh,
         )  # fmt: skip
         return factors, weigh(e)
+
+    def _latency(self, ms: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``(phi_i, phi_j, omega_i, omega_j)`` of measurements ``ms`` at their linearisation
+        points ``c`` (n, n_c): corrected rotation over the latency before each image stamp
+        and the corrected rate at exposure (:mod:`diacube.factors.time_offset`; the drift's
+        share, ``b_g tau``, is below 1e-6 deg and left out)."""
+        tau = c[:, self.layout.tau_c]
+        M = np.stack([correction_matrix(p) for p in self.layout.p_of(c)])
+        t_kf, t, w = self.intervals.t_kf_s, self.gyro_t_s, self.gyro_omega_b
+        out = []
+        for k in (self.camera.i[ms], self.camera.j[ms]):
+            phi = latency_rotation(t, self.gyro_angle, t_kf[k], tau)
+            out.append(np.einsum("nij,nj->ni", M, phi))
+        for k in (self.camera.i[ms], self.camera.j[ms]):
+            out.append(np.einsum("nij,nj->ni", M, rate_at(t, w, t_kf[k] - tau)))
+        return tuple(out)
 
     def prior_factors(
         self, R_0: np.ndarray, x_0: np.ndarray, c: np.ndarray, Jr_0: np.ndarray

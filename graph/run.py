@@ -110,6 +110,7 @@ def _prepare(log: Log, rotations: RelativeRotations | None, config: SmootherConf
         misalignment=cfg.estimate_misalignment,
         secondary=secondary is not None and cfg.estimate_secondary_errors,
         focal=has_camera,
+        time_offset=has_camera and cfg.estimate_camera_time_offset,
     )
     sig = prior_sigmas(spec, cfg.misalignment_prior_urad)
     if spec.initial_q_nb_wxyz is not None:
@@ -136,6 +137,8 @@ def _prepare(log: Log, rotations: RelativeRotations | None, config: SmootherConf
         R_bc=spec.R_bc,
         omega_ie_n=earth_rate_n(spec.latitude_deg * DEG),
         R_prior=R_prior,
+        gyro_t_s=log.primary.t_s,
+        gyro_omega_b=log.primary.omega_b_radps,
     )
     stats = CameraStats(
         measurements=n_meas,

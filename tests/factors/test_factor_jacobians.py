@@ -8,6 +8,12 @@ from diacube.factors import so3
 from diacube.factors.delta import delta_residual
 from diacube.factors.epsilon import epsilon_residual
 from diacube.factors.gyro import gyro_residual, preintegrate
+from diacube.factors.time_offset import (
+    cumulative_angle,
+    latency_rotation,
+    rate_at,
+    shifted_epsilon_residual,
+)
 from diacube.frames import default_R_bc
 
 REL_TOL = 1e-6
@@ -124,3 +130,41 @@ def test_epsilon_residual_jacobians(seed, size):
     _close(J_i[0], _num(f_i, np.zeros(3)), "d r / d theta_i")
     _close(J_j[0], _num(f_j, np.zeros(3)), "d r / d theta_j")
     _close(J_f[0][:, None], _num(f_f, np.array([f_e])), "d r / d f_e")
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("tau_s", [0.0, 0.03])
+def test_shifted_epsilon_jacobians(seed, tau_s):
+    """Constant rates over the latency, so ``phi = omega tau`` exactly and the numerical
+    derivative in tau re-evaluates phi."""
+    rng = np.random.default_rng(seed)
+    R_bc = default_R_bc()
+    R_i = so3.exp(rng.standard_normal(3))
+    R_j = R_i @ so3.exp(0.2 * rng.standard_normal(3))
+    w_i, w_j = 0.4 * rng.standard_normal(3), 0.4 * rng.standard_normal(3)
+    theta = 0.2 * rng.standard_normal(3)
+    cov = np.eye(3)[None] * 1e-8
+    f_e = 0.004
+
+    def res(Ri, Rj, tau):
+        out = shifted_epsilon_residual(
+            Ri[None], Rj[None], (w_i * tau)[None], (w_j * tau)[None], w_i[None], w_j[None],
+            theta[None], cov, f_e, R_bc,
+        )  # fmt: skip
+        return out
+
+    _r, J_i, J_j, _J_f, J_tau, _cov = res(R_i, R_j, tau_s)
+    _close(J_i[0], _num(lambda d: res(R_i @ so3.exp(d), R_j, tau_s)[0][0], np.zeros(3)), "J_i")
+    _close(J_j[0], _num(lambda d: res(R_i, R_j @ so3.exp(d), tau_s)[0][0], np.zeros(3)), "J_j")
+    N_tau = _num(lambda t: res(R_i, R_j, t[0])[0][0], np.array([tau_s]))
+    _close(J_tau[0][:, None], N_tau, "J_tau")
+
+
+def test_latency_rotation_of_held_rates():
+    t = np.arange(6) * 0.01
+    omega = np.array([[1.0, 0, 0], [2.0, 0, 0], [3.0, 0, 0], [4.0, 0, 0], [5.0, 0, 0], [6, 0, 0]])
+    theta = cumulative_angle(t, omega)
+    # over [0.025, 0.04): half of sample 2 (rate 3) and all of sample 3 (rate 4)
+    phi = latency_rotation(t, theta, np.array([0.04]), 0.015)
+    assert_allclose(phi[0], [3.0 * 0.005 + 4.0 * 0.01, 0, 0], rtol=0, atol=1e-15)
+    assert_allclose(rate_at(t, omega, np.array([0.025]))[0], omega[2], rtol=0, atol=0)

@@ -1,0 +1,79 @@
+"""Epsilon evaluated at the exposure times: the camera-to-gyro time offset (docs/design.md §3).
+
+An image stamped ``t`` was exposed at primary time ``t - tau`` (``tau``: the camera latency,
+:mod:`diacube.sensors`). With ``phi = int_{t - tau}^{t} omega dt`` the corrected body
+rotation over the latency (``Delta = Exp(phi)``), the attitude at exposure is
+``R_nb(t - tau) = Exp(omega_ie_n tau) R_nb(t) Exp(-phi)``; the Earth-rate factor is the same
+for the reference and the test image and cancels in ``R_i^T R_j``, so the epsilon residual
+(:func:`diacube.factors.epsilon.epsilon_residual`) is taken at ``G = R_nb(t) Exp(-phi)``.
+
+Jacobians: a right perturbation ``R Exp(x)`` is ``G Exp(Exp(phi) x)``, so ``dr/dx =
+dr/dG Exp(phi)``. A longer latency ``tau + d`` extends the rotation at its start,
+``Delta(tau + d) = Exp(omega_a d) Delta(tau)`` with ``omega_a`` the corrected rate at
+``t - tau``, so ``G -> G Exp(-omega_a d)`` and
+``dr/dtau = -(dr/dG_i omega_a,i + dr/dG_j omega_a,j)``: the Jacobian runs through the gyro
+rate (zero at rest, where the offset is unobservable).
+"""
+
+import numpy as np
+
+from diacube.factors import so3
+from diacube.factors.epsilon import epsilon_residual
+
+
+def shifted_epsilon_residual(
+    R_i: np.ndarray,
+    R_j: np.ndarray,
+    phi_i: np.ndarray,
+    phi_j: np.ndarray,
+    omega_i: np.ndarray,
+    omega_j: np.ndarray,
+    theta_meas_c: np.ndarray,
+    cov_c_rad2: np.ndarray,
+    f_e: float,
+    R_bc: np.ndarray,
+):
+    """Epsilon residual at the exposure times, and its Jacobians (module docstring).
+
+    Args:
+        R_i, R_j: attitudes at the reference and test image stamps (n, 3, 3).
+        phi_i, phi_j: corrected body rotation vectors over ``[t - tau, t]`` (n, 3).
+        omega_i, omega_j: corrected body rates at ``t - tau`` (n, 3), rad/s.
+        theta_meas_c, cov_c_rad2, f_e, R_bc: as :func:`epsilon_residual`.
+
+    Returns:
+        ``r`` (n, 3), ``J_i``, ``J_j`` (n, 3, 3) for right perturbations of ``R_i``, ``R_j``,
+        ``J_f`` (n, 3), ``J_tau`` (n, 3) per second of offset, covariance (n, 3, 3).
+    """
+    E_i, E_j = so3.exp(phi_i), so3.exp(phi_j)
+    G_i = R_i @ np.swapaxes(E_i, -1, -2)
+    G_j = R_j @ np.swapaxes(E_j, -1, -2)
+    r, J_Gi, J_Gj, J_f, cov = epsilon_residual(G_i, G_j, theta_meas_c, cov_c_rad2, f_e, R_bc)
+    J_tau = -np.einsum("nij,nj->ni", J_Gi, omega_i) - np.einsum("nij,nj->ni", J_Gj, omega_j)
+    return r, J_Gi @ E_i, J_Gj @ E_j, J_f, J_tau, cov
+
+
+def latency_rotation(
+    t_s: np.ndarray, theta_cum: np.ndarray, t_query_s: np.ndarray, tau_s: float | np.ndarray
+) -> np.ndarray:
+    """``int_{t - tau}^{t} omega dt`` (n, 3) from the cumulative raw angle ``theta_cum``
+    (N, 3) at the gyro stamps ``t_s`` (exact for held rates; negative ``tau`` integrates
+    forward with the opposite sign). The rotation over a few samples is taken as the
+    rotation vector of the angle sum: the commutator terms are of order ``|omega tau|^2``
+    times the change of the rate direction."""
+    lo = np.column_stack([np.interp(t_query_s - tau_s, t_s, theta_cum[:, a]) for a in range(3)])
+    hi = np.column_stack([np.interp(t_query_s, t_s, theta_cum[:, a]) for a in range(3)])
+    return hi - lo
+
+
+def cumulative_angle(t_s: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """``theta[k] = sum_{l < k} omega[l] (t[l+1] - t[l])`` (N, 3): the raw angle at each stamp
+    under the hold convention."""
+    dt = np.diff(t_s)
+    return np.concatenate([np.zeros((1, omega.shape[1])), np.cumsum(omega[:-1] * dt[:, None], 0)])
+
+
+def rate_at(t_s: np.ndarray, omega: np.ndarray, t_query_s: np.ndarray) -> np.ndarray:
+    """Held rate at ``t_query_s`` (n, 3): the sample whose interval contains it."""
+    k = np.clip(np.searchsorted(t_s, t_query_s, side="right") - 1, 0, len(t_s) - 1)
+    return omega[k]
