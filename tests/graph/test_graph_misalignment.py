@@ -74,7 +74,8 @@ def test_misalignment_reported_in_summary_and_estimates(runs, tmp_path):
     back = read_estimates(path).keyframes
     assert_allclose(back.m_rad, res.keyframes.m_rad, rtol=0, atol=0)
     assert_allclose(back.P_m, res.keyframes.P_m, rtol=0, atol=0)
-    assert back.tau_c_s is None and back.tau_h_s is None
+    assert_allclose(back.tau_c_s, res.keyframes.tau_c_s, rtol=0, atol=0)
+    assert back.tau_h_s is None
 
 
 def test_not_estimated_is_null():
