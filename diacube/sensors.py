@@ -40,7 +40,9 @@ class GyroSpec:
 
     The ``*_sigma_*`` fields are 1-sigma priors of the constant errors; the others are
     noise densities. ``sample_convention`` is what a rate stamped ``t[k]`` stands for
-    (module docstring: ``hold``, ``instant`` or ``previous``). Bias instability ``B`` is the Allan-deviation floor (``0.664 B``); the
+    (module docstring: ``hold``, ``instant`` or ``previous``). ``time_offset_sigma_ms`` is
+    the prior of the stream's latency behind the primaries (the secondary's ``tau_h``;
+    unused for the primaries, the reference clock). Bias instability ``B`` is the Allan-deviation floor (``0.664 B``); the
     simulator makes it flicker-like, a sum of first-order Gauss-Markov processes whose
     longest correlation time is ``bias_corr_time_s`` (see ``diacube.sim.gyro_model``).
     """
@@ -55,6 +57,7 @@ class GyroSpec:
     rate_rw_dph_per_rth: float = 0.0
     quantization_rad: float = 0.0
     sample_convention: str = "hold"
+    time_offset_sigma_ms: float = 20.0
 
     def __post_init__(self) -> None:
         if self.sample_convention not in SAMPLE_CONVENTIONS:

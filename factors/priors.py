@@ -28,6 +28,7 @@ class PriorSigmas:
     secondary_drift_radps: float
     focal_error: float
     camera_time_offset_s: float = 0.02
+    secondary_time_offset_s: float = 0.02
 
 
 def prior_sigmas(spec: SensorSpec, misalignment_default_urad: float = 1000.0) -> PriorSigmas:
@@ -42,6 +43,7 @@ def prior_sigmas(spec: SensorSpec, misalignment_default_urad: float = 1000.0) ->
         secondary_drift_radps=spec.secondary.bias_sigma_dph * DPH,
         focal_error=spec.camera.focal_error_sigma_ppm * PPM,
         camera_time_offset_s=spec.camera.time_offset_sigma_ms * 1e-3,
+        secondary_time_offset_s=spec.secondary.time_offset_sigma_ms * 1e-3,
     )
 
 

@@ -22,6 +22,9 @@ class SmootherConfig:
         estimate_misalignment: estimate the primaries' 6 off-diagonal misalignments.
         estimate_camera_time_offset: estimate the camera latency behind the primaries
             (prior ``camera.time_offset_sigma_ms``; docs/design.md §3).
+        estimate_secondary_time_offset: estimate the secondary gyro's latency behind the
+            primaries (prior ``secondary.time_offset_sigma_ms``), observed by the delta
+            factor through changes of the rate about the secondary axis.
         misalignment_prior_urad: misalignment prior when the data sheet gives none, urad.
         drift_rw_dph_per_rth: drift random walk, deg/h/sqrt(h); negative: from the data sheet
             (bias instability and rate random walk).
@@ -50,6 +53,7 @@ class SmootherConfig:
     estimate_secondary_errors: bool = True
     estimate_misalignment: bool = False
     estimate_camera_time_offset: bool = True
+    estimate_secondary_time_offset: bool = False
     misalignment_prior_urad: float = bounded(1000.0, 0.0, None, lo_open=True)
     drift_rw_dph_per_rth: float = bounded(-1.0, None, None)
     unknown_attitude_sigma_deg: float = bounded(10.0, 0.0, 180.0, lo_open=True)

@@ -2,9 +2,9 @@
 
 ``x_k = [dtheta (3), b_g (3)]``: ``dtheta`` is the right perturbation of the attitude about
 its nominal (``R = R_nominal Exp(dtheta)``), ``b_g`` the primary drift (rad/s).
-``c = [s (3), m (6, optional), s_h, b_h (optional), f_e (optional), tau_c (optional)]``: the
-constant errors (fractions, rad/s) and the camera time offset (s), one key per block of
-keyframes (:mod:`diacube.graph.keys`).
+``c = [s (3), m (6, optional), s_h, b_h (optional), f_e (optional), tau_c (optional),
+tau_h (optional)]``: the constant errors (fractions, rad/s) and the camera and secondary time
+offsets (s), one key per block of keyframes (:mod:`diacube.graph.keys`).
 """
 
 from dataclasses import dataclass
@@ -28,16 +28,22 @@ class ConstLayout:
         secondary: s_h and b_h present.
         focal: f_e present.
         time_offset: tau_c, the camera latency behind the primaries, present.
+        secondary_time_offset: tau_h, the secondary gyro's latency, present.
     """
 
     misalignment: bool
     secondary: bool
     focal: bool
     time_offset: bool = False
+    secondary_time_offset: bool = False
+
+    @property
+    def _base(self) -> int:
+        return 3 + 6 * self.misalignment + 2 * self.secondary
 
     @property
     def dim(self) -> int:
-        return 3 + 6 * self.misalignment + 2 * self.secondary + self.focal + self.time_offset
+        return self._base + self.focal + self.time_offset + self.secondary_time_offset
 
     @property
     def s(self) -> slice:
@@ -57,11 +63,15 @@ class ConstLayout:
 
     @property
     def f_e(self) -> int | None:
-        return 3 + 6 * self.misalignment + 2 * self.secondary if self.focal else None
+        return self._base if self.focal else None
 
     @property
     def tau_c(self) -> int | None:
-        return self.dim - 1 if self.time_offset else None
+        return self._base + self.focal if self.time_offset else None
+
+    @property
+    def tau_h(self) -> int | None:
+        return self.dim - 1 if self.secondary_time_offset else None
 
     @property
     def p_active(self) -> np.ndarray:

@@ -64,6 +64,8 @@ def keyframe_states(problem: Problem, R, X, P, C, P_c) -> KeyframeStates:
         P_m=P_c[:, lay.m, lay.m] if lay.misalignment else None,
         tau_c_s=C[:, lay.tau_c] if lay.time_offset else None,
         var_tau_c=P_c[:, lay.tau_c, lay.tau_c] if lay.time_offset else None,
+        tau_h_s=C[:, lay.tau_h] if lay.secondary_time_offset else None,
+        var_tau_h=P_c[:, lay.tau_h, lay.tau_h] if lay.secondary_time_offset else None,
     )
 
 

@@ -68,6 +68,24 @@ class Problem:
     R_prior: np.ndarray
     gyro_t_s: np.ndarray | None = None
     gyro_omega_b: np.ndarray | None = None
+    secondary_t_s: np.ndarray | None = None
+    secondary_omega_h: np.ndarray | None = None
+
+    @cached_property
+    def secondary_angle(self) -> np.ndarray:
+        """Cumulative raw secondary angle at its stamps (N_h,)."""
+        return cumulative_angle(self.secondary_t_s, self.secondary_omega_h[:, None])[:, 0]
+
+    def secondary_sums(self, ks: np.ndarray, tau_h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Secondary angle over intervals ``ks`` with a latency ``tau_h`` (n,), and its
+        derivative: a sample stamped ``t`` was measured at ``t - tau_h``, so the angle over
+        ``[t_k, t_k+1]`` is ``theta_h(t_k+1 + tau_h) - theta_h(t_k + tau_h)`` in stamped time,
+        ``dH/dtau_h = omega_h(t_k+1 + tau_h) - omega_h(t_k + tau_h)`` (held rates)."""
+        t_kf, t_h, w_h = self.intervals.t_kf_s, self.secondary_t_s, self.secondary_omega_h
+        a, b = t_kf[ks] + tau_h, t_kf[ks + 1] + tau_h
+        H = np.interp(b, t_h, self.secondary_angle) - np.interp(a, t_h, self.secondary_angle)
+        dH = rate_at(t_h, w_h[:, None], b)[:, 0] - rate_at(t_h, w_h[:, None], a)[:, 0]
+        return H, dH
 
     @cached_property
     def gyro_angle(self) -> np.ndarray:
@@ -108,6 +126,8 @@ class Problem:
             out[lay.f_e] = s.focal_error
         if lay.time_offset:
             out[lay.tau_c] = s.camera_time_offset_s
+        if lay.secondary_time_offset:
+            out[lay.tau_h] = s.secondary_time_offset_s
         return out
 
     def earth_rotation(self, dT: np.ndarray) -> np.ndarray:
@@ -174,8 +194,13 @@ class Problem:
         if with_h.any():
             s_h = c[:, lay.s_h] if lay.secondary else 0.0
             b_h = c[:, lay.b_h] if lay.secondary else 0.0
+            H = self.intervals.H[ks]
+            if lay.secondary_time_offset:
+                H_tau, dH = self.secondary_sums(ks, c[:, lay.tau_h])
+                H = np.where(with_h, H_tau, H)
+                A_c[:, 3, lay.tau_h] = np.where(with_h, (1.0 + s_h) * dH, 0.0)
             d = delta_residual(
-                self.intervals.H[ks], self.intervals.W[ks], pre.dT, p_lin, b_lin,
+                H, self.intervals.W[ks], pre.dT, p_lin, b_lin,
                 s_h, b_h, self.axis_b, self.arw_primary, self.arw_secondary,
             )  # fmt: skip
             A_k[:, 3, DRIFT] = d.J_b

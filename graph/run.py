@@ -111,6 +111,7 @@ def _prepare(log: Log, rotations: RelativeRotations | None, config: SmootherConf
         secondary=secondary is not None and cfg.estimate_secondary_errors,
         focal=has_camera,
         time_offset=has_camera and cfg.estimate_camera_time_offset,
+        secondary_time_offset=secondary is not None and cfg.estimate_secondary_time_offset,
     )
     sig = prior_sigmas(spec, cfg.misalignment_prior_urad)
     if spec.initial_q_nb_wxyz is not None:
@@ -139,6 +140,8 @@ def _prepare(log: Log, rotations: RelativeRotations | None, config: SmootherConf
         R_prior=R_prior,
         gyro_t_s=log.primary.t_s,
         gyro_omega_b=log.primary.omega_b_radps,
+        secondary_t_s=None if secondary is None else secondary.t_s,
+        secondary_omega_h=None if secondary is None else secondary.omega_h_radps,
     )
     stats = CameraStats(
         measurements=n_meas,

@@ -88,3 +88,21 @@ def test_unmodelled_offset_costs_accuracy():
 def test_fixed_lag_estimates_the_offset():
     (est, sigma), _, _ = _run(run_fixed_lag, 30.0, SEEDS[0], SmootherConfig())
     assert abs(est - 30.0) < min(N_SIGMA * sigma, OFFSET_TOL_MS), (est, sigma)
+
+
+@pytest.mark.parametrize("seed", SEEDS[:2])
+def test_secondary_offset_switchable(seed):
+    """A 10 ms secondary latency (and 5 ms camera): estimated within 3 sigma and 1 ms when
+    switched on; left out, it pulls the camera offset off by more than 1 ms."""
+    log = simulate_log(
+        "survey", DURATION_S, seed, images=False, progress=False,
+        camera_time_offset_ms=5.0, secondary_time_offset_ms=10.0,
+    )  # fmt: skip
+    rot = truth_fed_rotations(log, seed)
+    kf = run_batch(log, rot, SmootherConfig(estimate_secondary_time_offset=True)).keyframes
+    est, sigma = kf.tau_h_s[-1] * 1e3, np.sqrt(kf.var_tau_h[-1]) * 1e3
+    assert abs(est - 10.0) < min(N_SIGMA * sigma, OFFSET_TOL_MS), (est, sigma)
+    assert abs(kf.tau_c_s[-1] * 1e3 - 5.0) < OFFSET_TOL_MS
+    without = run_batch(log, rot, SmootherConfig()).keyframes
+    assert without.tau_h_s is None
+    assert abs(without.tau_c_s[-1] * 1e3 - 5.0) > OFFSET_TOL_MS
