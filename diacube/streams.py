@@ -17,6 +17,10 @@ estimator calls it first:
   trapezoid mean over the interval (second order in dt); the last sample is kept as is;
 - ``previous`` (mean over ``(t[k-1], t[k]]``): the same values restamped one sample
   earlier, ``t_hold[k] = t[k-1]`` (``t_hold[0] = t[0] - (t[1] - t[0])``): exact.
+
+Gaps: a sample interval longer than :data:`GAP_FACTOR` times the stream's median interval
+(:func:`gap_mask`). The reader reports them, and the EKF and the smoothers apply no delta
+over a secondary gap: all three use this one rule, so they see the same inputs.
 """
 
 import dataclasses
@@ -25,6 +29,21 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from diacube.sensors import SensorErrors, SensorSpec
+
+GAP_FACTOR = 3.0
+"""A sample interval longer than this many times the median interval is a gap."""
+
+
+def gap_mask(t: np.ndarray) -> np.ndarray:
+    """Per sample interval ``[t[k], t[k+1])``: ``dt_k > GAP_FACTOR median(dt)``, (N-1,) bool.
+
+    ``t`` sorted, in any unit (float seconds or integer ns); no gaps when the median is 0.
+    """
+    dt = np.diff(np.asarray(t))
+    med = float(np.median(dt)) if len(dt) else 0.0
+    if not med > 0.0:
+        return np.zeros(len(dt), dtype=bool)
+    return dt > GAP_FACTOR * med
 
 
 def _check(name: str, value: np.ndarray, shape: tuple) -> np.ndarray:

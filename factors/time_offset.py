@@ -17,7 +17,7 @@ rate (zero at rest, where the offset is unobservable).
 
 import numpy as np
 
-from diacube.factors import so3
+from diacube import so3
 from diacube.factors.epsilon import epsilon_residual
 
 

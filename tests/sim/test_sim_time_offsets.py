@@ -4,8 +4,8 @@ as restamped measurements, the truth in ``diacube.truth``, real MCAP files read 
 import numpy as np
 from numpy.testing import assert_allclose
 
+from diacube import so3
 from diacube.app.cli import main
-from diacube.frames import so3_log
 from diacube.logs.reader import read_log
 from diacube.sim.simulate import simulate_log
 from diacube.testing import truth_attitude_at, truth_fed_rotations
@@ -49,5 +49,5 @@ def test_truth_fed_rotations_see_the_latency():
     m = len(rot) - 1
     R_i, R_j = truth_attitude_at(log, np.array([rot.t_ref_s[m], rot.t_test_s[m]]) - 0.030)
     f_e = log.truth.errors.focal_error_ppm * 1e-6
-    expected = so3_log(R_bc.T @ R_i.T @ R_j @ R_bc) * np.array([1 / (1 + f_e), 1 / (1 + f_e), 1])
+    expected = so3.log(R_bc.T @ R_i.T @ R_j @ R_bc) * np.array([1 / (1 + f_e), 1 / (1 + f_e), 1])
     assert_allclose(rot.theta_meas_c[m], expected, rtol=0, atol=1e-12)
