@@ -26,6 +26,8 @@ class EkfConfig:
             beyond it is not cloned and its measurements are rejected (counted).
         noise: drift and scale-factor random walks, shared with the smoothers (``[noise]``);
             the secondary drift's random walk is its data sheet's.
+        estimate_camera_time_offset: a state for the camera latency behind the primaries
+            (prior ``camera.time_offset_sigma_ms``; docs/design.md §3), when the camera is used.
     """
 
     loop_rate_hz: float = bounded(10.0, 0.0, 10000.0, lo_open=True)
@@ -34,6 +36,7 @@ class EkfConfig:
     unknown_attitude_sigma_deg: float = bounded(10.0, 0.0, 180.0, lo_open=True)
     max_clones: int = bounded(4, 1, 1000)
     noise: ProcessNoise = field(default_factory=ProcessNoise)
+    estimate_camera_time_offset: bool = True
 
     def __post_init__(self) -> None:
         check_fields(self)

@@ -2,8 +2,11 @@
 
 This module is the event loop. Error state with stochastic clones of the attitude error at
 the camera reference times (:mod:`diacube.ekf.state`):
-``x = [dtheta (3), ds (3), db_g (3), ds_h, db_h, df_e, y, c_1 (3), ..., c_m (3)]``;
-the update rows of the observations are built in :mod:`diacube.ekf.updates`.
+``x = [dtheta (3), ds (3), db_g (3), ds_h, db_h, df_e, y, dtau_c, c_1 (3), ..., c_m (3)]``;
+the update rows of the observations are built in :mod:`diacube.ekf.updates`. The camera
+time offset ``tau_c`` is a state when the camera is used (``EkfConfig.
+estimate_camera_time_offset``): the camera rows compare the attitudes at the exposure
+times ``t - tau_c`` (:mod:`diacube.factors.time_offset`).
 
 - Propagation at the gyro rate with the corrected rates (claim 14) or the recomposed triad
   (claim 16, fig. 6) and the Earth rate, in closed form per interval
@@ -36,6 +39,7 @@ from diacube.ekf.state import (
     MAX_CLONES,
     N_BASE,
     SH,
+    TAU,
     KeyframeLog,
     initial_state,
 )
@@ -43,6 +47,7 @@ from diacube.ekf.timeline import build_timeline, running_integral
 from diacube.ekf.updates import UpdateRows, camera_rows, delta_rows, stack_rows
 from diacube.errors import ConfigError
 from diacube.estimator_base import REFERENCE_NOT_CLONED
+from diacube.factors.time_offset import cumulative_angle, latency_rotation, rate_at
 from diacube.frames import earth_rate_n
 from diacube.fusion import fuse_secondary
 from diacube.noise import data_sheet_drift_density
@@ -160,7 +165,17 @@ def run_filter(
     est = np.ones(N_BASE + 3 * config.max_clones, dtype=bool)
     if not options.estimate_secondary_and_focal:
         est[[SH, BH, FE]] = False
-    st = initial_state(spec, R_nb0)
+    time_offset = meas is not None and config.estimate_camera_time_offset
+    est[TAU] = time_offset
+    st = initial_state(spec, R_nb0, time_offset)
+    gyro_angle = cumulative_angle(t_gyro_s, omega_meas_b_radps)
+
+    def latency(t_s: float):
+        """Corrected rotation over ``[t - tau_c, t]`` and corrected rate at ``t - tau_c``."""
+        t = np.array([t_s])
+        phi = latency_rotation(t_gyro_s, gyro_angle, t, st.tau_c)[0]
+        w = rate_at(t_gyro_s, omega_meas_b_radps, t - st.tau_c)[0]
+        return (1.0 + st.s) * phi - st.b_g * st.tau_c, (1.0 + st.s) * w - st.b_g
 
     # --- outputs ----------------------------------------------------------------------------
     dR_tau = np.empty((L + 1, 3, 3))
@@ -169,7 +184,7 @@ def run_filter(
     seg_R: list[np.ndarray] = []
     omega_c_sub = np.empty((L, 3))
     omega_hc_sub = np.zeros(L)
-    keyframes = KeyframeLog()
+    keyframes = KeyframeLog(time_offset)
     keyframes.record(t0, st)
 
     w_ie = earth_rate_n(np.radians(spec.latitude_deg))
@@ -236,6 +251,10 @@ def run_filter(
                 ekf_rejects[REFERENCE_NOT_CLONED] = ekf_rejects.get(REFERENCE_NOT_CLONED, 0) + 1
                 continue
             j = st.clone_slot[key]
+            shift = None
+            if time_offset:
+                (phi_ref, w_ref), (phi_test, w_test) = latency(key), latency(meas.t_test_s[m])
+                shift = (phi_ref, phi_test, w_ref, w_test)
             rows.append(
                 camera_rows(
                     st,
@@ -244,6 +263,7 @@ def run_filter(
                     (1.0 - share) * meas.cov_c_rad2[m],
                     R_bc,
                     st.clone_R[key],
+                    shift,
                 )
             )
             used += 1

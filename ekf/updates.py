@@ -8,8 +8,9 @@ one instant are stacked (:func:`stack_rows`) and applied in one update.
 
 import numpy as np
 
+from diacube import so3
 from diacube.ekf.observations import delta_observation, linearize_camera
-from diacube.ekf.state import ATT, BH, FE, SH, FilterState, Y
+from diacube.ekf.state import ATT, BH, FE, SH, TAU, FilterState, Y
 
 UpdateRows = tuple[np.ndarray, np.ndarray, np.ndarray]
 """``(H (m, n), innovation (m,), R (m, m))``."""
@@ -22,14 +23,33 @@ def camera_rows(
     cov_c_rad2: np.ndarray,
     R_bc: np.ndarray,
     R_nb_ref: np.ndarray,
+    latency: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> UpdateRows:
     """Camera relative rotation since the reference whose clone sits at ``clone_slot``:
-    3 rows on the current attitude error, the clone and the focal error."""
-    lin = linearize_camera(theta_meas_c, cov_c_rad2, R_bc, R_nb_ref, st.R_nb, st.f_e)
+    3 rows on the current attitude error, the clone, the focal error and, with ``latency``
+    ``(phi_ref, phi_test, omega_ref, omega_test)``, the time offset.
+
+    With a latency the rotation is taken between the exposure attitudes
+    ``G = R_nb Exp(-phi)`` (``phi`` the corrected rotation over ``[t - tau_c, t]``,
+    :mod:`diacube.factors.time_offset`): the attitude rows become ``dr/dG Exp(phi)`` and the
+    time-offset row ``-(dr/dG_ref omega_ref + dr/dG_test omega_test)``."""
+    if latency is None:
+        lin = linearize_camera(theta_meas_c, cov_c_rad2, R_bc, R_nb_ref, st.R_nb, st.f_e)
+        J_att, J_clone, J_tau = lin.J_att, lin.J_clone, None
+    else:
+        phi_ref, phi_test, omega_ref, omega_test = latency
+        E_ref, E_test = so3.exp_one(phi_ref), so3.exp_one(phi_test)
+        lin = linearize_camera(
+            theta_meas_c, cov_c_rad2, R_bc, R_nb_ref @ E_ref.T, st.R_nb @ E_test.T, st.f_e
+        )
+        J_att, J_clone = lin.J_att @ E_test, lin.J_clone @ E_ref
+        J_tau = -(lin.J_clone @ omega_ref + lin.J_att @ omega_test)
     H = np.zeros((3, len(st.x)))
-    H[:, ATT] = lin.J_att
-    H[:, clone_slot : clone_slot + 3] = lin.J_clone
+    H[:, ATT] = J_att
+    H[:, clone_slot : clone_slot + 3] = J_clone
     H[:, FE] = lin.J_fe
+    if J_tau is not None:
+        H[:, TAU] = J_tau
     return H, -lin.r0, lin.R_noise
 
 
