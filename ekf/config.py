@@ -28,6 +28,8 @@ class EkfConfig:
             the secondary drift's random walk is its data sheet's.
         estimate_camera_time_offset: a state for the camera latency behind the primaries
             (prior ``camera.time_offset_sigma_ms``; docs/design.md §3), when the camera is used.
+        estimate_secondary_time_offset: a state for the secondary gyro's latency (prior
+            ``secondary.time_offset_sigma_ms``), in the delta observation only.
     """
 
     loop_rate_hz: float = bounded(10.0, 0.0, 10000.0, lo_open=True)
@@ -37,6 +39,7 @@ class EkfConfig:
     max_clones: int = bounded(4, 1, 1000)
     noise: ProcessNoise = field(default_factory=ProcessNoise)
     estimate_camera_time_offset: bool = True
+    estimate_secondary_time_offset: bool = False
 
     def __post_init__(self) -> None:
         check_fields(self)

@@ -40,6 +40,7 @@ from diacube.ekf.state import (
     N_BASE,
     SH,
     TAU,
+    TAU_H,
     KeyframeLog,
     initial_state,
 )
@@ -166,8 +167,11 @@ def run_filter(
     if not options.estimate_secondary_and_focal:
         est[[SH, BH, FE]] = False
     time_offset = meas is not None and config.estimate_camera_time_offset
-    est[TAU] = time_offset
-    st = initial_state(spec, R_nb0, time_offset)
+    secondary_offset = (
+        secondary is not None and options.use_secondary and config.estimate_secondary_time_offset
+    )
+    est[TAU], est[TAU_H] = time_offset, secondary_offset
+    st = initial_state(spec, R_nb0, time_offset, secondary_offset)
     gyro_angle = cumulative_angle(t_gyro_s, omega_meas_b_radps)
 
     def latency(t_s: float):
@@ -184,7 +188,7 @@ def run_filter(
     seg_R: list[np.ndarray] = []
     omega_c_sub = np.empty((L, 3))
     omega_hc_sub = np.zeros(L)
-    keyframes = KeyframeLog(time_offset)
+    keyframes = KeyframeLog(time_offset, secondary_offset)
     keyframes.record(t0, st)
 
     w_ie = earth_rate_n(np.radians(spec.latitude_deg))
@@ -278,15 +282,14 @@ def run_filter(
             and cum_cov[ev] == cum_cov[last_loop]
         ):
             T = tl.tau_s[ev] - tl.tau_s[last_loop]
+            H_h, dH = cum_h[ev] - cum_h[last_loop], None
+            if secondary_offset:
+                ends = tl.tau_s[[last_loop, ev]] + st.tau_h
+                H_h = float(np.diff(running_integral(t_h, w_h, ends))[0])
+                w_ends = rate_at(t_h, w_h[:, None], ends)[:, 0]
+                dH = float(w_ends[1] - w_ends[0])
             rows.append(
-                delta_rows(
-                    st,
-                    cum_omega[ev] - cum_omega[last_loop],
-                    cum_h[ev] - cum_h[last_loop],
-                    T,
-                    a,
-                    sigma_h,
-                )
+                delta_rows(st, cum_omega[ev] - cum_omega[last_loop], H_h, T, a, sigma_h, dH)
             )
             delta_updates += 1
         if rows:

@@ -3,9 +3,10 @@
 Error state (right attitude perturbation ``R_true = R_nom Exp(dtheta)``, true minus
 estimated for the sensor errors), with stochastic clones of the attitude error at the
 camera reference times appended (:mod:`diacube.ekf.filter`):
-``x = [dtheta (3), ds (3), db_g (3), ds_h, db_h, df_e, y, dtau_c, c_1 (3), ..., c_m (3)]``,
-``tau_c`` the camera latency behind the primaries (docs/design.md §3; constant, no process
-noise; zero prior variance when it is not estimated, so it then changes nothing).
+``x = [dtheta (3), ds (3), db_g (3), ds_h, db_h, df_e, y, dtau_c, dtau_h, c_1 (3), ...,
+c_m (3)]``, ``tau_c`` and ``tau_h`` the camera and secondary latencies behind the primaries
+(docs/design.md §3; constants, no process noise; zero prior variance when not estimated,
+so they then change nothing).
 """
 
 from dataclasses import dataclass
@@ -21,9 +22,9 @@ from diacube.units import DEG, DPH, PPM
 ATT = slice(0, 3)
 S = slice(3, 6)
 BG = slice(6, 9)
-SH, BH, FE, Y, TAU = 9, 10, 11, 12, 13
+SH, BH, FE, Y, TAU, TAU_H = 9, 10, 11, 12, 13, 14
 E = slice(3, 11)
-N_BASE = 14
+N_BASE = 15
 MAX_CLONES = 32
 """Upper bound of ``EkfConfig.max_clones``."""
 _ATT_Y = np.ix_([0, 1, 2, Y], [0, 1, 2, Y])
@@ -32,9 +33,11 @@ EYE = {n: np.eye(n) for n in range(N_BASE, N_BASE + 3 * MAX_CLONES + 1, 3)}
 """Identity matrices of every state size the filter can reach."""
 
 
-def prior_variances(spec: SensorSpec, time_offset: bool = False) -> np.ndarray:
-    """Diagonal of the initial covariance of the base state (data-sheet sigmas, SI), (14,);
-    the time offset's is zero unless ``time_offset``."""
+def prior_variances(
+    spec: SensorSpec, time_offset: bool = False, secondary_time_offset: bool = False
+) -> np.ndarray:
+    """Diagonal of the initial covariance of the base state (data-sheet sigmas, SI), (15,);
+    a time offset's is zero unless it is estimated."""
     prior = np.zeros(N_BASE)
     prior[ATT] = (spec.initial_attitude_sigma_deg * DEG) ** 2
     prior[S] = (spec.primary.scale_factor_sigma_ppm * PPM) ** 2
@@ -44,6 +47,8 @@ def prior_variances(spec: SensorSpec, time_offset: bool = False) -> np.ndarray:
     prior[FE] = (spec.camera.focal_error_sigma_ppm * PPM) ** 2
     if time_offset:
         prior[TAU] = (spec.camera.time_offset_sigma_ms * 1e-3) ** 2
+    if secondary_time_offset:
+        prior[TAU_H] = (spec.secondary.time_offset_sigma_ms * 1e-3) ** 2
     return prior
 
 
@@ -62,6 +67,7 @@ class FilterState:
     clone_R: dict
     clone_slot: dict
     tau_c: float = 0.0
+    tau_h: float = 0.0
 
     def feedback(self) -> None:
         """Inject the error state into the nominal values and reset it (steps 212, 216)."""
@@ -80,6 +86,7 @@ class FilterState:
         self.b_h += x[BH]
         self.f_e += x[FE]
         self.tau_c += x[TAU]
+        self.tau_h += x[TAU_H]
         self.P = G @ self.P @ G.T
         self.x = np.zeros_like(x)
 
@@ -145,7 +152,12 @@ class FilterState:
         self.P = IKH @ self.P @ IKH.T + K @ R @ K.T
 
 
-def initial_state(spec: SensorSpec, R_nb0: np.ndarray, time_offset: bool = False) -> FilterState:
+def initial_state(
+    spec: SensorSpec,
+    R_nb0: np.ndarray,
+    time_offset: bool = False,
+    secondary_time_offset: bool = False,
+) -> FilterState:
     """Zero errors about ``R_nb0`` with the data-sheet prior covariance, no clones."""
     return FilterState(
         R_nb=np.asarray(R_nb0, dtype=float),
@@ -155,7 +167,7 @@ def initial_state(spec: SensorSpec, R_nb0: np.ndarray, time_offset: bool = False
         b_h=0.0,
         f_e=0.0,
         x=np.zeros(N_BASE),
-        P=np.diag(prior_variances(spec, time_offset)),
+        P=np.diag(prior_variances(spec, time_offset, secondary_time_offset)),
         clone_R={},
         clone_slot={},
     )
@@ -165,10 +177,11 @@ class KeyframeLog:
     """Filtered states at the loop instants, collected as rows (with the time offset when the
     filter estimates it)."""
 
-    def __init__(self, time_offset: bool = False) -> None:
+    def __init__(self, time_offset: bool = False, secondary_time_offset: bool = False) -> None:
         self.rows: list[tuple] = []
-        self.offsets: list[tuple[float, float]] = []
+        self.offsets: list[tuple[float, float, float, float]] = []
         self.time_offset = time_offset
+        self.secondary_time_offset = secondary_time_offset
 
     def record(self, t_s: float, st: FilterState) -> None:
         P = st.P
@@ -189,12 +202,14 @@ class KeyframeLog:
                 P[FE, FE],
             )
         )
-        self.offsets.append((st.tau_c, P[TAU, TAU]))
+        self.offsets.append((st.tau_c, P[TAU, TAU], st.tau_h, P[TAU_H, TAU_H]))
 
     def states(self) -> KeyframeStates:
         cols = list(zip(*self.rows, strict=True))
         extra = {}
+        tau, var, tau_h, var_h = (np.array(c) for c in zip(*self.offsets, strict=True))
         if self.time_offset:
-            tau, var = (np.array(c) for c in zip(*self.offsets, strict=True))
-            extra = {"tau_c_s": tau, "var_tau_c": var}
+            extra.update(tau_c_s=tau, var_tau_c=var)
+        if self.secondary_time_offset:
+            extra.update(tau_h_s=tau_h, var_tau_h=var_h)
         return KeyframeStates(*(np.array(c) for c in cols), **extra)

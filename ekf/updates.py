@@ -10,7 +10,7 @@ import numpy as np
 
 from diacube import so3
 from diacube.ekf.observations import delta_observation, linearize_camera
-from diacube.ekf.state import ATT, BH, FE, SH, TAU, FilterState, Y
+from diacube.ekf.state import ATT, BH, FE, SH, TAU, TAU_H, FilterState, Y
 
 UpdateRows = tuple[np.ndarray, np.ndarray, np.ndarray]
 """``(H (m, n), innovation (m,), R (m, m))``."""
@@ -60,8 +60,11 @@ def delta_rows(
     duration_s: float,
     axis_b: np.ndarray,
     arw_secondary_rad_rts: float,
+    dH_dtau_h: float | None = None,
 ) -> UpdateRows:
-    """Integrated delta over one loop interval: 1 row on ``y``, ``ds_h`` and ``db_h``; the
+    """Integrated delta over one loop interval: 1 row on ``y``, ``ds_h`` and ``db_h`` (and
+    on ``dtau_h`` with ``dH_dtau_h``, the change of the secondary angle per second of
+    latency, the secondary angle then being taken over the shifted interval); the
     secondary's angle random walk is its noise (the primary's is in ``y``)."""
     z, c_sh, c_bh = delta_observation(
         omega_integral_b_rad,
@@ -75,6 +78,8 @@ def delta_rows(
     )
     H = np.zeros((1, len(st.x)))
     H[0, Y], H[0, SH], H[0, BH] = 1.0, c_sh, c_bh
+    if dH_dtau_h is not None:
+        H[0, TAU_H] = -(1.0 + st.s_h) * dH_dtau_h
     return H, np.array([z]), np.array([[arw_secondary_rad_rts**2 * duration_s]])
 
 

@@ -75,3 +75,21 @@ def test_unmodelled_offset_costs_accuracy():
 def test_fig5_estimates_the_offset():
     (est, sigma), _, _ = _run(run_ekf_fig5, 30.0, SEEDS[0], EkfConfig())
     assert abs(est - 30.0) < min(N_SIGMA * sigma, OFFSET_TOL_MS), (est, sigma)
+
+
+@pytest.mark.parametrize("runner", [run_ekf, run_ekf_fig5])
+def test_secondary_offset_switchable(runner):
+    """10 ms secondary and 5 ms camera latency: the secondary's estimated within 3 sigma and
+    1 ms when switched on; left out, it pulls the camera offset off by more than 1 ms."""
+    log = simulate_log(
+        "survey", DURATION_S, SEEDS[0], images=False, progress=False,
+        camera_time_offset_ms=5.0, secondary_time_offset_ms=10.0,
+    )  # fmt: skip
+    rot = truth_fed_rotations(log, SEEDS[0])
+    kf = runner(log, rot, EkfConfig(estimate_secondary_time_offset=True)).keyframes
+    est, sigma = kf.tau_h_s[-1] * 1e3, np.sqrt(kf.var_tau_h[-1]) * 1e3
+    assert abs(est - 10.0) < min(N_SIGMA * sigma, OFFSET_TOL_MS), (est, sigma)
+    assert abs(kf.tau_c_s[-1] * 1e3 - 5.0) < OFFSET_TOL_MS
+    without = runner(log, rot, EkfConfig()).keyframes
+    assert without.tau_h_s is None
+    assert abs(without.tau_c_s[-1] * 1e3 - 5.0) > OFFSET_TOL_MS
