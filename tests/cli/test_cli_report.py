@@ -55,7 +55,8 @@ def _assert_png(path):
 def test_report_writes_readable_plots_and_markdown(runs, tmp_path):
     log, rotations, results, summaries = runs
     written = write_report(tmp_path, "survey.mcap", log, results, summaries, rotations)
-    figures = (ATTITUDE_PNG, RELATIVE_PNG, NEES_PNG, SENSORS_PNG, CAMERA_PNG)
+    # the EKFs estimate the camera time offset: calibration.png shows it
+    figures = (ATTITUDE_PNG, RELATIVE_PNG, NEES_PNG, SENSORS_PNG, CALIBRATION_PNG, CAMERA_PNG)
     assert {p.name for p in written} == {*figures, "report.md"}
     for name in figures:
         _assert_png(tmp_path / name)
@@ -73,7 +74,7 @@ def test_report_without_truth_or_camera_skips_those_plots(runs, tmp_path):
     bare = dataclasses.replace(log, truth=None)
     summaries = [summarize(r, bare, "rec.mcap") for r in results[:2]]
     written = write_report(tmp_path, "rec.mcap", bare, results[:2], summaries, None)
-    assert {p.name for p in written} == {SENSORS_PNG, "report.md"}
+    assert {p.name for p in written} == {SENSORS_PNG, CALIBRATION_PNG, "report.md"}
     _assert_png(tmp_path / SENSORS_PNG)
     md = (tmp_path / "report.md").read_text()
     assert "no truth" in md and "no camera" in md and ATTITUDE_PNG not in md
