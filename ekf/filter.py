@@ -48,7 +48,7 @@ from diacube.ekf.timeline import build_timeline, running_integral
 from diacube.ekf.updates import UpdateRows, camera_rows, delta_rows, stack_rows
 from diacube.errors import ConfigError
 from diacube.estimator_base import REFERENCE_NOT_CLONED
-from diacube.factors.time_offset import cumulative_angle, latency_rotation, rate_at
+from diacube.factors.time_offset import angle_at, cumulative_angle, latency_rotation, rate_at
 from diacube.frames import earth_rate_n
 from diacube.fusion import fuse_secondary
 from diacube.noise import data_sheet_drift_density
@@ -172,6 +172,8 @@ def run_filter(
     )
     est[TAU], est[TAU_H] = time_offset, secondary_offset
     st = initial_state(spec, R_nb0, time_offset, secondary_offset)
+    if secondary_offset:
+        sec_angle = cumulative_angle(t_h, w_h[:, None])
     gyro_angle = cumulative_angle(t_gyro_s, omega_meas_b_radps)
 
     def latency(t_s: float):
@@ -285,7 +287,7 @@ def run_filter(
             H_h, dH = cum_h[ev] - cum_h[last_loop], None
             if secondary_offset:
                 ends = tl.tau_s[[last_loop, ev]] + st.tau_h
-                H_h = float(np.diff(running_integral(t_h, w_h, ends))[0])
+                H_h = float(np.diff(angle_at(t_h, sec_angle, ends)[:, 0])[0])
                 w_ends = rate_at(t_h, w_h[:, None], ends)[:, 0]
                 dH = float(w_ends[1] - w_ends[0])
             rows.append(

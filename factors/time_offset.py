@@ -61,9 +61,17 @@ def latency_rotation(
     forward with the opposite sign). The rotation over a few samples is taken as the
     rotation vector of the angle sum: the commutator terms are of order ``|omega tau|^2``
     times the change of the rate direction."""
-    lo = np.column_stack([np.interp(t_query_s - tau_s, t_s, theta_cum[:, a]) for a in range(3)])
-    hi = np.column_stack([np.interp(t_query_s, t_s, theta_cum[:, a]) for a in range(3)])
-    return hi - lo
+    t_query_s = np.asarray(t_query_s, dtype=float)
+    return angle_at(t_s, theta_cum, t_query_s) - angle_at(t_s, theta_cum, t_query_s - tau_s)
+
+
+def angle_at(t_s: np.ndarray, theta_cum: np.ndarray, t_query_s: np.ndarray) -> np.ndarray:
+    """``theta_cum`` linearly interpolated at ``t_query_s`` (clipped to the span), by binary
+    search: no copy of the stream per query (the EKF asks once per measurement)."""
+    q = np.clip(t_query_s, t_s[0], t_s[-1])
+    k = np.clip(np.searchsorted(t_s, q, side="right") - 1, 0, len(t_s) - 2)
+    frac = (q - t_s[k]) / (t_s[k + 1] - t_s[k])
+    return theta_cum[k] + (theta_cum[k + 1] - theta_cum[k]) * frac[:, None]
 
 
 def cumulative_angle(t_s: np.ndarray, omega: np.ndarray) -> np.ndarray:
