@@ -11,7 +11,7 @@ import pytest
 
 from diacube.ekf.config import EkfConfig
 from diacube.ekf.run import run_ekf, run_ekf_fig5
-from diacube.metrics import attitude_error_n
+from diacube.metrics import attitude_error_n, average_nees_interval
 from diacube.sim.simulate import simulate_log
 from diacube.testing import truth_fed_rotations
 from diacube.units import DEG, PPM
@@ -53,6 +53,9 @@ def test_offset_within_3_sigma_and_1_ms(runs):
             where = f"{off} ms, seed {seed}: {est:.3f} +- {sigma:.3f} ms"
             assert abs(est - off) < N_SIGMA * sigma, where
             assert abs(est - off) < OFFSET_TOL_MS, where
+        nees = np.mean([((est - off) / sigma) ** 2 for (est, sigma), _, _ in trials])
+        lo, hi = average_nees_interval(len(SEEDS), 1)
+        assert lo <= nees <= hi, f"{off} ms: average NEES {nees:.3f} outside [{lo:.3f}, {hi:.3f}]"
 
 
 def test_accuracy_as_at_zero_offset(runs):

@@ -12,7 +12,7 @@ import pytest
 
 from diacube.graph.config import SmootherConfig
 from diacube.graph.run import run_batch, run_fixed_lag, run_isam2
-from diacube.metrics import attitude_error_n
+from diacube.metrics import attitude_error_n, average_nees_interval
 from diacube.sim.simulate import simulate_log
 from diacube.testing import truth_fed_rotations
 from diacube.units import DEG, PPM
@@ -61,6 +61,9 @@ def test_offset_within_3_sigma_and_1_ms(runs):
             where = f"{name}, {off} ms, seed {seed}: {est:.3f} +- {sigma:.3f} ms"
             assert abs(est - off) < N_SIGMA * sigma, where
             assert abs(est - off) < OFFSET_TOL_MS, where
+        nees = np.mean([((est - off) / sigma) ** 2 for (est, sigma), _, _ in trials])
+        lo, hi = average_nees_interval(len(SEEDS), 1)
+        assert lo <= nees <= hi, f"{off} ms: average NEES {nees:.3f} outside [{lo:.3f}, {hi:.3f}]"
 
 
 def test_accuracy_as_at_zero_offset(runs):
