@@ -10,6 +10,7 @@ from diacube import so3
 from diacube.ekf.config import EkfConfig
 from diacube.ekf.run import run_ekf, run_primaries_only
 from diacube.frames import earth_rate_n
+from diacube.streams import to_hold_convention
 from diacube.units import PPM
 
 EUROC = (
@@ -32,7 +33,11 @@ def euroc_log():
 def test_primaries_only_on_a_real_log_is_the_exact_integration_of_the_raw_rates(euroc_log):
     log = euroc_log
     result = run_primaries_only(log, None, EkfConfig())
-    t, omega = log.primary.t_s, log.primary.omega_b_radps
+    # EuRoC rates are instantaneous (sample_convention 'instant'): the estimators integrate
+    # their hold-convention equivalent, the trapezoid mean of neighbouring samples.
+    assert log.sensors.primary.sample_convention == "instant"
+    primary = to_hold_convention(log).primary
+    t, omega = primary.t_s, primary.omega_b_radps
     w_ie = earth_rate_n(np.radians(log.sensors.latitude_deg))
     R = result.R_nb_gyro[0]
     for k in range(len(t) - 1):
