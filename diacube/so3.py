@@ -8,7 +8,9 @@
 
 Batched functions take stacks (..., 3) / (..., 3, 3); the ``*_one`` functions take ONE vector
 or matrix and work on Python floats, for hot loops over single rotations (a batched call costs
-~20 us of numpy overhead). Unit quaternions are scalar-first ``[w, x, y, z]``.
+20-100 us of numpy overhead). A batched call on a single rotation goes through the ``*_one``
+function, so a constraint written once for stacks is also cheap in a filter's per-measurement
+loop. Unit quaternions are scalar-first ``[w, x, y, z]``.
 """
 
 import math
@@ -47,8 +49,22 @@ def _series(phi: np.ndarray):
     return K, K2, t2, np.sqrt(t2) < SMALL_ANGLE_RAD
 
 
+def _single(x: np.ndarray, core_ndim: int) -> bool:
+    """Whether the stack ``x`` holds exactly one element (shape core or (1, *core))."""
+    return x.ndim == core_ndim or (x.ndim == core_ndim + 1 and x.shape[0] == 1)
+
+
+def _as_stack(one: np.ndarray, x: np.ndarray, core_ndim: int) -> np.ndarray:
+    """The result ``one`` of a single element, shaped like a stack when ``x`` was one."""
+    return one if x.ndim == core_ndim else one[None]
+
+
 def exp_and_right_jacobian(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(Exp(phi), Jr(phi))`` sharing ``[phi]x`` (module doc): (..., 3) -> 2 x (..., 3, 3)."""
+    phi = np.asarray(phi, dtype=float)
+    if _single(phi, 1):
+        E, J = exp_and_right_jacobian_one(phi.reshape(3))
+        return _as_stack(E, phi, 1), _as_stack(J, phi, 1)
     K, K2, t2, small = _series(phi)
     ts = np.where(small, 1.0, np.sqrt(t2))
     sin_t, cos_t = np.sin(ts), np.cos(ts)
@@ -62,12 +78,20 @@ def exp_and_right_jacobian(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def exp(phi: np.ndarray) -> np.ndarray:
     """``Exp(phi)``: rotation vector(s) (..., 3) to rotation matrix(es) (..., 3, 3)."""
     phi = np.asarray(phi, dtype=float)
+    if _single(phi, 1):
+        return _as_stack(exp_one(phi.reshape(3)), phi, 1)
     return Rotation.from_rotvec(phi.reshape(-1, 3)).as_matrix().reshape((*phi.shape[:-1], 3, 3))
 
 
 def log(R: np.ndarray) -> np.ndarray:
     """``Log(R)``: rotation matrix(es) (..., 3, 3) to rotation vector(s) (..., 3), angle <= pi."""
     R = np.asarray(R, dtype=float)
+    if _single(R, 2):
+        return _as_stack(log_one(R.reshape(3, 3)), R, 2)
+    return _log_stack(R)
+
+
+def _log_stack(R: np.ndarray) -> np.ndarray:
     return Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec().reshape((*R.shape[:-2], 3))
 
 
@@ -78,6 +102,9 @@ def right_jacobian(phi: np.ndarray) -> np.ndarray:
 
 def right_jacobian_inv(phi: np.ndarray) -> np.ndarray:
     """``Jr(phi)^-1`` (module doc): (..., 3) -> (..., 3, 3)."""
+    phi = np.asarray(phi, dtype=float)
+    if _single(phi, 1):
+        return _as_stack(right_jacobian_inv_one(phi.reshape(3)), phi, 1)
     K, K2, t2, small = _series(phi)
     ts = np.where(small, 1.0, np.sqrt(t2))
     c = np.where(
@@ -113,7 +140,7 @@ def log_one(R: np.ndarray) -> np.ndarray:
     (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = np.asarray(R, dtype=float).tolist()
     cos_t = 0.5 * (r00 + r11 + r22 - 1.0)
     if cos_t < -0.99:
-        return log(R)
+        return _log_stack(np.asarray(R, dtype=float))
     t = math.acos(min(1.0, cos_t))
     k = 0.5 * (1.0 + t * t / 6.0 if t < SMALL_ANGLE_RAD else t / math.sin(t))
     return np.array([k * (r21 - r12), k * (r02 - r20), k * (r10 - r01)])

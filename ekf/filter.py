@@ -11,7 +11,7 @@ the update rows of the observations are built in :mod:`diacube.ekf.updates`.
 - Observations (claims 8-12): the integrated delta over each loop interval (``y`` is the
   exact accumulator of the primary-noise part), the camera relative rotation since the
   reference image against the clone taken at the reference time
-  (:mod:`diacube.ekf.observations`); only accepted camera measurements, with their
+  (:mod:`diacube.ekf.updates`); only accepted camera measurements, with their
   covariance (optionally a share of it carried by the reference clone:
   ``EkfConfig.camera_reference_share``). Several references may be open at once (up to
   ``max_clones``); a clone is marginalised after its last measurement.

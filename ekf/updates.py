@@ -2,14 +2,31 @@
 
 Each function returns ``(H, innovation, R)`` for the current state size: the observation
 matrix on the error state of :mod:`diacube.ekf.state`, the innovation at zero error and the
-noise covariance (models of :mod:`diacube.ekf.observations`). Independent observations of
-one instant are stacked (:func:`stack_rows`) and applied in one update.
+noise covariance. The residuals, Jacobians and covariances are those of the constraint
+modules the factor graphs use (:func:`diacube.factors.delta.delta_rows`,
+:func:`diacube.factors.epsilon.epsilon_rows`), mapped onto the error state: a residual
+``r(x_hat)`` with Jacobian ``J`` on true-minus-estimated errors is the observation
+``-r = J dx + noise``.
+
+- Delta (patent eq. 3, fig. 4-5 steps 202-208; docs/design.md §3): over the loop interval
+  with ``Omega = int omega_meas dt`` and ``H = int omega_h dt`` the residual is
+  ``r = (1 + s_h) H - b_h T - a_b . ((1 + s) * Omega - b_g T)``; its dependence on the
+  primary errors and noise is the accumulator ``y`` (:mod:`diacube.ekf.propagation`), so
+  ``r = y - H ds_h + T db_h + v`` with the secondary noise only, ``v ~ N(0, sigma_h^2 T)``.
+- Camera (patent eq. 7-8, fig. 4-5 steps 205-206): the epsilon residual between the clone
+  at ``t_ref`` (``theta_a``) and the current attitude (``theta_b``), and the focal error.
+
+Independent observations of one instant are stacked (:func:`stack_rows`) and applied in one
+update.
 """
 
 import numpy as np
 
-from diacube.ekf.observations import delta_observation, linearize_camera
 from diacube.ekf.state import ATT, BH, FE, SH, FilterState, Y
+from diacube.factors.delta import delta_rows as delta_constraint
+from diacube.factors.epsilon import epsilon_rows
+from diacube.factors.gyro import N_PRIMARY_PARAMS
+from diacube.factors.rows import B_H, F_E, S_H, THETA_A, THETA_B
 
 UpdateRows = tuple[np.ndarray, np.ndarray, np.ndarray]
 """``(H (m, n), innovation (m,), R (m, m))``."""
@@ -25,12 +42,15 @@ def camera_rows(
 ) -> UpdateRows:
     """Camera relative rotation since the reference whose clone sits at ``clone_slot``:
     3 rows on the current attitude error, the clone and the focal error."""
-    lin = linearize_camera(theta_meas_c, cov_c_rad2, R_bc, R_nb_ref, st.R_nb, st.f_e)
+    rows = epsilon_rows(
+        R_nb_ref[None], st.R_nb[None], theta_meas_c[None], cov_c_rad2[None], st.f_e, R_bc
+    )
+    J = rows.jacobians
     H = np.zeros((3, len(st.x)))
-    H[:, ATT] = lin.J_att
-    H[:, clone_slot : clone_slot + 3] = lin.J_clone
-    H[:, FE] = lin.J_fe
-    return H, -lin.r0, lin.R_noise
+    H[:, ATT] = J[THETA_B][0]
+    H[:, clone_slot : clone_slot + 3] = J[THETA_A][0]
+    H[:, FE] = J[F_E][0, :, 0]
+    return H, -rows.residual[0], rows.cov[0]
 
 
 def delta_rows(
@@ -41,21 +61,27 @@ def delta_rows(
     axis_b: np.ndarray,
     arw_secondary_rad_rts: float,
 ) -> UpdateRows:
-    """Integrated delta over one loop interval: 1 row on ``y``, ``ds_h`` and ``db_h``; the
-    secondary's angle random walk is its noise (the primary's is in ``y``)."""
-    z, c_sh, c_bh = delta_observation(
-        omega_integral_b_rad,
-        omega_h_integral_rad,
-        duration_s,
-        st.s,
-        st.b_g,
+    """Integrated delta over one loop interval: 1 row on ``y``, ``ds_h`` and ``db_h``
+    (module doc)."""
+    p = np.zeros(N_PRIMARY_PARAMS)
+    p[:3] = st.s
+    rows = delta_constraint(
+        np.array([omega_h_integral_rad]),
+        np.asarray(omega_integral_b_rad)[None],
+        np.array([duration_s]),
+        p,
+        st.b_g[None],
         st.s_h,
         st.b_h,
         axis_b,
+        0.0,
+        arw_secondary_rad_rts,
     )
     H = np.zeros((1, len(st.x)))
-    H[0, Y], H[0, SH], H[0, BH] = 1.0, c_sh, c_bh
-    return H, np.array([z]), np.array([[arw_secondary_rad_rts**2 * duration_s]])
+    H[0, Y] = 1.0
+    H[0, SH] = -rows.jacobians[S_H][0, 0, 0]
+    H[0, BH] = -rows.jacobians[B_H][0, 0, 0]
+    return H, rows.residual[0], rows.cov[0]
 
 
 def stack_rows(rows: list[UpdateRows]) -> UpdateRows:

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diacube.factors.gyro import rate_jacobian
+from diacube.factors.gyro import COV_FLOOR_RAD2, rate_jacobian
+from diacube.factors.rows import B_G, B_H, S_H, P, Rows
 
 
 @dataclass(frozen=True, eq=False)
@@ -62,14 +63,45 @@ def delta_residual(
         arw_primary_radprs, arw_secondary_radprs: ARW densities, rad/sqrt(s).
     """
     G = rate_jacobian(W)
-    p = np.broadcast_to(p, (len(T), 9))
-    primary = W + np.einsum("nij,nj->ni", G, p) - b_g * T[:, None]
+    primary = W + (G @ np.asarray(p, dtype=float)[..., None])[..., 0] - b_g * T[:, None]
     r = (1.0 + s_h) * H - b_h * T - primary @ axis_b
     return DeltaLinear(
         r=r,
-        J_p=-np.einsum("j,nji->ni", axis_b, G),
+        J_p=-(axis_b @ G),
         J_b=T[:, None] * axis_b[None, :],
         J_sh=np.asarray(H, dtype=float),
         J_bh=-np.asarray(T, dtype=float),
         var=(arw_secondary_radprs**2 + arw_primary_radprs**2) * T,
+    )
+
+
+def delta_rows(
+    H: np.ndarray,
+    W: np.ndarray,
+    T: np.ndarray,
+    p: np.ndarray,
+    b_g: np.ndarray,
+    s_h: float | np.ndarray,
+    b_h: float | np.ndarray,
+    axis_b: np.ndarray,
+    arw_primary_radprs: float,
+    arw_secondary_radprs: float,
+) -> Rows:
+    """The 1 row of the delta factors of n intervals (arguments of :func:`delta_residual`).
+
+    Returns:
+        Rows on ``p``, ``b_g``, ``s_h`` and ``b_h``, variance ``var + COV_FLOOR_RAD2``. A filter
+        whose state carries the primary-noise part of the delta passes
+        ``arw_primary_radprs = 0``.
+    """
+    d = delta_residual(H, W, T, p, b_g, s_h, b_h, axis_b, arw_primary_radprs, arw_secondary_radprs)
+    return Rows(
+        d.r[:, None],
+        {
+            P: d.J_p[:, None, :],
+            B_G: d.J_b[:, None, :],
+            S_H: d.J_sh[:, None, None],
+            B_H: d.J_bh[:, None, None],
+        },
+        (d.var + COV_FLOOR_RAD2)[:, None, None],
     )

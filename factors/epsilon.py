@@ -12,6 +12,7 @@ residual through ``B = Jr^-1(r) Exp(r)^T Jr(F theta) F``: ``Sigma = B C B^T``.
 import numpy as np
 
 from diacube import so3
+from diacube.factors.rows import F_E, THETA_A, THETA_B, Rows
 
 _PERP = np.array([1.0, 1.0, 0.0])
 
@@ -51,7 +52,25 @@ def epsilon_residual(
     J_j = Jri @ R_bc.T
     J_i = -Jri @ np.swapaxes(D, -1, -2) @ R_bc.T
     B = Jri @ np.swapaxes(rot, -1, -2) @ Jr_phi
-    J_f = -np.einsum("nij,nj->ni", B, theta_meas_c * _PERP)
+    J_f = -(B @ (theta_meas_c * _PERP)[..., None])[..., 0]
     Bf = B * focal_scaling(f_e)[None, None, :]
     cov = Bf @ cov_c_rad2 @ np.swapaxes(Bf, -1, -2)
     return r, J_i, J_j, J_f, cov
+
+
+def epsilon_rows(
+    R_i: np.ndarray,
+    R_j: np.ndarray,
+    theta_meas_c: np.ndarray,
+    cov_c_rad2: np.ndarray,
+    f_e: float,
+    R_bc: np.ndarray,
+) -> Rows:
+    """The 3 rows of n camera measurements (arguments of :func:`epsilon_residual`).
+
+    Returns:
+        Rows on ``theta_a`` (reference, t_i), ``theta_b`` (test, t_j) and ``f_e``, with the
+        measurement covariance mapped to the residual.
+    """
+    r, J_i, J_j, J_f, cov = epsilon_residual(R_i, R_j, theta_meas_c, cov_c_rad2, f_e, R_bc)
+    return Rows(r, {THETA_A: J_i, THETA_B: J_j, F_E: J_f[:, :, None]}, cov)

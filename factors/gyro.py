@@ -23,9 +23,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from diacube import so3
+from diacube.factors.rows import B_G, THETA_A, THETA_B, P, Rows
 
 N_PRIMARY_PARAMS = 9
 """Length of p = [s (3), m (6)]."""
+COV_FLOOR_RAD2 = 1e-20
+"""Added to the gyro and delta covariances so a zero-ARW data sheet stays solvable."""
 _M_INDEX = ((0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1))
 
 
@@ -135,3 +138,38 @@ def gyro_residual(
     J_k = -Jri @ np.swapaxes(D, -1, -2)
     J_u = -Jri @ np.swapaxes(rot, -1, -2) @ so3.right_jacobian(u)
     return r, J_k, Jri, J_u
+
+
+def gyro_rows(
+    pre: Preintegrated,
+    R_k: np.ndarray,
+    R_k1: np.ndarray,
+    p: np.ndarray,
+    b_g: np.ndarray,
+    p_pre: np.ndarray,
+    b_pre: np.ndarray,
+    E_k: np.ndarray,
+) -> Rows:
+    """The 3 rows of the gyro factors of n intervals at a linearisation point (module doc).
+
+    ``u = J_p (p - p_pre) + J_b (b_g - b_pre)``; ``d r / d b_g = (d r / d u) J_b``,
+    ``d r / d p = (d r / d u) J_p``; covariance ``Sigma + COV_FLOOR_RAD2 I``.
+
+    Args:
+        pre: preintegration of the n intervals, done at ``p_pre`` (9,) and ``b_pre`` (n, 3).
+        R_k, R_k1: attitudes ``R_nb`` at the two keyframes, (n, 3, 3).
+        p: [s, m] at the linearisation point, (n, 9).
+        b_g: drift at ``t_k``, rad/s, (n, 3).
+        E_k: ``Exp(omega_ie_n dT)``, (n, 3, 3).
+
+    Returns:
+        Rows on ``theta_a`` (t_k), ``theta_b`` (t_k+1), ``b_g`` and ``p``.
+    """
+    u = np.einsum("nij,nj->ni", pre.J_p, p - p_pre)
+    u += np.einsum("nij,nj->ni", pre.J_b, b_g - b_pre)
+    r, J_k, J_k1, J_u = gyro_residual(R_k, R_k1, pre.dR, u, E_k)
+    return Rows(
+        r,
+        {THETA_A: J_k, THETA_B: J_k1, B_G: J_u @ pre.J_b, P: J_u @ pre.J_p},
+        pre.cov + COV_FLOOR_RAD2 * np.eye(3),
+    )

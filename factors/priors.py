@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from diacube import so3
+from diacube.factors.rows import B_G, CONSTANTS, THETA_A, Rows
 from diacube.sensors import SensorSpec
 from diacube.units import DEG, DPH, PPM
 
@@ -46,3 +47,24 @@ def prior_sigmas(spec: SensorSpec, misalignment_default_urad: float = 1000.0) ->
 def attitude_prior_residual(R_prior: np.ndarray, R_0: np.ndarray) -> np.ndarray:
     """``Log(R_prior^T R_0)`` (3,); its right-perturbation Jacobian is ``Jr^-1`` of it."""
     return so3.log(R_prior.T @ R_0)
+
+
+def attitude_drift_prior_rows(
+    R_prior: np.ndarray, R_0: np.ndarray, b_g0: np.ndarray, sigmas: PriorSigmas
+) -> Rows:
+    """The 6 rows of the prior on the first keyframe: ``[Log(R_prior^T R_0), b_g0]`` with
+    ``diag(sigma_att^2 I, sigma_b^2 I)``; Jacobians ``Jr^-1`` and ``I`` (one constraint)."""
+    r_att = attitude_prior_residual(R_prior, R_0)
+    J_att = np.zeros((1, 6, 3))
+    J_att[0, :3] = so3.right_jacobian_inv(r_att)
+    J_b = np.zeros((1, 6, 3))
+    J_b[0, 3:] = np.eye(3)
+    var = np.array([sigmas.attitude_rad**2] * 3 + [sigmas.drift_radps**2] * 3)
+    residual = np.concatenate([r_att, b_g0])[None]
+    return Rows(residual, {THETA_A: J_att, B_G: J_b}, np.diag(var)[None])
+
+
+def constants_prior_rows(c: np.ndarray, sigma_c: np.ndarray) -> Rows:
+    """Zero-mean prior on a vector of constant errors ``c`` (n_c,) of 1-sigma ``sigma_c``."""
+    n_c = len(c)
+    return Rows(c[None], {CONSTANTS: np.eye(n_c)[None]}, np.diag(sigma_c**2)[None])

@@ -9,19 +9,34 @@ scale-factor random walk when configured; both are exactly linear factors.
 
 import numpy as np
 
+from diacube.factors.rows import B_G, B_G_B, CONSTANTS, CONSTANTS_B, Rows
 
-def link_sigmas(
-    dT: np.ndarray, q: float, const_sigmas: np.ndarray, const_rw: np.ndarray
-) -> np.ndarray:
-    """1-sigma of the link rows ``[b (3), constants (n_c)]`` for n intervals, (n, 3 + n_c).
+
+def drift_walk_rows(
+    b_k: np.ndarray, b_k1: np.ndarray, dT: np.ndarray, q: float, sigma_floor: float
+) -> Rows:
+    """The 3 rows ``b_k+1 - b_k ~ N(0, max(q sqrt(dT), floor)^2 I)`` of n intervals.
 
     Args:
+        b_k, b_k1: drifts at both keyframes, rad/s, (n, 3).
         dT: interval lengths, s, (n,).
         q: drift random-walk density, rad/s/sqrt(s).
-        const_sigmas: floor sigma of each constant's link (a tiny fraction of its prior), (n_c,).
-        const_rw: random-walk density of each constant per sqrt(s) (0: constant), (n_c,).
+        sigma_floor: smallest 1-sigma, rad/s (keeps a zero density solvable).
     """
-    sd = np.sqrt(dT)[:, None]
-    drift = np.maximum(q * sd, 1e-15) * np.ones((1, 3))
-    const = np.sqrt(const_sigmas[None, :] ** 2 + (const_rw[None, :] * sd) ** 2)
-    return np.hstack([drift, const])
+    n = len(dT)
+    sig = np.maximum(q * np.sqrt(dT), sigma_floor)
+    eye = np.broadcast_to(np.eye(3), (n, 3, 3))
+    return Rows(b_k1 - b_k, {B_G: -eye, B_G_B: eye}, eye * (sig**2)[:, None, None])
+
+
+def constants_walk_rows(c_j: np.ndarray, c_j1: np.ndarray, sigma: np.ndarray) -> Rows:
+    """The n_c rows ``c_j+1 - c_j ~ N(0, diag(sigma^2))`` between consecutive blocks.
+
+    Args:
+        c_j, c_j1: constants of both blocks, (n, n_c).
+        sigma: 1-sigma of each constant's link, (n_c,).
+    """
+    n, n_c = c_j.shape
+    eye = np.broadcast_to(np.eye(n_c), (n, n_c, n_c))
+    cov = np.broadcast_to(np.diag(sigma**2), (n, n_c, n_c))
+    return Rows(c_j1 - c_j, {CONSTANTS: -eye, CONSTANTS_B: eye}, cov)

@@ -1,7 +1,9 @@
 """The smoothing problem of one log and its linearised factors (docs/design.md §3 and §5).
 
 Every factor is linearised at a point (attitudes ``R_k``, states ``x_k = [dtheta, b_g]``,
-constants ``c``) by the pure functions of :mod:`diacube.factors` and whitened into
+constants ``c``) by its module of :mod:`diacube.factors`, which returns its rows
+(:class:`diacube.factors.rows.Rows`: residual, Jacobian blocks on named variables,
+covariance); this module only places the blocks in the graph layout and whitens them into
 built-in ``JacobianFactor``s on the increments (x_k, x_k+1, c: at most three keys); the
 three solvers differ only in which factors they linearise when. Attitude Jacobians are
 taken with respect to ``dtheta`` through ``Jr(dtheta)`` (``R = R_nominal Exp(dtheta)``).
@@ -17,19 +19,32 @@ import gtsam
 import numpy as np
 
 from diacube import so3
-from diacube.factors.delta import delta_residual
-from diacube.factors.epsilon import epsilon_residual
-from diacube.factors.gyro import Preintegrated, gyro_residual, preintegrate
+from diacube.factors.delta import delta_rows
+from diacube.factors.epsilon import epsilon_rows
+from diacube.factors.gyro import Preintegrated, gyro_rows, preintegrate
 from diacube.factors.linear import jacobian_factors, whiten
-from diacube.factors.priors import PriorSigmas, attitude_prior_residual
+from diacube.factors.priors import PriorSigmas, attitude_drift_prior_rows, constants_prior_rows
+from diacube.factors.random_walk import constants_walk_rows, drift_walk_rows
 from diacube.factors.robust import robust_weights
+from diacube.factors.rows import (
+    B_G,
+    B_G_B,
+    B_H,
+    CONSTANTS,
+    CONSTANTS_B,
+    F_E,
+    S_H,
+    THETA_A,
+    THETA_B,
+    P,
+    Rows,
+    concatenate,
+    correlated,
+)
 from diacube.graph.config import SmootherConfig
 from diacube.graph.keyframes import Intervals
 from diacube.graph.keys import const_key, state_key
 from diacube.graph.layout import ATT, DRIFT, STATE_DIM, ConstLayout
-
-COV_FLOOR_RAD2 = 1e-20
-"""Added to every gyro-factor covariance so a zero-ARW data sheet stays solvable."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -103,15 +118,42 @@ class Problem:
         omega, dt = self.intervals.padded(k0, k1)
         return preintegrate(omega, dt, p, b, self.arw_primary, self.axis_b)
 
-    def _factors(self, keys, blocks, res, cov, weights=None):
-        blocks, rhs, e = whiten(blocks, res, cov)
+    def _factors(self, keys, rows: Rows, blocks, scales, weights=None):
+        """Whitened factors of ``rows`` with Jacobian ``blocks`` on ``keys``; columns in graph
+        units (``scales``); IRLS ``weights(e)`` of the whitened residual norms when given."""
+        blocks, rhs, e = whiten(blocks, rows.residual, rows.cov)
         if weights is not None:
             w = np.sqrt(weights(e))
             blocks = [B * w[:, None, None] for B in blocks]
             rhs = rhs * w[:, None]
-        scales = [self.scale_x, self.scale_x, self.scale_c][: len(blocks)]
         blocks = [B * s for B, s in zip(blocks, scales, strict=True)]
         return jacobian_factors(keys, blocks, rhs), e
+
+    def state_blocks(
+        self, rows: Rows, Jr_a: np.ndarray | None = None, Jr_b: np.ndarray | None = None
+    ) -> list[np.ndarray]:
+        """Jacobian blocks of ``rows`` on (x_a, x_b, c): the named variables of
+        :mod:`diacube.factors.rows` placed in the graph layout, attitude columns chained
+        through ``Jr(dtheta)`` of each keyframe (module doc), (n, m, 6), (n, m, 6), (n, m, n_c)."""
+        lay, J = self.layout, rows.jacobians
+        n, m = rows.residual.shape
+        A_a = np.zeros((n, m, STATE_DIM))
+        A_b = np.zeros((n, m, STATE_DIM))
+        A_c = np.zeros((n, m, lay.dim))
+        if THETA_A in J:
+            A_a[:, :, ATT] = J[THETA_A] @ Jr_a
+        if THETA_B in J:
+            A_b[:, :, ATT] = J[THETA_B] @ Jr_b
+        if B_G in J:
+            A_a[:, :, DRIFT] = J[B_G]
+        if B_G_B in J:
+            A_b[:, :, DRIFT] = J[B_G_B]
+        if P in J:
+            A_c[:, :, lay.p_active] = J[P][:, :, lay.p_active]
+        for name, col in ((S_H, lay.s_h), (B_H, lay.b_h), (F_E, lay.f_e)):
+            if name in J and col is not None:
+                A_c[:, :, col] = J[name][:, :, 0]
+        return [A_a, A_b, A_c]
 
     def gyro_factors(
         self,
@@ -126,7 +168,8 @@ class Problem:
         Jr_k: np.ndarray,
         Jr_k1: np.ndarray,
     ) -> list[gtsam.JacobianFactor]:
-        """Gyro (+ delta, correlated noise) factors of intervals ``ks`` on (x_k, x_k+1, c).
+        """Gyro factors of intervals ``ks`` on (x_k, x_k+1, c), with the delta row of the same
+        interval where the secondary covers it (one factor, correlated noise).
 
         Args:
             ks: interval indices (n,).
@@ -139,64 +182,50 @@ class Problem:
         lay, n = self.layout, len(ks)
         p_lin = lay.p_of(c)
         b_lin = x_k[:, DRIFT]
-        u = np.einsum("nij,nj->ni", pre.J_p, p_lin - p_pre)
-        u += np.einsum("nij,nj->ni", pre.J_b, b_lin - b_pre)
-        r, J_k, J_k1, J_u = gyro_residual(R_k, R_k1, pre.dR, u, self.earth_rotation(pre.dT))
+        E_k = self.earth_rotation(pre.dT)
+        gyro = gyro_rows(pre, R_k, R_k1, p_lin, b_lin, p_pre, b_pre, E_k)
         with_h = self.use_delta & self.intervals.has_h[ks]
-        A_k = np.zeros((n, 4, STATE_DIM))
-        A_k1 = np.zeros((n, 4, STATE_DIM))
-        A_c = np.zeros((n, 4, lay.dim))
-        A_k[:, :3, ATT] = J_k @ Jr_k
-        A_k1[:, :3, ATT] = J_k1 @ Jr_k1
-        A_k[:, :3, DRIFT] = J_u @ pre.J_b
-        A_c[:, :3, lay.p_active] = (J_u @ pre.J_p)[:, :, lay.p_active]
-        res = np.zeros((n, 4))
-        res[:, :3] = r
-        cov = np.zeros((n, 4, 4))
-        cov[:, :3, :3] = pre.cov + COV_FLOOR_RAD2 * np.eye(3)
-        cov[:, 3, 3] = 1.0
-        if with_h.any():
-            s_h = c[:, lay.s_h] if lay.secondary else 0.0
-            b_h = c[:, lay.b_h] if lay.secondary else 0.0
-            d = delta_residual(
-                self.intervals.H[ks], self.intervals.W[ks], pre.dT, p_lin, b_lin,
+        groups = [(np.flatnonzero(~with_h), None)]
+        h = np.flatnonzero(with_h)
+        if len(h):
+            s_h = c[h, lay.s_h] if lay.secondary else 0.0
+            b_h = c[h, lay.b_h] if lay.secondary else 0.0
+            kh = ks[h]
+            delta = delta_rows(
+                self.intervals.H[kh], self.intervals.W[kh], pre.dT[h], p_lin[h], b_lin[h],
                 s_h, b_h, self.axis_b, self.arw_primary, self.arw_secondary,
             )  # fmt: skip
-            A_k[:, 3, DRIFT] = d.J_b
-            A_c[:, 3, lay.p_active] = d.J_p[:, lay.p_active]
-            if lay.secondary:
-                A_c[:, 3, lay.s_h] = d.J_sh
-                A_c[:, 3, lay.b_h] = d.J_bh
-            res[:, 3] = d.r
-            cov[:, 3, 3] = d.var + COV_FLOOR_RAD2
-            cov[:, :3, 3] = cov[:, 3, :3] = pre.cross_h
+            groups.append((h, correlated(gyro.take(h), delta, pre.cross_h[h, :, None])))
         out: list = [None] * n
-        m = np.where(with_h, 4, 3)
-        for rows in (3, 4):
-            sel = np.flatnonzero(m == rows)
+        for sel, rows in groups:
             if len(sel) == 0:
                 continue
+            rows = gyro.take(sel) if rows is None else rows
             keys = [_keys(ks[sel]), _keys(ks[sel] + 1), self.const_keys(ks[sel])]
-            blocks = [A_k[sel, :rows], A_k1[sel, :rows], A_c[sel, :rows]]
-            factors, _ = self._factors(keys, blocks, res[sel, :rows], cov[sel, :rows, :rows])
+            blocks = self.state_blocks(rows, Jr_k[sel], Jr_k1[sel])
+            factors, _ = self._factors(keys, rows, blocks, self._scales_abc)
             for f, s in zip(factors, sel, strict=True):
                 out[s] = f
         return out
+
+    @cached_property
+    def _scales_abc(self) -> list[np.ndarray]:
+        return [self.scale_x, self.scale_x, self.scale_c]
 
     def link_factors(
         self, ks: np.ndarray, x_k: np.ndarray, x_k1: np.ndarray
     ) -> list[gtsam.JacobianFactor]:
         """Drift random walk ``b_k+1 - b_k ~ N(0, q^2 dT)`` (exactly linear)."""
-        n = len(ks)
-        sig = np.maximum(
-            self.drift_q * np.sqrt(self.intervals.dT[ks]), 1e-6 * self.sigmas.drift_radps
+        rows = drift_walk_rows(
+            x_k[:, DRIFT],
+            x_k1[:, DRIFT],
+            self.intervals.dT[ks],
+            self.drift_q,
+            1e-6 * self.sigmas.drift_radps,
         )
-        S = np.zeros((3, STATE_DIM))
-        S[:, DRIFT] = np.eye(3)
-        A_k = np.broadcast_to(-S, (n, 3, STATE_DIM)) / sig[:, None, None] * self.scale_x
-        A_k1 = np.broadcast_to(S, (n, 3, STATE_DIM)) / sig[:, None, None] * self.scale_x
-        rhs = -(x_k1[:, DRIFT] - x_k[:, DRIFT]) / sig[:, None]
-        return jacobian_factors([_keys(ks), _keys(ks + 1)], [A_k, A_k1], rhs)
+        blocks = self.state_blocks(rows)[:2]
+        keys = [_keys(ks), _keys(ks + 1)]
+        return self._factors(keys, rows, blocks, self._scales_abc[:2])[0]
 
     def camera_factors(
         self,
@@ -216,20 +245,16 @@ class Problem:
         """
         lay, cam, n = self.layout, self.camera, len(ms)
         f_e = c[:, lay.f_e] if lay.focal else np.zeros(n)
-        r, J_f, cov = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3, 3))
-        J_i, J_j = np.zeros((n, 3, 3)), np.zeros((n, 3, 3))
+        parts, order = [], []
         for fe in np.unique(f_e):
             g = np.flatnonzero(f_e == fe)
-            r[g], J_i[g], J_j[g], J_f[g], cov[g] = epsilon_residual(
-                R_i[g], R_j[g], cam.theta_meas_c[ms[g]], cam.cov_c_rad2[ms[g]], fe, self.R_bc
+            parts.append(
+                epsilon_rows(
+                    R_i[g], R_j[g], cam.theta_meas_c[ms[g]], cam.cov_c_rad2[ms[g]], fe, self.R_bc
+                )
             )
-        A_i = np.zeros((n, 3, STATE_DIM))
-        A_j = np.zeros((n, 3, STATE_DIM))
-        A_c = np.zeros((n, 3, lay.dim))
-        A_i[:, :, ATT] = J_i @ Jr_i
-        A_j[:, :, ATT] = J_j @ Jr_j
-        if lay.focal:
-            A_c[:, :, lay.f_e] = J_f
+            order.append(g)
+        rows = concatenate(parts).take(np.argsort(np.concatenate(order)))
         cfg = self.config
 
         def weigh(e: np.ndarray) -> np.ndarray:
@@ -238,25 +263,25 @@ class Problem:
             return robust_weights(e, cfg.robust_loss, cfg.robust_threshold)
 
         keys = [_keys(cam.i[ms]), _keys(cam.j[ms]), self.const_keys(cam.j[ms])]
-        factors, e = self._factors(
-            keys, [A_i, A_j, A_c], r, cov,
-            weights=weigh,
-        )  # fmt: skip
+        blocks = self.state_blocks(rows, Jr_i, Jr_j)
+        factors, e = self._factors(keys, rows, blocks, self._scales_abc, weights=weigh)
         return factors, weigh(e)
 
     def prior_factors(
         self, R_0: np.ndarray, x_0: np.ndarray, c: np.ndarray, Jr_0: np.ndarray
     ) -> list[gtsam.JacobianFactor]:
         """Priors on x_0 (attitude about the prior attitude, drift) and on the constants."""
-        r = x_0.copy()
-        r[ATT] = attitude_prior_residual(self.R_prior, R_0)
-        J = np.eye(STATE_DIM)
-        J[ATT, ATT] = so3.right_jacobian_inv(r[ATT]) @ Jr_0
-        sx, sc = self.scale_x, self.scale_c
-        fx = jacobian_factors(
-            [_keys(np.array([0]))], [(J / sx[:, None] * sx)[None]], (-r / sx)[None]
+        x_rows = attitude_drift_prior_rows(self.R_prior, R_0, x_0[DRIFT], self.sigmas)
+        fx, _ = self._factors(
+            [_keys(np.array([0]))],
+            x_rows,
+            self.state_blocks(x_rows, Jr_0[None])[:1],
+            [self.scale_x],
         )
-        fc = jacobian_factors([np.array([const_key(0)])], [np.eye(len(sc))[None]], (-c / sc)[None])
+        c_rows = constants_prior_rows(c, self.scale_c)
+        fc, _ = self._factors(
+            [np.array([const_key(0)])], c_rows, [c_rows.jacobians[CONSTANTS]], [self.scale_c]
+        )
         return fx + fc
 
     def const_keys(self, ks: np.ndarray) -> np.ndarray:
@@ -268,20 +293,20 @@ class Problem:
     ) -> list[gtsam.JacobianFactor]:
         """``c_j+1 - c_j ~ N(0, (rel sigma_prior)^2)`` between consecutive blocks (linear);
         the scale factors add a random walk ``q^2 T_block`` when
-        ``noise.scale_factor_rw_ppm_per_rth`` is set (docs/design.md §3: constant or a slow random walk)."""
-        n, sc, cfg = len(js), self.scale_c, self.config
+        ``noise.scale_factor_rw_ppm_per_rth`` is set (docs/design.md §3: constant or a slow
+        random walk)."""
+        sc, cfg = self.scale_c, self.config
         sig = cfg.const_link_sigma_rel * sc
-        q_s = cfg.noise.scale_factor_density
         s = self.layout.s
+        q_s = cfg.noise.scale_factor_density
         sig[s] = np.sqrt(sig[s] ** 2 + q_s**2 * cfg.const_block_s)
-        I = np.eye(len(sc))
-        A_j = np.broadcast_to(-I / sig[:, None] * sc, (n, len(sc), len(sc)))
-        A_j1 = np.broadcast_to(I / sig[:, None] * sc, (n, len(sc), len(sc)))
+        rows = constants_walk_rows(c_j, c_j1, sig)
         keys = [
             np.array([const_key(int(j)) for j in js]),
             np.array([const_key(int(j) + 1) for j in js]),
         ]
-        return jacobian_factors(keys, [A_j, A_j1], -(c_j1 - c_j) / sig)
+        blocks = [rows.jacobians[CONSTANTS], rows.jacobians[CONSTANTS_B]]
+        return self._factors(keys, rows, blocks, [sc, sc])[0]
 
 
 def _keys(ks: np.ndarray) -> np.ndarray:
