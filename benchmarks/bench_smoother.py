@@ -27,7 +27,8 @@ _CHILD = """
 import gc, json, os, sys, threading, time
 import numpy as np
 from diacube.graph.config import SmootherConfig
-from diacube.graph.run import _prepare, run_batch, run_isam2, run_fixed_lag
+from diacube.estimator_base import prepare_inputs
+from diacube.graph.run import build_problem, run_batch, run_isam2, run_fixed_lag
 from diacube.sim.simulate import simulate_log
 from diacube.testing import truth_fed_rotations
 name, duration = sys.argv[1], float(sys.argv[2])
@@ -44,13 +45,15 @@ def sample():
     while not done.wait(0.02):
         peak[0] = max(peak[0], rss())
 threading.Thread(target=sample, daemon=True).start()
+def problem_of(cfg):
+    return build_problem(prepare_inputs(log, rot, cfg.unknown_attitude_sigma_deg)[0], cfg)[0]
 def arrays(obj):
     return sum(v.nbytes for v in vars(obj).values() if isinstance(v, np.ndarray))
 if name == "fixed-lag-window":
     # the smoother's own memory: sampled during solve_fixed_lag only, after the inputs are
     # built, minus the per-keyframe estimates it hands back (O(log length) by definition)
     from diacube.graph.fixed_lag import solve_fixed_lag
-    problem = _prepare(log, rot, SmootherConfig())[0]
+    problem = problem_of(SmootherConfig())
     gc.collect()
     base = peak[0] = rss()
     t = time.perf_counter()
@@ -70,7 +73,7 @@ dt = time.perf_counter() - t
 done.set()
 peak = max(peak[0], rss())
 out = arrays(res) + arrays(res.keyframes) + (arrays(res.causal) if res.causal else 0)
-inp = arrays(_prepare(log, rot, SmootherConfig())[0].intervals)
+inp = arrays(problem_of(SmootherConfig()).intervals)
 print(json.dumps({"time_s": dt, "peak_mib": peak / 2**20, "base_mib": base / 2**20,
                   "output_mib": out / 2**20, "input_repr_mib": inp / 2**20,
                   "keyframes": len(res.keyframes.t_s)}))

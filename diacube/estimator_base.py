@@ -90,7 +90,6 @@ class Inputs:
         secondary: the secondary stream, or None when absent, too short or not used.
         camera: the camera selection.
         R_nb0: initial attitude, (3, 3).
-        attitude_known: the log gave the initial attitude.
     """
 
     log: Log
@@ -99,7 +98,6 @@ class Inputs:
     secondary: SecondaryGyro | None
     camera: CameraSelection
     R_nb0: np.ndarray
-    attitude_known: bool
 
 
 @dataclass(frozen=True, eq=False)
@@ -267,6 +265,5 @@ def prepare_inputs(
         secondary=log.secondary if (has_secondary and use_secondary) else None,
         camera=camera,
         R_nb0=R_nb0,
-        attitude_known=log.sensors.initial_q_nb_wxyz is not None,
     )
     return inputs, warnings

@@ -6,6 +6,7 @@ measurements with the same reason names, and names its unobservable terms by the
 """
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -126,3 +127,9 @@ def test_without_camera_secondary_or_initial_attitude_all_say_the_same(case):
         if first_warnings is None:
             first_warnings = attitude
         assert attitude == first_warnings, name
+
+
+def test_every_rejection_reason_is_documented_in_the_summary_keys():
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "summary_json.md").read_text()
+    for reason in REJECTION_REASONS:
+        assert f"| `{reason}` |" in doc, reason
