@@ -5,6 +5,9 @@ from dataclasses import dataclass, field
 from diacube.noise import ProcessNoise
 from diacube.validation import bounded, check_fields
 
+MAX_CLONES = 32
+"""Upper bound of ``EkfConfig.max_clones`` (the filter's state sizes are preallocated up to it)."""
+
 
 @dataclass(frozen=True)
 class EkfConfig:
@@ -32,7 +35,7 @@ class EkfConfig:
     loop_at_camera_frames: bool = False
     camera_reference_share: float = bounded(0.0, 0.0, 1.0, hi_open=True)
     unknown_attitude_sigma_deg: float = bounded(10.0, 0.0, 180.0, lo_open=True)
-    max_clones: int = bounded(4, 1, 1000)
+    max_clones: int = bounded(4, 1, MAX_CLONES)
     noise: ProcessNoise = field(default_factory=ProcessNoise)
 
     def __post_init__(self) -> None:

@@ -33,15 +33,13 @@ from diacube.ekf.propagation import propagate_interval
 from diacube.ekf.state import (
     BH,
     FE,
-    MAX_CLONES,
     N_BASE,
     SH,
     KeyframeLog,
     initial_state,
 )
-from diacube.ekf.timeline import build_timeline, running_integral
+from diacube.ekf.timeline import Timeline, build_timeline, running_integral
 from diacube.ekf.updates import UpdateRows, camera_rows, delta_rows, stack_rows
-from diacube.errors import ConfigError
 from diacube.estimator_base import REFERENCE_NOT_CLONED
 from diacube.frames import earth_rate_n
 from diacube.fusion import fuse_secondary
@@ -118,12 +116,6 @@ def run_filter(
     q_rw = np.array([q_s] * 3 + [q_b] * 3 + [q_bh])
 
     # --- events -----------------------------------------------------------------------------
-    if not config.loop_rate_hz > 0.0:
-        raise ConfigError(f"must be > 0, got {config.loop_rate_hz}", field="ekf.loop_rate_hz")
-    if not 0 <= config.max_clones <= MAX_CLONES:
-        raise ConfigError(
-            f"must be in [0, {MAX_CLONES}], got {config.max_clones}", field="ekf.max_clones"
-        )
     loop_t = np.append(np.arange(t0, t_end, 1.0 / config.loop_rate_hz)[1:], t_end)
     meas = rotations if options.use_camera else None
     if config.loop_at_camera_frames and meas is not None:
@@ -138,22 +130,9 @@ def run_filter(
     loop_idx = tl.boundary_index(loop_t)
 
     # --- secondary on the substeps ----------------------------------------------------------
-    omega_h_sub = np.zeros(L)
-    covered = np.zeros(L, dtype=bool)
-    cum_h = np.zeros(L + 1)
-    if secondary is not None and options.use_secondary:
-        t_h, w_h = secondary
-        C = running_integral(t_h, w_h, tl.tau_s)
-        cum_h = C - C[0]
-        omega_h_sub = np.diff(C) / dt
-        gaps = gap_mask(t_h)
-        G = running_integral(t_h, np.append(gaps, False).astype(float), tl.tau_s)
-        covered = (tl.tau_s[:-1] >= t_h[0]) & (tl.tau_s[1:] <= t_h[-1]) & (np.diff(G) <= 0.0)
-        if not covered.all():
-            warnings.append(
-                f"secondary gyro missing over {dt[~covered].sum():.1f} s of the primary stream"
-                f" ({int(gaps.sum())} gaps): no delta there"
-            )
+    use_h = secondary if options.use_secondary else None
+    omega_h_sub, covered, cum_h, gap_warnings = _secondary_on_substeps(use_h, tl)
+    warnings += gap_warnings
     cum_cov = np.concatenate([[0], np.cumsum(~covered)])
     kappa = (covered & options.recompose).astype(float)
 
@@ -174,21 +153,8 @@ def run_filter(
 
     w_ie = earth_rate_n(np.radians(spec.latitude_deg))
 
-    test_at: dict[int, list[int]] = {}
-    ref_at: dict[int, float] = {}
-    remaining: dict[float, int] = {}
-    ref_cov_c: dict[float, np.ndarray] = {}
     share = config.camera_reference_share
-    if not 0.0 <= share < 1.0:
-        raise ConfigError(f"must be in [0, 1), got {share}", field="ekf.camera_reference_share")
-    if meas is not None:
-        for m, i in enumerate(tl.boundary_index(meas.t_test_s)):
-            test_at.setdefault(int(i), []).append(m)
-        for t_r, i in zip(ref_t, tl.boundary_index(ref_t), strict=True):
-            ref_at[int(i)] = float(t_r)
-        for t_r, cov in zip(meas.t_ref_s, meas.cov_c_rad2, strict=True):
-            remaining[float(t_r)] = remaining.get(float(t_r), 0) + 1
-            ref_cov_c.setdefault(float(t_r), cov)
+    test_at, ref_at, remaining, ref_cov_c = _camera_schedule(meas, ref_t, tl)
     loop_set = {int(i) for i in loop_idx}
     events = sorted(loop_set | set(test_at) | set(ref_at) | {0})
     used = 0
@@ -313,6 +279,48 @@ def run_filter(
         delta_updates=delta_updates,
         warnings=tuple(warnings),
     )
+
+
+def _secondary_on_substeps(
+    secondary: tuple[np.ndarray, np.ndarray] | None, tl: Timeline
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
+    """The secondary's exact mean rate on each substep, whether the substep is covered (inside
+    the stream, no gap: :func:`diacube.streams.gap_mask`), its running integral from the
+    first boundary and a warning about the uncovered time; zeros without a secondary."""
+    L = len(tl.dt_s)
+    if secondary is None:
+        return np.zeros(L), np.zeros(L, dtype=bool), np.zeros(L + 1), []
+    t_h, w_h = secondary
+    C = running_integral(t_h, w_h, tl.tau_s)
+    gaps = gap_mask(t_h)
+    G = running_integral(t_h, np.append(gaps, False).astype(float), tl.tau_s)
+    covered = (tl.tau_s[:-1] >= t_h[0]) & (tl.tau_s[1:] <= t_h[-1]) & (np.diff(G) <= 0.0)
+    warnings = []
+    if not covered.all():
+        warnings.append(
+            f"secondary gyro missing over {tl.dt_s[~covered].sum():.1f} s of the primary stream"
+            f" ({int(gaps.sum())} gaps): no delta there"
+        )
+    return np.diff(C) / tl.dt_s, covered, C - C[0], warnings
+
+
+def _camera_schedule(meas: RelativeRotations | None, ref_t: np.ndarray, tl: Timeline):
+    """Where the camera events fall on the substep boundaries: the measurements tested at
+    each boundary, the reference time cloned at each, the measurements left per reference
+    and each reference's covariance (of its first measurement)."""
+    test_at: dict[int, list[int]] = {}
+    ref_at: dict[int, float] = {}
+    remaining: dict[float, int] = {}
+    ref_cov_c: dict[float, np.ndarray] = {}
+    if meas is not None:
+        for m, i in enumerate(tl.boundary_index(meas.t_test_s)):
+            test_at.setdefault(int(i), []).append(m)
+        for t_r, i in zip(ref_t, tl.boundary_index(ref_t), strict=True):
+            ref_at[int(i)] = float(t_r)
+        for t_r, cov in zip(meas.t_ref_s, meas.cov_c_rad2, strict=True):
+            remaining[float(t_r)] = remaining.get(float(t_r), 0) + 1
+            ref_cov_c.setdefault(float(t_r), cov)
+    return test_at, ref_at, remaining, ref_cov_c
 
 
 def _nominal_attitudes(

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from diacube import so3
+from diacube.ekf.config import MAX_CLONES
 from diacube.ekf.propagation import IntervalPropagation
 from diacube.results import KeyframeStates
 from diacube.sensors import SensorSpec
@@ -22,8 +23,6 @@ BG = slice(6, 9)
 SH, BH, FE, Y = 9, 10, 11, 12
 E = slice(3, 11)
 N_BASE = 13
-MAX_CLONES = 32
-"""Upper bound of ``EkfConfig.max_clones``."""
 _ATT_Y = np.ix_([0, 1, 2, Y], [0, 1, 2, Y])
 _DIAG_RW = (np.r_[S, BG, BH], np.r_[S, BG, BH])
 EYE = {n: np.eye(n) for n in range(N_BASE, N_BASE + 3 * MAX_CLONES + 1, 3)}

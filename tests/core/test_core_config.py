@@ -123,7 +123,7 @@ def test_atomic_path_leaves_nothing_on_failure(tmp_path):
 @pytest.mark.parametrize(
     ("text", "key", "accepted"),
     [
-        ("[ekf]\nmax_clones = 2.5\n", "ekf.max_clones", "an integer in [1, 1000]"),
+        ("[ekf]\nmax_clones = 2.5\n", "ekf.max_clones", "an integer in [1, 32]"),
         ("[smoother]\nkeyframe_interval_s = -1\n", "smoother.keyframe_interval_s", "[0.001, 3600]"),
         ("[smoother]\nrobust_loss = 'tukey'\n", "smoother.robust_loss", "'huber', 'cauchy'"),
         ("[frontend]\nconfidence_threshold = 1.5\n", "frontend.confidence_threshold", "[0, 1]"),
