@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from diacube import so3
+from diacube.ekf.config import MAX_CLONES
 from diacube.ekf.propagation import IntervalPropagation
 from diacube.results import KeyframeStates
 from diacube.sensors import SensorSpec
@@ -25,8 +26,6 @@ BG = slice(6, 9)
 SH, BH, FE, Y, TAU, TAU_H = 9, 10, 11, 12, 13, 14
 E = slice(3, 11)
 N_BASE = 15
-MAX_CLONES = 32
-"""Upper bound of ``EkfConfig.max_clones``."""
 _ATT_Y = np.ix_([0, 1, 2, Y], [0, 1, 2, Y])
 _DIAG_RW = (np.r_[S, BG, BH], np.r_[S, BG, BH])
 EYE = {n: np.eye(n) for n in range(N_BASE, N_BASE + 3 * MAX_CLONES + 1, 3)}
@@ -174,8 +173,8 @@ def initial_state(
 
 
 class KeyframeLog:
-    """Filtered states at the loop instants, collected as rows (with the time offset when the
-    filter estimates it)."""
+    """Filtered states at the loop instants, collected as rows (with the time offsets the
+    filter estimates)."""
 
     def __init__(self, time_offset: bool = False, secondary_time_offset: bool = False) -> None:
         self.rows: list[tuple] = []

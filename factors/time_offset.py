@@ -19,6 +19,7 @@ import numpy as np
 
 from diacube import so3
 from diacube.factors.epsilon import epsilon_residual
+from diacube.factors.rows import F_E, TAU_C, THETA_A, THETA_B, Rows
 
 
 def shifted_epsilon_residual(
@@ -51,6 +52,27 @@ def shifted_epsilon_residual(
     r, J_Gi, J_Gj, J_f, cov = epsilon_residual(G_i, G_j, theta_meas_c, cov_c_rad2, f_e, R_bc)
     J_tau = -np.einsum("nij,nj->ni", J_Gi, omega_i) - np.einsum("nij,nj->ni", J_Gj, omega_j)
     return r, J_Gi @ E_i, J_Gj @ E_j, J_f, J_tau, cov
+
+
+def shifted_epsilon_rows(
+    R_i: np.ndarray,
+    R_j: np.ndarray,
+    phi_i: np.ndarray,
+    phi_j: np.ndarray,
+    omega_i: np.ndarray,
+    omega_j: np.ndarray,
+    theta_meas_c: np.ndarray,
+    cov_c_rad2: np.ndarray,
+    f_e: float,
+    R_bc: np.ndarray,
+) -> Rows:
+    """The 3 rows of n camera measurements at the exposure times (arguments of
+    :func:`shifted_epsilon_residual`), on ``theta_a``, ``theta_b``, ``f_e`` and ``tau_c``."""
+    r, J_i, J_j, J_f, J_tau, cov = shifted_epsilon_residual(
+        R_i, R_j, phi_i, phi_j, omega_i, omega_j, theta_meas_c, cov_c_rad2, f_e, R_bc
+    )
+    jacobians = {THETA_A: J_i, THETA_B: J_j, F_E: J_f[:, :, None], TAU_C: J_tau[:, :, None]}
+    return Rows(r, jacobians, cov)
 
 
 def latency_rotation(
