@@ -25,6 +25,10 @@ class FrontendConfig:
             holds under large rolls: at 10-20 deg from the reference it halves the error;
             below 4 deg the raw image is as accurate, and at rest the resampling would bias
             KLT towards the prediction by about 0.01 px).
+        registration_pull: fraction of the offset between the registration rotation and the
+            estimate by which registered tracks are pulled towards the registration rotation
+            (measured on rendered sequences); its square times the offset squared is added
+            to the covariance per axis (docs/frontend.md, "Registration pull").
         fb_max_px: largest forward-backward KLT disagreement of a kept track.
         ransac_threshold_px: inlier threshold of the rotation RANSAC (image distance).
         ransac_iterations: 2-point hypotheses drawn per image.
@@ -69,6 +73,7 @@ class FrontendConfig:
     klt_levels: int = bounded(1, 0, 10)
     klt_recovery_levels: int = bounded(4, 0, 10)
     register_angle_deg: float = bounded(4.0, 0.0, 180.0)
+    registration_pull: float = bounded(0.005, 0.0, 1.0)
     fb_max_px: float = bounded(0.3, 0.0, None, lo_open=True)
     ransac_threshold_px: float = bounded(1.0, 0.0, None, lo_open=True)
     ransac_iterations: int = bounded(100, 1, 1000000)

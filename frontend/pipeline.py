@@ -2,8 +2,9 @@
 
 Per test image (every frame after the first):
 
-1. decode, normalise grey levels, measure texture (:mod:`.confidence`);
-2. predict ``R_cref_ctest`` from the last estimate at the last angular rate; KLT-track the
+1. decode, measure texture (:mod:`.confidence`);
+2. predict ``R_cref_ctest`` from the last estimate at the last angular rate; match the test
+   image's grey levels to the reference's on the region both see (:mod:`.photometry`); KLT-track the
    reference corners from their predicted positions, forward-backward checked
    (:mod:`.tracking`), in the raw test image for small rotations from the reference, else in
    the test image registered onto the reference with the prediction (:mod:`.warp`, tracks
@@ -17,7 +18,8 @@ Per test image (every frame after the first):
 Output rows carry ``theta_meas_c = Log R_cref_ctest`` through the nominal K
 (diacube/relative_rotations.py), components ``texture``, ``residual``, ``inliers`` (confidence
 parts), ``n_tracked``, ``n_inliers``, ``sigma_px`` (fit residual 1-sigma), ``parallax_px``,
-``two_view`` (1 when the two-view rotation was used), ``focal_ratio`` (the nuisance
+``two_view`` (1 when the two-view rotation was used), ``two_view_tested`` (1 when the
+two-view fit and F-test ran, :mod:`.parallax`), ``focal_ratio`` (the nuisance
 ``kappa = f_nom / f_true`` of the focal-consistent fit, :mod:`.rotation` step 3).
 
 Reasons: ``decode_error``, ``no_reference`` (no usable reference image yet), ``few_tracks``,
@@ -36,13 +38,14 @@ from diacube.frontend import confidence as conf
 from diacube.frontend.bearings import CameraModel
 from diacube.frontend.config import FrontendConfig
 from diacube.frontend.parallax import chi2_screen, test_two_view
+from diacube.frontend.photometry import PhotometricGrid
 from diacube.frontend.reference import Reference, keep_after_accepted, make_reference
 from diacube.frontend.rotation import (
     RotationFit,
     fit_rotation,
     refine_rotation_focal,
 )
-from diacube.frontend.tracking import normalize_image, track
+from diacube.frontend.tracking import track
 from diacube.frontend.warp import InfiniteWarp, within_image
 from diacube.progress import track as track_progress
 from diacube.relative_rotations import RelativeRotations
@@ -57,6 +60,7 @@ COMPONENTS = (
     "sigma_px",
     "parallax_px",
     "two_view",
+    "two_view_tested",
     "focal_ratio",
 )
 """Names of the per-measurement components written by :func:`run_frontend`."""
@@ -87,13 +91,13 @@ class _Frame:
     """One decoded image as the frontend uses it.
 
     Attributes:
-        norm: grey levels normalised against exposure (KLT).
+        image: decoded grey image (KLT, after :mod:`.photometry` matching).
         half: raw half-resolution image (``cv2.pyrDown``; texture and residual, whose
             measures are gain-free).
         texture_fraction: its exploitable-pixel fraction.
     """
 
-    norm: np.ndarray
+    image: np.ndarray
     half: np.ndarray
     texture_fraction: float
 
@@ -116,6 +120,7 @@ class Frontend:
         self.config = config
         self.warp = InfiniteWarp(camera)
         self.warp_half = InfiniteWarp(camera.scaled(0.5))
+        self.grid = PhotometricGrid(camera)
         corners = conf.block_corners_px(
             (self.warp_half.camera.height_px, self.warp_half.camera.width_px)
         )
@@ -137,7 +142,7 @@ class Frontend:
             return _Row(t_ref=self._t_ref(t_s), reason="decode_error")
         half = cv2.pyrDown(img)
         frame = _Frame(
-            normalize_image(img),
+            img,
             half,
             conf.exploitable_fraction(half, self.config.texture_gradient_dn),
         )
@@ -154,7 +159,14 @@ class Frontend:
 
     def _set_reference(self, index: int, t_s: float, frame: _Frame) -> bool:
         ref = make_reference(
-            index, t_s, frame.norm, frame.half, frame.texture_fraction, self.camera, self.config
+            index,
+            t_s,
+            frame.image,
+            frame.half,
+            frame.texture_fraction,
+            self.camera,
+            self.config,
+            self.grid,
         )
         if ref is None:
             return False
@@ -169,8 +181,9 @@ class Frontend:
 
     # ----------------------------------------------------------------------------------
     def _track_and_fit(self, norm: np.ndarray, R_pred: np.ndarray, levels: int | None = None):
-        """Register with ``R_pred``, track (``levels`` pyramid levels, default the config's),
-        fit. Returns (fit or None, b_ref, b_test, n)."""
+        """Register the grey-level matched test image ``norm`` with ``R_pred``, track
+        (``levels`` pyramid levels, default the config's), fit. Returns (fit or None, b_ref,
+        b_test, n)."""
         ref, cam = self.reference, self.camera
         cfg = self.config if levels is None else replace(self.config, klt_levels=levels)
         q = cam.project(ref.bearings @ R_pred)  # predicted positions in the test image
@@ -202,7 +215,7 @@ class Frontend:
         return fit, b_ref, b_test, n
 
     def _measure(self, t_s: float, frame: _Frame) -> _Row:
-        cfg, ref, norm = self.config, self.reference, frame.norm
+        cfg, ref, image = self.config, self.reference, frame.image
         row = _Row(t_ref=ref.t_s)
         texture = conf.texture_score(min(frame.texture_fraction, ref.texture_fraction), cfg)
         if texture < cfg.confidence_threshold:
@@ -212,7 +225,10 @@ class Frontend:
             row.reason = "low_confidence"
             return row
         R_pred = self._predict(t_s)
+        # Grey levels matched once, on the region the prediction says both images see.
+        norm = self.grid.match(ref.grid_values, image, R_pred)
         fit, b_ref, b_test, n = self._track_and_fit(norm, R_pred)
+        R_used = R_pred  # the rotation the final tracks started from
         if fit is None and n < cfg.min_inliers:
             # Lost track (a poor prediction after an outage): retry with a deeper pyramid.
             fit, b_ref, b_test, n = self._track_and_fit(norm, R_pred, cfg.klt_recovery_levels)
@@ -221,14 +237,16 @@ class Frontend:
             if off > np.radians(cfg.refine_angle_deg):
                 fit2, b2r, b2t, n2 = self._track_and_fit(norm, fit.R_cref_ctest)
                 if fit2 is not None:
+                    R_used = fit.R_cref_ctest
                     fit, b_ref, b_test, n = fit2, b2r, b2t, n2
         row.comp["n_tracked"] = float(n)
         if fit is None:
             row.reason = "few_tracks"
             return row
-        R, theta, cov_ls, kappa, inliers, two_view, parallax_px = self._select_model(
+        R, theta, cov_ls, kappa, inliers, two_view, parallax_px, tested = self._select_model(
             fit, b_ref, b_test
         )
+        row.comp["two_view_tested"] = float(tested)
         if R is None:
             row.reason = "parallax"
             row.comp["parallax_px"] = parallax_px
@@ -241,6 +259,8 @@ class Frontend:
         inl_score = conf.inlier_score(n_inl, n, cfg)
         c = conf.combine(texture, residual, inl_score)
         row.theta = theta
+        if not two_view:
+            cov_ls = cov_ls + self._registration_pull_cov(R_used, R)
         row.cov = conf.inflate_covariance(cov_ls, c, cfg)
         row.confidence = c
         row.comp.update(
@@ -262,11 +282,22 @@ class Frontend:
             row.accepted = True
         return row
 
+    def _registration_pull_cov(self, R_used: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """Covariance (rad^2) of the pull of registered tracks towards the rotation they were
+        registered with: ``(registration_pull |Log(R_used^T R)|)^2 I`` when the tracks ran on
+        the registered image, else 0. The pull moves all tracks together, so it is a rotation
+        error that the residuals do not show (docs/frontend.md, "Registration pull")."""
+        cfg = self.config
+        if np.linalg.norm(log_one(R_used)) < np.radians(cfg.register_angle_deg):
+            return np.zeros((3, 3))
+        off = float(np.linalg.norm(log_one(R_used.T @ R)))
+        return (cfg.registration_pull * off) ** 2 * np.eye(3)
+
     def _select_model(self, fit: RotationFit, b_ref: np.ndarray, b_test: np.ndarray):
         """Pure rotation (focal-consistent fit) unless the tests of :mod:`.parallax` reject it.
 
         Returns (R or None, theta_meas, covariance, kappa, inlier mask, two_view flag,
-        parallax_px).
+        parallax_px, whether the two-view test ran).
         """
         cfg, cam = self.config, self.camera
         inl = fit.inliers
@@ -293,7 +324,7 @@ class Frontend:
         if ratio >= conf.INLIER_RATIO_FULL and (screen_ok or rms_px <= cfg.min_parallax_px):
             # Most points fit a rotation, with residuals consistent with noise or too small
             # to be a parallax that matters: no two-view test needed.
-            return (*rotation, 0.0)
+            return (*rotation, 0.0, False)
         test = test_two_view(
             b_ref,
             b_test,
@@ -306,11 +337,11 @@ class Frontend:
             cfg.min_parallax_px,
         )
         if test is None or test.pure_rotation:
-            return (*rotation, 0.0 if test is None else test.parallax_px)
+            return (*rotation, 0.0 if test is None else test.parallax_px, True)
         if test.inliers.sum() < cfg.min_inliers:
-            return None, None, None, 1.0, inl, True, test.parallax_px
+            return None, None, None, 1.0, inl, True, test.parallax_px, True
         R2 = test.R_cref_ctest
-        return R2, log_one(R2), test.cov_theta_rad2, 1.0, test.inliers, True, test.parallax_px
+        return R2, log_one(R2), test.cov_theta_rad2, 1.0, test.inliers, True, test.parallax_px, True
 
     # ----------------------------------------------------------------------------------
     def _update_reference(self, index: int, t_s: float, frame: _Frame, row: _Row) -> None:

@@ -21,6 +21,7 @@ import numpy as np
 from diacube.frontend.bearings import CameraModel
 from diacube.frontend.confidence import highpass
 from diacube.frontend.config import FrontendConfig
+from diacube.frontend.photometry import PhotometricGrid, normalize_image
 from diacube.frontend.tracking import detect_corners
 
 
@@ -31,11 +32,12 @@ class Reference:
     Attributes:
         index: frame index in the log.
         t_s: its time, s.
-        image: normalised grey image (uint8).
+        image: grey image normalised by its own moments (uint8).
         pts_px: corners (N, 2) float32.
         bearings: their unit bearings (N, 3).
         highpass_half: float32 high-pass of the half-resolution image (residual score).
         texture_fraction: its exploitable-pixel fraction.
+        grid_values: grey levels of ``image`` on the photometric grid (:mod:`.photometry`).
     """
 
     index: int
@@ -45,6 +47,7 @@ class Reference:
     bearings: np.ndarray
     highpass_half: np.ndarray
     texture_fraction: float
+    grid_values: np.ndarray
 
 
 def make_reference(
@@ -55,22 +58,25 @@ def make_reference(
     texture_fraction: float,
     camera: CameraModel,
     config: FrontendConfig,
+    grid: PhotometricGrid,
 ) -> Reference | None:
-    """The image (normalised, and raw at half resolution) as a reference, or None when it
-    has too few corners or too little texture."""
+    """The image (raw, and at half resolution) as a reference, or None when it has too few
+    corners or too little texture."""
     if texture_fraction < 0.5 * config.texture_full_fraction:
         return None
     pts = detect_corners(image_half, config)
     if len(pts) < config.min_reference_corners:
         return None
+    norm = normalize_image(image)
     return Reference(
         index=index,
         t_s=t_s,
-        image=image,
+        image=norm,
         pts_px=pts,
         bearings=camera.bearings(pts),
         highpass_half=highpass(image_half),
         texture_fraction=texture_fraction,
+        grid_values=grid.reference_values(norm),
     )
 
 

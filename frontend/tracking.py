@@ -15,13 +15,6 @@ from diacube.frontend.config import FrontendConfig
 _LK_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.001)
 
 
-def normalize_image(img: np.ndarray) -> np.ndarray:
-    """Affine grey-level normalisation to mean 128, std 40 (uint8), against exposure change."""
-    mean, std = cv2.meanStdDev(img)
-    gain = 40.0 / max(float(std[0, 0]), 1.0)
-    return cv2.convertScaleAbs(img, alpha=gain, beta=128.0 - gain * float(mean[0, 0]))
-
-
 def detect_corners(img_half: np.ndarray, config: FrontendConfig) -> np.ndarray:
     """Shi-Tomasi corners (N, 2) float32 in FULL-resolution pixels, detected on the
     half-resolution image (``cv2.pyrDown``; four times cheaper, and KLT only needs textured
