@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from diacube import so3
 from diacube.app import frontend_evaluation as evaluation
-from diacube.frames import exp_one, rotation_interpolator, so3_log
+from diacube.frames import rotation_interpolator
 from diacube.frontend.config import FrontendConfig
 from diacube.frontend.pipeline import run_frontend
 from diacube.logs.reader import read_log
@@ -189,9 +190,9 @@ def _attitudes(t_s: np.ndarray) -> np.ndarray:
         / np.sqrt(1.36)
     )
     R = np.empty((len(t_fine), 3, 3))
-    R[0] = exp_one(np.array([0.3, -0.2, 1.0]))
+    R[0] = so3.exp_one(np.array([0.3, -0.2, 1.0]))
     for k in range(1, len(t_fine)):
-        R[k] = R[k - 1] @ exp_one(w[k - 1] * dt)
+        R[k] = R[k - 1] @ so3.exp_one(w[k - 1] * dt)
     return rotation_interpolator(t_fine, R)(t_s)
 
 
@@ -224,7 +225,7 @@ def independent_run(tmp_path_factory):
     index = {round(t * _RATE_HZ): k for k, t in enumerate(log.camera.t_s)}
     i_ref = np.array([index[round(t * _RATE_HZ)] for t in rot.t_ref_s])
     i_test = np.array([index[round(t * _RATE_HZ)] for t in rot.t_test_s])
-    theta = so3_log(np.swapaxes(R_nc[i_ref], -1, -2) @ R_nc[i_test])
+    theta = so3.log(np.swapaxes(R_nc[i_ref], -1, -2) @ R_nc[i_test])
     expected = theta / np.array([1 + _FOCAL_ERROR, 1 + _FOCAL_ERROR, 1.0])
     return rot, expected, rot.theta_meas_c - expected
 
