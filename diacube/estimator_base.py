@@ -4,7 +4,8 @@ timing, warnings and the unobservable-terms rule (the ``*_base.py`` pattern of G
 An estimator subclasses :class:`Estimator` and implements only :meth:`Estimator.solve`;
 :meth:`Estimator.run` is the ``(log, rotations, config) -> EstimationResult`` entry point:
 
-1. checks: the log has a primary stream of at least 2 samples with strictly increasing
+1. checks (after converting the gyro streams to the ``hold`` sample convention,
+   :func:`diacube.streams.to_hold_convention`): the log has a primary stream of at least 2 samples with strictly increasing
    times, else :class:`~diacube.errors.EstimationError` (a secondary with fewer than 2
    samples counts as absent);
 2. initial attitude: ``log.sensors.initial_q_nb_wxyz`` with ``initial_attitude_sigma_deg``;
@@ -35,7 +36,7 @@ from diacube.frames import matrix_from_quat_wxyz
 from diacube.relative_rotations import RelativeRotations
 from diacube.results import CameraStats, EstimationResult, KeyframeStates, unobservable_terms
 from diacube.sensors import SensorSpec
-from diacube.streams import Log, PrimaryGyro, SecondaryGyro
+from diacube.streams import Log, PrimaryGyro, SecondaryGyro, to_hold_convention
 
 FRONTEND_REJECTED = "frontend_rejected"
 OUTSIDE_PRIMARY_SPAN = "outside_primary_span"
@@ -84,13 +85,12 @@ class Inputs:
     """Checked inputs of a solve.
 
     Attributes:
-        log: the log as given.
+        log: the log as given, gyro streams in the ``hold`` sample convention.
         sensors: ``log.sensors`` with the initial-attitude sigma in effect.
         primary: the primary stream (>= 2 samples, increasing times).
         secondary: the secondary stream, or None when absent, too short or not used.
         camera: the camera selection.
         R_nb0: initial attitude, (3, 3).
-        attitude_known: the log gave the initial attitude.
     """
 
     log: Log
@@ -99,7 +99,6 @@ class Inputs:
     secondary: SecondaryGyro | None
     camera: CameraSelection
     R_nb0: np.ndarray
-    attitude_known: bool
 
 
 @dataclass(frozen=True, eq=False)
@@ -244,7 +243,9 @@ def prepare_inputs(
     use_secondary: bool = True,
     use_camera: bool = True,
 ) -> tuple[Inputs, list[str]]:
-    """Checked inputs and the warnings about them (module doc, steps 1-3)."""
+    """Checked inputs and the warnings about them (module doc, steps 1-3), the gyro streams
+    in the ``hold`` sample convention (:func:`diacube.streams.to_hold_convention`)."""
+    log = to_hold_convention(log)
     primary = check_primary(log)
     R_nb0, spec, warnings = initial_attitude(log.sensors, unknown_attitude_sigma_deg)
     has_secondary = log.secondary is not None and len(log.secondary.t_s) >= 2
@@ -267,6 +268,5 @@ def prepare_inputs(
         secondary=log.secondary if (has_secondary and use_secondary) else None,
         camera=camera,
         R_nb0=R_nb0,
-        attitude_known=log.sensors.initial_q_nb_wxyz is not None,
     )
     return inputs, warnings

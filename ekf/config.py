@@ -5,6 +5,9 @@ from dataclasses import dataclass, field
 from diacube.noise import ProcessNoise
 from diacube.validation import bounded, check_fields
 
+MAX_CLONES = 32
+"""Upper bound of ``EkfConfig.max_clones`` (the filter's state sizes are preallocated up to it)."""
+
 
 @dataclass(frozen=True)
 class EkfConfig:
@@ -26,14 +29,20 @@ class EkfConfig:
             beyond it is not cloned and its measurements are rejected (counted).
         noise: drift and scale-factor random walks, shared with the smoothers (``[noise]``);
             the secondary drift's random walk is its data sheet's.
+        estimate_camera_time_offset: a state for the camera latency behind the primaries
+            (prior ``camera.time_offset_sigma_ms``; docs/design.md §3), when the camera is used.
+        estimate_secondary_time_offset: a state for the secondary gyro's latency (prior
+            ``secondary.time_offset_sigma_ms``), in the delta observation only.
     """
 
     loop_rate_hz: float = bounded(10.0, 0.0, 10000.0, lo_open=True)
     loop_at_camera_frames: bool = False
     camera_reference_share: float = bounded(0.0, 0.0, 1.0, hi_open=True)
     unknown_attitude_sigma_deg: float = bounded(10.0, 0.0, 180.0, lo_open=True)
-    max_clones: int = bounded(4, 1, 1000)
+    max_clones: int = bounded(4, 1, MAX_CLONES)
     noise: ProcessNoise = field(default_factory=ProcessNoise)
+    estimate_camera_time_offset: bool = True
+    estimate_secondary_time_offset: bool = False
 
     def __post_init__(self) -> None:
         check_fields(self)

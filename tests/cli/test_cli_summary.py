@@ -15,11 +15,11 @@ from rich.console import Console
 from diacube import so3
 from diacube.app.config import RunConfig
 from diacube.app.registry import get_estimator
-from diacube.app.report import ned_sigma_rad
 from diacube.app.summary import (
     comparison_rows,
     comparison_table,
     earth_axis_sigma_rad,
+    ned_covariance_rad2,
     summarize,
     summary_table,
     term_error,
@@ -50,6 +50,9 @@ TOP_KEYS = {
     "drift_dph",
     "secondary",
     "focal_error_ppm",
+    "misalignment_urad",
+    "camera_time_offset_ms",
+    "secondary_time_offset_ms",
     "camera",
     "unobservable",
     "warnings",
@@ -211,7 +214,7 @@ def test_ned_sigma_and_earth_axis_sigma_match_monte_carlo(seed):
     A = rng.normal(size=(3, 3)) * 0.01
     P = A @ A.T + np.eye(3) * 1e-6
     lat = 0.7
-    sigma = ned_sigma_rad(R, P[None])[0]
+    sigma = np.sqrt(np.diag(ned_covariance_rad2(R, P[None])[0]))
     sigma_u = earth_axis_sigma_rad(R, P[None], lat)[0]
     d = rng.multivariate_normal(np.zeros(3), P, size=20000)
     e_n = attitude_error_n(np.broadcast_to(R, (len(d), 3, 3)), R @ so3.exp(d))
