@@ -85,7 +85,8 @@ def _vec(values: np.ndarray) -> list[float | None]:
 
 
 def _term(estimate, variance, truth, unit: float) -> dict:
-    """``{estimate, sigma, truth}`` in user units: values divided by ``unit``."""
+    """``{estimate, sigma, truth}`` in user units: values divided by ``unit``; the truth is
+    None when it is not given (None, or NaN throughout: unknown, never 0)."""
     estimate = np.asarray(estimate, dtype=float) / unit
     sigma = np.sqrt(np.maximum(np.asarray(variance, dtype=float), 0.0)) / unit
     scalar = estimate.ndim == 0
@@ -93,7 +94,9 @@ def _term(estimate, variance, truth, unit: float) -> dict:
     return {
         "estimate": pack(estimate),
         "sigma": pack(sigma),
-        "truth": None if truth is None else pack(np.asarray(truth, dtype=float) / unit),
+        "truth": None
+        if truth is None or not np.isfinite(truth).any()
+        else pack(np.asarray(truth, dtype=float) / unit),
     }
 
 

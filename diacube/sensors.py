@@ -113,12 +113,17 @@ class SensorSpec:
 
     @classmethod
     def from_metadata(cls, record: dict[str, str], where: str = "") -> "SensorSpec":
-        """Inverse of :meth:`to_metadata`; missing keys take defaults, unknown keys fail."""
+        """Inverse of :meth:`to_metadata`; missing keys take defaults (per sensor role, see
+        :data:`ROLE_DEFAULTS`), unknown keys fail."""
         kwargs = _parse_record(cls, record, where, "diacube.sensors")
-        for name, sub in (("primary", GyroSpec), ("secondary", GyroSpec), ("camera", CameraSpec)):
+        for name, default in ROLE_DEFAULTS.items():
             if name in kwargs:
-                kwargs[name] = _sub_dataclass(sub, kwargs[name], where, f"diacube.sensors.{name}")
-        for name in ("secondary_axis_b", "R_bc", "initial_q_nb_wxyz"):
+                kwargs[name] = _sub_dataclass(
+                    default, kwargs[name], where, f"diacube.sensors.{name}"
+                )
+        if "R_bc" in kwargs:
+            kwargs["R_bc"] = parse_R_bc(kwargs["R_bc"], where)
+        for name in ("secondary_axis_b", "initial_q_nb_wxyz"):
             if kwargs.get(name) is not None:
                 kwargs[name] = np.asarray(kwargs[name], dtype=float)
         try:
@@ -163,11 +168,42 @@ class SensorErrors:
 
     @classmethod
     def from_metadata(cls, record: dict[str, str], where: str = "") -> "SensorErrors":
+        """Inverse of :meth:`to_metadata`; a missing key is unknown (NaN), never zero."""
         kwargs = _parse_record(cls, record, where, "diacube.truth")
+        for f in dataclasses.fields(cls):
+            if f.name not in kwargs:
+                shape = np.shape(getattr(_ZERO_ERRORS, f.name))
+                kwargs[f.name] = np.full(shape, np.nan) if shape else float("nan")
+            elif kwargs[f.name] is None:
+                kwargs[f.name] = float("nan")
         try:
             return cls(**kwargs)
         except (TypeError, ValueError) as exc:
             raise LogFormatError(str(exc), where, "diacube.truth") from exc
+
+
+_ZERO_ERRORS = SensorErrors(scale_factor_ppm=np.zeros(3), drift_dph=np.zeros(3))
+
+ROLE_DEFAULTS = {"primary": MEMS_TRIAD, "secondary": HRG_SECONDARY, "camera": CameraSpec()}
+"""Data sheet of each sensor role: what a partial ``diacube.sensors.<role>`` record falls
+back to for the fields it does not give."""
+
+
+def parse_R_bc(value, where: str = "") -> np.ndarray:
+    """``R_bc`` of a sensor record: a 3x3 nested list or a flat row-major 9-list (like a
+    CameraInfo ``k``); anything else is a LogFormatError naming the expected shapes."""
+    try:
+        R = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        R = None
+    if R is None or R.shape not in ((3, 3), (9,)):
+        got = "a non-numeric value" if R is None else f"shape {list(R.shape)}"
+        raise LogFormatError(
+            f"expected a 3x3 nested list or a flat row-major list of 9 numbers, got {got}",
+            where,
+            "diacube.sensors.R_bc",
+        )
+    return R.reshape(3, 3)
 
 
 def override_spec(spec: SensorSpec, overrides: dict[str, dict[str, float]]) -> SensorSpec:
@@ -210,11 +246,12 @@ def _parse_record(cls, record: dict[str, str], where: str, name: str) -> dict:
     return kwargs
 
 
-def _sub_dataclass(cls, values, where: str, name: str):
+def _sub_dataclass(default, values, where: str, name: str):
+    """``default`` (the role's data sheet) with the fields of ``values`` replaced."""
     if not isinstance(values, dict):
         raise LogFormatError("expected a JSON object", where, name)
-    known = {f.name for f in dataclasses.fields(cls)}
+    known = {f.name for f in dataclasses.fields(default)}
     unknown = set(values) - known
     if unknown:
         raise LogFormatError(f"unknown key {min(unknown)!r}", where, name)
-    return cls(**values)
+    return dataclasses.replace(default, **values)

@@ -67,8 +67,17 @@ def _camera_info_msg(cam: CameraFrames, t_ns: int) -> dict:
     }
 
 
+INTERLEAVE_WINDOW_S = 1.0
+"""Streams are written window by window of this many seconds of log time, every topic's
+samples of a window before the next window, so the file's chunks follow time and a file
+cut anywhere keeps every stream up to the cut."""
+
+
 def write_log(path: str | os.PathLike, log: Log, topics: TopicMap | None = None) -> None:
     """Write ``log`` to ``path`` (atomic: nothing at ``path`` if anything fails).
+
+    Messages of all topics are interleaved by time in windows of
+    :data:`INTERLEAVE_WINDOW_S` (metadata records come first).
 
     Args:
         path: output .mcap file.
@@ -86,62 +95,114 @@ def write_log(path: str | os.PathLike, log: Log, topics: TopicMap | None = None)
                 "diacube.source",
                 {"skipped": json.dumps(log.skipped), "warnings": json.dumps(list(log.warnings))},
             )
-        if log.primary is not None and tm.primary:
-            w.write_stamped(
+        streams = _stamped_streams(log, tm)
+        images = _image_writer(w, log, tm)
+        window_ns = int(INTERLEAVE_WINDOW_S * 1e9)
+        done = [0] * len(streams)
+        while True:
+            pending = [int(s[2][k]) for s, k in zip(streams, done, strict=True) if k < len(s[2])]
+            if images is not None and images.next < len(images.t_ns):
+                pending.append(int(images.t_ns[images.next]))
+            if not pending:
+                return
+            end_ns = min(pending) + window_ns
+            for i, (topic, schema, t_ns, frame, values) in enumerate(streams):
+                hi = int(np.searchsorted(t_ns, end_ns, side="left"))
+                if hi > done[i]:
+                    w.write_stamped(topic, schema, t_ns[done[i] : hi], frame, values[done[i] : hi])
+                    done[i] = hi
+            if images is not None:
+                images.write_until(end_ns)
+
+
+def _stamped_streams(log: Log, tm: TopicMap) -> list[tuple]:
+    """(topic, schema, stamps_ns, frame_id, values) of every "header + float64" stream."""
+    out = []
+    if log.primary is not None and tm.primary:
+        out.append(
+            (
                 tm.primary,
                 ros2_schemas.IMU,
                 stamps_ns(log.primary.t_s, log.t0_ns),
                 FRAME_BODY,
                 imu_values(log.primary.omega_b_radps),
             )
-        if log.secondary is not None and tm.secondary:
-            n = len(log.secondary.t_s)
-            vec = np.zeros((n, 3))
-            vec[:, 0] = log.secondary.omega_h_radps
-            w.write_stamped(
+        )
+    if log.secondary is not None and tm.secondary:
+        vec = np.zeros((len(log.secondary.t_s), 3))
+        vec[:, 0] = log.secondary.omega_h_radps
+        out.append(
+            (
                 tm.secondary,
                 ros2_schemas.VECTOR3_STAMPED,
                 stamps_ns(log.secondary.t_s, log.t0_ns),
                 FRAME_SECONDARY,
                 vec,
             )
-        if log.camera is not None and len(log.camera.t_s):
-            t_cam = stamps_ns(log.camera.t_s, log.t0_ns).tolist()
-            if tm.camera_info:
-                w.write(
-                    tm.camera_info,
-                    ros2_schemas.CAMERA_INFO,
-                    _camera_info_msg(log.camera, t_cam[0]),
-                    t_cam[0],
-                )
-            if tm.camera_image:
-                for t, data, fmt in zip(t_cam, log.camera.data, log.camera.format, strict=True):
-                    msg = {"header": header(t, FRAME_CAMERA), "format": fmt, "data": bytes(data)}
-                    w.write(tm.camera_image, ros2_schemas.COMPRESSED_IMAGE, msg, t)
-        if log.truth is not None:
-            t_truth = stamps_ns(log.truth.t_s, log.t0_ns)
-            if tm.truth_attitude:
-                q = quat_wxyz_from_matrix(log.truth.R_nb)
-                w.write_stamped(
+        )
+    if log.truth is not None:
+        t_truth = stamps_ns(log.truth.t_s, log.t0_ns)
+        if tm.truth_attitude:
+            q = quat_wxyz_from_matrix(log.truth.R_nb)
+            out.append(
+                (
                     tm.truth_attitude,
                     ros2_schemas.QUATERNION_STAMPED,
                     t_truth,
                     FRAME_NED,
                     q[:, [1, 2, 3, 0]],
                 )
-            if tm.truth_angular_velocity:
-                w.write_stamped(
+            )
+        if tm.truth_angular_velocity:
+            out.append(
+                (
                     tm.truth_angular_velocity,
                     ros2_schemas.VECTOR3_STAMPED,
                     t_truth,
                     FRAME_BODY,
                     log.truth.omega_b_radps,
                 )
-            if log.truth.b_g_radps is not None and tm.truth_gyro_bias:
-                w.write_stamped(
+            )
+        if log.truth.b_g_radps is not None and tm.truth_gyro_bias:
+            out.append(
+                (
                     tm.truth_gyro_bias,
                     ros2_schemas.VECTOR3_STAMPED,
                     t_truth,
                     FRAME_BODY,
                     log.truth.b_g_radps,
                 )
+            )
+    return out
+
+
+class _ImageWriter:
+    """Camera frames written in time order, CameraInfo once before the first frame."""
+
+    def __init__(self, w: Ros2McapWriter, cam: CameraFrames, t0_ns: int, tm: TopicMap):
+        self.w, self.cam, self.tm = w, cam, tm
+        self.t_ns = stamps_ns(cam.t_s, t0_ns)
+        self.next = 0
+
+    def write_until(self, end_ns: int) -> None:
+        while self.next < len(self.t_ns) and self.t_ns[self.next] < end_ns:
+            k, t = self.next, int(self.t_ns[self.next])
+            if k == 0 and self.tm.camera_info:
+                info = _camera_info_msg(self.cam, t)
+                self.w.write(self.tm.camera_info, ros2_schemas.CAMERA_INFO, info, t)
+            if self.tm.camera_image:
+                msg = {
+                    "header": header(t, FRAME_CAMERA),
+                    "format": self.cam.format[k],
+                    "data": bytes(self.cam.data[k]),
+                }
+                self.w.write(self.tm.camera_image, ros2_schemas.COMPRESSED_IMAGE, msg, t)
+            self.next += 1
+
+
+def _image_writer(w: Ros2McapWriter, log: Log, tm: TopicMap) -> _ImageWriter | None:
+    if log.camera is None or not len(log.camera.t_s):
+        return None
+    if not (tm.camera_info or tm.camera_image):
+        return None
+    return _ImageWriter(w, log.camera, log.t0_ns, tm)
