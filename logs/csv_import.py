@@ -9,18 +9,25 @@ not numeric has a header. Conversions (:class:`CsvFormat`):
 - gyro: rad/s, deg/s, or raw counts with ``omega = (counts - offset) * scale`` rad/s;
 - irregular sampling is kept as recorded (no resampling).
 
+Unit checks: a gyro column whose header names a unit (``(deg/s)``, ``[rad/s]``, ``dps``, ...)
+other than ``gyro_unit`` is an error naming the column; rates in rad/s whose quietest second
+is far noisier than any gyro (:data:`SUSPICIOUS_STATIC_STD_RADPS`) or far above Earth rate
+(:data:`SUSPICIOUS_STATIC_RATE_RADPS`) give a warning that the file may be in deg/s.
+
 Rows with a non-numeric or non-finite value are skipped and counted in
 ``Log.skipped["<file name>: non-numeric or non-finite value"]``; rows whose time does not increase are
 skipped and counted too. The sensor record is the default one with the measured median rate
 (a CSV carries no data sheet; ``diacube allan`` estimates the noise terms).
 """
 
+import re
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from diacube.errors import LogFormatError
+from diacube.frames import OMEGA_E_RADPS
 from diacube.logs.reader import choose_t0_ns, stream_stats
 from diacube.sensors import SensorSpec
 from diacube.streams import Log, PrimaryGyro
@@ -28,6 +35,22 @@ from diacube.units import DEG
 
 TIME_UNITS_NS = {"s": 1e9, "ms": 1e6, "us": 1e3, "ns": 1.0}
 GYRO_UNITS = ("rad/s", "deg/s", "counts")
+
+HEADER_UNITS = {
+    "deg/s": re.compile(r"(?i)deg(ree)?s?\s*/\s*s(ec)?\b|(?<![a-z])dps(?![a-z])|°\s*/\s*s"),
+    "rad/s": re.compile(r"(?i)rad(ian)?s?\s*/\s*s(ec)?\b|(?<![a-z])rps(?![a-z])"),
+}
+"""Unit names recognised in a gyro column's header."""
+
+QUIET_WINDOW_S = 1.0
+"""Window of the magnitude check: the quietest (lowest-variance) second of the file."""
+SUSPICIOUS_STATIC_STD_RADPS = 0.02
+"""Rate standard deviation (rad/s, about 1.1 deg/s) of the quietest second above which
+rad/s is suspicious: a MEMS gyro's sample noise is ~0.003 rad/s, a deg/s file read as
+rad/s shows 57x its noise."""
+SUSPICIOUS_STATIC_RATE_RADPS = 0.3
+"""Mean rate (rad/s, about 17 deg/s, 4000x Earth rate) of the quietest second above which
+rad/s is suspicious (uncalibrated MEMS biases reach ~0.08 rad/s)."""
 
 
 @dataclass(frozen=True)
@@ -141,6 +164,8 @@ def read_gyro_csv(path: str | Path, fmt: CsvFormat) -> Log:
         t_ns = np.array([int(s) for s in t_text], np.int64)
     else:
         t_ns = np.rint(np.array(t_text, float) * TIME_UNITS_NS[fmt.time_unit]).astype(np.int64)
+    if names is not None:
+        _check_header_units([names[i] for i in i_g], fmt.gyro_unit, where)
     raw = np.array(g_vals, float)
     if fmt.gyro_unit == "deg/s":
         omega = raw * DEG
@@ -170,6 +195,8 @@ def read_gyro_csv(path: str | Path, fmt: CsvFormat) -> Log:
             f"median rate {stats.rate_hz:.3f} Hz"
         )
     ]
+    if fmt.gyro_unit == "rad/s":
+        warnings += _magnitude_warnings(path.name, t_ns, omega)
     dt = np.diff(t_ns)
     if len(dt) and dt.max() > 1.05 * dt.min():
         warnings.append(
@@ -184,3 +211,49 @@ def read_gyro_csv(path: str | Path, fmt: CsvFormat) -> Log:
         t0_ns=t0,
         warnings=tuple(warnings),
     )
+
+
+def header_unit(column_name: str) -> str | None:
+    """The gyro unit a column header names ('deg/s' or 'rad/s'), or None."""
+    found = [unit for unit, pattern in HEADER_UNITS.items() if pattern.search(column_name)]
+    return found[0] if len(found) == 1 else None
+
+
+def _check_header_units(columns: list[str], gyro_unit: str, where: str) -> None:
+    if gyro_unit == "counts":
+        return
+    for name in columns:
+        unit = header_unit(name)
+        if unit is not None and unit != gyro_unit:
+            raise LogFormatError(
+                f"column {name!r} says {unit} but the gyro unit is {gyro_unit}: "
+                f"pass --gyro-unit {unit}",
+                where,
+                "--gyro-unit",
+            )
+
+
+def _magnitude_warnings(name: str, t_ns: np.ndarray, omega: np.ndarray) -> list[str]:
+    """A warning when even the quietest second of rad/s rates looks like deg/s."""
+    t_s = (t_ns - t_ns[0]) / 1e9
+    window = np.floor(t_s / QUIET_WINDOW_S).astype(np.int64)
+    starts = np.flatnonzero(np.diff(window, prepend=-1))
+    counts = np.diff(np.append(starts, len(t_s)))
+    full = counts >= max(10, int(np.median(counts)) // 2)
+    if not full.any():
+        return []
+    best = None
+    for start, count in zip(starts[full], counts[full], strict=True):
+        chunk = omega[start : start + count]
+        std = float(chunk.std(axis=0).max())
+        if best is None or std < best[0]:
+            best = (std, float(np.abs(chunk.mean(axis=0)).max()), t_s[start])
+    std, mean, t_start = best
+    if std <= SUSPICIOUS_STATIC_STD_RADPS and mean <= SUSPICIOUS_STATIC_RATE_RADPS:
+        return []
+    line = (
+        f"{name}: the quietest second (t = {t_start:.1f} s) has rate std {std:.3g} rad/s and "
+        f"mean {mean:.3g} rad/s, far above a gyro's noise and Earth rate "
+        f"({OMEGA_E_RADPS:.3g} rad/s): if the file is in deg/s, pass --gyro-unit deg/s"
+    )
+    return [line]

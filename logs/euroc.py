@@ -30,6 +30,11 @@ Mapping:
   per-sample gyro bias ``b_w`` as ``Truth.b_g_radps`` (EuRoC's ``w_true = w_meas - b_w`` is
   the diacube correction convention) and ``SensorErrors.drift_dph`` = its mean. EuRoC gives
   no scale factor, misalignment, secondary or focal truth: those fields are NaN (unknown).
+- initial attitude (ground truth present): the truth attitude at the first imu0 sample,
+  slerped when the truth covers it; when the truth starts later, its first pose carried
+  back over the gap with the bias-corrected gyro,
+  ``R_nb(t_0) = R_nb(t_gt) (prod_k Exp((omega_k - b_w) dt_k))^T`` over the imu0 samples
+  before ``t_gt`` (Earth rate neglected over the gap), with a warning naming the gap.
 """
 
 from pathlib import Path
@@ -37,7 +42,13 @@ from pathlib import Path
 import numpy as np
 
 from diacube.errors import LogFormatError
-from diacube.frames import matrix_from_quat_wxyz, so3_log
+from diacube.frames import (
+    exp_one,
+    matrix_from_quat_wxyz,
+    quat_wxyz_from_matrix,
+    rotation_interpolator,
+    so3_log,
+)
 from diacube.logs.reader import choose_t0_ns
 from diacube.sensors import CameraSpec, GyroSpec, SensorErrors, SensorSpec
 from diacube.streams import CameraFrames, CameraInfo, Log, PrimaryGyro, Truth
@@ -153,15 +164,19 @@ def import_euroc(folder: str | Path) -> Log:
             camera = CameraFrames(
                 (t_cam - t0) / 1e9, tuple(blobs), tuple(["png"] * len(blobs)), info
             )
+    truth = None
+    q0_nb = None
+    if truth_raw is not None:
+        truth = _truth(truth_raw, t0)
+        t_imu_s = (t_imu - t0) / 1e9
+        q0_nb = quat_wxyz_from_matrix(_initial_attitude(truth, t_imu_s, gyro, warnings))
     spec = SensorSpec(
         primary=primary_spec,
         camera=camera_spec,
         R_bc=R_bc,
         latitude_deg=EUROC_LATITUDE_DEG,
+        initial_q_nb_wxyz=q0_nb,
     )
-    truth = None
-    if truth_raw is not None:
-        truth = _truth(truth_raw, t0)
     return Log(
         sensors=spec,
         primary=PrimaryGyro((t_imu - t0) / 1e9, gyro),
@@ -255,3 +270,24 @@ def _truth(raw, t0: int) -> Truth:
         focal_error_ppm=float("nan"),
     )
     return Truth((t_ns - t0) / 1e9, R_nb, omega, errors, b_w)
+
+
+def _initial_attitude(
+    truth: Truth, t_imu_s: np.ndarray, gyro_radps: np.ndarray, warnings: list
+) -> np.ndarray:
+    """``R_nb`` at the first imu0 sample from the ground truth (module docstring)."""
+    t_first = t_imu_s[0]
+    if t_first >= truth.t_s[0] or len(truth.t_s) < 2:
+        t_query = max(t_first, truth.t_s[0])
+        return rotation_interpolator(truth.t_s, truth.R_nb)(np.array([t_query]))[0]
+    before = np.flatnonzero(t_imu_s < truth.t_s[0])
+    t_edges = np.append(t_imu_s[before], truth.t_s[0])
+    b_w = truth.b_g_radps[0] if truth.b_g_radps is not None else np.zeros(3)
+    delta = np.eye(3)
+    for k, dt in zip(before, np.diff(t_edges), strict=True):
+        delta = delta @ exp_one((gyro_radps[k] - b_w) * dt)
+    warnings.append(
+        f"ground truth starts {truth.t_s[0] - t_first:.3f} s after imu0: initial attitude "
+        "carried back from its first pose with the bias-corrected gyro"
+    )
+    return truth.R_nb[0] @ delta.T
