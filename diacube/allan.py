@@ -11,6 +11,10 @@ fitted by :func:`fit_noise`:
 - angle random walk N: slope -1/2, ``ADEV(tau) = N / sqrt(tau)``, N read at tau = 1 s;
 - bias instability B: the floor (slope 0), ``min ADEV = sqrt(2 ln 2 / pi) B = 0.664 B``;
 - rate random walk K: slope +1/2, ``ADEV(tau) = K sqrt(tau / 3)``, K read at tau = 3 s.
+
+The Allan deviation describes a gyro at rest: :func:`moving_windows` finds the windows of a
+record where the rate changes by more than its noise explains (motion), which the analysis
+must leave out.
 """
 
 from dataclasses import dataclass
@@ -28,6 +32,62 @@ MIN_DOMINANT_TAUS = 3
 """A fitted term counts as identified when it dominates the fit at this many taus."""
 MIN_CLUSTERS = 20
 """Default largest tau: N / MIN_CLUSTERS samples (at least 20 independent clusters)."""
+
+
+MOTION_WINDOW_S = 1.0
+"""Window of the motion test, s."""
+MOTION_SIGMAS = 10.0
+"""A window moves when its mean rate departs from the record's median by more than this many
+standard errors of its white noise (and more than MOTION_FLOOR_RADPS)."""
+MOTION_FLOOR_RADPS = 0.2 * np.pi / 180.0
+"""Smallest departure (0.2 deg/s) taken as motion, above MEMS bias wander over a record."""
+MOTION_STD_RATIO = 3.0
+"""A window also moves when its rate standard deviation exceeds this multiple of the white
+sample noise (a back-and-forth motion whose mean stays put)."""
+
+
+def moving_windows(
+    t_s: np.ndarray, rate: np.ndarray, t_start_s: float, window_s: float = MOTION_WINDOW_S
+) -> tuple[np.ndarray, float]:
+    """Indices ``floor((t - t_start) / window_s)`` of the windows in which the gyro moves.
+
+    The white sample noise is ``sigma = median_w std(diff(rate_w)) / sqrt(2)`` (first
+    differences cancel a slow rate); a window w with n_w samples moves when, on any axis,
+    ``|mean_w - median_w(mean_w)| > max(MOTION_SIGMAS sigma / sqrt(n_w), MOTION_FLOOR_RADPS)``
+    or ``std_w > max(MOTION_STD_RATIO sigma, MOTION_FLOOR_RADPS)``.
+
+    Args:
+        t_s: sample times, s, (N,), increasing.
+        rate: rates, rad/s, (N,) or (N, k).
+        t_start_s: time of window 0, s.
+        window_s: window length, s.
+
+    Returns:
+        ``(indices, peak_radps)``: sorted moving window indices and the largest departure of
+        a window mean from the median, rad/s.
+    """
+    x = np.asarray(rate, dtype=float)
+    x = x[:, None] if x.ndim == 1 else x
+    window = np.floor((np.asarray(t_s) - t_start_s) / window_s).astype(np.int64)
+    starts = np.flatnonzero(np.diff(window, prepend=window[0] - 1))
+    ends = np.append(starts[1:], len(window))
+    keep = (ends - starts) >= 3
+    starts, ends = starts[keep], ends[keep]
+    if len(starts) == 0:
+        return np.zeros(0, np.int64), 0.0
+    means = np.array([x[a:b].mean(axis=0) for a, b in zip(starts, ends, strict=True)])
+    stds = np.array([x[a:b].std(axis=0) for a, b in zip(starts, ends, strict=True)])
+    diff_std = np.array(
+        [np.diff(x[a:b], axis=0).std(axis=0) for a, b in zip(starts, ends, strict=True)]
+    )
+    sigma = np.median(diff_std, axis=0) / np.sqrt(2.0)
+    n = (ends - starts)[:, None]
+    departure = np.abs(means - np.median(means, axis=0))
+    bound = np.maximum(MOTION_SIGMAS * sigma / np.sqrt(n), MOTION_FLOOR_RADPS)
+    moving = (departure > bound).any(axis=1) | (
+        stds > np.maximum(MOTION_STD_RATIO * sigma, MOTION_FLOOR_RADPS)
+    ).any(axis=1)
+    return window[starts[moving]], float(departure.max())
 
 
 @dataclass(frozen=True)

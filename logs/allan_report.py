@@ -10,6 +10,11 @@ stream (dt spread over 5 %) is analysed as if regular at that rate, with a note 
 :func:`diacube.app.config.load_config` (``diacube smooth --config``): ``arw_dprh``,
 ``bias_instability_dph`` and ``rate_rw_dph_per_rth`` where the curve shows them, each the
 mean over the primary axes; the per-axis figures are in comments.
+
+Motion: the Allan deviation holds for a gyro at rest. Windows of the segment where any gyro
+moves (:func:`diacube.allan.moving_windows`) are left out: the longest static stretch is
+analysed, with a note naming what was dropped, so ``noise.toml`` never holds figures of
+moving data; with no static stretch of MIN_SAMPLES samples the command fails.
 """
 
 import math
@@ -18,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from diacube.allan import NoiseFit, fit_noise, overlapping_adev
+from diacube.allan import MOTION_WINDOW_S, NoiseFit, fit_noise, moving_windows, overlapping_adev
 from diacube.atomic import atomic_path
 from diacube.errors import ConfigError, LogFormatError
 from diacube.streams import Log
@@ -145,7 +150,7 @@ def allan_analysis(log: Log, segment_s: tuple[float, float]) -> AllanAnalysis:
         raise LogFormatError("no gyro stream to analyse", log.source or None)
     notes: list[str] = []
     curves = []
-    lo, hi = segment_s
+    lo, hi = _static_part(streams, segment_s, log.source or None, notes)
     used = [math.inf, -math.inf]
     for sensor, labels, t_s, rates in streams:
         sel = (t_s >= lo) & (t_s <= hi)
@@ -166,6 +171,55 @@ def allan_analysis(log: Log, segment_s: tuple[float, float]) -> AllanAnalysis:
     return AllanAnalysis(log.source, (float(used[0]), float(used[1])), tuple(curves), tuple(notes))
 
 
+def _static_part(
+    streams: list, segment_s: tuple[float, float], where: str | None, notes: list[str]
+) -> tuple[float, float]:
+    """The longest stretch of ``segment_s`` in which no gyro moves (module docstring)."""
+    lo, hi = segment_s
+    t_lo = max(lo, min(t[0] for _, _, t, _ in streams))
+    t_hi = min(hi, max(t[-1] for _, _, t, _ in streams))
+    moving: set[int] = set()
+    peak = 0.0
+    for _, _, t_s, rates in streams:
+        sel = (t_s >= lo) & (t_s <= hi)
+        if np.count_nonzero(sel) < 3:
+            continue
+        idx, departure = moving_windows(t_s[sel], rates[sel], t_lo)
+        moving.update(int(i) for i in idx)
+        peak = max(peak, departure)
+    if not moving:
+        return segment_s
+    n_windows = int(np.floor((t_hi - t_lo) / MOTION_WINDOW_S)) + 1
+    static = np.ones(n_windows, bool)
+    static[[i for i in moving if 0 <= i < n_windows]] = False
+    best = (0, 0)
+    start = None
+    for i, ok in enumerate([*static, False]):
+        if ok and start is None:
+            start = i
+        elif not ok and start is not None:
+            best = max(best, (i - start, start))
+            start = None
+    length, first = best
+    moved = f"the gyros move in {len(moving)} of {n_windows} windows of {MOTION_WINDOW_S:g} s"
+    moved += f" (rate up to {peak * 180.0 / np.pi:.3g} deg/s beyond its noise)"
+    static_lo = t_lo + first * MOTION_WINDOW_S
+    static_hi = min(t_hi, static_lo + length * MOTION_WINDOW_S)
+    rate_hz = max(1.0 / float(np.median(np.diff(t))) for _, _, t, _ in streams)
+    if length == 0 or (static_hi - static_lo) * rate_hz < MIN_SAMPLES:
+        raise LogFormatError(
+            f"{moved}; no static stretch of {MIN_SAMPLES} samples to analyse: the Allan "
+            "deviation needs the gyro at rest (record it static, or pick a static --segment)",
+            where,
+            "--segment",
+        )
+    notes.append(
+        f"{moved}; analysed the longest static stretch t = {static_lo:.3f} .. "
+        f"{static_hi:.3f} s, the moving parts are left out of noise.toml"
+    )
+    return (static_lo, static_hi)
+
+
 def _noise_toml(analysis: AllanAnalysis) -> str:
     lines = [
         (
@@ -174,6 +228,7 @@ def _noise_toml(analysis: AllanAnalysis) -> str:
         ),
         "# Overlapping Allan deviation (IEEE Std 952-1997); values are means over the axes.",
         "# Use with: diacube smooth LOG --config noise.toml",
+        *(f"# note: {line}" for line in analysis.notes),
     ]
     for sensor in ("primary", "secondary"):
         curves = [c for c in analysis.curves if c.sensor == sensor]

@@ -110,3 +110,61 @@ def test_euroc_initial_attitude_from_ground_truth(tmp_path, capsys, gap_s):
     assert q0 is not None
     err_deg = np.linalg.norm(so3_log((matrix_from_quat_wxyz(q0).T @ R0)[None])) / DEG
     assert_allclose(err_deg, 0.0, atol=ATT_TOL_DEG)
+
+
+ARW_REL_TOL = 0.15
+"""Allan fit of the static part vs the configured angle random walk."""
+MOVE_RATE_RADPS = 5.0 * DEG
+"""Rotation rate of the moving part of the test log (a slow hand-held turn)."""
+
+
+def _moving_log(seconds_static: float, seconds_moving: float):
+    import dataclasses
+
+    from diacube.sim.simulate import simulate_log
+
+    log = simulate_log("static", seconds_static + seconds_moving, 2, images=False, progress=False)
+    t = log.primary.t_s
+    moving = (t > seconds_static / 2) & (t < seconds_static / 2 + seconds_moving)
+    omega = log.primary.omega_b_radps.copy()
+    omega[moving, 2] += MOVE_RATE_RADPS * np.sin(np.pi * (t[moving] - t[moving][0]))
+    h = log.secondary.omega_h_radps.copy()
+    moving_h = (log.secondary.t_s > seconds_static / 2) & (
+        log.secondary.t_s < seconds_static / 2 + seconds_moving
+    )
+    h[moving_h] += MOVE_RATE_RADPS
+    primary = dataclasses.replace(log.primary, omega_b_radps=omega)
+    secondary = dataclasses.replace(log.secondary, omega_h_radps=h)
+    return dataclasses.replace(log, primary=primary, secondary=secondary)
+
+
+def test_allan_leaves_moving_parts_out_of_noise_toml(tmp_path, capsys):
+    import tomllib
+
+    from diacube.logs.writer import write_log
+
+    log = _moving_log(240.0, 30.0)
+    path = tmp_path / "m.mcap"
+    write_log(path, log)
+    out = tmp_path / "allan"
+    assert main(["allan", str(path), "-o", str(out), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "the gyros move in 3" in err and "left out of noise.toml" in err
+    toml = (out / "noise.toml").read_text()
+    assert "# note: the gyros move in" in toml
+    noise = tomllib.loads(toml)["sensors"]["primary"]
+    got, want = noise["arw_dprh"], log.sensors.primary.arw_dprh
+    assert abs(got / want - 1.0) < ARW_REL_TOL, f"ARW {got:.4g} vs {want:.4g}"
+
+
+def test_allan_refuses_a_log_without_static_part(tmp_path, capsys):
+    from diacube.logs.writer import write_log
+
+    log = _moving_log(0.2, 60.0)
+    path = tmp_path / "m.mcap"
+    write_log(path, log)
+    out = tmp_path / "allan"
+    assert main(["allan", str(path), "-o", str(out), "--quiet"]) == 2
+    line = _error_line(capsys)
+    assert "the gyros move in" in line and "needs the gyro at rest" in line
+    assert not out.exists()
