@@ -2,9 +2,15 @@
 
 Commands parse flags, call library functions and print; heavy imports stay inside the
 commands so ``diacube --help`` is fast. Errors derived from DiacubeError print as one line
-``error: <file>: <field>: <message>`` and exit with status 2.
+``error: <file>: <field>: <message>`` and exit with status 2, as do bad flags (typer's usage
+errors, also one line). Every output path is checked before any work
+(:func:`diacube.atomic.check_writable`) and every numeric option against its range
+(:func:`_check_range`). Ctrl-C exits with status 130 and one line; outputs are written
+atomically, so nothing partial is left. Help text is plain (no rich markup: config section
+names such as ``[sensors.primary]`` print as written).
 """
 
+import math
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -13,13 +19,28 @@ import typer
 
 from diacube.errors import DiacubeError
 
+try:
+    from typer._click.exceptions import ClickException
+except ImportError:  # typer releases before 0.2x use click itself
+    from click.exceptions import ClickException
+
 app = typer.Typer(
     name="diacube",
     help="Gyro attitude maintenance: primary MEMS triad + secondary gyro + camera.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,
 )
+
+MAX_DURATION_S = 6 * 3600.0
+"""Longest simulated log, s (a 6 h log at 200 Hz holds about 13 M samples per stream)."""
+MAX_SEED = 2**32 - 1
+"""Seeds are in [0, MAX_SEED]."""
+MAX_JOBS = 64
+"""Most worker processes a command accepts."""
+EXIT_INTERRUPTED = 130
+"""Exit status after Ctrl-C (128 + SIGINT)."""
 
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")]
 
@@ -30,8 +51,54 @@ def _set_quiet(quiet: bool) -> None:
     set_quiet(quiet)
 
 
+def _check_range(
+    value: float | None,
+    flag: str,
+    lo: float | None = None,
+    hi: float | None = None,
+    *,
+    lo_open: bool = False,
+    kind: type = float,
+) -> None:
+    """ConfigError naming ``flag`` and its range when ``value`` (if given) is outside
+    ``[lo, hi]`` (``(lo`` with ``lo_open``) or not finite."""
+    from diacube.errors import ConfigError
+    from diacube.validation import describe_range
+
+    if value is None:
+        return
+    meta = {"lo": lo, "hi": hi, "lo_open": lo_open}
+    v = float(value)
+    above = lo is None or v > lo or (v == lo and not lo_open)
+    if not (math.isfinite(v) and above and (hi is None or v <= hi)):
+        accepted = describe_range(meta, kind)
+        if kind is int:
+            accepted = f"an integer in [{lo}, {'inf)' if hi is None else f'{hi}]'}"
+        raise ConfigError(f"expected {accepted}, got {value:g}", field=flag)
+
+
+def _writable(path: Path | None, flag: str, *, folder: bool = False) -> None:
+    from diacube.atomic import check_writable
+
+    if path is not None:
+        check_writable(path, flag, folder=folder)
+
+
+def _version(value: bool) -> None:
+    if value:
+        from importlib.metadata import version
+
+        print(f"diacube {version('diacube')}")
+        raise typer.Exit()
+
+
 @app.callback()
-def _root() -> None:
+def _root(
+    version: Annotated[
+        bool,
+        typer.Option("--version", callback=_version, is_eager=True, help="Print the version."),
+    ] = False,
+) -> None:
     """Gyro attitude maintenance: primary MEMS triad + secondary gyro + camera."""
 
 
@@ -63,8 +130,9 @@ def simulate(
     get_scenario(scenario)
     if output is None:
         raise ConfigError("an output file is required", field="--output")
-    if not duration > 0.0:
-        raise ConfigError(f"must be > 0 s, got {duration}", field="--duration")
+    _check_range(duration, "--duration", 0.0, MAX_DURATION_S, lo_open=True)
+    _check_range(seed, "--seed", 0, MAX_SEED, kind=int)
+    _writable(output, "--output")
 
     from diacube.logs.writer import write_log
     from diacube.sim.simulate import simulate_log
@@ -94,6 +162,7 @@ def bench(
     from diacube.errors import ConfigError
 
     _set_quiet(quiet)
+    _writable(output, "--output")
     topics = available_benches()
     if only:
         wanted = [t.strip() for t in only.split(",") if t.strip()]
@@ -139,19 +208,28 @@ def _console():
     return console if console.is_terminal else Console(width=150)
 
 
-def _print_notes(summary: dict, prefix: str = "") -> None:
-    """The result's warnings (stderr) and one line naming what it cannot observe (stdout)."""
+def _print_notes(summary: dict, prefix: str = "", shown: tuple[str, ...] = ()) -> None:
+    """The result's warnings (stderr, but for those ``shown`` already) and one line naming
+    what it cannot observe (stdout)."""
     for line in summary["warnings"]:
-        print(f"warning: {prefix}{line}", file=sys.stderr)
+        if line not in shown:
+            print(f"warning: {prefix}{line}", file=sys.stderr)
     if summary["unobservable"]:
         print(f"{prefix}unobservable here (priors kept): {', '.join(summary['unobservable'])}")
 
 
-def _check_output_file(path: Path, flag: str) -> None:
-    from diacube.errors import ConfigError
+def _reader_notes(log) -> None:
+    """What ``inspect`` tells about a log, before the work starts: the reader's warnings
+    (topic-mapping hints, truncation) on stderr; no primary gyro is an error carrying the
+    topic-mapping hint."""
+    from diacube.errors import EstimationError
 
-    if path.is_dir():
-        raise ConfigError("is a folder, expected a file", str(path), flag)
+    for line in log.warnings:
+        print(f"warning: {line}", file=sys.stderr)
+    if log.primary is None or len(log.primary.t_s) == 0:
+        hints = [w for w in log.warnings if "--topic" in w]
+        message = "log has no primary gyro samples" + (f"; {hints[0]}" if hints else "")
+        raise EstimationError(message, log.source or None, "primary")
 
 
 def _write_smooth_outputs(output: Path, summary_json: Path | None, result, log, summary) -> None:
@@ -194,11 +272,15 @@ def smooth(
 
     _set_quiet(quiet)
     check_estimators([estimator])
-    _check_output_file(output, "--output")
-    if summary_json is not None:
-        _check_output_file(summary_json, "--summary-json")
+    _writable(output, "--output")
+    _writable(summary_json, "--summary-json")
     prepared = prepare_log(
-        log, config_path=config, topics_path=topics, topic_overrides=topic, progress=not quiet
+        log,
+        config_path=config,
+        topics_path=topics,
+        topic_overrides=topic,
+        progress=not quiet,
+        on_read=_reader_notes,
     )
     if enabled():
         print(f"running {estimator} on {log} ...", file=sys.stderr)
@@ -206,7 +288,7 @@ def smooth(
     summary = summarize(result, prepared.log, str(log))
     _write_smooth_outputs(output, summary_json, result, prepared.log, summary)
     _console().print(summary_table(summary))
-    _print_notes(summary)
+    _print_notes(summary, shown=prepared.log.warnings)
     print(f"estimates: {output}" + (f", summary: {summary_json}" if summary_json else ""))
 
 
@@ -229,12 +311,12 @@ def _compare_outputs(out_dir: Path, prepared, results, summaries) -> None:
         write_report(tmp, prepared.log_path, prepared.log, results, summaries, prepared.rotations)
 
 
-def _print_comparison(summaries: list[dict], title: str) -> None:
+def _print_comparison(summaries: list[dict], title: str, shown: tuple[str, ...] = ()) -> None:
     from diacube.app.summary import comparison_table
 
     _console().print(comparison_table(summaries, title))
     for s in summaries:
-        _print_notes(s, prefix=f"{s['estimator']}: ")
+        _print_notes(s, prefix=f"{s['estimator']}: ", shown=shown)
 
 
 @app.command()
@@ -265,15 +347,24 @@ def compare(
 
     _set_quiet(quiet)
     names = _estimator_names(estimators)
+    _check_range(jobs, "--jobs", 1, MAX_JOBS, kind=int)
     check_output_dir(output)
+    _writable(output, "--output", folder=True)
     prepared = prepare_log(
-        log, config_path=config, topics_path=topics, topic_overrides=topic, progress=not quiet
+        log,
+        config_path=config,
+        topics_path=topics,
+        topic_overrides=topic,
+        progress=not quiet,
+        on_read=_reader_notes,
     )
     names = names or applicable_estimators(prepared.log)
     results = run_estimators(names, prepared, jobs)
     summaries = [summarize(r, prepared.log, str(log)) for r in results]
     _compare_outputs(output, prepared, results, summaries)
-    _print_comparison(summaries, f"{Path(log).name}: {len(names)} estimators")
+    _print_comparison(
+        summaries, f"{Path(log).name}: {len(names)} estimators", shown=prepared.log.warnings
+    )
     print(f"report: {output / 'report.md'}")
 
 
@@ -302,15 +393,16 @@ def demo(
     )
     from diacube.app.summary import summarize, summary_table
     from diacube.atomic import atomic_path
-    from diacube.errors import ConfigError
     from diacube.logs.writer import write_log
     from diacube.progress import enabled
     from diacube.sim.simulate import simulate_log
 
     _set_quiet(quiet)
-    if not duration > 0:
-        raise ConfigError(f"must be positive, got {duration:g}", field="--duration")
+    _check_range(duration, "--duration", 0.0, MAX_DURATION_S, lo_open=True)
+    _check_range(seed, "--seed", 0, MAX_SEED, kind=int)
+    _check_range(jobs, "--jobs", 1, MAX_JOBS, kind=int)
     check_output_dir(output)
+    _writable(output, "--output", folder=True)
     log_path = output / f"{DEMO_SCENARIO}.mcap"
     if enabled():
         print(f"simulating {DEMO_SCENARIO}, {duration:g} s with images ...", file=sys.stderr)
@@ -359,6 +451,8 @@ CsvDelimiter = Annotated[str, typer.Option("--delimiter", help="Field separator,
 def _csv_format(time_column, time_unit, gyro, gyro_unit, scale, offset, delimiter):
     from diacube.logs.csv_import import CsvFormat, parse_column
 
+    _check_range(scale, "--scale", 0.0, lo_open=True)
+    _check_range(offset, "--offset")
     columns = tuple(parse_column(c) for c in gyro.split(","))
     if len(columns) != 3:
         from diacube.errors import ConfigError
@@ -390,7 +484,9 @@ def inspect(
 
 
 import_app = typer.Typer(
-    help="Import third-party recordings as diacube MCAP logs.", no_args_is_help=True
+    help="Import third-party recordings as diacube MCAP logs.",
+    no_args_is_help=True,
+    rich_markup_mode=None,
 )
 app.add_typer(import_app, name="import")
 
@@ -406,7 +502,7 @@ def import_euroc_cmd(
     from diacube.logs.writer import write_log
 
     _set_quiet(quiet)
-    _check_output_file(output, "--output")
+    _writable(output, "--output")
     log = import_euroc(folder)
     write_log(output, log)
     _print_import(log, output)
@@ -430,7 +526,7 @@ def import_csv_cmd(
     from diacube.logs.writer import write_log
 
     _set_quiet(quiet)
-    _check_output_file(output, "--output")
+    _writable(output, "--output")
     fmt = _csv_format(time_column, time_unit, gyro, gyro_unit, scale, offset, delimiter)
     log = read_gyro_csv(file, fmt)
     write_log(output, log)
@@ -483,10 +579,7 @@ def allan(
     from diacube.logs.topics import resolve_topic_map
 
     _set_quiet(quiet)
-    if output.exists() and not output.is_dir():
-        from diacube.errors import ConfigError
-
-        raise ConfigError("exists and is not a folder", str(output), "--output")
+    _writable(output, "--output", folder=True)
     window = parse_segment(segment)
     if log.is_dir() or log.suffix.lower() == ".mcap":
         data = read_log(log, resolve_topic_map(topics, topic))
@@ -509,6 +602,8 @@ def frontend(
     config: Annotated[
         Path | None, typer.Option("--config", help="Run config TOML ([frontend] section).")
     ] = None,
+    topics: TopicsPath = None,
+    topic: TopicOverrides = None,
     quiet: Quiet = False,
 ) -> None:
     """Run the image frontend alone: relative rotations, confidence and reasons as MCAP,
@@ -523,16 +618,24 @@ def frontend(
     from diacube.app.frontend_plot import plot_rotations
     from diacube.errors import EstimationError
     from diacube.frontend.pipeline import FrontendTiming, run_frontend
-    from diacube.logs.reader import read_log
+    from diacube.logs.reader import read_log_scan
     from diacube.logs.rotations_mcap import write_rotations_mcap
+    from diacube.logs.topics import resolve_topic_map
     from diacube.testing import truth_attitude_at
     from diacube.units import DEG, PPM
 
     _set_quiet(quiet)
+    _writable(output, "--output")
+    _writable(output.with_suffix(".png"), "--output")
     run_config = load_config(config) if config is not None else RunConfig()
-    data = read_log(log)
+    topic_map = resolve_topic_map(topics, topic)
+    data, scan = read_log_scan(log, topic_map)
+    for line in data.warnings:
+        print(f"warning: {line}", file=sys.stderr)
     if data.camera is None:
-        raise EstimationError("log has no camera frames", str(log), "/camera/image/compressed")
+        raise EstimationError(
+            "log has no camera frames" + _camera_hint(scan), str(log), topic_map.camera_image
+        )
     timing = FrontendTiming()
     rotations = run_frontend(data.camera, run_config.frontend, progress=not quiet, timing=timing)
     errors = None
@@ -562,16 +665,51 @@ def frontend(
     print(f"rotations: {output}, plot: {plot}")
 
 
+def _camera_hint(scan) -> str:
+    """'; CompressedImage topics in the log: ... (map one with --topic camera_image=...)'."""
+    images = sorted(
+        name
+        for name, data in scan.topics.items()
+        if (data.schema_name or "").endswith("CompressedImage")
+    )
+    if not images:
+        return ""
+    return (
+        f"; CompressedImage topics in the log: {', '.join(images)} "
+        f"(map one with --topic camera_image={images[0]})"
+    )
+
+
+def _command_name(argv: list[str]) -> str:
+    words = [a for a in argv if not a.startswith("-")][:2]
+    if words[:1] == ["import"]:
+        return " ".join(words)
+    return words[0] if words else ""
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point: run the app, turn DiacubeError into a one-line error and exit code 2."""
+    """Entry point: run the app; DiacubeError and bad flags become one line and exit code 2,
+    Ctrl-C one line and exit code 130."""
+    argv = sys.argv[1:] if argv is None else list(argv)
     try:
-        app(args=argv, prog_name="diacube")
+        code = app(args=argv, prog_name="diacube", standalone_mode=False)
     except SystemExit as exc:
-        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
     except DiacubeError as exc:
         print(f"error: {exc.one_line()}", file=sys.stderr)
         return 2
-    return 0
+    except ClickException as exc:
+        print(f"error: {' '.join(exc.format_message().split())}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        code = EXIT_INTERRUPTED
+    if code == EXIT_INTERRUPTED:
+        name = _command_name(argv)
+        print(
+            f"interrupted: diacube {name}: stopped by Ctrl-C, no output written".replace("  ", " "),
+            file=sys.stderr,
+        )
+    return code if isinstance(code, int) else 0
 
 
 if __name__ == "__main__":

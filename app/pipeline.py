@@ -11,9 +11,10 @@ import contextlib
 import dataclasses
 import os
 import shutil
+import signal
 import tempfile
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -85,6 +86,7 @@ def prepare_log(
     topics_path: str | Path | None = None,
     topic_overrides: Sequence[str] | None = None,
     progress: bool = True,
+    on_read: Callable[[Log], None] | None = None,
 ) -> PreparedLog:
     """Read the config and the log, apply the sensor overrides, run the frontend (cached).
 
@@ -94,6 +96,8 @@ def prepare_log(
         topics_path: topic map file (TOML/YAML), see :mod:`diacube.logs.topics`.
         topic_overrides: ``role=/name`` items (``--topic``).
         progress: show the frontend's progress.
+        on_read: called with the log as read (sensor overrides applied), before the
+            frontend runs (the CLI prints the reader's warnings there).
 
     Raises:
         ConfigError, LogFormatError: one-line user errors.
@@ -107,6 +111,8 @@ def prepare_log(
         raise LogFormatError("file not found", str(log_path))
     log = read_log(log_path, topics=topics)
     log = dataclasses.replace(log, sensors=config.apply_sensor_overrides(log.sensors))
+    if on_read is not None:
+        on_read(log)
     rotations = None
     if log.camera is not None and len(log.camera.t_s) > 1:
         from diacube.frontend.cache import load_or_run
@@ -146,6 +152,7 @@ def _init_worker(log: Log, rotations: RelativeRotations | None, config: RunConfi
     from diacube.progress import set_quiet
 
     global _worker_inputs
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
     set_quiet(True)
     _worker_inputs = (log, rotations, config)
 
@@ -210,6 +217,8 @@ def run_estimators(
         except BaseException:
             for future in futures:
                 future.cancel()
+            for process in list(getattr(pool, "_processes", {}).values()):
+                process.terminate()  # do not wait for running estimators
             raise
     return [results[name] for name in names]
 

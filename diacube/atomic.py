@@ -35,3 +35,45 @@ def atomic_path(target: str | os.PathLike) -> Iterator[Path]:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def check_writable(target: str | os.PathLike, flag: str, *, folder: bool = False) -> Path:
+    """Fail before any work when ``target`` cannot be written (ConfigError naming ``flag``).
+
+    A file target must not be a folder and its folder must exist and accept a new file; a
+    folder target (``folder=True``) must be a folder if it exists, else its parent must.
+    Writability is probed by creating and removing a temporary file (permission bits do not
+    tell for root, read-only mounts or pseudo file systems such as /proc).
+
+    Args:
+        target: the output path given by the user.
+        flag: the option naming it, for the message ('--output').
+        folder: the target is a folder the command fills.
+
+    Returns:
+        ``target`` as a Path.
+    """
+    from diacube.errors import ConfigError
+
+    target = Path(target)
+    if folder:
+        if target.exists() and not target.is_dir():
+            raise ConfigError("exists and is not a folder", str(target), flag)
+        home = target if target.is_dir() else target.parent
+    else:
+        if target.is_dir():
+            raise ConfigError("is a folder, expected a file", str(target), flag)
+        home = target.parent
+    home = home if str(home) else Path(".")
+    if not home.is_dir():
+        raise ConfigError(f"folder {str(home)!r} does not exist", str(target), flag)
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".diacube-probe.", dir=home)
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise ConfigError(
+            f"folder {str(home)!r} is not writable ({reason})", str(target), flag
+        ) from exc
+    os.close(fd)
+    os.unlink(probe)
+    return target
