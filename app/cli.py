@@ -208,12 +208,27 @@ def _console():
     return console if console.is_terminal else Console(width=150)
 
 
+def _summarize(result, prepared, log_path: str) -> dict:
+    """The run summary with its diagnostics (camera measurements and thresholds of the run)."""
+    from diacube.app.summary import summarize
+
+    return summarize(
+        result,
+        prepared.log,
+        log_path,
+        rotations=prepared.rotations,
+        diagnostics=prepared.config.diagnostics,
+    )
+
+
 def _print_notes(summary: dict, prefix: str = "", shown: tuple[str, ...] = ()) -> None:
-    """The result's warnings (stderr, but for those ``shown`` already) and one line naming
-    what it cannot observe (stdout)."""
+    """The result's warnings (stderr, but for those ``shown`` already), its diagnostic
+    findings (stderr, one line each) and one line naming what it cannot observe (stdout)."""
     for line in summary["warnings"]:
         if line not in shown:
             print(f"warning: {prefix}{line}", file=sys.stderr)
+    for finding in summary["diagnostics"]["findings"]:
+        print(f"diagnostic: {prefix}{finding['severity']}: {finding['line']}", file=sys.stderr)
     if summary["unobservable"]:
         print(f"{prefix}unobservable here (priors kept): {', '.join(summary['unobservable'])}")
 
@@ -260,14 +275,23 @@ def smooth(
     config: ConfigPath = None,
     topics: TopicsPath = None,
     topic: TopicOverrides = None,
+    strict: Annotated[
+        bool,
+        typer.Option(
+            "--strict", help="Exit with status 1 when the diagnostics find anything (outputs kept)."
+        ),
+    ] = False,
     quiet: Quiet = False,
 ) -> None:
     """Estimate sensor errors and attitude of a log; write the estimates as MCAP.
 
-    Logs with a camera go through the image frontend first (cached beside the log).
+    Logs with a camera go through the image frontend first (cached beside the log). After
+    the solve, diagnostics test the residuals against the declared noise, each estimate
+    against its prior and the scale factors against their plausible range; each finding
+    prints as one line (and goes to the summary's "diagnostics").
     """
     from diacube.app.pipeline import check_estimators, prepare_log, run_estimator
-    from diacube.app.summary import summarize, summary_table
+    from diacube.app.summary import summary_table
     from diacube.progress import enabled
 
     _set_quiet(quiet)
@@ -285,11 +309,15 @@ def smooth(
     if enabled():
         print(f"running {estimator} on {log} ...", file=sys.stderr)
     result = run_estimator(estimator, prepared.log, prepared.rotations, prepared.config)
-    summary = summarize(result, prepared.log, str(log))
+    summary = _summarize(result, prepared, str(log))
     _write_smooth_outputs(output, summary_json, result, prepared.log, summary)
     _console().print(summary_table(summary))
     _print_notes(summary, shown=prepared.log.warnings)
     print(f"estimates: {output}" + (f", summary: {summary_json}" if summary_json else ""))
+    findings = summary["diagnostics"]["findings"]
+    if strict and findings:
+        print(f"strict: {len(findings)} diagnostic finding(s)", file=sys.stderr)
+        raise typer.Exit(1)
 
 
 def _estimator_names(text: str | None) -> list[str] | None:
@@ -343,7 +371,6 @@ def compare(
         prepare_log,
         run_estimators,
     )
-    from diacube.app.summary import summarize
 
     _set_quiet(quiet)
     names = _estimator_names(estimators)
@@ -360,7 +387,7 @@ def compare(
     )
     names = names or applicable_estimators(prepared.log)
     results = run_estimators(names, prepared, jobs)
-    summaries = [summarize(r, prepared.log, str(log)) for r in results]
+    summaries = [_summarize(r, prepared, str(log)) for r in results]
     _compare_outputs(output, prepared, results, summaries)
     _print_comparison(
         summaries, f"{Path(log).name}: {len(names)} estimators", shown=prepared.log.warnings
@@ -391,7 +418,7 @@ def demo(
         prepare_log,
         run_estimators,
     )
-    from diacube.app.summary import summarize, summary_table
+    from diacube.app.summary import summary_table
     from diacube.atomic import atomic_path
     from diacube.logs.writer import write_log
     from diacube.progress import enabled
@@ -412,7 +439,7 @@ def demo(
     prepared = prepare_log(log_path, progress=not quiet)
     names = applicable_estimators(prepared.log)
     results = run_estimators(names, prepared, jobs)
-    summaries = [summarize(r, prepared.log, str(log_path)) for r in results]
+    summaries = [_summarize(r, prepared, str(log_path)) for r in results]
     main_result = results[names.index(DEMO_ESTIMATOR)]
     main_summary = summaries[names.index(DEMO_ESTIMATOR)]
     _write_smooth_outputs(

@@ -1,7 +1,7 @@
 """Run configuration: one dataclass per module, composed into :class:`RunConfig`, read from TOML.
 
-A TOML file has sections ``[smoother]``, ``[ekf]``, ``[frontend]`` whose keys equal the
-field names of the module configs, and optionally ``[sensors.primary]``,
+A TOML file has sections ``[smoother]``, ``[ekf]``, ``[frontend]``, ``[diagnostics]`` whose
+keys equal the field names of the module configs, and optionally ``[sensors.primary]``,
 ``[sensors.secondary]``, ``[sensors.camera]`` (fields of :class:`diacube.sensors.GyroSpec` /
 :class:`~diacube.sensors.CameraSpec`) that override the log's ``diacube.sensors`` record,
 for example with noise figures from ``diacube allan``. An unknown section or key is an
@@ -13,6 +13,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from diacube.diagnostics import DiagnosticsConfig
 from diacube.ekf.config import EkfConfig
 from diacube.errors import ConfigError
 from diacube.frontend.config import FrontendConfig
@@ -27,7 +28,7 @@ class RunConfig:
     """All options of one run.
 
     Attributes:
-        smoother, ekf, frontend: the module configs.
+        smoother, ekf, frontend, diagnostics: the module configs.
         sensor_overrides: per sensor ('primary', 'secondary', 'camera'), field values that
             replace those of the log's sensor record.
     """
@@ -35,6 +36,7 @@ class RunConfig:
     smoother: SmootherConfig = field(default_factory=SmootherConfig)
     ekf: EkfConfig = field(default_factory=EkfConfig)
     frontend: FrontendConfig = field(default_factory=FrontendConfig)
+    diagnostics: DiagnosticsConfig = field(default_factory=DiagnosticsConfig)
     sensor_overrides: dict[str, dict[str, float]] = field(default_factory=dict)
 
     def apply_sensor_overrides(self, spec: SensorSpec) -> SensorSpec:
@@ -52,7 +54,12 @@ def load_config(path: str | Path) -> RunConfig:
         raise ConfigError("file not found", str(path)) from exc
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"invalid TOML ({exc})", str(path)) from exc
-    sections = {"smoother": SmootherConfig, "ekf": EkfConfig, "frontend": FrontendConfig}
+    sections = {
+        "smoother": SmootherConfig,
+        "ekf": EkfConfig,
+        "frontend": FrontendConfig,
+        "diagnostics": DiagnosticsConfig,
+    }
     kwargs = {}
     for name, table in data.items():
         if name == "sensors":

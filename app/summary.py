@@ -16,7 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from diacube.atomic import atomic_path
+from diacube.diagnostics import DiagnosticsConfig, diagnose
 from diacube.frames import attitude_error_ypr, rotation_interpolator
+from diacube.relative_rotations import RelativeRotations
 from diacube.results import EstimationResult
 from diacube.streams import Log
 from diacube.units import DEG, DPH, PPM
@@ -100,7 +102,14 @@ def _term(estimate, variance, truth, unit: float) -> dict:
     }
 
 
-def summarize(result: EstimationResult, log: Log, log_path: str) -> dict:
+def summarize(
+    result: EstimationResult,
+    log: Log,
+    log_path: str,
+    *,
+    rotations: RelativeRotations | None = None,
+    diagnostics: DiagnosticsConfig | None = None,
+) -> dict:
     """The summary record of one estimation run (keys: docs/summary_json.md).
 
     Sensor-error terms are the final keyframe's estimates with 1-sigma from the diagonal
@@ -108,10 +117,16 @@ def summarize(result: EstimationResult, log: Log, log_path: str) -> dict:
     without it). ``realtime_factor = duration_s / runtime_s`` (how many times faster than
     real time; None when the runtime is zero).
 
+    ``diagnostics`` holds the tests of :func:`diacube.diagnostics.diagnose` (residual
+    families, prior conflicts, range) and their findings, one line each.
+
     Args:
         result: the estimator's result.
         log: the log it ran on.
         log_path: the log's path as given by the user.
+        rotations: the camera measurements the estimator got (for the epsilon residuals).
+        diagnostics: the diagnostics thresholds (default
+            :class:`~diacube.diagnostics.DiagnosticsConfig`).
 
     Returns:
         A JSON-serialisable dict.
@@ -181,6 +196,7 @@ def summarize(result: EstimationResult, log: Log, log_path: str) -> dict:
         },
         "unobservable": list(result.unobservable),
         "warnings": warnings,
+        "diagnostics": diagnose(result, log, rotations, diagnostics).to_dict(),
     }
 
 

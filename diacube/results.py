@@ -22,15 +22,22 @@ UNOBSERVABLE_TERMS = {
 """Names of the error terms an estimator may report as unobservable (the same for all)."""
 
 
-def unobservable_terms(secondary: bool, camera: bool) -> tuple[str, ...]:
-    """What the sensors present cannot observe (docs/design.md §3, the patent's closing table).
+ESTIMABLE_TERMS = ("s", "b_g", "s_h", "b_h", "f_e")
+"""The constant error terms an estimator may estimate."""
+
+
+def unobservable_terms(
+    secondary: bool, camera: bool, estimated: tuple[str, ...] = ESTIMABLE_TERMS
+) -> tuple[str, ...]:
+    """What stays at its prior: the terms of :data:`ESTIMABLE_TERMS` not ``estimated``, and
+    what the sensors used cannot observe (docs/design.md §3, the patent's closing table).
 
     Primaries alone observe nothing; delta (secondary) observes the scale factors and the
     drift along ``a_b`` only; the camera observes the drifts and the focal error. Without
     the camera, the secondary's scale factor is common-mode with the primaries' along
     ``a_b``, so it stays at its prior.
     """
-    terms: list[str] = []
+    terms: list[str] = [t for t in ESTIMABLE_TERMS if t not in estimated]
     if not secondary and not camera:
         terms += ["s", "b_g"]
     elif not camera:
@@ -95,6 +102,17 @@ class KeyframeStates:
             object.__setattr__(self, name, value)
 
 
+@dataclass(frozen=True, eq=False)
+class ResidualFamily:
+    """Normalised (whitened) residuals of one factor family, as a solver reports them for
+    :mod:`diacube.diagnostics`: ``whitened`` (n,) or (n, k) at times ``t_s`` (n,), each
+    entry N(0, 1) when the data fit the model."""
+
+    name: str
+    t_s: np.ndarray
+    whitened: np.ndarray
+
+
 @dataclass(frozen=True)
 class CameraStats:
     """How many camera measurements the estimator saw, used and rejected (with reasons)."""
@@ -120,9 +138,14 @@ class EstimationResult:
             secondary, (N, 3).
         R_nb_gyro: attitude at every primary sample, (N, 3, 3).
         camera: camera measurement counts.
-        unobservable: error terms the estimator cannot observe with the sensors present.
+        unobservable: error terms kept at their priors: not estimated, or not observable
+            with the sensors used (:func:`unobservable_terms`).
         warnings: one-line warnings for the user (missing sensors, skipped data, ...).
         runtime_s: wall-clock time of the estimation.
+        measurements: the measurement families the estimator used: 'delta' (secondary gyro)
+            and/or 'epsilon' (camera); the diagnostics test their residuals.
+        residual_families: normalised residuals the solver reports itself (for example its
+            gyro factors), tested by :mod:`diacube.diagnostics` alongside.
     """
 
     estimator: str
@@ -136,6 +159,8 @@ class EstimationResult:
     unobservable: tuple[str, ...] = ()
     warnings: tuple[str, ...] = ()
     runtime_s: float = 0.0
+    measurements: tuple[str, ...] = ()
+    residual_families: tuple[ResidualFamily, ...] = ()
 
     def __post_init__(self) -> None:
         n = len(self.t_gyro_s)

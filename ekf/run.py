@@ -121,6 +121,11 @@ def _run(
         )
     used_secondary = options.use_secondary and out.delta_updates > 0
     used_camera = options.use_camera and out.camera.accepted > 0
+    estimated = (
+        "s",
+        "b_g",
+        *(("s_h", "b_h", "f_e") if options.estimate_secondary_and_focal else ()),
+    )
     return EstimationResult(
         estimator=name,
         keyframes=out.keyframes,
@@ -130,7 +135,8 @@ def _run(
         omega_fused_b_radps=out.omega_fused_b_radps,
         R_nb_gyro=out.R_nb_gyro,
         camera=out.camera,
-        unobservable=unobservable_terms(used_secondary, used_camera),
+        unobservable=unobservable_terms(used_secondary, used_camera, estimated),
         warnings=tuple(warnings),
         runtime_s=time.perf_counter() - start,
+        measurements=("delta",) * used_secondary + ("epsilon",) * used_camera,
     )

@@ -147,6 +147,11 @@ def _prepare(log: Log, rotations: RelativeRotations | None, config: SmootherConf
 def _result(name, problem, log, stats, warnings, unobservable, sol, t_start, causal=None):
     states = keyframe_states(problem, sol.R_nb, sol.X, sol.P, sol.c, sol.P_c)
     t_s, omega_c, omega_f, R_gyro = full_rate(problem, log, states, sol.c)
+    lay, has_camera = problem.layout, bool(len(problem.camera.i))
+    estimated = ("s", "b_g", *(("s_h", "b_h") if lay.secondary else ()))
+    estimated += ("f_e",) if lay.focal else ()
+    kept = unobservable_terms(problem.use_delta, has_camera, estimated)
+    measurements = ("delta",) * problem.use_delta + ("epsilon",) * has_camera
     return EstimationResult(
         estimator=name,
         keyframes=states,
@@ -156,9 +161,10 @@ def _result(name, problem, log, stats, warnings, unobservable, sol, t_start, cau
         R_nb_gyro=R_gyro,
         causal=causal,
         camera=stats,
-        unobservable=unobservable,
+        unobservable=tuple(dict.fromkeys([*unobservable, *kept])),
         warnings=tuple(warnings),
         runtime_s=time.perf_counter() - t_start,
+        measurements=measurements,
     )
 
 

@@ -1,0 +1,534 @@
+"""Diagnostics after a solve: does the data contradict the model? (docs/design.md §2-§3)
+
+Three tests on an estimation result, each finding one line naming the sensor, the figure,
+the likely cause and the config key to look at:
+
+- **Residual families** (post-fit, normalised by the declared noise), each with a
+  chi-square test overall and per time segment (:func:`chi2_family`):
+
+  - ``delta``, the secondary against the primaries (docs/design.md §3, patent eq. 5):
+    ``r_k = a_b . omega_corr_b(t_k) - ((1 + s_h) omega_h,k - b_h)`` at the secondary samples,
+    with ``omega_corr_b`` the corrected primaries (interpolated to ``t_k``) and the
+    per-sample white-noise variance ``sigma_k^2 = N_p^2 f_p + N_h^2 f_h`` (ARW N in
+    rad/sqrt(s), sample rates f);
+  - ``epsilon``, the camera against the corrected gyro (docs/design.md §3, patent eq. 7-8):
+    ``r_j = Log(Exp(diag(1 + f_e, 1 + f_e, 1) theta_meas_c)^T R_bc^T R_bi_bj R_bc)`` with
+    the body rotation between the two images integrated from the corrected primaries,
+    ``R_bi_bj = Exp(-R_nb_i^T omega_ie_n (t_j - t_i)) Q_i^T Q_j``,
+    ``Q_k+1 = Q_k Exp(omega_corr_b,k dt_k)`` (so a filter's update jumps do not count), and
+    covariance ``C_j + N_p^2 (t_j - t_i) I + J var(f_e) J^T``, ``J = (theta_x, theta_y, 0)``
+    (measurement, the gyro's angle random walk between the two images, and the focal
+    error's remaining uncertainty: its prior where the estimator only considers it);
+  - further families a solver reports itself (``EstimationResult.residual_families``).
+
+  A family fails when its chi-square p-value is below ``alpha`` AND its RMS normalised
+  residual exceeds ``noise_ratio_max`` (so that millions of samples do not turn a 5 %
+  noise mismatch into an alarm), and also when the residuals are far BELOW their noise
+  (lower-tail p below ``alpha`` and RMS under ``1 / noise_ratio_max``): an estimate better
+  than its noise allows means the fit is degenerate (scale factors near -1 absorb the
+  measurement).
+- **Prior conflict** per constant error term: ``z = estimate / prior_sigma`` (the priors
+  are zero-mean); ``|z| > prior_conflict_sigmas`` says the data pull the estimate far
+  outside its prior: the prior is too narrow (the estimate is shrunk toward it).
+- **Range**: a scale factor with ``|s| > scale_factor_bound`` (30 % by default) is outside
+  the model's range (a small-error model): an error, not an estimate (a gyro on the wrong
+  axis, in the wrong units or of the wrong sign makes ``s`` run toward -1).
+
+Attitude about the Earth's spin axis is observable only through the initial attitude prior
+(no accelerometers); no test here can detect an error of that prior.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.stats import chi2 as chi2_dist
+
+from diacube.frames import earth_rate_n, rotation_interpolator, so3_exp, so3_log
+from diacube.relative_rotations import RelativeRotations
+from diacube.results import EstimationResult
+from diacube.sensors import SensorSpec
+from diacube.streams import Log
+from diacube.units import DEG, DPH, DPRH, PPM
+from diacube.validation import bounded, check_fields
+
+SEVERITIES = ("error", "warning")
+
+
+@dataclass(frozen=True)
+class DiagnosticsConfig:
+    """Thresholds of the diagnostics (``[diagnostics]`` of a run config).
+
+    Attributes:
+        alpha: chi-square test level (p-value below it: the residuals exceed the noise).
+        noise_ratio_max: RMS normalised residual a failing family must also exceed.
+        segments: number of equal time segments tested on their own.
+        prior_conflict_sigmas: |estimate| beyond this many prior sigmas is a conflict.
+        scale_factor_bound: largest plausible |scale-factor error| (fraction).
+    """
+
+    alpha: float = bounded(1e-3, 0.0, 0.5, lo_open=True)
+    noise_ratio_max: float = bounded(1.5, 1.0, None)
+    segments: int = bounded(10, 1, 1000)
+    prior_conflict_sigmas: float = bounded(4.0, 1.0, None)
+    scale_factor_bound: float = bounded(0.30, 0.0, 1.0, lo_open=True)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+
+
+@dataclass(frozen=True)
+class Finding:
+    """One diagnostic: what (``figure``) about which ``sensor``, its likely ``cause`` and the
+    config ``key`` to check; ``kind`` is 'residuals', 'prior_conflict' or 'range'."""
+
+    kind: str
+    severity: str
+    sensor: str
+    figure: str
+    cause: str
+    key: str
+
+    @property
+    def line(self) -> str:
+        return f"{self.sensor} {self.figure}: {self.cause} `{self.key}`"
+
+    def to_dict(self) -> dict:
+        return {
+            "kind": self.kind,
+            "severity": self.severity,
+            "sensor": self.sensor,
+            "figure": self.figure,
+            "cause": self.cause,
+            "key": self.key,
+            "line": self.line,
+        }
+
+
+@dataclass(frozen=True)
+class Chi2Test:
+    """Chi-square test of normalised residuals: ``chi2 = sum r^2`` with ``dof`` terms."""
+
+    chi2: float
+    dof: int
+    p_value: float
+    rms_ratio: float
+    passed: bool
+    t_start_s: float
+    t_end_s: float
+
+    def to_dict(self) -> dict:
+        return {
+            "t_start_s": _num(self.t_start_s),
+            "t_end_s": _num(self.t_end_s),
+            "chi2": _num(self.chi2),
+            "dof": int(self.dof),
+            "p_value": _num(self.p_value),
+            "rms_ratio": _num(self.rms_ratio),
+            "passed": bool(self.passed),
+        }
+
+
+@dataclass(frozen=True)
+class FamilyReport:
+    """A residual family's overall and per-segment tests, and the size of the residual in
+    the measurement's own unit (``rms`` with ``rms_unit``) and relative to the signal."""
+
+    family: str
+    overall: Chi2Test
+    segments: tuple[Chi2Test, ...]
+    rms: float
+    rms_unit: str
+    relative_rms: float | None
+
+    def to_dict(self) -> dict:
+        return {
+            **self.overall.to_dict(),
+            "rms": _num(self.rms),
+            "rms_unit": self.rms_unit,
+            "relative_rms": None if self.relative_rms is None else _num(self.relative_rms),
+            "segments": [s.to_dict() for s in self.segments],
+        }
+
+
+@dataclass(frozen=True)
+class PriorTest:
+    """One constant error term against its zero-mean prior (user units)."""
+
+    term: str
+    sensor: str
+    estimate: float
+    prior_sigma: float
+    unit: str
+    z: float
+    passed: bool
+
+    def to_dict(self) -> dict:
+        return {
+            "sensor": self.sensor,
+            "estimate": _num(self.estimate),
+            "prior_sigma": _num(self.prior_sigma),
+            "unit": self.unit,
+            "z": _num(self.z),
+            "passed": bool(self.passed),
+        }
+
+
+@dataclass(frozen=True)
+class Diagnostics:
+    """Everything the diagnostics found about one estimation result."""
+
+    families: tuple[FamilyReport, ...] = ()
+    priors: tuple[PriorTest, ...] = ()
+    findings: tuple[Finding, ...] = ()
+    config: DiagnosticsConfig = field(default_factory=DiagnosticsConfig)
+
+    @property
+    def passed(self) -> bool:
+        return not self.findings
+
+    def to_dict(self) -> dict:
+        """The ``diagnostics`` record of summary.json (docs/summary_json.md)."""
+        return {
+            "passed": self.passed,
+            "findings": [f.to_dict() for f in self.findings],
+            "families": {f.family: f.to_dict() for f in self.families},
+            "priors": {p.term: p.to_dict() for p in self.priors},
+            "thresholds": {
+                "alpha": self.config.alpha,
+                "noise_ratio_max": self.config.noise_ratio_max,
+                "segments": self.config.segments,
+                "prior_conflict_sigmas": self.config.prior_conflict_sigmas,
+                "scale_factor_bound": self.config.scale_factor_bound,
+            },
+        }
+
+
+def _num(value: float) -> float | None:
+    value = float(value)
+    return value if np.isfinite(value) else None
+
+
+def chi2_test(
+    r: np.ndarray, t_start_s: float, t_end_s: float, config: DiagnosticsConfig
+) -> Chi2Test:
+    """Chi-square test of normalised residuals ``r`` (any shape; every entry one degree of
+    freedom). Fails when ``p < alpha`` and ``sqrt(chi2 / dof) > noise_ratio_max``."""
+    r = np.asarray(r, dtype=float).ravel()
+    dof = len(r)
+    if dof == 0:
+        return Chi2Test(0.0, 0, 1.0, 0.0, True, t_start_s, t_end_s)
+    chi2 = float(np.sum(r * r))
+    p = float(chi2_dist.sf(chi2, dof))
+    ratio = float(np.sqrt(chi2 / dof))
+    too_large = p < config.alpha and ratio > config.noise_ratio_max
+    too_small = chi2_dist.cdf(chi2, dof) < config.alpha and ratio < 1.0 / config.noise_ratio_max
+    passed = not (too_large or too_small)
+    return Chi2Test(chi2, dof, p, ratio, passed, t_start_s, t_end_s)
+
+
+def chi2_family(
+    t_s: np.ndarray, r: np.ndarray, config: DiagnosticsConfig
+) -> tuple[Chi2Test, tuple[Chi2Test, ...]]:
+    """Overall test and one test per equal time segment of normalised residuals ``r``
+    ((n,) or (n, k)) at times ``t_s`` (n,)."""
+    t_s = np.asarray(t_s, dtype=float)
+    r = np.asarray(r, dtype=float).reshape(len(t_s), -1)
+    if len(t_s) == 0:
+        return chi2_test(r, 0.0, 0.0, config), ()
+    t0, t1 = float(t_s[0]), float(t_s[-1])
+    overall = chi2_test(r, t0, t1, config)
+    edges = np.linspace(t0, t1, config.segments + 1)
+    seg = np.clip(np.searchsorted(edges, t_s, side="right") - 1, 0, config.segments - 1)
+    segments = tuple(
+        chi2_test(r[seg == k], float(edges[k]), float(edges[k + 1]), config)
+        for k in range(config.segments)
+        if np.any(seg == k)
+    )
+    return overall, segments
+
+
+def corrected_rates(log: Log, result: EstimationResult) -> np.ndarray:
+    """Corrected primaries at ``result.t_gyro_s`` (N, 3) for the post-fit residuals.
+
+    A smoother's own corrected rates; for a filter (its causal states are its final ones),
+    whose corrected rates carry the unconverged early estimates, the final estimates applied
+    to the raw rates: ``omega_corr = (1 + s) omega_meas - b_g`` (docs/design.md §2).
+    """
+    if result.causal is not result.keyframes or log.primary is None:
+        return result.omega_corrected_b_radps
+    kf = result.keyframes
+    raw = np.column_stack(
+        [
+            np.interp(result.t_gyro_s, log.primary.t_s, log.primary.omega_b_radps[:, i])
+            for i in range(3)
+        ]
+    )
+    return raw * (1.0 + kf.s[-1]) - kf.b_g_radps[-1]
+
+
+def delta_residuals(
+    log: Log, result: EstimationResult
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """``(t_k, r_k / sigma_k, r_k, a_b . omega_corr_b(t_k))`` of the delta family (module
+    docstring), at the secondary samples inside the primary span; None without secondary."""
+    sec = log.secondary
+    if sec is None or len(sec.t_s) < 2 or len(result.t_gyro_s) < 2:
+        return None
+    t_p = result.t_gyro_s
+    inside = (sec.t_s >= t_p[0]) & (sec.t_s <= t_p[-1])
+    t_k = sec.t_s[inside]
+    if len(t_k) == 0:
+        return None
+    spec = log.sensors
+    omega_c = corrected_rates(log, result)
+    omega_p = np.column_stack([np.interp(t_k, t_p, omega_c[:, i]) for i in range(3)])
+    projected = omega_p @ spec.secondary_axis_b
+    kf = result.keyframes
+    s_h = np.interp(t_k, kf.t_s, kf.s_h)
+    b_h = np.interp(t_k, kf.t_s, kf.b_h_radps)
+    if result.causal is result.keyframes:
+        s_h, b_h = kf.s_h[-1], kf.b_h_radps[-1]
+    r = projected - ((1.0 + s_h) * sec.omega_h_radps[inside] - b_h)
+    f_p = 1.0 / np.median(np.diff(t_p))
+    f_h = 1.0 / np.median(np.diff(sec.t_s))
+    n_p, n_h = spec.primary.arw_dprh * DPRH, spec.secondary.arw_dprh * DPRH
+    sigma = np.sqrt(n_p**2 * f_p + n_h**2 * f_h)
+    sigma = max(sigma, 1e-12)
+    return t_k, r / sigma, r, projected
+
+
+def epsilon_residuals(
+    log: Log, result: EstimationResult, rotations: RelativeRotations
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """``(t_test, whitened r_j (m, 3), |r_j| rad)`` of the epsilon family (module docstring)
+    over the accepted measurements inside the primary span; None without any."""
+    t_p = result.t_gyro_s
+    if rotations is None or len(t_p) < 2:
+        return None
+    ok = (
+        rotations.accepted
+        & (rotations.t_ref_s >= t_p[0])
+        & (rotations.t_test_s <= t_p[-1])
+        & (rotations.t_test_s > rotations.t_ref_s)
+    )
+    if not ok.any():
+        return None
+    rot = rotations.subset(ok)
+    spec = log.sensors
+    Q = _integrated(t_p, corrected_rates(log, result))
+    at_q = rotation_interpolator(t_p, Q)
+    R_nb_i = rotation_interpolator(t_p, result.R_nb_gyro)(rot.t_ref_s)
+    omega_ie_b = np.einsum("kji,j->ki", R_nb_i, earth_rate_n(spec.latitude_deg * DEG))
+    dt = rot.t_test_s - rot.t_ref_s
+    R_bi_bj = so3_exp(-omega_ie_b * dt[:, None]) @ np.swapaxes(at_q(rot.t_ref_s), 1, 2)
+    R_bi_bj = R_bi_bj @ at_q(rot.t_test_s)
+    f_e = np.interp(rot.t_test_s, result.keyframes.t_s, result.keyframes.f_e)
+    scale = np.column_stack([1.0 + f_e, 1.0 + f_e, np.ones_like(f_e)])
+    R_meas = so3_exp(scale * rot.theta_meas_c)
+    R_gyro = spec.R_bc.T @ R_bi_bj @ spec.R_bc
+    r = so3_log(np.swapaxes(R_meas, 1, 2) @ R_gyro)
+    n_p = spec.primary.arw_dprh * DPRH
+    var_f_e = np.interp(rot.t_test_s, result.keyframes.t_s, result.keyframes.var_f_e)
+    J = rot.theta_meas_c * np.array([1.0, 1.0, 0.0])
+    cov = rot.cov_c_rad2 + (n_p**2 * dt)[:, None, None] * np.eye(3)
+    cov = cov + var_f_e[:, None, None] * J[:, :, None] * J[:, None, :]
+    L = np.linalg.cholesky(cov + 1e-30 * np.eye(3))
+    white = np.linalg.solve(L, r[:, :, None])[:, :, 0]
+    return rot.t_test_s, white, np.linalg.norm(r, axis=1)
+
+
+def _integrated(t_s: np.ndarray, omega_b_radps: np.ndarray) -> np.ndarray:
+    """``Q_k`` (N, 3, 3): the body rotation from ``t_0`` to ``t_k`` integrated from the rates
+    (sample k held over ``[t_k, t_k+1)``)."""
+    inc = so3_exp(omega_b_radps[:-1] * np.diff(t_s)[:, None])
+    Q = np.empty((len(t_s), 3, 3))
+    Q[0] = np.eye(3)
+    for k in range(len(inc)):
+        Q[k + 1] = Q[k] @ inc[k]
+    return Q
+
+
+_PRIOR_TERMS = (
+    # (term, sensor, sensor role, prior-sigma field, SI per user unit, user unit)
+    ("scale_factor_x", "primary gyro x", "primary", "scale_factor_sigma_ppm", PPM, "ppm"),
+    ("scale_factor_y", "primary gyro y", "primary", "scale_factor_sigma_ppm", PPM, "ppm"),
+    ("scale_factor_z", "primary gyro z", "primary", "scale_factor_sigma_ppm", PPM, "ppm"),
+    ("drift_x", "primary gyro x", "primary", "bias_sigma_dph", DPH, "deg/h"),
+    ("drift_y", "primary gyro y", "primary", "bias_sigma_dph", DPH, "deg/h"),
+    ("drift_z", "primary gyro z", "primary", "bias_sigma_dph", DPH, "deg/h"),
+    ("secondary_scale_factor", "secondary gyro", "secondary", "scale_factor_sigma_ppm", PPM, "ppm"),
+    ("secondary_drift", "secondary gyro", "secondary", "bias_sigma_dph", DPH, "deg/h"),
+    ("focal_error", "camera", "camera", "focal_error_sigma_ppm", PPM, "ppm"),
+)
+
+
+def _final_estimates(result: EstimationResult) -> dict[str, tuple[float, float]]:
+    """Term -> (estimate, variance) at the last keyframe, SI."""
+    kf = result.keyframes
+    out = {}
+    for i, axis in enumerate("xyz"):
+        out[f"scale_factor_{axis}"] = (kf.s[-1, i], kf.P_s[-1, i, i])
+        out[f"drift_{axis}"] = (kf.b_g_radps[-1, i], kf.P_bg[-1, i, i])
+    out["secondary_scale_factor"] = (kf.s_h[-1], kf.var_s_h[-1])
+    out["secondary_drift"] = (kf.b_h_radps[-1], kf.var_b_h[-1])
+    out["focal_error"] = (kf.f_e[-1], kf.var_f_e[-1])
+    return out
+
+
+def prior_tests(
+    result: EstimationResult, spec: SensorSpec, config: DiagnosticsConfig
+) -> tuple[PriorTest, ...]:
+    """Each constant error term of the last keyframe against its zero-mean prior."""
+    estimates = _final_estimates(result)
+    tests = []
+    for term, sensor, role, sigma_field, unit, unit_name in _PRIOR_TERMS:
+        estimate, _ = estimates[term]
+        prior_sigma = getattr(getattr(spec, role), sigma_field)
+        z = (estimate / unit) / prior_sigma if prior_sigma > 0 else 0.0
+        passed = bool(abs(z) <= config.prior_conflict_sigmas) if np.isfinite(z) else False
+        tests.append(
+            PriorTest(term, sensor, float(estimate / unit), prior_sigma, unit_name, z, passed)
+        )
+    return tuple(tests)
+
+
+def _prior_finding(test: PriorTest, role: str, sigma_field: str) -> Finding:
+    what = test.term.replace("secondary_", "").replace("_x", "").replace("_y", "")
+    what = what.replace("_z", "").replace("_", " ")
+    return Finding(
+        kind="prior_conflict",
+        severity="warning",
+        sensor=test.sensor,
+        figure=(
+            f"{what} {test.estimate:.4g} {test.unit} is {abs(test.z):.1f} prior sigmas from its "
+            f"prior (0 +- {test.prior_sigma:g} {test.unit})"
+        ),
+        cause="the data contradict the prior and the estimate is shrunk toward it; widen",
+        key=f"[sensors.{role}] {sigma_field}",
+    )
+
+
+def _range_findings(result: EstimationResult, config: DiagnosticsConfig) -> list[Finding]:
+    estimates = _final_estimates(result)
+    bound = config.scale_factor_bound
+    out = []
+    for term, sensor, role in (
+        ("scale_factor_x", "primary gyro x", "primary"),
+        ("scale_factor_y", "primary gyro y", "primary"),
+        ("scale_factor_z", "primary gyro z", "primary"),
+        ("secondary_scale_factor", "secondary gyro", "secondary"),
+    ):
+        s, var = estimates[term]
+        if not np.isfinite(s) or abs(s) > bound:
+            sigma = np.sqrt(max(var, 0.0))
+            out.append(
+                Finding(
+                    kind="range",
+                    severity="error",
+                    sensor=sensor,
+                    figure=(
+                        f"scale factor {100 * s:.3g} % (+- {100 * sigma:.2g} %) is outside the "
+                        f"model's range (|s| <= {100 * bound:g} %)"
+                    ),
+                    cause="not an estimate: check the gyro's axis, units, sign and noise in",
+                    key=f"[sensors.{role}]",
+                )
+            )
+    return out
+
+
+def _family_findings(report: FamilyReport) -> list[Finding]:
+    overall = report.overall
+    sensor, cause, key = {
+        "delta": (
+            "secondary gyro",
+            "check its axis, units, scale, time alignment or noise figures in",
+            "[sensors.secondary]",
+        ),
+        "epsilon": (
+            "camera",
+            "check R_bc, the camera time stamps or the frontend settings in",
+            "[frontend]",
+        ),
+    }.get(report.family, (f"{report.family} factors", "check the noise figures in", "[sensors]"))
+    against = {
+        "delta": "disagrees with the primaries",
+        "epsilon": "rotations disagree with the gyro attitude",
+    }.get(report.family, "residuals exceed their noise")
+    size = ""
+    if report.relative_rms is not None:
+        size = f" by {100 * report.relative_rms:.3g} % RMS,"
+    elif report.rms_unit:
+        size = f" by {report.rms:.3g} {report.rms_unit} RMS,"
+    if not overall.passed and overall.rms_ratio < 1.0:
+        figure = (
+            f"residuals are {overall.rms_ratio:.3g}x their noise, far below it: the fit "
+            "absorbs the measurement (degenerate estimates)"
+        )
+        return [Finding("residuals", "warning", sensor, figure, cause, key)]
+    if not overall.passed:
+        figure = f"{against}{size} {overall.rms_ratio:.3g}x its noise"
+        return [Finding("residuals", "warning", sensor, figure, cause, key)]
+    bad = [s for s in report.segments if not s.passed]
+    if not bad:
+        return []
+    worst = max(bad, key=lambda s: s.rms_ratio)
+    figure = (
+        f"{against} in {len(bad)} of {len(report.segments)} time segments (worst t = "
+        f"{worst.t_start_s:.1f} .. {worst.t_end_s:.1f} s, {worst.rms_ratio:.3g}x its noise)"
+    )
+    return [Finding("residuals", "warning", sensor, figure, cause, key)]
+
+
+def diagnose(
+    result: EstimationResult,
+    log: Log,
+    rotations: RelativeRotations | None = None,
+    config: DiagnosticsConfig | None = None,
+) -> Diagnostics:
+    """Run every test of the module docstring on ``result`` of ``log``.
+
+    Args:
+        result: the estimator's result; its ``measurements`` name the families it used
+            ('delta', 'epsilon'), its ``residual_families`` any the solver reports itself.
+        log: the log it ran on (sensor record with the config's overrides applied).
+        rotations: the camera relative rotations the estimator got (None without camera).
+        config: thresholds (default :class:`DiagnosticsConfig`).
+
+    Returns:
+        The tests and the findings, one line each.
+    """
+    config = config or DiagnosticsConfig()
+    families: list[FamilyReport] = []
+    if "delta" in result.measurements:
+        delta = delta_residuals(log, result)
+        if delta is not None:
+            t_k, white, r, projected = delta
+            overall, segments = chi2_family(t_k, white, config)
+            signal = float(np.sqrt(np.mean(projected**2)))
+            rms = float(np.sqrt(np.mean(r**2)))
+            relative = rms / signal if signal > 0 else None
+            families.append(FamilyReport("delta", overall, segments, rms / DEG, "deg/s", relative))
+    if "epsilon" in result.measurements and rotations is not None:
+        eps = epsilon_residuals(log, result, rotations)
+        if eps is not None:
+            t_j, white, norm = eps
+            overall, segments = chi2_family(t_j, white, config)
+            rms_deg = float(np.sqrt(np.mean(norm**2))) / DEG
+            families.append(FamilyReport("epsilon", overall, segments, rms_deg, "deg", None))
+    for fam in result.residual_families:
+        overall, segments = chi2_family(fam.t_s, fam.whitened, config)
+        families.append(FamilyReport(fam.name, overall, segments, float("nan"), "", None))
+
+    priors = prior_tests(result, log.sensors, config)
+    findings: list[Finding] = _range_findings(result, config)
+    for report in families:
+        findings += _family_findings(report)
+    fields = {t[0]: (t[2], t[3]) for t in _PRIOR_TERMS}
+    ranged = {f.sensor for f in findings if f.kind == "range"}
+    for test in priors:
+        if not test.passed and not (
+            test.term.startswith(("scale", "secondary_scale")) and test.sensor in ranged
+        ):
+            findings.append(_prior_finding(test, *fields[test.term]))
+    return Diagnostics(tuple(families), priors, tuple(findings), config)
