@@ -427,6 +427,39 @@ def markdown_table(summaries: Sequence[dict]) -> str:
     return "\n".join(lines)
 
 
+def diagnostics_markdown(summaries: Sequence[dict]) -> list[str]:
+    """The report's Diagnostics section: per estimator, the RMS of each residual family in
+    units of its noise, and every finding (:mod:`diacube.diagnostics`)."""
+    families = sorted({f for s in summaries for f in s["diagnostics"]["families"]})
+    md = [
+        "## Diagnostics",
+        "",
+        (
+            "Post-fit residuals per family in units of their declared noise (1 when the data "
+            "fit the model; chi-square test overall and per time segment), each estimate "
+            "against its prior, and the scale factors against their plausible range."
+        ),
+        "",
+        "| estimator | " + " | ".join(f"{f} rms / noise" for f in families) + " | findings |",
+        "|---|" + "---:|" * len(families) + "---:|",
+    ]
+    for s in summaries:
+        d = s["diagnostics"]
+        cells = []
+        for f in families:
+            fam = d["families"].get(f)
+            cells.append("-" if fam is None else f"{fam['rms_ratio']:.3g}")
+        md.append(f"| {s['estimator']} | " + " | ".join(cells) + f" | {len(d['findings'])} |")
+    md.append("")
+    lines = [
+        f"- **{s['estimator']}** {f['severity']}: {f['line']}"
+        for s in summaries
+        for f in s["diagnostics"]["findings"]
+    ]
+    md += (lines or ["No findings: the data agree with the model."]) + [""]
+    return md
+
+
 def write_report(
     out_dir: str | Path,
     log_path: str,
@@ -500,6 +533,7 @@ def write_report(
         md += ["## Notes", ""]
         md += [f"- **{est}** {kind}: {line}" for est, kind, line in notes]
         md.append("")
+    md += diagnostics_markdown(summaries)
     if has_att:
         md += [
             "## Attitude error",
@@ -507,7 +541,9 @@ def write_report(
             (
                 "Heading, pitch and roll error against truth over the log, one row per "
                 "estimator. The shaded band is +-3 sigma of the estimator's own attitude "
-                "covariance: a consistent estimator keeps its error inside it."
+                "covariance: a consistent estimator keeps its error inside it. Without "
+                "accelerometers, rotation about the Earth's spin axis is observable only "
+                "through the initial attitude prior."
             ),
             "",
             f"![attitude error]({ATTITUDE_PNG})",

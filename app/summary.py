@@ -297,7 +297,13 @@ def _caption(summary: dict) -> str:
         f"{_fmt(rtf)}x real time" if rtf is not None else "",
         f"camera {cam['accepted']}/{cam['measurements']} accepted",
     ]
-    return ", ".join(p for p in parts if p)
+    caption = ", ".join(p for p in parts if p)
+    if summary["attitude_error_deg"] is not None:
+        caption += (
+            "\nattitude: rotation about the Earth's spin axis is observable only through the "
+            "initial attitude prior (no accelerometers)"
+        )
+    return caption
 
 
 COMPARISON_COLUMNS = (

@@ -48,6 +48,7 @@ TOP_KEYS = {
     "camera",
     "unobservable",
     "warnings",
+    "diagnostics",
 }
 
 
