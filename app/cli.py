@@ -115,6 +115,13 @@ def simulate(
     list_scenarios: Annotated[
         bool, typer.Option("--list", help="List scenarios and exit.")
     ] = False,
+    initial_attitude_sigma_deg: Annotated[
+        float,
+        typer.Option(
+            "--initial-attitude-sigma-deg",
+            help="1-sigma of the initial attitude handed to the estimators (drawn), deg.",
+        ),
+    ] = 1.0,
     quiet: Quiet = False,
 ) -> None:
     """Simulate a scenario and write it as an MCAP log."""
@@ -132,12 +139,20 @@ def simulate(
         raise ConfigError("an output file is required", field="--output")
     _check_range(duration, "--duration", 0.0, MAX_DURATION_S, lo_open=True)
     _check_range(seed, "--seed", 0, MAX_SEED, kind=int)
+    _check_range(initial_attitude_sigma_deg, "--initial-attitude-sigma-deg", 0.0, 180.0)
     _writable(output, "--output")
 
     from diacube.logs.writer import write_log
     from diacube.sim.simulate import simulate_log
 
-    log = simulate_log(scenario, duration, seed, images=not no_images, progress=not quiet)
+    log = simulate_log(
+        scenario,
+        duration,
+        seed,
+        images=not no_images,
+        progress=not quiet,
+        initial_attitude_sigma_deg=initial_attitude_sigma_deg,
+    )
     write_log(output, log)
     if not quiet:
         n_frames = 0 if log.camera is None else len(log.camera.t_s)
