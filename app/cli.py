@@ -187,7 +187,7 @@ def bench(
                 f"unknown bench {unknown[0]!r} (choose from {', '.join(topics)})", field="--only"
             )
         topics = wanted
-    rows, wall_s = run_benches(topics, quick)
+    rows, wall_s = run_benches(topics, quick, quiet)
     print_rows(rows)
     write_results(output, rows, wall_s, quick)
     failed = [r for r in rows if r.passed is False]
