@@ -152,7 +152,6 @@ def _init_worker(log: Log, rotations: RelativeRotations | None, config: RunConfi
     from diacube.progress import set_quiet
 
     global _worker_inputs
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
     set_quiet(True)
     _worker_inputs = (log, rotations, config)
 
@@ -207,9 +206,12 @@ def run_estimators(
         ) as pool,
         Progress(f"running {len(names)} estimators", total=len(names)) as bar,
     ):
-        futures = {pool.submit(_run_in_worker, name): name for name in names}
+        futures = {}
         try:
             from concurrent.futures import as_completed
+
+            with _sigint_blocked():  # Ctrl-C is the parent's to handle, not the workers'
+                futures = {pool.submit(_run_in_worker, name): name for name in names}
 
             for future in as_completed(futures):
                 results[futures[future]] = future.result()
@@ -221,6 +223,18 @@ def run_estimators(
                 process.terminate()  # do not wait for running estimators
             raise
     return [results[name] for name in names]
+
+
+@contextlib.contextmanager
+def _sigint_blocked() -> Iterator[None]:
+    """SIGINT blocked in this thread inside the block: processes started there inherit the
+    block from their first instruction on (a terminal's Ctrl-C reaches the whole process
+    group), while a Ctrl-C meanwhile stays pending here and is raised on leaving."""
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def check_output_dir(out_dir: str | Path) -> Path:

@@ -46,3 +46,28 @@ def test_missing_truth_keys_are_unknown_not_zero():
     assert np.isnan(errors.secondary_drift_dph)
     assert np.isnan(errors.misalignment_urad).all()
     np.testing.assert_array_equal(errors.scale_factor_ppm, [1, 2, 3])
+
+
+def test_unknown_truth_is_null_in_the_summary(tmp_path):
+    import dataclasses
+
+    from diacube.app.config import RunConfig
+    from diacube.app.pipeline import run_estimator
+    from diacube.app.summary import summarize
+    from diacube.logs.reader import read_log
+    from diacube.logs.writer import write_log
+    from diacube.sim.simulate import simulate_log
+
+    log = simulate_log("survey", 5.0, seed=1, images=False, progress=False)
+    record = log.truth.errors.to_metadata()
+    del record["focal_error_ppm"], record["secondary_drift_dph"]
+    errors = SensorErrors.from_metadata(record, "a.mcap")
+    path = tmp_path / "a.mcap"
+    write_log(path, dataclasses.replace(log, truth=dataclasses.replace(log.truth, errors=errors)))
+    back = read_log(path)
+    s = summarize(run_estimator("ekf", back, None, RunConfig()), back, str(path))
+    assert s["focal_error_ppm"]["truth"] is None
+    assert s["secondary"]["drift_dph"]["truth"] is None
+    assert s["secondary"]["scale_factor_ppm"]["truth"] == pytest.approx(
+        log.truth.errors.secondary_scale_factor_ppm
+    )
