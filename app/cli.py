@@ -751,7 +751,30 @@ def main(argv: list[str] | None = None) -> int:
             f"interrupted: diacube {name}: stopped by Ctrl-C, no output written".replace("  ", " "),
             file=sys.stderr,
         )
+        _exit_now_if_workers_linger(code)
     return code if isinstance(code, int) else 0
+
+
+def _exit_now_if_workers_linger(code: int) -> None:
+    """After Ctrl-C, stop worker processes and exit at once when they or worker-pool threads
+    are still alive (interpreter exit would join them, waiting for the estimators to end);
+    the outputs were already cleaned up."""
+    import multiprocessing
+    import os
+    import threading
+
+    workers = multiprocessing.active_children()
+    for worker in workers:
+        worker.kill()
+    lingering = [
+        t
+        for t in threading.enumerate()
+        if t is not threading.current_thread() and not t.daemon and t.is_alive()
+    ]
+    if workers or lingering:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
 
 
 if __name__ == "__main__":

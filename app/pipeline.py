@@ -148,10 +148,15 @@ def without_pixels(log: Log) -> Log:
 _worker_inputs: tuple | None = None
 
 
+def _quiet_exit(signum, frame) -> None:
+    os._exit(128 + signum)
+
+
 def _init_worker(log: Log, rotations: RelativeRotations | None, config: RunConfig) -> None:
     from diacube.progress import set_quiet
 
     global _worker_inputs
+    signal.signal(signal.SIGINT, _quiet_exit)  # Ctrl-C: the parent reports it, once
     set_quiet(True)
     _worker_inputs = (log, rotations, config)
 
@@ -206,12 +211,9 @@ def run_estimators(
         ) as pool,
         Progress(f"running {len(names)} estimators", total=len(names)) as bar,
     ):
-        futures = {}
+        futures = {pool.submit(_run_in_worker, name): name for name in names}
         try:
             from concurrent.futures import as_completed
-
-            with _sigint_blocked():  # Ctrl-C is the parent's to handle, not the workers'
-                futures = {pool.submit(_run_in_worker, name): name for name in names}
 
             for future in as_completed(futures):
                 results[futures[future]] = future.result()
@@ -220,21 +222,9 @@ def run_estimators(
             for future in futures:
                 future.cancel()
             for process in list(getattr(pool, "_processes", {}).values()):
-                process.terminate()  # do not wait for running estimators
+                process.kill()  # do not wait for running estimators
             raise
     return [results[name] for name in names]
-
-
-@contextlib.contextmanager
-def _sigint_blocked() -> Iterator[None]:
-    """SIGINT blocked in this thread inside the block: processes started there inherit the
-    block from their first instruction on (a terminal's Ctrl-C reaches the whole process
-    group), while a Ctrl-C meanwhile stays pending here and is raised on leaving."""
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def check_output_dir(out_dir: str | Path) -> Path:
