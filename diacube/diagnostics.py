@@ -43,7 +43,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.stats import chi2 as chi2_dist
 
-from diacube.frames import earth_rate_n, rotation_interpolator, so3_exp, so3_log
+from diacube import so3
+from diacube.frames import earth_rate_n, rotation_interpolator
 from diacube.relative_rotations import RelativeRotations
 from diacube.results import EstimationResult
 from diacube.sensors import SensorSpec
@@ -320,13 +321,13 @@ def epsilon_residuals(
     R_nb_i = rotation_interpolator(t_p, result.R_nb_gyro)(rot.t_ref_s)
     omega_ie_b = np.einsum("kji,j->ki", R_nb_i, earth_rate_n(spec.latitude_deg * DEG))
     dt = rot.t_test_s - rot.t_ref_s
-    R_bi_bj = so3_exp(-omega_ie_b * dt[:, None]) @ np.swapaxes(at_q(rot.t_ref_s), 1, 2)
+    R_bi_bj = so3.exp(-omega_ie_b * dt[:, None]) @ np.swapaxes(at_q(rot.t_ref_s), 1, 2)
     R_bi_bj = R_bi_bj @ at_q(rot.t_test_s)
     f_e = np.interp(rot.t_test_s, result.keyframes.t_s, result.keyframes.f_e)
     scale = np.column_stack([1.0 + f_e, 1.0 + f_e, np.ones_like(f_e)])
-    R_meas = so3_exp(scale * rot.theta_meas_c)
+    R_meas = so3.exp(scale * rot.theta_meas_c)
     R_gyro = spec.R_bc.T @ R_bi_bj @ spec.R_bc
-    r = so3_log(np.swapaxes(R_meas, 1, 2) @ R_gyro)
+    r = so3.log(np.swapaxes(R_meas, 1, 2) @ R_gyro)
     n_p = spec.primary.arw_dprh * DPRH
     var_f_e = np.interp(rot.t_test_s, result.keyframes.t_s, result.keyframes.var_f_e)
     J = rot.theta_meas_c * np.array([1.0, 1.0, 0.0])
@@ -340,7 +341,7 @@ def epsilon_residuals(
 def _integrated(t_s: np.ndarray, omega_b_radps: np.ndarray) -> np.ndarray:
     """``Q_k`` (N, 3, 3): the body rotation from ``t_0`` to ``t_k`` integrated from the rates
     (sample k held over ``[t_k, t_k+1)``)."""
-    inc = so3_exp(omega_b_radps[:-1] * np.diff(t_s)[:, None])
+    inc = so3.exp(omega_b_radps[:-1] * np.diff(t_s)[:, None])
     Q = np.empty((len(t_s), 3, 3))
     Q[0] = np.eye(3)
     for k in range(len(inc)):

@@ -46,7 +46,7 @@ def unobservable_terms(
         terms += ["s_h", "b_h"]
     if not camera:
         terms.append("f_e")
-    return tuple(dict.fromkeys(terms))
+    return tuple(t for t in UNOBSERVABLE_TERMS if t in terms)
 
 
 @dataclass(frozen=True, eq=False)

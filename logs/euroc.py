@@ -41,18 +41,13 @@ from pathlib import Path
 
 import numpy as np
 
+from diacube import so3
 from diacube.errors import LogFormatError
-from diacube.frames import (
-    exp_one,
-    matrix_from_quat_wxyz,
-    quat_wxyz_from_matrix,
-    rotation_interpolator,
-    so3_log,
-)
+from diacube.frames import matrix_from_quat_wxyz, quat_wxyz_from_matrix, rotation_interpolator
 from diacube.logs.reader import choose_t0_ns
 from diacube.sensors import CameraSpec, GyroSpec, SensorErrors, SensorSpec
 from diacube.streams import CameraFrames, CameraInfo, Log, PrimaryGyro, Truth
-from diacube.units import DPH, DPH_PER_RTH, DPRH
+from diacube.units import DPH, DPH_PER_RTH, DPRH, seconds_from_ns
 
 EUROC_LATITUDE_DEG = 47.378
 """ETH Zurich (machine hall of the EuRoC MAV recordings), deg north."""
@@ -162,7 +157,7 @@ def import_euroc(folder: str | Path) -> Log:
         R_bc = R_b_imu.T @ R_b_cam
         if len(t_cam):
             camera = CameraFrames(
-                (t_cam - t0) / 1e9, tuple(blobs), tuple(["png"] * len(blobs)), info
+                seconds_from_ns(t_cam, t0), tuple(blobs), tuple(["png"] * len(blobs)), info
             )
     truth = None
     q0_nb = None
@@ -179,7 +174,7 @@ def import_euroc(folder: str | Path) -> Log:
     )
     return Log(
         sensors=spec,
-        primary=PrimaryGyro((t_imu - t0) / 1e9, gyro),
+        primary=PrimaryGyro(seconds_from_ns(t_imu, t0), gyro),
         camera=camera,
         truth=truth,
         source=str(Path(folder)),
@@ -254,10 +249,10 @@ def _read_truth(root: Path):
 def _truth(raw, t0: int) -> Truth:
     t_ns, v = raw
     R_nb = R_NED_FROM_EUROC_WORLD @ matrix_from_quat_wxyz(v[:, 3:7])
-    dt = np.diff(t_ns) / 1e9
+    dt = seconds_from_ns(np.diff(t_ns))
     omega = np.zeros((len(t_ns), 3))
     if len(t_ns) > 1:
-        omega[:-1] = so3_log(np.swapaxes(R_nb[:-1], 1, 2) @ R_nb[1:]) / dt[:, None]
+        omega[:-1] = so3.log(np.swapaxes(R_nb[:-1], 1, 2) @ R_nb[1:]) / dt[:, None]
         omega[-1] = omega[-2]
     b_w = v[:, 10:13]
     nan3 = np.full(3, np.nan)
@@ -269,7 +264,7 @@ def _truth(raw, t0: int) -> Truth:
         secondary_drift_dph=float("nan"),
         focal_error_ppm=float("nan"),
     )
-    return Truth((t_ns - t0) / 1e9, R_nb, omega, errors, b_w)
+    return Truth(seconds_from_ns(t_ns, t0), R_nb, omega, errors, b_w)
 
 
 def _initial_attitude(
@@ -285,7 +280,7 @@ def _initial_attitude(
     b_w = truth.b_g_radps[0] if truth.b_g_radps is not None else np.zeros(3)
     delta = np.eye(3)
     for k, dt in zip(before, np.diff(t_edges), strict=True):
-        delta = delta @ exp_one((gyro_radps[k] - b_w) * dt)
+        delta = delta @ so3.exp_one((gyro_radps[k] - b_w) * dt)
     warnings.append(
         f"ground truth starts {truth.t_s[0] - t_first:.3f} s after imu0: initial attitude "
         "carried back from its first pose with the bias-corrected gyro"

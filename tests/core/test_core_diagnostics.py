@@ -148,11 +148,11 @@ def test_large_scale_error_is_a_prior_conflict_then_fits_the_wider_prior(seed):
         for f in conflicts
     ), [f.line for f in d.findings]
     wide = RunConfig(sensor_overrides={"primary": {"scale_factor_sigma_ppm": WIDE_PRIOR_PPM}})
-    result = run_estimator("batch", log, None, wide)
+    widened = dataclasses.replace(log, sensors=wide.apply_sensor_overrides(log.sensors))
+    result = run_estimator("batch", widened, None, wide)
     s, sigma = result.keyframes.s[-1, 0], np.sqrt(result.keyframes.P_s[-1, 0, 0])
     err_sigmas = abs(s - LARGE_SCALE_ERROR_PPM * PPM) / sigma
     assert err_sigmas < SIGMA_BOUND, (
         f"{s / PPM:.0f} ppm +- {sigma / PPM:.0f}: {err_sigmas:.1f} sigma"
     )
-    widened = dataclasses.replace(log, sensors=wide.apply_sensor_overrides(log.sensors))
     assert not [f for f in diagnose(result, widened).findings if f.sensor == "primary gyro x"]

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
+from diacube import so3
 from diacube.app.cli import main
-from diacube.frames import exp_one, matrix_from_quat_wxyz, quat_wxyz_from_matrix, so3_log
+from diacube.frames import matrix_from_quat_wxyz, quat_wxyz_from_matrix
 from diacube.logs.reader import read_log
 from diacube.units import DEG
 
@@ -85,7 +86,7 @@ def _euroc_folder(root, gap_s: float, rate_radps: np.ndarray, R0: np.ndarray, bi
     t_gt = t_imu[0] + int(gap_s * 1e9) + np.arange(200) * 10_000_000
     rows = ["#timestamp,px,py,pz,qw,qx,qy,qz,vx,vy,vz,bwx,bwy,bwz,bax,bay,baz"]
     for t in t_gt:
-        R_nb = R0 @ exp_one(rate_radps * (t - t_imu[0]) / 1e9)
+        R_nb = R0 @ so3.exp_one(rate_radps * (t - t_imu[0]) / 1e9)
         R_RS = np.diag([1.0, -1.0, -1.0]) @ R_nb
         q = quat_wxyz_from_matrix(R_RS[None])[0]
         rows.append(
@@ -99,7 +100,7 @@ def _euroc_folder(root, gap_s: float, rate_radps: np.ndarray, R0: np.ndarray, bi
 def test_euroc_initial_attitude_from_ground_truth(tmp_path, capsys, gap_s):
     rate = np.array([0.1, -0.2, 0.3])
     bias = np.array([0.002, 0.02, 0.08])
-    R0 = exp_one(np.array([0.3, -0.2, 2.0]))
+    R0 = so3.exp_one(np.array([0.3, -0.2, 2.0]))
     _euroc_folder(tmp_path / "ds", gap_s, rate, R0, bias)
     out = tmp_path / "e.mcap"
     assert main(["import", "euroc", str(tmp_path / "ds"), "-o", str(out)]) == 0
@@ -108,7 +109,7 @@ def test_euroc_initial_attitude_from_ground_truth(tmp_path, capsys, gap_s):
     log = read_log(out)
     q0 = log.sensors.initial_q_nb_wxyz
     assert q0 is not None
-    err_deg = np.linalg.norm(so3_log((matrix_from_quat_wxyz(q0).T @ R0)[None])) / DEG
+    err_deg = np.linalg.norm(so3.log((matrix_from_quat_wxyz(q0).T @ R0)[None])) / DEG
     assert_allclose(err_deg, 0.0, atol=ATT_TOL_DEG)
 
 
