@@ -18,8 +18,7 @@ the likely cause and the config key to look at:
     ``Q_k+1 = Q_k Exp(omega_corr_b,k dt_k)`` (so a filter's update jumps do not count), and
     covariance ``C_j + N_p^2 (t_j - t_i) I + J var(f_e) J^T``, ``J = (theta_x, theta_y, 0)``
     (measurement, the gyro's angle random walk between the two images, and the focal
-    error's remaining uncertainty: its prior where the estimator only considers it);
-  - further families a solver reports itself (``EstimationResult.residual_families``).
+    error's remaining uncertainty: its prior where the estimator only considers it).
 
   A family fails when its chi-square p-value is below ``alpha`` AND its RMS normalised
   residual exceeds ``noise_ratio_max`` (so that millions of samples do not turn a 5 %
@@ -350,17 +349,17 @@ def _integrated(t_s: np.ndarray, omega_b_radps: np.ndarray) -> np.ndarray:
 
 
 _PRIOR_TERMS = (
-    # (term, sensor, sensor role, prior-sigma field, SI per user unit, user unit)
-    ("scale_factor_x", "primary gyro x", "primary", "scale_factor_sigma_ppm", PPM, "ppm"),
-    ("scale_factor_y", "primary gyro y", "primary", "scale_factor_sigma_ppm", PPM, "ppm"),
-    ("scale_factor_z", "primary gyro z", "primary", "scale_factor_sigma_ppm", PPM, "ppm"),
-    ("drift_x", "primary gyro x", "primary", "bias_sigma_dph", DPH, "deg/h"),
-    ("drift_y", "primary gyro y", "primary", "bias_sigma_dph", DPH, "deg/h"),
-    ("drift_z", "primary gyro z", "primary", "bias_sigma_dph", DPH, "deg/h"),
-    ("secondary_scale_factor", "secondary gyro", "secondary", "scale_factor_sigma_ppm", PPM, "ppm"),
-    ("secondary_drift", "secondary gyro", "secondary", "bias_sigma_dph", DPH, "deg/h"),
-    ("focal_error", "camera", "camera", "focal_error_sigma_ppm", PPM, "ppm"),
-)
+    # (term, sensor, sensor role, prior-sigma field, SI per user unit, user unit, label)
+    ("scale_factor_x", "primary gyro x", "primary", "scale_factor_sigma_ppm", PPM, "ppm", "scale factor"),
+    ("scale_factor_y", "primary gyro y", "primary", "scale_factor_sigma_ppm", PPM, "ppm", "scale factor"),
+    ("scale_factor_z", "primary gyro z", "primary", "scale_factor_sigma_ppm", PPM, "ppm", "scale factor"),
+    ("drift_x", "primary gyro x", "primary", "bias_sigma_dph", DPH, "deg/h", "drift"),
+    ("drift_y", "primary gyro y", "primary", "bias_sigma_dph", DPH, "deg/h", "drift"),
+    ("drift_z", "primary gyro z", "primary", "bias_sigma_dph", DPH, "deg/h", "drift"),
+    ("secondary_scale_factor", "secondary gyro", "secondary", "scale_factor_sigma_ppm", PPM, "ppm", "scale factor"),
+    ("secondary_drift", "secondary gyro", "secondary", "bias_sigma_dph", DPH, "deg/h", "drift"),
+    ("focal_error", "camera", "camera", "focal_error_sigma_ppm", PPM, "ppm", "focal error"),
+)  # fmt: skip
 
 
 def _final_estimates(result: EstimationResult) -> dict[str, tuple[float, float]]:
@@ -382,7 +381,7 @@ def prior_tests(
     """Each constant error term of the last keyframe against its zero-mean prior."""
     estimates = _final_estimates(result)
     tests = []
-    for term, sensor, role, sigma_field, unit, unit_name in _PRIOR_TERMS:
+    for term, sensor, role, sigma_field, unit, unit_name, _ in _PRIOR_TERMS:
         estimate, _ = estimates[term]
         prior_sigma = getattr(getattr(spec, role), sigma_field)
         z = (estimate / unit) / prior_sigma if prior_sigma > 0 else 0.0
@@ -393,9 +392,7 @@ def prior_tests(
     return tuple(tests)
 
 
-def _prior_finding(test: PriorTest, role: str, sigma_field: str) -> Finding:
-    what = test.term.replace("secondary_", "").replace("_x", "").replace("_y", "")
-    what = what.replace("_z", "").replace("_", " ")
+def _prior_finding(test: PriorTest, role: str, sigma_field: str, what: str) -> Finding:
     return Finding(
         kind="prior_conflict",
         severity="warning",
@@ -491,7 +488,7 @@ def diagnose(
 
     Args:
         result: the estimator's result; its ``measurements`` name the families it used
-            ('delta', 'epsilon'), its ``residual_families`` any the solver reports itself.
+            ('delta', 'epsilon').
         log: the log it ran on (sensor record with the config's overrides applied).
         rotations: the camera relative rotations the estimator got (None without camera).
         config: thresholds (default :class:`DiagnosticsConfig`).
@@ -517,15 +514,12 @@ def diagnose(
             overall, segments = chi2_family(t_j, white, config)
             rms_deg = float(np.sqrt(np.mean(norm**2))) / DEG
             families.append(FamilyReport("epsilon", overall, segments, rms_deg, "deg", None))
-    for fam in result.residual_families:
-        overall, segments = chi2_family(fam.t_s, fam.whitened, config)
-        families.append(FamilyReport(fam.name, overall, segments, float("nan"), "", None))
 
     priors = prior_tests(result, log.sensors, config)
     findings: list[Finding] = _range_findings(result, config)
     for report in families:
         findings += _family_findings(report)
-    fields = {t[0]: (t[2], t[3]) for t in _PRIOR_TERMS}
+    fields = {t[0]: (t[2], t[3], t[6]) for t in _PRIOR_TERMS}
     ranged = {f.sensor for f in findings if f.kind == "range"}
     for test in priors:
         if not test.passed and not (

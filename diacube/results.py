@@ -102,17 +102,6 @@ class KeyframeStates:
             object.__setattr__(self, name, value)
 
 
-@dataclass(frozen=True, eq=False)
-class ResidualFamily:
-    """Normalised (whitened) residuals of one factor family, as a solver reports them for
-    :mod:`diacube.diagnostics`: ``whitened`` (n,) or (n, k) at times ``t_s`` (n,), each
-    entry N(0, 1) when the data fit the model."""
-
-    name: str
-    t_s: np.ndarray
-    whitened: np.ndarray
-
-
 @dataclass(frozen=True)
 class CameraStats:
     """How many camera measurements the estimator saw, used and rejected (with reasons)."""
@@ -144,8 +133,6 @@ class EstimationResult:
         runtime_s: wall-clock time of the estimation.
         measurements: the measurement families the estimator used: 'delta' (secondary gyro)
             and/or 'epsilon' (camera); the diagnostics test their residuals.
-        residual_families: normalised residuals the solver reports itself (for example its
-            gyro factors), tested by :mod:`diacube.diagnostics` alongside.
     """
 
     estimator: str
@@ -160,7 +147,6 @@ class EstimationResult:
     warnings: tuple[str, ...] = ()
     runtime_s: float = 0.0
     measurements: tuple[str, ...] = ()
-    residual_families: tuple[ResidualFamily, ...] = ()
 
     def __post_init__(self) -> None:
         n = len(self.t_gyro_s)
