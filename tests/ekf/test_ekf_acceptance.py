@@ -195,7 +195,9 @@ def test_table_full_estimators_correct_scale_factor_and_drift(name):
     assert np.all(_sigma(f["P_s"]) < CORRECTED_FRACTION * f["s_prior"])
     assert np.all(np.abs(f["db"]) < CORRECTED_FRACTION * f["b_prior"]), f["db"] / DPH
     assert np.all(_sigma(f["P_bg"]) < CORRECTED_FRACTION * f["b_prior"])
-    assert _result(name, 0).unobservable == ()
+    # the fig. 4 EKF only considers s_h, b_h and f_e: they stay at their priors
+    kept = ("s_h", "b_h", "f_e") if name == "ekf" else ()
+    assert _result(name, 0).unobservable == kept
 
 
 # --- batch smoother vs EKF ---------------------------------------------------------
