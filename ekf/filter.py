@@ -2,8 +2,12 @@
 
 This module is the event loop. Error state with stochastic clones of the attitude error at
 the camera reference times (:mod:`diacube.ekf.state`):
-``x = [dtheta (3), ds (3), db_g (3), ds_h, db_h, df_e, y, c_1 (3), ..., c_m (3)]``;
-the update rows of the observations are built in :mod:`diacube.ekf.updates`.
+``x = [dtheta (3), ds (3), db_g (3), ds_h, db_h, df_e, y, dtau_c, dtau_h, c_1 (3), ...]``;
+the update rows of the observations are built in :mod:`diacube.ekf.updates`. The camera
+time offset ``tau_c`` is a state when the camera is used (``EkfConfig.
+estimate_camera_time_offset``): the camera rows compare the attitudes at the exposure
+times ``t - tau_c`` (:mod:`diacube.factors.time_offset`); the secondary's ``tau_h``
+(``estimate_secondary_time_offset``) shifts the interval of the delta's secondary angle.
 
 - Propagation at the gyro rate with the corrected rates (claim 14) or the recomposed triad
   (claim 16, fig. 6) and the Earth rate, in closed form per interval
@@ -11,7 +15,7 @@ the update rows of the observations are built in :mod:`diacube.ekf.updates`.
 - Observations (claims 8-12): the integrated delta over each loop interval (``y`` is the
   exact accumulator of the primary-noise part), the camera relative rotation since the
   reference image against the clone taken at the reference time
-  (:mod:`diacube.ekf.observations`); only accepted camera measurements, with their
+  (:mod:`diacube.ekf.updates`); only accepted camera measurements, with their
   covariance (optionally a share of it carried by the reference clone:
   ``EkfConfig.camera_reference_share``). Several references may be open at once (up to
   ``max_clones``); a clone is marginalised after its last measurement.
@@ -33,16 +37,17 @@ from diacube.ekf.propagation import propagate_interval
 from diacube.ekf.state import (
     BH,
     FE,
-    MAX_CLONES,
     N_BASE,
     SH,
+    TAU,
+    TAU_H,
     KeyframeLog,
     initial_state,
 )
-from diacube.ekf.timeline import build_timeline, running_integral
+from diacube.ekf.timeline import Timeline, build_timeline, running_integral
 from diacube.ekf.updates import UpdateRows, camera_rows, delta_rows, stack_rows
-from diacube.errors import ConfigError
 from diacube.estimator_base import REFERENCE_NOT_CLONED
+from diacube.factors.time_offset import angle_at, cumulative_angle, latency_rotation, rate_at
 from diacube.frames import earth_rate_n
 from diacube.fusion import fuse_secondary
 from diacube.noise import data_sheet_drift_density
@@ -118,12 +123,6 @@ def run_filter(
     q_rw = np.array([q_s] * 3 + [q_b] * 3 + [q_bh])
 
     # --- events -----------------------------------------------------------------------------
-    if not config.loop_rate_hz > 0.0:
-        raise ConfigError(f"must be > 0, got {config.loop_rate_hz}", field="ekf.loop_rate_hz")
-    if not 0 <= config.max_clones <= MAX_CLONES:
-        raise ConfigError(
-            f"must be in [0, {MAX_CLONES}], got {config.max_clones}", field="ekf.max_clones"
-        )
     loop_t = np.append(np.arange(t0, t_end, 1.0 / config.loop_rate_hz)[1:], t_end)
     meas = rotations if options.use_camera else None
     if config.loop_at_camera_frames and meas is not None:
@@ -138,29 +137,32 @@ def run_filter(
     loop_idx = tl.boundary_index(loop_t)
 
     # --- secondary on the substeps ----------------------------------------------------------
-    omega_h_sub = np.zeros(L)
-    covered = np.zeros(L, dtype=bool)
-    cum_h = np.zeros(L + 1)
-    if secondary is not None and options.use_secondary:
-        t_h, w_h = secondary
-        C = running_integral(t_h, w_h, tl.tau_s)
-        cum_h = C - C[0]
-        omega_h_sub = np.diff(C) / dt
-        gaps = gap_mask(t_h)
-        G = running_integral(t_h, np.append(gaps, False).astype(float), tl.tau_s)
-        covered = (tl.tau_s[:-1] >= t_h[0]) & (tl.tau_s[1:] <= t_h[-1]) & (np.diff(G) <= 0.0)
-        if not covered.all():
-            warnings.append(
-                f"secondary gyro missing over {dt[~covered].sum():.1f} s of the primary stream"
-                f" ({int(gaps.sum())} gaps): no delta there"
-            )
+    use_h = secondary if options.use_secondary else None
+    omega_h_sub, covered, cum_h, gap_warnings = _secondary_on_substeps(use_h, tl)
+    warnings += gap_warnings
     cum_cov = np.concatenate([[0], np.cumsum(~covered)])
     kappa = (covered & options.recompose).astype(float)
 
     est = np.ones(N_BASE + 3 * config.max_clones, dtype=bool)
     if not options.estimate_secondary_and_focal:
         est[[SH, BH, FE]] = False
-    st = initial_state(spec, R_nb0)
+    time_offset = meas is not None and config.estimate_camera_time_offset
+    secondary_offset = (
+        secondary is not None and options.use_secondary and config.estimate_secondary_time_offset
+    )
+    est[TAU], est[TAU_H] = time_offset, secondary_offset
+    st = initial_state(spec, R_nb0, time_offset, secondary_offset)
+    if secondary_offset:
+        t_h, w_h = secondary
+        sec_angle = cumulative_angle(t_h, w_h[:, None])
+    gyro_angle = cumulative_angle(t_gyro_s, omega_meas_b_radps)
+
+    def latency(t_s: float):
+        """Corrected rotation over ``[t - tau_c, t]`` and corrected rate at ``t - tau_c``."""
+        t = np.array([t_s])
+        phi = latency_rotation(t_gyro_s, gyro_angle, t, st.tau_c)[0]
+        w = rate_at(t_gyro_s, omega_meas_b_radps, t - st.tau_c)[0]
+        return (1.0 + st.s) * phi - st.b_g * st.tau_c, (1.0 + st.s) * w - st.b_g
 
     # --- outputs ----------------------------------------------------------------------------
     dR_tau = np.empty((L + 1, 3, 3))
@@ -169,26 +171,13 @@ def run_filter(
     seg_R: list[np.ndarray] = []
     omega_c_sub = np.empty((L, 3))
     omega_hc_sub = np.zeros(L)
-    keyframes = KeyframeLog()
+    keyframes = KeyframeLog(time_offset, secondary_offset)
     keyframes.record(t0, st)
 
     w_ie = earth_rate_n(np.radians(spec.latitude_deg))
 
-    test_at: dict[int, list[int]] = {}
-    ref_at: dict[int, float] = {}
-    remaining: dict[float, int] = {}
-    ref_cov_c: dict[float, np.ndarray] = {}
     share = config.camera_reference_share
-    if not 0.0 <= share < 1.0:
-        raise ConfigError(f"must be in [0, 1), got {share}", field="ekf.camera_reference_share")
-    if meas is not None:
-        for m, i in enumerate(tl.boundary_index(meas.t_test_s)):
-            test_at.setdefault(int(i), []).append(m)
-        for t_r, i in zip(ref_t, tl.boundary_index(ref_t), strict=True):
-            ref_at[int(i)] = float(t_r)
-        for t_r, cov in zip(meas.t_ref_s, meas.cov_c_rad2, strict=True):
-            remaining[float(t_r)] = remaining.get(float(t_r), 0) + 1
-            ref_cov_c.setdefault(float(t_r), cov)
+    test_at, ref_at, remaining, ref_cov_c = _camera_schedule(meas, ref_t, tl)
     loop_set = {int(i) for i in loop_idx}
     events = sorted(loop_set | set(test_at) | set(ref_at) | {0})
     used = 0
@@ -236,6 +225,10 @@ def run_filter(
                 ekf_rejects[REFERENCE_NOT_CLONED] = ekf_rejects.get(REFERENCE_NOT_CLONED, 0) + 1
                 continue
             j = st.clone_slot[key]
+            shift = None
+            if time_offset:
+                (phi_ref, w_ref), (phi_test, w_test) = latency(key), latency(meas.t_test_s[m])
+                shift = (phi_ref, phi_test, w_ref, w_test)
             rows.append(
                 camera_rows(
                     st,
@@ -244,6 +237,7 @@ def run_filter(
                     (1.0 - share) * meas.cov_c_rad2[m],
                     R_bc,
                     st.clone_R[key],
+                    shift,
                 )
             )
             used += 1
@@ -258,15 +252,14 @@ def run_filter(
             and cum_cov[ev] == cum_cov[last_loop]
         ):
             T = tl.tau_s[ev] - tl.tau_s[last_loop]
+            H_h, dH = cum_h[ev] - cum_h[last_loop], None
+            if secondary_offset:
+                ends = tl.tau_s[[last_loop, ev]] + st.tau_h
+                H_h = float(np.diff(angle_at(t_h, sec_angle, ends)[:, 0])[0])
+                w_ends = rate_at(t_h, w_h[:, None], ends)[:, 0]
+                dH = float(w_ends[1] - w_ends[0])
             rows.append(
-                delta_rows(
-                    st,
-                    cum_omega[ev] - cum_omega[last_loop],
-                    cum_h[ev] - cum_h[last_loop],
-                    T,
-                    a,
-                    sigma_h,
-                )
+                delta_rows(st, cum_omega[ev] - cum_omega[last_loop], H_h, T, a, sigma_h, dH)
             )
             delta_updates += 1
         if rows:
@@ -313,6 +306,48 @@ def run_filter(
         delta_updates=delta_updates,
         warnings=tuple(warnings),
     )
+
+
+def _secondary_on_substeps(
+    secondary: tuple[np.ndarray, np.ndarray] | None, tl: Timeline
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
+    """The secondary's exact mean rate on each substep, whether the substep is covered (inside
+    the stream, no gap: :func:`diacube.streams.gap_mask`), its running integral from the
+    first boundary and a warning about the uncovered time; zeros without a secondary."""
+    L = len(tl.dt_s)
+    if secondary is None:
+        return np.zeros(L), np.zeros(L, dtype=bool), np.zeros(L + 1), []
+    t_h, w_h = secondary
+    C = running_integral(t_h, w_h, tl.tau_s)
+    gaps = gap_mask(t_h)
+    G = running_integral(t_h, np.append(gaps, False).astype(float), tl.tau_s)
+    covered = (tl.tau_s[:-1] >= t_h[0]) & (tl.tau_s[1:] <= t_h[-1]) & (np.diff(G) <= 0.0)
+    warnings = []
+    if not covered.all():
+        warnings.append(
+            f"secondary gyro missing over {tl.dt_s[~covered].sum():.1f} s of the primary stream"
+            f" ({int(gaps.sum())} gaps): no delta there"
+        )
+    return np.diff(C) / tl.dt_s, covered, C - C[0], warnings
+
+
+def _camera_schedule(meas: RelativeRotations | None, ref_t: np.ndarray, tl: Timeline):
+    """Where the camera events fall on the substep boundaries: the measurements tested at
+    each boundary, the reference time cloned at each, the measurements left per reference
+    and each reference's covariance (of its first measurement)."""
+    test_at: dict[int, list[int]] = {}
+    ref_at: dict[int, float] = {}
+    remaining: dict[float, int] = {}
+    ref_cov_c: dict[float, np.ndarray] = {}
+    if meas is not None:
+        for m, i in enumerate(tl.boundary_index(meas.t_test_s)):
+            test_at.setdefault(int(i), []).append(m)
+        for t_r, i in zip(ref_t, tl.boundary_index(ref_t), strict=True):
+            ref_at[int(i)] = float(t_r)
+        for t_r, cov in zip(meas.t_ref_s, meas.cov_c_rad2, strict=True):
+            remaining[float(t_r)] = remaining.get(float(t_r), 0) + 1
+            ref_cov_c.setdefault(float(t_r), cov)
+    return test_at, ref_at, remaining, ref_cov_c
 
 
 def _nominal_attitudes(

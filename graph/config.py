@@ -21,6 +21,11 @@ class SmootherConfig:
         estimate_secondary_errors: estimate the secondary gyro's s_h and b_h (patent fig. 5);
             off: they are held at zero.
         estimate_misalignment: estimate the primaries' 6 off-diagonal misalignments.
+        estimate_camera_time_offset: estimate the camera latency behind the primaries
+            (prior ``camera.time_offset_sigma_ms``; docs/design.md §3).
+        estimate_secondary_time_offset: estimate the secondary gyro's latency behind the
+            primaries (prior ``secondary.time_offset_sigma_ms``), observed by the delta
+            factor through changes of the rate about the secondary axis.
         misalignment_prior_urad: misalignment prior when the data sheet gives none, urad.
         unknown_attitude_sigma_deg: initial-attitude prior sigma when the log gives none
             (the initial attitude is then taken as identity; a warning says so).
@@ -46,6 +51,8 @@ class SmootherConfig:
     robust_warmup_measurements: int = bounded(20, 0, None)
     estimate_secondary_errors: bool = True
     estimate_misalignment: bool = False
+    estimate_camera_time_offset: bool = True
+    estimate_secondary_time_offset: bool = False
     misalignment_prior_urad: float = bounded(1000.0, 0.0, None, lo_open=True)
     unknown_attitude_sigma_deg: float = bounded(10.0, 0.0, 180.0, lo_open=True)
     const_block_s: float = bounded(10.0, 0.0, None, lo_open=True)

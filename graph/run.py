@@ -69,6 +69,8 @@ def build_problem(inputs: Inputs, cfg: SmootherConfig) -> tuple[Problem, int, li
         misalignment=cfg.estimate_misalignment,
         secondary=secondary is not None and cfg.estimate_secondary_errors,
         focal=len(cam.i) > 0,
+        time_offset=len(cam.i) > 0 and cfg.estimate_camera_time_offset,
+        secondary_time_offset=secondary is not None and cfg.estimate_secondary_time_offset,
     )
     problem = Problem(
         intervals=intervals,
@@ -84,6 +86,10 @@ def build_problem(inputs: Inputs, cfg: SmootherConfig) -> tuple[Problem, int, li
         R_bc=spec.R_bc,
         omega_ie_n=earth_rate_n(spec.latitude_deg * DEG),
         R_prior=inputs.R_nb0,
+        gyro_t_s=inputs.primary.t_s,
+        gyro_omega_b=inputs.primary.omega_b_radps,
+        secondary_t_s=None if secondary is None else secondary.t_s,
+        secondary_omega_h=None if secondary is None else secondary.omega_h_radps,
     )
     return problem, no_keyframe, warnings
 
