@@ -271,8 +271,18 @@ def _fmt3(values: list[float | None] | None) -> str:
 
 
 def summary_table(summary: dict):
-    """A rich Table of one summary: each error term with estimate, sigma, truth, error."""
+    """A rich Table of one summary: each error term with estimate, sigma, truth, error; a
+    scale factor outside the model's range (a diagnostics range finding) is marked so, as it
+    is not an estimate."""
     from rich.table import Table
+
+    ranged = {f["sensor"] for f in summary["diagnostics"]["findings"] if f["kind"] == "range"}
+    out_of_range = {f"scale factor {s.split()[-1]}" for s in ranged if s.startswith("primary")}
+    if "secondary gyro" in ranged:
+        out_of_range.add("secondary scale factor")
+
+    def estimate_cell(row: str, value) -> str:
+        return f"{_fmt(value)} (out of range)" if row in out_of_range else _fmt(value)
 
     table = Table(
         title=f"{summary['estimator']} on {Path(summary['log']).name}",
@@ -304,7 +314,7 @@ def summary_table(summary: dict):
         if axes is None:
             table.add_row(
                 f"{label} ({unit})",
-                _fmt(term["estimate"]),
+                estimate_cell(label, term["estimate"]),
                 _fmt(term["sigma"]),
                 _fmt(term["truth"]),
                 _fmt(err),
@@ -313,7 +323,7 @@ def summary_table(summary: dict):
         for i, axis in enumerate(axes):
             table.add_row(
                 f"{label} {axis} ({unit})",
-                _fmt(term["estimate"][i]),
+                estimate_cell(f"{label} {axis}", term["estimate"][i]),
                 _fmt(term["sigma"][i]),
                 "-" if term["truth"] is None else _fmt(term["truth"][i]),
                 "-" if err is None else _fmt(err[i]),

@@ -57,8 +57,10 @@ def test_wrong_axis_secondary_strict_fails_after_writing(logs, tmp_path, capsys,
     findings = json.loads(js.read_text())["diagnostics"]["findings"]
     assert [f"diagnostic: {f['severity']}: {f['line']}" for f in findings] == lines
     assert main([*args, "-q", "--strict"]) == 1
-    err = capsys.readouterr().err
-    assert f"strict: {len(findings)} diagnostic finding(s)" in err
+    captured = capsys.readouterr()
+    assert f"strict: {len(findings)} diagnostic finding(s)" in captured.err
+    if any(f["kind"] == "range" for f in findings):
+        assert "(out of range)" in captured.out
     assert out.exists() and js.exists()
 
 
