@@ -126,7 +126,19 @@ class Smoother(Estimator):
             delta_used=bool(problem.use_delta and problem.intervals.has_h.any()),
             camera_rejected=rejected,
             warnings=tuple(warnings),
+            estimated=_estimated(problem),
         )
+
+
+def _estimated(problem: Problem) -> tuple[str, ...]:
+    """The error terms the problem's constants hold (its layout)."""
+    lay = problem.layout
+    return (
+        "s",
+        "b_g",
+        *(("s_h", "b_h") if lay.secondary else ()),
+        *(("f_e",) if lay.focal else ()),
+    )
 
 
 class BatchSmoother(Smoother):

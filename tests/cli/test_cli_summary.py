@@ -56,6 +56,7 @@ TOP_KEYS = {
     "camera",
     "unobservable",
     "warnings",
+    "diagnostics",
 }
 
 
