@@ -391,7 +391,9 @@ CsvOffset = Annotated[
 CsvDelimiter = Annotated[str, typer.Option("--delimiter", help="Field separator, or 'whitespace'.")]
 
 
-def _csv_format(time_column, time_unit, gyro, gyro_unit, scale, offset, delimiter):
+def _csv_format(
+    time_column, time_unit, gyro, gyro_unit, scale, offset, delimiter, sample_convention="hold"
+):
     from diacube.logs.csv_import import CsvFormat, parse_column
 
     columns = tuple(parse_column(c) for c in gyro.split(","))
@@ -408,6 +410,7 @@ def _csv_format(time_column, time_unit, gyro, gyro_unit, scale, offset, delimite
         scale=scale,
         offset=offset,
         delimiter=delimiter,
+        sample_convention=sample_convention,
     )
 
 
@@ -458,6 +461,13 @@ def import_csv_cmd(
     scale: CsvScale = None,
     offset: CsvOffset = 0.0,
     delimiter: CsvDelimiter = ",",
+    sample_convention: Annotated[
+        str,
+        typer.Option(
+            help="A rate stamped t[k] is: hold (constant over [t[k], t[k+1])), instant (at "
+            "t[k]) or previous (mean over (t[k-1], t[k]])."
+        ),
+    ] = "hold",
     quiet: Quiet = False,
 ) -> None:
     """Gyro text file (time + three rate columns) -> diacube log with primaries only."""
@@ -466,7 +476,9 @@ def import_csv_cmd(
 
     _set_quiet(quiet)
     _check_output_file(output, "--output")
-    fmt = _csv_format(time_column, time_unit, gyro, gyro_unit, scale, offset, delimiter)
+    fmt = _csv_format(
+        time_column, time_unit, gyro, gyro_unit, scale, offset, delimiter, sample_convention
+    )
     log = read_gyro_csv(file, fmt)
     write_log(output, log)
     _print_import(log, output)

@@ -12,7 +12,8 @@ not numeric has a header. Conversions (:class:`CsvFormat`):
 Rows with a non-numeric or non-finite value are skipped and counted in
 ``Log.skipped["<file name>: non-numeric or non-finite value"]``; rows whose time does not increase are
 skipped and counted too. The sensor record is the default one with the measured median rate
-(a CSV carries no data sheet; ``diacube allan`` estimates the noise terms).
+(a CSV carries no data sheet; ``diacube allan`` estimates the noise terms) and the sample
+convention the caller states (default ``hold``).
 """
 
 from dataclasses import dataclass, replace
@@ -22,7 +23,7 @@ import numpy as np
 
 from diacube.errors import LogFormatError
 from diacube.logs.reader import choose_t0_ns, stream_stats
-from diacube.sensors import SensorSpec
+from diacube.sensors import SAMPLE_CONVENTIONS, SensorSpec
 from diacube.streams import Log, PrimaryGyro
 from diacube.units import DEG, seconds_from_ns
 
@@ -42,6 +43,8 @@ class CsvFormat:
         scale: rad/s per count (gyro_unit 'counts' only).
         offset: zero-rate count (gyro_unit 'counts' only).
         delimiter: field separator; 'whitespace' (or ' ') splits on runs of blanks.
+        sample_convention: what a rate stamped ``t[k]`` stands for, ``hold``, ``instant`` or
+            ``previous`` (:mod:`diacube.sensors`); written into the log's sensor record.
     """
 
     time_column: str | int = 0
@@ -51,8 +54,15 @@ class CsvFormat:
     scale: float | None = None
     offset: float = 0.0
     delimiter: str = ","
+    sample_convention: str = "hold"
 
     def __post_init__(self) -> None:
+        if self.sample_convention not in SAMPLE_CONVENTIONS:
+            raise LogFormatError(
+                f"unknown sample convention {self.sample_convention!r} "
+                f"(one of {', '.join(SAMPLE_CONVENTIONS)})",
+                field="--sample-convention",
+            )
         if self.time_unit not in TIME_UNITS_NS:
             raise LogFormatError(
                 f"unknown time unit {self.time_unit!r} (one of {', '.join(TIME_UNITS_NS)})",
@@ -163,7 +173,10 @@ def read_gyro_csv(path: str | Path, fmt: CsvFormat) -> Log:
     t0 = choose_t0_ns(int(t_ns[0]))
     stats = stream_stats(t_ns)
     spec = SensorSpec()
-    spec = replace(spec, primary=replace(spec.primary, rate_hz=round(stats.rate_hz, 6)))
+    primary_spec = replace(
+        spec.primary, rate_hz=round(stats.rate_hz, 6), sample_convention=fmt.sample_convention
+    )
+    spec = replace(spec, primary=primary_spec)
     warnings = [
         (
             f"{path.name}: no sensor data sheet in a CSV; default sensor spec with the measured "

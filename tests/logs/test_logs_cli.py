@@ -85,6 +85,8 @@ def test_import_csv_bad_input_leaves_no_output(tmp_path, capsys):
     assert "--scale" in _error_line(capsys)
     assert main(["import", "csv", str(src), "-o", str(out), "--time-unit", "min"]) == 2
     assert "min" in _error_line(capsys)
+    assert main(["import", "csv", str(src), "-o", str(out), "--sample-convention", "mid"]) == 2
+    assert "--sample-convention: unknown sample convention 'mid'" in _error_line(capsys)
     assert main(["import", "csv", str(tmp_path / "none.csv"), "-o", str(out)]) == 2
     _error_line(capsys)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["g.csv"]
@@ -146,3 +148,14 @@ def test_import_euroc_bad_input_leaves_no_output(tmp_path, capsys):
     assert main(["import", "euroc", str(tmp_path / "ds"), "-o", str(out)]) == 2
     assert "invalid YAML" in _error_line(capsys)
     assert not out.exists() and not list(tmp_path.glob(".o.mcap*"))
+
+
+def test_import_csv_records_the_sample_convention(tmp_path):
+    src = tmp_path / "g.csv"
+    src.write_text("t,x,y,z\n0,1,2,3\n0.01,3,2,1\n0.02,1,1,1\n")
+    out = tmp_path / "g.mcap"
+    assert main(["import", "csv", str(src), "-o", str(out), "--sample-convention", "instant"]) == 0
+    log = read_log(out)
+    assert log.sensors.primary.sample_convention == "instant"
+    assert main(["import", "csv", str(src), "-o", str(out)]) == 0
+    assert read_log(out).sensors.primary.sample_convention == "hold"
