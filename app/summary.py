@@ -16,7 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from diacube.atomic import atomic_path
+from diacube.diagnostics import DiagnosticsConfig, diagnose
 from diacube.frames import attitude_error_ypr, rotation_interpolator
+from diacube.relative_rotations import RelativeRotations
 from diacube.results import EstimationResult, KeyframeStates
 from diacube.sensors import SensorErrors
 from diacube.streams import Log
@@ -91,7 +93,8 @@ def _vec(values: np.ndarray) -> list[float | None]:
 
 
 def _term(estimate, variance, truth, unit: float) -> dict:
-    """``{estimate, sigma, truth}`` in user units: values divided by ``unit``."""
+    """``{estimate, sigma, truth}`` in user units: values divided by ``unit``; the truth is
+    None when it is not given (None, or NaN throughout: unknown, never 0)."""
     estimate = np.asarray(estimate, dtype=float) / unit
     sigma = np.sqrt(np.maximum(np.asarray(variance, dtype=float), 0.0)) / unit
     scalar = estimate.ndim == 0
@@ -99,7 +102,9 @@ def _term(estimate, variance, truth, unit: float) -> dict:
     return {
         "estimate": pack(estimate),
         "sigma": pack(sigma),
-        "truth": None if truth is None else pack(np.asarray(truth, dtype=float) / unit),
+        "truth": None
+        if truth is None or not np.isfinite(truth).any()
+        else pack(np.asarray(truth, dtype=float) / unit),
     }
 
 
@@ -131,7 +136,14 @@ def _opt_num(value: float | None) -> float | None:
     return None if value is None else _num(value)
 
 
-def summarize(result: EstimationResult, log: Log, log_path: str) -> dict:
+def summarize(
+    result: EstimationResult,
+    log: Log,
+    log_path: str,
+    *,
+    rotations: RelativeRotations | None = None,
+    diagnostics: DiagnosticsConfig | None = None,
+) -> dict:
     """The summary record of one estimation run (keys: docs/summary_json.md).
 
     Sensor-error terms are the final keyframe's estimates with 1-sigma from the diagonal
@@ -139,10 +151,16 @@ def summarize(result: EstimationResult, log: Log, log_path: str) -> dict:
     without it). ``realtime_factor = duration_s / runtime_s`` (how many times faster than
     real time; None when the runtime is zero).
 
+    ``diagnostics`` holds the tests of :func:`diacube.diagnostics.diagnose` (residual
+    families, prior conflicts, range) and their findings, one line each.
+
     Args:
         result: the estimator's result.
         log: the log it ran on.
         log_path: the log's path as given by the user.
+        rotations: the camera measurements the estimator got (for the epsilon residuals).
+        diagnostics: the diagnostics thresholds (default
+            :class:`~diacube.diagnostics.DiagnosticsConfig`).
 
     Returns:
         A JSON-serialisable dict.
@@ -219,6 +237,7 @@ def summarize(result: EstimationResult, log: Log, log_path: str) -> dict:
         },
         "unobservable": list(result.unobservable),
         "warnings": warnings,
+        "diagnostics": diagnose(result, log, rotations, diagnostics).to_dict(),
     }
 
 
@@ -252,8 +271,18 @@ def _fmt3(values: list[float | None] | None) -> str:
 
 
 def summary_table(summary: dict):
-    """A rich Table of one summary: each error term with estimate, sigma, truth, error."""
+    """A rich Table of one summary: each error term with estimate, sigma, truth, error; a
+    scale factor outside the model's range (a diagnostics range finding) is marked so, as it
+    is not an estimate."""
     from rich.table import Table
+
+    ranged = {f["sensor"] for f in summary["diagnostics"]["findings"] if f["kind"] == "range"}
+    out_of_range = {f"scale factor {s.split()[-1]}" for s in ranged if s.startswith("primary")}
+    if "secondary gyro" in ranged:
+        out_of_range.add("secondary scale factor")
+
+    def estimate_cell(row: str, value) -> str:
+        return f"{_fmt(value)} (out of range)" if row in out_of_range else _fmt(value)
 
     table = Table(
         title=f"{summary['estimator']} on {Path(summary['log']).name}",
@@ -285,7 +314,7 @@ def summary_table(summary: dict):
         if axes is None:
             table.add_row(
                 f"{label} ({unit})",
-                _fmt(term["estimate"]),
+                estimate_cell(label, term["estimate"]),
                 _fmt(term["sigma"]),
                 _fmt(term["truth"]),
                 _fmt(err),
@@ -294,7 +323,7 @@ def summary_table(summary: dict):
         for i, axis in enumerate(axes):
             table.add_row(
                 f"{label} {axis} ({unit})",
-                _fmt(term["estimate"][i]),
+                estimate_cell(f"{label} {axis}", term["estimate"][i]),
                 _fmt(term["sigma"][i]),
                 "-" if term["truth"] is None else _fmt(term["truth"][i]),
                 "-" if err is None else _fmt(err[i]),
@@ -337,7 +366,13 @@ def _caption(summary: dict) -> str:
         f"{_fmt(rtf)}x real time" if rtf is not None else "",
         f"camera {cam['accepted']}/{cam['measurements']} accepted",
     ]
-    return ", ".join(p for p in parts if p)
+    caption = ", ".join(p for p in parts if p)
+    if summary["attitude_error_deg"] is not None:
+        caption += (
+            "\nattitude: rotation about the Earth's spin axis is observable only through the "
+            "initial attitude prior (no accelerometers)"
+        )
+    return caption
 
 
 COMPARISON_COLUMNS = (

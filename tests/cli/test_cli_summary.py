@@ -52,6 +52,7 @@ TOP_KEYS = {
     "camera",
     "unobservable",
     "warnings",
+    "diagnostics",
 }
 
 

@@ -79,5 +79,5 @@ def test_cli_writes_the_drawn_attitude_and_its_sigma(tmp_path, capsys):
     bad = tmp_path / "bad.mcap"
     assert main([*args, "--initial-attitude-sigma-deg", "-1", "-o", str(bad)]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith("error: --initial-attitude-sigma-deg: must be >= 0 deg")
+    assert err == "error: --initial-attitude-sigma-deg: expected a number in [0, 180], got -1"
     assert not bad.exists()
