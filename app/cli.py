@@ -506,7 +506,9 @@ CsvOffset = Annotated[
 CsvDelimiter = Annotated[str, typer.Option("--delimiter", help="Field separator, or 'whitespace'.")]
 
 
-def _csv_format(time_column, time_unit, gyro, gyro_unit, scale, offset, delimiter):
+def _csv_format(
+    time_column, time_unit, gyro, gyro_unit, scale, offset, delimiter, sample_convention="hold"
+):
     from diacube.logs.csv_import import CsvFormat, parse_column
 
     _check_range(scale, "--scale", 0.0, lo_open=True)
@@ -525,6 +527,7 @@ def _csv_format(time_column, time_unit, gyro, gyro_unit, scale, offset, delimite
         scale=scale,
         offset=offset,
         delimiter=delimiter,
+        sample_convention=sample_convention,
     )
 
 
@@ -577,6 +580,13 @@ def import_csv_cmd(
     scale: CsvScale = None,
     offset: CsvOffset = 0.0,
     delimiter: CsvDelimiter = ",",
+    sample_convention: Annotated[
+        str,
+        typer.Option(
+            help="A rate stamped t[k] is: hold (constant over [t[k], t[k+1])), instant (at "
+            "t[k]) or previous (mean over (t[k-1], t[k]])."
+        ),
+    ] = "hold",
     quiet: Quiet = False,
 ) -> None:
     """Gyro text file (time + three rate columns) -> diacube log with primaries only."""
@@ -585,7 +595,9 @@ def import_csv_cmd(
 
     _set_quiet(quiet)
     _writable(output, "--output")
-    fmt = _csv_format(time_column, time_unit, gyro, gyro_unit, scale, offset, delimiter)
+    fmt = _csv_format(
+        time_column, time_unit, gyro, gyro_unit, scale, offset, delimiter, sample_convention
+    )
     log = read_gyro_csv(file, fmt)
     write_log(output, log)
     _print_import(log, output)
