@@ -20,11 +20,11 @@ from diacube.factors import so3
 from diacube.factors.delta import delta_residual
 from diacube.factors.epsilon import epsilon_residual
 from diacube.factors.gyro import Preintegrated, gyro_residual, preintegrate
+from diacube.factors.keyframes import Intervals
 from diacube.factors.linear import jacobian_factors, whiten
 from diacube.factors.priors import PriorSigmas, attitude_prior_residual
 from diacube.factors.robust import robust_weights
 from diacube.graph.config import SmootherConfig
-from diacube.graph.keyframes import Intervals
 from diacube.graph.keys import const_key, state_key
 from diacube.graph.layout import ATT, DRIFT, STATE_DIM, ConstLayout
 from diacube.units import HOUR, PPM

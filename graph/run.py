@@ -22,11 +22,11 @@ from collections import Counter
 import numpy as np
 
 from diacube.errors import EstimationError
+from diacube.factors.keyframes import build_intervals, keyframe_index
 from diacube.factors.priors import prior_sigmas
 from diacube.factors.random_walk import drift_rw_density
 from diacube.frames import earth_rate_n, matrix_from_quat_wxyz
 from diacube.graph.config import SmootherConfig
-from diacube.graph.keyframes import build_intervals, keyframe_index
 from diacube.graph.layout import ConstLayout
 from diacube.graph.outputs import full_rate, keyframe_states
 from diacube.graph.problem import CameraMeasurements, Problem
