@@ -23,13 +23,13 @@ the Earth's spin axis is observable only through the initial-attitude prior.
 import dataclasses
 import warnings
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
 import scipy.sparse
 
-from diacube.errors import EstimationError
+from diacube.estimator_base import NO_KEYFRAME, prepare_inputs
 from diacube.factors.gtsam_factors import (
     BG_UNIT,
     BH_UNIT,
@@ -47,9 +47,10 @@ from diacube.factors.gtsam_factors import (
 from diacube.factors.gyro import Preintegrated, preintegrate
 from diacube.factors.keyframes import Intervals, build_intervals, keyframe_index
 from diacube.factors.priors import PriorSigmas, prior_sigmas
-from diacube.factors.random_walk import drift_rw_density, link_sigmas
+from diacube.factors.random_walk import link_sigmas
 from diacube.factors.robust import LOSSES
-from diacube.frames import earth_rate_n, matrix_from_quat_wxyz
+from diacube.frames import earth_rate_n
+from diacube.noise import ProcessNoise
 from diacube.relative_rotations import RelativeRotations
 from diacube.results import KeyframeStates
 from diacube.streams import Log
@@ -91,9 +92,9 @@ class GtsamGraphConfig:
         estimate_secondary_errors: add keys for the secondary's s_h and b_h (else zero).
         estimate_misalignment: add a key for the primaries' 6 misalignments (else zero).
         misalignment_prior_urad: misalignment prior when the data sheet gives none, urad.
-        drift_rw_dph_per_rth: drift random walk, deg/h/sqrt(h); negative: from the data
-            sheet (:func:`diacube.factors.random_walk.drift_rw_density`).
         unknown_attitude_sigma_deg: initial-attitude prior sigma when the log gives none.
+        noise: the drift random walk (:class:`diacube.noise.ProcessNoise`; its scale-factor
+            random walk is not modelled here: one constant key per segment).
     """
 
     keyframe_interval_s: float = bounded(0.1, 0.001, 3600.0)
@@ -102,8 +103,8 @@ class GtsamGraphConfig:
     estimate_secondary_errors: bool = True
     estimate_misalignment: bool = False
     misalignment_prior_urad: float = bounded(1000.0, 0.0, None, lo_open=True)
-    drift_rw_dph_per_rth: float = bounded(-1.0, None, None)
     unknown_attitude_sigma_deg: float = bounded(10.0, 0.0, 180.0, lo_open=True)
+    noise: ProcessNoise = field(default_factory=ProcessNoise)
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -118,8 +119,9 @@ class GtsamSegment:
         values: initial values: primaries integrated from the prior attitude with zero
             errors (Earth rate included), errors zero.
         t_kf_s: keyframe times, s (K,): ``attitude_key(k)`` is ``R_nb`` at ``t_kf_s[k]``.
-        camera_used: indices into ``rotations`` of the measurements in the graph.
-        camera_rejected: measurements left out, by reason.
+        camera_used: camera measurements in the graph.
+        camera_rejected: measurements left out, by reason
+            (:data:`diacube.estimator_base.REJECTION_REASONS` and the frontend's own).
         sigmas: the prior sigmas (SI; the priors in the graph are in key units).
         warnings: what the graph cannot observe or had to assume.
     """
@@ -127,7 +129,7 @@ class GtsamSegment:
     graph: gtsam.NonlinearFactorGraph
     values: gtsam.Values
     t_kf_s: np.ndarray
-    camera_used: np.ndarray
+    camera_used: int
     camera_rejected: dict[str, int]
     sigmas: PriorSigmas
     warnings: tuple[str, ...]
@@ -152,52 +154,35 @@ def gtsam_segment(
 ) -> GtsamSegment:
     """Keyframe grid, factors and initial values of one log segment.
 
-    Camera measurements are used when accepted, inside the primary span, with
-    ``t_ref < t_test``; the others are counted in ``camera_rejected`` by reason.
+    Inputs are checked and camera measurements selected as for every estimator
+    (:func:`diacube.estimator_base.prepare_inputs`); measurements without a keyframe are
+    counted as ``no_keyframe``.
     """
-    primary = log.primary
-    if primary is None or len(primary.t_s) < 2:
-        raise EstimationError("log has no primary gyro samples", log.source or None, "primary")
-    if np.any(np.diff(primary.t_s) <= 0.0):
-        raise EstimationError("primary time stamps not increasing", log.source or None, "primary")
-    spec = log.sensors
-    notes: list[str] = []
-    secondary = log.secondary if log.secondary is not None and len(log.secondary.t_s) > 1 else None
-    used, rejected = _usable_camera(rotations, primary.t_s[0], primary.t_s[-1])
+    inputs, notes = prepare_inputs(log, rotations, config.unknown_attitude_sigma_deg)
+    spec, secondary, selected = inputs.sensors, inputs.secondary, inputs.camera.rotations
+    rejected = Counter(inputs.camera.rejected_by_reason)
     t_cam = (
-        np.concatenate([rotations.t_ref_s[used], rotations.t_test_s[used]])
-        if len(used)
+        np.concatenate([selected.t_ref_s, selected.t_test_s])
+        if selected is not None
         else np.zeros(0)
     )
-    iv = build_intervals(primary, secondary, t_cam, config.keyframe_interval_s)
-    i = j = np.zeros(0, dtype=int)
-    if len(used):
-        i = keyframe_index(iv.t_kf_s, rotations.t_ref_s[used])
-        j = keyframe_index(iv.t_kf_s, rotations.t_test_s[used])
+    iv = build_intervals(inputs.primary, secondary, t_cam, config.keyframe_interval_s)
+    camera = []
+    if selected is not None:
+        i = keyframe_index(iv.t_kf_s, selected.t_ref_s)
+        j = keyframe_index(iv.t_kf_s, selected.t_test_s)
         ok = (i >= 0) & (j > i)
-        rejected["no_keyframe"] += int(np.sum(~ok))
-        used, i, j = used[ok], i[ok], j[ok]
+        rejected[NO_KEYFRAME] += int(np.sum(~ok))
+        camera = [(int(i[m]), int(j[m]), m) for m in np.flatnonzero(ok)]
     sig = prior_sigmas(spec, config.misalignment_prior_urad)
-    if spec.initial_q_nb_wxyz is not None:
-        R_prior = matrix_from_quat_wxyz(spec.initial_q_nb_wxyz)
-    else:
-        R_prior = np.eye(3)
-        sig = dataclasses.replace(sig, attitude_rad=config.unknown_attitude_sigma_deg * DEG)
-        notes.append(
-            "initial attitude unknown (diacube.sensors.initial_q_nb_wxyz): prior at identity "
-            f"with {config.unknown_attitude_sigma_deg:g} deg sigma"
-        )
-    if not len(used):
-        notes.append("no camera measurements: drifts observed only along the secondary axis")
-    if secondary is None:
-        notes.append("no secondary gyro: no delta factors")
+    R_prior = inputs.R_nb0
 
     with_m = config.estimate_misalignment
     with_h = secondary is not None and config.estimate_secondary_errors
     sec_keys = SecondaryKeys(
         SECONDARY_SCALE_FACTOR_KEY if with_h else None, SECONDARY_DRIFT_KEY if with_h else None
     )
-    f_key = FOCAL_ERROR_KEY if len(used) else None
+    f_key = FOCAL_ERROR_KEY if camera else None
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
     _add_priors(graph, values, sig, R_prior, with_m, sec_keys, f_key)
@@ -205,7 +190,7 @@ def gtsam_segment(
     K = len(iv.t_kf_s)
     arw_p, arw_h = spec.primary.arw_dprh * DPRH, spec.secondary.arw_dprh * DPRH
     omega_ie_n = earth_rate_n(spec.latitude_deg * DEG)
-    q = drift_rw_density(spec.primary, config.drift_rw_dph_per_rth)
+    q = config.noise.drift_density(spec.primary)
     rw = link_sigmas(iv.dT, q, np.zeros(0), np.zeros(0))
     R = R_prior
     values.insert(attitude_key(0), gtsam.Rot3(R))
@@ -228,11 +213,11 @@ def gtsam_segment(
                     gtsam.noiseModel.Diagonal.Sigmas(rw[k] / BG_UNIT),
                 )
             )  # fmt: skip
-    for m, ki, kj in zip(used, i, j, strict=True):
+    for ki, kj, m in camera:
         graph.add(
             epsilon_factor(
-                attitude_key(int(ki)), attitude_key(int(kj)), f_key,
-                rotations.theta_meas_c[m], rotations.cov_c_rad2[m], spec.R_bc,
+                attitude_key(ki), attitude_key(kj), f_key,
+                selected.theta_meas_c[m], selected.cov_c_rad2[m], spec.R_bc,
                 config.robust_loss, config.robust_threshold,
             )
         )  # fmt: skip
@@ -240,7 +225,7 @@ def gtsam_segment(
         graph=graph,
         values=values,
         t_kf_s=iv.t_kf_s,
-        camera_used=used,
+        camera_used=len(camera),
         camera_rejected={k: v for k, v in rejected.items() if v},
         sigmas=sig,
         warnings=tuple(notes),
@@ -331,23 +316,6 @@ def segment_states(
         f_e=f_e,
         var_f_e=var_f_e,
     )
-
-
-def _usable_camera(
-    rotations: RelativeRotations | None, t0_s: float, t1_s: float
-) -> tuple[np.ndarray, Counter[str]]:
-    """Indices of the accepted measurements inside ``[t0, t1]``; the rest counted by reason."""
-    rejected: Counter[str] = Counter()
-    if rotations is None or len(rotations) == 0:
-        return np.zeros(0, dtype=int), rejected
-    acc = np.asarray(rotations.accepted, dtype=bool)
-    for reason, a in zip(rotations.reason, acc, strict=True):
-        if not a:
-            rejected[reason or "rejected"] += 1
-    inside = (rotations.t_ref_s >= t0_s) & (rotations.t_test_s <= t1_s)
-    inside &= rotations.t_ref_s < rotations.t_test_s
-    rejected["outside_primary_span"] += int(np.sum(acc & ~inside))
-    return np.flatnonzero(acc & inside), rejected
 
 
 def _add_priors(graph, values, sig: PriorSigmas, R_prior, with_m, sec_keys, f_key) -> None:

@@ -213,7 +213,7 @@ def test_levenberg_marquardt_over_gtsam_graph_equals_batch_smoother(survey):
     batch = run_batch(log, rot, SmootherConfig()).keyframes
     seg = gtsam_segment(log, rot, GtsamGraphConfig())
     assert np.array_equal(seg.t_kf_s, batch.t_s)
-    assert len(seg.camera_used) == len(rot) and not seg.camera_rejected
+    assert seg.camera_used == len(rot) and not seg.camera_rejected
     est = gtsam.LevenbergMarquardtOptimizer(seg.graph, seg.values, _lm_params()).optimize()
     assert seg.graph.error(est) < 0.2 * seg.graph.error(seg.values)
     g = segment_states(seg, est, DenseMarginals(seg.graph, est))
@@ -261,7 +261,7 @@ def test_segment_counts_unusable_camera_measurements():
     object.__setattr__(rot, "t_test_s", t_test)
     seg = gtsam_segment(log, rot, GtsamGraphConfig())
     assert seg.camera_rejected == {"low_confidence": 3, "outside_primary_span": 1}
-    assert len(seg.camera_used) == len(rot) - 4
+    assert seg.camera_used == len(rot) - 4
     n_eps = sum(seg.graph.at(i).dim() == 3 and len(seg.graph.at(i).keys()) == 3
                 for i in range(seg.graph.size()))  # fmt: skip
     assert n_eps == len(rot) - 4
