@@ -1,9 +1,10 @@
 """A log segment as a GTSAM nonlinear factor graph of diacube factors (docs/gtsam_factors.md).
 
-:func:`gtsam_graph` (exported as ``diacube.factors.gtsam_graph``) builds, for one log segment, the graph the diacube batch smoother
-solves (docs/design.md §3), but from nonlinear :mod:`diacube.factors.gtsam_factors` and
-GTSAM's own ``PriorFactor*`` / ``BetweenFactorVector``, so a user can add factors and run
-any GTSAM optimizer. Keys (``gtsam.symbol``):
+:func:`gtsam_graph` (exported as ``diacube.factors.gtsam_graph``) builds, for one log
+segment, the graph the diacube batch smoother solves (docs/design.md §3), but from nonlinear
+:mod:`diacube.factors.gtsam_factors` and GTSAM's own ``PriorFactor*`` /
+``BetweenFactorVector``, so a user can add factors and run any GTSAM optimizer.
+Keys (``gtsam.symbol``):
 
 - ``R(k)`` = :func:`attitude_key` ``(k)``: ``R_nb`` at keyframe k (``Rot3``);
 - ``b(k)`` = :func:`drift_key` ``(k)``: primary drift over ``[t_k, t_k+1]``, deg/h (Vector 3);
@@ -176,7 +177,6 @@ def gtsam_segment(
         camera = [(int(i[m]), int(j[m]), m) for m in np.flatnonzero(ok)]
     sig = prior_sigmas(spec, config.misalignment_prior_urad)
     R_prior = inputs.R_nb0
-
     with_m = config.estimate_misalignment
     with_h = secondary is not None and config.estimate_secondary_errors
     sec_keys = SecondaryKeys(
@@ -247,10 +247,10 @@ class DenseMarginals:
 
     def __init__(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values):
         self._slices: dict[int, slice] = {}
+        tangent = values.zeroVectors()
         n = 0
-        for key in sorted(values.keys()):
-            dim = values.atVector(key).size if _is_vector(key) else 3
-            self._slices[key] = slice(n, n + dim)
+        for key in sorted(values.keys()):  # the column order of sparseJacobian_
+            self._slices[key] = slice(n, n + tangent.at(key).size)
             n = self._slices[key].stop
         triplets = graph.linearize(values).sparseJacobian_()
         rows, cols = triplets[0].astype(int) - 1, triplets[1].astype(int) - 1
@@ -266,10 +266,6 @@ class DenseMarginals:
         """Marginal covariance of ``key`` in its tangent space (key units)."""
         sl = self._slices[key]
         return self._P[sl, sl].copy()
-
-
-def _is_vector(key: int) -> bool:
-    return gtsam.Symbol(key).chr() != ord("R")
 
 
 def segment_states(

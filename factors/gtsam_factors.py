@@ -3,9 +3,8 @@
 Each factor is a ``gtsam.CustomFactor`` over standard value types: attitudes ``R_nb`` as
 ``gtsam.Rot3`` (GTSAM's right perturbation ``R Exp(d)``), error terms as ``gtsam.Vector``
 keys in data-sheet units (:data:`KEY_UNITS`): s (3) ppm, m (6, optional) urad, b_g (3)
-deg/h, s_h (1) ppm, b_h (1) deg/h, f_e (1) ppm. SI keys would put variables 14 orders of
-magnitude apart (rad/s drifts of an HRG vs rad attitudes) and GTSAM's Cholesky
-(``gtsam.Marginals``) declares the system indeterminate. Residuals, Jacobians and
+deg/h, s_h (1) ppm, b_h (1) deg/h, f_e (1) ppm, so that values and priors stay readable and
+within a few orders of magnitude of 1 (in SI an HRG drift is 5e-8 rad/s). Residuals, Jacobians and
 covariances are those of the pure functions the diacube solvers use
 (:func:`diacube.factors.gyro.gyro_residual`, :func:`~diacube.factors.delta.delta_residual`,
 :func:`~diacube.factors.epsilon.epsilon_residual`); the factors here only read the Values,
@@ -23,6 +22,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
+from diacube import so3
 from diacube.errors import ConfigError
 from diacube.factors.delta import DeltaLinear, delta_residual
 from diacube.factors.epsilon import epsilon_residual, focal_scaling
@@ -109,7 +109,7 @@ class GyroInterval:
 
     def earth_rotation(self) -> np.ndarray:
         """``Exp(omega_ie_n dT)`` (3, 3)."""
-        return gtsam.Rot3.Expmap(self.omega_ie_n * self.dT).matrix()
+        return so3.exp(self.omega_ie_n * self.dT)
 
 
 def _vector(values: gtsam.Values, key: int | None, dim: int, unit: float) -> np.ndarray:
@@ -300,7 +300,7 @@ def epsilon_noise(
     ``R_bc^T R_i^T R_j R_bc = Exp(F(f_e) theta_meas)`` (``r = 0``), so
     ``B = Jr(F theta) F`` (3, 3).
     """
-    R_j = R_bc @ gtsam.Rot3.Expmap(focal_scaling(f_e) * theta_meas_c).matrix() @ R_bc.T
+    R_j = R_bc @ so3.exp(focal_scaling(f_e) * theta_meas_c) @ R_bc.T
     *_, cov = epsilon_residual(
         np.eye(3)[None], R_j[None], theta_meas_c[None], cov_c_rad2[None], f_e, R_bc
     )
