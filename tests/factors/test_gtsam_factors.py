@@ -31,8 +31,10 @@ from diacube.units import DEG, DPRH
 
 REPO = Path(__file__).resolve().parents[2]
 JAC_REL_TOL = 1e-5
-"""Analytic vs central-difference Jacobian, relative to the block's largest entry (floored at
-1e-3 of the factor's largest entry: near identity some blocks are 1e-11 of the others)."""
+"""Analytic vs central-difference Jacobian, relative to the block's largest entry."""
+JAC_FLOOR_REL = 1e-9
+"""Floor of that scale, relative to the factor's largest entry (near identity a block can be
+1e-16 of the others, below the central difference's round-off)."""
 STEP_ROT_RAD = 1e-6
 """Central-difference step of an attitude, rad."""
 STEP_VECTOR = 1.0
@@ -73,7 +75,7 @@ def _assert_jacobians(factor: gtsam.CustomFactor, values: gtsam.Values) -> None:
 
         N = numericalDerivative11(h, x0, STEP_ROT_RAD if is_rot else STEP_VECTOR)
         block = A[:, col : col + N.shape[1]]
-        scale = max(np.abs(N).max(), 1e-3 * np.abs(A).max())
+        scale = max(np.abs(N).max(), JAC_FLOOR_REL * np.abs(A).max())
         np.testing.assert_allclose(
             block, N, rtol=0, atol=JAC_REL_TOL * scale, err_msg=gtsam.DefaultKeyFormatter(key)
         )
