@@ -48,7 +48,7 @@ from diacube.factors.gtsam_factors import (
 from diacube.factors.gyro import Preintegrated, preintegrate
 from diacube.factors.keyframes import Intervals, build_intervals, keyframe_index
 from diacube.factors.priors import PriorSigmas, prior_sigmas
-from diacube.factors.random_walk import link_sigmas
+from diacube.factors.random_walk import drift_walk_rows
 from diacube.factors.robust import LOSSES
 from diacube.frames import earth_rate_n
 from diacube.noise import ProcessNoise
@@ -70,6 +70,9 @@ FOCAL_ERROR_KEY = gtsam.symbol("f", 0)
 """Camera focal error f_e (Vector 1, ppm)."""
 CHUNK = 2000
 """Intervals preintegrated per vectorised block."""
+DRIFT_WALK_FLOOR = 1e-6
+"""Smallest 1-sigma of a drift random-walk step, relative to the drift prior (as the
+smoothers: keeps a zero density solvable)."""
 
 
 def attitude_key(k: int) -> int:
@@ -191,7 +194,9 @@ def gtsam_segment(
     arw_p, arw_h = spec.primary.arw_dprh * DPRH, spec.secondary.arw_dprh * DPRH
     omega_ie_n = earth_rate_n(spec.latitude_deg * DEG)
     q = config.noise.drift_density(spec.primary)
-    rw = link_sigmas(iv.dT, q, np.zeros(0), np.zeros(0))
+    zero = np.zeros((iv.n_intervals, 3))
+    walk = drift_walk_rows(zero, zero, iv.dT, q, DRIFT_WALK_FLOOR * sig.drift_radps)
+    rw = np.sqrt(np.diagonal(walk.cov, axis1=1, axis2=2))
     R = R_prior
     values.insert(attitude_key(0), gtsam.Rot3(R))
     for k, interval in enumerate(_gyro_intervals(iv, arw_p, spec.secondary_axis_b, omega_ie_n)):
