@@ -243,7 +243,7 @@ class DenseMarginals:
     ``gtsam.Marginals`` eliminates by Cholesky and declares these graphs indeterminate: the
     secondary gyro pins attitude increments along its axis to ~5e-8 rad per 0.1 s interval
     while the rotation about the Earth's spin axis has only the prior (1e-2 rad), a
-    condition number of the information matrix of 1e12 to 1e15 (docs/gtsam_factors.md).
+    condition number of the information matrix of 1e12 to 1e16 (docs/gtsam_factors.md).
     Here ``Lambda = A^T A`` from GTSAM's linearisation (``sparseJacobian_``, whitened) is
     scaled to a unit diagonal, ``D Lambda D``, inverted by LU in numpy and scaled back:
     ``P = D (D Lambda D)^-1 D``. Dense: O(n^3) in the number of scalar variables n (60 s at
