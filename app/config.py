@@ -1,8 +1,8 @@
 """Run configuration: one dataclass per module, composed into :class:`RunConfig`, read from TOML.
 
-A TOML file has sections ``[smoother]``, ``[ekf]``, ``[frontend]`` whose keys equal the
-field names of the module configs, ``[noise]`` (:class:`diacube.noise.ProcessNoise`, the
-process noise shared by the smoothers and the EKF), and optionally ``[sensors.primary]``,
+A TOML file has sections ``[smoother]``, ``[ekf]``, ``[frontend]``, ``[diagnostics]`` whose
+keys equal the field names of the module configs, ``[noise]`` (:class:`diacube.noise.ProcessNoise`,
+the process noise shared by the smoothers and the EKF), and optionally ``[sensors.primary]``,
 ``[sensors.secondary]``, ``[sensors.camera]`` (fields of :class:`diacube.sensors.GyroSpec` /
 :class:`~diacube.sensors.CameraSpec`) that override the log's ``diacube.sensors`` record,
 for example with noise figures from ``diacube allan``. An unknown section or key is an
@@ -15,6 +15,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from diacube.diagnostics import DiagnosticsConfig
 from diacube.ekf.config import EkfConfig
 from diacube.errors import ConfigError
 from diacube.frontend.config import FrontendConfig
@@ -42,7 +43,7 @@ class RunConfig:
     """All options of one run.
 
     Attributes:
-        smoother, ekf, frontend: the module configs.
+        smoother, ekf, frontend, diagnostics: the module configs.
         noise: process noise shared by the smoothers and the EKF; it replaces the ``noise``
             of ``smoother`` and ``ekf``, so both sections always carry this one.
         sensor_overrides: per sensor ('primary', 'secondary', 'camera'), field values that
@@ -52,6 +53,7 @@ class RunConfig:
     smoother: SmootherConfig = field(default_factory=SmootherConfig)
     ekf: EkfConfig = field(default_factory=EkfConfig)
     frontend: FrontendConfig = field(default_factory=FrontendConfig)
+    diagnostics: DiagnosticsConfig = field(default_factory=DiagnosticsConfig)
     sensor_overrides: dict[str, dict[str, float]] = field(default_factory=dict)
     noise: ProcessNoise = field(default_factory=ProcessNoise)
 
@@ -79,6 +81,7 @@ def load_config(path: str | Path) -> RunConfig:
         "smoother": SmootherConfig,
         "ekf": EkfConfig,
         "frontend": FrontendConfig,
+        "diagnostics": DiagnosticsConfig,
         "noise": ProcessNoise,
     }
     kwargs = {}

@@ -16,10 +16,18 @@ from pathlib import Path
 import numpy as np
 
 from diacube.atomic import atomic_path
+from diacube.diagnostics import DiagnosticsConfig, diagnose
 from diacube.frames import attitude_error_ypr, rotation_interpolator
-from diacube.results import EstimationResult
+from diacube.relative_rotations import RelativeRotations
+from diacube.results import EstimationResult, KeyframeStates
+from diacube.sensors import SensorErrors
 from diacube.streams import Log
 from diacube.units import DEG, DPH, PPM
+
+URAD = 1e-6
+"""1 urad in rad."""
+MS = 1e-3
+"""1 ms in s."""
 
 AXES_YPR = ("heading", "pitch", "roll")
 """Attitude error axes, in the order of :func:`diacube.frames.ypr_from_matrix`."""
@@ -85,7 +93,8 @@ def _vec(values: np.ndarray) -> list[float | None]:
 
 
 def _term(estimate, variance, truth, unit: float) -> dict:
-    """``{estimate, sigma, truth}`` in user units: values divided by ``unit``."""
+    """``{estimate, sigma, truth}`` in user units: values divided by ``unit``; the truth is
+    None when it is not given (None, or NaN throughout: unknown, never 0)."""
     estimate = np.asarray(estimate, dtype=float) / unit
     sigma = np.sqrt(np.maximum(np.asarray(variance, dtype=float), 0.0)) / unit
     scalar = estimate.ndim == 0
@@ -93,11 +102,48 @@ def _term(estimate, variance, truth, unit: float) -> dict:
     return {
         "estimate": pack(estimate),
         "sigma": pack(sigma),
-        "truth": None if truth is None else pack(np.asarray(truth, dtype=float) / unit),
+        "truth": None
+        if truth is None or not np.isfinite(truth).any()
+        else pack(np.asarray(truth, dtype=float) / unit),
     }
 
 
-def summarize(result: EstimationResult, log: Log, log_path: str) -> dict:
+def _misalignment_term(kf: KeyframeStates, errors: SensorErrors | None) -> dict:
+    """``{estimate, sigma, truth}`` of the 3x3 misalignment ``M``, urad, row-major nested
+    lists; estimate and sigma None when the estimator does not estimate it."""
+    M, S = kf.misalignment_matrix_rad(), kf.misalignment_sigma_rad()
+
+    def rows(A, unit=1.0):
+        return None if A is None else [_vec(row) for row in np.asarray(A) / unit]
+
+    return {
+        "estimate": rows(M, URAD),
+        "sigma": rows(S, URAD),
+        "truth": None if errors is None else rows(errors.misalignment_urad),
+    }
+
+
+def _optional_term(value_s, var_s2, truth_ms: float | None) -> dict:
+    """``{estimate, sigma, truth}`` in ms of a time offset at the last keyframe; estimate and
+    sigma None when not estimated."""
+    if value_s is None:
+        return {"estimate": None, "sigma": None, "truth": _opt_num(truth_ms)}
+    term = _term(value_s[-1], var_s2[-1], None if truth_ms is None else truth_ms * MS, MS)
+    return term
+
+
+def _opt_num(value: float | None) -> float | None:
+    return None if value is None else _num(value)
+
+
+def summarize(
+    result: EstimationResult,
+    log: Log,
+    log_path: str,
+    *,
+    rotations: RelativeRotations | None = None,
+    diagnostics: DiagnosticsConfig | None = None,
+) -> dict:
     """The summary record of one estimation run (keys: docs/summary_json.md).
 
     Sensor-error terms are the final keyframe's estimates with 1-sigma from the diagonal
@@ -105,10 +151,16 @@ def summarize(result: EstimationResult, log: Log, log_path: str) -> dict:
     without it). ``realtime_factor = duration_s / runtime_s`` (how many times faster than
     real time; None when the runtime is zero).
 
+    ``diagnostics`` holds the tests of :func:`diacube.diagnostics.diagnose` (residual
+    families, prior conflicts, range) and their findings, one line each.
+
     Args:
         result: the estimator's result.
         log: the log it ran on.
         log_path: the log's path as given by the user.
+        rotations: the camera measurements the estimator got (for the epsilon residuals).
+        diagnostics: the diagnostics thresholds (default
+            :class:`~diacube.diagnostics.DiagnosticsConfig`).
 
     Returns:
         A JSON-serialisable dict.
@@ -170,6 +222,13 @@ def summarize(result: EstimationResult, log: Log, log_path: str) -> dict:
             None if errors is None else errors.focal_error_ppm * PPM,
             PPM,
         ),
+        "misalignment_urad": _misalignment_term(kf, errors),
+        "camera_time_offset_ms": _optional_term(
+            kf.tau_c_s, kf.var_tau_c, None if errors is None else errors.camera_time_offset_ms
+        ),
+        "secondary_time_offset_ms": _optional_term(
+            kf.tau_h_s, kf.var_tau_h, None if errors is None else errors.secondary_time_offset_ms
+        ),
         "camera": {
             "measurements": int(result.camera.measurements),
             "accepted": int(result.camera.accepted),
@@ -178,6 +237,7 @@ def summarize(result: EstimationResult, log: Log, log_path: str) -> dict:
         },
         "unobservable": list(result.unobservable),
         "warnings": warnings,
+        "diagnostics": diagnose(result, log, rotations, diagnostics).to_dict(),
     }
 
 
@@ -211,8 +271,18 @@ def _fmt3(values: list[float | None] | None) -> str:
 
 
 def summary_table(summary: dict):
-    """A rich Table of one summary: each error term with estimate, sigma, truth, error."""
+    """A rich Table of one summary: each error term with estimate, sigma, truth, error; a
+    scale factor outside the model's range (a diagnostics range finding) is marked so, as it
+    is not an estimate."""
     from rich.table import Table
+
+    ranged = {f["sensor"] for f in summary["diagnostics"]["findings"] if f["kind"] == "range"}
+    out_of_range = {f"scale factor {s.split()[-1]}" for s in ranged if s.startswith("primary")}
+    if "secondary gyro" in ranged:
+        out_of_range.add("secondary scale factor")
+
+    def estimate_cell(row: str, value) -> str:
+        return f"{_fmt(value)} (out of range)" if row in out_of_range else _fmt(value)
 
     table = Table(
         title=f"{summary['estimator']} on {Path(summary['log']).name}",
@@ -234,13 +304,17 @@ def summary_table(summary: dict):
         ("secondary scale factor", summary["secondary"]["scale_factor_ppm"], "ppm", None),
         ("secondary drift", summary["secondary"]["drift_dph"], "deg/h", None),
         ("focal error", summary["focal_error_ppm"], "ppm", None),
+        ("camera time offset", summary["camera_time_offset_ms"], "ms", None),
+        ("secondary time offset", summary["secondary_time_offset_ms"], "ms", None),
     ]
+    if summary["misalignment_urad"]["estimate"] is not None:
+        rows.append(("misalignment", _flat_misalignment(summary), "urad", M_LABELS))
     for label, term, unit, axes in rows:
         err = term_error(term)
         if axes is None:
             table.add_row(
                 f"{label} ({unit})",
-                _fmt(term["estimate"]),
+                estimate_cell(label, term["estimate"]),
                 _fmt(term["sigma"]),
                 _fmt(term["truth"]),
                 _fmt(err),
@@ -249,7 +323,7 @@ def summary_table(summary: dict):
         for i, axis in enumerate(axes):
             table.add_row(
                 f"{label} {axis} ({unit})",
-                _fmt(term["estimate"][i]),
+                estimate_cell(f"{label} {axis}", term["estimate"][i]),
                 _fmt(term["sigma"][i]),
                 "-" if term["truth"] is None else _fmt(term["truth"][i]),
                 "-" if err is None else _fmt(err[i]),
@@ -269,6 +343,20 @@ def summary_table(summary: dict):
     return table
 
 
+M_LABELS = ("xy", "xz", "yx", "yz", "zx", "zy")
+"""Off-diagonal entries of M in table rows."""
+
+
+def _flat_misalignment(summary: dict) -> dict:
+    """The misalignment term with its six off-diagonal entries as flat lists."""
+    term = summary["misalignment_urad"]
+    pick = [(0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1)]
+    return {
+        k: None if term[k] is None else [term[k][r][c] for r, c in pick]
+        for k in ("estimate", "sigma", "truth")
+    }
+
+
 def _caption(summary: dict) -> str:
     cam = summary["camera"]
     rtf = summary["realtime_factor"]
@@ -278,7 +366,13 @@ def _caption(summary: dict) -> str:
         f"{_fmt(rtf)}x real time" if rtf is not None else "",
         f"camera {cam['accepted']}/{cam['measurements']} accepted",
     ]
-    return ", ".join(p for p in parts if p)
+    caption = ", ".join(p for p in parts if p)
+    if summary["attitude_error_deg"] is not None:
+        caption += (
+            "\nattitude: rotation about the Earth's spin axis is observable only through the "
+            "initial attitude prior (no accelerometers)"
+        )
+    return caption
 
 
 COMPARISON_COLUMNS = (

@@ -22,11 +22,12 @@ update.
 
 import numpy as np
 
-from diacube.ekf.state import ATT, BH, FE, SH, FilterState, Y
+from diacube.ekf.state import ATT, BH, FE, SH, TAU, TAU_H, FilterState, Y
 from diacube.factors.delta import delta_rows as delta_constraint
 from diacube.factors.epsilon import epsilon_rows
 from diacube.factors.gyro import N_PRIMARY_PARAMS
-from diacube.factors.rows import B_H, F_E, S_H, THETA_A, THETA_B
+from diacube.factors.rows import B_H, F_E, S_H, TAU_C, THETA_A, THETA_B
+from diacube.factors.time_offset import shifted_epsilon_rows
 
 UpdateRows = tuple[np.ndarray, np.ndarray, np.ndarray]
 """``(H (m, n), innovation (m,), R (m, m))``."""
@@ -39,17 +40,27 @@ def camera_rows(
     cov_c_rad2: np.ndarray,
     R_bc: np.ndarray,
     R_nb_ref: np.ndarray,
+    latency: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> UpdateRows:
     """Camera relative rotation since the reference whose clone sits at ``clone_slot``:
-    3 rows on the current attitude error, the clone and the focal error."""
-    rows = epsilon_rows(
-        R_nb_ref[None], st.R_nb[None], theta_meas_c[None], cov_c_rad2[None], st.f_e, R_bc
-    )
+    3 rows on the current attitude error, the clone, the focal error and, with ``latency``
+    ``(phi_ref, phi_test, omega_ref, omega_test)``, the time offset: the rotation is then
+    taken between the exposure attitudes
+    (:func:`diacube.factors.time_offset.shifted_epsilon_rows`)."""
+    meas = (theta_meas_c[None], cov_c_rad2[None], st.f_e, R_bc)
+    if latency is None:
+        rows = epsilon_rows(R_nb_ref[None], st.R_nb[None], *meas)
+    else:
+        rows = shifted_epsilon_rows(
+            R_nb_ref[None], st.R_nb[None], *(a[None] for a in latency), *meas
+        )
     J = rows.jacobians
     H = np.zeros((3, len(st.x)))
     H[:, ATT] = J[THETA_B][0]
     H[:, clone_slot : clone_slot + 3] = J[THETA_A][0]
     H[:, FE] = J[F_E][0, :, 0]
+    if TAU_C in J:
+        H[:, TAU] = J[TAU_C][0, :, 0]
     return H, -rows.residual[0], rows.cov[0]
 
 
@@ -60,9 +71,12 @@ def delta_rows(
     duration_s: float,
     axis_b: np.ndarray,
     arw_secondary_rad_rts: float,
+    dH_dtau_h: float | None = None,
 ) -> UpdateRows:
-    """Integrated delta over one loop interval: 1 row on ``y``, ``ds_h`` and ``db_h``
-    (module doc)."""
+    """Integrated delta over one loop interval: 1 row on ``y``, ``ds_h`` and ``db_h`` (module
+    doc), and on ``dtau_h`` with ``dH_dtau_h``, the change of the secondary angle per second
+    of latency (``H`` is then taken over the shifted interval): ``dr/dtau_h = (1 + s_h)
+    dH/dtau_h``."""
     p = np.zeros(N_PRIMARY_PARAMS)
     p[:3] = st.s
     rows = delta_constraint(
@@ -81,6 +95,8 @@ def delta_rows(
     H[0, Y] = 1.0
     H[0, SH] = -rows.jacobians[S_H][0, 0, 0]
     H[0, BH] = -rows.jacobians[B_H][0, 0, 0]
+    if dH_dtau_h is not None:
+        H[0, TAU_H] = -(1.0 + st.s_h) * dH_dtau_h
     return H, rows.residual[0], rows.cov[0]
 
 

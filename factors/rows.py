@@ -22,6 +22,8 @@ P = "p"
 S_H = "s_h"
 B_H = "b_h"
 F_E = "f_e"
+TAU_C = "tau_c"
+TAU_H = "tau_h"
 CONSTANTS = "constants"
 CONSTANTS_B = "constants_b"
 
@@ -34,6 +36,8 @@ VARIABLES = {
     S_H: "secondary scale-factor error, 1",
     B_H: "secondary drift, rad/s, 1",
     F_E: "camera focal error, 1",
+    TAU_C: "camera latency behind the primaries, s, 1",
+    TAU_H: "secondary gyro latency behind the primaries, s, 1",
     CONSTANTS: "an estimator's vector of constant errors (priors and links on it), n_c",
     CONSTANTS_B: "the same vector one block later (links), n_c",
 }

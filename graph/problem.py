@@ -21,7 +21,7 @@ import numpy as np
 from diacube import so3
 from diacube.factors.delta import delta_rows
 from diacube.factors.epsilon import epsilon_rows
-from diacube.factors.gyro import Preintegrated, gyro_rows, preintegrate
+from diacube.factors.gyro import Preintegrated, correction_matrix, gyro_rows, preintegrate
 from diacube.factors.keyframes import Intervals
 from diacube.factors.linear import jacobian_factors, whiten
 from diacube.factors.priors import PriorSigmas, attitude_drift_prior_rows, constants_prior_rows
@@ -35,12 +35,20 @@ from diacube.factors.rows import (
     CONSTANTS_B,
     F_E,
     S_H,
+    TAU_C,
+    TAU_H,
     THETA_A,
     THETA_B,
     P,
     Rows,
     concatenate,
     correlated,
+)
+from diacube.factors.time_offset import (
+    cumulative_angle,
+    latency_rotation,
+    rate_at,
+    shifted_epsilon_rows,
 )
 from diacube.graph.config import SmootherConfig
 from diacube.graph.keys import const_key, state_key
@@ -74,6 +82,31 @@ class Problem:
     R_bc: np.ndarray
     omega_ie_n: np.ndarray
     R_prior: np.ndarray
+    gyro_t_s: np.ndarray | None = None
+    gyro_omega_b: np.ndarray | None = None
+    secondary_t_s: np.ndarray | None = None
+    secondary_omega_h: np.ndarray | None = None
+
+    @cached_property
+    def gyro_angle(self) -> np.ndarray:
+        """Cumulative raw primary angle at the gyro stamps (N, 3), for the latency rotation."""
+        return cumulative_angle(self.gyro_t_s, self.gyro_omega_b)
+
+    @cached_property
+    def secondary_angle(self) -> np.ndarray:
+        """Cumulative raw secondary angle at its stamps (N_h,)."""
+        return cumulative_angle(self.secondary_t_s, self.secondary_omega_h[:, None])[:, 0]
+
+    def secondary_sums(self, ks: np.ndarray, tau_h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Secondary angle over intervals ``ks`` with a latency ``tau_h`` (n,), and its
+        derivative: a sample stamped ``t`` was measured at ``t - tau_h``, so the angle over
+        ``[t_k, t_k+1]`` is ``theta_h(t_k+1 + tau_h) - theta_h(t_k + tau_h)`` in stamped time,
+        ``dH/dtau_h = omega_h(t_k+1 + tau_h) - omega_h(t_k + tau_h)`` (held rates)."""
+        t_kf, t_h, w_h = self.intervals.t_kf_s, self.secondary_t_s, self.secondary_omega_h
+        a, b = t_kf[ks] + tau_h, t_kf[ks + 1] + tau_h
+        H = np.interp(b, t_h, self.secondary_angle) - np.interp(a, t_h, self.secondary_angle)
+        dH = rate_at(t_h, w_h[:, None], b)[:, 0] - rate_at(t_h, w_h[:, None], a)[:, 0]
+        return H, dH
 
     @cached_property
     def block(self) -> np.ndarray:
@@ -107,6 +140,10 @@ class Problem:
             out[lay.b_h] = s.secondary_drift_radps
         if lay.focal:
             out[lay.f_e] = s.focal_error
+        if lay.time_offset:
+            out[lay.tau_c] = s.camera_time_offset_s
+        if lay.secondary_time_offset:
+            out[lay.tau_h] = s.secondary_time_offset_s
         return out
 
     def earth_rotation(self, dT: np.ndarray) -> np.ndarray:
@@ -150,7 +187,9 @@ class Problem:
             A_b[:, :, DRIFT] = J[B_G_B]
         if P in J:
             A_c[:, :, lay.p_active] = J[P][:, :, lay.p_active]
-        for name, col in ((S_H, lay.s_h), (B_H, lay.b_h), (F_E, lay.f_e)):
+        for name, col in (
+            (S_H, lay.s_h), (B_H, lay.b_h), (F_E, lay.f_e), (TAU_C, lay.tau_c), (TAU_H, lay.tau_h)
+        ):  # fmt: skip
             if name in J and col is not None:
                 A_c[:, :, col] = J[name][:, :, 0]
         return [A_a, A_b, A_c]
@@ -191,10 +230,16 @@ class Problem:
             s_h = c[h, lay.s_h] if lay.secondary else 0.0
             b_h = c[h, lay.b_h] if lay.secondary else 0.0
             kh = ks[h]
+            H = self.intervals.H[kh]
+            if lay.secondary_time_offset:
+                H, dH = self.secondary_sums(kh, c[h, lay.tau_h])
             delta = delta_rows(
-                self.intervals.H[kh], self.intervals.W[kh], pre.dT[h], p_lin[h], b_lin[h],
+                H, self.intervals.W[kh], pre.dT[h], p_lin[h], b_lin[h],
                 s_h, b_h, self.axis_b, self.arw_primary, self.arw_secondary,
             )  # fmt: skip
+            if lay.secondary_time_offset:
+                J_tau = ((1.0 + s_h) * dH)[:, None, None]
+                delta = Rows(delta.residual, {**delta.jacobians, TAU_H: J_tau}, delta.cov)
             groups.append((h, correlated(gyro.take(h), delta, pre.cross_h[h, :, None])))
         out: list = [None] * n
         for sel, rows in groups:
@@ -245,14 +290,15 @@ class Problem:
         """
         lay, cam, n = self.layout, self.camera, len(ms)
         f_e = c[:, lay.f_e] if lay.focal else np.zeros(n)
+        shift = self._latency(ms, c) if lay.time_offset else None
         parts, order = [], []
         for fe in np.unique(f_e):
             g = np.flatnonzero(f_e == fe)
-            parts.append(
-                epsilon_rows(
-                    R_i[g], R_j[g], cam.theta_meas_c[ms[g]], cam.cov_c_rad2[ms[g]], fe, self.R_bc
-                )
-            )
+            meas = (cam.theta_meas_c[ms[g]], cam.cov_c_rad2[ms[g]], fe, self.R_bc)
+            if shift is None:
+                parts.append(epsilon_rows(R_i[g], R_j[g], *meas))
+            else:
+                parts.append(shifted_epsilon_rows(R_i[g], R_j[g], *(a[g] for a in shift), *meas))
             order.append(g)
         rows = concatenate(parts).take(np.argsort(np.concatenate(order)))
         cfg = self.config
@@ -266,6 +312,22 @@ class Problem:
         blocks = self.state_blocks(rows, Jr_i, Jr_j)
         factors, e = self._factors(keys, rows, blocks, self._scales_abc, weights=weigh)
         return factors, weigh(e)
+
+    def _latency(self, ms: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``(phi_i, phi_j, omega_i, omega_j)`` of measurements ``ms`` at their linearisation
+        points ``c`` (n, n_c): corrected rotation over the latency before each image stamp
+        and the corrected rate at exposure (:mod:`diacube.factors.time_offset`; the drift's
+        share, ``b_g tau``, is below 1e-6 deg and left out)."""
+        tau = c[:, self.layout.tau_c]
+        M = np.stack([correction_matrix(p) for p in self.layout.p_of(c)])
+        t_kf, t, w = self.intervals.t_kf_s, self.gyro_t_s, self.gyro_omega_b
+        out = []
+        for k in (self.camera.i[ms], self.camera.j[ms]):
+            phi = latency_rotation(t, self.gyro_angle, t_kf[k], tau)
+            out.append(np.einsum("nij,nj->ni", M, phi))
+        for k in (self.camera.i[ms], self.camera.j[ms]):
+            out.append(np.einsum("nij,nj->ni", M, rate_at(t, w, t_kf[k] - tau)))
+        return tuple(out)
 
     def prior_factors(
         self, R_0: np.ndarray, x_0: np.ndarray, c: np.ndarray, Jr_0: np.ndarray

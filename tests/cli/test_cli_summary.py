@@ -46,9 +46,13 @@ TOP_KEYS = {
     "drift_dph",
     "secondary",
     "focal_error_ppm",
+    "misalignment_urad",
+    "camera_time_offset_ms",
+    "secondary_time_offset_ms",
     "camera",
     "unobservable",
     "warnings",
+    "diagnostics",
 }
 
 

@@ -27,11 +27,13 @@ from diacube.factors.rows import (
     CONSTANTS_B,
     F_E,
     S_H,
+    TAU_C,
     THETA_A,
     THETA_B,
     P,
     Rows,
 )
+from diacube.factors.time_offset import shifted_epsilon_rows
 from diacube.frames import DEFAULT_SECONDARY_AXIS_B, default_R_bc, earth_rate_n
 from diacube.testing import numerical_jacobian
 from diacube.units import DEG, DPH, PPM
@@ -117,6 +119,25 @@ def epsilon_case(rng, size) -> Case:
     return Case(rows, point)
 
 
+def shifted_epsilon_case(rng, size) -> Case:
+    """Epsilon at the exposure times, constant rates over the latency (``phi = omega tau``
+    exactly, so the derivative in tau re-evaluates phi)."""
+    base = epsilon_case(rng, size)
+    w_i, w_j = 0.4 * rng.standard_normal(3), 0.4 * rng.standard_normal(3)
+    R_bc, cov = default_R_bc(), np.diag([1e-8, 2e-8, 4e-8])[None]
+    theta = so3.log(R_bc.T @ base.point[THETA_A].T @ base.point[THETA_B] @ R_bc)
+    point = {**base.point, TAU_C: np.array([0.02 * rng.standard_normal()])}
+
+    def rows(x):
+        tau = x[TAU_C][0]
+        return shifted_epsilon_rows(
+            x[THETA_A][None], x[THETA_B][None], (w_i * tau)[None], (w_j * tau)[None],
+            w_i[None], w_j[None], theta[None], cov, x[F_E][0], R_bc,
+        )  # fmt: skip
+
+    return Case(rows, point)
+
+
 def attitude_prior_case(rng, size) -> Case:
     R_prior = so3.exp(rng.standard_normal(3))
     sigmas = PriorSigmas(DEG, 1e-3, 1e-3, 10 * DPH, 1e-5, 0.01 * DPH, 1e-3)
@@ -155,6 +176,7 @@ CASES = {
     "gyro": gyro_case,
     "delta": delta_case,
     "epsilon": epsilon_case,
+    "shifted_epsilon": shifted_epsilon_case,
     "attitude_drift_prior": attitude_prior_case,
     "constants_prior": constants_prior_case,
     "drift_walk": drift_walk_case,

@@ -207,12 +207,13 @@ def _cov_gap(P_g, P_b):
 def test_levenberg_marquardt_over_gtsam_graph_equals_batch_smoother(survey):
     """Oracle of the fast path: same model, independent linearisation and solver.
 
-    The batch smoother's default config; its constants blocks (10 s, linked at 1e-5 prior
-    sigma) against one key per constant here, and its IRLS Huber against GTSAM's Huber
-    M-estimator, change nothing at these tolerances.
+    The batch smoother's default config without the camera time offset (not among the GTSAM
+    factors); its constants blocks (10 s, linked at 1e-5 prior sigma) against one key per
+    constant here, and its IRLS Huber against GTSAM's Huber M-estimator, change nothing at
+    these tolerances.
     """
     log, rot = survey
-    batch = run_batch(log, rot, SmootherConfig()).keyframes
+    batch = run_batch(log, rot, SmootherConfig(estimate_camera_time_offset=False)).keyframes
     seg = gtsam_segment(log, rot, GtsamGraphConfig())
     assert np.array_equal(seg.t_kf_s, batch.t_s)
     assert seg.camera_used == len(rot) and not seg.camera_rejected
