@@ -20,10 +20,10 @@ from diacube.estimator_base import (
     Inputs,
     Solved,
 )
+from diacube.factors.keyframes import build_intervals, keyframe_index
 from diacube.factors.priors import prior_sigmas
 from diacube.frames import earth_rate_n
 from diacube.graph.config import SmootherConfig
-from diacube.graph.keyframes import build_intervals, keyframe_index
 from diacube.graph.layout import ConstLayout
 from diacube.graph.outputs import full_rate, keyframe_states
 from diacube.graph.problem import CameraMeasurements, Problem
