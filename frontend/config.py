@@ -60,8 +60,9 @@ class FrontendConfig:
             focal-consistent rotation fit (frontend/rotation.py, step 3).
         seed: RANSAC sampling seed.
         shared_sigma_perp_deg: 1-sigma of the error shared by all measurements against one
-            reference, perpendicular to the optical axis, added to the covariances handed
-            to the estimators (RelativeRotations.with_shared_error), deg.
+            reference, perpendicular to the optical axis, deg (measured, docs/frontend.md,
+            "Shared reference error"); the covariances handed to the estimators get it
+            times the number of measurements of the reference (pipeline.for_estimators).
         shared_sigma_axial_deg: the same about the optical axis, deg.
     """
 
@@ -95,8 +96,8 @@ class FrontendConfig:
     covariance_scale: float = bounded(1.0, 0.0, None, lo_open=True)
     focal_error_sigma: float = bounded(0.01, 0.0, 1.0, lo_open=True)
     seed: int = bounded(0, 0, 2**63 - 1)
-    shared_sigma_perp_deg: float = bounded(0.002, 0.0, None)
-    shared_sigma_axial_deg: float = bounded(0.03, 0.0, None)
+    shared_sigma_perp_deg: float = bounded(0.0004, 0.0, None)
+    shared_sigma_axial_deg: float = bounded(0.001, 0.0, None)
 
     def __post_init__(self) -> None:
         check_fields(self)

@@ -442,8 +442,24 @@ def run_frontend(
 
 
 def for_estimators(rotations: RelativeRotations, config: FrontendConfig) -> RelativeRotations:
-    """``rotations`` with the shared reference error of ``config`` added to the covariances:
-    what every estimator is handed (RelativeRotations.with_shared_error)."""
-    return rotations.with_shared_error(
-        np.radians(config.shared_sigma_perp_deg), np.radians(config.shared_sigma_axial_deg)
+    """``rotations`` with the error shared by one reference added to the covariances: what
+    every estimator that treats measurements as independent is handed.
+
+    The ``n`` accepted measurements against one reference share that reference's error
+    ``s ~ N(0, S)``, ``S = diag(shared_sigma_perp^2, shared_sigma_perp^2,
+    shared_sigma_axial^2)`` (docs/frontend.md, "Shared reference error"), besides their own
+    errors ``C_k``. Adding ``n S`` to each covariance gives the ``n`` measurements, used as
+    independent, the information ``n (C + n S)^-1 = (S + C / n)^-1`` (equal ``C_k = C``):
+    exactly that of their mean, so a reference measured a thousand times at rest counts as
+    one shared error, not a thousand. Rejected rows are left as they are.
+    """
+    acc = np.asarray(rotations.accepted, bool)
+    _, index, counts = np.unique(rotations.t_ref_s[acc], return_inverse=True, return_counts=True)
+    n = np.zeros(len(rotations))
+    n[acc] = counts[index]
+    perp, axial = (
+        np.radians(config.shared_sigma_perp_deg),
+        np.radians(config.shared_sigma_axial_deg),
     )
+    S = np.diag([perp**2, perp**2, axial**2])
+    return replace(rotations, cov_c_rad2=rotations.cov_c_rad2 + n[:, None, None] * S)
