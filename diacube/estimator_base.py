@@ -4,7 +4,8 @@ timing, warnings and the unobservable-terms rule (the ``*_base.py`` pattern of G
 An estimator subclasses :class:`Estimator` and implements only :meth:`Estimator.solve`;
 :meth:`Estimator.run` is the ``(log, rotations, config) -> EstimationResult`` entry point:
 
-1. checks: the log has a primary stream of at least 2 samples with strictly increasing
+1. checks (after converting the gyro streams to the ``hold`` sample convention,
+   :func:`diacube.streams.to_hold_convention`): the log has a primary stream of at least 2 samples with strictly increasing
    times, else :class:`~diacube.errors.EstimationError` (a secondary with fewer than 2
    samples counts as absent);
 2. initial attitude: ``log.sensors.initial_q_nb_wxyz`` with ``initial_attitude_sigma_deg``;
@@ -17,9 +18,11 @@ An estimator subclasses :class:`Estimator` and implements only :meth:`Estimator.
    reason of :data:`REJECTION_REASONS` (the frontend's own reason is kept for those it
    rejected); a solver may reject more (its reasons come back in :class:`Solved`);
 4. timing: ``runtime_s`` is the wall-clock time of the whole ``run``, measured here only;
-5. unobservable terms: :func:`diacube.results.unobservable_terms` of the sensors the
-   solve actually used (a delta applied at least once, a camera measurement used at least
-   once), the same rule for every estimator.
+5. unobservable terms: :func:`diacube.results.unobservable_terms` of the terms the solve
+   estimates (:attr:`Solved.estimated`) and the sensors it actually used (a delta applied
+   at least once, a camera measurement used at least once), the same rule for every
+   estimator; the measurement families used ('delta', 'epsilon') go into
+   ``EstimationResult.measurements`` for :mod:`diacube.diagnostics`.
 """
 
 import dataclasses
@@ -33,9 +36,15 @@ import numpy as np
 from diacube.errors import EstimationError
 from diacube.frames import matrix_from_quat_wxyz
 from diacube.relative_rotations import RelativeRotations
-from diacube.results import CameraStats, EstimationResult, KeyframeStates, unobservable_terms
+from diacube.results import (
+    ESTIMABLE_TERMS,
+    CameraStats,
+    EstimationResult,
+    KeyframeStates,
+    unobservable_terms,
+)
 from diacube.sensors import SensorSpec
-from diacube.streams import Log, PrimaryGyro, SecondaryGyro
+from diacube.streams import Log, PrimaryGyro, SecondaryGyro, to_hold_convention
 
 FRONTEND_REJECTED = "frontend_rejected"
 OUTSIDE_PRIMARY_SPAN = "outside_primary_span"
@@ -84,7 +93,7 @@ class Inputs:
     """Checked inputs of a solve.
 
     Attributes:
-        log: the log as given.
+        log: the log as given, gyro streams in the ``hold`` sample convention.
         sensors: ``log.sensors`` with the initial-attitude sigma in effect.
         primary: the primary stream (>= 2 samples, increasing times).
         secondary: the secondary stream, or None when absent, too short or not used.
@@ -113,6 +122,8 @@ class Solved:
         camera_rejected: further rejections by the solver, by reason (:data:`REJECTION_REASONS`).
         delta_used: at least one delta (secondary gyro) constraint was applied.
         warnings: the solver's own warnings.
+        estimated: the error terms the solve estimates (of
+            :data:`diacube.results.ESTIMABLE_TERMS`); the others stay at their priors.
     """
 
     keyframes: KeyframeStates
@@ -124,6 +135,7 @@ class Solved:
     delta_used: bool
     camera_rejected: dict[str, int] = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
+    estimated: tuple[str, ...] = ESTIMABLE_TERMS
 
 
 class Estimator(ABC):
@@ -176,9 +188,12 @@ class Estimator(ABC):
             omega_fused_b_radps=solved.omega_fused_b_radps,
             R_nb_gyro=solved.R_nb_gyro,
             camera=camera,
-            unobservable=unobservable_terms(solved.delta_used, camera.accepted > 0),
+            unobservable=unobservable_terms(
+                solved.delta_used, camera.accepted > 0, solved.estimated
+            ),
             warnings=tuple(dict.fromkeys(warnings)),
             runtime_s=time.perf_counter() - start,
+            measurements=("delta",) * solved.delta_used + ("epsilon",) * (camera.accepted > 0),
         )
 
 
@@ -242,7 +257,9 @@ def prepare_inputs(
     use_secondary: bool = True,
     use_camera: bool = True,
 ) -> tuple[Inputs, list[str]]:
-    """Checked inputs and the warnings about them (module doc, steps 1-3)."""
+    """Checked inputs and the warnings about them (module doc, steps 1-3), the gyro streams
+    in the ``hold`` sample convention (:func:`diacube.streams.to_hold_convention`)."""
+    log = to_hold_convention(log)
     primary = check_primary(log)
     R_nb0, spec, warnings = initial_attitude(log.sensors, unknown_attitude_sigma_deg)
     has_secondary = log.secondary is not None and len(log.secondary.t_s) >= 2

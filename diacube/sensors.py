@@ -9,6 +9,16 @@ priors and noise densities from it. :class:`SensorErrors` is the truth record
 - secondary: ``a_b . omega_true_b = (1 + s_h) * omega_meas_h - b_h``;
 - camera: ``theta_true_c = diag(1 + f_e, 1 + f_e, 1) @ theta_meas_c``; a renderer with
   nominal focal ``f_nom`` uses the true focal ``f_true = f_nom / (1 + f_e)``.
+
+Time offsets (latencies, docs/design.md §2): an image stamped ``t`` was exposed at primary
+time ``t - tau_c`` (``camera_time_offset_ms``); a secondary sample stamped ``t`` measured the
+rate at primary time ``t - tau_h`` (``secondary_time_offset_ms``). Positive: stamped late.
+
+Sample conventions (``GyroSpec.sample_convention``) say what a rate stamped ``t[k]`` is:
+``hold`` the constant rate over ``[t[k], t[k+1])`` (diacube's own logs), ``instant`` the
+instantaneous rate at ``t[k]`` (ROS drivers), ``previous`` the mean over ``(t[k-1], t[k]]``
+(integrating gyros). :mod:`diacube.streams` converts every stream to ``hold`` for the
+estimators.
 """
 
 import dataclasses
@@ -20,13 +30,19 @@ import numpy as np
 from diacube.errors import LogFormatError
 from diacube.frames import DEFAULT_SECONDARY_AXIS_B, default_R_bc
 
+SAMPLE_CONVENTIONS = ("hold", "instant", "previous")
+"""What a rate stamped ``t[k]`` stands for (module docstring)."""
+
 
 @dataclass(frozen=True)
 class GyroSpec:
     """Data sheet of one gyro (or a triad: the same figures on every axis).
 
     The ``*_sigma_*`` fields are 1-sigma priors of the constant errors; the others are
-    noise densities. Bias instability ``B`` is the Allan-deviation floor (``0.664 B``); the
+    noise densities. ``sample_convention`` is what a rate stamped ``t[k]`` stands for
+    (module docstring: ``hold``, ``instant`` or ``previous``). ``time_offset_sigma_ms`` is
+    the prior of the stream's latency behind the primaries (the secondary's ``tau_h``;
+    unused for the primaries, the reference clock). Bias instability ``B`` is the Allan-deviation floor (``0.664 B``); the
     simulator makes it flicker-like, a sum of first-order Gauss-Markov processes whose
     longest correlation time is ``bias_corr_time_s`` (see ``diacube.sim.gyro_model``).
     """
@@ -40,6 +56,15 @@ class GyroSpec:
     bias_corr_time_s: float = 100.0
     rate_rw_dph_per_rth: float = 0.0
     quantization_rad: float = 0.0
+    sample_convention: str = "hold"
+    time_offset_sigma_ms: float = 20.0
+
+    def __post_init__(self) -> None:
+        if self.sample_convention not in SAMPLE_CONVENTIONS:
+            raise ValueError(
+                f"sample_convention must be one of {', '.join(SAMPLE_CONVENTIONS)}, "
+                f"got {self.sample_convention!r}"
+            )
 
 
 MEMS_TRIAD = GyroSpec()
@@ -58,7 +83,8 @@ HRG_SECONDARY = GyroSpec(
 
 @dataclass(frozen=True)
 class CameraSpec:
-    """Camera data sheet: nominal intrinsics and the prior on the focal error ``f_e``."""
+    """Camera data sheet: nominal intrinsics, the prior on the focal error ``f_e`` and the
+    prior on the camera-to-gyro time offset (latency) ``tau_c`` (module docstring)."""
 
     rate_hz: float = 10.0
     width_px: int = 640
@@ -66,6 +92,7 @@ class CameraSpec:
     focal_nominal_px: float = 500.0
     focal_error_sigma_ppm: float = 10000.0
     pixel_noise_px: float = 0.5
+    time_offset_sigma_ms: float = 20.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,12 +140,17 @@ class SensorSpec:
 
     @classmethod
     def from_metadata(cls, record: dict[str, str], where: str = "") -> "SensorSpec":
-        """Inverse of :meth:`to_metadata`; missing keys take defaults, unknown keys fail."""
+        """Inverse of :meth:`to_metadata`; missing keys take defaults (per sensor role, see
+        :data:`ROLE_DEFAULTS`), unknown keys fail."""
         kwargs = _parse_record(cls, record, where, "diacube.sensors")
-        for name, sub in (("primary", GyroSpec), ("secondary", GyroSpec), ("camera", CameraSpec)):
+        for name, default in ROLE_DEFAULTS.items():
             if name in kwargs:
-                kwargs[name] = _sub_dataclass(sub, kwargs[name], where, f"diacube.sensors.{name}")
-        for name in ("secondary_axis_b", "R_bc", "initial_q_nb_wxyz"):
+                kwargs[name] = _sub_dataclass(
+                    default, kwargs[name], where, f"diacube.sensors.{name}"
+                )
+        if "R_bc" in kwargs:
+            kwargs["R_bc"] = parse_R_bc(kwargs["R_bc"], where)
+        for name in ("secondary_axis_b", "initial_q_nb_wxyz"):
             if kwargs.get(name) is not None:
                 kwargs[name] = np.asarray(kwargs[name], dtype=float)
         try:
@@ -138,6 +170,8 @@ class SensorErrors:
         secondary_scale_factor_ppm: s_h.
         secondary_drift_dph: b_h.
         focal_error_ppm: f_e.
+        camera_time_offset_ms: camera latency tau_c (module docstring).
+        secondary_time_offset_ms: secondary latency tau_h.
     """
 
     scale_factor_ppm: np.ndarray
@@ -146,6 +180,8 @@ class SensorErrors:
     secondary_scale_factor_ppm: float = 0.0
     secondary_drift_dph: float = 0.0
     focal_error_ppm: float = 0.0
+    camera_time_offset_ms: float = 0.0
+    secondary_time_offset_ms: float = 0.0
 
     def __post_init__(self) -> None:
         for name, shape in (
@@ -163,11 +199,42 @@ class SensorErrors:
 
     @classmethod
     def from_metadata(cls, record: dict[str, str], where: str = "") -> "SensorErrors":
+        """Inverse of :meth:`to_metadata`; a missing key is unknown (NaN), never zero."""
         kwargs = _parse_record(cls, record, where, "diacube.truth")
+        for f in dataclasses.fields(cls):
+            if f.name not in kwargs:
+                shape = np.shape(getattr(_ZERO_ERRORS, f.name))
+                kwargs[f.name] = np.full(shape, np.nan) if shape else float("nan")
+            elif kwargs[f.name] is None:
+                kwargs[f.name] = float("nan")
         try:
             return cls(**kwargs)
         except (TypeError, ValueError) as exc:
             raise LogFormatError(str(exc), where, "diacube.truth") from exc
+
+
+_ZERO_ERRORS = SensorErrors(scale_factor_ppm=np.zeros(3), drift_dph=np.zeros(3))
+
+ROLE_DEFAULTS = {"primary": MEMS_TRIAD, "secondary": HRG_SECONDARY, "camera": CameraSpec()}
+"""Data sheet of each sensor role: what a partial ``diacube.sensors.<role>`` record falls
+back to for the fields it does not give."""
+
+
+def parse_R_bc(value, where: str = "") -> np.ndarray:
+    """``R_bc`` of a sensor record: a 3x3 nested list or a flat row-major 9-list (like a
+    CameraInfo ``k``); anything else is a LogFormatError naming the expected shapes."""
+    try:
+        R = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        R = None
+    if R is None or R.shape not in ((3, 3), (9,)):
+        got = "a non-numeric value" if R is None else f"shape {list(R.shape)}"
+        raise LogFormatError(
+            f"expected a 3x3 nested list or a flat row-major list of 9 numbers, got {got}",
+            where,
+            "diacube.sensors.R_bc",
+        )
+    return R.reshape(3, 3)
 
 
 def override_spec(spec: SensorSpec, overrides: dict[str, dict[str, float]]) -> SensorSpec:
@@ -210,11 +277,15 @@ def _parse_record(cls, record: dict[str, str], where: str, name: str) -> dict:
     return kwargs
 
 
-def _sub_dataclass(cls, values, where: str, name: str):
+def _sub_dataclass(default, values, where: str, name: str):
+    """``default`` (the role's data sheet) with the fields of ``values`` replaced."""
     if not isinstance(values, dict):
         raise LogFormatError("expected a JSON object", where, name)
-    known = {f.name for f in dataclasses.fields(cls)}
+    known = {f.name for f in dataclasses.fields(default)}
     unknown = set(values) - known
     if unknown:
         raise LogFormatError(f"unknown key {min(unknown)!r}", where, name)
-    return cls(**values)
+    try:
+        return dataclasses.replace(default, **values)
+    except (TypeError, ValueError) as exc:
+        raise LogFormatError(str(exc), where, name) from exc

@@ -60,6 +60,12 @@ def keyframe_states(problem: Problem, R, X, P, C, P_c) -> KeyframeStates:
         var_b_h=var_b_h,
         f_e=f_e,
         var_f_e=var_f_e,
+        m_rad=C[:, lay.m] if lay.misalignment else None,
+        P_m=P_c[:, lay.m, lay.m] if lay.misalignment else None,
+        tau_c_s=C[:, lay.tau_c] if lay.time_offset else None,
+        var_tau_c=P_c[:, lay.tau_c, lay.tau_c] if lay.time_offset else None,
+        tau_h_s=C[:, lay.tau_h] if lay.secondary_time_offset else None,
+        var_tau_h=P_c[:, lay.tau_h, lay.tau_h] if lay.secondary_time_offset else None,
     )
 
 

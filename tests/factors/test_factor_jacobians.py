@@ -8,6 +8,7 @@ from diacube import so3
 from diacube.factors.delta import delta_residual
 from diacube.factors.epsilon import epsilon_residual
 from diacube.factors.gyro import gyro_residual, preintegrate
+from diacube.factors.time_offset import cumulative_angle, latency_rotation, rate_at
 from diacube.frames import default_R_bc
 from diacube.testing import numerical_jacobian
 
@@ -114,3 +115,13 @@ def test_epsilon_residual_jacobians(seed, size):
     _close(J_i[0], numerical_jacobian(f_i, np.zeros(3)), "d r / d theta_i")
     _close(J_j[0], numerical_jacobian(f_j, np.zeros(3)), "d r / d theta_j")
     _close(J_f[0][:, None], numerical_jacobian(f_f, np.array([f_e])), "d r / d f_e")
+
+
+def test_latency_rotation_of_held_rates():
+    t = np.arange(6) * 0.01
+    omega = np.array([[1.0, 0, 0], [2.0, 0, 0], [3.0, 0, 0], [4.0, 0, 0], [5.0, 0, 0], [6, 0, 0]])
+    theta = cumulative_angle(t, omega)
+    # over [0.025, 0.04): half of sample 2 (rate 3) and all of sample 3 (rate 4)
+    phi = latency_rotation(t, theta, np.array([0.04]), 0.015)
+    assert_allclose(phi[0], [3.0 * 0.005 + 4.0 * 0.01, 0, 0], rtol=0, atol=1e-15)
+    assert_allclose(rate_at(t, omega, np.array([0.025]))[0], omega[2], rtol=0, atol=0)
