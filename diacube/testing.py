@@ -11,8 +11,10 @@ import numpy as np
 
 from diacube import so3
 from diacube.errors import EstimationError
-from diacube.frames import rotation_interpolator
+from diacube.frames import default_R_bc, rotation_interpolator
+from diacube.metrics import attitude_error_n
 from diacube.relative_rotations import RelativeRotations
+from diacube.results import EstimationResult
 from diacube.streams import Log
 from diacube.units import DEG, PPM
 
@@ -112,6 +114,54 @@ def truth_fed_rotations(
         accepted=np.ones(m, dtype=bool),
         reason=("",) * m,
     )
+
+
+def rms(values) -> float:
+    """Root mean square ``sqrt(mean(x^2))`` over all elements."""
+    return float(np.sqrt(np.mean(np.square(values))))
+
+
+def time_offset_trial(
+    log: Log, result: EstimationResult
+) -> tuple[tuple[float, float] | None, np.ndarray, float]:
+    """One camera time-offset trial of an estimator on a simulated log with truth.
+
+    Returns:
+        ``(tau_c, sigma)`` of the last keyframe in ms (None when the offset is not
+        estimated); final primary scale-factor errors, ppm (3,); attitude RMS error over
+        the primary samples, deg.
+    """
+    kf = result.keyframes
+    s_err_ppm = kf.s[-1] / PPM - log.truth.errors.scale_factor_ppm
+    att_deg = np.linalg.norm(attitude_error_n(result.R_nb_gyro, log.truth.R_nb), axis=1) / DEG
+    tau = None if kf.tau_c_s is None else (kf.tau_c_s[-1] * 1e3, np.sqrt(kf.var_tau_c[-1]) * 1e3)
+    return tau, s_err_ppm, rms(att_deg)
+
+
+def camera_pair_case(rng: np.random.Generator, angle_deg: float):
+    """A random camera measurement between two attitudes ``angle_deg`` apart (random axis).
+
+    ``theta_meas = diag(1 + f_e, 1 + f_e, 1)^-1 Log(R_bc^T R_ref^T R_test R_bc) + noise``
+    (docs/design.md §3) with ``f_e`` of 1 % and 1e-4 rad noise.
+
+    Returns:
+        ``R_bc, R_ref, R_test, f_e, theta_meas``.
+    """
+    R_bc = default_R_bc()
+    R_ref = so3.exp(rng.normal(0, 1.0, 3))
+    R_test = R_ref @ so3.exp(np.radians(angle_deg) * rng.standard_normal(3))
+    f_e = 0.01 * rng.standard_normal()
+    theta_true = so3.log(R_bc.T @ R_ref.T @ R_test @ R_bc)
+    theta_meas = theta_true / np.array([1 + f_e, 1 + f_e, 1.0]) + 1e-4 * rng.standard_normal(3)
+    return R_bc, R_ref, R_test, f_e, theta_meas
+
+
+def single_error_line(stderr: str) -> str:
+    """The one line of ``stderr``, checked to be a CLI error (``error: <where>: ...``)."""
+    err = stderr.strip().splitlines()
+    assert len(err) == 1, err
+    assert err[0].startswith("error: ")
+    return err[0]
 
 
 def rotation_from_measurement(theta_meas_c: np.ndarray, f_e: float) -> np.ndarray:

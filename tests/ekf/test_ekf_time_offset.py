@@ -11,10 +11,9 @@ import pytest
 
 from diacube.ekf.config import EkfConfig
 from diacube.ekf.run import run_ekf, run_ekf_fig5
-from diacube.metrics import attitude_error_n, average_nees_interval
+from diacube.metrics import average_nees_interval
 from diacube.sim.simulate import simulate_log
-from diacube.testing import truth_fed_rotations
-from diacube.units import DEG, PPM
+from diacube.testing import rms, time_offset_trial, truth_fed_rotations
 
 DURATION_S = 60.0
 SEEDS = (1, 2, 3)
@@ -30,16 +29,7 @@ def _run(runner, offset_ms: float, seed: int, config: EkfConfig):
     log = simulate_log(
         "survey", DURATION_S, seed, images=False, progress=False, camera_time_offset_ms=offset_ms
     )
-    res = runner(log, truth_fed_rotations(log, seed), config)
-    kf = res.keyframes
-    s_err_ppm = kf.s[-1] / PPM - log.truth.errors.scale_factor_ppm
-    att_deg = np.linalg.norm(attitude_error_n(res.R_nb_gyro, log.truth.R_nb), axis=1) / DEG
-    tau = None if kf.tau_c_s is None else (kf.tau_c_s[-1] * 1e3, np.sqrt(kf.var_tau_c[-1]) * 1e3)
-    return tau, s_err_ppm, float(np.sqrt(np.mean(att_deg**2)))
-
-
-def _rms(values) -> float:
-    return float(np.sqrt(np.mean(np.square(values))))
+    return time_offset_trial(log, runner(log, truth_fed_rotations(log, seed), config))
 
 
 @pytest.fixture(scope="module")
@@ -59,9 +49,9 @@ def test_offset_within_3_sigma_and_1_ms(runs):
 
 
 def test_accuracy_as_at_zero_offset(runs):
-    s_ref, att_ref = _rms([t[1] for t in runs[0.0]]), _rms([t[2] for t in runs[0.0]])
+    s_ref, att_ref = rms([t[1] for t in runs[0.0]]), rms([t[2] for t in runs[0.0]])
     for off in OFFSETS_MS[1:]:
-        s_rms, att_rms = _rms([t[1] for t in runs[off]]), _rms([t[2] for t in runs[off]])
+        s_rms, att_rms = rms([t[1] for t in runs[off]]), rms([t[2] for t in runs[off]])
         assert s_rms < ACCURACY_RATIO * s_ref, f"{off} ms: s {s_rms:.1f} vs {s_ref:.1f} ppm"
         assert att_rms < ACCURACY_RATIO * att_ref, f"{off} ms: {att_rms} vs {att_ref} deg"
 
@@ -71,7 +61,7 @@ def test_unmodelled_offset_costs_accuracy():
     ref = _run(run_ekf, 0.0, SEEDS[0], off)
     late = _run(run_ekf, 30.0, SEEDS[0], off)
     assert late[0] is None
-    ratio = max(_rms(late[1]) / _rms(ref[1]), late[2] / ref[2])
+    ratio = max(rms(late[1]) / rms(ref[1]), late[2] / ref[2])
     assert ratio > UNMODELLED_RATIO, ratio
 
 

@@ -7,22 +7,11 @@ from numpy.testing import assert_allclose
 from diacube import so3
 from diacube.ekf.state import ATT, N_BASE, TAU, initial_state
 from diacube.ekf.updates import camera_rows
-from diacube.frames import default_R_bc
 from diacube.sensors import SensorSpec
-from diacube.testing import numerical_jacobian
+from diacube.testing import camera_pair_case, numerical_jacobian
 
 JAC_TOL = 1e-6
 """Analytic vs central-difference Jacobian, absolute (rad per unit)."""
-
-
-def _camera_case(rng, angle_deg):
-    R_bc = default_R_bc()
-    R_ref = so3.exp(rng.normal(0, 1.0, 3))
-    R_test = R_ref @ so3.exp(np.radians(angle_deg) * rng.standard_normal(3))
-    f_e = 0.01 * rng.standard_normal()
-    theta_true = so3.log(R_bc.T @ R_ref.T @ R_test @ R_bc)
-    theta_meas = theta_true / np.array([1 + f_e, 1 + f_e, 1.0]) + 1e-4 * rng.standard_normal(3)
-    return R_bc, R_ref, R_test, f_e, theta_meas
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -31,7 +20,7 @@ def test_camera_rows_with_latency_match_numerical_derivatives(seed):
     of the current attitude and the clone, and against the latency (constant rates over it,
     so ``phi = omega tau`` exactly)."""
     rng = np.random.default_rng(seed)
-    R_bc, R_ref, R_test, f_e, theta = _camera_case(rng, 15.0)
+    R_bc, R_ref, R_test, f_e, theta = camera_pair_case(rng, 15.0)
     w_ref, w_test = 0.3 * rng.standard_normal(3), 0.3 * rng.standard_normal(3)
     tau0 = 0.02
     cov = np.diag([1e-8, 2e-8, 5e-8])

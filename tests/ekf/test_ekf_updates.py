@@ -9,9 +9,9 @@ from diacube import so3
 from diacube.ekf.state import ATT, BH, FE, SH, Y, initial_state
 from diacube.ekf.updates import camera_rows, delta_rows
 from diacube.factors.epsilon import epsilon_residual
-from diacube.frames import DEFAULT_SECONDARY_AXIS_B, default_R_bc
+from diacube.frames import DEFAULT_SECONDARY_AXIS_B
 from diacube.sensors import SensorSpec
-from diacube.testing import numerical_jacobian
+from diacube.testing import camera_pair_case, numerical_jacobian
 from diacube.units import DEG, DPH
 
 JAC_TOL = 1e-6
@@ -20,16 +20,6 @@ NOISE_TOL_RAD2 = 1e-13
 """Mapped measurement covariance vs its numerical mapping, rad^2."""
 ZERO_TOL_RAD = 1e-12
 """Residual at the truth, rad (rounding only)."""
-
-
-def _camera_case(rng, angle_deg):
-    R_bc = default_R_bc()
-    R_ref = so3.exp(rng.normal(0, 1.0, 3))
-    R_test = R_ref @ so3.exp(np.radians(angle_deg) * rng.standard_normal(3))
-    f_e = 0.01 * rng.standard_normal()
-    theta_true = so3.log(R_bc.T @ R_ref.T @ R_test @ R_bc)
-    theta_meas = theta_true / np.array([1 + f_e, 1 + f_e, 1.0]) + 1e-4 * rng.standard_normal(3)
-    return R_bc, R_ref, R_test, f_e, theta_meas
 
 
 def _residual(theta, cov, R_bc, R_ref, R_test, f_e):
@@ -41,7 +31,7 @@ def _residual(theta, cov, R_bc, R_ref, R_test, f_e):
 def test_camera_rows_are_the_epsilon_constraint_on_the_error_state(seed, angle_deg):
     """Near-identity and large relative rotations; the clone sits after the base state."""
     rng = np.random.default_rng(seed)
-    R_bc, R_ref, R_test, f_e, theta = _camera_case(rng, angle_deg)
+    R_bc, R_ref, R_test, f_e, theta = camera_pair_case(rng, angle_deg)
     cov = np.diag([1e-8, 2e-8, 5e-8])
     st = initial_state(SensorSpec(), R_test)
     st.f_e = f_e
@@ -78,7 +68,7 @@ def test_camera_rows_are_the_epsilon_constraint_on_the_error_state(seed, angle_d
 
 def test_camera_residual_is_zero_at_the_truth():
     rng = np.random.default_rng(11)
-    R_bc, R_ref, R_test, f_e, _ = _camera_case(rng, 10.0)
+    R_bc, R_ref, R_test, f_e, _ = camera_pair_case(rng, 10.0)
     cov = np.eye(3) * 1e-8
     theta_true = so3.log(R_bc.T @ R_ref.T @ R_test @ R_bc)
     theta_meas = theta_true / np.array([1 + f_e, 1 + f_e, 1.0])

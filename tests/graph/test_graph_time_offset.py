@@ -12,10 +12,9 @@ import pytest
 
 from diacube.graph.config import SmootherConfig
 from diacube.graph.run import run_batch, run_fixed_lag, run_isam2
-from diacube.metrics import attitude_error_n, average_nees_interval
+from diacube.metrics import average_nees_interval
 from diacube.sim.simulate import simulate_log
-from diacube.testing import truth_fed_rotations
-from diacube.units import DEG, PPM
+from diacube.testing import rms, time_offset_trial, truth_fed_rotations
 
 DURATION_S = 60.0
 SEEDS = (1, 2, 3)
@@ -35,16 +34,7 @@ def _run(runner, offset_ms: float, seed: int, config: SmootherConfig):
     log = simulate_log(
         "survey", DURATION_S, seed, images=False, progress=False, camera_time_offset_ms=offset_ms
     )
-    res = runner(log, truth_fed_rotations(log, seed), config)
-    kf = res.keyframes
-    s_err_ppm = kf.s[-1] / PPM - log.truth.errors.scale_factor_ppm
-    att_deg = np.linalg.norm(attitude_error_n(res.R_nb_gyro, log.truth.R_nb), axis=1) / DEG
-    tau = None if kf.tau_c_s is None else (kf.tau_c_s[-1] * 1e3, np.sqrt(kf.var_tau_c[-1]) * 1e3)
-    return tau, s_err_ppm, float(np.sqrt(np.mean(att_deg**2)))
-
-
-def _rms(values) -> float:
-    return float(np.sqrt(np.mean(np.square(values))))
+    return time_offset_trial(log, runner(log, truth_fed_rotations(log, seed), config))
 
 
 @pytest.fixture(scope="module", params=sorted(RUNNERS))
@@ -68,11 +58,11 @@ def test_offset_within_3_sigma_and_1_ms(runs):
 
 def test_accuracy_as_at_zero_offset(runs):
     name, out = runs
-    s_ref = _rms([t[1] for t in out[0.0]])
-    att_ref = _rms([t[2] for t in out[0.0]])
+    s_ref = rms([t[1] for t in out[0.0]])
+    att_ref = rms([t[2] for t in out[0.0]])
     for off in OFFSETS_MS[1:]:
-        s_rms = _rms([t[1] for t in out[off]])
-        att_rms = _rms([t[2] for t in out[off]])
+        s_rms = rms([t[1] for t in out[off]])
+        att_rms = rms([t[2] for t in out[off]])
         assert s_rms < ACCURACY_RATIO * s_ref, f"{name} {off} ms: s {s_rms:.1f} vs {s_ref:.1f} ppm"
         assert att_rms < ACCURACY_RATIO * att_ref, f"{name} {off} ms: {att_rms} vs {att_ref} deg"
 
@@ -83,8 +73,8 @@ def test_unmodelled_offset_costs_accuracy():
     ref = [_run(run_batch, 0.0, seed, off) for seed in SEEDS]
     late = [_run(run_batch, 30.0, seed, off) for seed in SEEDS]
     assert late[0][0] is None
-    s_ratio = _rms([t[1] for t in late]) / _rms([t[1] for t in ref])
-    att_ratio = _rms([t[2] for t in late]) / _rms([t[2] for t in ref])
+    s_ratio = rms([t[1] for t in late]) / rms([t[1] for t in ref])
+    att_ratio = rms([t[2] for t in late]) / rms([t[2] for t in ref])
     assert max(s_ratio, att_ratio) > UNMODELLED_RATIO, (s_ratio, att_ratio)
 
 
