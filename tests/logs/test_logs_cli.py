@@ -13,18 +13,12 @@ from diacube.logs.reader import read_log
 from diacube.logs.writer import write_log
 from diacube.sensors import SensorSpec
 from diacube.streams import Log, PrimaryGyro
+from diacube.testing import single_error_line
 from diacube.units import DEG
 
 ARW_REL_TOL = 0.10
 """Allan fit vs configured angle random walk (within 10 %)."""
 STATIC_DURATION_S = 300.0
-
-
-def _error_line(capsys) -> str:
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1, err
-    assert err[0].startswith("error: ")
-    return err[0]
 
 
 def test_inspect_lists_topics_counts_rates_and_metadata(tmp_path, capsys):
@@ -45,13 +39,13 @@ def test_inspect_errors_are_one_line(tmp_path, capsys):
     bad = tmp_path / "bad.mcap"
     bad.write_text("not an mcap")
     assert main(["inspect", str(bad)]) == 2
-    assert str(bad) in _error_line(capsys)
+    assert str(bad) in single_error_line(capsys.readouterr().err)
     good = tmp_path / "good.mcap"
     write_log(good, Log(SensorSpec(), primary=PrimaryGyro(np.arange(3) / 200, np.zeros((3, 3)))))
     assert main(["inspect", str(good), "--topic", "primary=/imu/data"]) == 2
-    assert "/imu/data" in _error_line(capsys)
+    assert "/imu/data" in single_error_line(capsys.readouterr().err)
     assert main(["inspect", str(good), "--topic", "primery=/imu/data"]) == 2
-    assert "primery" in _error_line(capsys)
+    assert "primery" in single_error_line(capsys.readouterr().err)
 
 
 def test_import_csv_units_and_columns(tmp_path, capsys):
@@ -80,15 +74,17 @@ def test_import_csv_bad_input_leaves_no_output(tmp_path, capsys):
     src.write_text("t,x,y,z\n0,1,2,3\n0.01,1,2,3\n")
     out = tmp_path / "g.mcap"
     assert main(["import", "csv", str(src), "-o", str(out), "--gyro", "x,y,w"]) == 2
-    assert "no column 'w'" in _error_line(capsys)
+    assert "no column 'w'" in single_error_line(capsys.readouterr().err)
     assert main(["import", "csv", str(src), "-o", str(out), "--gyro-unit", "counts"]) == 2
-    assert "--scale" in _error_line(capsys)
+    assert "--scale" in single_error_line(capsys.readouterr().err)
     assert main(["import", "csv", str(src), "-o", str(out), "--time-unit", "min"]) == 2
-    assert "min" in _error_line(capsys)
+    assert "min" in single_error_line(capsys.readouterr().err)
     assert main(["import", "csv", str(src), "-o", str(out), "--sample-convention", "mid"]) == 2
-    assert "--sample-convention: unknown sample convention 'mid'" in _error_line(capsys)
+    assert "--sample-convention: unknown sample convention 'mid'" in single_error_line(
+        capsys.readouterr().err
+    )
     assert main(["import", "csv", str(tmp_path / "none.csv"), "-o", str(out)]) == 2
-    _error_line(capsys)
+    single_error_line(capsys.readouterr().err)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["g.csv"]
     assert main(["import", "csv", str(src), "-o", str(out), "--gyro-unit", "deg/s"]) == 0
     assert_allclose(read_log(out).primary.omega_b_radps[0], np.array([1, 2, 3]) * DEG, rtol=1e-15)
@@ -130,23 +126,23 @@ def test_allan_segment_and_errors(static_log, tmp_path, capsys):
     for seg, msg in (("60:10", "END must exceed START"), ("abc", "START:END"), ("0:0.1", "need")):
         bad = tmp_path / f"bad{len(msg)}"
         assert main(["allan", str(path), "-o", str(bad), "--segment", seg]) == 2
-        assert msg in _error_line(capsys)
+        assert msg in single_error_line(capsys.readouterr().err)
         assert not bad.exists()
 
 
 def test_import_euroc_bad_input_leaves_no_output(tmp_path, capsys):
     out = tmp_path / "o.mcap"
     assert main(["import", "euroc", str(tmp_path / "nope"), "-o", str(out)]) == 2
-    assert "no such folder" in _error_line(capsys)
+    assert "no such folder" in single_error_line(capsys.readouterr().err)
     imu0 = tmp_path / "ds" / "mav0" / "imu0"
     imu0.mkdir(parents=True)
     (imu0 / "data.csv").write_text("#timestamp,wx,wy,wz\n100,0.1,0.2\n")
     assert main(["import", "euroc", str(tmp_path / "ds"), "-o", str(out)]) == 2
-    assert str(imu0 / "data.csv") in _error_line(capsys)
+    assert str(imu0 / "data.csv") in single_error_line(capsys.readouterr().err)
     (imu0 / "data.csv").write_text("#timestamp,wx,wy,wz,ax,ay,az\n100,0.1,0.2,0.3,0,0,9.8\n")
     (imu0 / "sensor.yaml").write_text("%YAML:1.0\nrate_hz: [200\n")
     assert main(["import", "euroc", str(tmp_path / "ds"), "-o", str(out)]) == 2
-    assert "invalid YAML" in _error_line(capsys)
+    assert "invalid YAML" in single_error_line(capsys.readouterr().err)
     assert not out.exists() and not list(tmp_path.glob(".o.mcap*"))
 
 

@@ -8,19 +8,13 @@ from diacube import so3
 from diacube.app.cli import main
 from diacube.frames import matrix_from_quat_wxyz, quat_wxyz_from_matrix
 from diacube.logs.reader import read_log
+from diacube.testing import single_error_line
 from diacube.units import DEG
 
 ATT_TOL_DEG = 1e-3
 """Initial attitude from the ground truth vs the analytic attitude (integration of a
 constant rate: exact up to float rounding)."""
 RATE_HZ = 200.0
-
-
-def _error_line(capsys) -> str:
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1, err
-    assert err[0].startswith("error: ")
-    return err[0]
 
 
 def _static_csv(path, header: str | None, scale: float, seconds: float = 5.0, seed: int = 0):
@@ -46,7 +40,7 @@ def test_csv_unit_contradicting_header_is_an_error(tmp_path, capsys, header, uni
     _static_csv(src, header, 1.0)
     out = tmp_path / "g.mcap"
     assert main(["import", "csv", str(src), "-o", str(out), "--gyro-unit", unit]) == 2
-    line = _error_line(capsys)
+    line = single_error_line(capsys.readouterr().err)
     column = header.split(",")[1]
     assert line == (
         f"error: {src}: --gyro-unit: column {column!r} says {says} but the gyro unit is "
@@ -139,16 +133,22 @@ def _moving_log(seconds_static: float, seconds_moving: float):
     return dataclasses.replace(log, primary=primary, secondary=secondary)
 
 
-def test_allan_leaves_moving_parts_out_of_noise_toml(tmp_path, capsys):
-    import tomllib
-
+def _allan(tmp_path, log):
+    """``diacube allan`` of ``log`` written as MCAP: the exit code and the output folder."""
     from diacube.logs.writer import write_log
 
-    log = _moving_log(240.0, 30.0)
     path = tmp_path / "m.mcap"
     write_log(path, log)
     out = tmp_path / "allan"
-    assert main(["allan", str(path), "-o", str(out), "--quiet"]) == 0
+    return main(["allan", str(path), "-o", str(out), "--quiet"]), out
+
+
+def test_allan_leaves_moving_parts_out_of_noise_toml(tmp_path, capsys):
+    import tomllib
+
+    log = _moving_log(240.0, 30.0)
+    code, out = _allan(tmp_path, log)
+    assert code == 0
     err = capsys.readouterr().err
     assert "the gyros move in 3" in err and "left out of noise.toml" in err
     toml = (out / "noise.toml").read_text()
@@ -159,13 +159,8 @@ def test_allan_leaves_moving_parts_out_of_noise_toml(tmp_path, capsys):
 
 
 def test_allan_refuses_a_log_without_static_part(tmp_path, capsys):
-    from diacube.logs.writer import write_log
-
-    log = _moving_log(0.2, 60.0)
-    path = tmp_path / "m.mcap"
-    write_log(path, log)
-    out = tmp_path / "allan"
-    assert main(["allan", str(path), "-o", str(out), "--quiet"]) == 2
-    line = _error_line(capsys)
+    code, out = _allan(tmp_path, _moving_log(0.2, 60.0))
+    assert code == 2
+    line = single_error_line(capsys.readouterr().err)
     assert "the gyros move in" in line and "needs the gyro at rest" in line
     assert not out.exists()
