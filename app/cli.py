@@ -278,6 +278,23 @@ def _reader_notes(log) -> None:
         raise EstimationError(message, log.source or None, "primary")
 
 
+def _prepare_user_log(
+    log: Path, config: Path | None, topics: Path | None, topic: list[str] | None, quiet: bool
+):
+    """:func:`diacube.app.pipeline.prepare_log` of a user's log with the CLI's config, topic
+    mapping and progress flags; the reader's notes printed (:func:`_reader_notes`)."""
+    from diacube.app.pipeline import prepare_log
+
+    return prepare_log(
+        log,
+        config_path=config,
+        topics_path=topics,
+        topic_overrides=topic,
+        progress=not quiet,
+        on_read=_reader_notes,
+    )
+
+
 def _write_smooth_outputs(output: Path, summary_json: Path | None, result, log, summary) -> None:
     """OUT.mcap and the summary JSON, both or neither (temp files renamed at the end)."""
     import contextlib
@@ -321,7 +338,7 @@ def smooth(
     against its prior and the scale factors against their plausible range; each finding
     prints as one line (and goes to the summary's "diagnostics").
     """
-    from diacube.app.pipeline import check_estimators, prepare_log, run_estimator
+    from diacube.app.pipeline import check_estimators, run_estimator
     from diacube.app.summary import summary_table
     from diacube.progress import enabled
 
@@ -329,14 +346,7 @@ def smooth(
     check_estimators([estimator])
     _writable(output, "--output")
     _writable(summary_json, "--summary-json")
-    prepared = prepare_log(
-        log,
-        config_path=config,
-        topics_path=topics,
-        topic_overrides=topic,
-        progress=not quiet,
-        on_read=_reader_notes,
-    )
+    prepared = _prepare_user_log(log, config, topics, topic, quiet)
     if enabled():
         print(f"running {estimator} on {log} ...", file=sys.stderr)
     result = run_estimator(estimator, prepared.log, prepared.rotations, prepared.config)
@@ -396,26 +406,14 @@ def compare(
     quiet: Quiet = False,
 ) -> None:
     """Run several estimators on one log; write summary.json, plots and report.md."""
-    from diacube.app.pipeline import (
-        applicable_estimators,
-        check_output_dir,
-        prepare_log,
-        run_estimators,
-    )
+    from diacube.app.pipeline import applicable_estimators, check_output_dir, run_estimators
 
     _set_quiet(quiet)
     names = _estimator_names(estimators)
     _check_range(jobs, "--jobs", 1, MAX_JOBS, kind=int)
     check_output_dir(output)
     _writable(output, "--output", folder=True)
-    prepared = prepare_log(
-        log,
-        config_path=config,
-        topics_path=topics,
-        topic_overrides=topic,
-        progress=not quiet,
-        on_read=_reader_notes,
-    )
+    prepared = _prepare_user_log(log, config, topics, topic, quiet)
     names = names or applicable_estimators(prepared.log)
     results = run_estimators(names, prepared, jobs)
     summaries = [_summarize(r, prepared, str(log)) for r in results]
