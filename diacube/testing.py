@@ -12,7 +12,7 @@ import numpy as np
 from diacube import so3
 from diacube.errors import EstimationError
 from diacube.frames import default_R_bc, rotation_interpolator
-from diacube.metrics import attitude_error_n
+from diacube.metrics import attitude_error_n, average_nees_interval
 from diacube.relative_rotations import RelativeRotations
 from diacube.results import EstimationResult
 from diacube.streams import Log
@@ -136,6 +136,26 @@ def time_offset_trial(
     att_deg = np.linalg.norm(attitude_error_n(result.R_nb_gyro, log.truth.R_nb), axis=1) / DEG
     tau = None if kf.tau_c_s is None else (kf.tau_c_s[-1] * 1e3, np.sqrt(kf.var_tau_c[-1]) * 1e3)
     return tau, s_err_ppm, rms(att_deg)
+
+
+def check_offset_trials(
+    trials: list,
+    seeds: tuple[int, ...],
+    offset_ms: float,
+    n_sigma: float,
+    tol_ms: float,
+    label: str = "",
+) -> None:
+    """Offsets of :func:`time_offset_trial` results, one per seed, against the truth
+    ``offset_ms``: each within ``n_sigma`` sigma and ``tol_ms``; the average NEES
+    ``mean(((tau - offset) / sigma)^2)`` over the seeds in its chi-square interval (1 dof)."""
+    for seed, ((est, sigma), _, _) in zip(seeds, trials, strict=True):
+        where = f"{label}{offset_ms} ms, seed {seed}: {est:.3f} +- {sigma:.3f} ms"
+        assert abs(est - offset_ms) < n_sigma * sigma, where
+        assert abs(est - offset_ms) < tol_ms, where
+    nees = np.mean([((est - offset_ms) / sigma) ** 2 for (est, sigma), _, _ in trials])
+    lo, hi = average_nees_interval(len(seeds), 1)
+    assert lo <= nees <= hi, f"{offset_ms} ms: average NEES {nees:.3f} outside [{lo:.3f}, {hi:.3f}]"
 
 
 def camera_pair_case(rng: np.random.Generator, angle_deg: float):

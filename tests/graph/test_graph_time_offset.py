@@ -12,9 +12,8 @@ import pytest
 
 from diacube.graph.config import SmootherConfig
 from diacube.graph.run import run_batch, run_fixed_lag, run_isam2
-from diacube.metrics import average_nees_interval
 from diacube.sim.simulate import simulate_log
-from diacube.testing import rms, time_offset_trial, truth_fed_rotations
+from diacube.testing import check_offset_trials, rms, time_offset_trial, truth_fed_rotations
 
 DURATION_S = 60.0
 SEEDS = (1, 2, 3)
@@ -47,13 +46,7 @@ def runs(request):
 def test_offset_within_3_sigma_and_1_ms(runs):
     name, out = runs
     for off, trials in out.items():
-        for seed, ((est, sigma), _, _) in zip(SEEDS, trials, strict=True):
-            where = f"{name}, {off} ms, seed {seed}: {est:.3f} +- {sigma:.3f} ms"
-            assert abs(est - off) < N_SIGMA * sigma, where
-            assert abs(est - off) < OFFSET_TOL_MS, where
-        nees = np.mean([((est - off) / sigma) ** 2 for (est, sigma), _, _ in trials])
-        lo, hi = average_nees_interval(len(SEEDS), 1)
-        assert lo <= nees <= hi, f"{off} ms: average NEES {nees:.3f} outside [{lo:.3f}, {hi:.3f}]"
+        check_offset_trials(trials, SEEDS, off, N_SIGMA, OFFSET_TOL_MS, f"{name}, ")
 
 
 def test_accuracy_as_at_zero_offset(runs):
