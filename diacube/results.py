@@ -52,6 +52,12 @@ def unobservable_terms(
     return tuple(t for t in UNOBSERVABLE_TERMS if t in terms)
 
 
+def prior_constant(K: int, prior_sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """A scalar constant not estimated, at K keyframes: its prior mean (zero) and prior
+    variance ``sigma^2`` (module docstring), each (K,)."""
+    return np.zeros(K), np.full(K, prior_sigma**2)
+
+
 @dataclass(frozen=True, eq=False)
 class KeyframeStates:
     """States at K keyframe times.

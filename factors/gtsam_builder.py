@@ -53,7 +53,7 @@ from diacube.factors.robust import LOSSES
 from diacube.frames import earth_rate_n
 from diacube.noise import ProcessNoise
 from diacube.relative_rotations import RelativeRotations
-from diacube.results import KeyframeStates
+from diacube.results import KeyframeStates, prior_constant
 from diacube.streams import Log
 from diacube.units import DEG, DPRH
 from diacube.validation import bounded, check_fields
@@ -292,7 +292,7 @@ def segment_states(
 
     def constant(key, unit, prior_sigma):
         if not values.exists(key):
-            return np.zeros(K), np.full(K, prior_sigma**2)
+            return prior_constant(K, prior_sigma)
         x = float(values.atVector(key)[0]) * unit
         var = float(marginals.marginalCovariance(key)[0, 0]) * unit**2
         return np.full(K, x), np.full(K, var)

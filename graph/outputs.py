@@ -15,7 +15,7 @@ from diacube.factors.gyro import correction_matrix
 from diacube.fusion import fuse_secondary
 from diacube.graph.layout import ATT, DRIFT
 from diacube.graph.problem import Problem
-from diacube.results import KeyframeStates
+from diacube.results import KeyframeStates, prior_constant
 from diacube.streams import Log
 from diacube.units import DPRH
 
@@ -40,7 +40,7 @@ def keyframe_states(problem: Problem, R, X, P, C, P_c) -> KeyframeStates:
 
     def scalar(idx, prior_sigma):
         if idx is None:
-            return np.zeros(K), np.full(K, prior_sigma**2)
+            return prior_constant(K, prior_sigma)
         return C[:, idx], P_c[:, idx, idx]
 
     s_h, var_s_h = scalar(lay.s_h, sig.secondary_scale_factor)
