@@ -1,0 +1,456 @@
+"""Monte Carlo benchmark suite: cases x estimators x seeds, against truth and the Cramér-Rao bound.
+
+A :class:`Case` is a scenario, a duration and where the camera measurements come from:
+``truth-fed`` (:func:`diacube.testing.truth_fed_rotations`, no images rendered) or
+``frontend`` (rendered images through :func:`diacube.frontend.pipeline.run_frontend`). A
+trial is one case and one seed: :func:`run_trial` simulates the log from the seed (sensor
+errors, noise, camera images and the initial attitude handed to the estimators, drawn from
+its stated 1 deg prior), runs every applicable estimator on it and returns one row per
+estimator. Nothing but the case and the seed crosses to a worker.
+
+Per row (docs/design.md §6; errors are estimate minus truth):
+
+- attitude error ``e_n = Log(R_est R_true^T)`` (NED) at the keyframes: RMS over time per
+  axis and of the angle, 95th percentile and final angle, final per axis and along the
+  Earth's spin axis (observable only through the initial-attitude prior);
+- final errors of s, b_g (against the constant drift of the truth), s_h, b_h, f_e, and the
+  estimator's own sigmas;
+- NEES of attitude (3 dof, right perturbation ``Log(R_est^T R_true)``), s (3), b_g (3) and
+  f_e (1) at the last keyframe and at the keyframe nearest mid-log;
+- the Cramér-Rao bound (:func:`diacube.graph.crlb.cramer_rao`) of the information the
+  estimator uses (:data:`INFORMATION`): at the end, and at mid-log smoothed (smoothers) or
+  filtered (causal estimators);
+- runtime, realtime factor, camera counts; for speed cases the read and decode floor,
+  the frontend's time and the process's peak memory.
+
+:func:`aggregate` reduces the rows per case and estimator: RMS and 95th percentile, the
+ratio of the RMS error to the RMS bound, average NEES with its two-sided 95 % chi-square
+interval, and the mean error in standard errors.
+"""
+
+import dataclasses
+import resource
+import tempfile
+import time
+import traceback
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from diacube.app.config import RunConfig
+from diacube.app.pipeline import NEEDS_CAMERA, applicable_estimators, run_estimator
+from diacube.app.registry import ESTIMATORS
+from diacube.errors import ConfigError
+from diacube.frames import so3_log
+from diacube.metrics import (
+    attitude_error_n,
+    average_nees_interval,
+    earth_axis_n,
+    mean_in_standard_errors,
+    nees,
+)
+from diacube.units import DEG, DPH, PPM
+
+CAMERA_SOURCES = ("truth-fed", "frontend")
+AXES = ("x", "y", "z")
+NED = ("north", "east", "down")
+MIB = 1024.0 * 1024.0
+Z_FLAG = 3.0
+"""Mean error beyond this many standard errors is flagged as a bias."""
+
+INFORMATION: dict[str, tuple[bool, bool]] = {
+    "primaries-only": (False, False),
+    "diacube-only": (True, False),
+    "camera-primaries": (False, True),
+}
+"""(secondary gyro, camera) each estimator uses; every other estimator uses both. The bound
+of an estimator is that of the information it uses."""
+
+CAUSAL_KINDS = frozenset({"filter", "reference"})
+"""Registry kinds whose keyframe estimates are causal: their mid-log bound is the filtered one."""
+
+TIMING_COLUMNS = (
+    "runtime_s",
+    "realtime_factor",
+    "trial_wall_s",
+    "read_s",
+    "decode_s",
+    "frontend_s",
+    "floor_s",
+    "runtime_over_floor",
+    "peak_rss_mib",
+)
+"""Columns that measure the machine, not the estimate: they differ between reruns."""
+
+
+@dataclass(frozen=True)
+class Case:
+    """One benchmark case.
+
+    Attributes:
+        scenario: simulator scenario name.
+        duration_s: log length, s.
+        camera: 'truth-fed' or 'frontend'.
+        estimators: estimator names, or None for every applicable one.
+        max_trials: at most this many seeds of the case (None: all the suite's trials).
+        speed: also time reading and decoding the log (written to MCAP and read back), the
+            floor every stage is compared with, and record the peak memory.
+    """
+
+    scenario: str
+    duration_s: float
+    camera: str = "truth-fed"
+    estimators: tuple[str, ...] | None = None
+    max_trials: int | None = None
+    speed: bool = False
+
+    def __post_init__(self) -> None:
+        if self.camera not in CAMERA_SOURCES:
+            raise ConfigError(
+                f"unknown camera source {self.camera!r} (choose from {', '.join(CAMERA_SOURCES)})",
+                field="camera",
+            )
+
+    @property
+    def name(self) -> str:
+        minutes = self.duration_s / 60.0
+        length = f"{minutes:g}min" if self.duration_s >= 600 else f"{self.duration_s:g}s"
+        return f"{self.scenario}-{length}-{self.camera}" + ("-speed" if self.speed else "")
+
+
+_HOUR_S = 3600.0
+_TEN_MIN_S = 600.0
+SUITES: dict[str, tuple[Case, ...]] = {
+    "quick": (
+        Case("survey", 120.0, speed=True),
+        Case("stare", 90.0),
+        Case("vehicle", 90.0),
+        Case("survey", 30.0, camera="frontend", speed=True),
+    ),
+    "full": (
+        *(
+            Case(s, _TEN_MIN_S, camera="frontend", speed=s == "survey")
+            for s in ("survey", "stare", "vehicle", "degraded")
+        ),
+        *(Case(s, _HOUR_S) for s in ("survey", "stare", "vehicle", "degraded")),
+        *(
+            Case(s, _HOUR_S, camera="frontend", max_trials=3, speed=s == "survey")
+            for s in ("survey", "stare", "vehicle", "degraded")
+        ),
+        *(Case("survey", m * 60.0, max_trials=1, speed=True) for m in (10, 20, 40, 60)),
+    ),
+}
+"""``quick``: short logs, under 10 min on 2 cores with 3 trials. ``full``: every scenario at
+10 min (rendered images through the frontend) and 60 min (truth-fed camera, plus 3 seeds
+through the frontend), and the scaling of the cost with the log length (10-60 min)."""
+
+
+def get_suite(name: str) -> tuple[Case, ...]:
+    """The cases of suite ``name``; ConfigError naming the choices otherwise."""
+    if name not in SUITES:
+        raise ConfigError(
+            f"unknown suite {name!r} (choose from {', '.join(SUITES)})", field="--suite"
+        )
+    return SUITES[name]
+
+
+def trials_of(cases: Sequence[Case], n_trials: int) -> list[tuple[Case, int]]:
+    """Every (case, seed) of a suite run: seeds ``0 .. min(n_trials, max_trials) - 1``."""
+    if n_trials < 1:
+        raise ConfigError(f"must be >= 1, got {n_trials}", field="--trials")
+    out = []
+    for case in cases:
+        n = n_trials if case.max_trials is None else min(n_trials, case.max_trials)
+        out += [(case, seed) for seed in range(n)]
+    return out
+
+
+def estimator_names(case: Case, log=None) -> list[str]:
+    """The case's estimators: those it lists, else every one that applies to ``log``
+    (:func:`diacube.app.pipeline.applicable_estimators`; a truth-fed camera counts as a
+    camera). Without a log: the listed ones or every registered one."""
+    if case.estimators is not None:
+        return list(case.estimators)
+    if log is None:
+        return list(ESTIMATORS)
+    names = set(applicable_estimators(log))
+    if case.camera == "truth-fed":
+        names |= NEEDS_CAMERA
+    return [n for n in ESTIMATORS if n in names]
+
+
+def run_trial(case: Case, seed: int, config: RunConfig | None = None) -> list[dict]:
+    """Simulate the case's log from ``seed``, run its estimators, return one row each.
+
+    A failing estimator gives a row with ``status`` 'failed' and its error; a failure
+    before the estimators (simulation, frontend, bound) gives such a row for every one.
+    """
+    from diacube.progress import set_quiet
+
+    set_quiet(True)
+    config = RunConfig() if config is None else config
+    base = {"case": case.name, "scenario": case.scenario, "duration_s": case.duration_s}
+    base |= {"camera": case.camera, "seed": seed}
+    t_start = time.perf_counter()
+    names = estimator_names(case)
+    try:
+        log, rotations, speed = _inputs(case, seed, config)
+        names = estimator_names(case, log)
+        bounds = _bounds(log, rotations, names, config)
+    except Exception as exc:  # recorded in its rows, never dropped
+        return [base | {"estimator": n, "status": "failed", "error": _one_line(exc)} for n in names]
+    rows = []
+    for name in names:
+        row = base | {"estimator": name}
+        try:
+            result = run_estimator(name, log, rotations, config)
+            row |= {"status": "ok", "error": ""}
+            row |= trial_metrics(result, log, bounds[INFORMATION.get(name, (True, True))], name)
+            if speed:
+                row["runtime_over_floor"] = row["runtime_s"] / speed["floor_s"]
+        except Exception as exc:  # recorded in its rows, never dropped
+            row |= {"status": "failed", "error": _one_line(exc)}
+        rows.append(row)
+    wall = time.perf_counter() - t_start
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024.0 / MIB
+    for row in rows:
+        row["trial_wall_s"] = wall
+        row |= speed
+        if case.speed:
+            row["peak_rss_mib"] = peak
+    return rows
+
+
+def _one_line(exc: BaseException) -> str:
+    text = f"{type(exc).__name__}: {exc}".replace("\n", " ")
+    where = traceback.extract_tb(exc.__traceback__)
+    return f"{text} (at {Path(where[-1].filename).name}:{where[-1].lineno})" if where else text
+
+
+def _inputs(case: Case, seed: int, config: RunConfig):
+    """The trial's log, camera measurements and (speed cases) the stage times."""
+    from diacube.sim.simulate import simulate_log
+    from diacube.testing import truth_fed_rotations
+
+    images = case.camera == "frontend"
+    log = simulate_log(case.scenario, case.duration_s, seed, images=images, progress=False)
+    speed: dict = {}
+    if case.speed:
+        log, speed = _read_back(log)
+    if not images:
+        return log, truth_fed_rotations(log, seed), speed
+    from diacube.frontend.pipeline import FrontendTiming, for_estimators, run_frontend
+
+    timing = FrontendTiming()
+    measured = run_frontend(log.camera, config.frontend, progress=False, timing=timing)
+    if case.speed:
+        speed["decode_s"] = timing.decode_s
+        speed["frontend_s"] = timing.process_s
+        speed["floor_s"] = speed["read_s"] + timing.decode_s
+    return log, for_estimators(measured, config.frontend), speed
+
+
+def _read_back(log):
+    """Write ``log`` to MCAP and read it back, timing the read (the floor without images)."""
+    from diacube.logs.reader import read_log
+    from diacube.logs.writer import write_log
+
+    with tempfile.TemporaryDirectory(prefix="diacube-bench-") as tmp:
+        path = Path(tmp) / "trial.mcap"
+        write_log(path, log)
+        t0 = time.perf_counter()
+        back = read_log(path)
+        read_s = time.perf_counter() - t0
+    return back, {"read_s": read_s, "floor_s": read_s}
+
+
+def _bounds(log, rotations, names, config: RunConfig) -> dict:
+    """Cramér-Rao bounds of each information set the estimators use."""
+    from diacube.graph.crlb import cramer_rao
+
+    out = {}
+    for name in names:
+        info = INFORMATION.get(name, (True, True))
+        if info in out:
+            continue
+        secondary, camera = info
+        cut = log if secondary else dataclasses.replace(log, secondary=None)
+        out[info] = cramer_rao(cut, rotations if camera else None, config.smoother)
+    return out
+
+
+def _nearest(t_s: np.ndarray, t: float) -> int:
+    return int(np.argmin(np.abs(np.asarray(t_s) - t)))
+
+
+def trial_metrics(result, log, bounds, name: str) -> dict:
+    """Errors, NEES and bounds of one estimator's result on one simulated log (module doc)."""
+    from diacube.graph.crlb import attitude_sigmas_deg
+    from diacube.testing import truth_attitude_at
+
+    k, truth = result.keyframes, log.truth
+    errors = truth.errors
+    R_true = truth_attitude_at(log, k.t_s)
+    e_n = attitude_error_n(k.R_nb, R_true) / DEG
+    angle = np.linalg.norm(e_n, axis=1)
+    u = earth_axis_n(log.sensors.latitude_deg * DEG)
+    row: dict = {
+        "runtime_s": result.runtime_s,
+        "realtime_factor": log.duration_s / result.runtime_s,
+        "cam_measurements": result.camera.measurements,
+        "cam_accepted": result.camera.accepted,
+        "cam_rejected": result.camera.rejected,
+        "att_rms_angle_deg": float(np.sqrt(np.mean(angle**2))),
+        "att_p95_angle_deg": float(np.percentile(angle, 95)),
+        "att_final_angle_deg": float(angle[-1]),
+        "att_final_earth_axis_deg": float(e_n[-1] @ u),
+    }
+    for i, axis in enumerate(NED):
+        row[f"att_rms_{axis}_deg"] = float(np.sqrt(np.mean(e_n[:, i] ** 2)))
+        row[f"att_final_{axis}_deg"] = float(e_n[-1, i])
+        row[f"att_sigma_{axis}_deg"] = float(
+            np.sqrt(R_true[-1, i] @ k.P_att_rad2[-1] @ R_true[-1, i]) / DEG
+        )
+    s_err = (k.s[-1] - errors.scale_factor_ppm * PPM) / PPM
+    bg_err = (k.b_g_radps[-1] - errors.drift_dph * DPH) / DPH
+    for i, axis in enumerate(AXES):
+        row[f"s_err_{axis}_ppm"] = float(s_err[i])
+        row[f"s_sigma_{axis}_ppm"] = float(np.sqrt(k.P_s[-1, i, i]) / PPM)
+        row[f"bg_err_{axis}_dph"] = float(bg_err[i])
+        row[f"bg_sigma_{axis}_dph"] = float(np.sqrt(k.P_bg[-1, i, i]) / DPH)
+    scalars = (
+        ("s_h", k.s_h, k.var_s_h, errors.secondary_scale_factor_ppm * PPM, PPM, "ppm"),
+        ("b_h", k.b_h_radps, k.var_b_h, errors.secondary_drift_dph * DPH, DPH, "dph"),
+        ("f_e", k.f_e, k.var_f_e, errors.focal_error_ppm * PPM, PPM, "ppm"),
+    )
+    for term, est, var, true, unit, label in scalars:
+        row[f"{term}_err_{label}"] = float((est[-1] - true) / unit)
+        row[f"{term}_sigma_{label}"] = float(np.sqrt(var[-1]) / unit)
+
+    causal = ESTIMATORS[name].kind in CAUSAL_KINDS
+    mid_bound = bounds.mid_filtered if causal else bounds.mid_smoothed
+    for where, bound in (("end", bounds.end), ("mid", mid_bound)):
+        j = len(k.t_s) - 1 if where == "end" else _nearest(k.t_s, bound.t_s)
+        row |= _nees_at(k, j, log, R_true[j], where)
+        sig = attitude_sigmas_deg(bound)
+        for axis, value in sig.items():
+            row[f"crlb_att_{axis}_{where}_deg"] = value
+        if where == "end":
+            for i, axis in enumerate(AXES):
+                row[f"crlb_s_{axis}_ppm"] = float(np.sqrt(bound.P_s[i, i]) / PPM)
+                row[f"crlb_bg_{axis}_dph"] = float(np.sqrt(bound.P_bg[i, i]) / DPH)
+            row["crlb_s_h_ppm"] = float(np.sqrt(bound.var_s_h) / PPM)
+            row["crlb_b_h_dph"] = float(np.sqrt(bound.var_b_h) / DPH)
+            row["crlb_f_e_ppm"] = float(np.sqrt(bound.var_f_e) / PPM)
+        else:
+            e_mid = attitude_error_n(k.R_nb[j], R_true[j]) / DEG
+            row["t_mid_s"] = float(k.t_s[j])
+            for i, axis in enumerate(NED):
+                row[f"att_mid_{axis}_deg"] = float(e_mid[i])
+    return row
+
+
+def _nees_at(k, j: int, log, R_true_j: np.ndarray, where: str) -> dict:
+    """NEES of attitude (right perturbation), s, b_g and f_e at keyframe ``j``."""
+    errors = log.truth.errors
+    dtheta = so3_log(k.R_nb[j].T @ R_true_j)
+    return {
+        f"nees_att_{where}": float(nees(dtheta, k.P_att_rad2[j])),
+        f"nees_s_{where}": float(nees(k.s[j] - errors.scale_factor_ppm * PPM, k.P_s[j])),
+        f"nees_bg_{where}": float(nees(k.b_g_radps[j] - errors.drift_dph * DPH, k.P_bg[j])),
+        f"nees_fe_{where}": float((k.f_e[j] - errors.focal_error_ppm * PPM) ** 2 / k.var_f_e[j]),
+    }
+
+
+NEES_TERMS = {"att": 3, "s": 3, "bg": 3, "fe": 1}
+"""NEES terms and their degrees of freedom."""
+
+
+def aggregate(rows: Sequence[dict]) -> list[dict]:
+    """Per (case, estimator), in first-seen order: the module docstring's figures."""
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for row in rows:
+        groups.setdefault((row["case"], row["estimator"]), []).append(row)
+    return [_aggregate_group(case, est, g) for (case, est), g in groups.items()]
+
+
+def _col(rows: Sequence[dict], key: str) -> np.ndarray:
+    return np.array([r.get(key, np.nan) for r in rows], dtype=float)
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(x)))) if len(x) else float("nan")
+
+
+def _aggregate_group(case: str, estimator: str, rows: list[dict]) -> dict:
+    ok = [r for r in rows if r["status"] == "ok"]
+    out: dict = {"case": case, "estimator": estimator, "trials": len(rows)}
+    out["failed"] = len(rows) - len(ok)
+    out["errors"] = sorted({r["error"] for r in rows if r["status"] != "ok"})
+    n = len(ok)
+    if n == 0:
+        return out
+    out["att_rms_angle_deg"] = _rms(_col(ok, "att_rms_angle_deg"))
+    out["att_p95_angle_deg"] = float(np.percentile(_col(ok, "att_p95_angle_deg"), 95))
+    out["att_final_angle_rms_deg"] = _rms(_col(ok, "att_final_angle_deg"))
+    out["att_final_angle_p95_deg"] = float(np.percentile(_col(ok, "att_final_angle_deg"), 95))
+    for axis in NED:
+        out[f"att_rms_{axis}_deg"] = _rms(_col(ok, f"att_rms_{axis}_deg"))
+        out[f"att_p95_{axis}_deg"] = float(
+            np.percentile(np.abs(_col(ok, f"att_final_{axis}_deg")), 95)
+        )
+    ratios = {}
+    for axis in (*NED, "earth_axis"):
+        err_key = "att_final_earth_axis_deg" if axis == "earth_axis" else f"att_final_{axis}_deg"
+        ratios[f"att_{axis}"] = _rms(_col(ok, err_key)) / _rms(_col(ok, f"crlb_att_{axis}_end_deg"))
+    for axis in AXES:
+        ratios[f"s_{axis}"] = _rms(_col(ok, f"s_err_{axis}_ppm")) / _rms(
+            _col(ok, f"crlb_s_{axis}_ppm")
+        )
+        ratios[f"bg_{axis}"] = _rms(_col(ok, f"bg_err_{axis}_dph")) / _rms(
+            _col(ok, f"crlb_bg_{axis}_dph")
+        )
+    for term, label in (("s_h", "ppm"), ("b_h", "dph"), ("f_e", "ppm")):
+        ratios[term] = _rms(_col(ok, f"{term}_err_{label}")) / _rms(
+            _col(ok, f"crlb_{term}_{label}")
+        )
+    out |= {f"ratio_{k}": v for k, v in ratios.items()}
+    out["ratio_att_worst_ned"] = max(ratios[f"att_{a}"] for a in NED)
+    out["ratio_s_worst"] = max(ratios[f"s_{a}"] for a in AXES)
+    out["ratio_bg_worst"] = max(ratios[f"bg_{a}"] for a in AXES)
+    for term, dof in NEES_TERMS.items():
+        lo, hi = average_nees_interval(n, dof)
+        for where in ("end", "mid"):
+            anees = float(np.mean(_col(ok, f"nees_{term}_{where}")))
+            out[f"anees_{term}_{where}"] = anees
+            out[f"anees_{term}_{where}_outside"] = not lo <= anees <= hi
+        out[f"anees_{term}_interval"] = (lo, hi)
+    bias_cols = [f"att_final_{a}_deg" for a in NED]
+    bias_cols += [f"s_err_{a}_ppm" for a in AXES] + [f"bg_err_{a}_dph" for a in AXES]
+    bias_cols += ["f_e_err_ppm"]
+    z = mean_in_standard_errors(np.column_stack([_col(ok, c) for c in bias_cols]))
+    out["bias_z"] = dict(zip(bias_cols, (float(v) for v in z), strict=True))
+    out["bias_worst_z"] = float(np.max(np.abs(z))) if n > 1 else float("nan")
+    out["bias_flag"] = bool(n > 1 and out["bias_worst_z"] > Z_FLAG)
+    out["runtime_s"] = float(np.mean(_col(ok, "runtime_s")))
+    out["realtime_factor"] = float(np.mean(_col(ok, "realtime_factor")))
+    out["cam_accepted"] = float(np.mean(_col(ok, "cam_accepted")))
+    out["cam_measurements"] = float(np.mean(_col(ok, "cam_measurements")))
+    out["crlb_att_earth_axis_deg"] = _rms(_col(ok, "crlb_att_earth_axis_end_deg"))
+    out["crlb_att_north_deg"] = _rms(_col(ok, "crlb_att_north_end_deg"))
+    out["crlb_att_east_deg"] = _rms(_col(ok, "crlb_att_east_end_deg"))
+    out["crlb_att_down_deg"] = _rms(_col(ok, "crlb_att_down_end_deg"))
+    for key in (
+        "read_s",
+        "decode_s",
+        "frontend_s",
+        "floor_s",
+        "runtime_over_floor",
+        "peak_rss_mib",
+    ):
+        vals = _col(ok, key)
+        if np.isfinite(vals).any():
+            out[key] = float(np.nanmean(vals))
+    return out
