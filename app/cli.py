@@ -103,16 +103,39 @@ def simulate(
 def bench(
     quick: Annotated[bool, typer.Option("--quick", help="Shorter logs, fewer repeats.")] = False,
     only: Annotated[str | None, typer.Option(help="Comma-separated bench topics.")] = None,
-    output: Annotated[Path, typer.Option("--output", "-o", help="Results JSON.")] = Path(
-        "results.json"
-    ),
+    output: Annotated[
+        Path | None,
+        typer.Option("--output", "-o", help="Results JSON (with --suite: output folder)."),
+    ] = None,
+    suite: Annotated[
+        str | None,
+        typer.Option(
+            "--suite", help="Monte Carlo suite: quick or full (writes results.csv, summary.md)."
+        ),
+    ] = None,
+    trials: Annotated[int, typer.Option("--trials", help="Seeds per case (--suite).")] = 3,
+    jobs: Annotated[
+        int | None, typer.Option("--jobs", help="Local worker processes (--suite, default 2).")
+    ] = None,
+    scheduler: Annotated[
+        str | None,
+        typer.Option(
+            "--scheduler",
+            help="Dask scheduler address for the --suite trials ('local': a LocalCluster).",
+        ),
+    ] = None,
     quiet: Quiet = False,
 ) -> None:
-    """Run the benchmarks (speed, memory, accuracy) and write results.json."""
+    """Run the benchmarks (speed, memory, accuracy) and write results.json; with --suite,
+    the Monte Carlo suite (cases x estimators x seeds vs truth and the Cramér-Rao bound)."""
     from diacube.benchmarks.runner import available_benches, print_rows, run_benches, write_results
     from diacube.errors import ConfigError
 
     _set_quiet(quiet)
+    if suite is not None:
+        _bench_suite(suite, trials, jobs, scheduler, output, quick, only)
+        return
+    output = Path("results.json") if output is None else output
     topics = available_benches()
     if only:
         wanted = [t.strip() for t in only.split(",") if t.strip()]
@@ -128,6 +151,36 @@ def bench(
     failed = [r for r in rows if r.passed is False]
     print(f"{len(rows)} figures, {len(failed)} target(s) missed; written to {output}")
     if failed:
+        raise typer.Exit(1)
+
+
+def _bench_suite(suite, trials, jobs, scheduler, output, quick, only) -> None:
+    """``diacube bench --suite``: run the suite, write DIR, print the summary's path and
+    counts; exit 1 when a trial failed."""
+    from diacube.benchmarks.suite import get_suite
+    from diacube.errors import ConfigError
+
+    if quick or only:
+        raise ConfigError("not with --suite", field="--quick" if quick else "--only")
+    if jobs is not None and scheduler is not None:
+        raise ConfigError("give --jobs or --scheduler, not both", field="--scheduler")
+    if output is None:
+        raise ConfigError("an output folder is required with --suite", field="--output")
+    jobs = 2 if jobs is None else jobs
+    if jobs < 1:
+        raise ConfigError(f"must be >= 1, got {jobs}", field="--jobs")
+    if trials < 1:
+        raise ConfigError(f"must be >= 1, got {trials}", field="--trials")
+    cases = get_suite(suite)
+    from diacube.benchmarks.suite_report import SUMMARY_MD, run_suite
+
+    run = run_suite(suite, cases, trials, output, jobs=jobs, scheduler=scheduler)
+    meta = run.meta
+    print(
+        f"suite {suite}: {meta['n_trials']} trials ({meta['n_failed']} failed) in "
+        f"{meta['wall_s']:.1f} s; summary: {output / SUMMARY_MD}"
+    )
+    if meta["n_failed"]:
         raise typer.Exit(1)
 
 

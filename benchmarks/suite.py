@@ -199,7 +199,7 @@ def run_trial(case: Case, seed: int, config: RunConfig | None = None) -> list[di
         log, rotations, speed = _inputs(case, seed, config)
         names = estimator_names(case, log)
         bounds = _bounds(log, rotations, names, config)
-    except Exception as exc:  # recorded in its rows, never dropped
+    except Exception as exc:  # noqa: BLE001 - recorded in its rows, never dropped
         return [base | {"estimator": n, "status": "failed", "error": _one_line(exc)} for n in names]
     rows = []
     for name in names:
@@ -210,7 +210,7 @@ def run_trial(case: Case, seed: int, config: RunConfig | None = None) -> list[di
             row |= trial_metrics(result, log, bounds[INFORMATION.get(name, (True, True))], name)
             if speed:
                 row["runtime_over_floor"] = row["runtime_s"] / speed["floor_s"]
-        except Exception as exc:  # recorded in its rows, never dropped
+        except Exception as exc:  # noqa: BLE001 - recorded in its rows, never dropped
             row |= {"status": "failed", "error": _one_line(exc)}
         rows.append(row)
     wall = time.perf_counter() - t_start

@@ -54,6 +54,11 @@ class Progress:
         if self._bar is not None:
             self._bar.advance(self._task, amount)
 
+    def describe(self, description: str) -> None:
+        """Replace the bar's text (for counts that change as work completes)."""
+        if self._bar is not None:
+            self._bar.update(self._task, description=description)
+
     def __exit__(self, *exc) -> None:
         if self._bar is not None:
             self._bar.stop()
