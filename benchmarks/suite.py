@@ -28,22 +28,25 @@ ratio of the RMS error to the RMS bound, average NEES with its two-sided 95 % ch
 interval, and the mean error in standard errors.
 """
 
+import contextlib
 import dataclasses
 import resource
+import signal
 import tempfile
+import threading
 import time
 import traceback
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from diacube import so3
 from diacube.app.config import RunConfig
 from diacube.app.pipeline import NEEDS_CAMERA, applicable_estimators, run_estimator
 from diacube.app.registry import ESTIMATORS
 from diacube.errors import ConfigError
-from diacube.frames import so3_log
 from diacube.metrics import (
     attitude_error_n,
     average_nees_interval,
@@ -71,10 +74,18 @@ of an estimator is that of the information it uses."""
 CAUSAL_KINDS = frozenset({"filter", "reference"})
 """Registry kinds whose keyframe estimates are causal: their mid-log bound is the filtered one."""
 
+TIME_LIMIT_BASE_S = 60.0
+TIME_LIMIT_PER_LOG_S = 0.5
+"""An estimator gets ``60 s + 0.5 x log length`` (2x realtime on long logs); beyond it the
+row fails with 'timed out' (enforced in a worker's main thread: the local pool; Dask runs
+tasks in threads, where no limit applies)."""
+
 TIMING_COLUMNS = (
     "runtime_s",
     "realtime_factor",
     "trial_wall_s",
+    "trial_cpu_s",
+    "crlb_s",
     "read_s",
     "decode_s",
     "frontend_s",
@@ -114,6 +125,11 @@ class Case:
             )
 
     @property
+    def time_limit_s(self) -> float:
+        """Wall-clock limit of one estimator on this case (:data:`TIME_LIMIT_BASE_S`)."""
+        return TIME_LIMIT_BASE_S + TIME_LIMIT_PER_LOG_S * self.duration_s
+
+    @property
     def name(self) -> str:
         minutes = self.duration_s / 60.0
         length = f"{minutes:g}min" if self.duration_s >= 600 else f"{self.duration_s:g}s"
@@ -125,8 +141,8 @@ _TEN_MIN_S = 600.0
 SUITES: dict[str, tuple[Case, ...]] = {
     "quick": (
         Case("survey", 120.0, speed=True),
-        Case("stare", 90.0),
-        Case("vehicle", 90.0),
+        Case("stare", 40.0),
+        Case("vehicle", 60.0),
         Case("survey", 30.0, camera="frontend", speed=True),
     ),
     "full": (
@@ -142,7 +158,9 @@ SUITES: dict[str, tuple[Case, ...]] = {
         *(Case("survey", m * 60.0, max_trials=1, speed=True) for m in (10, 20, 40, 60)),
     ),
 }
-"""``quick``: short logs, under 10 min on 2 cores with 3 trials. ``full``: every scenario at
+"""``quick``: short logs, under 10 min on 2 cores with 3 trials (stare at 40 s: beyond the
+fixed-lag window, the fixed-lag smoother slows by orders of magnitude on stare and vehicle,
+docs/benchmarks.md). ``full``: every scenario at
 10 min (rendered images through the frontend) and 60 min (truth-fed camera, plus 3 seeds
 through the frontend), and the scaling of the cost with the log length (10-60 min)."""
 
@@ -193,19 +211,22 @@ def run_trial(case: Case, seed: int, config: RunConfig | None = None) -> list[di
     config = RunConfig() if config is None else config
     base = {"case": case.name, "scenario": case.scenario, "duration_s": case.duration_s}
     base |= {"camera": case.camera, "seed": seed}
-    t_start = time.perf_counter()
+    t_start, cpu_start = time.perf_counter(), time.process_time()
     names = estimator_names(case)
     try:
         log, rotations, speed = _inputs(case, seed, config)
         names = estimator_names(case, log)
+        t_bound = time.perf_counter()
         bounds = _bounds(log, rotations, names, config)
+        crlb_s = time.perf_counter() - t_bound
     except Exception as exc:  # noqa: BLE001 - recorded in its rows, never dropped
         return [base | {"estimator": n, "status": "failed", "error": _one_line(exc)} for n in names]
     rows = []
     for name in names:
         row = base | {"estimator": name}
         try:
-            result = run_estimator(name, log, rotations, config)
+            with time_limit(case.time_limit_s):
+                result = run_estimator(name, log, rotations, config)
             row |= {"status": "ok", "error": ""}
             row |= trial_metrics(result, log, bounds[INFORMATION.get(name, (True, True))], name)
             if speed:
@@ -213,14 +234,38 @@ def run_trial(case: Case, seed: int, config: RunConfig | None = None) -> list[di
         except Exception as exc:  # noqa: BLE001 - recorded in its rows, never dropped
             row |= {"status": "failed", "error": _one_line(exc)}
         rows.append(row)
-    wall = time.perf_counter() - t_start
+    wall, cpu = time.perf_counter() - t_start, time.process_time() - cpu_start
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024.0 / MIB
     for row in rows:
-        row["trial_wall_s"] = wall
+        row |= {"trial_wall_s": wall, "trial_cpu_s": cpu, "crlb_s": crlb_s}
         row |= speed
         if case.speed:
             row["peak_rss_mib"] = peak
     return rows
+
+
+class EstimatorTimeout(Exception):
+    """An estimator ran past its case's time limit."""
+
+
+@contextlib.contextmanager
+def time_limit(seconds: float) -> Iterator[None]:
+    """Raise :class:`EstimatorTimeout` in the block after ``seconds`` of wall time (SIGALRM;
+    a no-op outside the main thread, where signals cannot be delivered)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def expire(signum, frame):
+        raise EstimatorTimeout(f"timed out after {seconds:g} s")
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, previous)
 
 
 def _one_line(exc: BaseException) -> str:
@@ -355,7 +400,7 @@ def trial_metrics(result, log, bounds, name: str) -> dict:
 def _nees_at(k, j: int, log, R_true_j: np.ndarray, where: str) -> dict:
     """NEES of attitude (right perturbation), s, b_g and f_e at keyframe ``j``."""
     errors = log.truth.errors
-    dtheta = so3_log(k.R_nb[j].T @ R_true_j)
+    dtheta = so3.log(k.R_nb[j].T @ R_true_j)
     return {
         f"nees_att_{where}": float(nees(dtheta, k.P_att_rad2[j])),
         f"nees_s_{where}": float(nees(k.s[j] - errors.scale_factor_ppm * PPM, k.P_s[j])),

@@ -31,13 +31,14 @@ import gtsam
 import numpy as np
 
 from diacube.errors import EstimationError
+from diacube.estimator_base import prepare_inputs
 from diacube.factors.gyro import correction_matrix
 from diacube.graph.batch import linearize, marginal_covariances
 from diacube.graph.config import SmootherConfig
 from diacube.graph.keys import const_key, state_key
 from diacube.graph.layout import ATT, DRIFT, STATE_DIM
 from diacube.graph.problem import Problem
-from diacube.graph.run import _prepare
+from diacube.graph.run import build_problem
 from diacube.metrics import earth_axis_n
 from diacube.relative_rotations import RelativeRotations
 from diacube.streams import Log, PrimaryGyro, SecondaryGyro, Truth
@@ -155,7 +156,8 @@ def _bounds_at(problem: Problem, log: Log, ks: list[int]) -> list[Bound]:
 
 def _problem(log: Log, rotations: RelativeRotations | None, config: SmootherConfig) -> Problem:
     cfg = dataclasses.replace(config, robust_loss="none")
-    return _prepare(log, rotations, cfg)[0]
+    inputs, _ = prepare_inputs(log, rotations, cfg.unknown_attitude_sigma_deg)
+    return build_problem(inputs, cfg)[0]
 
 
 def cut_log(

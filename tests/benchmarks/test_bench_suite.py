@@ -1,12 +1,20 @@
 """The Monte Carlo benchmark suite: executors agree exactly, outputs, failures, CLI exit codes."""
 
 import csv
+import time
 
 import numpy as np
 import pytest
 
 from diacube.app.cli import main
-from diacube.benchmarks.suite import TIMING_COLUMNS, Case, aggregate, run_trial
+from diacube.benchmarks.suite import (
+    TIMING_COLUMNS,
+    Case,
+    EstimatorTimeout,
+    aggregate,
+    run_trial,
+    time_limit,
+)
 from diacube.benchmarks.suite_report import (
     DISTRIBUTIONS_PNG,
     NEES_PNG,
@@ -104,6 +112,16 @@ def test_a_failing_estimator_is_counted_and_reported_not_dropped():
     meta |= {"executor": "x", "wall_s": 1.0}
     text = summary_markdown([agg_ok, agg_bad], meta)
     assert "- static-5s-truth-fed / no-such-estimator: 1 of 1" in text
+
+
+def test_an_estimator_past_its_time_limit_is_stopped():
+    start = time.perf_counter()
+    with pytest.raises(EstimatorTimeout, match="timed out after 0.2 s"), time_limit(0.2):
+        time.sleep(5.0)
+    assert time.perf_counter() - start < 2.0
+    with time_limit(0.3):
+        time.sleep(0.01)
+    time.sleep(0.5)  # no alarm after the block: it was cancelled
 
 
 @pytest.mark.parametrize(
