@@ -45,6 +45,14 @@ def simulate(
     no_images: Annotated[
         bool, typer.Option("--no-images", help="Gyros and truth only, no camera frames.")
     ] = False,
+    camera_time_offset_ms: Annotated[
+        float,
+        typer.Option(help="Camera latency, ms: a frame exposed at t is stamped t + X."),
+    ] = 0.0,
+    secondary_time_offset_ms: Annotated[
+        float,
+        typer.Option(help="Secondary gyro latency, ms: its samples are stamped Y late."),
+    ] = 0.0,
     list_scenarios: Annotated[
         bool, typer.Option("--list", help="List scenarios and exit.")
     ] = False,
@@ -81,12 +89,20 @@ def simulate(
     from diacube.logs.writer import write_log
     from diacube.sim.simulate import simulate_log
 
+    for name, value in (
+        ("--camera-time-offset-ms", camera_time_offset_ms),
+        ("--secondary-time-offset-ms", secondary_time_offset_ms),
+    ):
+        if not abs(value) < 1000.0:
+            raise ConfigError(f"must be within (-1000, 1000) ms, got {value}", field=name)
     log = simulate_log(
         scenario,
         duration,
         seed,
         images=not no_images,
         progress=not quiet,
+        camera_time_offset_ms=camera_time_offset_ms,
+        secondary_time_offset_ms=secondary_time_offset_ms,
         initial_attitude_sigma_deg=initial_attitude_sigma_deg,
     )
     write_log(output, log)
@@ -524,6 +540,42 @@ def _print_import(log, output: Path) -> None:
     for line in log.warnings:
         print(f"warning: {line}", file=sys.stderr)
     print(f"wrote {output}: {', '.join(parts)} samples, {log.duration_s:.3f} s")
+
+
+export_app = typer.Typer(help="Export estimates for other tools.", no_args_is_help=True)
+app.add_typer(export_app, name="export")
+
+
+@export_app.command("tum")
+def export_tum_cmd(
+    estimates: Annotated[Path, typer.Argument(help="Estimates MCAP (diacube smooth -o).")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Output TUM text file.")],
+    truth: Annotated[
+        Path | None, typer.Option(help="Input log: also write its truth attitude.")
+    ] = None,
+    truth_output: Annotated[
+        Path | None,
+        typer.Option(help="TUM file of the truth (default: OUTPUT's name + _truth.txt)."),
+    ] = None,
+) -> None:
+    """Attitude as a TUM trajectory (zero position), for evo_ape / evo_traj."""
+    from diacube.app.export import estimate_tum, truth_tum, write_tum
+    from diacube.logs.estimates import read_estimates, read_estimates_t0_ns
+    from diacube.logs.reader import read_log
+
+    _check_output_file(output, "--output")
+    lines = estimate_tum(read_estimates(estimates), read_estimates_t0_ns(estimates))
+    truth_lines = None
+    if truth is not None:
+        truth_output = truth_output or output.with_name(f"{output.stem}_truth.txt")
+        _check_output_file(truth_output, "--truth-output")
+        truth_lines = truth_tum(read_log(truth))
+    write_tum(output, lines)
+    print(f"wrote {output}: {len(lines)} poses")
+    if truth_lines is not None:
+        write_tum(truth_output, truth_lines)
+        print(f"wrote {truth_output}: {len(truth_lines)} poses")
+    print("attitude only (zero position); rotation about the Earth's axis: prior only")
 
 
 @app.command()
