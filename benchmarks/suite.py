@@ -158,11 +158,11 @@ SUITES: dict[str, tuple[Case, ...]] = {
         *(Case("survey", m * 60.0, max_trials=1, speed=True) for m in (10, 20, 40, 60)),
     ),
 }
-"""``quick``: short logs, under 10 min on 2 cores with 3 trials (stare at 40 s: beyond the
-fixed-lag window, the fixed-lag smoother slows by orders of magnitude on stare and vehicle,
-docs/benchmarks.md). ``full``: every scenario at
-10 min (rendered images through the frontend) and 60 min (truth-fed camera, plus 3 seeds
-through the frontend), and the scaling of the cost with the log length (10-60 min)."""
+"""``quick``: short logs, under 10 min on 2 cores with 3 trials (stare at 40 s: past the
+fixed-lag window the fixed-lag smoother slows by orders of magnitude on stare and vehicle,
+docs/benchmarks.md). ``full``: every scenario at 10 min (rendered images through the
+frontend) and at 60 min (truth-fed camera, plus 3 seeds through the frontend), and the cost
+against the log length (survey, 10-60 min, speed rows)."""
 
 
 def get_suite(name: str) -> tuple[Case, ...]:
