@@ -25,16 +25,22 @@ UNOBSERVABLE_TERMS = {
 MISALIGNMENT_INDEX = np.array([(0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1)])
 """(row, column) in ``M`` of each entry of ``m`` (the order of ``diacube.factors.gyro``)."""
 
+ESTIMABLE_TERMS = ("s", "b_g", "s_h", "b_h", "f_e")
+"""The constant error terms an estimator may estimate."""
 
-def unobservable_terms(secondary: bool, camera: bool) -> tuple[str, ...]:
-    """What the sensors present cannot observe (docs/design.md §3, the patent's closing table).
+
+def unobservable_terms(
+    secondary: bool, camera: bool, estimated: tuple[str, ...] = ESTIMABLE_TERMS
+) -> tuple[str, ...]:
+    """What stays at its prior: the terms of :data:`ESTIMABLE_TERMS` not ``estimated``, and
+    what the sensors used cannot observe (docs/design.md §3, the patent's closing table).
 
     Primaries alone observe nothing; delta (secondary) observes the scale factors and the
     drift along ``a_b`` only; the camera observes the drifts and the focal error. Without
     the camera, the secondary's scale factor is common-mode with the primaries' along
     ``a_b``, so it stays at its prior.
     """
-    terms: list[str] = []
+    terms: list[str] = [t for t in ESTIMABLE_TERMS if t not in estimated]
     if not secondary and not camera:
         terms += ["s", "b_g"]
     elif not camera:
@@ -43,7 +49,7 @@ def unobservable_terms(secondary: bool, camera: bool) -> tuple[str, ...]:
         terms += ["s_h", "b_h"]
     if not camera:
         terms.append("f_e")
-    return tuple(dict.fromkeys(terms))
+    return tuple(t for t in UNOBSERVABLE_TERMS if t in terms)
 
 
 @dataclass(frozen=True, eq=False)
@@ -165,9 +171,12 @@ class EstimationResult:
             secondary, (N, 3).
         R_nb_gyro: attitude at every primary sample, (N, 3, 3).
         camera: camera measurement counts.
-        unobservable: error terms the estimator cannot observe with the sensors present.
+        unobservable: error terms kept at their priors: not estimated, or not observable
+            with the sensors used (:func:`unobservable_terms`).
         warnings: one-line warnings for the user (missing sensors, skipped data, ...).
         runtime_s: wall-clock time of the estimation.
+        measurements: the measurement families the estimator used: 'delta' (secondary gyro)
+            and/or 'epsilon' (camera); the diagnostics test their residuals.
     """
 
     estimator: str
@@ -181,6 +190,7 @@ class EstimationResult:
     unobservable: tuple[str, ...] = ()
     warnings: tuple[str, ...] = ()
     runtime_s: float = 0.0
+    measurements: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         n = len(self.t_gyro_s)

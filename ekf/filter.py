@@ -21,7 +21,11 @@ times ``t - tau_c`` (:mod:`diacube.factors.time_offset`); the secondary's ``tau_
   ``max_clones``); a clone is marginalised after its last measurement.
 - Closed loop (steps 212, 216; claim 17): at each loop instant the estimated errors are fed
   back into the corrected rates, the attitude and the clones, and the error state is reset
-  (``P <- G P G^T``, ``G_att = I - [dtheta/2]x``).
+  (``P <- G P G^T``, ``G_att = Exp(-dtheta)`` per attitude and clone: the reset that maps the
+  unobservable direction ``R^T u_ie`` of the old nominal exactly onto ``R'^T u_ie`` of the
+  new one, docs/design.md §6; the usual first-order ``I - [dtheta/2]x`` does not, and
+  every reset then hands the rotation about the Earth's spin axis a little of the
+  perpendicular directions' information, 0.2 % of its sigma over 120 s).
 - Fig. 4 estimates attitude, s and b_g only; s_h, b_h and f_e keep their prior and enter as
   Schmidt "consider" states (their prior uncertainty is carried in the covariance, their
   gain is zero). Fig. 5 and 6 estimate them.

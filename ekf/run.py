@@ -60,6 +60,11 @@ class Filter(Estimator):
             delta_used=out.delta_updates > 0,
             camera_rejected=out.camera_rejected,
             warnings=tuple(warnings) + out.warnings,
+            estimated=(
+                "s",
+                "b_g",
+                *(("s_h", "b_h", "f_e") if self.options.estimate_secondary_and_focal else ()),
+            ),
         )
 
 

@@ -22,6 +22,7 @@ from diacube import so3
 from diacube.factors.delta import delta_rows
 from diacube.factors.epsilon import epsilon_rows
 from diacube.factors.gyro import Preintegrated, correction_matrix, gyro_rows, preintegrate
+from diacube.factors.keyframes import Intervals
 from diacube.factors.linear import jacobian_factors, whiten
 from diacube.factors.priors import PriorSigmas, attitude_drift_prior_rows, constants_prior_rows
 from diacube.factors.random_walk import constants_walk_rows, drift_walk_rows
@@ -50,7 +51,6 @@ from diacube.factors.time_offset import (
     shifted_epsilon_rows,
 )
 from diacube.graph.config import SmootherConfig
-from diacube.graph.keyframes import Intervals
 from diacube.graph.keys import const_key, state_key
 from diacube.graph.layout import ATT, DRIFT, STATE_DIM, ConstLayout
 

@@ -63,7 +63,7 @@ def test_report_writes_readable_plots_and_markdown(runs, tmp_path):
     md = (tmp_path / "report.md").read_text()
     for name in figures:
         assert f"]({name})" in md
-    assert "Earth's spin axis is observable only through the initial-attitude prior" in md
+    assert "Earth's spin axis is observable only through the initial attitude" in md
     for r in results:
         assert f"| {r.estimator} |" in md
     assert "unobservable" in md  # primaries-only names what it cannot observe

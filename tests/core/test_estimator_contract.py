@@ -2,7 +2,7 @@
 
 Every estimator returns the same result fields with the same shapes, counts its camera
 measurements with the same reason names, and names its unobservable terms by the same rule
-(:func:`diacube.results.unobservable_terms` of the sensors it used).
+(:func:`diacube.results.unobservable_terms` of what it estimates and the sensors it used).
 """
 
 import dataclasses
@@ -22,7 +22,7 @@ from diacube.estimator_base import (
     REJECTION_REASONS,
 )
 from diacube.relative_rotations import RelativeRotations
-from diacube.results import EstimationResult, KeyframeStates, unobservable_terms
+from diacube.results import ESTIMABLE_TERMS, EstimationResult, KeyframeStates, unobservable_terms
 from diacube.sim.simulate import simulate_log
 from diacube.testing import truth_fed_rotations
 
@@ -103,12 +103,17 @@ def test_every_estimator_counts_camera_measurements_with_the_same_reasons(case):
         assert any(f"{cam.rejected} of {cam.measurements}" in w for w in result.warnings), name
 
 
+FILTERS_WITHOUT_SECONDARY_AND_FOCAL = ("ekf", "camera-primaries", "primaries-only", "diacube-only")
+"""Filters that estimate only s and b_g: s_h, b_h and f_e stay at their priors."""
+
+
 def test_every_estimator_names_unobservable_terms_by_the_same_rule(case):
     _, _, _, results = case
     for name, result in results.items():
         secondary = name not in NO_SECONDARY
         camera = name not in NO_CAMERA
-        assert result.unobservable == unobservable_terms(secondary, camera), name
+        estimated = ("s", "b_g") if name in FILTERS_WITHOUT_SECONDARY_AND_FOCAL else ESTIMABLE_TERMS
+        assert result.unobservable == unobservable_terms(secondary, camera, estimated), name
 
 
 def test_without_camera_secondary_or_initial_attitude_all_say_the_same(case):
