@@ -5,7 +5,8 @@ rotations from a simulated log's TRUTH attitude, with the focal error applied an
 realistic noise, so estimators can be tested independently of image processing.
 """
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -176,12 +177,17 @@ def camera_pair_case(rng: np.random.Generator, angle_deg: float):
     return R_bc, R_ref, R_test, f_e, theta_meas
 
 
-def single_error_line(stderr: str) -> str:
-    """The one line of ``stderr``, checked to be a CLI error (``error: <where>: ...``)."""
+def single_error_line(stderr: str, prefix: str = "error: ") -> str:
+    """The one line of ``stderr``, checked to start with ``prefix`` (a CLI error renders
+    ``error: <where>: <field>: <msg>``)."""
     err = stderr.strip().splitlines()
-    assert len(err) == 1, err
-    assert err[0].startswith("error: ")
+    assert len(err) == 1 and err[0].startswith(prefix), err
     return err[0]
+
+
+def assert_folder_holds(folder: Path, names: Sequence[str] = ()) -> None:
+    """``folder`` holds exactly ``names`` (no temp files left behind)."""
+    assert sorted(p.name for p in folder.iterdir()) == sorted(names)
 
 
 def rotation_from_measurement(theta_meas_c: np.ndarray, f_e: float) -> np.ndarray:

@@ -14,6 +14,7 @@ from diacube.logs.writer import write_log
 from diacube.sensors import SensorSpec
 from diacube.sim.simulate import simulate_log
 from diacube.streams import Log, PrimaryGyro
+from diacube.testing import assert_folder_holds, single_error_line
 
 INTERRUPT_AFTER_S = 4.0
 """Ctrl-C this long after the start of a long simulation (imports take ~2 s)."""
@@ -23,16 +24,6 @@ CHILD = (
 )
 """The CLI in a child process that takes SIGINT as a terminal's Ctrl-C even when this
 test runs with SIGINT ignored (as background jobs do)."""
-
-
-def _one_line(capsys, prefix: str = "error: ") -> str:
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith(prefix), err
-    return err[0]
-
-
-def _empty(folder, keep=()):
-    assert sorted(p.name for p in folder.iterdir()) == sorted(keep)
 
 
 @pytest.fixture(scope="module")
@@ -77,9 +68,9 @@ def test_numeric_options_out_of_range(tmp_path, capsys, small_log, args, message
     (tmp_path / "g.csv").write_text("t,x,y,z\n0,0,0,0\n0.01,0,0,0\n")
     code = main([*args, "-o", str(tmp_path / "out"), "--quiet"])
     assert code == 2
-    line = _one_line(capsys)
+    line = single_error_line(capsys.readouterr().err)
     assert message in line, line
-    _empty(tmp_path, ["g.csv"])
+    assert_folder_holds(tmp_path, ["g.csv"])
     assert MAX_DURATION_S == 21600.0
 
 
@@ -107,10 +98,10 @@ def test_unwritable_output_fails_before_any_work(tmp_path, capsys, small_log, co
     code = main([*args, "-o", target, "--quiet"])
     elapsed = time.perf_counter() - start
     assert code == 2
-    line = _one_line(capsys)
+    line = single_error_line(capsys.readouterr().err)
     bad = "/proc/s.json" if "/proc/s.json" in args else target
     assert bad in line and ("not writable" in line or "does not exist" in line), line
-    _empty(tmp_path, ["g.csv"])
+    assert_folder_holds(tmp_path, ["g.csv"])
     assert elapsed < 5.0, f"failed after {elapsed:.1f} s: the check must come before the work"
 
 
@@ -118,12 +109,14 @@ def test_output_that_is_a_folder_or_a_file(tmp_path, capsys, small_log):
     folder = tmp_path / "d"
     folder.mkdir()
     assert main(["smooth", str(small_log[1]), "-o", str(folder), "-q"]) == 2
-    assert _one_line(capsys).endswith(f"{folder}: --output: is a folder, expected a file")
+    assert single_error_line(capsys.readouterr().err).endswith(
+        f"{folder}: --output: is a folder, expected a file"
+    )
     file = tmp_path / "f"
     file.write_text("x")
     assert main(["allan", str(small_log[1]), "-o", str(file), "-q"]) == 2
-    assert "exists and is not a folder" in _one_line(capsys)
-    _empty(tmp_path, ["d", "f"])
+    assert "exists and is not a folder" in single_error_line(capsys.readouterr().err)
+    assert_folder_holds(tmp_path, ["d", "f"])
 
 
 def test_ctrl_c_in_process_leaves_no_output(tmp_path, capsys, small_log, monkeypatch):
@@ -136,9 +129,9 @@ def test_ctrl_c_in_process_leaves_no_output(tmp_path, capsys, small_log, monkeyp
     out = tmp_path / "e.mcap"
     code = main(["smooth", str(small_log[1]), "-o", str(out), "--summary-json", str(out) + ".json"])
     assert code == 130
-    line = _one_line(capsys, "interrupted: ")
+    line = single_error_line(capsys.readouterr().err, "interrupted: ")
     assert line == "interrupted: diacube smooth: stopped by Ctrl-C, no output written"
-    _empty(tmp_path)
+    assert_folder_holds(tmp_path)
 
 
 def test_ctrl_c_signal_exits_130_with_one_line(tmp_path):
@@ -155,7 +148,7 @@ def test_ctrl_c_signal_exits_130_with_one_line(tmp_path):
     assert proc.returncode == 130, stderr
     lines = [ln for ln in stderr.splitlines() if ln.strip() and "\r" not in ln]
     assert lines == ["interrupted: diacube simulate: stopped by Ctrl-C, no output written"]
-    _empty(tmp_path)
+    assert_folder_holds(tmp_path)
 
 
 def test_help_keeps_brackets_and_shows_no_bool(capsys):
@@ -193,7 +186,7 @@ def test_smooth_names_the_topic_to_map(tmp_path, capsys):
         "primary=/imu/data)"
     )
     assert err[0].startswith("warning: no primary topic '/imu/primary'")
-    _empty(tmp_path, ["other.mcap"])
+    assert_folder_holds(tmp_path, ["other.mcap"])
 
 
 def test_frontend_names_the_camera_topic_to_map(tmp_path, capsys):
@@ -204,10 +197,10 @@ def test_frontend_names_the_camera_topic_to_map(tmp_path, capsys):
     write_log(path, log, TopicMap(camera_image="/cam0/image_raw/compressed"))
     out = tmp_path / "r.mcap"
     assert main(["frontend", str(path), "-o", str(out), "-q"]) == 2
-    line = _one_line(capsys)
+    line = single_error_line(capsys.readouterr().err)
     assert "log has no camera frames; CompressedImage topics in the log: " in line
     assert "(map one with --topic camera_image=/cam0/image_raw/compressed)" in line
-    _empty(tmp_path, ["cam.mcap"])
+    assert_folder_holds(tmp_path, ["cam.mcap"])
 
 
 def test_truncated_log_warns_before_the_work(tmp_path, capsys, small_log):
@@ -221,4 +214,4 @@ def test_truncated_log_warns_before_the_work(tmp_path, capsys, small_log):
     truncated = [ln for ln in err if "truncated or corrupt" in ln]
     assert len(truncated) == 1 and truncated[0].startswith("warning: "), err
     assert code == 0
-    _empty(tmp_path, ["cut.mcap", "e.mcap"])
+    assert_folder_holds(tmp_path, ["cut.mcap", "e.mcap"])

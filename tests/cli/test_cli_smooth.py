@@ -11,6 +11,7 @@ from diacube.app.cli import main
 from diacube.logs.estimates import read_estimates
 from diacube.logs.writer import write_log
 from diacube.sim.simulate import simulate_log
+from diacube.testing import assert_folder_holds, single_error_line
 
 SURVEY_DURATION_S = 150.0
 SCALE_REDUCTION = 10.0
@@ -37,17 +38,6 @@ def logs(tmp_path_factory):
     return log, paths
 
 
-def _one_error_line(capsys) -> str:
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("error: "), err
-    return err[0]
-
-
-def _only(folder, names):
-    """The folder holds exactly ``names`` (no temp files left behind)."""
-    assert sorted(p.name for p in folder.iterdir()) == sorted(names)
-
-
 def test_smooth_writes_estimates_and_summary_that_beat_the_prior(logs, tmp_path, capsys):
     log, paths = logs
     out, js = tmp_path / "est.mcap", tmp_path / "s.json"
@@ -56,7 +46,7 @@ def test_smooth_writes_estimates_and_summary_that_beat_the_prior(logs, tmp_path,
         + ["--summary-json", str(js), "--quiet"]
     )
     assert code == 0
-    _only(tmp_path, ["est.mcap", "s.json"])
+    assert_folder_holds(tmp_path, ["est.mcap", "s.json"])
     s = json.loads(js.read_text())
     assert s["estimator"] == SMOOTHER and s["log"] == str(paths["survey"])
     assert s["duration_s"] == pytest.approx(SURVEY_DURATION_S, abs=0.01)
@@ -139,13 +129,13 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(
         + ["-o", str(out_dir / "e.mcap"), "--summary-json", str(out_dir / "s.json")]
     )
     assert code == 2, case
-    line = _one_error_line(capsys)
+    line = single_error_line(capsys.readouterr().err)
     assert message in line, line
-    _only(out_dir, [])
+    assert_folder_holds(out_dir, [])
 
 
 def test_output_that_is_a_folder_is_refused(logs, tmp_path, capsys):
     _, paths = logs
     code = main(["smooth", str(paths["survey"]), "-e", ESTIMATOR, "-o", str(tmp_path), "-q"])
     assert code == 2
-    assert "is a folder" in _one_error_line(capsys)
+    assert "is a folder" in single_error_line(capsys.readouterr().err)

@@ -13,7 +13,7 @@ from diacube.logs.reader import read_log
 from diacube.logs.writer import write_log
 from diacube.sensors import SensorSpec
 from diacube.streams import Log, PrimaryGyro
-from diacube.testing import single_error_line
+from diacube.testing import assert_folder_holds, single_error_line
 from diacube.units import DEG
 
 ARW_REL_TOL = 0.10
@@ -85,7 +85,7 @@ def test_import_csv_bad_input_leaves_no_output(tmp_path, capsys):
     )
     assert main(["import", "csv", str(tmp_path / "none.csv"), "-o", str(out)]) == 2
     single_error_line(capsys.readouterr().err)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["g.csv"]
+    assert_folder_holds(tmp_path, ["g.csv"])
     assert main(["import", "csv", str(src), "-o", str(out), "--gyro-unit", "deg/s"]) == 0
     assert_allclose(read_log(out).primary.omega_b_radps[0], np.array([1, 2, 3]) * DEG, rtol=1e-15)
 

@@ -8,7 +8,7 @@ from diacube import so3
 from diacube.app.cli import main
 from diacube.frames import matrix_from_quat_wxyz, quat_wxyz_from_matrix
 from diacube.logs.reader import read_log
-from diacube.testing import single_error_line
+from diacube.testing import assert_folder_holds, single_error_line
 from diacube.units import DEG
 
 ATT_TOL_DEG = 1e-3
@@ -46,7 +46,7 @@ def test_csv_unit_contradicting_header_is_an_error(tmp_path, capsys, header, uni
         f"error: {src}: --gyro-unit: column {column!r} says {says} but the gyro unit is "
         f"{unit}: pass --gyro-unit {says}"
     )
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["g.csv"]
+    assert_folder_holds(tmp_path, ["g.csv"])
     assert main(["import", "csv", str(src), "-o", str(out), "--gyro-unit", says]) == 0
 
 
