@@ -479,7 +479,7 @@ def allan(
     """
     from diacube.logs.allan_report import allan_analysis, parse_segment, write_allan_outputs
     from diacube.logs.csv_import import read_gyro_csv
-    from diacube.logs.reader import read_log
+    from diacube.logs.reader import open_log
     from diacube.logs.topics import resolve_topic_map
 
     _set_quiet(quiet)
@@ -489,7 +489,7 @@ def allan(
         raise ConfigError("exists and is not a folder", str(output), "--output")
     window = parse_segment(segment)
     if log.is_dir() or log.suffix.lower() == ".mcap":
-        data = read_log(log, resolve_topic_map(topics, topic))
+        data = open_log(log, resolve_topic_map(topics, topic))
     else:
         fmt = _csv_format(time_column, time_unit, gyro, gyro_unit, scale, offset, delimiter)
         data = read_gyro_csv(log, fmt)
@@ -523,14 +523,14 @@ def frontend(
     from diacube.app.frontend_plot import plot_rotations
     from diacube.errors import EstimationError
     from diacube.frontend.pipeline import FrontendTiming, run_frontend
-    from diacube.logs.reader import read_log
+    from diacube.logs.reader import open_log
     from diacube.logs.rotations_mcap import write_rotations_mcap
     from diacube.testing import truth_attitude_at
     from diacube.units import DEG, PPM
 
     _set_quiet(quiet)
     run_config = load_config(config) if config is not None else RunConfig()
-    data = read_log(log)
+    data = open_log(log)
     if data.camera is None:
         raise EstimationError("log has no camera frames", str(log), "/camera/image/compressed")
     timing = FrontendTiming()

@@ -98,14 +98,14 @@ def prepare_log(
     Raises:
         ConfigError, LogFormatError: one-line user errors.
     """
-    from diacube.logs.reader import read_log
+    from diacube.logs.reader import open_log
     from diacube.logs.topics import resolve_topic_map
 
     config = load_config(config_path) if config_path is not None else RunConfig()
     topics = resolve_topic_map(topics_path, list(topic_overrides or []))
     if not Path(log_path).exists():
         raise LogFormatError("file not found", str(log_path))
-    log = read_log(log_path, topics=topics)
+    log = open_log(log_path, topics=topics)
     log = dataclasses.replace(log, sensors=config.apply_sensor_overrides(log.sensors))
     rotations = None
     if log.camera is not None and len(log.camera.t_s) > 1:

@@ -10,6 +10,7 @@ Simulated gyros output exactly that equivalent rate (the delta angle over the in
 divided by dt), so integrating noise-free rates reproduces the truth attitude.
 """
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -73,10 +74,13 @@ class CameraInfo:
 @dataclass(frozen=True, eq=False)
 class CameraFrames:
     """Encoded camera frames: ``t_s`` (M,), ``data`` M encoded images, ``format`` per frame
-    ('jpeg' or 'png'), and the intrinsics ``info``. Decode with ``cv2.imdecode``."""
+    ('jpeg' or 'png'), and the intrinsics ``info``. Decode with ``cv2.imdecode``.
+
+    ``data`` is any sequence of ``bytes``: a tuple in memory, or frames read from the log
+    file as they are iterated (``diacube.logs.reader.open_log``)."""
 
     t_s: np.ndarray
-    data: tuple[bytes, ...]
+    data: Sequence[bytes]
     format: tuple[str, ...]
     info: CameraInfo
 

@@ -109,3 +109,49 @@ def decode_stamped(datas: list[bytes], n_doubles: int) -> tuple[np.ndarray, np.n
     if lengths and min(lengths) == max(lengths):
         blocks = [np.frombuffer(b"".join(datas), np.uint8).reshape(len(datas), lengths[0])]
     return decode_blocks(blocks, n_doubles)
+
+
+def compressed_image_head(prefix: bytes, payload_len: int) -> tuple[int, str, int] | None:
+    """Stamp, format and data offset of a ``sensor_msgs/msg/CompressedImage`` payload.
+
+    The payload is ``header (sec, nanosec, frame_id) | string format | uint8[] data`` in
+    CDR (either byte order; strings and sequence lengths are uint32, 4-aligned counted
+    after the 4-byte encapsulation header), so everything before the image bytes fits in a
+    short ``prefix`` of it.
+
+    Args:
+        prefix: the first bytes of the payload (at least up to the data length field).
+        payload_len: length of the whole payload.
+
+    Returns:
+        ``(stamp_ns, format, data_offset)`` with the image at
+        ``payload[data_offset:payload_len]``, or None when the prefix is not such a message
+        or the data length disagrees with ``payload_len``.
+    """
+    if len(prefix) < 16 or prefix[0] != 0 or prefix[1] not in (0, 1):
+        return None
+    order = "<" if prefix[1] == 1 else ">"
+    body = memoryview(prefix)[4:]
+
+    def u32(at: int) -> int | None:
+        if at + 4 > len(body):
+            return None
+        return int(np.frombuffer(body[at : at + 4], f"{order}u4")[0])
+
+    sec = int(np.frombuffer(body[0:4], f"{order}i4")[0])
+    nsec = u32(4)
+    frame_len = u32(8)
+    if frame_len is None or nsec is None:
+        return None
+    at = 12 + frame_len
+    at += -at % 4
+    fmt_len = u32(at)
+    if fmt_len is None or fmt_len == 0 or at + 4 + fmt_len > len(body):
+        return None
+    fmt = bytes(body[at + 4 : at + 4 + fmt_len - 1]).decode(errors="replace")
+    at += 4 + fmt_len
+    at += -at % 4
+    n = u32(at)
+    if n is None or 4 + at + 4 + n != payload_len:
+        return None
+    return sec * _NS_PER_S + nsec, fmt, 4 + at + 4

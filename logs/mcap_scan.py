@@ -11,15 +11,25 @@ Chunks are decompressed here (zstd, lz4 or none) and their CRC is checked; messa
 inside are parsed with ``struct`` directly, which is about 3x faster than building
 ``mcap.records.Message`` objects.
 
+Memory is bounded by what is kept, not by the file: records are read one at a time (a chunk,
+at most a few MB, is the largest), fixed-layout topics can be decoded chunk by chunk into
+their float64 values (:attr:`TopicData.decoder`), and a topic of large payloads (camera
+images) can be *located* instead of kept: only a short prefix of each payload (its header)
+and where the payload lies in the file (:class:`PayloadLocations`, read back with
+:func:`read_payloads`).
+
 A rosbag2 folder (``metadata.yaml`` plus ``.mcap`` files) is accepted wherever a file is:
 :func:`mcap_files` lists its files in ``relative_file_paths`` order.
 """
 
+import contextlib
 import struct
 import zlib
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from io import BytesIO
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
@@ -35,6 +45,50 @@ _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_METADATA, _OP_FOOTER = (
     0x02,
 )
 _MSG_HEAD = struct.Struct("<HIQQ")
+_RECORD_OVERHEAD = 9 + 22
+"""Bytes of a message record before its payload: opcode, length, channel to publish time."""
+
+
+PREFIX_BYTES = 512
+"""Bytes kept from the start of each payload of a located topic (its CDR header)."""
+
+Decoder = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray] | None]
+"""Decodes an (n, size) uint8 block of equal-size payloads into (t_ns (n,), values (n, m)),
+or returns None when the block is not of its layout (the block is then kept raw)."""
+
+
+@dataclass(frozen=True, eq=False)
+class PayloadLocations:
+    """Where the payloads of one topic lie in the files of a log (file order).
+
+    Attributes:
+        files: the log's files.
+        file_index: (M,) index into ``files``.
+        chunk_pos: (M,) file offset of the chunk record holding the payload, -1 when the
+            message record is outside any chunk.
+        offset: (M,) payload offset in the decompressed chunk records (or in the file).
+        length: (M,) payload length, bytes.
+    """
+
+    files: tuple[Path, ...]
+    file_index: np.ndarray
+    chunk_pos: np.ndarray
+    offset: np.ndarray
+    length: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.offset)
+
+    def select(self, index: np.ndarray, skip: np.ndarray | None = None) -> "PayloadLocations":
+        """The locations of messages ``index``, each moved ``skip`` bytes into its payload."""
+        skip = np.zeros(len(index), np.int64) if skip is None else np.asarray(skip, np.int64)
+        return PayloadLocations(
+            self.files,
+            self.file_index[index],
+            self.chunk_pos[index],
+            self.offset[index] + skip,
+            self.length[index] - skip,
+        )
 
 
 @dataclass
@@ -44,6 +98,9 @@ class TopicData:
     Payloads are stored in blocks: a ``bytes`` object for a single message, or an
     ``(n, size)`` uint8 array for a run of equal-size messages (how diacube's own writer
     lays out fixed-size streams); :meth:`blocks` and :meth:`messages` give either view.
+    With a :attr:`decoder`, blocks it decodes are stored as ``(t_ns, values)`` instead
+    (:meth:`parts`). A located topic keeps :data:`PREFIX_BYTES` of each payload
+    (:meth:`prefixes`) and its place in the file (:meth:`locations`).
 
     Attributes:
         schema_name: ROS 2 type name of the channel's schema ('' when schemaless).
@@ -51,6 +108,8 @@ class TopicData:
         schema_text: the embedded definition.
         message_encoding: e.g. 'cdr'.
         keep: whether payloads are kept (else only log times).
+        locate: keep payload prefixes and locations instead of payloads.
+        decoder: decodes blocks of payloads as they are read (None = keep them raw).
     """
 
     schema_name: str
@@ -58,21 +117,39 @@ class TopicData:
     schema_text: str
     message_encoding: str
     keep: bool = True
+    locate: bool = False
+    decoder: Decoder | None = None
     _times: list = field(default_factory=list)
     _data: list = field(default_factory=list)
+    _where: list = field(default_factory=list)
     count: int = 0
 
-    def add_one(self, log_time: int, payload: bytes) -> None:
+    def add_one(self, log_time: int, payload: bytes, where: tuple[int, int, int]) -> None:
         self._times.append(np.array([log_time], np.uint64))
-        if self.keep:
-            self._data.append(payload)
+        self._store(np.frombuffer(payload, np.uint8)[None, :], payload, where, 1)
         self.count += 1
 
-    def add_run(self, log_times: np.ndarray, payloads: np.ndarray) -> None:
+    def add_run(self, log_times: np.ndarray, payloads: np.ndarray, where: tuple[int, int, int]):
         self._times.append(log_times)
-        if self.keep:
-            self._data.append(payloads)
+        self._store(payloads, None, where, len(log_times))
         self.count += len(log_times)
+
+    def _store(self, block: np.ndarray, one: bytes | None, where, n: int) -> None:
+        if self.locate:
+            size = block.shape[1]
+            file_index, chunk_pos, offset = where
+            locs = np.empty((n, 4), np.int64)
+            locs[:, 0], locs[:, 1] = file_index, chunk_pos
+            locs[:, 2] = offset + np.arange(n) * (size + _RECORD_OVERHEAD)
+            locs[:, 3] = size
+            self._where.append(locs)
+            self._data.extend(row[:PREFIX_BYTES].tobytes() for row in block)
+        elif self.keep:
+            decoded = self.decoder(block) if self.decoder is not None else None
+            if decoded is not None:
+                self._data.append(decoded)
+            else:
+                self._data.append(one if one is not None else block)
 
     def log_time_ns(self) -> np.ndarray:
         """MCAP log times, int64 ns, file order."""
@@ -80,21 +157,34 @@ class TopicData:
             return np.zeros(0, np.int64)
         return np.concatenate(self._times).astype(np.int64)
 
-    def blocks(self) -> list[np.ndarray]:
-        """Payloads as (n, size) uint8 arrays (a single message is a (1, size) block)."""
+    def parts(self) -> list:
+        """Stored items in file order: ``(t_ns, values)`` tuples (decoded blocks) or raw
+        blocks as (n, size) uint8 arrays."""
         return [
             np.frombuffer(b, np.uint8)[None, :] if isinstance(b, bytes) else b for b in self._data
         ]
 
+    def blocks(self) -> list[np.ndarray]:
+        """Payloads as (n, size) uint8 arrays (a single message is a (1, size) block)."""
+        if self.decoder is not None or self.locate:
+            raise ValueError("payloads of a decoded or located topic are not kept raw")
+        return self.parts()
+
     def messages(self) -> list[bytes]:
         """Payloads, one ``bytes`` per message."""
         out: list[bytes] = []
-        for b in self._data:
-            if isinstance(b, bytes):
-                out.append(b)
-            else:
-                out.extend(row.tobytes() for row in b)
+        for b in self.blocks():
+            out.extend(row.tobytes() for row in b)
         return out
+
+    def prefixes(self) -> list[bytes]:
+        """First :data:`PREFIX_BYTES` of each payload of a located topic."""
+        return list(self._data)
+
+    def locations(self, files: list[Path]) -> PayloadLocations:
+        """Where each payload of a located topic lies in ``files`` (the scan's files)."""
+        locs = np.concatenate(self._where) if self._where else np.zeros((0, 4), np.int64)
+        return PayloadLocations(tuple(files), *(locs[:, k].copy() for k in range(4)))
 
 
 @dataclass
@@ -159,82 +249,110 @@ def mcap_files(path: str | Path) -> list[Path]:
     return files
 
 
-def scan(path: str | Path, keep_data: set[str] | None = None) -> Scan:
-    """Read every record of the log at ``path``.
+def scan(
+    path: str | Path,
+    keep_data: set[str] | None = None,
+    locate: set[str] | None = None,
+    decoders: dict[str, Decoder] | None = None,
+) -> Scan:
+    """Read every record of the log at ``path``, one record at a time.
 
     Args:
         path: an .mcap file or a rosbag2 folder.
         keep_data: topics whose payloads to keep (None = all topics); log times are kept
             for every topic.
+        locate: topics whose payloads are located, not kept (:class:`TopicData`).
+        decoders: per topic, a decoder applied to its blocks as they are read.
 
     Raises:
         LogFormatError: not an MCAP file, or nothing readable (naming the file).
     """
     result = Scan(files=mcap_files(path))
-    for file in result.files:
-        _scan_file(file, keep_data, result)
+    opts = _Options(keep_data, locate or set(), decoders or {})
+    for index, file in enumerate(result.files):
+        _scan_file(index, file, opts, result)
     return result
 
 
-def _scan_file(file: Path, keep_data: set[str] | None, out: Scan) -> None:
-    raw = file.read_bytes()
-    if raw[:8] != _MAGIC:
-        raise LogFormatError("not an MCAP file (bad magic)", str(file))
-    schemas: dict[int, tuple[str, str, str]] = {}
-    channels: dict[int, TopicData] = {}
-    n_messages = 0
-    pos = 8
-    end = len(raw)
-    footer = False
-    try:
-        while pos < end:
-            if pos + 9 > end:
-                raise EOFError("record header cut off")
-            op = raw[pos]
-            (length,) = struct.unpack_from("<Q", raw, pos + 1)
-            body_start = pos + 9
-            body_end = body_start + length
-            if body_end > end:
-                raise EOFError(f"record of {length} bytes cut off")
-            if op == _OP_CHUNK:
-                n_messages += _read_chunk(
-                    raw, body_start, body_end, schemas, channels, keep_data, out
-                )
-            elif op == _OP_MESSAGE:
-                n_messages += _read_message(raw, body_start, body_end, channels)
-            elif op in (_OP_SCHEMA, _OP_CHANNEL, _OP_METADATA):
-                _read_definition(op, raw[body_start:body_end], schemas, channels, keep_data, out)
-            elif op == _OP_FOOTER:
-                footer = True
-                break
-            elif op == 0x01 and not out.profile:
-                from mcap.data_stream import ReadDataStream
-                from mcap.records import Header
-
-                head = Header.read(ReadDataStream(BytesIO(raw[body_start:body_end])))
-                out.profile = head.profile
-            pos = body_end
-        if not footer:
-            raise EOFError("no footer")
-    except Exception as exc:  # any parse failure of a damaged file: salvage what precedes
-        if pos == 8:
-            raise LogFormatError(f"not a readable MCAP file ({exc})", str(file)) from exc
-        out.salvage.append(
-            f"{file}: truncated or corrupt at byte {pos} of {end} ({exc}); "
-            f"kept the {n_messages} messages before it"
-        )
+@dataclass(frozen=True)
+class _Options:
+    keep_data: set[str] | None
+    locate: set[str]
+    decoders: dict[str, Decoder]
 
 
-def _read_chunk(raw, start, stop, schemas, channels, keep_data, out) -> int:
+def _read_exact(f, n: int) -> bytes:
+    data = f.read(n)
+    if len(data) != n:
+        raise EOFError(f"record of {n} bytes cut off")
+    return data
+
+
+def _scan_file(index: int, file: Path, opts: _Options, out: Scan) -> None:
+    with open(file, "rb") as f:
+        if f.read(8) != _MAGIC:
+            raise LogFormatError("not an MCAP file (bad magic)", str(file))
+        end = f.seek(0, 2)
+        f.seek(8)
+        schemas: dict[int, tuple[str, str, str]] = {}
+        channels: dict[int, TopicData] = {}
+        n_messages = 0
+        pos = 8
+        footer = False
+        try:
+            while pos < end:
+                if pos + 9 > end:
+                    raise EOFError("record header cut off")
+                head = _read_exact(f, 9)
+                op = head[0]
+                (length,) = struct.unpack_from("<Q", head, 1)
+                if pos + 9 + length > end:
+                    raise EOFError(f"record of {length} bytes cut off")
+                if op == _OP_FOOTER:
+                    footer = True
+                    break
+                if op in (_OP_CHUNK, _OP_MESSAGE, _OP_SCHEMA, _OP_CHANNEL, _OP_METADATA, 0x01):
+                    body = _read_exact(f, length)
+                else:
+                    f.seek(length, 1)
+                    body = b""
+                if op == _OP_CHUNK:
+                    data = _chunk_records(body)
+                    n_messages += _read_records(data, schemas, channels, opts, out, (index, pos))
+                elif op == _OP_MESSAGE:
+                    n_messages += _read_message(
+                        body, 0, length, channels, (index, -1, pos + _RECORD_OVERHEAD)
+                    )
+                elif op in (_OP_SCHEMA, _OP_CHANNEL, _OP_METADATA):
+                    _read_definition(op, body, schemas, channels, opts, out)
+                elif op == 0x01 and not out.profile:
+                    from mcap.data_stream import ReadDataStream
+                    from mcap.records import Header
+
+                    out.profile = Header.read(ReadDataStream(BytesIO(body))).profile
+                pos += 9 + length
+            if not footer:
+                raise EOFError("no footer")
+        except Exception as exc:  # any parse failure of a damaged file: salvage what precedes
+            if pos == 8:
+                raise LogFormatError(f"not a readable MCAP file ({exc})", str(file)) from exc
+            out.salvage.append(
+                f"{file}: truncated or corrupt at byte {pos} of {end} ({exc}); "
+                f"kept the {n_messages} messages before it"
+            )
+
+
+def _chunk_records(body: bytes) -> bytes:
+    """The decompressed, CRC-checked records of a chunk record's body."""
     # Chunk: start u64, end u64, uncompressed_size u64, crc u32, compression str, records.
-    _, _, size, crc = struct.unpack_from("<QQQI", raw, start)
-    (clen,) = struct.unpack_from("<I", raw, start + 28)
-    compression = raw[start + 32 : start + 32 + clen].decode()
-    (rlen,) = struct.unpack_from("<Q", raw, start + 32 + clen)
-    rstart = start + 40 + clen
-    records = raw[rstart : rstart + rlen]
-    if rstart + rlen > stop:
+    _, _, size, crc = struct.unpack_from("<QQQI", body, 0)
+    (clen,) = struct.unpack_from("<I", body, 28)
+    compression = body[32 : 32 + clen].decode()
+    (rlen,) = struct.unpack_from("<Q", body, 32 + clen)
+    rstart = 40 + clen
+    if rstart + rlen > len(body):
         raise ValueError("chunk records overrun the chunk")
+    records = memoryview(body)[rstart : rstart + rlen]
     if compression == "zstd":
         import zstandard
 
@@ -244,14 +362,39 @@ def _read_chunk(raw, start, stop, schemas, channels, keep_data, out) -> int:
 
         data = lz4.frame.decompress(records)
     elif compression == "":
-        data = records
+        data = bytes(records)
     else:
         raise ValueError(f"unsupported chunk compression {compression!r}")
     if len(data) != size:
         raise ValueError("chunk decompressed to the wrong size")
     if crc != 0 and zlib.crc32(data) != crc:
         raise ValueError("chunk CRC mismatch")
-    return _read_records(data, schemas, channels, keep_data, out)
+    return data
+
+
+def read_payloads(locations: PayloadLocations) -> Iterator[bytes]:
+    """The payloads at ``locations``, in order, reading each chunk once per run of payloads
+    it holds (one decompressed chunk in memory at a time)."""
+    cached: tuple[tuple[int, int], bytes] | None = None
+    with contextlib.ExitStack() as stack:
+        handles: dict[int, BinaryIO] = {}
+        for k in range(len(locations)):
+            fi = int(locations.file_index[k])
+            f = handles.get(fi)
+            if f is None:
+                f = handles[fi] = stack.enter_context(open(locations.files[fi], "rb"))
+            chunk = int(locations.chunk_pos[k])
+            off, n = int(locations.offset[k]), int(locations.length[k])
+            if chunk < 0:
+                f.seek(off)
+                yield _read_exact(f, n)
+                continue
+            if cached is None or cached[0] != (fi, chunk):
+                cached = None  # release the previous chunk before reading the next
+                f.seek(chunk)
+                (length,) = struct.unpack_from("<Q", _read_exact(f, 9), 1)
+                cached = ((fi, chunk), _chunk_records(_read_exact(f, length)))
+            yield cached[1][off : off + n]
 
 
 RUN_LOOKAHEAD = 4096
@@ -259,11 +402,12 @@ RUN_LOOKAHEAD = 4096
 _MIN_RUN = 8
 
 
-def _read_records(data: bytes, schemas, channels, keep_data, out) -> int:
+def _read_records(data: bytes, schemas, channels, opts, out, chunk) -> int:
     """Parse the records of one decompressed chunk; returns the message count.
 
     Runs of consecutive message records of equal length (all of diacube's fixed-size
-    streams) are parsed as one numpy array; other records one by one.
+    streams) are parsed as one numpy array; other records one by one. ``chunk`` is
+    (file index, chunk record offset), where located payloads are found again.
     """
     n = 0
     pos, end = 0, len(data)
@@ -300,30 +444,35 @@ def _read_records(data: bytes, schemas, channels, keep_data, out) -> int:
                     if topic is None:
                         raise ValueError(f"message on unknown channel {cid}")
                     sel = ids == cid
+                    first = pos + int(np.argmax(sel)) * size + _RECORD_OVERHEAD
                     if sel.all():
-                        topic.add_run(times, rows[:, 31:])
+                        topic.add_run(times, rows[:, 31:], (*chunk, first))
+                    elif topic.locate:
+                        for j in np.flatnonzero(sel):
+                            where = (*chunk, pos + int(j) * size + _RECORD_OVERHEAD)
+                            topic.add_run(times[j : j + 1], rows[j : j + 1, 31:], where)
                     else:
-                        topic.add_run(times[sel], rows[sel, 31:])
+                        topic.add_run(times[sel], rows[sel, 31:], (*chunk, first))
                 n += r
                 pos += r * size
                 continue
-            n += _read_message(data, body, stop, channels)
+            n += _read_message(data, body, stop, channels, (*chunk, body + 22))
         elif op in (_OP_SCHEMA, _OP_CHANNEL):
-            _read_definition(op, data[body:stop], schemas, channels, keep_data, out)
+            _read_definition(op, data[body:stop], schemas, channels, opts, out)
         pos = stop
     return n
 
 
-def _read_message(raw, start, stop, channels) -> int:
+def _read_message(raw, start, stop, channels, where) -> int:
     channel_id, _, log_time, _ = _MSG_HEAD.unpack_from(raw, start)
     topic = channels.get(channel_id)
     if topic is None:
         raise ValueError(f"message on unknown channel {channel_id}")
-    topic.add_one(log_time, raw[start + 22 : stop])
+    topic.add_one(log_time, raw[start + 22 : stop], where)
     return 1
 
 
-def _read_definition(op, body: bytes, schemas, channels, keep_data, out: Scan) -> None:
+def _read_definition(op, body: bytes, schemas, channels, opts: _Options, out: Scan) -> None:
     from mcap.data_stream import ReadDataStream
     from mcap.records import Channel, Metadata, Schema
 
@@ -338,8 +487,16 @@ def _read_definition(op, body: bytes, schemas, channels, keep_data, out: Scan) -
         name, encoding, text = schemas.get(c.schema_id, ("", "", ""))
         topic = out.topics.get(c.topic)
         if topic is None:
-            keep = keep_data is None or c.topic in keep_data
-            topic = TopicData(name, encoding, text, c.message_encoding, keep)
+            keep = opts.keep_data is None or c.topic in opts.keep_data
+            topic = TopicData(
+                name,
+                encoding,
+                text,
+                c.message_encoding,
+                keep,
+                locate=c.topic in opts.locate,
+                decoder=opts.decoders.get(c.topic) if keep else None,
+            )
             out.topics[c.topic] = topic
         elif topic.schema_name != name:
             raise ValueError(f"topic {c.topic} changes type from {topic.schema_name} to {name}")

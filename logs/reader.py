@@ -30,6 +30,7 @@ import numpy as np
 from diacube.errors import LogFormatError
 from diacube.frames import matrix_from_quat_wxyz
 from diacube.logs import cdr_fast, ros2_schemas
+from diacube.logs.encoded_frames import EncodedFrames
 from diacube.logs.mcap_scan import Scan, TopicData, scan
 from diacube.logs.topics import TopicMap
 from diacube.sensors import SensorErrors, SensorSpec
@@ -89,6 +90,27 @@ def _same_type(a: str, b: str) -> bool:
     return a.replace("/msg/", "/") == b.replace("/msg/", "/")
 
 
+_FAST_ROLES = {
+    "primary": (ros2_schemas.IMU, cdr_fast.IMU_ANGULAR_VELOCITY),
+    "secondary": (ros2_schemas.VECTOR3_STAMPED, slice(0, 1)),
+    "truth_attitude": (ros2_schemas.QUATERNION_STAMPED, slice(None)),
+    "truth_angular_velocity": (ros2_schemas.VECTOR3_STAMPED, slice(None)),
+    "truth_gyro_bias": (ros2_schemas.VECTOR3_STAMPED, slice(None)),
+}
+"""Per stream role: expected type and the values kept (decoded chunk by chunk in the scan,
+so an Imu message keeps 32 of its 320 bytes)."""
+
+
+def _block_decoder(schema_name: str, pick: slice):
+    n = cdr_fast.N_DOUBLES[schema_name]
+
+    def decode(block: np.ndarray):
+        fast = cdr_fast.decode_blocks([block], n)
+        return None if fast is None else (fast[0], np.ascontiguousarray(fast[1][:, pick]))
+
+    return decode
+
+
 class _Reader:
     def __init__(self, path: str | Path, topics: TopicMap | None):
         self.where = str(path)
@@ -100,7 +122,14 @@ class _Reader:
             if topics is not None and getattr(self.map, role) != getattr(default, role)
         }
         wanted = {getattr(self.map, r) for r in TopicMap.roles()} - {""}
-        self.scan: Scan = scan(path, keep_data=wanted)
+        decoders = {
+            getattr(self.map, role): _block_decoder(*found)
+            for role, found in _FAST_ROLES.items()
+            if getattr(self.map, role)
+        }
+        self.scan: Scan = scan(
+            path, keep_data=wanted, locate={self.map.camera_image} - {""}, decoders=decoders
+        )
         for role, name in explicit.items():
             if name and name not in self.scan.topics:
                 present = ", ".join(sorted(self.scan.topics)) or "none"
@@ -131,19 +160,22 @@ class _Reader:
             key = f"{topic}: {reason}"
             self.skipped[key] = self.skipped.get(key, 0) + int(count)
 
-    def decode_generic(self, name: str, data: TopicData) -> list:
+    def decoder(self, name: str, data: TopicData):
         from mcap_ros2._dynamic import generate_dynamic
 
         try:
-            decoder = generate_dynamic(data.schema_name, data.schema_text)[data.schema_name]
+            return generate_dynamic(data.schema_name, data.schema_text)[data.schema_name]
         except Exception as exc:  # unparsable embedded definition
             raise LogFormatError(
                 f"cannot parse the embedded {data.schema_name} definition ({exc})",
                 self.where,
                 name,
             ) from exc
+
+    def decode_generic(self, name: str, data: TopicData, payloads: list[bytes]) -> list:
+        decoder = self.decoder(name, data)
         out = []
-        for raw in data.messages():
+        for raw in payloads:
             try:
                 out.append(decoder(raw))
             except (struct.error, IndexError, ValueError, UnicodeDecodeError):
@@ -152,22 +184,29 @@ class _Reader:
         self.skip(name, "undecodable message", bad)
         return out
 
-    def stamped(self, role: str, schema_name: str, pick=None) -> tuple[str, np.ndarray, np.ndarray]:
-        """(topic, t_ns, values) of a header + float64 stream, cleaned."""
+    def stamped(self, role: str, schema_name: str) -> tuple[str, np.ndarray, np.ndarray]:
+        """(topic, t_ns, values) of a header + float64 stream, cleaned (the values of
+        :data:`_FAST_ROLES`)."""
         found = self.topic(role, schema_name)
         if found is None:
             return "", np.zeros(0, np.int64), np.zeros((0, 0))
         name, data = found
-        fast = cdr_fast.decode_blocks(data.blocks(), cdr_fast.N_DOUBLES[schema_name])
-        if fast is not None:
-            t_ns, values = fast[0], fast[1] if pick is None else pick(fast[1])
-        else:
-            msgs = [m for m in self.decode_generic(name, data) if m is not None]
-            t_ns = np.array(
-                [m.header.stamp.sec * _NS + m.header.stamp.nanosec for m in msgs], np.int64
-            )
-            values = np.array([_generic_values(schema_name, m) for m in msgs], float)
-            values = values.reshape(len(msgs), -1)
+        decode = _block_decoder(schema_name, _FAST_ROLES[role][1])
+        t_parts, v_parts = [], []
+        for part in data.parts():
+            fast = part if isinstance(part, tuple) else decode(part)
+            if fast is None:
+                msgs = self.decode_generic(name, data, [row.tobytes() for row in part])
+                msgs = [m for m in msgs if m is not None]
+                t = [m.header.stamp.sec * _NS + m.header.stamp.nanosec for m in msgs]
+                v = np.array([_generic_values(schema_name, m) for m in msgs], float)
+                # _generic_values gives the Imu's angular velocity only.
+                pick = slice(None) if schema_name == ros2_schemas.IMU else _FAST_ROLES[role][1]
+                fast = (np.array(t, np.int64), v.reshape(len(msgs), -1)[:, pick])
+            t_parts.append(fast[0])
+            v_parts.append(fast[1])
+        t_ns = np.concatenate(t_parts) if t_parts else np.zeros(0, np.int64)
+        values = np.concatenate(v_parts) if v_parts else np.zeros((0, 0))
         finite = np.isfinite(values).all(axis=1)
         self.skip(name, "non-finite value", np.count_nonzero(~finite))
         t_ns, values = t_ns[finite], values[finite]
@@ -191,33 +230,42 @@ class _Reader:
                 f"{st.largest_gap_s:.3f} s at t = {st.largest_gap_at_s:.3f} s"
             )
 
-    def camera(self) -> tuple[str, np.ndarray, list[bytes], list[str]]:
+    def camera(self) -> tuple[str, np.ndarray, EncodedFrames | None, list[str]]:
+        """(topic, t_ns, frames, formats) of the image stream; the frames stay in the file."""
         found = self.topic("camera_image", ros2_schemas.COMPRESSED_IMAGE)
         if found is None:
-            return "", np.zeros(0, np.int64), [], []
+            return "", np.zeros(0, np.int64), None, []
         name, data = found
-        msgs = self.decode_generic(name, data)
-        t_ns, blobs, formats = [], [], []
-        for m in msgs:
-            if m is None:
+        locations = data.locations(self.scan.files)
+        t_ns, index, skip, formats = [], [], [], []
+        undecodable = 0
+        for k, prefix in enumerate(data.prefixes()):
+            head = cdr_fast.compressed_image_head(prefix, int(locations.length[k]))
+            if head is None:
+                undecodable += 1
                 continue
-            fmt = _image_format(m.format)
+            stamp_ns, fmt_text, data_offset = head
+            fmt = _image_format(fmt_text)
             if fmt is None:
                 raise LogFormatError(
-                    f"unsupported image format {m.format!r} (jpeg or png)",
+                    f"unsupported image format {fmt_text!r} (jpeg or png)",
                     self.where,
                     f"{name}.format",
                 )
-            if len(m.data) == 0:
+            if data_offset == locations.length[k]:
                 self.skip(name, "empty image", 1)
                 continue
-            t_ns.append(m.header.stamp.sec * _NS + m.header.stamp.nanosec)
-            blobs.append(bytes(m.data))
+            t_ns.append(stamp_ns)
+            index.append(k)
+            skip.append(data_offset)
             formats.append(fmt)
+        self.skip(name, "undecodable message", undecodable)
         t_arr = np.array(t_ns, np.int64)
-        keep = self.monotonic(name, t_arr)
-        idx = np.flatnonzero(keep)
-        return name, t_arr[keep], [blobs[k] for k in idx], [formats[k] for k in idx]
+        keep = np.flatnonzero(self.monotonic(name, t_arr))
+        frames = EncodedFrames(
+            locations.select(np.array(index, np.int64)[keep], np.array(skip)[keep])
+        )
+        return name, t_arr[keep], frames, [formats[k] for k in keep]
 
     def camera_info(self, spec: SensorSpec) -> CameraInfo:
         found = self.topic("camera_info", ros2_schemas.CAMERA_INFO)
@@ -236,7 +284,7 @@ class _Reader:
             )
             return CameraInfo(cam.width_px, cam.height_px, K)
         name, data = found
-        msgs = [m for m in self.decode_generic(name, data) if m is not None]
+        msgs = [m for m in self.decode_generic(name, data, data.messages()) if m is not None]
         if not msgs:
             raise LogFormatError("no decodable CameraInfo message", self.where, name)
         m = msgs[0]
@@ -271,7 +319,8 @@ def _image_format(fmt: str) -> str | None:
 
 
 def read_log(path: str | Path, topics: TopicMap | None = None) -> Log:
-    """Read the log at ``path`` (an .mcap file or a rosbag2 folder of MCAP files).
+    """Read the log at ``path`` (an .mcap file or a rosbag2 folder of MCAP files) into
+    memory, images included (small logs and tests; :func:`open_log` streams the images).
 
     Args:
         path: the log.
@@ -284,17 +333,30 @@ def read_log(path: str | Path, topics: TopicMap | None = None) -> Log:
         LogFormatError: unreadable file, missing mapped topic, wrong-typed topic, bad
             metadata (one line naming the file and topic/field).
     """
+    return in_memory(open_log(path, topics))
+
+
+def open_log(path: str | Path, topics: TopicMap | None = None) -> Log:
+    """:func:`read_log` whose camera frames stay in the file: ``Log.camera.data`` is an
+    :class:`~diacube.logs.encoded_frames.EncodedFrames` read chunk by chunk when iterated,
+    so memory holds the gyro and truth arrays (about 110 MB per hour at 200 Hz) and one
+    chunk of images, whatever the log's length. Same errors as :func:`read_log`."""
     return read_log_scan(path, topics)[0]
 
 
+def in_memory(log: Log) -> Log:
+    """``log`` with its camera frames read into memory (a tuple of ``bytes``)."""
+    if log.camera is None or isinstance(log.camera.data, tuple):
+        return log
+    return replace(log, camera=replace(log.camera, data=tuple(log.camera.data)))
+
+
 def read_log_scan(path: str | Path, topics: TopicMap | None = None) -> tuple[Log, Scan]:
-    """:func:`read_log` that also returns the raw :class:`~diacube.logs.mcap_scan.Scan`
+    """:func:`open_log` that also returns the raw :class:`~diacube.logs.mcap_scan.Scan`
     (every topic's log times and the metadata; used by ``diacube inspect``)."""
     r = _Reader(path, topics)
-    p_name, p_t, p_w = r.stamped(
-        "primary", ros2_schemas.IMU, lambda v: v[:, cdr_fast.IMU_ANGULAR_VELOCITY]
-    )
-    s_name, s_t, s_w = r.stamped("secondary", ros2_schemas.VECTOR3_STAMPED, lambda v: v[:, :1])
+    p_name, p_t, p_w = r.stamped("primary", ros2_schemas.IMU)
+    s_name, s_t, s_w = r.stamped("secondary", ros2_schemas.VECTOR3_STAMPED)
     a_name, a_t, a_q = r.stamped("truth_attitude", ros2_schemas.QUATERNION_STAMPED)
     w_name, w_t, w_w = r.stamped("truth_angular_velocity", ros2_schemas.VECTOR3_STAMPED)
     b_name, b_t, b_b = r.stamped("truth_gyro_bias", ros2_schemas.VECTOR3_STAMPED)
@@ -339,7 +401,7 @@ def read_log_scan(path: str | Path, topics: TopicMap | None = None) -> tuple[Log
     secondary = SecondaryGyro(secs(s_t), s_w[:, 0]) if len(s_t) else None
     camera = None
     if len(c_t):
-        camera = CameraFrames(secs(c_t), tuple(c_data), tuple(c_fmt), r.camera_info(spec))
+        camera = CameraFrames(secs(c_t), c_data, tuple(c_fmt), r.camera_info(spec))
     truth = _truth(r, meta, (a_name, a_t, a_q), (w_name, w_t, w_w), (b_name, b_t, b_b), secs)
     log = Log(
         sensors=spec,
