@@ -522,7 +522,8 @@ def frontend(
     from diacube.app.frontend_evaluation import expected_theta_meas, rotation_errors
     from diacube.app.frontend_plot import plot_rotations
     from diacube.errors import EstimationError
-    from diacube.frontend.pipeline import FrontendTiming, run_frontend
+    from diacube.frontend.pipeline import FrontendTiming
+    from diacube.frontend.segments import run_segmented
     from diacube.logs.reader import open_log
     from diacube.logs.rotations_mcap import write_rotations_mcap
     from diacube.testing import truth_attitude_at
@@ -534,7 +535,7 @@ def frontend(
     if data.camera is None:
         raise EstimationError("log has no camera frames", str(log), "/camera/image/compressed")
     timing = FrontendTiming()
-    rotations = run_frontend(data.camera, run_config.frontend, progress=not quiet, timing=timing)
+    rotations = run_segmented(data.camera, run_config.frontend, progress=not quiet, timing=timing)
     errors = None
     if data.truth is not None and len(data.truth.t_s) > 1:
         f_e = 0.0

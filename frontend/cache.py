@@ -19,11 +19,11 @@ import numpy as np
 from diacube.atomic import atomic_path
 from diacube.errors import EstimationError
 from diacube.frontend.config import FrontendConfig
-from diacube.frontend.pipeline import run_frontend
+from diacube.frontend.segments import run_segmented
 from diacube.relative_rotations import RelativeRotations
 from diacube.streams import Log
 
-CACHE_VERSION = "frontend-2"
+CACHE_VERSION = "frontend-3-segments"
 """Bump when the frontend's output for the same input changes."""
 MAX_CACHE_FILES = 8
 """Results kept per log; older ones (by file time) are removed when a new one is written."""
@@ -84,7 +84,7 @@ def load_or_run(
             return load_rotations(path)
         except (OSError, ValueError, KeyError):
             pass  # damaged cache file: recompute and replace it
-    rotations = run_frontend(log.camera, config, progress=progress)
+    rotations = run_segmented(log.camera, config, progress=progress)
     try:
         save_rotations(path, rotations)
         _evict(path.parent)

@@ -59,6 +59,9 @@ class FrontendConfig:
             reference, perpendicular to the optical axis, added to the covariances handed
             to the estimators (RelativeRotations.with_shared_error), deg.
         shared_sigma_axial_deg: the same about the optical axis, deg.
+        segment_frames: the reference is renewed at every frame whose index is a multiple
+            of this (when that image can be a reference), so the log is processed as
+            independent segments in parallel (frontend/segments.py); 0: never (one chain).
     """
 
     max_corners: int = bounded(100, 8, 100000)
@@ -92,6 +95,7 @@ class FrontendConfig:
     seed: int = bounded(0, 0, 2**63 - 1)
     shared_sigma_perp_deg: float = bounded(0.002, 0.0, None)
     shared_sigma_axial_deg: float = bounded(0.03, 0.0, None)
+    segment_frames: int = bounded(3000, 0, None)
 
     def __post_init__(self) -> None:
         check_fields(self)

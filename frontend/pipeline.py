@@ -25,7 +25,11 @@ Reasons: ``decode_error``, ``no_reference`` (no usable reference image yet), ``f
 below the confidence gate), ``low_confidence``.
 """
 
+import contextlib
+import queue
+import threading
 import time
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field, replace
 
 import cv2
@@ -44,7 +48,7 @@ from diacube.frontend.rotation import (
 )
 from diacube.frontend.tracking import normalize_image, track
 from diacube.frontend.warp import InfiniteWarp, within_image
-from diacube.progress import track as track_progress
+from diacube.progress import Progress
 from diacube.relative_rotations import RelativeRotations
 from diacube.streams import CameraFrames
 
@@ -123,14 +127,19 @@ class Frontend:
         self._block_bearings = self.warp_half.camera.bearings(corners.reshape(-1, 2)).reshape(
             (*corners.shape[:-1], 3)
         )
-        self.rng = np.random.default_rng(config.seed)
+        self.rng = np.random.default_rng(config.seed)  # reseeded per frame in process()
         self.reference: Reference | None = None
         self._last: tuple[float, np.ndarray] | None = None  # (t, R_cref_ctest) accepted
         self._omega_c = np.zeros(3)  # last angular rate in c, rad/s
 
     # ----------------------------------------------------------------------------------
     def process(self, index: int, t_s: float, img: np.ndarray | None) -> _Row | None:
-        """One frame; returns its measurement row (None for the very first reference)."""
+        """One frame; returns its measurement row (None for the very first reference).
+
+        The RANSAC draws of frame ``index`` come from its own generator, seeded with
+        ``(config.seed, index)``: a frame's result does not depend on how many frames were
+        processed before it (the segments of :mod:`.segments` rely on it)."""
+        self.rng = np.random.default_rng((self.config.seed, index))
         if img is None:
             return _Row(t_ref=self._t_ref(t_s), reason="decode_error")
         if img.shape != (self.camera.height_px, self.camera.width_px):
@@ -147,6 +156,9 @@ class Frontend:
             return None if first else _Row(t_ref=t_s, reason="no_reference")
         row = self._measure(t_s, frame)
         self._update_reference(index, t_s, frame, row)
+        every = self.config.segment_frames
+        if every and index % every == 0 and self.reference.index != index:
+            self._set_reference(index, t_s, frame)  # segment boundary (config.segment_frames)
         return row
 
     def _t_ref(self, t_s: float) -> float:
@@ -333,12 +345,14 @@ class Frontend:
 
 @dataclass
 class FrontendTiming:
-    """Where :func:`run_frontend` spent its time, measured frame by frame (so both parts see
-    the same machine load).
+    """Where the frontend spent its time, measured frame by frame.
+
+    Decoding runs in a thread ahead of the tracking (:func:`decoded_frames`), so the two
+    overlap; the CPU seconds are per thread.
 
     Attributes:
         frames: frames processed.
-        decode_s, decode_cpu_s: JPEG decoding, wall and process CPU seconds.
+        decode_s, decode_cpu_s: reading and JPEG decoding, wall and thread CPU seconds.
         process_s, process_cpu_s: everything else (the frontend proper).
     """
 
@@ -348,6 +362,113 @@ class FrontendTiming:
     process_s: float = 0.0
     process_cpu_s: float = 0.0
 
+    def add(self, other: "FrontendTiming") -> None:
+        """Accumulate ``other`` (e.g. a worker's timing) into this one."""
+        for name in ("frames", "decode_s", "decode_cpu_s", "process_s", "process_cpu_s"):
+            setattr(self, name, getattr(self, name) + getattr(other, name))
+
+
+PREFETCH_FRAMES = 8
+"""Frames read and decoded ahead of the tracking."""
+
+
+def decoded_frames(data: Iterable[bytes], timing: FrontendTiming) -> Iterator[np.ndarray | None]:
+    """``decode`` of each frame of ``data``, in order, computed by a thread up to
+    :data:`PREFETCH_FRAMES` ahead (reading the file and ``cv2.imdecode`` release the GIL, so
+    decoding overlaps the tracking of the previous frames)."""
+    out: queue.Queue = queue.Queue(maxsize=PREFETCH_FRAMES)
+    stop = threading.Event()
+    end = object()
+
+    def put(item) -> bool:
+        while not stop.is_set():
+            try:
+                out.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce() -> None:
+        try:
+            clock, cpu = time.perf_counter, time.thread_time
+            for blob in data:
+                t0, c0 = clock(), cpu()
+                img = decode(blob)
+                if not put((img, clock() - t0, cpu() - c0)):
+                    return
+            put(end)
+        except Exception as exc:  # noqa: BLE001 (handed to the consumer, raised there)
+            put(exc)
+
+    worker = threading.Thread(target=produce, name="frontend-decode", daemon=True)
+    worker.start()
+    try:
+        while True:
+            item = out.get()
+            if item is end:
+                return
+            if isinstance(item, Exception):
+                raise item
+            img, wall_s, cpu_s = item
+            timing.decode_s += wall_s
+            timing.decode_cpu_s += cpu_s
+            yield img
+    finally:
+        stop.set()
+        worker.join()
+
+
+def frontend_rows(
+    camera: CameraFrames,
+    config: FrontendConfig,
+    start_index: int = 0,
+    timing: FrontendTiming | None = None,
+    on_frame=None,
+) -> list[tuple[int, float, _Row]]:
+    """``(frame index, t_test, row)`` of every frame of ``camera`` that yields a row.
+
+    Args:
+        camera: the frames (all of a log, or a segment of it).
+        config: frontend options.
+        start_index: log index of ``camera``'s first frame; a segment starting after the
+            log's first frame takes its first usable frame as reference and gives its first
+            frame a ``no_reference`` row.
+        timing: accumulates the decode and processing times.
+        on_frame: called after each frame (progress).
+    """
+    fe = Frontend(CameraModel.from_info(camera.info), config)
+    timing = FrontendTiming() if timing is None else timing
+    rows: list[tuple[int, float, _Row]] = []
+    clock, cpu = time.perf_counter, time.thread_time
+    images = decoded_frames(camera.data, timing)
+    for k, (t, img) in enumerate(zip(camera.t_s, images, strict=True)):
+        t1, c1 = clock(), cpu()
+        row = fe.process(start_index + k, float(t), img)
+        timing.frames += 1
+        timing.process_s += clock() - t1
+        timing.process_cpu_s += cpu() - c1
+        if row is not None:
+            rows.append((start_index + k, float(t), row))
+        if on_frame is not None:
+            on_frame()
+    return rows
+
+
+def to_rotations(rows: list[tuple[int, float, _Row]]) -> RelativeRotations:
+    """The :class:`RelativeRotations` of :func:`frontend_rows` rows."""
+    m = len(rows)
+    return RelativeRotations(
+        t_ref_s=np.array([r.t_ref for _, _, r in rows]),
+        t_test_s=np.array([t for _, t, _ in rows]),
+        theta_meas_c=np.array([r.theta for _, _, r in rows]).reshape(m, 3),
+        cov_c_rad2=np.array([r.cov for _, _, r in rows]).reshape(m, 3, 3),
+        confidence=np.array([r.confidence for _, _, r in rows]),
+        accepted=np.array([r.accepted for _, _, r in rows], dtype=bool),
+        reason=tuple(r.reason for _, _, r in rows),
+        components={k: np.array([r.comp[k] for _, _, r in rows]) for k in COMPONENTS},
+    )
+
 
 def run_frontend(
     camera: CameraFrames,
@@ -355,7 +476,9 @@ def run_frontend(
     progress: bool = True,
     timing: FrontendTiming | None = None,
 ) -> RelativeRotations:
-    """Relative rotations of every test image of a camera stream (module docstring).
+    """Relative rotations of every test image of a camera stream, one reference chain
+    over the whole stream, in this process (module docstring; :func:`.segments.run_segmented`
+    is the parallel equivalent).
 
     Args:
         camera: encoded frames and CameraInfo (nominal K, plumb_bob D).
@@ -367,38 +490,11 @@ def run_frontend(
         One row per frame after the first; rejected rows have ``accepted`` False, a reason,
         and a zero rotation with a 1 rad^2 covariance.
     """
-    model = CameraModel.from_info(camera.info)
-    fe = Frontend(model, config)
-    timing = FrontendTiming() if timing is None else timing
-    rows: list[tuple[float, _Row]] = []
-    frames = enumerate(zip(camera.t_s, camera.data, strict=True))
-    if progress:
-        frames = track_progress(frames, "frontend", total=len(camera.t_s))
-    clock, cpu = time.perf_counter, time.process_time
-    for k, (t, data) in frames:
-        t0, c0 = clock(), cpu()
-        img = decode(data)
-        t1, c1 = clock(), cpu()
-        row = fe.process(k, float(t), img)
-        t2, c2 = clock(), cpu()
-        timing.frames += 1
-        timing.decode_s += t1 - t0
-        timing.decode_cpu_s += c1 - c0
-        timing.process_s += t2 - t1
-        timing.process_cpu_s += c2 - c1
-        if row is not None:
-            rows.append((float(t), row))
-    m = len(rows)
-    return RelativeRotations(
-        t_ref_s=np.array([r.t_ref for _, r in rows]),
-        t_test_s=np.array([t for t, _ in rows]),
-        theta_meas_c=np.array([r.theta for _, r in rows]).reshape(m, 3),
-        cov_c_rad2=np.array([r.cov for _, r in rows]).reshape(m, 3, 3),
-        confidence=np.array([r.confidence for _, r in rows]),
-        accepted=np.array([r.accepted for _, r in rows], dtype=bool),
-        reason=tuple(r.reason for _, r in rows),
-        components={k: np.array([r.comp[k] for _, r in rows]) for k in COMPONENTS},
-    )
+    n = len(camera.t_s)
+    bar = Progress("frontend", total=n) if progress else contextlib.nullcontext()
+    with bar:
+        on_frame = bar.advance if progress else None
+        return to_rotations(frontend_rows(camera, config, timing=timing, on_frame=on_frame))
 
 
 def for_estimators(rotations: RelativeRotations, config: FrontendConfig) -> RelativeRotations:

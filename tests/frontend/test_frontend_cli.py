@@ -55,7 +55,7 @@ def test_cache_hit_and_invalidation(log_path: Path, monkeypatch) -> None:
     first = cache.load_or_run(log_path, log, cfg, progress=False)
     assert cache.cache_path(log_path, cfg).is_file()
     calls = []
-    monkeypatch.setattr(cache, "run_frontend", lambda *a, **k: calls.append(1))
+    monkeypatch.setattr(cache, "run_segmented", lambda *a, **k: calls.append(1))
     again = cache.load_or_run(log_path, log, cfg, progress=False)
     assert calls == [], "second run recomputed despite the cache"
     np.testing.assert_array_equal(again.theta_meas_c, first.theta_meas_c)
@@ -67,7 +67,7 @@ def test_cache_hit_and_invalidation(log_path: Path, monkeypatch) -> None:
 def test_cache_keeps_the_most_recently_computed(log_path: Path, monkeypatch) -> None:
     log = read_log(log_path)
     kept = cache.load_or_run(log_path, log, FrontendConfig(), progress=False)
-    monkeypatch.setattr(cache, "run_frontend", lambda *a, **k: kept)
+    monkeypatch.setattr(cache, "run_segmented", lambda *a, **k: kept)
     configs = [FrontendConfig(seed=s) for s in range(1, cache.MAX_CACHE_FILES + 3)]
     for cfg in configs:
         time.sleep(0.01)  # file times have a clock-tick granularity
