@@ -7,6 +7,15 @@ marginalised once out of the lag) and ``findUnusedFactorSlots`` is on (docs/desi
 A keyframe's reported estimate is the one it had when it left the window (lag-smoothed);
 camera measurements whose reference keyframe already left the window are rejected and
 counted.
+
+Keyframes leave in groups: the smoother's stamps are the update times rounded down to a
+multiple of ``Q = LEAVE_GROUP_FRACTION * fixed_lag_s``, so a keyframe stays in the window
+for more than ``fixed_lag_s`` and less than ``fixed_lag_s + Q`` plus two update spans
+(``isam2_update_keyframes`` keyframes). Marginalising
+re-eliminates the Bayes tree from the leaving keyframes (its leaves) up to the root, i.e. the
+whole window; grouped, that cost is paid once per group instead of once per update (600 s
+survey log: the smoother updates took 5.8 ms per keyframe one by one, 0.43 ms grouped).
+Covariances are read at most once per key between two updates.
 """
 
 import dataclasses
@@ -18,6 +27,9 @@ from diacube.graph.batch import Solution
 from diacube.graph.isam import IncrementalGraph, _Collector, linear_isam2_params
 from diacube.graph.keys import const_key, state_key
 from diacube.graph.problem import Problem
+
+LEAVE_GROUP_FRACTION = 0.25
+"""Keyframes leave the window in groups spanning this fraction of the lag (module docstring)."""
 
 
 class FixedLagGraph(IncrementalGraph):
@@ -31,18 +43,28 @@ class FixedLagGraph(IncrementalGraph):
         self.oldest = 0
         self.on_leave = on_leave
         self.t = problem.intervals.t_kf_s
+        self.group_s = LEAVE_GROUP_FRACTION * self.lag
+        self.stamp = np.zeros(problem.K)  # smoother stamp of each keyframe's key
+        self.newest = -1
+        self._covariances: dict[int, np.ndarray] = {}
 
     def update(self, g, values, k) -> None:
-        t_now = self.t[k]
-        while self.oldest < k and self.t[self.oldest] < t_now - self.lag:
+        stamp_now = np.floor(self.t[k] / self.group_s) * self.group_s
+        # The keys the smoother marginalises in this update (stamp < newest stamp - lag).
+        while self.oldest < k and self.stamp[self.oldest] < stamp_now - self.lag:
             self.on_leave(self.oldest)
             self.oldest += 1
         stamps = gtsam.FixedLagSmootherKeyTimestampMap()
         for key in values.keys():  # noqa: SIM118 (gtsam.Values)
-            stamps.insert((key, t_now))  # a batch spans < 1 s: one stamp for all its keys
-        ck = const_key(int(self.problem.block[k]))
-        if not values.exists(ck):
-            stamps.insert((ck, t_now))
+            stamps.insert((key, stamp_now))
+        # Constants stay as long as the newest of their keyframes.
+        for block in np.unique(self.problem.block[self.newest + 1 : k + 1]):
+            ck = const_key(int(block))
+            if not values.exists(ck):
+                stamps.insert((ck, stamp_now))
+        self.stamp[self.newest + 1 : k + 1] = stamp_now  # the keyframes of this update
+        self.newest = k
+        self._covariances.clear()
         self.smoother.update(g, values, stamps)
 
     def estimate(self, key: int) -> np.ndarray:
@@ -52,7 +74,10 @@ class FixedLagGraph(IncrementalGraph):
         return k >= self.oldest
 
     def covariance(self, key: int) -> np.ndarray:
-        return self.smoother.marginalCovariance(key)
+        P = self._covariances.get(key)
+        if P is None:
+            P = self._covariances[key] = self.smoother.marginalCovariance(key)
+        return P
 
 
 def solve_fixed_lag(problem: Problem) -> Solution:
