@@ -19,7 +19,9 @@ sub-exposure instants when the camera turns by more than half a pixel during the
 s, given Gaussian sensor noise, quantised to 8 bits and JPEG-encoded.
 """
 
+import os
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -55,6 +57,12 @@ _EXPOSURE_PERIOD_S = 4.0
 """Period of the gain oscillation of an 'exposure' effect, s."""
 _EXPOSURE_MAX_LOG_GAIN = np.log(3.0)
 """Peak log-gain of an 'exposure' effect of strength 1 (gain from 1/3 to 3)."""
+MAX_RENDER_JOBS = 2
+"""Render processes by default (this machine has 2 cores)."""
+RENDER_BATCH = 100
+"""Frames per render task."""
+PARALLEL_MIN_FRAMES = 300
+"""Fewer frames are rendered in this process (starting workers costs about a second)."""
 _PAD_PX = 2
 """Panorama padding: wrapped columns (360 deg) and replicated rows (poles)."""
 
@@ -134,6 +142,7 @@ def render_camera(
     exposure_s: float = DEFAULT_EXPOSURE_S,
     image_noise_dn: float = DEFAULT_IMAGE_NOISE_DN,
     jpeg_quality: int = DEFAULT_JPEG_QUALITY,
+    jobs: int | None = None,
 ) -> CameraFrames:
     """Render and JPEG-encode the camera frames of a log.
 
@@ -152,53 +161,127 @@ def render_camera(
         exposure_s: exposure time of normal frames, s.
         image_noise_dn: sensor-noise 1-sigma, grey levels.
         jpeg_quality: JPEG quality.
+        jobs: render processes; default ``min(MAX_RENDER_JOBS, cpu count)``; the frames are
+            the same with any number (the random draws are made in frame order first).
 
     Returns:
         Frames with CameraInfo carrying the NOMINAL K and the distortion.
     """
     t_frames_s = np.asarray(t_frames_s, dtype=float)
     cam = sensors.camera
-    shape = (cam.height_px, cam.width_px)
     D = np.zeros(5) if distortion is None else np.asarray(distortion, dtype=float)
     K_nom = camera_matrix(cam.focal_nominal_px, cam.width_px, cam.height_px)
     f_true = cam.focal_nominal_px / (1.0 + focal_error)
-    rays_c = pixel_rays_c(camera_matrix(f_true, cam.width_px, cam.height_px), D, *shape[::-1])
+    rays_c = pixel_rays_c(
+        camera_matrix(f_true, cam.width_px, cam.height_px), D, cam.width_px, cam.height_px
+    )
     pano = pad_panorama(procedural_panorama(0) if panorama is None else panorama)
+    shared = (pano, rays_c, np.asarray(sensors.R_bc), image_noise_dn, jpeg_quality)
+    frames = _frame_plans(
+        t_frames_s, attitude_at, effects, seed, exposure_s, f_true, image_noise_dn
+    )
+    batches = [frames[k : k + RENDER_BATCH] for k in range(0, len(frames), RENDER_BATCH)]
+    jobs = min(MAX_RENDER_JOBS, os.cpu_count() or 1) if jobs is None else jobs
+    data: list[bytes] = []
+    if jobs <= 1 or len(frames) < PARALLEL_MIN_FRAMES:
+        for batch in track(batches, "rendering camera frames"):
+            data.extend(_render_batch(shared, batch))
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(
+            max_workers=jobs,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_init_render_worker,
+            initargs=(shared,),
+        ) as pool:
+            for encoded in track(
+                pool.map(_render_in_worker, batches), "rendering camera frames", total=len(batches)
+            ):
+                data.extend(encoded)
+    info = CameraInfo(width_px=cam.width_px, height_px=cam.height_px, K=K_nom, D=D)
+    return CameraFrames(t_s=t_frames_s, data=tuple(data), format=("jpeg",) * len(data), info=info)
+
+
+@dataclass(frozen=True, eq=False)
+class _FramePlan:
+    """What one frame's render needs, drawn in frame order by the parent process.
+
+    Attributes:
+        t_s: mid-exposure time.
+        R_nb: (n_sub, 3, 3) truth attitudes of the sub-exposures.
+        effects: the active effects, each with its blur angle (motion_blur) or 0.
+        noise_seed: OpenCV RNG seed of the frame's sensor noise (-1: no noise).
+    """
+
+    t_s: float
+    R_nb: np.ndarray
+    effects: tuple[tuple[CameraEffect, float], ...]
+    noise_seed: int
+
+
+def _frame_plans(
+    t_frames_s, attitude_at, effects, seed, exposure_s, focal_px, image_noise_dn
+) -> list[_FramePlan]:
+    """Per frame, the attitudes and the random draws, in the order of the one-process
+    renderer (so the frames do not depend on how many processes render them)."""
     rng = np.random.default_rng(seed)
-    noise = np.empty(shape, np.float32)
-    R_bc = np.asarray(sensors.R_bc)
-    data = []
-    for t in track(t_frames_s, "rendering camera frames"):
-        active = [e for e in effects if e.active(float(t))]
-        img = _expose(pano, rays_c, attitude_at, R_bc, float(t), exposure_s, f_true)
-        for effect in active:
-            img = _apply_effect(img, effect, float(t), rng, pano)
-        if image_noise_dn > 0:
-            # Independent noise per frame (a shifted copy of one noise pattern would be
-            # texture that moves, and pull the tracked motion). OpenCV's generator is
-            # 3x faster than numpy's; it is seeded per frame from ``rng``, so reproducible.
-            cv2.setRNGSeed(int(rng.integers(2**31)))
+    plans = []
+    for t in t_frames_s:
+        active = []
+        for e in effects:
+            if e.active(float(t)):
+                angle = rng.uniform(0.0, np.pi) if e.kind == "motion_blur" else 0.0
+                active.append((e, angle))
+        # Independent noise per frame (a shifted copy of one noise pattern would be
+        # texture that moves, and pull the tracked motion). OpenCV's generator is
+        # 3x faster than numpy's; it is seeded per frame from ``rng``, so reproducible.
+        noise_seed = int(rng.integers(2**31)) if image_noise_dn > 0 else -1
+        R_nb = _exposure_attitudes(attitude_at, float(t), exposure_s, focal_px)
+        plans.append(_FramePlan(float(t), R_nb, tuple(active), noise_seed))
+    return plans
+
+
+def _render_batch(shared, plans: list[_FramePlan]) -> list[bytes]:
+    """JPEG bytes of each planned frame."""
+    pano, rays_c, R_bc, image_noise_dn, jpeg_quality = shared
+    noise = np.empty(rays_c.shape[:2], np.float32)
+    out = []
+    for plan in plans:
+        img = _expose_views(pano, rays_c, plan.R_nb, R_bc)
+        for effect, angle in plan.effects:
+            img = _apply_effect(img, effect, plan.t_s, angle, pano)
+        if plan.noise_seed >= 0:
+            cv2.setRNGSeed(plan.noise_seed)
             cv2.randn(noise, 0.0, float(image_noise_dn))
             img += noise
         img8 = np.clip(img + 0.5, 0, 255).astype(np.uint8)
         ok, buf = cv2.imencode(".jpg", img8, [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
         if not ok:
             raise RuntimeError("cv2.imencode failed on a rendered frame")
-        data.append(buf.tobytes())
-    info = CameraInfo(width_px=cam.width_px, height_px=cam.height_px, K=K_nom, D=D)
-    return CameraFrames(t_s=t_frames_s, data=tuple(data), format=("jpeg",) * len(data), info=info)
+        out.append(buf.tobytes())
+    return out
 
 
-def _expose(
-    pano: np.ndarray,
-    rays_c: np.ndarray,
-    attitude_at: Callable[[np.ndarray], np.ndarray],
-    R_bc: np.ndarray,
-    t_s: float,
-    exposure_s: float,
-    focal_px: float,
+_worker_shared: tuple | None = None
+
+
+def _init_render_worker(shared: tuple) -> None:
+    global _worker_shared
+    cv2.setNumThreads(1)  # one worker per core
+    _worker_shared = shared
+
+
+def _render_in_worker(plans: list[_FramePlan]) -> list[bytes]:
+    return _render_batch(_worker_shared, plans)
+
+
+def _exposure_attitudes(
+    attitude_at: Callable[[np.ndarray], np.ndarray], t_s: float, exposure_s: float, focal_px: float
 ) -> np.ndarray:
-    """Average of views over the exposure ``[t - T/2, t + T/2]``, spaced <= 0.5 px apart.
+    """Attitudes ``R_nb`` (n, 3, 3) of the views averaged over the exposure
+    ``[t - T/2, t + T/2]``, spaced <= 0.5 px apart.
 
     The image motion over the exposure is bounded by ``f |Log(R_nc(t0)^T R_nc(t1))| (1 + r^2)``
     with ``r`` the corner's normalised radius (about 1.6 at 640x480, f = 500).
@@ -208,22 +291,28 @@ def _expose(
     motion_px = focal_px * np.arccos(cos_angle) * 1.7
     n_sub = int(np.clip(np.ceil(motion_px / _BLUR_STEP_PX), 1, _MAX_SUB_EXPOSURES))
     if n_sub == 1:
-        R_nb = np.asarray(attitude_at(np.array([t_s])))
-    else:
-        offsets = (np.arange(n_sub) + 0.5) / n_sub - 0.5
-        R_nb = np.asarray(attitude_at(t_s + exposure_s * offsets))
+        return np.asarray(attitude_at(np.array([t_s])))
+    offsets = (np.arange(n_sub) + 0.5) / n_sub - 0.5
+    return np.asarray(attitude_at(t_s + exposure_s * offsets))
+
+
+def _expose_views(
+    pano: np.ndarray, rays_c: np.ndarray, R_nb: np.ndarray, R_bc: np.ndarray
+) -> np.ndarray:
+    """Average of the views at the attitudes ``R_nb`` (:func:`_exposure_attitudes`)."""
     img = render_view(pano, rays_c, R_nb[0] @ R_bc)
     for R in R_nb[1:]:
         img += render_view(pano, rays_c, R @ R_bc)
-    if n_sub > 1:
-        img *= np.float32(1.0 / n_sub)
+    if len(R_nb) > 1:
+        img *= np.float32(1.0 / len(R_nb))
     return img
 
 
 def _apply_effect(
-    img: np.ndarray, effect: CameraEffect, t_s: float, rng: np.random.Generator, pano: np.ndarray
+    img: np.ndarray, effect: CameraEffect, t_s: float, blur_angle_rad: float, pano: np.ndarray
 ) -> np.ndarray:
-    """Apply one degradation to a noise-free float32 image (see :class:`CameraEffect`)."""
+    """Apply one degradation to a noise-free float32 image (see :class:`CameraEffect`);
+    ``blur_angle_rad`` is the direction of a 'motion_blur' effect."""
     s = float(np.clip(effect.strength, 0.0, 1.0))
     if effect.kind == "fog":
         return (1.0 - s) * img + s * np.float32(_FOG_LEVEL_DN)
@@ -236,7 +325,7 @@ def _apply_effect(
         phase = 2.0 * np.pi * (t_s - effect.t_start_s) / _EXPOSURE_PERIOD_S
         return img * np.float32(np.exp(s * _EXPOSURE_MAX_LOG_GAIN * np.sin(phase)))
     if effect.kind == "motion_blur":
-        return _directional_blur(img, s * _BLUR_KERNEL_MAX_PX, rng.uniform(0.0, np.pi))
+        return _directional_blur(img, s * _BLUR_KERNEL_MAX_PX, blur_angle_rad)
     if effect.kind == "occluder":
         return _occlude(img, s, t_s - effect.t_start_s, pano)
     raise ValueError(f"unknown camera effect {effect.kind!r}")
