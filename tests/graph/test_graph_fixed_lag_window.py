@@ -4,7 +4,7 @@ import numpy as np
 
 from diacube.graph import fixed_lag
 from diacube.graph.config import SmootherConfig
-from diacube.graph.run import _prepare
+from diacube.graph.run import run_fixed_lag
 from diacube.sim.simulate import simulate_log
 from diacube.testing import truth_fed_rotations
 
@@ -15,8 +15,7 @@ UPDATE_SPAN_S = 1.0
 
 def test_window_is_bounded_and_keyframes_leave_in_groups(monkeypatch):
     log = simulate_log("survey", 60.0, 3, images=False, progress=False)
-    problem = _prepare(log, truth_fed_rotations(log, 3), SmootherConfig(fixed_lag_s=LAG_S))[0]
-    window_keys, ages, leaving_updates = [], [], set()
+    window_keys, ages, leaving_updates, n_keyframes = [], [], set(), []
     update = fixed_lag.FixedLagGraph.update
 
     def recording_update(self, g, values, k):
@@ -27,18 +26,20 @@ def test_window_is_bounded_and_keyframes_leave_in_groups(monkeypatch):
             ages.append(self.t[k] - self.t[j])
         if self.oldest > before:
             leaving_updates.add(k)
+        n_keyframes[:] = [self.problem.K]
 
     monkeypatch.setattr(fixed_lag.FixedLagGraph, "update", recording_update)
-    solution = fixed_lag.solve_fixed_lag(problem)
+    result = run_fixed_lag(log, truth_fed_rotations(log, 3), SmootherConfig(fixed_lag_s=LAG_S))
     group_s = fixed_lag.LEAVE_GROUP_FRACTION * LAG_S
     assert min(ages) >= LAG_S
     assert max(ages) <= LAG_S + group_s + 2 * UPDATE_SPAN_S
     # one marginalisation per group, not per update
     n_updates = len(window_keys)
     assert len(leaving_updates) <= log.duration_s / group_s + 1 < n_updates / 2
-    kf_per_s = problem.K / log.duration_s
+    kf_per_s = n_keyframes[0] / log.duration_s
     bound = (LAG_S + group_s + UPDATE_SPAN_S) * kf_per_s + 10
     assert max(window_keys) <= bound
     half = window_keys[len(window_keys) // 2 :]
     assert max(half) <= max(window_keys[: len(window_keys) // 2]) + 2 * UPDATE_SPAN_S * kf_per_s
-    assert np.isfinite(solution.P).all() and np.isfinite(solution.causal.P).all()
+    assert np.isfinite(result.keyframes.P_att_rad2).all()
+    assert np.isfinite(result.causal.P_att_rad2).all()
