@@ -46,7 +46,9 @@ SIM_1H_IMAGES_MAX_S = 360.0
 """Simulating one hour with images."""
 MEMORY_LOGS_S = {True: (60.0, 120.0), False: (150.0, 300.0, 600.0)}
 FIXED_LAG_LOGS_S = {True: (120.0, 360.0), False: (600.0, 3600.0)}
-RENDER_FRAMES = {True: 100, False: 600}
+RENDER_FRAMES = {True: 900, False: 1800}
+"""Frames timed with 1 and 2 render processes, in 3 interleaved rounds (each round pays the
+pool's start, about a second)."""
 HOUR_S = 3600.0
 MIB = 2.0**20
 SAMPLE_S = 0.1
@@ -261,15 +263,18 @@ from diacube.app.frontend_evaluation import survey_attitude
 from diacube.sensors import SensorSpec
 from diacube.sim.camera import render_camera
 from diacube.sim.simulate import simulate_log
+ROUNDS = 3
 if __name__ == "__main__":
     n = int(sys.argv[1])
     t = np.arange(n) / 10.0
     render_camera(t[:2], survey_attitude(), SensorSpec(), 0.003, [], 0)  # panorama cache
-    out = {}
-    for jobs in (1, 2):
-        start = time.perf_counter()
-        render_camera(t, survey_attitude(), SensorSpec(), 0.003, [], 0, jobs=jobs)
-        out[f"jobs{jobs}_s"] = time.perf_counter() - start
+    out = {"jobs1_s": 0.0, "jobs2_s": 0.0}
+    for start_frame in range(0, n, n // ROUNDS):  # interleaved: both see the same load
+        part = t[start_frame : start_frame + n // ROUNDS]
+        for jobs in (1, 2):
+            start = time.perf_counter()
+            render_camera(part, survey_attitude(), SensorSpec(), 0.003, [], 0, jobs=jobs)
+            out[f"jobs{jobs}_s"] += time.perf_counter() - start
     start = time.perf_counter()
     simulate_log("survey", 600.0, 0, images=False, progress=False)
     out["gyros_600s_s"] = time.perf_counter() - start
@@ -291,7 +296,7 @@ def _render_rows(quick: bool, folder: Path) -> list[BenchRow]:
           f"{r['jobs2_s']:.1f} s; 1 h with images (extrapolated) {hour_s:.0f} s")  # fmt: skip
     return [
         BenchRow("stream", "render_speedup_2_processes", r["jobs1_s"] / r["jobs2_s"], "ratio",
-                 note=f"{n} frames rendered with 1 and 2 processes"),
+                 note=f"{n} frames rendered with 1 and 2 processes, 3 interleaved rounds"),
         BenchRow("stream", "simulate_1h_with_images_s", hour_s, "s", target=SIM_1H_IMAGES_MAX_S,
                  note=f"render of {n} frames x{frames_1h / n:.0f} + 6 x the gyro/truth "
                       "simulation of 600 s"),

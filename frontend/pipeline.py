@@ -127,7 +127,6 @@ class Frontend:
         self._block_bearings = self.warp_half.camera.bearings(corners.reshape(-1, 2)).reshape(
             (*corners.shape[:-1], 3)
         )
-        self.rng = np.random.default_rng(config.seed)  # reseeded per frame in process()
         self.reference: Reference | None = None
         self._last: tuple[float, np.ndarray] | None = None  # (t, R_cref_ctest) accepted
         self._omega_c = np.zeros(3)  # last angular rate in c, rad/s
@@ -392,8 +391,12 @@ def decoded_frames(data: Iterable[bytes], timing: FrontendTiming) -> Iterator[np
     def produce() -> None:
         try:
             clock, cpu = time.perf_counter, time.thread_time
-            for blob in data:
+            blobs = iter(data)
+            while True:
                 t0, c0 = clock(), cpu()
+                blob = next(blobs, end)
+                if blob is end:
+                    break
                 img = decode(blob)
                 if not put((img, clock() - t0, cpu() - c0)):
                     return

@@ -163,6 +163,8 @@ def render_camera(
         jpeg_quality: JPEG quality.
         jobs: render processes; default ``min(MAX_RENDER_JOBS, cpu count)``; the frames are
             the same with any number (the random draws are made in frame order first).
+            From :data:`PARALLEL_MIN_FRAMES` frames on, the workers are spawned: a script
+            calling this needs the ``if __name__ == "__main__":`` guard.
 
     Returns:
         Frames with CameraInfo carrying the NOMINAL K and the distortion.
