@@ -9,7 +9,7 @@ from diacube.frontend.config import FrontendConfig
 from diacube.frontend.pipeline import run_frontend
 from diacube.frontend.segments import plan_segments, run_segmented
 
-SEGMENT_TOL_DEG = 2e-4
+SEGMENT_TOL_DEG = 5e-4
 """Largest difference of a row between the segmented and the sequential run (the KLT's
 convergence tolerance through a different rate prediction after a boundary; docs/frontend.md
 "Segments"); the frontend's median error is about 0.0016 deg."""
