@@ -20,10 +20,14 @@ from pathlib import Path
 
 import numpy as np
 
-from diacube import so3
 from diacube.app.palette import estimator_color
-from diacube.app.summary import COMPARISON_COLUMNS, SAME_TIME_TOL_S, comparison_rows
-from diacube.frames import attitude_error_ypr, rotation_interpolator
+from diacube.app.summary import (
+    COMPARISON_COLUMNS,
+    SAME_TIME_TOL_S,
+    UNOBSERVABLE_NOTE,
+    comparison_rows,
+)
+from diacube.frames import rotation_interpolator
 from diacube.metrics import attitude_error_n, average_nees_interval, nees, relative_attitude_error
 from diacube.relative_rotations import RelativeRotations
 from diacube.results import MISALIGNMENT_INDEX, EstimationResult
@@ -39,9 +43,6 @@ MAX_PLOT_POINTS = 2000
 SETTLE_FRACTION = 0.1
 """Sensor panels scale their y axis on the estimates after this fraction of the log (the
 first seconds of a filter are transients)."""
-
-JACOBIAN_STEP_RAD = 1e-6
-"""Finite-difference step of the body-perturbation to heading/pitch/roll Jacobian."""
 
 FLOOR_DEG = 1e-6
 """Attitude errors and sigmas below this are drawn at it (log axes)."""
@@ -61,32 +62,6 @@ NEES_PNG = "attitude_nees.png"
 SENSORS_PNG = "sensor_errors.png"
 CALIBRATION_PNG = "calibration.png"
 CAMERA_PNG = "camera_confidence.png"
-
-
-def ypr_sigma_rad(R_nb: np.ndarray, P_att_rad2: np.ndarray) -> np.ndarray:
-    """1-sigma of heading, pitch, roll from the body-perturbation attitude covariance.
-
-    With ``R_nb_true = R_nb Exp(dtheta_b)`` (diacube.results), the heading/pitch/roll
-    error is ``J dtheta_b`` to first order, ``J = d ypr(R_nb Exp(x)) / dx`` at x = 0
-    (central differences), so ``sigma_ypr = sqrt(diag(J P J^T))``.
-
-    Args:
-        R_nb: attitudes, (K, 3, 3).
-        P_att_rad2: their covariances, rad^2, (K, 3, 3).
-
-    Returns:
-        (K, 3) sigmas, rad.
-    """
-    R_nb = np.asarray(R_nb, dtype=float)
-    J = np.empty((len(R_nb), 3, 3))
-    for i in range(3):
-        step = np.zeros(3)
-        step[i] = JACOBIAN_STEP_RAD
-        plus = R_nb @ so3.exp(step)
-        minus = R_nb @ so3.exp(-step)
-        J[:, :, i] = attitude_error_ypr(plus, minus) / (2.0 * JACOBIAN_STEP_RAD)
-    P = J @ np.asarray(P_att_rad2, dtype=float) @ np.transpose(J, (0, 2, 1))
-    return np.sqrt(np.maximum(np.diagonal(P, axis1=1, axis2=2), 0.0))
 
 
 def _pyplot():
@@ -541,6 +516,10 @@ def _settled(t_s: np.ndarray, values: np.ndarray) -> np.ndarray:
     return values[late]
 
 
+def _short_deg(value: float | None) -> str:
+    return "-" if value is None else f"{value:.3g} deg"
+
+
 def _short(value: float) -> str:
     return f"{value:.2g}"
 
@@ -636,6 +615,39 @@ def markdown_table(summaries: Sequence[dict]) -> str:
     return "\n".join(lines)
 
 
+def diagnostics_markdown(summaries: Sequence[dict]) -> list[str]:
+    """The report's Diagnostics section: per estimator, the RMS of each residual family in
+    units of its noise, and every finding (:mod:`diacube.diagnostics`)."""
+    families = sorted({f for s in summaries for f in s["diagnostics"]["families"]})
+    md = [
+        "## Diagnostics",
+        "",
+        (
+            "Post-fit residuals per family in units of their declared noise (1 when the data "
+            "fit the model; chi-square test overall and per time segment), each estimate "
+            "against its prior, and the scale factors against their plausible range."
+        ),
+        "",
+        "| estimator | " + " | ".join(f"{f} rms / noise" for f in families) + " | findings |",
+        "|---|" + "---:|" * len(families) + "---:|",
+    ]
+    for s in summaries:
+        d = s["diagnostics"]
+        cells = []
+        for f in families:
+            fam = d["families"].get(f)
+            cells.append("-" if fam is None else f"{fam['rms_ratio']:.3g}")
+        md.append(f"| {s['estimator']} | " + " | ".join(cells) + f" | {len(d['findings'])} |")
+    md.append("")
+    lines = [
+        f"- **{s['estimator']}** {f['severity']}: {f['line']}"
+        for s in summaries
+        for f in s["diagnostics"]["findings"]
+    ]
+    md += (lines or ["No findings: the data agree with the model."]) + [""]
+    return md
+
+
 def write_report(
     out_dir: str | Path,
     log_path: str,
@@ -699,11 +711,21 @@ def write_report(
         "",
         "## Summary",
         "",
-        truth_note + " Attitude errors are heading/pitch/roll, deg; x real time is "
-        "log duration / runtime. Full figures: `summary.json`. Rotation about the Earth's "
-        "spin axis is observable only through the initial-attitude prior.",
+        truth_note + " Attitude errors are the rotation vector `Log(R_est R_true^T)` in NED "
+        "and its angle, deg, and the error of the attitude relative to the start; x real time "
+        "is log duration / runtime. Full figures: `summary.json`.",
         "",
         markdown_table(summaries),
+        "",
+        "## What the sensors cannot see",
+        "",
+        UNOBSERVABLE_NOTE + " (docs/design.md §6). Final 1-sigma about the Earth's spin axis "
+        "per estimator: "
+        + ", ".join(
+            f"{s['estimator']} {_short_deg(s['unobservable_direction']['sigma_deg']['final'])}"
+            for s in summaries
+        )
+        + ".",
         "",
     ]
     notes = [
@@ -719,6 +741,7 @@ def write_report(
         md += ["## Notes", ""]
         md += [f"- **{est}** {kind}: {line}" for est, kind, line in notes]
         md.append("")
+    md += diagnostics_markdown(summaries)
     if has_att:
         md += [
             "## Attitude error",

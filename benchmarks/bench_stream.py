@@ -198,9 +198,10 @@ if before:
     fixed_lag.LEAVE_GROUP_FRACTION = 1e-9
 marks = []
 update = fixed_lag.FixedLagGraph.update
-def timed_update(self, g, values, k):
-    update(self, g, values, k)
+def timed_update(self, g, values, k, *rest):
+    result = update(self, g, values, k, *rest)
     marks.append((k, time.perf_counter()))
+    return result
 fixed_lag.FixedLagGraph.update = timed_update
 t = time.perf_counter()
 res = run_fixed_lag(log, rot, SmootherConfig())

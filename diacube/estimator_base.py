@@ -18,9 +18,11 @@ An estimator subclasses :class:`Estimator` and implements only :meth:`Estimator.
    reason of :data:`REJECTION_REASONS` (the frontend's own reason is kept for those it
    rejected); a solver may reject more (its reasons come back in :class:`Solved`);
 4. timing: ``runtime_s`` is the wall-clock time of the whole ``run``, measured here only;
-5. unobservable terms: :func:`diacube.results.unobservable_terms` of the sensors the
-   solve actually used (a delta applied at least once, a camera measurement used at least
-   once), the same rule for every estimator.
+5. unobservable terms: :func:`diacube.results.unobservable_terms` of the terms the solve
+   estimates (:attr:`Solved.estimated`) and the sensors it actually used (a delta applied
+   at least once, a camera measurement used at least once), the same rule for every
+   estimator; the measurement families used ('delta', 'epsilon') go into
+   ``EstimationResult.measurements`` for :mod:`diacube.diagnostics`.
 """
 
 import dataclasses
@@ -34,7 +36,13 @@ import numpy as np
 from diacube.errors import EstimationError
 from diacube.frames import matrix_from_quat_wxyz
 from diacube.relative_rotations import RelativeRotations
-from diacube.results import CameraStats, EstimationResult, KeyframeStates, unobservable_terms
+from diacube.results import (
+    ESTIMABLE_TERMS,
+    CameraStats,
+    EstimationResult,
+    KeyframeStates,
+    unobservable_terms,
+)
 from diacube.sensors import SensorSpec
 from diacube.streams import Log, PrimaryGyro, SecondaryGyro, to_hold_convention
 
@@ -114,6 +122,8 @@ class Solved:
         camera_rejected: further rejections by the solver, by reason (:data:`REJECTION_REASONS`).
         delta_used: at least one delta (secondary gyro) constraint was applied.
         warnings: the solver's own warnings.
+        estimated: the error terms the solve estimates (of
+            :data:`diacube.results.ESTIMABLE_TERMS`); the others stay at their priors.
     """
 
     keyframes: KeyframeStates
@@ -125,6 +135,7 @@ class Solved:
     delta_used: bool
     camera_rejected: dict[str, int] = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
+    estimated: tuple[str, ...] = ESTIMABLE_TERMS
 
 
 class Estimator(ABC):
@@ -177,9 +188,12 @@ class Estimator(ABC):
             omega_fused_b_radps=solved.omega_fused_b_radps,
             R_nb_gyro=solved.R_nb_gyro,
             camera=camera,
-            unobservable=unobservable_terms(solved.delta_used, camera.accepted > 0),
+            unobservable=unobservable_terms(
+                solved.delta_used, camera.accepted > 0, solved.estimated
+            ),
             warnings=tuple(dict.fromkeys(warnings)),
             runtime_s=time.perf_counter() - start,
+            measurements=("delta",) * solved.delta_used + ("epsilon",) * (camera.accepted > 0),
         )
 
 

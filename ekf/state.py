@@ -69,16 +69,19 @@ class FilterState:
     tau_h: float = 0.0
 
     def feedback(self) -> None:
-        """Inject the error state into the nominal values and reset it (steps 212, 216)."""
+        """Inject the error state into the nominal values and reset it (steps 212, 216):
+        ``P <- G P G^T`` with ``G_att = Exp(-dtheta)`` per attitude and clone, which maps the
+        unobservable direction ``R^T u_ie`` onto the new nominal's ``R'^T u_ie`` exactly
+        (:mod:`diacube.ekf.filter`, docs/design.md §6)."""
         x = self.x
         if not x.any():
             return
         G = EYE[len(x)].copy()
         self.R_nb = self.R_nb @ so3.exp_one(x[ATT])
-        G[ATT, ATT] -= 0.5 * so3.skew(x[ATT])
+        G[ATT, ATT] = so3.exp_one(-x[ATT])
         for key, i in self.clone_slot.items():
             self.clone_R[key] = self.clone_R[key] @ so3.exp_one(x[i : i + 3])
-            G[i : i + 3, i : i + 3] -= 0.5 * so3.skew(x[i : i + 3])
+            G[i : i + 3, i : i + 3] = so3.exp_one(-x[i : i + 3])
         self.s = self.s + x[S]
         self.b_g = self.b_g + x[BG]
         self.s_h += x[SH]

@@ -1,6 +1,7 @@
 """Fixed-lag smoother: ``gtsam.IncrementalFixedLagSmoother`` over a bounded window (docs/design.md §5).
 
-Same factors and linearisation as :mod:`diacube.graph.isam`; keyframes older than
+Same factors, linearisation and relinearisation as :mod:`diacube.graph.isam` (factors
+of marginalised keyframes are no longer relinearised: they live on in the marginal); keyframes older than
 ``fixed_lag_s`` are marginalised, so memory and cost per update stay flat over the log.
 The constants' timestamp is re-sent with every update (otherwise they would be
 marginalised once out of the lag) and ``findUnusedFactorSlots`` is on (docs/design.md §5 pitfalls).
@@ -14,7 +15,7 @@ for more than ``fixed_lag_s`` and less than ``fixed_lag_s + Q`` plus two update 
 (``isam2_update_keyframes`` keyframes). Marginalising
 re-eliminates the Bayes tree from the leaving keyframes (its leaves) up to the root, i.e. the
 whole window; grouped, that cost is paid once per group instead of once per update (600 s
-survey log: the smoother updates took 5.8 ms per keyframe one by one, 0.43 ms grouped).
+survey log, 120 s: the smoother updates took 5.8 ms per keyframe one by one, 0.43 ms grouped).
 Covariances are read at most once per key between two updates.
 """
 
@@ -33,7 +34,7 @@ LEAVE_GROUP_FRACTION = 0.25
 
 
 class FixedLagGraph(IncrementalGraph):
-    """IncrementalFixedLagSmoother with exactly linear factors (no relinearisation), QR."""
+    """IncrementalFixedLagSmoother on linear factors relinearised by :mod:`diacube.graph.isam`, QR."""
 
     def __init__(self, problem: Problem, on_leave):
         super().__init__(problem)
@@ -48,10 +49,11 @@ class FixedLagGraph(IncrementalGraph):
         self.newest = -1
         self._covariances: dict[int, np.ndarray] = {}
 
-    def update(self, g, values, k) -> None:
+    def update(self, g, values, k, remove):
         stamp_now = np.floor(self.t[k] / self.group_s) * self.group_s
         # The keys the smoother marginalises in this update (stamp < newest stamp - lag).
         while self.oldest < k and self.stamp[self.oldest] < stamp_now - self.lag:
+            self.freeze_blanket(self.oldest)
             self.on_leave(self.oldest)
             self.oldest += 1
         stamps = gtsam.FixedLagSmootherKeyTimestampMap()
@@ -65,7 +67,8 @@ class FixedLagGraph(IncrementalGraph):
         self.stamp[self.newest + 1 : k + 1] = stamp_now  # the keyframes of this update
         self.newest = k
         self._covariances.clear()
-        self.smoother.update(g, values, stamps)
+        self.smoother.update(g, values, stamps, remove)
+        return self.smoother.getISAM2Result()
 
     def estimate(self, key: int) -> np.ndarray:
         return self.smoother.calculateEstimateVector(key)
@@ -78,6 +81,15 @@ class FixedLagGraph(IncrementalGraph):
         if P is None:
             P = self._covariances[key] = self.smoother.marginalCovariance(key)
         return P
+
+    def linearization_point(self) -> gtsam.Values:
+        return self.smoother.getLinearizationPoint()
+
+    def delta(self) -> gtsam.VectorValues:
+        return self.smoother.getDelta()
+
+    def full_estimate(self) -> gtsam.Values:
+        return self.smoother.calculateEstimate()
 
 
 def solve_fixed_lag(problem: Problem) -> Solution:

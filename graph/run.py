@@ -20,10 +20,10 @@ from diacube.estimator_base import (
     Inputs,
     Solved,
 )
+from diacube.factors.keyframes import build_intervals, keyframe_index
 from diacube.factors.priors import prior_sigmas
 from diacube.frames import earth_rate_n
 from diacube.graph.config import SmootherConfig
-from diacube.graph.keyframes import build_intervals, keyframe_index
 from diacube.graph.layout import ConstLayout
 from diacube.graph.outputs import full_rate, keyframe_states
 from diacube.graph.problem import CameraMeasurements, Problem
@@ -126,7 +126,19 @@ class Smoother(Estimator):
             delta_used=bool(problem.use_delta and problem.intervals.has_h.any()),
             camera_rejected=rejected,
             warnings=tuple(warnings),
+            estimated=_estimated(problem),
         )
+
+
+def _estimated(problem: Problem) -> tuple[str, ...]:
+    """The error terms the problem's constants hold (its layout)."""
+    lay = problem.layout
+    return (
+        "s",
+        "b_g",
+        *(("s_h", "b_h") if lay.secondary else ()),
+        *(("f_e",) if lay.focal else ()),
+    )
 
 
 class BatchSmoother(Smoother):

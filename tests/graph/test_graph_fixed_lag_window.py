@@ -18,15 +18,16 @@ def test_window_is_bounded_and_keyframes_leave_in_groups(monkeypatch):
     window_keys, ages, leaving_updates, n_keyframes = [], [], set(), []
     update = fixed_lag.FixedLagGraph.update
 
-    def recording_update(self, g, values, k):
+    def recording_update(self, g, values, k, *rest):
         before = self.oldest
-        update(self, g, values, k)
+        result = update(self, g, values, k, *rest)
         window_keys.append(self.smoother.getLinearizationPoint().size())
         for j in range(before, self.oldest):
             ages.append(self.t[k] - self.t[j])
         if self.oldest > before:
             leaving_updates.add(k)
         n_keyframes[:] = [self.problem.K]
+        return result
 
     monkeypatch.setattr(fixed_lag.FixedLagGraph, "update", recording_update)
     result = run_fixed_lag(log, truth_fed_rotations(log, 3), SmootherConfig(fixed_lag_s=LAG_S))
