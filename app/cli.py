@@ -735,14 +735,14 @@ def allan(
     """
     from diacube.logs.allan_report import allan_analysis, parse_segment, write_allan_outputs
     from diacube.logs.csv_import import read_gyro_csv
-    from diacube.logs.reader import read_log
+    from diacube.logs.reader import open_log
     from diacube.logs.topics import resolve_topic_map
 
     _set_quiet(quiet)
     _writable(output, "--output", folder=True)
     window = parse_segment(segment)
     if log.is_dir() or log.suffix.lower() == ".mcap":
-        data = read_log(log, resolve_topic_map(topics, topic))
+        data = open_log(log, resolve_topic_map(topics, topic))
     else:
         fmt = _csv_format(time_column, time_unit, gyro, gyro_unit, scale, offset, delimiter)
         data = read_gyro_csv(log, fmt)
@@ -777,7 +777,8 @@ def frontend(
     from diacube.app.frontend_evaluation import expected_theta_meas, rotation_errors
     from diacube.app.frontend_plot import plot_rotations
     from diacube.errors import EstimationError
-    from diacube.frontend.pipeline import FrontendTiming, run_frontend
+    from diacube.frontend.pipeline import FrontendTiming
+    from diacube.frontend.segments import run_segmented
     from diacube.logs.reader import read_log_scan
     from diacube.logs.rotations_mcap import write_rotations_mcap
     from diacube.logs.topics import resolve_topic_map
@@ -797,7 +798,7 @@ def frontend(
             "log has no camera frames" + _camera_hint(scan), str(log), topic_map.camera_image
         )
     timing = FrontendTiming()
-    rotations = run_frontend(data.camera, run_config.frontend, progress=not quiet, timing=timing)
+    rotations = run_segmented(data.camera, run_config.frontend, progress=not quiet, timing=timing)
     errors = None
     if data.truth is not None and len(data.truth.t_s) > 1:
         f_e = 0.0

@@ -24,6 +24,7 @@ over a secondary gap: all three use this one rule, so they see the same inputs.
 """
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -102,10 +103,13 @@ class CameraInfo:
 @dataclass(frozen=True, eq=False)
 class CameraFrames:
     """Encoded camera frames: ``t_s`` (M,), ``data`` M encoded images, ``format`` per frame
-    ('jpeg' or 'png'), and the intrinsics ``info``. Decode with ``cv2.imdecode``."""
+    ('jpeg' or 'png'), and the intrinsics ``info``. Decode with ``cv2.imdecode``.
+
+    ``data`` is any sequence of ``bytes``: a tuple in memory, or frames read from the log
+    file as they are iterated (``diacube.logs.reader.open_log``)."""
 
     t_s: np.ndarray
-    data: tuple[bytes, ...]
+    data: Sequence[bytes]
     format: tuple[str, ...]
     info: CameraInfo
 
