@@ -23,9 +23,11 @@ the likely cause and the config key to look at:
   A family fails when its chi-square p-value is below ``alpha`` AND its RMS normalised
   residual exceeds ``noise_ratio_max`` (so that millions of samples do not turn a 5 %
   noise mismatch into an alarm), and also when the residuals are far BELOW their noise
-  (lower-tail p below ``alpha`` and RMS under ``1 / noise_ratio_max``): an estimate better
+  (lower-tail p below ``alpha`` and RMS under ``noise_ratio_min``): an estimate better
   than its noise allows means the fit is degenerate (scale factors near -1 absorb the
-  measurement).
+  measurement: 0.08x its noise in the collapse case). The lower bound sits well below 1
+  because conservative covariances are healthy: the frontend's per-reference shared error is
+  added to each measurement, so a correct fit reads 0.6-0.9x per measurement.
 - **Prior conflict** per constant error term: ``z = estimate / prior_sigma`` (the priors
   are zero-mean); ``|z| > prior_conflict_sigmas`` says the data pull the estimate far
   outside its prior: the prior is too narrow (the estimate is shrunk toward it).
@@ -61,6 +63,8 @@ class DiagnosticsConfig:
     Attributes:
         alpha: chi-square test level (p-value below it: the residuals exceed the noise).
         noise_ratio_max: RMS normalised residual a failing family must also exceed.
+        noise_ratio_min: RMS normalised residual a family too far below its noise (a
+            degenerate fit) must also fall under.
         segments: number of equal time segments tested on their own.
         prior_conflict_sigmas: |estimate| beyond this many prior sigmas is a conflict.
         scale_factor_bound: largest plausible |scale-factor error| (fraction).
@@ -68,6 +72,7 @@ class DiagnosticsConfig:
 
     alpha: float = bounded(1e-3, 0.0, 0.5, lo_open=True)
     noise_ratio_max: float = bounded(1.5, 1.0, None)
+    noise_ratio_min: float = bounded(0.3, 0.0, 1.0, hi_open=True)
     segments: int = bounded(10, 1, 1000)
     prior_conflict_sigmas: float = bounded(4.0, 1.0, None)
     scale_factor_bound: float = bounded(0.30, 0.0, 1.0, lo_open=True)
@@ -196,6 +201,7 @@ class Diagnostics:
             "thresholds": {
                 "alpha": self.config.alpha,
                 "noise_ratio_max": self.config.noise_ratio_max,
+                "noise_ratio_min": self.config.noise_ratio_min,
                 "segments": self.config.segments,
                 "prior_conflict_sigmas": self.config.prior_conflict_sigmas,
                 "scale_factor_bound": self.config.scale_factor_bound,
@@ -221,7 +227,7 @@ def chi2_test(
     p = float(chi2_dist.sf(chi2, dof))
     ratio = float(np.sqrt(chi2 / dof))
     too_large = p < config.alpha and ratio > config.noise_ratio_max
-    too_small = chi2_dist.cdf(chi2, dof) < config.alpha and ratio < 1.0 / config.noise_ratio_max
+    too_small = chi2_dist.cdf(chi2, dof) < config.alpha and ratio < config.noise_ratio_min
     passed = not (too_large or too_small)
     return Chi2Test(chi2, dof, p, ratio, passed, t_start_s, t_end_s)
 

@@ -46,6 +46,7 @@ def test_residuals_above_or_far_below_their_noise_fail():
     assert not chi2_test(2.0 * r, 0.0, 1.0, cfg).passed
     assert not chi2_test(0.2 * r, 0.0, 1.0, cfg).passed
     assert chi2_test(1.2 * r, 0.0, 1.0, cfg).passed  # above noise_ratio_max only at 1.5x
+    assert chi2_test(0.65 * r, 0.0, 1.0, cfg).passed  # conservative covariances are healthy
 
 
 def test_one_bad_segment_is_found():
