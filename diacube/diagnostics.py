@@ -349,8 +349,7 @@ def _integrated(t_s: np.ndarray, omega_b_radps: np.ndarray) -> np.ndarray:
     inc = so3.exp(omega_b_radps[:-1] * np.diff(t_s)[:, None])
     Q = np.empty((len(t_s), 3, 3))
     Q[0] = np.eye(3)
-    for k in range(len(inc)):
-        Q[k + 1] = Q[k] @ inc[k]
+    Q[1:] = so3.cumulative_products(inc)
     return Q
 
 

@@ -171,6 +171,23 @@ def right_jacobian_inv_one(phi: np.ndarray) -> np.ndarray:
     return _EYE3 + 0.5 * K + c * (K @ K)
 
 
+def cumulative_products(G: np.ndarray) -> np.ndarray:
+    """Inclusive prefix products ``P_k = G_0 G_1 ... G_k`` (Hillis-Steele scan, log2(K) passes).
+
+    Args:
+        G: matrices, (K, 3, 3).
+
+    Returns:
+        (K, 3, 3) prefix products.
+    """
+    P = np.array(G, dtype=float, copy=True)
+    step = 1
+    while step < len(P):
+        P[step:] = P[:-step] @ P[step:]
+        step *= 2
+    return P
+
+
 def quat_multiply(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Hamilton product ``p (x) q`` of quaternions [w, x, y, z] (..., 4); ``R(p q) = R(p) R(q)``."""
     pw, px, py, pz = np.moveaxis(p, -1, 0)

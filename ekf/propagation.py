@@ -39,23 +39,6 @@ N_SENSOR_ERRORS = 8
 _EYE3 = np.eye(3)
 
 
-def cumulative_products(G: np.ndarray) -> np.ndarray:
-    """Inclusive prefix products ``P_k = G_0 G_1 ... G_k`` (Hillis-Steele scan, log2(K) passes).
-
-    Args:
-        G: matrices, (K, 3, 3).
-
-    Returns:
-        (K, 3, 3) prefix products.
-    """
-    P = np.array(G, dtype=float, copy=True)
-    step = 1
-    while step < len(P):
-        P[step:] = P[:-step] @ P[step:]
-        step *= 2
-    return P
-
-
 @dataclass(frozen=True, eq=False)
 class IntervalPropagation:
     """Nominal attitude increments and the error-state transition over one interval.
@@ -115,7 +98,7 @@ def propagate_interval(
         omega_int = omega_c + (kappa * (omega_hc - omega_c @ a))[:, None] * a
     else:
         omega_int = omega_c
-    P = cumulative_products(so3.exp(omega_int * dt_s[:, None]))
+    P = so3.cumulative_products(so3.exp(omega_int * dt_s[:, None]))
     n = len(dt_s)
     dR = np.empty((n + 1, 3, 3))
     dR[0] = _EYE3

@@ -5,8 +5,9 @@ import pytest
 from numpy.testing import assert_allclose
 
 from diacube import so3
-from diacube.ekf.propagation import cumulative_products, propagate_interval
+from diacube.ekf.propagation import propagate_interval
 from diacube.frames import DEFAULT_SECONDARY_AXIS_B
+from diacube.so3 import cumulative_products
 from diacube.testing import numerical_jacobian
 from diacube.units import DPH, DPRH
 
