@@ -12,9 +12,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
 
-from diacube import so3
+from diacube import metrics, so3
 from diacube.frontend.config import FrontendConfig
 from diacube.relative_rotations import RelativeRotations
 from diacube.sensors import SensorSpec
@@ -45,13 +44,13 @@ def rotation_errors(rotations: RelativeRotations, expected: np.ndarray) -> np.nd
 
 def nees(rotations: RelativeRotations, errors: np.ndarray) -> np.ndarray:
     """Normalised estimation error squared ``e^T C^-1 e`` per measurement (M,)."""
-    return np.einsum("mi,mij,mj->m", errors, np.linalg.inv(rotations.cov_c_rad2), errors)
+    return metrics.nees(errors, rotations.cov_c_rad2)
 
 
 def nees_interval(m: int, level: float = 0.95) -> tuple[float, float]:
     """Two-sided ``level`` interval of the SUM of ``m`` NEES values, chi2(3 m)."""
-    a = (1.0 - level) / 2.0
-    return float(stats.chi2.ppf(a, 3 * m)), float(stats.chi2.ppf(1.0 - a, 3 * m))
+    lo, hi = metrics.average_nees_interval(m, 3, level)
+    return lo * m, hi * m
 
 
 def survey_attitude(
