@@ -11,7 +11,7 @@ error of the attitude relative to the start, over the primary sample times
 
 Without accelerometers, rotation about the Earth's spin axis is observable only through the
 initial attitude (docs/design.md §6): the summary names that direction and the estimator's
-sigma along it (:func:`earth_axis_sigma_rad`).
+sigma along it (:func:`diacube.metrics.earth_axis_sigma_rad`).
 """
 
 import json
@@ -24,7 +24,12 @@ import numpy as np
 from diacube.atomic import atomic_path
 from diacube.diagnostics import DiagnosticsConfig, diagnose
 from diacube.frames import rotation_interpolator
-from diacube.metrics import attitude_error_n, earth_axis_n, relative_attitude_error
+from diacube.metrics import (
+    attitude_error_n,
+    earth_axis_n,
+    earth_axis_sigma_rad,
+    relative_attitude_error,
+)
 from diacube.relative_rotations import RelativeRotations
 from diacube.results import EstimationResult, KeyframeStates
 from diacube.sensors import SensorErrors
@@ -89,25 +94,6 @@ def attitude_pairs(
         return None
     t_s, R_est = t_s[inside], R_est[inside]
     return t_s, R_est, rotation_interpolator(truth.t_s, truth.R_nb)(t_s)
-
-
-def ned_covariance_rad2(R_nb: np.ndarray, P_att_rad2: np.ndarray) -> np.ndarray:
-    """Covariance of the NED attitude error from the body-perturbation covariance.
-
-    With ``R_nb_true = R_nb Exp(dtheta_b)`` (diacube.results),
-    ``e_n = Log(R_nb R_nb_true^T) = -R_nb dtheta_b``, so ``P_n = R_nb P R_nb^T``.
-    Shapes (..., 3, 3).
-    """
-    R_nb = np.asarray(R_nb, dtype=float)
-    return R_nb @ np.asarray(P_att_rad2, dtype=float) @ np.swapaxes(R_nb, -1, -2)
-
-
-def earth_axis_sigma_rad(R_nb: np.ndarray, P_att_rad2: np.ndarray, latitude_rad: float):
-    """1-sigma of the attitude error along the Earth's spin axis ``u`` (NED,
-    :func:`diacube.metrics.earth_axis_n`): ``sqrt(u^T P_n u)`` per keyframe, rad."""
-    u = earth_axis_n(latitude_rad)
-    P_n = ned_covariance_rad2(R_nb, P_att_rad2)
-    return np.sqrt(np.maximum(np.einsum("i,...ij,j->...", u, P_n, u), 0.0))
 
 
 def _stats_deg(values_deg: np.ndarray) -> dict:

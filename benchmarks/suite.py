@@ -52,6 +52,7 @@ from diacube.metrics import (
     average_nees_interval,
     earth_axis_n,
     mean_in_standard_errors,
+    ned_covariance_rad2,
     nees,
 )
 from diacube.units import DEG, DPH, PPM
@@ -352,12 +353,11 @@ def trial_metrics(result, log, bounds, name: str) -> dict:
         "att_final_angle_deg": float(angle[-1]),
         "att_final_earth_axis_deg": float(e_n[-1] @ u),
     }
+    P_n_end = ned_covariance_rad2(R_true[-1], k.P_att_rad2[-1])
     for i, axis in enumerate(NED):
         row[f"att_rms_{axis}_deg"] = float(np.sqrt(np.mean(e_n[:, i] ** 2)))
         row[f"att_final_{axis}_deg"] = float(e_n[-1, i])
-        row[f"att_sigma_{axis}_deg"] = float(
-            np.sqrt(R_true[-1, i] @ k.P_att_rad2[-1] @ R_true[-1, i]) / DEG
-        )
+        row[f"att_sigma_{axis}_deg"] = float(np.sqrt(P_n_end[i, i]) / DEG)
     s_err = (k.s[-1] - errors.scale_factor_ppm * PPM) / PPM
     bg_err = (k.b_g_radps[-1] - errors.drift_dph * DPH) / DPH
     for i, axis in enumerate(AXES):

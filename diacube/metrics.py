@@ -39,6 +39,25 @@ def earth_axis_n(latitude_rad: float) -> np.ndarray:
     return np.array([np.cos(latitude_rad), 0.0, -np.sin(latitude_rad)])
 
 
+def ned_covariance_rad2(R_nb: np.ndarray, P_att_rad2: np.ndarray) -> np.ndarray:
+    """Covariance of the NED attitude error from the body-perturbation covariance.
+
+    With ``R_nb_true = R_nb Exp(dtheta_b)`` (diacube.results),
+    ``e_n = Log(R_nb R_nb_true^T) = -R_nb dtheta_b``, so ``P_n = R_nb P R_nb^T``.
+    Shapes (..., 3, 3).
+    """
+    R_nb = np.asarray(R_nb, dtype=float)
+    return R_nb @ np.asarray(P_att_rad2, dtype=float) @ np.swapaxes(R_nb, -1, -2)
+
+
+def earth_axis_sigma_rad(R_nb: np.ndarray, P_att_rad2: np.ndarray, latitude_rad: float):
+    """1-sigma of the attitude error along the Earth's spin axis ``u`` (NED,
+    :func:`earth_axis_n`): ``sqrt(u^T P_n u)`` per keyframe, rad."""
+    u = earth_axis_n(latitude_rad)
+    P_n = ned_covariance_rad2(R_nb, P_att_rad2)
+    return np.sqrt(np.maximum(np.einsum("i,...ij,j->...", u, P_n, u), 0.0))
+
+
 def nees(error: np.ndarray, cov: np.ndarray) -> np.ndarray:
     """``e^T P^-1 e`` per row: ``error`` (..., n), ``cov`` (..., n, n)."""
     error = np.asarray(error, dtype=float)

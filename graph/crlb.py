@@ -39,7 +39,7 @@ from diacube.graph.keys import const_key, state_key
 from diacube.graph.layout import ATT, DRIFT, STATE_DIM
 from diacube.graph.problem import Problem
 from diacube.graph.run import build_problem
-from diacube.metrics import earth_axis_n
+from diacube.metrics import earth_axis_n, ned_covariance_rad2
 from diacube.relative_rotations import RelativeRotations
 from diacube.streams import Log, PrimaryGyro, SecondaryGyro, Truth
 from diacube.testing import truth_attitude_at
@@ -133,7 +133,7 @@ def _bounds_at(problem: Problem, log: Log, ks: list[int]) -> list[Bound]:
     out = []
     for k, P_k, Pc_k in zip(ks, P, P_c, strict=True):
         P_att = P_k[ATT, ATT]
-        P_n = R[k] @ P_att @ R[k].T
+        P_n = ned_covariance_rad2(R[k], P_att)
 
         def var(idx, prior, Pc=Pc_k):
             return float(prior**2 if idx is None else Pc[idx, idx])

@@ -18,15 +18,18 @@ from diacube.app.registry import get_estimator
 from diacube.app.summary import (
     comparison_rows,
     comparison_table,
-    earth_axis_sigma_rad,
-    ned_covariance_rad2,
     summarize,
     summary_table,
     term_error,
     write_summary_json,
 )
 from diacube.frames import matrix_from_ypr
-from diacube.metrics import attitude_error_n, earth_axis_n
+from diacube.metrics import (
+    attitude_error_n,
+    earth_axis_n,
+    earth_axis_sigma_rad,
+    ned_covariance_rad2,
+)
 from diacube.sensors import SensorErrors
 from diacube.sim.simulate import simulate_log
 from diacube.streams import PrimaryGyro

@@ -9,7 +9,7 @@ import pytest
 
 from diacube.app.config import RunConfig
 from diacube.app.registry import get_estimator
-from diacube.app.summary import earth_axis_sigma_rad
+from diacube.metrics import earth_axis_sigma_rad
 from diacube.sim.simulate import simulate_log
 from diacube.testing import truth_fed_rotations
 from diacube.units import DEG

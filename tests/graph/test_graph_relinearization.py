@@ -10,10 +10,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from diacube.app.summary import earth_axis_sigma_rad, ned_covariance_rad2
 from diacube.graph.config import SmootherConfig
 from diacube.graph.run import run_batch, run_fixed_lag, run_isam2
-from diacube.metrics import attitude_error_n
+from diacube.metrics import attitude_error_n, earth_axis_sigma_rad, ned_covariance_rad2
 from diacube.sim.simulate import simulate_log
 from diacube.testing import truth_fed_rotations
 from diacube.units import DEG
