@@ -28,7 +28,13 @@ from diacube.app.summary import (
     comparison_rows,
 )
 from diacube.frames import rotation_interpolator
-from diacube.metrics import attitude_error_n, average_nees_interval, nees, relative_attitude_error
+from diacube.metrics import (
+    attitude_error_n,
+    average_nees_interval,
+    ned_covariance_rad2,
+    nees,
+    relative_attitude_error,
+)
 from diacube.relative_rotations import RelativeRotations
 from diacube.results import MISALIGNMENT_INDEX, EstimationResult
 from diacube.streams import Log
@@ -149,7 +155,7 @@ def _ned_errors(result: EstimationResult, log: Log):
     e_full = attitude_error_n(result.R_nb_gyro[mask], R_true)
     k_mask, R_true_kf = at_kf
     R_kf = kf.R_nb[k_mask]
-    P_n = R_kf @ kf.P_att_rad2[k_mask] @ np.swapaxes(R_kf, 1, 2)
+    P_n = ned_covariance_rad2(R_kf, kf.P_att_rad2[k_mask])
     e_kf = attitude_error_n(R_kf, R_true_kf)
     return (result.t_gyro_s[mask], e_full), (kf.t_s[k_mask], e_kf, P_n)
 
