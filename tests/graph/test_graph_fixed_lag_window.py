@@ -1,46 +1,101 @@
-"""The fixed-lag window stays bounded: keyframes leave in groups, aged lag to 1.25 lag + 2 updates."""
+"""The fixed-lag window stays bounded: keyframes leave in groups, a lag to 1.25 lag + 2
+updates after their last use (their own time, or the newest camera measurement against them
+for a reference), and a long-lived camera reference no longer makes the window dense."""
+
+import time
 
 import numpy as np
 
+from diacube.estimator_base import REFERENCE_OUTSIDE_WINDOW
+from diacube.factors.keyframes import keyframe_index
 from diacube.graph import fixed_lag
 from diacube.graph.config import SmootherConfig
-from diacube.graph.run import run_fixed_lag
+from diacube.graph.run import run_batch, run_fixed_lag
 from diacube.sim.simulate import simulate_log
 from diacube.testing import truth_fed_rotations
 
 LAG_S = 10.0
 UPDATE_SPAN_S = 1.0
 """Keyframes of one update (10 at 0.1 s) share the stamp of its newest one."""
+STARE_DURATION_S = 70.0
+STARE_LAG_S = 20.0
+STARE_OVER_BATCH_MAX = 10.0
+"""Fixed-lag over batch wall time on a stare log whose references live 30 s, longer than the
+lag (before: 35 s of log past a 40 s lag took over 20x batch, growing without bound)."""
+
+
+def _recorded(monkeypatch):
+    records = {"window_keys": [], "leaving": [], "updates": []}
+    update = fixed_lag.FixedLagGraph.update
+
+    def recording_update(self, g, values, k, *rest):
+        before = set(self.alive)
+        result = update(self, g, values, k, *rest)
+        records["window_keys"].append(self.smoother.getLinearizationPoint().size())
+        records["leaving"].append((k, sorted(before - self.alive)))
+        records["updates"].append(k)
+        return result
+
+    monkeypatch.setattr(fixed_lag.FixedLagGraph, "update", recording_update)
+    return records
+
+
+def _last_use_s(t_kf: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """Time of each keyframe's last use: itself, or its newest camera measurement."""
+    last = t_kf.copy()
+    np.maximum.at(last, i, t_kf[j])
+    return last
 
 
 def test_window_is_bounded_and_keyframes_leave_in_groups(monkeypatch):
     log = simulate_log("survey", 60.0, 3, images=False, progress=False)
-    window_keys, ages, leaving_updates, n_keyframes = [], [], set(), []
-    update = fixed_lag.FixedLagGraph.update
-
-    def recording_update(self, g, values, k, *rest):
-        before = self.oldest
-        result = update(self, g, values, k, *rest)
-        window_keys.append(self.smoother.getLinearizationPoint().size())
-        for j in range(before, self.oldest):
-            ages.append(self.t[k] - self.t[j])
-        if self.oldest > before:
-            leaving_updates.add(k)
-        n_keyframes[:] = [self.problem.K]
-        return result
-
-    monkeypatch.setattr(fixed_lag.FixedLagGraph, "update", recording_update)
-    result = run_fixed_lag(log, truth_fed_rotations(log, 3), SmootherConfig(fixed_lag_s=LAG_S))
+    rec = _recorded(monkeypatch)
+    rot = truth_fed_rotations(log, 3)
+    result = run_fixed_lag(log, rot, SmootherConfig(fixed_lag_s=LAG_S))
+    t_kf = result.keyframes.t_s
+    i, j = keyframe_index(t_kf, rot.t_ref_s), keyframe_index(t_kf, rot.t_test_s)
+    last = _last_use_s(t_kf, i, j)
+    ages = [t_kf[k] - last[m] for k, gone in rec["leaving"] for m in gone]
     group_s = fixed_lag.LEAVE_GROUP_FRACTION * LAG_S
     assert min(ages) >= LAG_S
     assert max(ages) <= LAG_S + group_s + 2 * UPDATE_SPAN_S
     # one marginalisation per group, not per update
-    n_updates = len(window_keys)
-    assert len(leaving_updates) <= log.duration_s / group_s + 1 < n_updates / 2
-    kf_per_s = n_keyframes[0] / log.duration_s
+    n_updates = len(rec["updates"])
+    n_leaving = sum(1 for _, gone in rec["leaving"] if gone)
+    assert n_leaving <= log.duration_s / group_s + 1 < n_updates / 2
+    kf_per_s = len(t_kf) / log.duration_s
+    window = rec["window_keys"]
     bound = (LAG_S + group_s + UPDATE_SPAN_S) * kf_per_s + 10
-    assert max(window_keys) <= bound
-    half = window_keys[len(window_keys) // 2 :]
-    assert max(half) <= max(window_keys[: len(window_keys) // 2]) + 2 * UPDATE_SPAN_S * kf_per_s
+    assert max(window) <= bound
+    half = window[len(window) // 2 :]
+    assert max(half) <= max(window[: len(window) // 2]) + 2 * UPDATE_SPAN_S * kf_per_s
+    assert REFERENCE_OUTSIDE_WINDOW not in result.camera.rejected_by_reason
     assert np.isfinite(result.keyframes.P_att_rad2).all()
     assert np.isfinite(result.causal.P_att_rad2).all()
+
+
+def test_long_lived_reference_stays_and_the_cost_stays_bounded(monkeypatch):
+    """On stare one reference image serves 30 s of frames: the reference keyframe stays in
+    the window while measured against, the keyframes measured against it leave before it,
+    every keyframe leaves exactly once and the run costs a bounded multiple of batch."""
+    log = simulate_log("stare", STARE_DURATION_S, 1, images=False, progress=False)
+    rot = truth_fed_rotations(log, 1)
+    cfg = SmootherConfig(fixed_lag_s=STARE_LAG_S)
+    t0 = time.perf_counter()
+    run_batch(log, rot, cfg)
+    t_batch = time.perf_counter() - t0
+    rec = _recorded(monkeypatch)
+    t0 = time.perf_counter()
+    result = run_fixed_lag(log, rot, cfg)
+    t_fixed = time.perf_counter() - t0
+    t_kf = result.keyframes.t_s
+    i, j = keyframe_index(t_kf, rot.t_ref_s), keyframe_index(t_kf, rot.t_test_s)
+    assert np.ptp(t_kf[j] - t_kf[i]) > STARE_LAG_S, "references must outlive the lag"
+    left = [m for _, gone in rec["leaving"] for m in gone]
+    assert len(left) == len(set(left))
+    last = _last_use_s(t_kf, i, j)
+    ages = [t_kf[k] - last[m] for k, gone in rec["leaving"] for m in gone]
+    assert min(ages) >= STARE_LAG_S
+    assert REFERENCE_OUTSIDE_WINDOW not in result.camera.rejected_by_reason
+    assert t_fixed < STARE_OVER_BATCH_MAX * t_batch, f"{t_fixed:.1f} s vs batch {t_batch:.1f} s"
+    assert np.isfinite(result.keyframes.P_att_rad2).all()
