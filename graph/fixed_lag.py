@@ -32,8 +32,10 @@ import dataclasses
 import gtsam
 import numpy as np
 
+from diacube import so3
 from diacube.graph.isam import IncrementalGraph, linear_isam2_params
 from diacube.graph.keys import const_key, state_key
+from diacube.graph.layout import ATT, STATE_DIM
 from diacube.graph.problem import Problem
 from diacube.graph.solution import Solution, SolutionCollector
 
@@ -57,6 +59,8 @@ class FixedLagGraph(IncrementalGraph):
         self.newest = -1
         self._references: set[int] = set()  # references of this update's camera factors
         self._covariances: dict[int, np.ndarray] = {}
+        self._snapshot: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._sxx, self._scc = np.outer(self.sx, self.sx), np.outer(self.sc, self.sc)
 
     def add_camera(self, g, ms) -> None:
         cam = self.problem.camera
@@ -85,16 +89,32 @@ class FixedLagGraph(IncrementalGraph):
         self.alive.update(new)
         self.newest = k
         # The keys the smoother marginalises in this update (stamp < newest stamp - lag).
-        for j in sorted(j for j in self.alive if self.stamp[j] < stamp_now - self.lag):
-            self.freeze_blanket(j)
-            self.on_leave(j)
-            self.alive.discard(j)
+        leaving = np.array(sorted(j for j in self.alive if self.stamp[j] < stamp_now - self.lag))
+        if len(leaving):
+            for j in leaving:
+                self.freeze_blanket(int(j))
+            self.on_leave(leaving)
+            self.alive.difference_update(leaving.tolist())
         self._covariances.clear()
+        self._snapshot = None
         self.smoother.update(g, values, stamps, remove)
         return self.smoother.getISAM2Result()
 
     def estimate(self, key: int) -> np.ndarray:
         return self.smoother.calculateEstimateVector(key)
+
+    def current(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Current estimates (graph units) of every keyframe and constants block in the
+        window, read at once: ``(row of each block, z_c, row of each keyframe, z_x)``, rows
+        -1 outside; the same values as :meth:`estimate` (linearisation point plus delta)."""
+        if self._snapshot is None:
+            blocks, z_c, ks, z_x = self.estimates(full=False)
+            row_c = np.full(self.problem.n_blocks, -1)
+            row_x = np.full(self.problem.K, -1)
+            row_c[blocks] = np.arange(len(blocks))
+            row_x[ks] = np.arange(len(ks))
+            self._snapshot = row_c, z_c, row_x, z_x
+        return self._snapshot
 
     def available(self, k: int) -> bool:
         return k in self.alive or k > self.newest
@@ -114,6 +134,23 @@ class FixedLagGraph(IncrementalGraph):
     def full_estimate(self) -> gtsam.Values:
         return self.smoother.calculateEstimate()
 
+    def read(self, ks: np.ndarray, out: SolutionCollector, with_cov: bool = True) -> None:
+        """Put the current estimates (SI) and, ``with_cov``, marginal covariances of
+        keyframes ``ks`` into ``out`` (zeros without)."""
+        pb = self.problem
+        row_c, z_c, row_x, z_x = self.current()
+        blocks = pb.block[ks]
+        x = z_x[row_x[ks]] * self.sx
+        c = z_c[row_c[blocks]] * self.sc
+        R = self.R_nom[ks] @ so3.exp(x[:, ATT])
+        ck = [const_key(int(j)) for j in blocks]
+        n, n_c = len(ks), pb.layout.dim
+        P, P_c = np.zeros((n, STATE_DIM, STATE_DIM)), np.zeros((n, n_c, n_c))
+        if with_cov:
+            P = np.array([self.covariance(state_key(int(k))) for k in ks]) * self._sxx
+            P_c = np.array([self.covariance(key) for key in ck]) * self._scc
+        out.put(ks, R, x, P, c, P_c)
+
 
 def solve_fixed_lag(problem: Problem) -> Solution:
     """Run the fixed-lag smoother over the log (causal solution in ``Solution.causal``)."""
@@ -121,22 +158,9 @@ def solve_fixed_lag(problem: Problem) -> Solution:
     final = SolutionCollector(K, n_c)
     causal = SolutionCollector(K, n_c)
     want_cov = problem.config.causal_covariances
-
-    def read(k, out, with_cov=True):
-        R, x = graph.state(k)
-        c = graph.constants(k)
-        sx, sc = graph.sx, graph.sc
-        if with_cov:
-            P = graph.covariance(state_key(k)) * np.outer(sx, sx)
-            Pc = graph.covariance(const_key(int(problem.block[k]))) * np.outer(sc, sc)
-        else:
-            P, Pc = np.zeros((6, 6)), np.zeros((n_c, n_c))
-        out.put(k, R, x, P, c, Pc)
-
-    graph = FixedLagGraph(problem, lambda k: read(k, final))
-    graph.run(lambda k: read(k, causal, want_cov))
-    for k in sorted(graph.alive):
-        read(k, final)
+    graph = FixedLagGraph(problem, lambda ks: graph.read(ks, final))
+    graph.run(lambda ks: graph.read(ks, causal, want_cov))
+    graph.read(np.array(sorted(graph.alive)), final)
     return dataclasses.replace(
         final.solution(graph.weights),
         causal=causal.solution(graph.weights),

@@ -313,7 +313,7 @@ class IncrementalGraph(ABC):
         Returns:
             The preintegration and the points it was done at, (n, 9) and (n, 3).
         """
-        pb, lay = self.problem, self.problem.layout
+        lay = self.problem.layout
         act = lay.p_active
         near_p = np.abs(self.pre_p[ks][:, act] - p[act]) / self.sc[act] <= REPREINTEGRATE_SIGMA
         near_b = np.abs(self.pre_b[ks] - b) / self.sx[DRIFT] <= REPREINTEGRATE_SIGMA
@@ -321,13 +321,21 @@ class IncrementalGraph(ABC):
         idx = np.flatnonzero(stale)
         for sub in np.split(idx, np.flatnonzero(np.diff(idx) != 1) + 1) if len(idx) else []:
             k0, k1 = int(ks[sub[0]]), int(ks[sub[-1]]) + 1
-            fresh = pb.preintegrate(k0, k1, p, b[sub])
-            for name, store in self.pre_store.items():
-                store[k0:k1] = getattr(fresh, name)
-            self.pre_p[k0:k1] = p
-            self.pre_b[k0:k1] = b[sub]
+            self.preintegrate_and_store(k0, k1, p, b[sub])
         pre = Preintegrated(**{name: store[ks] for name, store in self.pre_store.items()})
         return pre, self.pre_p[ks], self.pre_b[ks]
+
+    def preintegrate_and_store(
+        self, k0: int, k1: int, p: np.ndarray, b: np.ndarray
+    ) -> Preintegrated:
+        """Preintegrate intervals ``k0..k1-1`` at ``p`` (9,), ``b`` (n, 3) and keep the
+        result for :meth:`preintegration`."""
+        fresh = self.problem.preintegrate(k0, k1, p, b)
+        for name, store in self.pre_store.items():
+            store[k0:k1] = getattr(fresh, name)
+        self.pre_p[k0:k1] = p
+        self.pre_b[k0:k1] = b
+        return fresh
 
     def add_camera_at_theta(self, g, ms: np.ndarray) -> None:
         """Camera factors of measurements ``ms`` at the linearisation points of their keys,
@@ -353,8 +361,9 @@ class IncrementalGraph(ABC):
                 }
                 self.add(g, f, points, ("camera", int(m)))
 
-    def run(self, on_keyframe=None) -> None:
-        """Add the keyframes in batches of ``isam2_update_keyframes``; ``on_keyframe(k)`` after.
+    def run(self, on_update=None) -> None:
+        """Add the keyframes in batches of ``isam2_update_keyframes``; after each update
+        ``on_update(ks)`` with the keyframes it added (an index array).
 
         Each batch first relinearises what moved (:meth:`relinearize`); its keyframes are
         then linearised at the point of its first keyframe, the new attitudes predicted
@@ -374,8 +383,8 @@ class IncrementalGraph(ABC):
         self.add(g, f_c, {const_key(0): self.theta_c[0]})
         self.add_prior(g)
         self.commit(self.update(g, values, 0, []))
-        if on_keyframe:
-            on_keyframe(0)
+        if on_update:
+            on_update(np.arange(1))
         m_next = 0
         for k0 in range(0, K - 1, chunk):
             k1 = min(k0 + chunk, K - 1)
@@ -387,7 +396,7 @@ class IncrementalGraph(ABC):
             z_c = self.theta_c[block[k0]]
             c = z_c * sc
             b_0 = np.repeat(x_0[None, DRIFT], n, axis=0)
-            pre = pb.preintegrate(k0, k1, lay.p_of(c), b_0)
+            pre = self.preintegrate_and_store(k0, k1, lay.p_of(c), b_0)
             E_t = np.swapaxes(pb.earth_rotation(pre.dT), 1, 2)
             R = R_0
             values = gtsam.Values()
@@ -417,9 +426,8 @@ class IncrementalGraph(ABC):
                 self.add_camera(g, np.arange(m_next, m_end))
                 m_next = m_end
             self.commit(self.update(g, values, k1, remove))
-            if on_keyframe:
-                for k in range(k0 + 1, k1 + 1):
-                    on_keyframe(k)
+            if on_update:
+                on_update(np.arange(k0 + 1, k1 + 1))
         for _ in range(pb.config.batch_max_iterations):
             g = gtsam.NonlinearFactorGraph()
             remove = self.relinearize(g, full=True)
@@ -490,15 +498,16 @@ def solve_isam2(problem: Problem) -> Solution:
     causal = SolutionCollector(K, n_c)
     want_cov = problem.config.causal_covariances
 
-    def on_keyframe(k):
-        R, x = graph.state(k)
-        c = graph.constants(k)
-        ck = const_key(int(problem.block[k]))
-        P = graph.covariance(state_key(k)) * np.outer(sx, sx) if want_cov else np.zeros((6, 6))
-        Pc = graph.covariance(ck) * np.outer(sc, sc) if want_cov else np.zeros((n_c, n_c))
-        causal.put(k, R, x, P, c, Pc)
+    def on_update(ks):
+        for k in map(int, ks):
+            R, x = graph.state(k)
+            c = graph.constants(k)
+            ck = const_key(int(problem.block[k]))
+            P = graph.covariance(state_key(k)) * np.outer(sx, sx) if want_cov else np.zeros((6, 6))
+            Pc = graph.covariance(ck) * np.outer(sc, sc) if want_cov else np.zeros((n_c, n_c))
+            causal.put(k, R, x, P, c, Pc)
 
-    graph.run(on_keyframe)
+    graph.run(on_update)
     best = graph.isam.calculateBestEstimate()
     final = SolutionCollector(K, n_c)
     P_c = {}
