@@ -90,25 +90,20 @@ def preintegrate(
         arw_radprs: primary angle random walk, rad/sqrt(s).
         axis_b: secondary axis a_b (for the delta cross-covariance), (3,).
     """
-    n, L = dt_s.shape
     w = omega_meas_b @ correction_matrix(p).T - b_g[:, None, :]
-    phi = w * dt_s[..., None]
-    E, Jr = so3.exp_and_right_jacobian(phi)
-    G = rate_jacobian(omega_meas_b)
-    dR = np.repeat(np.eye(3)[None], n, axis=0)
-    J_b = np.zeros((n, 3, 3))
-    J_p = np.zeros((n, 3, N_PRIMARY_PARAMS))
-    cov = np.zeros((n, 3, 3))
-    cross = np.zeros((n, 3))
+    dt = dt_s[..., None, None]
+    E, Jr = so3.exp_and_right_jacobian(w * dt_s[..., None])
+    # The recursions unrolled: with the prefix products P_i = E_1 ... E_i, each
+    # J <- E_i^T J + A_i sums to J = P_L^T sum_i P_i A_i (and Sigma likewise on both sides).
+    P = np.swapaxes(so3.cumulative_products(np.swapaxes(E, 0, 1)), 0, 1)
+    dR = P[:, -1]
+    dRt = np.swapaxes(dR, 1, 2)
     q = arw_radprs**2
-    for i in range(L):
-        Et = np.swapaxes(E[:, i], 1, 2)
-        dt = dt_s[:, i, None, None]
-        J_b = Et @ J_b - Jr[:, i] * dt
-        J_p = Et @ J_p + (Jr[:, i] @ G[:, i]) * dt
-        cov = Et @ cov @ E[:, i] + (Jr[:, i] @ np.swapaxes(Jr[:, i], 1, 2)) * (q * dt)
-        cross = np.einsum("nij,nj->ni", Et, cross) + (Jr[:, i] @ axis_b) * (q * dt_s[:, i, None])
-        dR = dR @ E[:, i]
+    PJr = P @ Jr
+    J_b = dRt @ np.sum(PJr * -dt, axis=1)
+    J_p = dRt @ np.sum(PJr @ rate_jacobian(omega_meas_b) * dt, axis=1)
+    cov = dRt @ np.sum(PJr @ np.swapaxes(PJr, 2, 3) * (q * dt), axis=1) @ dR
+    cross = np.einsum("nij,nj->ni", dRt, np.sum(PJr @ axis_b * (q * dt_s[..., None]), axis=1))
     return Preintegrated(dR, J_b, J_p, cov, cross, dt_s.sum(axis=1))
 
 

@@ -11,7 +11,7 @@ the marginal would join every keyframe measured against it into one dense clique
 40 s lag: 3 s of solve at 35 s of log, over 100 s at 45 s); kept, the keyframes measured
 against it leave before it and their marginal lies on the reference, the first keyframe
 after them and the constants. So keyframes do not leave in index order: the window is the
-set :attr:`FixedLagGraph.alive`. The constants' timestamp is re-sent with every update
+boolean mask :attr:`FixedLagGraph.in_window`. The constants' timestamp is re-sent with every update
 (otherwise they would be marginalised once out of the lag) and ``findUnusedFactorSlots`` is
 on (docs/design.md §5 pitfalls). A keyframe's reported estimate is the one it had when it
 left the window (lag-smoothed); camera measurements whose reference keyframe already left
@@ -51,7 +51,8 @@ class FixedLagGraph(IncrementalGraph):
         params = linear_isam2_params(find_unused_factor_slots=True)
         self.lag = problem.config.fixed_lag_s
         self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag, params)
-        self.alive: set[int] = set()  # keyframes whose state is in the window
+        self.in_window = np.zeros(problem.K, dtype=bool)  # keyframes whose state is in the window
+        self.first = 0  # no keyframe before this one is in the window
         self.on_leave = on_leave
         self.t = problem.intervals.t_kf_s
         self.group_s = LEAVE_GROUP_FRACTION * self.lag
@@ -59,6 +60,7 @@ class FixedLagGraph(IncrementalGraph):
         self.newest = -1
         self._references: set[int] = set()  # references of this update's camera factors
         self._covariances: dict[int, np.ndarray] = {}
+        self._partial: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         self._snapshot: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         self._sxx, self._scc = np.outer(self.sx, self.sx), np.outer(self.sc, self.sc)
 
@@ -86,27 +88,39 @@ class FixedLagGraph(IncrementalGraph):
                 stamps.insert((ck, stamp_now))
         new = range(self.newest + 1, k + 1)  # the keyframes of this update
         self.stamp[new.start : new.stop] = stamp_now
-        self.alive.update(new)
+        self.in_window[new.start : new.stop] = True
         self.newest = k
         # The keys the smoother marginalises in this update (stamp < newest stamp - lag).
-        leaving = np.array(sorted(j for j in self.alive if self.stamp[j] < stamp_now - self.lag))
+        span = slice(self.first, k + 1)
+        old = self.in_window[span] & (self.stamp[span] < stamp_now - self.lag)
+        leaving = self.first + np.flatnonzero(old)
         if len(leaving):
             for j in leaving:
                 self.freeze_blanket(int(j))
             self.on_leave(leaving)
-            self.alive.difference_update(leaving.tolist())
+            self.in_window[leaving] = False
+            self.first += int(np.argmax(self.in_window[span]))
         self._covariances.clear()
-        self._snapshot = None
+        self._snapshot = self._partial = None
         self.smoother.update(g, values, stamps, remove)
         return self.smoother.getISAM2Result()
 
     def estimate(self, key: int) -> np.ndarray:
         return self.smoother.calculateEstimateVector(key)
 
+    def estimates(self, full: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """As :meth:`IncrementalGraph.estimates`; the partial (wildfire) ones are read once
+        between two updates (their back-substitution is the cost)."""
+        if full:
+            return super().estimates(full)
+        if self._partial is None:
+            self._partial = super().estimates(full)
+        return self._partial
+
     def current(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Current estimates (graph units) of every keyframe and constants block in the
-        window, read at once: ``(row of each block, z_c, row of each keyframe, z_x)``, rows
-        -1 outside; the same values as :meth:`estimate` (linearisation point plus delta)."""
+        window: ``(row of each block, z_c, row of each keyframe, z_x)``, rows -1 outside;
+        the same values as :meth:`estimate` (linearisation point plus delta)."""
         if self._snapshot is None:
             blocks, z_c, ks, z_x = self.estimates(full=False)
             row_c = np.full(self.problem.n_blocks, -1)
@@ -117,7 +131,7 @@ class FixedLagGraph(IncrementalGraph):
         return self._snapshot
 
     def available(self, k: int) -> bool:
-        return k in self.alive or k > self.newest
+        return k > self.newest or bool(self.in_window[k])
 
     def covariance(self, key: int) -> np.ndarray:
         P = self._covariances.get(key)
@@ -160,7 +174,7 @@ def solve_fixed_lag(problem: Problem) -> Solution:
     want_cov = problem.config.causal_covariances
     graph = FixedLagGraph(problem, lambda ks: graph.read(ks, final))
     graph.run(lambda ks: graph.read(ks, causal, want_cov))
-    graph.read(np.array(sorted(graph.alive)), final)
+    graph.read(np.flatnonzero(graph.in_window), final)
     return dataclasses.replace(
         final.solution(graph.weights),
         causal=causal.solution(graph.weights),

@@ -29,10 +29,10 @@ def _recorded(monkeypatch):
     update = fixed_lag.FixedLagGraph.update
 
     def recording_update(self, g, values, k, *rest):
-        before = set(self.alive)
+        before = self.in_window.copy()
         result = update(self, g, values, k, *rest)
         records["window_keys"].append(self.smoother.getLinearizationPoint().size())
-        records["leaving"].append((k, sorted(before - self.alive)))
+        records["leaving"].append((k, np.flatnonzero(before & ~self.in_window).tolist()))
         records["updates"].append(k)
         return result
 
