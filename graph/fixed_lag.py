@@ -69,8 +69,25 @@ class FixedLagGraph(IncrementalGraph):
         self._references.update(int(i) for i in cam.i[ms] if self.available(int(i)))
         super().add_camera(g, ms)
 
+    def stamp_at(self, k: int) -> float:
+        """The smoother stamp of an update whose newest keyframe is ``k``."""
+        return float(np.floor(self.t[k] / self.group_s) * self.group_s)
+
+    def leaving(self, stamp_now: float) -> np.ndarray:
+        """Keyframes in the window whose stamp is older than ``stamp_now - lag``."""
+        span = slice(self.first, self.newest + 1)
+        old = self.in_window[span] & (self.stamp[span] < stamp_now - self.lag)
+        return self.first + np.flatnonzero(old)
+
+    def before_update(self, k0: int, k1: int) -> None:
+        """Before keyframes leave, converge the window (:meth:`IncrementalGraph.converge`):
+        their marginal is then taken at the relinearised point, not at the point their
+        factors were first linearised at (from a 10 deg initial-attitude prior, far away)."""
+        if len(self.leaving(self.stamp_at(k1))):
+            self.converge(k0)
+
     def update(self, g, values, k, remove):
-        stamp_now = np.floor(self.t[k] / self.group_s) * self.group_s
+        stamp_now = self.stamp_at(k)
         stamps = gtsam.FixedLagSmootherKeyTimestampMap()
         for key in values.keys():  # noqa: SIM118 (gtsam.Values)
             stamps.insert((key, stamp_now))
@@ -91,15 +108,13 @@ class FixedLagGraph(IncrementalGraph):
         self.in_window[new.start : new.stop] = True
         self.newest = k
         # The keys the smoother marginalises in this update (stamp < newest stamp - lag).
-        span = slice(self.first, k + 1)
-        old = self.in_window[span] & (self.stamp[span] < stamp_now - self.lag)
-        leaving = self.first + np.flatnonzero(old)
+        leaving = self.leaving(stamp_now)
         if len(leaving):
             for j in leaving:
                 self.freeze_blanket(int(j))
             self.on_leave(leaving)
             self.in_window[leaving] = False
-            self.first += int(np.argmax(self.in_window[span]))
+            self.first += int(np.argmax(self.in_window[self.first : k + 1]))
         self._covariances.clear()
         self._snapshot = self._partial = None
         self.smoother.update(g, values, stamps, remove)
@@ -107,6 +122,24 @@ class FixedLagGraph(IncrementalGraph):
 
     def estimate(self, key: int) -> np.ndarray:
         return self.smoother.calculateEstimateVector(key)
+
+    def camera_weights(self, ms: np.ndarray) -> np.ndarray:
+        """Robust weights at the current estimate (keyframes not in the graph yet: at their
+        linearisation point). Weighed at the linearisation point instead, as iSAM2 does, the
+        weights of the factors that are marginalised stay there for good, and the keys of
+        marginalised keyframes keep their linearisation point, frozen: from a 10 deg
+        initial-attitude prior, valid measurements became outliers (120 s survey: 212 of
+        1200 down-weighted, to 0.005, against 39 by batch, and 0.8 sigma from batch at the end)."""
+        pb = self.problem
+        row_c, z_c, row_x, z_x = self.current()
+
+        def now(k):
+            z = np.where((row_x[k] >= 0)[:, None], z_x[row_x[k]], self.theta_x[k]) * self.sx
+            return self.R_nom[k] @ so3.exp(z[:, ATT])
+
+        blocks = pb.block[pb.camera.j[ms]]
+        z = np.where((row_c[blocks] >= 0)[:, None], z_c[row_c[blocks]], self.theta_c[blocks])
+        return pb.camera_weights(ms, now(pb.camera.i[ms]), now(pb.camera.j[ms]), z * self.sc)
 
     def estimates(self, full: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """As :meth:`IncrementalGraph.estimates`; the partial (wildfire) ones are read once

@@ -102,6 +102,15 @@ class IncrementalGraph(ABC):
         removing the factors at graph indices ``remove``; the result of that update."""
 
     @abstractmethod
+    def before_update(self, k0: int, k1: int) -> None:
+        """Called before the update adding keyframes ``k0 + 1 .. k1`` is built."""
+
+    @abstractmethod
+    def camera_weights(self, ms: np.ndarray) -> np.ndarray | None:
+        """Robust weights of camera measurements ``ms``, or None to weigh them at their
+        linearisation point."""
+
+    @abstractmethod
     def estimate(self, key: int) -> np.ndarray:
         """Current estimate of variable ``key``, graph units."""
 
@@ -349,7 +358,14 @@ class IncrementalGraph(ABC):
             R_j, _, Jr_j = self.lin_state(cam.j[sel])
             blocks = pb.block[cam.j[sel]]
             factors, w = pb.camera_factors(
-                sel, R_i, R_j, self.theta_c[blocks] * self.sc, Jr_i, Jr_j, robust=robust
+                sel,
+                R_i,
+                R_j,
+                self.theta_c[blocks] * self.sc,
+                Jr_i,
+                Jr_j,
+                robust=robust,
+                weights=self.camera_weights(sel) if robust else None,
             )
             self.weights[sel] = w
             for f, m, jb in zip(factors, sel, blocks, strict=True):
@@ -390,6 +406,7 @@ class IncrementalGraph(ABC):
             k1 = min(k0 + chunk, K - 1)
             ks = np.arange(k0, k1)
             n = len(ks)
+            self.before_update(k0, k1)
             g = gtsam.NonlinearFactorGraph()
             remove = self.relinearize(g)
             R_0, x_0, _ = self.lin_state(k0)
@@ -428,12 +445,18 @@ class IncrementalGraph(ABC):
             self.commit(self.update(g, values, k1, remove))
             if on_update:
                 on_update(np.arange(k0 + 1, k1 + 1))
-        for _ in range(pb.config.batch_max_iterations):
+        self.converge(K - 1)
+
+    def converge(self, k: int) -> None:
+        """Relinearise with the full estimate (threshold :data:`FINAL_RELINEARIZE_THRESHOLD`)
+        and update until nothing moves, at most ``batch_max_iterations`` passes; ``k`` is the
+        newest keyframe in the graph."""
+        for _ in range(self.problem.config.batch_max_iterations):
             g = gtsam.NonlinearFactorGraph()
             remove = self.relinearize(g, full=True)
             if not remove:
                 break
-            self.commit(self.update(g, gtsam.Values(), K - 1, remove))
+            self.commit(self.update(g, gtsam.Values(), k, remove))
 
     def add_camera(self, g, ms) -> None:
         """New camera factors (test keyframes in this batch) whose reference is still in the
@@ -470,6 +493,12 @@ class Isam2Graph(IncrementalGraph):
 
     def update(self, g, values, k, remove):
         return self.isam.update(g, values, remove)
+
+    def before_update(self, k0: int, k1: int) -> None:
+        """iSAM2 keeps every keyframe: nothing to prepare (its final passes converge them)."""
+
+    def camera_weights(self, ms: np.ndarray) -> None:
+        """Weighed at the linearisation point (the final passes reweigh at the solution)."""
 
     def estimate(self, key: int) -> np.ndarray:
         return self.isam.calculateEstimateVector(key)

@@ -281,13 +281,42 @@ class Problem:
         Jr_i: np.ndarray,
         Jr_j: np.ndarray,
         robust: bool = True,
+        weights: np.ndarray | None = None,
     ) -> tuple[list[gtsam.JacobianFactor], np.ndarray]:
         """Epsilon factors of measurements ``ms`` on (x_i, x_j, c), IRLS-weighted at this point
-        (unit weights when ``robust`` is false).
+        (unit weights when ``robust`` is false; ``weights`` (n,) when given, e.g. the ones of
+        :meth:`camera_weights` at another point).
 
         Returns:
             The factors and the robust weights (n,).
         """
+        rows = self._camera_rows(ms, R_i, R_j, c)
+        cfg = self.config
+
+        def weigh(e: np.ndarray) -> np.ndarray:
+            if weights is not None:
+                return weights
+            if not robust:
+                return np.ones_like(e)
+            return robust_weights(e, cfg.robust_loss, cfg.robust_threshold)
+
+        cam = self.camera
+        keys = [_keys(cam.i[ms]), _keys(cam.j[ms]), self.const_keys(cam.j[ms])]
+        blocks = self.state_blocks(rows, Jr_i, Jr_j)
+        factors, e = self._factors(keys, rows, blocks, self._scales_abc, weights=weigh)
+        return factors, weigh(e)
+
+    def camera_weights(
+        self, ms: np.ndarray, R_i: np.ndarray, R_j: np.ndarray, c: np.ndarray
+    ) -> np.ndarray:
+        """Robust weights (n,) of measurements ``ms`` at (R_i, R_j, c): the loss of their
+        whitened residual norms."""
+        rows = self._camera_rows(ms, R_i, R_j, c)
+        _, _, e = whiten([], rows.residual, rows.cov)
+        return robust_weights(e, self.config.robust_loss, self.config.robust_threshold)
+
+    def _camera_rows(self, ms: np.ndarray, R_i: np.ndarray, R_j: np.ndarray, c: np.ndarray) -> Rows:
+        """Epsilon rows of measurements ``ms`` at (R_i, R_j, c), in the order of ``ms``."""
         lay, cam, n = self.layout, self.camera, len(ms)
         f_e = c[:, lay.f_e] if lay.focal else np.zeros(n)
         shift = self._latency(ms, c) if lay.time_offset else None
@@ -300,18 +329,7 @@ class Problem:
             else:
                 parts.append(shifted_epsilon_rows(R_i[g], R_j[g], *(a[g] for a in shift), *meas))
             order.append(g)
-        rows = concatenate(parts).take(np.argsort(np.concatenate(order)))
-        cfg = self.config
-
-        def weigh(e: np.ndarray) -> np.ndarray:
-            if not robust:
-                return np.ones_like(e)
-            return robust_weights(e, cfg.robust_loss, cfg.robust_threshold)
-
-        keys = [_keys(cam.i[ms]), _keys(cam.j[ms]), self.const_keys(cam.j[ms])]
-        blocks = self.state_blocks(rows, Jr_i, Jr_j)
-        factors, e = self._factors(keys, rows, blocks, self._scales_abc, weights=weigh)
-        return factors, weigh(e)
+        return concatenate(parts).take(np.argsort(np.concatenate(order)))
 
     def _latency(self, ms: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, ...]:
         """``(phi_i, phi_j, omega_i, omega_j)`` of measurements ``ms`` at their linearisation

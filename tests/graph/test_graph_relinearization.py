@@ -69,17 +69,17 @@ def test_isam2_ends_at_the_batch_solution(case):
 def test_fixed_lag_keeps_the_earth_axis_at_its_prior_and_ends_near_batch(case):
     """The fixed-lag smoother marginalises its past at the linearisation point of that
     moment (the keys next to the marginal keep it): its sigma about the Earth's axis stays
-    the batch one; its end agrees with batch within 0.2 sigma from the 1 deg prior (from
-    the 10 deg prior the marginalised first seconds were linearised far from the answer)."""
-    unknown, log, rot, ref = case
+    the batch one; its end agrees with batch within 0.2 sigma, also from the 10 deg prior
+    (before leaving, keyframes are relinearised at the final threshold and camera factors
+    on frozen keys weighed at the estimate: before, 1.4 sigma at 120 s)."""
+    _, log, rot, ref = case
     kf = run_fixed_lag(log, rot, SmootherConfig(fixed_lag_s=20.0)).keyframes
     lat = log.sensors.latitude_deg * DEG
     sigma = earth_axis_sigma_rad(kf.R_nb[-1], kf.P_att_rad2[-1], lat)
     sigma_ref = earth_axis_sigma_rad(ref.R_nb[-1], ref.P_att_rad2[-1], lat)
     assert sigma == pytest.approx(sigma_ref, rel=EARTH_AXIS_SIGMA_REL_TOL)
-    if not unknown:
-        for name, d in _differences_in_batch_sigmas(kf, ref).items():
-            assert np.all(np.abs(d) < AGREE_SIGMA), f"fixed-lag - batch, {name}: {d} sigma"
+    for name, d in _differences_in_batch_sigmas(kf, ref).items():
+        assert np.all(np.abs(d) < AGREE_SIGMA), f"fixed-lag - batch, {name}: {d} sigma"
 
 
 EARTH_AXIS_GROWTH_REL_TOL = 2e-3
