@@ -36,12 +36,13 @@ from diacube.graph.layout import ATT, DRIFT, STATE_DIM
 from diacube.graph.problem import Problem
 from diacube.graph.solution import Solution, SolutionCollector
 
-FINAL_RELINEARIZE_THRESHOLD = 0.03
+FINAL_RELINEARIZE_THRESHOLD = 0.01
 """Threshold of the final relinearisation passes, prior sigmas: the run's threshold keeps
 the per-update cost low; the end of the log is where the smoothed estimate must match the
 batch solution (with a 1 deg attitude prior, 120 s survey: the run's 0.3 alone left the
 scale factors 0.25 sigma from batch, 0.03 leaves 0.07 sigma in two passes, 0.01 0.003 sigma
-in six)."""
+in six; with the 10 deg prior on 60 s survey, 0.03 left f_e 0.26 batch sigma from batch,
+whose f_e sigma is 1.2 % of its prior, 0.01 leaves 0.08)."""
 
 
 def linear_isam2_params(find_unused_factor_slots: bool) -> gtsam.ISAM2Params:
