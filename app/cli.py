@@ -194,6 +194,13 @@ def bench(
         ),
     ] = None,
     trials: Annotated[int, typer.Option("--trials", help="Seeds per case (--suite).")] = 3,
+    cases: Annotated[
+        str | None,
+        typer.Option(
+            "--cases",
+            help="Only the suite's cases whose name contains one of these (comma-separated).",
+        ),
+    ] = None,
     jobs: Annotated[
         int | None, typer.Option("--jobs", help="Local worker processes (--suite, default 2).")
     ] = None,
@@ -212,8 +219,10 @@ def bench(
     from diacube.errors import ConfigError
 
     _set_quiet(quiet)
+    if cases is not None and suite is None:
+        raise ConfigError("only with --suite", field="--cases")
     if suite is not None:
-        _bench_suite(suite, trials, jobs, scheduler, output, quick, only)
+        _bench_suite(suite, trials, cases, jobs, scheduler, output, quick, only)
         return
     output = Path("results.json") if output is None else output
     _writable(output, "--output")
@@ -235,10 +244,10 @@ def bench(
         raise typer.Exit(1)
 
 
-def _bench_suite(suite, trials, jobs, scheduler, output, quick, only) -> None:
+def _bench_suite(suite, trials, cases, jobs, scheduler, output, quick, only) -> None:
     """``diacube bench --suite``: run the suite, write DIR, print the summary's path and
     counts; exit 1 when a trial failed."""
-    from diacube.benchmarks.suite import get_suite
+    from diacube.benchmarks.suite import get_suite, select_cases
     from diacube.errors import ConfigError
 
     if quick or only:
@@ -253,10 +262,10 @@ def _bench_suite(suite, trials, jobs, scheduler, output, quick, only) -> None:
         raise ConfigError(f"must be >= 1, got {jobs}", field="--jobs")
     if trials < 1:
         raise ConfigError(f"must be >= 1, got {trials}", field="--trials")
-    cases = get_suite(suite)
+    selected = select_cases(get_suite(suite), cases)
     from diacube.benchmarks.suite_report import SUMMARY_MD, run_suite
 
-    run = run_suite(suite, cases, trials, output, jobs=jobs, scheduler=scheduler)
+    run = run_suite(suite, selected, trials, output, jobs=jobs, scheduler=scheduler)
     meta = run.meta
     print(
         f"suite {suite}: {meta['n_trials']} trials ({meta['n_failed']} failed) in "

@@ -175,6 +175,19 @@ def get_suite(name: str) -> tuple[Case, ...]:
     return SUITES[name]
 
 
+def select_cases(cases: Sequence[Case], patterns: str | None) -> tuple[Case, ...]:
+    """The cases whose name contains one of the comma-separated ``patterns`` (all when
+    None); ConfigError naming the case names when a pattern matches none."""
+    if patterns is None:
+        return tuple(cases)
+    wanted = [p.strip() for p in patterns.split(",") if p.strip()]
+    for p in wanted:
+        if not any(p in case.name for case in cases):
+            names = ", ".join(case.name for case in cases)
+            raise ConfigError(f"{p!r} matches no case (cases: {names})", field="--cases")
+    return tuple(case for case in cases if any(p in case.name for p in wanted))
+
+
 def trials_of(cases: Sequence[Case], n_trials: int) -> list[tuple[Case, int]]:
     """Every (case, seed) of a suite run: seeds ``0 .. min(n_trials, max_trials) - 1``."""
     if n_trials < 1:

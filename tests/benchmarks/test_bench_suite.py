@@ -12,7 +12,9 @@ from diacube.benchmarks.suite import (
     Case,
     EstimatorTimeout,
     aggregate,
+    get_suite,
     run_trial,
+    select_cases,
     time_limit,
 )
 from diacube.benchmarks.suite_report import (
@@ -136,6 +138,11 @@ def test_an_estimator_past_its_time_limit_is_stopped():
         ),
         (["--suite", "quick", "--quick", "-o", "{out}"], "error: --quick: not with --suite"),
         (["--suite", "quick"], "error: --output: an output folder is required with --suite"),
+        (["--cases", "stare", "-o", "{out}"], "error: --cases: only with --suite"),
+        (
+            ["--suite", "quick", "--cases", "stare,nope", "-o", "{out}"],
+            "error: --cases: 'nope' matches no case (cases: survey-120s-truth-fed-speed,",
+        ),
     ],
 )
 def test_bench_suite_bad_options_exit_2_and_write_nothing(tmp_path, capsys, args, message):
@@ -146,3 +153,14 @@ def test_bench_suite_bad_options_exit_2_and_write_nothing(tmp_path, capsys, args
     assert err.startswith(message), err
     assert "\n" not in err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_cases_select_the_suite_cases_by_name():
+    cases = get_suite("full")
+    picked = select_cases(cases, "survey-10min,stare-60min-truth")
+    assert [c.name for c in picked] == [
+        "survey-10min-frontend-speed",
+        "stare-60min-truth-fed",
+        "survey-10min-truth-fed-speed",
+    ]
+    assert select_cases(cases, None) == cases
