@@ -139,6 +139,7 @@ class Case:
 
 _HOUR_S = 3600.0
 _TEN_MIN_S = 600.0
+SCENARIOS = ("survey", "stare", "vehicle", "degraded")
 SUITES: dict[str, tuple[Case, ...]] = {
     "quick": (
         Case("survey", 120.0, speed=True),
@@ -147,23 +148,24 @@ SUITES: dict[str, tuple[Case, ...]] = {
         Case("survey", 30.0, camera="frontend", speed=True),
     ),
     "full": (
-        *(
-            Case(s, _TEN_MIN_S, camera="frontend", speed=s == "survey")
-            for s in ("survey", "stare", "vehicle", "degraded")
-        ),
-        *(Case(s, _HOUR_S) for s in ("survey", "stare", "vehicle", "degraded")),
-        *(
-            Case(s, _HOUR_S, camera="frontend", max_trials=3, speed=s == "survey")
-            for s in ("survey", "stare", "vehicle", "degraded")
-        ),
-        *(Case("survey", m * 60.0, max_trials=1, speed=True) for m in (10, 20, 40, 60)),
+        *(Case(s, _TEN_MIN_S, camera="frontend", speed=s == "survey") for s in SCENARIOS),
+        *(Case(s, _HOUR_S, speed=s == "survey") for s in SCENARIOS),
+        Case("survey", _HOUR_S, camera="frontend", max_trials=3, speed=True),
+        *(Case("survey", m * 60.0, max_trials=1, speed=True) for m in (10, 20, 40)),
+    ),
+    "acceptance": (
+        *(Case(s, _TEN_MIN_S, camera="frontend") for s in SCENARIOS),
+        *(Case(s, _HOUR_S) for s in SCENARIOS),
+        *(Case(s, _HOUR_S, camera="frontend", max_trials=3) for s in SCENARIOS),
     ),
 }
-"""``quick``: short logs, under 10 min on 2 cores with 3 trials (stare at 40 s: past the
-fixed-lag window the fixed-lag smoother slows by orders of magnitude on stare and vehicle,
-docs/benchmarks.md). ``full``: every scenario at 10 min (rendered images through the
-frontend) and at 60 min (truth-fed camera, plus 3 seeds through the frontend), and the cost
-against the log length (survey, 10-60 min, speed rows)."""
+"""``quick``: short logs, under 10 min on 2 cores with 3 trials. ``full``: every scenario at
+10 min (rendered images through the frontend) and at 60 min (truth-fed camera), the 1-hour
+case through the frontend (at most 3 seeds) with the per-stage times against the read and
+decode floor, and the cost against the log length (survey truth-fed at 10, 20, 40 and 60
+min, speed rows). ``acceptance``: the estimator acceptance runs (docs/benchmarks.md): every
+scenario at 10 min through the frontend and at 60 min truth-fed (run with ``--trials 12``
+or more), and at 60 min through the frontend (at most 3 seeds)."""
 
 
 def get_suite(name: str) -> tuple[Case, ...]:
