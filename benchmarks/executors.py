@@ -95,15 +95,30 @@ def run_trials(
     return out
 
 
+FRONTEND_COST_FACTOR = 4.0
+"""Cost of a log with rendered images through the frontend relative to a truth-fed one of
+the same length (render, decode and track), for the submission order."""
+
+
+def longest_first(trials: Sequence[tuple[Case, int]]) -> list[int]:
+    """Indices of ``trials`` by expected cost, longest first (the log length, times
+    :data:`FRONTEND_COST_FACTOR` through the frontend), so that two workers do not end with
+    one long trial running alone; ties keep their order. Results keep the order of ``trials``."""
+
+    def cost(i: int) -> float:
+        case = trials[i][0]
+        return case.duration_s * (FRONTEND_COST_FACTOR if case.camera == "frontend" else 1.0)
+
+    return sorted(range(len(trials)), key=lambda i: -cost(i))
+
+
 def _run_local(trials, config, jobs, done) -> None:
     with ProcessPoolExecutor(
         max_workers=min(jobs, max(1, len(trials))),
         mp_context=multiprocessing.get_context("spawn"),
         max_tasks_per_child=1,
     ) as pool:
-        futures = {
-            pool.submit(run_trial, case, seed, config): i for i, (case, seed) in enumerate(trials)
-        }
+        futures = {pool.submit(run_trial, *trials[i], config): i for i in longest_first(trials)}
         for future in as_completed(futures):
             i = futures[future]
             done(i, _rows_of(future, *trials[i]))
@@ -139,11 +154,9 @@ def _run_dask(trials, config, scheduler: str, done) -> None:
                     f"cannot reach the Dask scheduler ({exc})", field="--scheduler"
                 ) from exc
         with client:
-            futures = [
-                client.submit(run_trial, case, seed, config, pure=False)
-                for i, (case, seed) in enumerate(trials)
-            ]
-            index = {f.key: i for i, f in enumerate(futures)}
+            order = longest_first(trials)
+            futures = [client.submit(run_trial, *trials[i], config, pure=False) for i in order]
+            index = {f.key: i for f, i in zip(futures, order, strict=True)}
             for future in dask_completed(futures):
                 i = index[future.key]
                 done(i, _rows_of(future, *trials[i]))

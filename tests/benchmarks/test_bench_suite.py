@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from diacube.app.cli import main
+from diacube.benchmarks.executors import longest_first
 from diacube.benchmarks.suite import (
     TIMING_COLUMNS,
     Case,
@@ -164,3 +165,13 @@ def test_cases_select_the_suite_cases_by_name():
         "survey-10min-truth-fed-speed",
     ]
     assert select_cases(cases, None) == cases
+
+
+def test_trials_are_submitted_longest_first():
+    trials = [
+        (Case("survey", 30.0), 0),
+        (Case("survey", 20.0, camera="frontend"), 0),
+        (Case("stare", 60.0), 1),
+        (Case("stare", 60.0), 2),
+    ]
+    assert longest_first(trials) == [1, 2, 3, 0]
