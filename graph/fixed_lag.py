@@ -39,8 +39,12 @@ from diacube.graph.layout import ATT, STATE_DIM
 from diacube.graph.problem import Problem
 from diacube.graph.solution import Solution, SolutionCollector
 
-LEAVE_GROUP_FRACTION = 0.25
+LEAVE_GROUP_FRACTION = 0.5
 """Keyframes leave the window in groups spanning this fraction of the lag (module docstring)."""
+LEAVE_RELINEARIZE_THRESHOLD = 0.03
+"""Prior sigmas: before keyframes leave, the window is relinearised at this threshold until
+nothing moves (:meth:`FixedLagGraph.before_update`); 10 deg prior, 60-120 s survey: ends
+within 0.2 batch sigma (0.01, the final passes', 600 s survey, 1 deg: 2.26 against 1.69 ms CPU per keyframe)."""
 
 
 class FixedLagGraph(IncrementalGraph):
@@ -84,7 +88,7 @@ class FixedLagGraph(IncrementalGraph):
         their marginal is then taken at the relinearised point, not at the point their
         factors were first linearised at (from a 10 deg initial-attitude prior, far away)."""
         if len(self.leaving(self.stamp_at(k1))):
-            self.converge(k0)
+            self.converge(k0, LEAVE_RELINEARIZE_THRESHOLD)
 
     def update(self, g, values, k, remove):
         stamp_now = self.stamp_at(k)

@@ -201,17 +201,16 @@ class IncrementalGraph(ABC):
         z_x = delta[len(blocks) * n_c :].reshape(-1, STATE_DIM) + self.inserted_x[ks]
         return blocks, z_c, ks, z_x
 
-    def relinearize(self, g, full: bool = False) -> list[int]:
+    def relinearize(
+        self, g, full: bool = False, final_threshold: float = FINAL_RELINEARIZE_THRESHOLD
+    ) -> list[int]:
         """Move the linearisation point of every variable whose estimate left it by more than
         the threshold, add the factors on those variables linearised again to ``g`` and
-        return the graph indices of the factors they replace (module docstring)."""
+        return the graph indices of the factors they replace (module docstring); ``full``:
+        with the full estimate and ``final_threshold``."""
         pb = self.problem
         cfg = pb.config
-        thr = (
-            min(cfg.relinearize_threshold, FINAL_RELINEARIZE_THRESHOLD)
-            if full
-            else cfg.relinearize_threshold
-        )
+        thr = min(cfg.relinearize_threshold, final_threshold) if full else cfg.relinearize_threshold
         blocks, z_c, ks, z_x = self.estimates(full)
         nonlinear = self.nonlinear_constants
         moved_c = np.max(np.abs(z_c - self.theta_c[blocks])[:, nonlinear], axis=1) > thr
@@ -448,13 +447,13 @@ class IncrementalGraph(ABC):
                 on_update(np.arange(k0 + 1, k1 + 1))
         self.converge(K - 1)
 
-    def converge(self, k: int) -> None:
-        """Relinearise with the full estimate (threshold :data:`FINAL_RELINEARIZE_THRESHOLD`)
-        and update until nothing moves, at most ``batch_max_iterations`` passes; ``k`` is the
-        newest keyframe in the graph."""
+    def converge(self, k: int, threshold: float = FINAL_RELINEARIZE_THRESHOLD) -> None:
+        """Relinearise with the full estimate (at ``threshold``) and update until nothing
+        moves, at most ``batch_max_iterations`` passes; ``k`` is the newest keyframe in the
+        graph."""
         for _ in range(self.problem.config.batch_max_iterations):
             g = gtsam.NonlinearFactorGraph()
-            remove = self.relinearize(g, full=True)
+            remove = self.relinearize(g, full=True, final_threshold=threshold)
             if not remove:
                 break
             self.commit(self.update(g, gtsam.Values(), k, remove))

@@ -1,4 +1,4 @@
-"""The fixed-lag window stays bounded: keyframes leave in groups, a lag to 1.25 lag + 2
+"""The fixed-lag window stays bounded: keyframes leave in groups, a lag to 1.5 lag + 2
 updates after their last use (their own time, or the newest camera measurement against them
 for a reference), and a long-lived camera reference no longer makes the window dense."""
 
