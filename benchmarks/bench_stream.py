@@ -1,5 +1,6 @@
 """Hours-long logs: memory against log length, the whole pipeline against read + decode,
-fixed-lag against batch per keyframe, and parallel rendering, measured side by side.
+and parallel rendering, measured side by side (fixed-lag against batch per keyframe:
+:mod:`diacube.benchmarks.bench_fixed_lag`).
 
 - memory: peak RSS of ``diacube smooth -e batch`` (frontend included, cold cache) on
   simulated ``survey`` logs with images of several lengths, sampled every 0.1 s from
@@ -9,10 +10,6 @@ fixed-lag against batch per keyframe, and parallel rendering, measured side by s
   when the logs timed are shorter (the row's note says so);
 - pipeline: the same ``smooth`` run's wall time over the time to only read and decode the
   log's frames in one process (``open_log`` + ``cv2.imdecode``), run just before it;
-- fixed-lag: time per keyframe of ``run_fixed_lag`` over ``run_batch`` on the same log, on
-  a short and a long log without images (truth-fed camera), and the per-keyframe ratio
-  long / short; "before" times the fixed-lag with keyframes leaving one update at a time
-  (:data:`diacube.graph.fixed_lag.LEAVE_GROUP_FRACTION` near 0) on the short log;
 - render: camera frames per second with 1 and 2 render processes on the same frames, and
   one hour with images extrapolated (the gyro/truth simulation of an hour is timed too).
 
@@ -38,14 +35,9 @@ MEMORY_4H_MAX_MIB = 1536.0
 """Peak RSS of the 4-hour log (target < 1.5 GB)."""
 PIPELINE_RATIO_MAX = 2.0
 """Whole pipeline (read, decode, frontend, batch) over read + decode."""
-FIXED_LAG_RATIO_MAX = 1.5
-"""Fixed-lag time per keyframe over batch's."""
-FIXED_LAG_FLAT_MAX = 1.2
-"""Fixed-lag time per keyframe, long log over short log."""
 SIM_1H_IMAGES_MAX_S = 360.0
 """Simulating one hour with images."""
 MEMORY_LOGS_S = {True: (60.0, 120.0), False: (150.0, 300.0, 600.0)}
-FIXED_LAG_LOGS_S = {True: (120.0, 360.0), False: (600.0, 3600.0)}
 RENDER_FRAMES = {True: 900, False: 1800}
 """Frames timed with 1 and 2 render processes, in 3 interleaved rounds (each round pays the
 pool's start, about a second)."""
@@ -183,80 +175,6 @@ def _memory_rows(quick: bool, folder: Path) -> list[BenchRow]:
     return rows
 
 
-_FIXED_LAG = """
-import json, sys, time
-import numpy as np
-from diacube.graph import fixed_lag
-from diacube.graph.config import SmootherConfig
-from diacube.graph.run import run_batch, run_fixed_lag
-from diacube.sim.simulate import simulate_log
-from diacube.testing import truth_fed_rotations
-duration, before = float(sys.argv[1]), sys.argv[2] == "before"
-log = simulate_log("survey", duration, 0, images=False, progress=False)
-rot = truth_fed_rotations(log, 0)
-if before:
-    fixed_lag.LEAVE_GROUP_FRACTION = 1e-9
-marks = []
-update = fixed_lag.FixedLagGraph.update
-def timed_update(self, g, values, k, *rest):
-    result = update(self, g, values, k, *rest)
-    marks.append((k, time.perf_counter()))
-    return result
-fixed_lag.FixedLagGraph.update = timed_update
-t = time.perf_counter()
-res = run_fixed_lag(log, rot, SmootherConfig())
-fl = time.perf_counter() - t
-# per-keyframe time over the first and the last fifth of the log (after one lag), one run
-k_lag = next(k for k, _ in marks if res.keyframes.t_s[k] >= SmootherConfig().fixed_lag_s)
-kf = np.array([k for k, _ in marks if k >= k_lag]); tm = np.array([x for k, x in marks if k >= k_lag])
-n = len(kf) // 5
-early = (tm[n] - tm[0]) / (kf[n] - kf[0])
-late = (tm[-1] - tm[-1 - n]) / (kf[-1] - kf[-1 - n])
-t = time.perf_counter()
-run_batch(log, rot, SmootherConfig())
-b = time.perf_counter() - t
-print(json.dumps({"fixed_lag_s": fl, "batch_s": b, "keyframes": len(res.keyframes.t_s),
-                  "early_s_per_kf": early, "late_s_per_kf": late}))
-"""
-
-
-def _fixed_lag(duration: float, before: bool = False) -> dict:
-    out = subprocess.run(
-        [sys.executable, "-c", _FIXED_LAG, str(duration), "before" if before else "after"],
-        capture_output=True, text=True, check=True,
-    )  # fmt: skip
-    return json.loads(out.stdout.strip().splitlines()[-1])
-
-
-def _fixed_lag_rows(quick: bool) -> list[BenchRow]:
-    rows, per_kf = [], []
-    short, long = FIXED_LAG_LOGS_S[quick]
-    old = _fixed_lag(short, before=True)
-    for duration in (short, long):
-        r = _fixed_lag(duration)
-        fl_ms, b_ms = (1e3 * r[k] / r["keyframes"] for k in ("fixed_lag_s", "batch_s"))
-        per_kf.append(fl_ms)
-        print(f"stream fixed-lag {duration:.0f} s: {fl_ms:.3f} ms/kf, batch {b_ms:.3f} ms/kf")
-        rows.append(BenchRow("stream", f"fixed_lag_over_batch_{duration:.0f}s", fl_ms / b_ms,
-                             "ratio", target=FIXED_LAG_RATIO_MAX,
-                             note=f"{fl_ms:.3f} vs {b_ms:.3f} ms per keyframe, "
-                                  f"{r['keyframes']} keyframes"))  # fmt: skip
-    old_ms = 1e3 * old["fixed_lag_s"] / old["keyframes"]
-    print(f"stream fixed-lag {short:.0f} s, one update at a time (before): {old_ms:.3f} ms/kf")
-    rows.append(BenchRow("stream", "fixed_lag_speedup_vs_per_update_leaving", old_ms / per_kf[0],
-                         "ratio", note=f"{old_ms:.3f} vs {per_kf[0]:.3f} ms per keyframe, "
-                                       f"{short:.0f} s log"))  # fmt: skip
-    rows.append(BenchRow("stream", "fixed_lag_per_keyframe_long_over_short",
-                         per_kf[1] / per_kf[0], "ratio", target=FIXED_LAG_FLAT_MAX,
-                         note=f"{long:.0f} s vs {short:.0f} s logs, run one after the other"))  # fmt: skip
-    rows.append(BenchRow("stream", "fixed_lag_per_keyframe_last_over_first_fifth",
-                         r["late_s_per_kf"] / r["early_s_per_kf"], "ratio",
-                         target=FIXED_LAG_FLAT_MAX,
-                         note=f"{long:.0f} s log, one run: {1e3 * r['early_s_per_kf']:.3f} vs "
-                              f"{1e3 * r['late_s_per_kf']:.3f} ms per keyframe"))  # fmt: skip
-    return rows
-
-
 _RENDER = """
 import json, sys, time
 import numpy as np
@@ -308,7 +226,6 @@ def run(quick: bool = False) -> list[BenchRow]:
     with tempfile.TemporaryDirectory(prefix="bench_stream_") as tmp:
         folder = Path(tmp)
         rows = _render_rows(quick, folder)
-        rows += _fixed_lag_rows(quick)
         rows += _memory_rows(quick, folder)
     for row in rows:
         status = "" if row.passed is None else (" ok" if row.passed else " MISSED")

@@ -143,8 +143,8 @@ SCENARIOS = ("survey", "stare", "vehicle", "degraded")
 SUITES: dict[str, tuple[Case, ...]] = {
     "quick": (
         Case("survey", 120.0, speed=True),
-        Case("stare", 40.0),
-        Case("vehicle", 60.0),
+        Case("stare", 90.0),
+        Case("vehicle", 90.0),
         Case("survey", 30.0, camera="frontend", speed=True),
     ),
     "full": (

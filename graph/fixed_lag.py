@@ -24,7 +24,18 @@ for more than ``fixed_lag_s`` and less than ``fixed_lag_s + Q`` plus two update 
 re-eliminates the Bayes tree from the leaving keyframes (its leaves) up to the root, i.e. the
 whole window; grouped, that cost is paid once per group instead of once per update (600 s
 survey log, 120 s: the smoother updates took 5.8 ms per keyframe one by one, 0.43 ms grouped).
-Covariances are read at most once per key between two updates.
+
+What is marginalised can no longer be relinearised, and the keys next to a marginalised
+keyframe keep their linearisation point from then on (:meth:`IncrementalGraph.freeze_blanket`).
+So before a group leaves, the window is relinearised with the full estimate until nothing
+moves (:data:`LEAVE_RELINEARIZE_THRESHOLD`, :meth:`FixedLagGraph.before_update`), and camera
+factors are weighed by the robust loss at the current estimate, not at their linearisation
+point (:meth:`FixedLagGraph.camera_weights`): from a 10 deg initial-attitude prior the end
+was 1.4 batch sigma from batch, now within 0.2 (docs/design.md §5).
+
+Estimates and covariances are read at most once per key between two updates, the estimates of
+the whole window at once (:meth:`FixedLagGraph.current`), those of an update's keyframes or
+of a leaving group together (:meth:`FixedLagGraph.read`).
 """
 
 import dataclasses
