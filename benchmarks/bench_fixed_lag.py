@@ -98,7 +98,7 @@ def run(quick: bool = False) -> list[BenchRow]:
         early, late = r_l["early_cpu_s_per_kf"], r_l["late_cpu_s_per_kf"]
         rows.append(BenchRow("fixed_lag", f"last_over_first_fifth_{long:.0f}s_{scenario}",
                              late / early, "ratio", target=FLAT_MAX,
-                             note=f"one run: {1e3 * early:.3f} vs {1e3 * late:.3f} ms CPU per "
+                             note=f"one run: first fifth {1e3 * early:.3f}, last {1e3 * late:.3f} ms CPU per "
                                   "keyframe after one lag"))  # fmt: skip
     for row in rows:
         status = "" if row.passed is None else (" ok" if row.passed else " MISSED")
