@@ -38,6 +38,10 @@ class FrontendConfig:
         model_test_alpha: significance level of the pure-rotation tests (chi-square, F).
         min_parallax_px: smallest excess residual of the rotation model over the
             two-view model that counts as parallax (with the F-test, frontend/parallax.py).
+        parallax_coherence_min: rotation-model residuals beyond the noise count as
+            parallax (and go to the two-view test) only when their spatial coherence (RMS
+            over the neighbour-difference noise, frontend/parallax.py step 2) reaches this;
+            independent track noise gives about 1.
         refine_angle_deg: re-warp and re-track when the estimate differs from the
             prediction by more than this.
         max_rotation_fov_fraction: reference kept while the rotation from it is below this
@@ -85,6 +89,7 @@ class FrontendConfig:
     tracking_sigma_px: float = bounded(0.15, 0.0, None, lo_open=True)
     model_test_alpha: float = bounded(1e-3, 0.0, 1.0, lo_open=True, hi_open=True)
     min_parallax_px: float = bounded(0.5, 0.0, None)
+    parallax_coherence_min: float = bounded(2.0, 1.0, None)
     refine_angle_deg: float = bounded(0.5, 0.0, 180.0)
     max_rotation_fov_fraction: float = bounded(0.25, 0.0, 1.0, lo_open=True)
     min_tracked_fraction: float = bounded(0.3, 0.0, 1.0)

@@ -10,8 +10,21 @@ focal ratio, 4 parameters; without the focal ratio a 0.5 % focal error alone lea
 1. Chi-square screen of the rotation fit: with the nominal KLT error ``sigma`` (config
    ``tracking_sigma_px``), ``T = sum_i |e_i|^2 / sigma^2 ~ chi2(2 m - 4)`` over the ``m``
    RANSAC inliers. A low inlier ratio, or ``P(chi2 > T) < alpha`` with an RMS residual
-   above ``min_parallax_px``, sends the frame to 2.
-2. Nested F-test, on the inliers of a two-view fit (pycolmap LO-RANSAC relative pose,
+   above ``min_parallax_px``, means the rotation model leaves more than the nominal noise:
+   parallax, or tracks noisier than nominal (a motion-blurred frame: 0.4-0.6 px, many
+   gross errors).
+2. Coherence screen, which tells the two apart: parallax is a displacement field that
+   varies smoothly over the image (with the depth), track noise is independent from track
+   to track. Over ALL tracks (RANSAC outliers included) with rotation-model residuals
+   ``e_i`` and ``nn(i)`` the nearest track in the reference image,
+   ``rho = sqrt(median |e_i|^2 / (median |e_i - e_nn(i)|^2 / 2))`` (:func:`residual_coherence`)
+   is about 1 for independent noise (both medians estimate the same ``chi2(2) sigma^2``
+   median) and large for a smooth field. Only ``rho >= parallax_coherence_min`` sends the
+   frame to 3 (measured: 0.66-1.41 on the motion-blurred frames of the ``degraded``
+   scenario, 0.77-1.14 on sharp ones, 4.5-6.0 on the rendered plane of
+   tests/frontend/test_frontend_parallax.py); below it the rotation model stays, with the
+   covariance of its own residuals.
+3. Nested F-test, on the inliers of a two-view fit (pycolmap LO-RANSAC relative pose,
    ``cam2_from_cam1 = (R_21, t_21)``, docs/design.md §5). With noise in the test image only, the
    rotation model leaves ``2 m - 4`` degrees of freedom (residual sum ``RSS_R``), the
    essential model with one free depth per point ``m - 5`` (``RSS_E``: squared distances to
@@ -34,6 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 import pycolmap
 from scipy import stats
+from scipy.spatial import cKDTree
 
 from diacube import so3
 from diacube.frontend.bearings import CameraModel
@@ -79,6 +93,17 @@ def chi2_screen(residuals_px: np.ndarray, sigma_px: float, alpha: float) -> bool
 def _chi2_upper(dof: int, alpha: float) -> float:
     """Upper ``alpha`` quantile of chi2(dof): ``P(chi2 > T) >= alpha`` iff ``T <=`` it."""
     return float(stats.chi2.isf(alpha, dof))
+
+
+def residual_coherence(points_px: np.ndarray, residuals_px: np.ndarray) -> float:
+    """``rho = sqrt(median |e_i|^2 / (median |e_i - e_nn(i)|^2 / 2))`` (module docstring,
+    step 2) of residuals (N, 2) at image points (N, 2); 0 with fewer than 3 points."""
+    if len(points_px) < 3:
+        return 0.0
+    _, nearest = cKDTree(points_px).query(points_px, k=2)
+    local = np.median(np.sum((residuals_px - residuals_px[nearest[:, 1]]) ** 2, axis=1)) / 2
+    total = np.median(np.sum(residuals_px**2, axis=1))
+    return float(np.sqrt(total / max(local, 1e-24)))
 
 
 def epipolar_distances(

@@ -11,7 +11,8 @@ Per test image (every frame after the first):
    mapped back); tracks to bearings (:mod:`.bearings`);
 3. RANSAC + Gauss-Newton rotation (:mod:`.rotation`); one more pass when the prediction
    was off by more than ``refine_angle_deg``;
-4. model test: pure rotation vs two-view geometry (:mod:`.parallax`);
+4. model test: pure rotation vs two-view geometry (:mod:`.parallax`: chi-square screen,
+   coherence screen, F-test);
 5. confidence index and gate (:mod:`.confidence`), covariance inflated by 1 / confidence;
 6. reference policy (:mod:`.reference`).
 
@@ -41,12 +42,13 @@ from diacube import so3
 from diacube.frontend import confidence as conf
 from diacube.frontend.bearings import CameraModel
 from diacube.frontend.config import FrontendConfig
-from diacube.frontend.parallax import chi2_screen, test_two_view
+from diacube.frontend.parallax import chi2_screen, residual_coherence, test_two_view
 from diacube.frontend.photometry import PhotometricGrid
 from diacube.frontend.reference import Reference, keep_after_accepted, make_reference
 from diacube.frontend.rotation import (
     RotationFit,
     fit_rotation,
+    focal_model_residuals,
     refine_rotation_focal,
 )
 from diacube.frontend.tracking import track
@@ -335,6 +337,12 @@ class Frontend:
         if ratio >= conf.INLIER_RATIO_FULL and (screen_ok or rms_px <= cfg.min_parallax_px):
             # Most points fit a rotation, with residuals consistent with noise or too small
             # to be a parallax that matters: no two-view test needed.
+            return (*rotation, 0.0, False)
+        pts_px = cam.focal_px * b_ref[:, :2] / b_ref[:, 2:3]
+        e_all = focal_model_residuals(focal, b_ref, b_test, cam.focal_px)
+        if residual_coherence(pts_px, e_all) < cfg.parallax_coherence_min:
+            # More than the nominal noise, but independent from track to track: noisy
+            # tracks (motion blur), not parallax.
             return (*rotation, 0.0, False)
         test = test_two_view(
             b_ref,

@@ -154,6 +154,7 @@ class FocalFit:
     """Result of :func:`refine_rotation_focal`.
 
     Attributes:
+        R_cref_ctest: the fitted rotation ``R``.
         theta_meas: the contract's measurement ``diag(1/kappa, 1/kappa, 1) Log R``, rad.
         cov_theta_meas_rad2: its (3, 3) covariance (kappa marginalised).
         kappa: focal ratio ``f_nom / f_true``.
@@ -161,6 +162,7 @@ class FocalFit:
         sigma_px: residual 1-sigma, ``sum |e|^2 / (2 N - 4)``.
     """
 
+    R_cref_ctest: np.ndarray
     theta_meas: np.ndarray
     cov_theta_meas_rad2: np.ndarray
     kappa: float
@@ -218,7 +220,17 @@ def refine_rotation_focal(
     G = np.zeros((3, 4))
     G[:, :3] = np.diag(scale) @ so3.right_jacobian_inv_one(theta)
     G[:, 3] = -theta * np.array([1.0, 1.0, 0.0]) / kappa**2
-    return FocalFit(scale * theta, G @ cov_x @ G.T, float(kappa), e, float(np.sqrt(sigma2)))
+    return FocalFit(R, scale * theta, G @ cov_x @ G.T, float(kappa), e, float(np.sqrt(sigma2)))
+
+
+def focal_model_residuals(
+    fit: FocalFit, b_ref: np.ndarray, b_test: np.ndarray, focal_px: float
+) -> np.ndarray:
+    """Residuals (N, 2) px of the focal model ``fit`` on any correspondences (e.g. all
+    tracks, RANSAC outliers included)."""
+    x_ref = b_ref[:, :2] / b_ref[:, 2:3]
+    x_test = b_test[:, :2] / b_test[:, 2:3]
+    return _focal_residuals(fit.R_cref_ctest, fit.kappa, x_ref, x_test, focal_px)[0]
 
 
 def fit_rotation(

@@ -2,8 +2,10 @@
 
 import numpy as np
 import pytest
+from scipy import stats
 from skimage import data as skdata
 
+from diacube.app import frontend_evaluation as evaluation
 from diacube.app.frontend_evaluation import render_and_run
 from diacube.sim.camera_effects import CameraEffect
 from diacube.sim.panorama import panorama_from_image
@@ -15,6 +17,15 @@ MAX_GOOD_REJECTED_FRACTION = 0.05
 """Good frames rejected at most."""
 PERP_TOL_DEG = 0.01
 AXIAL_TOL_DEG = 0.03
+
+MAX_TWO_VIEW_FRACTION = 0.001
+"""Frames of a pure-rotation log sent to the two-view test, at most."""
+MAX_SIGMA = 4.0
+"""No accepted measurement beyond this many sigma (NEES beyond the chi2(3) quantile of the
+two-sided normal tail probability of MAX_SIGMA)."""
+BLUR = (CameraEffect("motion_blur", 1.0, 14.0, 1.0),)
+"""A long motion-blurred stretch (a 25 px directional blur in a random direction per
+frame), as in the ``degraded`` scenario."""
 
 DEGRADED = (
     CameraEffect("fog", 2.0, 3.5, 0.95),
@@ -73,3 +84,20 @@ def test_real_photograph_as_scene() -> None:
     assert np.mean(~acc) <= MAX_GOOD_REJECTED_FRACTION, f"reasons {set(rot.reason)}"
     assert np.median(np.abs(err[acc, :2])) <= PERP_TOL_DEG * DEG
     assert np.median(np.abs(err[acc, 2])) <= AXIAL_TOL_DEG * DEG
+
+
+def test_motion_blur_not_sent_to_two_view() -> None:
+    """Blurred pure-rotation frames have noisy tracks, not parallax: none goes to the
+    two-view test, and none is accepted beyond MAX_SIGMA."""
+    run = render_and_run(15.0, effects=BLUR, seed=3)
+    rot, err = run.rotations, run.errors_rad
+    blurred = _in_effect(rot.t_test_s, BLUR)
+    assert blurred.sum() >= 120
+    tested = rot.components["two_view_tested"] > 0
+    assert tested.mean() <= MAX_TWO_VIEW_FRACTION, (
+        f"{tested.sum()} of {len(rot)} frames sent to the two-view test"
+    )
+    acc = rot.accepted
+    nees = evaluation.nees(rot.subset(acc), err[acc])
+    nees_max = stats.chi2.isf(2.0 * stats.norm.sf(MAX_SIGMA), 3)
+    assert nees.max() <= nees_max, f"accepted measurement with NEES {nees.max():.1f}"
