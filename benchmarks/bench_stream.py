@@ -14,7 +14,15 @@ fixed-lag against batch per keyframe, and parallel rendering, measured side by s
   long / short; "before" times the fixed-lag with keyframes leaving one update at a time
   (:data:`diacube.graph.fixed_lag.LEAVE_GROUP_FRACTION` near 0) on the short log;
 - render: camera frames per second with 1 and 2 render processes on the same frames, and
-  one hour with images extrapolated (the gyro/truth simulation of an hour is timed too).
+  one hour with images extrapolated (the gyro/truth simulation of an hour is timed too);
+- pipeline vs floor (:func:`pipeline_rows`): on one simulated ``survey`` log with images,
+  the read+decode floor, ``diacube smooth -e batch`` (cold cache) and the floor again, one
+  after the other, with the machine's load average before and after; the ratio is the
+  pipeline's wall time over the mean of the two floors. Then the stages of the same
+  pipeline timed one by one in one process (open, frontend over its 2-process segments,
+  batch), and the frontend's CPU per frame (decode and processing, summed over its workers).
+  ``python -m diacube.benchmarks.bench_stream --pipeline [--duration S]`` runs this part
+  alone (the 1-hour figure: ``--duration 3600``).
 
 Logs are written under the system temporary folder and deleted. ``quick`` shortens all.
 """
@@ -49,6 +57,10 @@ FIXED_LAG_LOGS_S = {True: (120.0, 360.0), False: (600.0, 3600.0)}
 RENDER_FRAMES = {True: 900, False: 1800}
 """Frames timed with 1 and 2 render processes, in 3 interleaved rounds (each round pays the
 pool's start, about a second)."""
+PIPELINE_LOGS_S = {True: 120.0, False: 600.0}
+"""Length of the pipeline-vs-floor log (quick, full)."""
+PIPELINE_STAGES_MAX_S = 900.0
+"""Longest log whose stages are also timed one by one (the stage run repeats the frontend)."""
 HOUR_S = 3600.0
 MIB = 2.0**20
 SAMPLE_S = 0.1
@@ -304,18 +316,124 @@ def _render_rows(quick: bool, folder: Path) -> list[BenchRow]:
     ]  # fmt: skip
 
 
+_STAGES = """
+import json, sys, time
+from diacube.app.config import RunConfig
+from diacube.app.pipeline import run_estimator
+from diacube.frontend.pipeline import FrontendTiming, for_estimators
+from diacube.frontend.segments import run_segmented
+from diacube.logs.reader import open_log
+if __name__ == "__main__":
+    config, out = RunConfig(), {}
+    t = time.perf_counter()
+    log = open_log(sys.argv[1])
+    out["open_s"] = time.perf_counter() - t
+    timing = FrontendTiming()
+    t = time.perf_counter()
+    rotations = run_segmented(log.camera, config.frontend, progress=False, timing=timing)
+    out["frontend_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    run_estimator("batch", log, for_estimators(rotations, config.frontend), config)
+    out["batch_s"] = time.perf_counter() - t
+    n = max(timing.frames, 1)
+    out.update(frames=timing.frames, decode_cpu_ms=1e3 * timing.decode_cpu_s / n,
+               process_cpu_ms=1e3 * timing.process_cpu_s / n)
+    print(json.dumps(out))
+"""
+
+
+def _timed(cmd: list[str]) -> dict:
+    """Wall time and CPU seconds (user + system, children included) of ``cmd``."""
+    before = os.times()
+    start = time.perf_counter()
+    out = subprocess.run(cmd, check=False, capture_output=True, text=True)
+    wall = time.perf_counter() - start
+    after = os.times()
+    if out.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed: {out.stderr.strip()[-500:]}")
+    cpu = (after.children_user - before.children_user) + (
+        after.children_system - before.children_system
+    )
+    return {"wall_s": wall, "cpu_s": cpu, "stdout": out.stdout}
+
+
+def pipeline_rows(duration_s: float, folder: Path) -> list[BenchRow]:
+    """The whole pipeline against the read+decode floor on one log (module docstring)."""
+    log = folder / f"pipeline_{duration_s:.0f}s.mcap"
+    _timed([_diacube(), "simulate", "-o", str(log), "--duration", str(duration_s), "--quiet"])
+    load_before = os.getloadavg()[0]
+    floor = [_timed([sys.executable, "-c", _READ_DECODE, str(log)])]
+    smooth = _timed([_diacube(), "smooth", str(log), "-e", "batch", "-o",
+                     str(folder / "est.mcap"), "--quiet"])  # fmt: skip
+    floor.append(_timed([sys.executable, "-c", _READ_DECODE, str(log)]))
+    load_after = os.getloadavg()[0]
+    floor_s = float(np.mean([f["wall_s"] for f in floor]))
+    n_frames = int(float(floor[0]["stdout"].split()[1]))
+    ratio = smooth["wall_s"] / floor_s
+    load = f"load average {load_before:.1f} -> {load_after:.1f} on {os.cpu_count()} cores"
+    note = (
+        f"{duration_s:.0f} s survey, {n_frames} frames: smooth -e batch {smooth['wall_s']:.1f} s "
+        f"wall ({smooth['cpu_s']:.1f} s CPU), read+decode {floor[0]['wall_s']:.1f} / "
+        f"{floor[1]['wall_s']:.1f} s wall ({floor[0]['cpu_s']:.1f} s CPU); {load}"
+    )
+    print(f"stream pipeline: {note}")
+    rows = [
+        BenchRow("stream", f"pipeline_vs_floor_{duration_s:.0f}s", ratio, "ratio",
+                 target=PIPELINE_RATIO_MAX, note=note),
+        BenchRow("stream", f"pipeline_vs_floor_cpu_{duration_s:.0f}s",
+                 smooth["cpu_s"] / floor[0]["cpu_s"], "ratio",
+                 note="CPU seconds of smooth over those of read+decode (load-independent)"),
+    ]  # fmt: skip
+    if duration_s <= PIPELINE_STAGES_MAX_S:
+        script = folder / "stages.py"
+        script.write_text(_STAGES)
+        stages = json.loads(
+            _timed([sys.executable, str(script), str(log)])["stdout"].strip().splitlines()[-1]
+        )
+        script.unlink()
+        per_frame_ms = 1e3 * stages["frontend_s"] / max(stages["frames"], 1)
+        note = (
+            f"open {stages['open_s']:.1f} s, frontend {stages['frontend_s']:.1f} s "
+            f"({per_frame_ms:.2f} ms/frame wall, 2 processes; CPU per frame: decode "
+            f"{stages['decode_cpu_ms']:.2f} ms, processing {stages['process_cpu_ms']:.2f} ms), "
+            f"batch {stages['batch_s']:.1f} s; load average {os.getloadavg()[0]:.1f}"
+        )
+        print(f"stream pipeline stages: {note}")
+        rows += [
+            BenchRow("stream", f"frontend_wall_ms_per_frame_{duration_s:.0f}s", per_frame_ms,
+                     "ms", note=note),
+            BenchRow("stream", f"frontend_cpu_ms_per_frame_{duration_s:.0f}s",
+                     stages["process_cpu_ms"], "ms",
+                     note="processing CPU per frame, decode excluded, summed over workers"),
+        ]  # fmt: skip
+    for f in folder.iterdir():
+        subprocess.run(["rm", "-rf", str(f)], check=True)
+    return rows
+
+
+def _print(rows: list[BenchRow]) -> None:
+    for row in rows:
+        status = "" if row.passed is None else (" ok" if row.passed else " MISSED")
+        target = "" if row.target is None else f" (target {row.comparison} {row.target:g})"
+        print(f"stream {row.name:<40} {row.value:10.4g} {row.unit:<5}{target}{status}  {row.note}")
+
+
 def run(quick: bool = False) -> list[BenchRow]:
     with tempfile.TemporaryDirectory(prefix="bench_stream_") as tmp:
         folder = Path(tmp)
         rows = _render_rows(quick, folder)
         rows += _fixed_lag_rows(quick)
         rows += _memory_rows(quick, folder)
-    for row in rows:
-        status = "" if row.passed is None else (" ok" if row.passed else " MISSED")
-        target = "" if row.target is None else f" (target {row.comparison} {row.target:g})"
-        print(f"stream {row.name:<40} {row.value:10.4g} {row.unit:<5}{target}{status}  {row.note}")
+        rows += pipeline_rows(PIPELINE_LOGS_S[quick], folder)
+    _print(rows)
     return rows
 
 
 if __name__ == "__main__":
-    run(quick="--quick" in sys.argv)
+    if "--pipeline" in sys.argv:
+        args = sys.argv[1:]
+        duration = float(args[args.index("--duration") + 1]) if "--duration" in args else None
+        with tempfile.TemporaryDirectory(prefix="bench_stream_") as tmp:
+            _print(pipeline_rows(duration or PIPELINE_LOGS_S["--quick" in args], Path(tmp)))
+    else:
+        run(quick="--quick" in sys.argv)

@@ -64,29 +64,31 @@ def block_corners_px(shape: tuple[int, int]) -> np.ndarray:
     return np.stack([x, y], axis=-1)
 
 
+def block_means(x: np.ndarray) -> np.ndarray:
+    """Means (rows, cols) float64 of ``x`` over the correlation blocks (the last partial
+    row and column of blocks dropped, as in :func:`block_corners_px`)."""
+    br, bc = _BLOCKS
+    h, w = x.shape
+    # INTER_AREA over an integer factor is the exact block average.
+    x = x[: h - h % br, : w - w % bc]
+    return cv2.resize(x, (bc, br), interpolation=cv2.INTER_AREA).astype(np.float64)
+
+
 def registered_correlation(
-    hp_ref: np.ndarray, hp_warp: np.ndarray, corners_inside: np.ndarray
+    hp_ref: np.ndarray, hp_warp: np.ndarray, corners_inside: np.ndarray, ref_energy: np.ndarray
 ) -> float:
     """Median normalised cross-correlation of two high-passed images over the blocks whose
     four corners (:func:`block_corners_px`) are inside the registered overlap.
 
-    Returns 0 when no block is.
+    ``ref_energy`` is ``block_means(hp_ref**2)`` (fixed per reference). Returns 0 when no
+    block is inside.
     """
-    br, bc = _BLOCKS
     c = corners_inside
     ok = c[:-1, :-1] & c[:-1, 1:] & c[1:, :-1] & c[1:, 1:]
     if not ok.any():
         return 0.0
-    h, w = hp_ref.shape
-    h, w = h - h % br, w - w % bc
-
-    def block_mean(x: np.ndarray) -> np.ndarray:
-        # INTER_AREA over an integer factor is the exact block average.
-        return cv2.resize(x, (bc, br), interpolation=cv2.INTER_AREA).astype(np.float64)
-
-    a, b = hp_ref[:h, :w], hp_warp[:h, :w]
-    num = block_mean(a * b)
-    den = np.sqrt(np.maximum(block_mean(a * a) * block_mean(b * b), 0.0))
+    num = block_means(cv2.multiply(hp_ref, hp_warp))
+    den = np.sqrt(np.maximum(ref_energy * block_means(cv2.multiply(hp_warp, hp_warp)), 0.0))
     ncc = np.where(den > 0, num / np.maximum(den, 1e-12), 0.0)
     return float(np.median(ncc[ok]))
 

@@ -45,8 +45,7 @@ import functools
 from dataclasses import dataclass
 
 import numpy as np
-import pycolmap
-from scipy import stats
+from scipy import special
 from scipy.spatial import cKDTree
 
 from diacube import so3
@@ -92,7 +91,7 @@ def chi2_screen(residuals_px: np.ndarray, sigma_px: float, alpha: float) -> bool
 @functools.lru_cache(maxsize=4096)
 def _chi2_upper(dof: int, alpha: float) -> float:
     """Upper ``alpha`` quantile of chi2(dof): ``P(chi2 > T) >= alpha`` iff ``T <=`` it."""
-    return float(stats.chi2.isf(alpha, dof))
+    return float(special.chdtri(dof, alpha))
 
 
 def residual_coherence(points_px: np.ndarray, residuals_px: np.ndarray) -> float:
@@ -129,6 +128,8 @@ def test_two_view(
     min_parallax_px: float,
 ) -> ParallaxTest | None:
     """Two-view fit and nested F-test (module docstring); None if the two-view fit fails."""
+    import pycolmap  # only here: rarely needed, and slow to import in every worker
+
     f = camera.focal_px
     if len(b_ref) < _MIN_POINTS:
         return None
@@ -161,7 +162,7 @@ def test_two_view(
     focal = refine_rotation_focal(R_rot, b1, b2, f, sigma, focal_error_sigma)
     rss_r = float(np.sum(focal.residuals_px**2))
     F = ((rss_r - rss_e) / (m + 1)) / max(rss_e / (m - 5), 1e-300)
-    p_value = float(stats.f.sf(F, m + 1, m - 5))
+    p_value = float(special.fdtrc(m + 1, m - 5, F))
     cov = _two_view_covariance(R_21, t_21, b1, b2, f, rss_e / (m - 5))
     excess_px = float(np.sqrt(max(rss_r - rss_e, 0.0) / m))
     return ParallaxTest(

@@ -73,15 +73,15 @@ class PhotometricGrid:
         cam = self.camera
         b = self.bearings @ R_cref_ctest  # rows: R^T b, the grid directions in the test camera
         front = b[:, 2] > 1e-6
-        q = cam.project(np.where(front[:, None], b, np.array([0.0, 0.0, 1.0])))
+        b[:, 2] = np.maximum(b[:, 2], 1e-6)  # behind the camera: excluded by ``front``
+        q = cam.project(b)
         col, row = np.rint(q[:, 0]), np.rint(q[:, 1])
         inside = (
             front & (col >= 0) & (col <= cam.width_px - 1) & (row >= 0) & (row <= cam.height_px - 1)
         )
-        if inside.mean() < MIN_COMMON_FRACTION:
+        if np.count_nonzero(inside) < MIN_COMMON_FRACTION * len(inside):
             return normalize_image(img)
-        test = img[row[inside].astype(int), col[inside].astype(int)].astype(np.float32)
-        ref = ref_values[inside]
-        return _affine(
-            img, float(test.mean()), float(test.std()), float(ref.mean()), float(ref.std())
-        )
+        test = img[row[inside].astype(np.intp), col[inside].astype(np.intp)]
+        m_test, s_test = cv2.meanStdDev(test)
+        m_ref, s_ref = cv2.meanStdDev(ref_values[inside])
+        return _affine(img, m_test.item(), s_test.item(), m_ref.item(), s_ref.item())

@@ -267,7 +267,9 @@ class Frontend:
         n_inl = int(inliers.sum())
         warped_half = self.warp_half.warp(frame.half, R)
         inside = self.warp_half.inside(self._block_bearings, R, _OVERLAP_MARGIN_PX)
-        ncc = conf.registered_correlation(ref.highpass_half, conf.highpass(warped_half), inside)
+        ncc = conf.registered_correlation(
+            ref.highpass_half, conf.highpass(warped_half), inside, ref.highpass_energy
+        )
         residual = conf.residual_score(ncc, cfg)
         inl_score = conf.inlier_score(n_inl, n, cfg)
         c = conf.combine(texture, residual, inl_score)

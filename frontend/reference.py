@@ -16,10 +16,11 @@ against the old one.
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from diacube.frontend.bearings import CameraModel
-from diacube.frontend.confidence import highpass
+from diacube.frontend.confidence import block_means, highpass
 from diacube.frontend.config import FrontendConfig
 from diacube.frontend.photometry import PhotometricGrid, normalize_image
 from diacube.frontend.tracking import detect_corners
@@ -36,6 +37,7 @@ class Reference:
         pts_px: corners (N, 2) float32.
         bearings: their unit bearings (N, 3).
         highpass_half: float32 high-pass of the half-resolution image (residual score).
+        highpass_energy: its block means of squares (:func:`.confidence.block_means`).
         texture_fraction: its exploitable-pixel fraction.
         grid_values: grey levels of ``image`` on the photometric grid (:mod:`.photometry`).
     """
@@ -46,6 +48,7 @@ class Reference:
     pts_px: np.ndarray
     bearings: np.ndarray
     highpass_half: np.ndarray
+    highpass_energy: np.ndarray
     texture_fraction: float
     grid_values: np.ndarray
 
@@ -68,13 +71,15 @@ def make_reference(
     if len(pts) < config.min_reference_corners:
         return None
     norm = normalize_image(image)
+    hp = highpass(image_half)
     return Reference(
         index=index,
         t_s=t_s,
         image=norm,
         pts_px=pts,
         bearings=camera.bearings(pts),
-        highpass_half=highpass(image_half),
+        highpass_half=hp,
+        highpass_energy=block_means(cv2.multiply(hp, hp)),
         texture_fraction=texture_fraction,
         grid_values=grid.reference_values(norm),
     )
