@@ -5,6 +5,7 @@ import numpy as np
 
 from diacube import so3
 from diacube.frontend.config import FrontendConfig
+from diacube.frontend.parallax import residual_coherence
 from diacube.frontend.pipeline import run_frontend
 from diacube.sim.camera import camera_matrix, render_plane_view
 from diacube.sim.panorama import procedural_panorama
@@ -15,6 +16,11 @@ TWO_VIEW_TOL_DEG = 0.2
 """Rotation error allowed when the two-view rotation is accepted."""
 MIN_PARALLAX_PX = FrontendConfig().min_parallax_px
 """The reported parallax (non-rotational residual, px) exceeds the practical threshold."""
+NOISE_COHERENCE_RANGE = (0.6, 1.6)
+"""Coherence of independent track noise (about 1; 100 tracks, 20 draws)."""
+COHERENCE_MIN = FrontendConfig().parallax_coherence_min
+TRACK_NOISE_PX = 0.15
+"""Track noise on the parallax field (the nominal KLT error)."""
 
 
 def _plane_sequence(n: int, step_m: float) -> tuple[CameraFrames, list[np.ndarray]]:
@@ -54,3 +60,19 @@ def test_parallax_detected_and_handled() -> None:
 def test_scene_at_infinity_is_not_flagged(textured_sequence) -> None:
     comps = textured_sequence.rotations.components
     assert comps["two_view"].sum() == 0
+
+
+def test_coherence_separates_noise_from_a_parallax_field() -> None:
+    """Independent noise gives a coherence near 1 at any level; the smooth displacement of
+    a slanted plane (inverse depth linear in the image) gives far more, even under noise."""
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        pts = rng.uniform([0, 0], [640, 480], size=(100, 2))
+        noise = rng.normal(0.0, rng.uniform(0.05, 0.6), size=(100, 2))
+        rho = residual_coherence(pts, noise)
+        assert NOISE_COHERENCE_RANGE[0] <= rho <= NOISE_COHERENCE_RANGE[1], rho
+        inv_depth = 0.5 + pts[:, 0] / 640  # 1/m, slanted plane
+        # Rotation-model residual of the plane: about 1 px rms, as on the rendered plane.
+        field = 3.0 * np.outer(inv_depth - inv_depth.mean(), [1.0, 0.3])
+        tracks = TRACK_NOISE_PX * noise / noise.std()
+        assert residual_coherence(pts, field + tracks) >= COHERENCE_MIN
