@@ -1,12 +1,20 @@
 """Epsilon factor: camera relative rotation vs the attitude keyframes (patent eq. 7-8, docs/design.md §3).
 
-``r = Log(Exp(F(f_e) theta_meas)^T R_bc^T R_nb_i^T R_nb_j R_bc)``,
-``F(f_e) = diag(1 + f_e, 1 + f_e, 1)`` (patent claim 12: focal error). With ``Z = Exp(F theta)``,
-``D = R_bc^T R_i^T R_j R_bc`` and right perturbations ``R_i Exp(a)``, ``R_j Exp(b)``:
-``dr/db = Jr^-1(r) R_bc^T``, ``dr/da = -Jr^-1(r) D^T R_bc^T``,
-``dr/df_e = -Jr^-1(r) Exp(r)^T Jr(F theta) diag(1, 1, 0) theta``. The measurement
-covariance C (camera frame, from the frontend, grows as confidence falls) maps to the
-residual through ``B = Jr^-1(r) Exp(r)^T Jr(F theta) F``: ``Sigma = B C B^T``.
+The camera measures, with its nominal focal, the rotation between its reference and test
+images scaled by ``F(f_e)^-1``, ``F(f_e) = diag(1 + f_e, 1 + f_e, 1)`` (patent claim 12:
+focal error), plus noise of covariance C (camera frame, from the frontend, grows as
+confidence falls): ``theta_meas = F^-1 Log(D) + n``, ``D = R_bc^T R_i^T R_j R_bc``. The
+residual is that model's prediction minus the measurement,
+
+``r = F(f_e)^-1 phi - theta_meas``, ``phi = Log(D)``, covariance C,
+
+so the noise enters additively and the focal error scales the predicted rotation, not the
+noisy measurement: a residual that scales the measurement (``Log(Exp(F theta_meas)^T D)``)
+makes ``f_e`` a regressor on noise (errors-in-variables) and biases it by about
+``-sigma^2 / (theta^2 + sigma^2)``, -8 % on a staring camera (docs/estimator_consistency.md
+§4). With right perturbations ``R_i Exp(a)``, ``R_j Exp(b)``:
+``dr/db = F^-1 Jr^-1(phi) R_bc^T``, ``dr/da = -F^-1 Jr^-1(phi) D^T R_bc^T``,
+``dr/df_e = -diag(1, 1, 0) phi / (1 + f_e)^2``, zero where the camera does not rotate.
 """
 
 import numpy as np
@@ -30,7 +38,8 @@ def epsilon_residual(
     f_e: float,
     R_bc: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Residuals of n camera measurements.
+    """Residuals ``r = F(f_e)^-1 Log(R_bc^T R_i^T R_j R_bc) - theta_meas`` of n camera
+    measurements (module docstring).
 
     Args:
         R_i, R_j: ``R_nb`` at the reference and test times, (n, 3, 3).
@@ -41,21 +50,17 @@ def epsilon_residual(
 
     Returns:
         r (n, 3); d r / d th_i, d r / d th_j (n, 3, 3); d r / d f_e (n, 3);
-        residual covariance (n, 3, 3).
+        residual covariance (n, 3, 3), the measurement's.
     """
-    phi = theta_meas_c * focal_scaling(f_e)
-    Z, Jr_phi = so3.exp_and_right_jacobian(phi)
     D = R_bc.T @ np.swapaxes(R_i, -1, -2) @ R_j @ R_bc
-    rot = np.swapaxes(Z, -1, -2) @ D
-    r = so3.log(rot)
-    Jri = so3.right_jacobian_inv(r)
-    J_j = Jri @ R_bc.T
-    J_i = -Jri @ np.swapaxes(D, -1, -2) @ R_bc.T
-    B = Jri @ np.swapaxes(rot, -1, -2) @ Jr_phi
-    J_f = -(B @ (theta_meas_c * _PERP)[..., None])[..., 0]
-    Bf = B * focal_scaling(f_e)[None, None, :]
-    cov = Bf @ cov_c_rad2 @ np.swapaxes(Bf, -1, -2)
-    return r, J_i, J_j, J_f, cov
+    phi = so3.log(D)
+    unscale = 1.0 / focal_scaling(f_e)
+    r = unscale * phi - theta_meas_c
+    A = unscale[:, None] * so3.right_jacobian_inv(phi)
+    J_j = A @ R_bc.T
+    J_i = -A @ np.swapaxes(D, -1, -2) @ R_bc.T
+    J_f = -(phi * _PERP) / (1.0 + f_e) ** 2
+    return r, J_i, J_j, J_f, np.array(cov_c_rad2, dtype=float, copy=True)
 
 
 def epsilon_rows(
@@ -70,7 +75,7 @@ def epsilon_rows(
 
     Returns:
         Rows on ``theta_a`` (reference, t_i), ``theta_b`` (test, t_j) and ``f_e``, with the
-        measurement covariance mapped to the residual.
+        measurement covariance as the residual's.
     """
     r, J_i, J_j, J_f, cov = epsilon_residual(R_i, R_j, theta_meas_c, cov_c_rad2, f_e, R_bc)
     return Rows(r, {THETA_A: J_i, THETA_B: J_j, F_E: J_f[:, :, None]}, cov)

@@ -25,7 +25,7 @@ import numpy as np
 from diacube import so3
 from diacube.errors import ConfigError
 from diacube.factors.delta import DeltaLinear, delta_residual
-from diacube.factors.epsilon import epsilon_residual, focal_scaling
+from diacube.factors.epsilon import epsilon_residual
 from diacube.factors.gyro import Preintegrated, gyro_residual
 from diacube.factors.robust import LOSSES
 from diacube.units import DPH, PPM
@@ -291,20 +291,10 @@ def gyro_delta_factor(
     return _custom(noise, [key_k, key_k1, *primary.keys(), *secondary.keys()], rows)
 
 
-def epsilon_noise(
-    theta_meas_c: np.ndarray, cov_c_rad2: np.ndarray, R_bc: np.ndarray, f_e: float = 0.0
-) -> np.ndarray:
-    """Residual covariance ``B C B^T`` of a camera measurement where it is met exactly.
-
-    :func:`diacube.factors.epsilon.epsilon_residual` evaluated at attitudes with
-    ``R_bc^T R_i^T R_j R_bc = Exp(F(f_e) theta_meas)`` (``r = 0``), so
-    ``B = Jr(F theta) F`` (3, 3).
-    """
-    R_j = R_bc @ so3.exp(focal_scaling(f_e) * theta_meas_c) @ R_bc.T
-    *_, cov = epsilon_residual(
-        np.eye(3)[None], R_j[None], theta_meas_c[None], cov_c_rad2[None], f_e, R_bc
-    )
-    return cov[0]
+def epsilon_noise(cov_c_rad2: np.ndarray) -> np.ndarray:
+    """Residual covariance of a camera measurement: the measurement's own ``C`` (3, 3)
+    (:func:`diacube.factors.epsilon.epsilon_residual`: the noise enters additively)."""
+    return np.asarray(cov_c_rad2, dtype=float)
 
 
 def epsilon_factor(
@@ -319,9 +309,9 @@ def epsilon_factor(
 ) -> gtsam.CustomFactor:
     """Epsilon factor between ``R_nb`` at the reference and test times over f_e (patent eq. 7-8).
 
-    ``r = Log(Exp(F(f_e) theta_meas)^T R_bc^T R_i^T R_j R_bc)``, ``F = diag(1 + f_e,
-    1 + f_e, 1)``; noise: the frontend covariance ``cov_c_rad2`` (camera frame) mapped to
-    the residual, :func:`epsilon_noise`, wrapped in GTSAM's Huber or Cauchy M-estimator
+    ``r = F(f_e)^-1 Log(R_bc^T R_i^T R_j R_bc) - theta_meas``, ``F = diag(1 + f_e,
+    1 + f_e, 1)``; noise: the frontend covariance ``cov_c_rad2`` (camera frame),
+    :func:`epsilon_noise`, wrapped in GTSAM's Huber or Cauchy M-estimator
     at ``robust_threshold`` (whitened-norm sigmas) unless ``robust_loss`` is 'none'.
     ``key_f_e`` None holds the focal error at zero. Keys in order: ``key_i, key_j[, f_e]``.
     """
@@ -330,7 +320,7 @@ def epsilon_factor(
             f"unknown robust loss {robust_loss!r} (choose from {', '.join(LOSSES)})",
             field="robust_loss",
         )
-    noise = _gaussian(epsilon_noise(theta_meas_c, cov_c_rad2, R_bc))
+    noise = _gaussian(epsilon_noise(cov_c_rad2))
     if robust_loss == "huber":
         noise = gtsam.noiseModel.Robust.Create(
             gtsam.noiseModel.mEstimator.Huber.Create(robust_threshold), noise
