@@ -13,8 +13,10 @@ Per row (docs/design.md §6; errors are estimate minus truth):
 - attitude error ``e_n = Log(R_est R_true^T)`` (NED) at the keyframes: RMS over time per
   axis and of the angle, 95th percentile and final angle, final per axis and along the
   Earth's spin axis (observable only through the initial-attitude prior);
-- final errors of s, b_g (against the constant drift of the truth), s_h, b_h, f_e, and the
-  estimator's own sigmas;
+- final errors of s, b_g, s_h, b_h, f_e, and the estimator's own sigmas; the true b_g of a
+  keyframe is the simulator's time-varying drift (constant + bias-instability wander +
+  rate random walk, ``Truth.b_g_radps``) averaged over the keyframe interval its estimate
+  stands for (:func:`true_drift_at_keyframes`; the constant when the truth has none);
 - NEES of attitude (3 dof, right perturbation ``Log(R_est^T R_true)``), s (3), b_g (3) and
   f_e (1) at the last keyframe and at the keyframe nearest mid-log;
 - the Cramér-Rao bound (:func:`diacube.graph.crlb.cramer_rao`) of the information the
@@ -331,6 +333,25 @@ def _nearest(t_s: np.ndarray, t: float) -> int:
     return int(np.argmin(np.abs(np.asarray(t_s) - t)))
 
 
+def true_drift_at_keyframes(truth, t_kf_s: np.ndarray) -> np.ndarray:
+    """True primary drift per keyframe (K, 3), rad/s: the mean of ``Truth.b_g_radps`` over
+    the samples of the interval that starts at the keyframe, ``[t_k, t_k+1)`` (the drift
+    state of keyframe k is the rate error over that interval, docs/design.md §3), over
+    ``[t_K-2, t_K-1)`` for the last one; the constant drift when the truth has no
+    time-varying drift."""
+    t_kf_s = np.asarray(t_kf_s, dtype=float)
+    if truth.b_g_radps is None:
+        return np.tile(truth.errors.drift_dph * DPH, (len(t_kf_s), 1))
+    edges = np.append(t_kf_s, np.inf) if len(t_kf_s) < 2 else t_kf_s
+    lo = np.searchsorted(truth.t_s, edges[:-1] - 1e-9)
+    hi = np.maximum(np.searchsorted(truth.t_s, edges[1:] - 1e-9), lo + 1)
+    cum = np.vstack([np.zeros(3), np.cumsum(truth.b_g_radps, axis=0)])
+    hi = np.minimum(hi, len(truth.t_s))
+    lo = np.minimum(lo, hi - 1)
+    means = (cum[hi] - cum[lo]) / (hi - lo)[:, None]
+    return means if len(t_kf_s) < 2 else np.vstack([means, means[-1:]])
+
+
 def trial_metrics(result, log, bounds, name: str) -> dict:
     """Errors, NEES and bounds of one estimator's result on one simulated log (module doc)."""
     from diacube.graph.crlb import attitude_sigmas_deg
@@ -358,8 +379,9 @@ def trial_metrics(result, log, bounds, name: str) -> dict:
         row[f"att_rms_{axis}_deg"] = float(np.sqrt(np.mean(e_n[:, i] ** 2)))
         row[f"att_final_{axis}_deg"] = float(e_n[-1, i])
         row[f"att_sigma_{axis}_deg"] = float(np.sqrt(P_n_end[i, i]) / DEG)
+    b_true = true_drift_at_keyframes(truth, k.t_s)
     s_err = (k.s[-1] - errors.scale_factor_ppm * PPM) / PPM
-    bg_err = (k.b_g_radps[-1] - errors.drift_dph * DPH) / DPH
+    bg_err = (k.b_g_radps[-1] - b_true[-1]) / DPH
     for i, axis in enumerate(AXES):
         row[f"s_err_{axis}_ppm"] = float(s_err[i])
         row[f"s_sigma_{axis}_ppm"] = float(np.sqrt(k.P_s[-1, i, i]) / PPM)
@@ -378,7 +400,7 @@ def trial_metrics(result, log, bounds, name: str) -> dict:
     mid_bound = bounds.mid_filtered if causal else bounds.mid_smoothed
     for where, bound in (("end", bounds.end), ("mid", mid_bound)):
         j = len(k.t_s) - 1 if where == "end" else _nearest(k.t_s, bound.t_s)
-        row |= _nees_at(k, j, log, R_true[j], where)
+        row |= _nees_at(k, j, log, R_true[j], b_true[j], where)
         sig = attitude_sigmas_deg(bound)
         for axis, value in sig.items():
             row[f"crlb_att_{axis}_{where}_deg"] = value
@@ -397,14 +419,15 @@ def trial_metrics(result, log, bounds, name: str) -> dict:
     return row
 
 
-def _nees_at(k, j: int, log, R_true_j: np.ndarray, where: str) -> dict:
-    """NEES of attitude (right perturbation), s, b_g and f_e at keyframe ``j``."""
+def _nees_at(k, j: int, log, R_true_j: np.ndarray, b_true_j: np.ndarray, where: str) -> dict:
+    """NEES of attitude (right perturbation), s, b_g (against ``b_true_j``) and f_e at
+    keyframe ``j``."""
     errors = log.truth.errors
     dtheta = so3.log(k.R_nb[j].T @ R_true_j)
     return {
         f"nees_att_{where}": float(nees(dtheta, k.P_att_rad2[j])),
         f"nees_s_{where}": float(nees(k.s[j] - errors.scale_factor_ppm * PPM, k.P_s[j])),
-        f"nees_bg_{where}": float(nees(k.b_g_radps[j] - errors.drift_dph * DPH, k.P_bg[j])),
+        f"nees_bg_{where}": float(nees(k.b_g_radps[j] - b_true_j, k.P_bg[j])),
         f"nees_fe_{where}": float((k.f_e[j] - errors.focal_error_ppm * PPM) ** 2 / k.var_f_e[j]),
     }
 

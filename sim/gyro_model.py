@@ -85,31 +85,35 @@ def noise_free_spec(spec: SensorSpec) -> SensorSpec:
     )
 
 
-DEFAULT_FOCAL_ERROR_PPM = 5000.0
-"""Simulated focal error f_e (0.5 %): fixed, not drawn, unless configured."""
-
-
 def draw_errors(
-    spec: SensorSpec, rng: np.random.Generator, focal_error_ppm: float = DEFAULT_FOCAL_ERROR_PPM
+    spec: SensorSpec, rng: np.random.Generator, focal_error_ppm: float | None = None
 ) -> SensorErrors:
-    """Constant sensor errors drawn from the data sheet's 1-sigma values.
+    """Constant sensor errors drawn from the data sheet's 1-sigma priors, the priors the
+    estimators are handed.
 
     Scale factors, drifts (each primary axis), misalignments (off-diagonal, only when
-    ``misalignment_sigma_urad > 0``), secondary scale factor and drift. The focal error is
-    ``focal_error_ppm`` (default 0.5 %), not drawn.
+    ``misalignment_sigma_urad > 0``), secondary scale factor and drift, and the focal error
+    ``f_e ~ N(0, camera.focal_error_sigma_ppm^2)``, drawn in that order (the draws before
+    ``f_e`` do not depend on it). ``focal_error_ppm`` fixes ``f_e`` instead; its draw is
+    still made, so the other errors of a seed are the same either way. Latencies stay at 0.
     """
     p, s = spec.primary, spec.secondary
     misalignment = np.zeros((3, 3))
     if p.misalignment_sigma_urad > 0.0:
         off = ~np.eye(3, dtype=bool)
         misalignment[off] = rng.normal(0.0, p.misalignment_sigma_urad, 6)
+    scale_factor_ppm = rng.normal(0.0, p.scale_factor_sigma_ppm, 3)
+    drift_dph = rng.normal(0.0, p.bias_sigma_dph, 3)
+    secondary_scale_factor_ppm = float(rng.normal(0.0, s.scale_factor_sigma_ppm))
+    secondary_drift_dph = float(rng.normal(0.0, s.bias_sigma_dph))
+    drawn_focal_ppm = float(rng.normal(0.0, spec.camera.focal_error_sigma_ppm))
     return SensorErrors(
-        scale_factor_ppm=rng.normal(0.0, p.scale_factor_sigma_ppm, 3),
-        drift_dph=rng.normal(0.0, p.bias_sigma_dph, 3),
+        scale_factor_ppm=scale_factor_ppm,
+        drift_dph=drift_dph,
         misalignment_urad=misalignment,
-        secondary_scale_factor_ppm=float(rng.normal(0.0, s.scale_factor_sigma_ppm)),
-        secondary_drift_dph=float(rng.normal(0.0, s.bias_sigma_dph)),
-        focal_error_ppm=float(focal_error_ppm),
+        secondary_scale_factor_ppm=secondary_scale_factor_ppm,
+        secondary_drift_dph=secondary_drift_dph,
+        focal_error_ppm=drawn_focal_ppm if focal_error_ppm is None else float(focal_error_ppm),
     )
 
 
@@ -120,16 +124,19 @@ def correction_matrix(errors: SensorErrors) -> np.ndarray:
 
 def noise(
     spec: GyroSpec, n: int, axes: int, rng: np.random.Generator, *, noise_free: bool = False
-) -> np.ndarray:
-    """Time-varying gyro error ``b_bi + b_rrw + n_arw`` (rad/s), shape (n, axes).
+) -> tuple[np.ndarray, np.ndarray]:
+    """Time-varying gyro error split into its white part ``n_arw`` and its bias part
+    ``b_bi + b_rrw`` (rad/s), each shape (n, axes).
 
     Sampled at ``spec.rate_hz``; each sample is the mean over its interval (module
-    docstring). Zeros when ``noise_free``.
+    docstring). The bias part is what a drift estimate follows (the truth's time-varying
+    drift); zeros when ``noise_free``.
     """
     if noise_free:
-        return np.zeros((n, axes))
+        return np.zeros((n, axes)), np.zeros((n, axes))
     dt = 1.0 / spec.rate_hz
-    out = rng.standard_normal((n, axes)) * (spec.arw_dprh * DPRH / np.sqrt(dt))
+    white = rng.standard_normal((n, axes)) * (spec.arw_dprh * DPRH / np.sqrt(dt))
+    bias = np.zeros((n, axes))
     sigma = bias_instability_sigma_radps(spec)
     if sigma > 0.0:
         corr_times = bank_corr_times_s(spec.bias_corr_time_s)
@@ -137,12 +144,12 @@ def noise(
             phi = np.exp(-dt / T)
             w = rng.standard_normal((n, axes)) * (sigma * np.sqrt(1.0 - phi * phi))
             w[0] *= 1.0 / np.sqrt(1.0 - phi * phi)  # stationary start: b_i[0] ~ N(0, sigma^2)
-            out += lfilter([1.0], [1.0, -phi], w, axis=0)
+            bias += lfilter([1.0], [1.0, -phi], w, axis=0)
     if spec.rate_rw_dph_per_rth > 0.0:
         step = rng.standard_normal((n, axes)) * (spec.rate_rw_dph_per_rth * DPH_PER_RTH)
         step[0] = 0.0
-        out += np.cumsum(step * np.sqrt(dt), axis=0)
-    return out
+        bias += np.cumsum(step * np.sqrt(dt), axis=0)
+    return white, bias
 
 
 def quantize(omega: np.ndarray, quantization_rad: float, rate_hz: float) -> np.ndarray:
@@ -163,13 +170,18 @@ def primary_measurements(
     rng: np.random.Generator,
     *,
     noise_free: bool = False,
-) -> np.ndarray:
-    """Raw primary rates (rad/s), shape (N, 3), from true inertial rates (N, 3) (docstring)."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """Raw primary rates (rad/s), shape (N, 3), from true inertial rates (N, 3) (docstring),
+    and the true drift of each sample ``b_g(t) = b_const + b_bi(t) + b_rrw(t)`` (N, 3) in
+    the correction convention ``omega_true_b = (I + diag(s) + M) omega_meas_b - b_g``."""
     omega_true_b = np.asarray(omega_true_b, dtype=float)
-    b = errors.drift_dph * DPH + noise(spec, len(omega_true_b), 3, rng, noise_free=noise_free)
+    white, bias = noise(spec, len(omega_true_b), 3, rng, noise_free=noise_free)
+    b_g = errors.drift_dph * DPH + bias
     A_inv = np.linalg.inv(correction_matrix(errors))
-    omega_meas = (omega_true_b + b) @ A_inv.T
-    return omega_meas if noise_free else quantize(omega_meas, spec.quantization_rad, spec.rate_hz)
+    omega_meas = (omega_true_b + b_g + white) @ A_inv.T
+    if not noise_free:
+        omega_meas = quantize(omega_meas, spec.quantization_rad, spec.rate_hz)
+    return omega_meas, b_g
 
 
 def secondary_measurements(
@@ -182,8 +194,8 @@ def secondary_measurements(
 ) -> np.ndarray:
     """Raw secondary rate (rad/s), shape (N,), from the true rate about its axis (N,)."""
     omega_true_h = np.asarray(omega_true_h, dtype=float)
-    b = errors.secondary_drift_dph * DPH
-    b = b + noise(spec, len(omega_true_h), 1, rng, noise_free=noise_free)[:, 0]
+    white, bias = noise(spec, len(omega_true_h), 1, rng, noise_free=noise_free)
+    b = errors.secondary_drift_dph * DPH + (white + bias)[:, 0]
     omega_meas = (omega_true_h + b) / (1.0 + errors.secondary_scale_factor_ppm * PPM)
     if noise_free:
         return omega_meas

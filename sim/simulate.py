@@ -86,6 +86,7 @@ def simulate_log(
     camera_time_offset_ms: float | None = None,
     secondary_time_offset_ms: float | None = None,
     initial_attitude_sigma_deg: float = 1.0,
+    focal_error_ppm: float | None = None,
 ) -> Log:
     """Simulate ``duration_s`` of a named scenario.
 
@@ -95,7 +96,8 @@ def simulate_log(
         seed: seed of every random draw (errors, gyro noise, image noise).
         images: render camera frames (slow); False leaves ``Log.camera`` None.
         sensors: data sheets, latitude, axes; default :class:`SensorSpec()`.
-        errors: true constant errors; default drawn from ``sensors`` with the seed.
+        errors: true constant errors; default drawn from ``sensors``' priors with the seed
+            (:func:`diacube.sim.gyro_model.draw_errors`, the focal error included).
         noise_free: zero ARW, bias instability, rate random walk, quantization and image
             noise in the simulated measurements; constant errors are kept. ``Log.sensors``
             still carries the given noise densities (estimators need non-zero ones); use
@@ -109,6 +111,8 @@ def simulate_log(
         secondary_time_offset_ms: secondary latency tau_h, ms; default that of ``errors``.
         initial_attitude_sigma_deg: 1-sigma per NED axis of the initial attitude handed to
             the estimators, deg (0: the true one, with ``sensors``' stated sigma).
+        focal_error_ppm: the true focal error f_e, ppm, instead of its draw (the other
+            drawn errors stay those of the seed); ignored when ``errors`` is given.
 
     Returns:
         The log, with ``truth`` (attitude, true inertial rates, errors),
@@ -129,7 +133,7 @@ def simulate_log(
     sensors = SensorSpec() if sensors is None else sensors
     streams = np.random.SeedSequence(seed).spawn(5)
     if errors is None:
-        errors = draw_errors(sensors, np.random.default_rng(streams[0]))
+        errors = draw_errors(sensors, np.random.default_rng(streams[0]), focal_error_ppm)
     offsets = {
         "camera_time_offset_ms": camera_time_offset_ms,
         "secondary_time_offset_ms": secondary_time_offset_ms,
@@ -164,7 +168,7 @@ def simulate_log(
     t_p = np.arange(n_p) / p_hz
     t_sec = np.arange(n_s) / s_hz
 
-    omega_meas_b = primary_measurements(
+    omega_meas_b, b_g_radps = primary_measurements(
         _written_rates(omega_p, R_p, t_p, spec_scenario.profile, omega_ie_n, sensors.primary),
         sensors.primary,
         errors,
@@ -202,7 +206,9 @@ def simulate_log(
         primary=PrimaryGyro(t_s=_stamps(t_p, sensors.primary), omega_b_radps=omega_meas_b),
         secondary=_secondary(_stamps(t_sec, sensors.secondary) + tau_h, omega_meas_h),
         camera=camera,
-        truth=Truth(t_s=t_p, R_nb=R_p[:-1], omega_b_radps=omega_p, errors=errors),
+        truth=Truth(
+            t_s=t_p, R_nb=R_p[:-1], omega_b_radps=omega_p, errors=errors, b_g_radps=b_g_radps
+        ),
         source=f"simulated:{scenario}:seed={seed}",
     )
 

@@ -13,6 +13,7 @@ from diacube.sim.gyro_model import (
     bank_corr_times_s,
     bias_instability_sigma_radps,
     correction_matrix,
+    draw_errors,
     noise_free_spec,
     quantize,
 )
@@ -129,7 +130,8 @@ def test_same_seed_identical_log_different_seed_different_errors():
     assert np.array_equal(a.truth.errors.scale_factor_ppm, b.truth.errors.scale_factor_ppm)
     assert not np.any(a.truth.errors.scale_factor_ppm == c.truth.errors.scale_factor_ppm)
     assert not np.any(a.truth.errors.drift_dph == c.truth.errors.drift_dph)
-    assert a.truth.errors.focal_error_ppm == c.truth.errors.focal_error_ppm == 5000.0
+    assert a.truth.errors.focal_error_ppm == b.truth.errors.focal_error_ppm
+    assert a.truth.errors.focal_error_ppm != c.truth.errors.focal_error_ppm
     assert not np.array_equal(a.primary.omega_b_radps, c.primary.omega_b_radps)
     assert np.array_equal(a.sensors.initial_q_nb_wxyz, b.sensors.initial_q_nb_wxyz)
     assert np.array_equal(a.truth.R_nb[0], c.truth.R_nb[0])  # the truth does not depend on it
@@ -167,3 +169,68 @@ def test_rates_and_camera_frames_on_gyro_stamps():
         simulate_log("survey", 10.0, images=False, sensors=bad)
     with pytest.raises(ConfigError, match="unknown scenario 'nope'"):
         simulate_log("nope", 10.0, images=False)
+
+
+DRAWS = 4000
+"""Error draws for the prior check: sample sigma within 3.3 % (3 x 1/sqrt(2 N)) of the prior."""
+DRAW_SIGMA_RTOL = 3.0 / np.sqrt(2.0 * DRAWS)
+
+
+def test_every_constant_error_is_drawn_from_the_prior_the_estimators_are_told():
+    """s, b_g, M, s_h, b_h and f_e: mean 0 and sigma the data sheet's, per seed (a fixed
+    f_e biased every estimator that does not estimate it the same way on every seed)."""
+    spec = SensorSpec(primary=GyroSpec(misalignment_sigma_urad=300.0))
+    rng = np.random.default_rng(3)
+    draws = [draw_errors(spec, rng) for _ in range(DRAWS)]
+    off = ~np.eye(3, dtype=bool)
+    p, h, cam = spec.primary, spec.secondary, spec.camera
+    terms = {
+        "s": (np.array([d.scale_factor_ppm for d in draws]), p.scale_factor_sigma_ppm),
+        "b_g": (np.array([d.drift_dph for d in draws]), p.bias_sigma_dph),
+        "M": (np.array([d.misalignment_urad[off] for d in draws]), p.misalignment_sigma_urad),
+        "s_h": (np.array([d.secondary_scale_factor_ppm for d in draws]), h.scale_factor_sigma_ppm),
+        "b_h": (np.array([d.secondary_drift_dph for d in draws]), h.bias_sigma_dph),
+        "f_e": (np.array([d.focal_error_ppm for d in draws]), cam.focal_error_sigma_ppm),
+    }
+    for name, (x, sigma) in terms.items():
+        x = x.reshape(DRAWS, -1)
+        assert_allclose(x.std(axis=0), sigma, rtol=DRAW_SIGMA_RTOL, atol=0, err_msg=name)
+        mean_tol = N_SIGMA * sigma / np.sqrt(DRAWS)
+        assert_allclose(x.mean(axis=0), 0.0, rtol=0, atol=mean_tol, err_msg=name)
+
+
+def test_fixed_focal_error_leaves_the_other_draws_of_the_seed():
+    drawn = simulate_log("vehicle", 5.0, 21, images=False, progress=False)
+    fixed = simulate_log("vehicle", 5.0, 21, images=False, progress=False, focal_error_ppm=5000.0)
+    assert fixed.truth.errors.focal_error_ppm == 5000.0 != drawn.truth.errors.focal_error_ppm
+    assert np.array_equal(drawn.truth.errors.scale_factor_ppm, fixed.truth.errors.scale_factor_ppm)
+    assert np.array_equal(drawn.primary.omega_b_radps, fixed.primary.omega_b_radps)
+
+
+WANDER_BLOCK_S = 10.0
+"""Block length of the low-frequency check of the truth drift."""
+LOW_ARW = SensorSpec(primary=GyroSpec(arw_dprh=0.002))
+"""Bias instability of the default data sheet, ARW 100 times lower so the wander shows."""
+
+
+def test_truth_drift_is_the_constant_plus_the_bias_wander():
+    """``Truth.b_g_radps`` is the drift the primaries carry at each sample: what is left
+    after correcting with it is the white ARW alone (10-s block means at ARW / sqrt(10 s)),
+    while the constant drift alone leaves the bias-instability wander in the block means."""
+    log = simulate_log(
+        "survey", 600.0, 6, images=False, errors=GIVEN_ERRORS, sensors=LOW_ARW, progress=False
+    )
+    truth, sensors = log.truth, log.sensors
+    assert truth.b_g_radps is not None and truth.b_g_radps.shape == (len(truth.t_s), 3)
+    corrected = log.primary.omega_b_radps @ correction_matrix(GIVEN_ERRORS).T
+    n = round(WANDER_BLOCK_S * sensors.primary.rate_hz)
+    m = len(truth.t_s) // n * n
+
+    def block_sd(residual):
+        return residual[:m].reshape(-1, n, 3).mean(axis=1).std(axis=0)
+
+    arw_block = sensors.primary.arw_dprh * DPRH / np.sqrt(WANDER_BLOCK_S)
+    with_wander = block_sd(corrected - truth.b_g_radps - truth.omega_b_radps)
+    with_constant = block_sd(corrected - GIVEN_ERRORS.drift_dph * DPH - truth.omega_b_radps)
+    assert_allclose(with_wander, arw_block, rtol=0.2, atol=0)
+    assert np.all(with_constant > 3.0 * arw_block), with_constant / arw_block
