@@ -1,5 +1,5 @@
-"""The benchmark suite compares estimates with the simulator's truth as drawn: the
-time-varying drift at the keyframes, the per-seed focal error (docs/estimator_consistency.md)."""
+"""The benchmark suite compares drift estimates with the simulator's time-varying drift,
+averaged over the data each estimate uses (docs/estimator_consistency.md §7)."""
 
 import numpy as np
 from numpy.testing import assert_allclose
@@ -19,14 +19,15 @@ WANDER_MIN_DPH = 0.05
 bias-instability wander: about 1 deg/h RMS per axis on the default data sheet)."""
 
 
-def test_true_drift_is_the_mean_over_each_keyframe_interval():
+def test_true_drift_is_the_mean_over_the_data_the_estimate_uses():
     truth = simulate_log("survey", 5.0, SEED, images=False, progress=False).truth
-    t_kf = np.array([0.0, 0.1, 0.35, 2.0, 4.5])
-    b = true_drift_at_keyframes(truth, t_kf)
-    for k in range(len(t_kf) - 1):
-        inside = (truth.t_s >= t_kf[k] - 1e-9) & (truth.t_s < t_kf[k + 1] - 1e-9)
-        assert_allclose(b[k], truth.b_g_radps[inside].mean(axis=0), rtol=1e-12, atol=0)
-    assert_allclose(b[-1], b[-2], rtol=0, atol=0)
+    t_kf = np.array([0.1, 0.35, 2.0, 4.5])
+    causal = true_drift_at_keyframes(truth, t_kf, causal=True)
+    smoothed = true_drift_at_keyframes(truth, t_kf, causal=False)
+    for k, t in enumerate(t_kf):
+        inside = (truth.t_s >= t_kf[0] - 1e-9) & (truth.t_s <= t + 1e-9)
+        assert_allclose(causal[k], truth.b_g_radps[inside].mean(axis=0), rtol=1e-9, atol=0)
+        assert_allclose(smoothed[k], causal[-1], rtol=0, atol=0)
 
 
 def test_suite_drift_error_is_against_the_time_varying_truth():
@@ -35,7 +36,7 @@ def test_suite_drift_error_is_against_the_time_varying_truth():
     log = simulate_log("survey", 10.0, SEED, images=False, progress=False)
     result = run_estimator("batch", log, truth_fed_rotations(log, SEED), RunConfig())
     kf = result.keyframes
-    b_true = true_drift_at_keyframes(log.truth, kf.t_s)[-1]
+    b_true = true_drift_at_keyframes(log.truth, kf.t_s, causal=False)[-1]
     for i, axis in enumerate("xyz"):
         expected = (kf.b_g_radps[-1, i] - b_true[i]) / DPH
         assert abs(row[f"bg_err_{axis}_dph"] - expected) < EXACT_DPH, axis
