@@ -101,7 +101,10 @@ def test_summary_has_the_stable_keys_and_truth_terms(survey_log):
     assert set(s["camera"]) >= {"measurements", "accepted", "rejected"}
     errors = survey_log.truth.errors
     assert_allclose(s["scale_factor_ppm"]["truth"], errors.scale_factor_ppm, rtol=0, atol=1e-9)
-    assert_allclose(s["drift_dph"]["truth"], errors.drift_dph, rtol=0, atol=1e-9)
+    # the simulator's truth carries the time-varying drift (constant + bias wander)
+    truth, t_end = survey_log.truth, result.keyframes.t_s[-1]
+    b_end_dph = [np.interp(t_end, truth.t_s, truth.b_g_radps[:, i]) / DPH for i in range(3)]
+    assert_allclose(s["drift_dph"]["truth"], b_end_dph, rtol=0, atol=1e-9)
     assert s["focal_error_ppm"]["truth"] == pytest.approx(errors.focal_error_ppm, abs=1e-9)
     # primaries-only keeps its priors: estimate 0, sigma = data-sheet prior, error = -truth
     assert_allclose(s["scale_factor_ppm"]["estimate"], 0.0, rtol=0, atol=1e-9)
