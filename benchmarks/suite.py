@@ -353,7 +353,7 @@ def true_drift_at_keyframes(truth, t_kf_s: np.ndarray, causal: bool) -> np.ndarr
     bias-instability wander + rate random walk) over the data the estimate is conditioned
     on: from the first keyframe to keyframe k for a causal estimator, to the last keyframe
     for a smoother. The estimators' drift random walk does not follow the flicker wander
-    below about 100 s (docs/estimator_consistency.md §7): against the bias at the keyframe
+    below about 100 s (docs/estimator_consistency.md §8): against the bias at the keyframe
     the drift NEES reads 5.8 on 600-s logs, against this mean 2.1. The constant drift when
     the truth has no time-varying drift.
     """

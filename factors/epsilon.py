@@ -12,7 +12,7 @@ so the noise enters additively and the focal error scales the predicted rotation
 noisy measurement: a residual that scales the measurement (``Log(Exp(F theta_meas)^T D)``)
 makes ``f_e`` a regressor on noise (errors-in-variables) and biases it by about
 ``-sigma^2 / (theta^2 + sigma^2)``, -8 % on a staring camera (docs/estimator_consistency.md
-§4). With right perturbations ``R_i Exp(a)``, ``R_j Exp(b)``:
+§6). With right perturbations ``R_i Exp(a)``, ``R_j Exp(b)``:
 ``dr/db = F^-1 Jr^-1(phi) R_bc^T``, ``dr/da = -F^-1 Jr^-1(phi) D^T R_bc^T``,
 ``dr/df_e = -diag(1, 1, 0) phi / (1 + f_e)^2``, zero where the camera does not rotate.
 """

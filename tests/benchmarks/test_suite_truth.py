@@ -1,5 +1,5 @@
 """The benchmark suite compares drift estimates with the simulator's time-varying drift,
-averaged over the data each estimate uses (docs/estimator_consistency.md §7)."""
+averaged over the data each estimate uses (docs/estimator_consistency.md §8)."""
 
 import numpy as np
 from numpy.testing import assert_allclose
