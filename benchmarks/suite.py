@@ -21,7 +21,8 @@ Per row (docs/design.md §6; errors are estimate minus truth):
   f_e (1) at the last keyframe and at the keyframe nearest mid-log;
 - the Cramér-Rao bound (:func:`diacube.graph.crlb.cramer_rao`) of the information the
   estimator uses (:data:`INFORMATION`): at the end, and at mid-log smoothed (smoothers) or
-  filtered (causal estimators);
+  filtered (causal estimators); for s_h, b_h, f_e held at their priors by the estimator
+  (``EstimationResult.unobservable``), the prior sigma;
 - runtime, realtime factor, camera counts; for speed cases the read and decode floor,
   the frontend's time and the process's peak memory.
 
@@ -425,15 +426,28 @@ def trial_metrics(result, log, bounds, name: str) -> dict:
             for i, axis in enumerate(AXES):
                 row[f"crlb_s_{axis}_ppm"] = float(np.sqrt(bound.P_s[i, i]) / PPM)
                 row[f"crlb_bg_{axis}_dph"] = float(np.sqrt(bound.P_bg[i, i]) / DPH)
-            row["crlb_s_h_ppm"] = float(np.sqrt(bound.var_s_h) / PPM)
-            row["crlb_b_h_dph"] = float(np.sqrt(bound.var_b_h) / DPH)
-            row["crlb_f_e_ppm"] = float(np.sqrt(bound.var_f_e) / PPM)
+            priors = _held_priors(log.sensors, result.unobservable)
+            row["crlb_s_h_ppm"] = priors.get("s_h", float(np.sqrt(bound.var_s_h) / PPM))
+            row["crlb_b_h_dph"] = priors.get("b_h", float(np.sqrt(bound.var_b_h) / DPH))
+            row["crlb_f_e_ppm"] = priors.get("f_e", float(np.sqrt(bound.var_f_e) / PPM))
         else:
             e_mid = attitude_error_n(k.R_nb[j], R_true[j]) / DEG
             row["t_mid_s"] = float(k.t_s[j])
             for i, axis in enumerate(NED):
                 row[f"att_mid_{axis}_deg"] = float(e_mid[i])
     return row
+
+
+def _held_priors(sensors, unobservable: tuple[str, ...]) -> dict[str, float]:
+    """Prior sigmas (ppm, deg/h) of the secondary and focal terms an estimator holds at
+    their priors (``EstimationResult.unobservable``): the bound of an estimator that does
+    not estimate a term is its prior, not the bound of an estimator that does."""
+    priors = {
+        "s_h": sensors.secondary.scale_factor_sigma_ppm,
+        "b_h": sensors.secondary.bias_sigma_dph,
+        "f_e": sensors.camera.focal_error_sigma_ppm,
+    }
+    return {term: float(sigma) for term, sigma in priors.items() if term in unobservable}
 
 
 def _nees_at(k, j: int, log, R_true_j: np.ndarray, b_true_j: np.ndarray, where: str) -> dict:

@@ -7,6 +7,7 @@ from numpy.testing import assert_allclose
 from diacube.app.config import RunConfig
 from diacube.app.pipeline import run_estimator
 from diacube.benchmarks.suite import Case, run_trial, true_drift_at_keyframes
+from diacube.sensors import SensorSpec
 from diacube.sim.simulate import simulate_log
 from diacube.testing import truth_fed_rotations
 from diacube.units import DPH
@@ -42,3 +43,13 @@ def test_suite_drift_error_is_against_the_time_varying_truth():
         assert abs(row[f"bg_err_{axis}_dph"] - expected) < EXACT_DPH, axis
     wander = np.abs(b_true / DPH - log.truth.errors.drift_dph)
     assert wander.max() > WANDER_MIN_DPH, wander
+
+
+def test_bound_of_a_term_held_at_its_prior_is_the_prior():
+    """`ekf` holds f_e at its prior: its f_e bound is the prior, not the bound of the
+    smoothers that estimate it (which made its f_e / CRLB ratio read about 100)."""
+    case = Case("survey", 10.0, estimators=("batch", "ekf"))
+    rows = {r["estimator"]: r for r in run_trial(case, SEED)}
+    prior_ppm = SensorSpec().camera.focal_error_sigma_ppm
+    assert rows["ekf"]["crlb_f_e_ppm"] == prior_ppm
+    assert rows["batch"]["crlb_f_e_ppm"] < 0.5 * prior_ppm
