@@ -12,7 +12,8 @@ the likely cause and the config key to look at:
     per-sample white-noise variance ``sigma_k^2 = N_p^2 f_p + N_h^2 f_h`` (ARW N in
     rad/sqrt(s), sample rates f);
   - ``epsilon``, the camera against the corrected gyro (docs/design.md §3, patent eq. 7-8):
-    ``r_j = Log(Exp(diag(1 + f_e, 1 + f_e, 1) theta_meas_c)^T R_bc^T R_bi_bj R_bc)`` with
+    ``r_j = F^-1 Log(R_bc^T R_bi_bj R_bc) - theta_meas_c``, ``F = diag(1 + f_e, 1 + f_e, 1)``
+    (the epsilon factor's residual, factors/epsilon.py), with
     the body rotation between the two images integrated from the corrected primaries,
     ``R_bi_bj = Exp(-R_nb_i^T omega_ie_n (t_j - t_i)) Q_i^T Q_j``,
     ``Q_k+1 = Q_k Exp(omega_corr_b,k dt_k)`` (so a filter's update jumps do not count), and
@@ -330,9 +331,8 @@ def epsilon_residuals(
     R_bi_bj = R_bi_bj @ at_q(rot.t_test_s)
     f_e = np.interp(rot.t_test_s, result.keyframes.t_s, result.keyframes.f_e)
     scale = np.column_stack([1.0 + f_e, 1.0 + f_e, np.ones_like(f_e)])
-    R_meas = so3.exp(scale * rot.theta_meas_c)
     R_gyro = spec.R_bc.T @ R_bi_bj @ spec.R_bc
-    r = so3.log(np.swapaxes(R_meas, 1, 2) @ R_gyro)
+    r = so3.log(R_gyro) / scale - rot.theta_meas_c
     n_p = spec.primary.arw_dprh * DPRH
     var_f_e = np.interp(rot.t_test_s, result.keyframes.t_s, result.keyframes.var_f_e)
     J = rot.theta_meas_c * np.array([1.0, 1.0, 0.0])
