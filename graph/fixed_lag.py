@@ -31,7 +31,7 @@ So before a group leaves, the window is relinearised with the full estimate unti
 moves (:data:`LEAVE_RELINEARIZE_THRESHOLD`, :meth:`FixedLagGraph.before_update`), and camera
 factors are weighed by the robust loss at the current estimate, not at their linearisation
 point (:meth:`FixedLagGraph.camera_weights`): from a 10 deg initial-attitude prior the end
-was 1.4 batch sigma from batch, now within 0.2 (docs/design.md §5).
+was 1.4 batch sigma from batch, now within 0.15 but f_e 0.2-0.4 (docs/design.md §5).
 
 Estimates and covariances are read at most once per key between two updates, the estimates of
 the whole window at once (:meth:`FixedLagGraph.current`), those of an update's keyframes or
@@ -54,8 +54,9 @@ LEAVE_GROUP_FRACTION = 0.5
 """Keyframes leave the window in groups spanning this fraction of the lag (module docstring)."""
 LEAVE_RELINEARIZE_THRESHOLD = 0.03
 """Prior sigmas: before keyframes leave, the window is relinearised at this threshold until
-nothing moves (:meth:`FixedLagGraph.before_update`); 10 deg prior, 60-120 s survey: ends
-within 0.2 batch sigma (0.01, the final passes', 600 s survey, 1 deg: 2.26 against 1.69 ms CPU per keyframe)."""
+nothing moves (:meth:`FixedLagGraph.before_update`); 0.01 (the final passes') cost 2.26
+against 1.69 ms CPU per keyframe on 600 s survey and left f_e from the 10 deg prior no
+closer to batch (60 s survey, 20 s lag: 0.32 against 0.25 batch sigma)."""
 
 
 class FixedLagGraph(IncrementalGraph):
