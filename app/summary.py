@@ -16,7 +16,8 @@ sigma along it (:func:`diacube.metrics.earth_axis_sigma_rad`).
 
 import json
 import math
-from collections.abc import Sequence
+from collections import deque
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +25,7 @@ import numpy as np
 from diacube.atomic import atomic_path
 from diacube.diagnostics import DiagnosticsConfig, diagnose
 from diacube.frames import rotation_interpolator
+from diacube.logs.spill import evict
 from diacube.metrics import (
     attitude_error_n,
     earth_axis_n,
@@ -65,58 +67,103 @@ def _vec(values: np.ndarray) -> list[float | None]:
     return [_num(v) for v in np.asarray(values, dtype=float).ravel()]
 
 
-def attitude_pairs(
-    result: EstimationResult, log: Log
-) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """Estimated and true attitude at the same instants: ``(t_s, R_nb_est, R_nb_true)``.
+PAIR_CHUNK = 8192
+"""Samples compared per block by the attitude statistics (bounds their temporaries)."""
+
+
+def attitude_pair_chunks(
+    result: EstimationResult, log: Log, chunk: int = PAIR_CHUNK
+) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Estimated and true attitude at the same instants, in time order, ``chunk`` samples
+    at a time: ``(t_s, R_nb_est, R_nb_true)`` of shapes (M,), (M, 3, 3), (M, 3, 3).
 
     Simulated logs sample truth at the primary sample times; otherwise (imported ground
     truth) the truth is interpolated (slerp) and only gyro times inside the truth span
-    are compared.
-
-    Args:
-        result: an estimation result (``t_gyro_s`` (N,), ``R_nb_gyro`` (N, 3, 3)).
-        log: the log it was estimated from.
-
-    Returns:
-        Shapes (M,), (M, 3, 3), (M, 3, 3), or None when the log has no truth attitude or
-        no gyro time falls inside it.
+    are compared. Nothing is yielded when the log has no truth attitude or no gyro time
+    falls inside it. Truth pages parked on disk by the reader are dropped from memory once
+    compared (:func:`diacube.logs.spill.evict`).
     """
     truth = log.truth
     t_s = np.asarray(result.t_gyro_s, dtype=float)
     if truth is None or len(truth.t_s) == 0 or len(t_s) == 0:
-        return None
-    R_est = np.asarray(result.R_nb_gyro, dtype=float)
-    if len(truth.t_s) == len(t_s) and np.allclose(truth.t_s, t_s, rtol=0, atol=SAME_TIME_TOL_S):
-        return t_s, R_est, truth.R_nb
-    inside = (t_s >= truth.t_s[0]) & (t_s <= truth.t_s[-1])
-    if len(truth.t_s) < 2 or not inside.any():
-        return None
-    t_s, R_est = t_s[inside], R_est[inside]
-    return t_s, R_est, rotation_interpolator(truth.t_s, truth.R_nb)(t_s)
+        return
+    same = len(truth.t_s) == len(t_s) and np.allclose(truth.t_s, t_s, rtol=0, atol=SAME_TIME_TOL_S)
+    evict(truth.t_s)
+    if same:
+        for a in range(0, len(t_s), chunk):
+            b = a + chunk
+            yield t_s[a:b], result.R_nb_gyro[a:b], truth.R_nb[a:b]
+            evict(truth.R_nb, a, b)
+        return
+    if len(truth.t_s) < 2:
+        return
+    a = int(np.searchsorted(t_s, truth.t_s[0], side="left"))
+    b = int(np.searchsorted(t_s, truth.t_s[-1], side="right"))
+    if b <= a:
+        return
+    at = rotation_interpolator(truth.t_s, truth.R_nb)
+    for c in range(a, b, chunk):
+        d = min(c + chunk, b)
+        yield t_s[c:d], result.R_nb_gyro[c:d], at(t_s[c:d])
 
 
-def _stats_deg(values_deg: np.ndarray) -> dict:
-    """``{rms, max, final}`` of a series: max of the absolute value, final signed."""
-    return {
-        "rms": _num(np.sqrt(np.mean(values_deg**2))),
-        "max": _num(np.max(np.abs(values_deg))),
-        "final": _num(values_deg[-1]),
-    }
+def attitude_pairs(
+    result: EstimationResult, log: Log
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """All of :func:`attitude_pair_chunks` at once: ``(t_s, R_nb_est, R_nb_true)``, shapes
+    (M,), (M, 3, 3), (M, 3, 3), or None when the log has no truth attitude or no gyro time
+    falls inside it."""
+    parts = list(attitude_pair_chunks(result, log))
+    if not parts:
+        return None
+    return tuple(np.concatenate(x) for x in zip(*parts, strict=True))
+
+
+class _Stats:
+    """Running ``{rms, max, final}`` of ``n`` series given block by block: rms, max of the
+    absolute value, final signed."""
+
+    def __init__(self, n: int) -> None:
+        self.count = 0
+        self.sum_sq = np.zeros(n)
+        self.max_abs = np.zeros(n)
+        self.final = np.zeros(n)
+
+    def add(self, values: np.ndarray) -> None:
+        """Add a block of shape (M, n)."""
+        self.count += len(values)
+        self.sum_sq += np.sum(values**2, axis=0)
+        self.max_abs = np.maximum(self.max_abs, np.max(np.abs(values), axis=0))
+        self.final = values[-1]
+
+    def get(self, i: int) -> dict:
+        return {
+            "rms": _num(np.sqrt(self.sum_sq[i] / self.count)),
+            "max": _num(self.max_abs[i]),
+            "final": _num(self.final[i]),
+        }
 
 
 def attitude_summary(result: EstimationResult, log: Log) -> tuple[dict | None, dict | None]:
     """``(attitude_error_deg, relative_attitude_error_deg)`` of the summary, None without
-    truth: per NED component and the angle ``{rms, max, final}``; relative: the angle."""
-    pairs = attitude_pairs(result, log)
-    if pairs is None:
+    truth: per NED component and the angle ``{rms, max, final}``; relative: the angle.
+
+    One pass over :func:`attitude_pair_chunks`: memory does not grow with the log."""
+    absolute = _Stats(4)
+    relative = _Stats(1)
+    first = None
+    for _, R_est, R_true in attitude_pair_chunks(result, log):
+        if first is None:
+            first = R_est[0], R_true[0]
+        e_deg = attitude_error_n(R_est, R_true) / DEG
+        absolute.add(np.column_stack([e_deg, np.linalg.norm(e_deg, axis=1)]))
+        rel = relative_attitude_error(R_est, R_true, R_nb_est0=first[0], R_nb_true0=first[1])
+        relative.add(np.linalg.norm(rel, axis=1)[:, None] / DEG)
+    if first is None:
         return None, None
-    _, R_est, R_true = pairs
-    e_deg = attitude_error_n(R_est, R_true) / DEG
-    absolute = {axis: _stats_deg(e_deg[:, i]) for i, axis in enumerate(AXES_NED)}
-    absolute["angle"] = _stats_deg(np.linalg.norm(e_deg, axis=1))
-    rel_deg = np.linalg.norm(relative_attitude_error(R_est, R_true), axis=1) / DEG
-    return absolute, {"angle": _stats_deg(rel_deg)}
+    out = {axis: absolute.get(i) for i, axis in enumerate(AXES_NED)}
+    out["angle"] = absolute.get(3)
+    return out, {"angle": relative.get(0)}
 
 
 def unobservable_direction(result: EstimationResult, log: Log) -> dict:
@@ -131,9 +178,9 @@ def unobservable_direction(result: EstimationResult, log: Log) -> dict:
     lat = log.sensors.latitude_deg * DEG
     sigma = earth_axis_sigma_rad(kf.R_nb, kf.P_att_rad2, lat) / DEG if len(kf.t_s) else None
     error = None
-    pairs = attitude_pairs(result, log)
-    if pairs is not None:
-        _, R_est, R_true = pairs
+    last = deque(attitude_pair_chunks(result, log), maxlen=1)
+    if last:
+        _, R_est, R_true = last[0]
         error = _num(earth_axis_n(lat) @ attitude_error_n(R_est[-1], R_true[-1]) / DEG)
     return {
         "name": UNOBSERVABLE_DIRECTION,

@@ -45,7 +45,7 @@ import numpy as np
 from scipy.stats import chi2 as chi2_dist
 
 from diacube import so3
-from diacube.frames import earth_rate_n, rotation_interpolator
+from diacube.frames import earth_rate_n
 from diacube.relative_rotations import RelativeRotations
 from diacube.results import EstimationResult
 from diacube.sensors import SensorSpec
@@ -286,9 +286,7 @@ def delta_residuals(
     if len(t_k) == 0:
         return None
     spec = log.sensors
-    omega_c = corrected_rates(log, result)
-    omega_p = np.column_stack([np.interp(t_k, t_p, omega_c[:, i]) for i in range(3)])
-    projected = omega_p @ spec.secondary_axis_b
+    projected = np.interp(t_k, t_p, corrected_rates(log, result) @ spec.secondary_axis_b)
     kf = result.keyframes
     s_h = np.interp(t_k, kf.t_s, kf.s_h)
     b_h = np.interp(t_k, kf.t_s, kf.b_h_radps)
@@ -321,13 +319,11 @@ def epsilon_residuals(
         return None
     rot = rotations.subset(ok)
     spec = log.sensors
-    Q = _integrated(t_p, corrected_rates(log, result))
-    at_q = rotation_interpolator(t_p, Q)
-    R_nb_i = rotation_interpolator(t_p, result.R_nb_gyro)(rot.t_ref_s)
+    Q_ref, Q_test = _integrated_at(t_p, corrected_rates(log, result), (rot.t_ref_s, rot.t_test_s))
+    R_nb_i = _interpolated(t_p, result.R_nb_gyro, rot.t_ref_s)
     omega_ie_b = np.einsum("kji,j->ki", R_nb_i, earth_rate_n(spec.latitude_deg * DEG))
     dt = rot.t_test_s - rot.t_ref_s
-    R_bi_bj = so3.exp(-omega_ie_b * dt[:, None]) @ np.swapaxes(at_q(rot.t_ref_s), 1, 2)
-    R_bi_bj = R_bi_bj @ at_q(rot.t_test_s)
+    R_bi_bj = so3.exp(-omega_ie_b * dt[:, None]) @ np.swapaxes(Q_ref, 1, 2) @ Q_test
     f_e = np.interp(rot.t_test_s, result.keyframes.t_s, result.keyframes.f_e)
     scale = np.column_stack([1.0 + f_e, 1.0 + f_e, np.ones_like(f_e)])
     R_meas = so3.exp(scale * rot.theta_meas_c)
@@ -343,14 +339,56 @@ def epsilon_residuals(
     return rot.t_test_s, white, np.linalg.norm(r, axis=1)
 
 
-def _integrated(t_s: np.ndarray, omega_b_radps: np.ndarray) -> np.ndarray:
-    """``Q_k`` (N, 3, 3): the body rotation from ``t_0`` to ``t_k`` integrated from the rates
-    (sample k held over ``[t_k, t_k+1)``)."""
-    inc = so3.exp(omega_b_radps[:-1] * np.diff(t_s)[:, None])
-    Q = np.empty((len(t_s), 3, 3))
-    Q[0] = np.eye(3)
-    Q[1:] = so3.cumulative_products(inc)
-    return Q
+INTEGRATION_CHUNK = 65536
+"""Gyro samples integrated per block by the epsilon residuals (bounds their temporaries)."""
+
+
+def _interpolated(t_s: np.ndarray, R: np.ndarray, t_query_s: np.ndarray) -> np.ndarray:
+    """``R`` (N, 3, 3) at ``t_s`` slerped to ``t_query_s`` (M,), clipped to the span:
+    ``R_k Exp(u Log(R_k^T R_k+1))``, ``u = (t - t_k) / (t_k+1 - t_k)``; (M, 3, 3)."""
+    t = np.clip(np.asarray(t_query_s, dtype=float), t_s[0], t_s[-1])
+    k = np.clip(np.searchsorted(t_s, t, side="right") - 1, 0, len(t_s) - 2)
+    return _slerp(R[k], R[k + 1], (t - t_s[k]) / (t_s[k + 1] - t_s[k]))
+
+
+def _slerp(R0: np.ndarray, R1: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """``R0 Exp(u Log(R0^T R1))`` for (M, 3, 3) pairs and fractions ``u`` (M,)."""
+    return R0 @ so3.exp(u[:, None] * so3.log(np.swapaxes(R0, 1, 2) @ R1))
+
+
+def _integrated_at(
+    t_s: np.ndarray, omega_b_radps: np.ndarray, queries: tuple[np.ndarray, ...]
+) -> tuple[np.ndarray, ...]:
+    """The body rotation ``Q(t)`` from ``t_0``, integrated from the rates (sample k held over
+    ``[t_k, t_k+1)``: ``Q_k+1 = Q_k Exp(omega_k dt_k)``, ``Q_0 = I``) and slerped between
+    samples (:func:`_interpolated`), at each array of query times of ``queries``.
+
+    The rates are integrated :data:`INTEGRATION_CHUNK` samples at a time; only the samples
+    around the queries are kept, so memory does not grow with the log.
+    """
+    N = len(t_s)
+    picks = []
+    for t_query in queries:
+        t = np.clip(np.asarray(t_query, dtype=float), t_s[0], t_s[-1])
+        picks.append(np.clip(np.searchsorted(t_s, t, side="right") - 1, 0, N - 2))
+    needed = np.unique(np.concatenate([np.concatenate([k, k + 1]) for k in picks]))
+    Q_needed = np.empty((len(needed), 3, 3))
+    current = np.eye(3)
+    for a in range(0, N - 1, INTEGRATION_CHUNK):
+        b = min(a + INTEGRATION_CHUNK, N - 1)
+        inc = so3.exp(omega_b_radps[a:b] * np.diff(t_s[a : b + 1])[:, None])
+        Q = np.empty((b - a + 1, 3, 3))
+        Q[0] = current
+        Q[1:] = current @ so3.cumulative_products(inc)
+        lo, hi = np.searchsorted(needed, [a, b + 1])
+        Q_needed[lo:hi] = Q[needed[lo:hi] - a]
+        current = Q[-1]
+    out = []
+    for t_query, k in zip(queries, picks, strict=True):
+        t = np.clip(np.asarray(t_query, dtype=float), t_s[0], t_s[-1])
+        j = np.searchsorted(needed, k)
+        out.append(_slerp(Q_needed[j], Q_needed[j + 1], (t - t_s[k]) / (t_s[k + 1] - t_s[k])))
+    return tuple(out)
 
 
 _PRIOR_TERMS = (

@@ -26,11 +26,20 @@ def attitude_error_n(R_nb_est: np.ndarray, R_nb_true: np.ndarray) -> np.ndarray:
     return so3.log(R_err)
 
 
-def relative_attitude_error(R_nb_est: np.ndarray, R_nb_true: np.ndarray) -> np.ndarray:
+def relative_attitude_error(
+    R_nb_est: np.ndarray,
+    R_nb_true: np.ndarray,
+    *,
+    R_nb_est0: np.ndarray | None = None,
+    R_nb_true0: np.ndarray | None = None,
+) -> np.ndarray:
     """Error of the attitude relative to the first sample, rad, body axes, shape (N, 3):
-    ``Log((R_true0^T R_true)^T (R_est0^T R_est))``."""
-    rel_true = np.einsum("ji,njk->nik", R_nb_true[0], R_nb_true)
-    rel_est = np.einsum("ji,njk->nik", R_nb_est[0], R_nb_est)
+    ``Log((R_true0^T R_true)^T (R_est0^T R_est))``; ``R_nb_est0`` and ``R_nb_true0`` (3, 3)
+    give the start when the series is passed block by block (default: its first sample)."""
+    R_est0 = R_nb_est[0] if R_nb_est0 is None else R_nb_est0
+    R_true0 = R_nb_true[0] if R_nb_true0 is None else R_nb_true0
+    rel_true = np.einsum("ji,njk->nik", R_true0, R_nb_true)
+    rel_est = np.einsum("ji,njk->nik", R_est0, R_nb_est)
     return so3.log(np.einsum("nji,njk->nik", rel_true, rel_est))
 
 

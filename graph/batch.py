@@ -6,8 +6,10 @@ Our own loop on Python-owned arrays: linearise every factor at the current estim
 attitudes ``R_k <- R_k Exp(dtheta_k)``, drifts and constants, repeat; camera factors are
 reweighted (IRLS) at each iteration. No Python callback runs inside GTSAM, so the cost
 stays close to linear in the log length. Marginal covariances come from the last
-linear system.
+linear system's Bayes tree (:mod:`diacube.graph.marginals`).
 """
+
+import ctypes
 
 import gtsam
 import numpy as np
@@ -15,6 +17,7 @@ import numpy as np
 from diacube import so3
 from diacube.graph.keys import const_key, state_key
 from diacube.graph.layout import ATT, DRIFT, STATE_DIM
+from diacube.graph.marginals import tree_marginals
 from diacube.graph.problem import Problem
 from diacube.graph.solution import Solution
 
@@ -106,8 +109,26 @@ def marginal_covariances(bayes_tree: gtsam.GaussianBayesTree, keys: list[int]) -
     return np.array(out)
 
 
+def release_freed_memory() -> None:
+    """Hand the heap pages freed by the elimination back to the system (glibc
+    ``malloc_trim``; nothing elsewhere). GTSAM's many small allocations leave the heap
+    fragmented, so without it the tree's pages stay resident and the full-rate outputs and
+    the summary after the solve add to them instead of reusing them (docs/design.md §9)."""
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:
+        return
+    libc.malloc_trim(0)
+
+
 def solve_batch(problem: Problem) -> Solution:
-    """Gauss-Newton to convergence, then the marginal covariances of every keyframe state."""
+    """Gauss-Newton to convergence, then the marginal covariances of every keyframe state.
+
+    Memory: one linear graph and one Bayes tree at a time (the previous iteration's are
+    released before the next linearisation); the marginals come from one top-down pass
+    over the last tree (:func:`diacube.graph.marginals.tree_marginals`), which is released
+    before returning.
+    """
     K, n_c, J = problem.K, problem.layout.dim, problem.n_blocks
     X = np.zeros((K, STATE_DIM))
     C = np.zeros((J, n_c))
@@ -121,12 +142,15 @@ def solve_batch(problem: Problem) -> Solution:
     converged = False
     for it in range(1, problem.config.batch_max_iterations + 1):
         iterations = it
+        g = bt = None
         g, weights = linearize(problem, R, X, C, cache)
         if ordering is None:
             ordering = gtsam.Ordering.ColamdGaussianFactorGraph(g)
-        delta = g.optimize(ordering, gtsam.EliminateQR)
+        bt = g.eliminateMultifrontal(ordering, gtsam.EliminateQR)
+        delta = bt.optimize()
         D = np.array([delta.at(key) for key in keys])
         DC = np.array([delta.at(key) for key in ckeys])
+        del delta
         R = R @ so3.exp(D[:, ATT] * sx[ATT])
         X[:, DRIFT] += D[:, DRIFT] * sx[DRIFT]
         C = C + DC * sc
@@ -134,10 +158,17 @@ def solve_batch(problem: Problem) -> Solution:
         if converged:
             break
     if not converged:
+        g = bt = None
         g, weights = linearize(problem, R, X, C, cache)
+        bt = g.eliminateMultifrontal(ordering, gtsam.EliminateQR)
     # converged: the last linear system (increment below tolerance) gives the covariances
-    bt = g.eliminateMultifrontal(ordering, gtsam.EliminateQR)
-    P = marginal_covariances(bt, keys) * sx[None, :, None] * sx[None, None, :]
-    P_c = marginal_covariances(bt, ckeys) * sc[None, :, None] * sc[None, None, :]
+    del g
+    dims = dict.fromkeys(keys, STATE_DIM) | dict.fromkeys(ckeys, n_c)
+    marginals = tree_marginals(bt, ordering, dims, set(dims))
+    del bt
+    release_freed_memory()
+    P = np.array([marginals[key] for key in keys]) * sx[None, :, None] * sx[None, None, :]
+    P_c = np.array([marginals[key] for key in ckeys]) * sc[None, :, None] * sc[None, None, :]
+    del marginals
     block = problem.block
     return Solution(R, X, P, C[block], P_c[block], weights, iterations)

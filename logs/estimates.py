@@ -46,6 +46,9 @@ ANGULAR_VELOCITY = "/estimate/angular_velocity"
 ANGULAR_VELOCITY_FUSED = "/estimate/angular_velocity_fused"
 KEYFRAME_PREFIX = "/estimate/"
 CAUSAL_PREFIX = "/estimate/causal/"
+WRITE_CHUNK = 20000
+"""Full-rate samples encoded per block (100 s at 200 Hz): the writer's temporaries stay
+bounded whatever the log's length; the topics are interleaved block by block."""
 
 
 def _sigma_diag(P: np.ndarray) -> np.ndarray:
@@ -142,6 +145,8 @@ def write_estimates(path: str | os.PathLike, result: EstimationResult, log: Log)
         path: output .mcap.
         result: the estimator result.
         log: the input log (for t0_ns and the sensor record).
+
+    The full-rate topics are encoded :data:`WRITE_CHUNK` samples at a time.
     """
     t0 = log.t0_ns
     with Ros2McapWriter(path) as w:
@@ -166,12 +171,20 @@ def write_estimates(path: str | os.PathLike, result: EstimationResult, log: Log)
                 "source": json.dumps(log.source),
             },
         )
-        t = stamps_ns(result.t_gyro_s, t0)
-        q = quat_wxyz_from_matrix(result.R_nb_gyro)
         v3 = ros2_schemas.VECTOR3_STAMPED
-        w.write_stamped(ATTITUDE, ros2_schemas.QUATERNION_STAMPED, t, FRAME_NED, q[:, [1, 2, 3, 0]])
-        w.write_stamped(ANGULAR_VELOCITY, v3, t, FRAME_BODY, result.omega_corrected_b_radps)
-        w.write_stamped(ANGULAR_VELOCITY_FUSED, v3, t, FRAME_BODY, result.omega_fused_b_radps)
+        for a in range(0, len(result.t_gyro_s), WRITE_CHUNK):
+            b = a + WRITE_CHUNK
+            t = stamps_ns(result.t_gyro_s[a:b], t0)
+            q = quat_wxyz_from_matrix(result.R_nb_gyro[a:b])
+            w.write_stamped(
+                ATTITUDE, ros2_schemas.QUATERNION_STAMPED, t, FRAME_NED, q[:, [1, 2, 3, 0]]
+            )
+            w.write_stamped(
+                ANGULAR_VELOCITY, v3, t, FRAME_BODY, result.omega_corrected_b_radps[a:b]
+            )
+            w.write_stamped(
+                ANGULAR_VELOCITY_FUSED, v3, t, FRAME_BODY, result.omega_fused_b_radps[a:b]
+            )
         _write_keyframes(w, KEYFRAME_PREFIX, result.keyframes, t0)
         if result.causal is not None:
             _write_keyframes(w, CAUSAL_PREFIX, result.causal, t0)

@@ -32,6 +32,7 @@ from diacube.frames import matrix_from_quat_wxyz
 from diacube.logs import cdr_fast, ros2_schemas
 from diacube.logs.encoded_frames import EncodedFrames
 from diacube.logs.mcap_scan import Scan, TopicData, scan
+from diacube.logs.spill import spilled
 from diacube.logs.topics import TopicMap
 from diacube.sensors import SensorErrors, SensorSpec
 from diacube.streams import (
@@ -45,6 +46,10 @@ from diacube.streams import (
     gap_mask,
 )
 from diacube.units import NS_PER_S, seconds_from_ns
+
+TRUTH_BLOCK = 65536
+"""Truth samples converted per block (quaternion to matrix) on their way to
+:func:`~diacube.logs.spill.spilled`."""
 
 QUAT_NORM_TOL = 1e-3
 """A truth quaternion whose norm differs from 1 by more than this is skipped."""
@@ -483,6 +488,12 @@ def _truth(r: _Reader, meta, att, rate, bias, secs) -> Truth | None:
                 r.where,
                 b_name,
             )
-        b_g = b_b
-    R_nb = matrix_from_quat_wxyz(q_xyzw[:, [3, 0, 1, 2]])
-    return Truth(secs(t), R_nb, omega, errors, b_g)
+        b_g = spilled(b_b.shape, [b_b])
+    n = len(t)
+    blocks = range(0, n, TRUTH_BLOCK)
+    R_nb = spilled(
+        (n, 3, 3),
+        (matrix_from_quat_wxyz(q_xyzw[a : a + TRUTH_BLOCK][:, [3, 0, 1, 2]]) for a in blocks),
+    )
+    t_s = spilled((n,), (secs(t[a : a + TRUTH_BLOCK]) for a in blocks))
+    return Truth(t_s, R_nb, spilled(omega.shape, [omega]), errors, b_g)

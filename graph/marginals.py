@@ -1,0 +1,101 @@
+"""Marginal covariances of every variable of a Gaussian Bayes tree, in one top-down pass.
+
+Each clique holds the whitened conditional ``R x_F + S x_S = d + e``, ``e ~ N(0, I)``, of
+its frontal variables ``F`` given its separator ``S`` (QR elimination, docs/design.md §5).
+Given the joint covariance ``Sigma_SS`` of the separator (a subset of the parent clique's
+frontal and separator variables), with ``A = R^-1 S``:
+
+    Sigma_FF = R^-1 R^-T + A Sigma_SS A^T,    Sigma_FS = -A Sigma_SS,
+
+so visiting the cliques parents first (reverse elimination order) gives every marginal.
+A clique's joint covariance over ``F + S`` is kept only until its last child has read it,
+so memory is bounded by the tree's width, not the number of variables (GTSAM's
+``marginalFactor`` caches a separator marginal in every clique it passes, a few kB each).
+"""
+
+import gtsam
+import numpy as np
+
+
+def _whitened(conditional: gtsam.GaussianConditional) -> tuple[np.ndarray, np.ndarray]:
+    """``(R, S)`` of ``conditional`` with its noise model applied (unit sigmas after QR)."""
+    R, S = np.array(conditional.R()), np.array(conditional.S())
+    model = conditional.get_model()
+    if model is not None:
+        sigmas = np.asarray(model.sigmas(), dtype=float)
+        R, S = R / sigmas[:, None], S / sigmas[:, None]
+    return R, S
+
+
+def tree_marginals(
+    bayes_tree: gtsam.GaussianBayesTree,
+    ordering: gtsam.Ordering,
+    dims: dict[int, int],
+    wanted: set[int],
+) -> dict[int, np.ndarray]:
+    """Marginal covariance of each key of ``wanted`` (module doc).
+
+    Args:
+        bayes_tree: the tree eliminated with ``ordering``.
+        ordering: the elimination ordering (children's frontals come before their parent's).
+        dims: dimension of every key of the tree.
+        wanted: keys whose marginal covariance is returned.
+
+    Returns:
+        ``{key: (d, d) covariance}`` for the keys of ``wanted``.
+    """
+    order = [ordering.at(i) for i in range(ordering.size())]
+    cliques = []
+    seen: set[int] = set()
+    for key in reversed(order):
+        clique = bayes_tree[key]
+        first = clique.conditional().firstFrontalKey()
+        if first not in seen:
+            seen.add(first)
+            cliques.append(clique)
+    children: dict[int, int] = {}
+    for clique in cliques:
+        parent = clique.parent()
+        if parent is not None:
+            p = parent.conditional().firstFrontalKey()
+            children[p] = children.get(p, 0) + 1
+    joints: dict[int, tuple[dict[int, slice], np.ndarray]] = {}
+    out: dict[int, np.ndarray] = {}
+    for clique in cliques:
+        cond = clique.conditional()
+        keys = list(cond.keys())
+        R, S = _whitened(cond)
+        n_f, offsets, at = 0, {}, 0
+        for key in keys:
+            offsets[key] = slice(at, at + dims[key])
+            at += dims[key]
+            if offsets[key].stop <= R.shape[0]:
+                n_f += 1
+        frontal_dim = R.shape[0]
+        Rinv = np.linalg.inv(R)
+        joint = np.empty((at, at))
+        joint[:frontal_dim, :frontal_dim] = Rinv @ Rinv.T
+        parent = clique.parent()
+        if parent is not None:
+            p = parent.conditional().firstFrontalKey()
+            p_offsets, p_joint = joints[p]
+            idx = np.concatenate(
+                [np.arange(p_offsets[k].start, p_offsets[k].stop) for k in keys[n_f:]]
+            )
+            sigma_ss = p_joint[np.ix_(idx, idx)]
+            A = Rinv @ S
+            sigma_fs = -A @ sigma_ss
+            joint[:frontal_dim, :frontal_dim] += A @ sigma_ss @ A.T
+            joint[:frontal_dim, frontal_dim:] = sigma_fs
+            joint[frontal_dim:, :frontal_dim] = sigma_fs.T
+            joint[frontal_dim:, frontal_dim:] = sigma_ss
+            children[p] -= 1
+            if children[p] == 0:
+                del joints[p]
+        first = keys[0]
+        if children.get(first, 0):
+            joints[first] = (offsets, joint)
+        for key in keys[:n_f]:
+            if key in wanted:
+                out[key] = joint[offsets[key], offsets[key]].copy()
+    return out

@@ -1,0 +1,82 @@
+"""Arrays parked in an unlinked temporary file and memory-mapped read-only.
+
+A long log's truth (time, attitude matrix and rate: 104 B per sample, 71 MiB per hour at
+200 Hz) is read with the log but only compared after the solve (docs/design.md §9). It is
+written block by block to a temporary file that is unlinked at once (the mapping keeps it
+alive; nothing is left behind, even after a crash), so its pages are in memory only while
+they are read, not during the solve. Small arrays stay in memory.
+"""
+
+import mmap
+import os
+import tempfile
+from collections.abc import Iterable
+
+import numpy as np
+
+SPILL_MIN_BYTES = 8 * 1024 * 1024
+"""Arrays smaller than this (about 13 minutes of truth attitude at 200 Hz) stay in memory."""
+
+
+def spilled(
+    shape: tuple[int, ...], blocks: Iterable[np.ndarray], min_bytes: int = SPILL_MIN_BYTES
+) -> np.ndarray:
+    """A float64 array of ``shape`` made of ``blocks`` (consecutive along the first axis).
+
+    Args:
+        shape: shape of the whole array.
+        blocks: its parts in order, each of shape ``(n_i, *shape[1:])``.
+        min_bytes: below this size the array is assembled in memory.
+
+    Returns:
+        A read-only array backed by an unlinked temporary file (or an in-memory array).
+
+    Raises:
+        ValueError: the blocks do not add up to ``shape``.
+    """
+    nbytes = int(np.prod(shape)) * 8
+    if nbytes < min_bytes:
+        parts = [np.asarray(b, dtype=float) for b in blocks]
+        out = np.concatenate(parts) if parts else np.zeros(shape)
+        if out.shape != tuple(shape):
+            raise ValueError(f"spilled blocks make {out.shape}, expected {tuple(shape)}")
+        return out
+    fd, path = tempfile.mkstemp(prefix="diacube-spill-", suffix=".f64")
+    try:
+        rows = 0
+        with os.fdopen(fd, "wb") as f:
+            for block in blocks:
+                block = np.ascontiguousarray(block, dtype=np.float64)
+                f.write(block.tobytes())
+                rows += len(block)
+        if rows != shape[0]:
+            raise ValueError(f"spilled blocks make {rows} rows, expected {shape[0]}")
+        mapped = np.memmap(path, dtype=np.float64, mode="r", shape=tuple(shape))
+    finally:
+        os.unlink(path)
+    return mapped.view(np.ndarray)
+
+
+def evict(array: np.ndarray, start: int = 0, stop: int | None = None) -> None:
+    """Drop the resident pages of rows ``start:stop`` of a :func:`spilled` array (they are
+    read again from the file if needed); nothing for an in-memory array.
+
+    Only whole pages inside the rows are dropped (``madvise(MADV_DONTNEED)``).
+    """
+    base = array
+    while base is not None and not isinstance(base, mmap.mmap):
+        base = getattr(base, "base", None)
+    if base is None or len(array) == 0:
+        return
+    stop = len(array) if stop is None else min(stop, len(array))
+    if stop <= start:
+        return
+    origin = np.frombuffer(base, dtype=np.uint8).ctypes.data
+    row = array.strides[0]
+    first = array.ctypes.data - origin + start * row
+    last = array.ctypes.data - origin + stop * row
+    page = mmap.PAGESIZE
+    first = -(-first // page) * page
+    last = last // page * page
+    if last > first:
+        base.madvise(mmap.MADV_DONTNEED, first, last - first)
