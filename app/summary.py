@@ -72,10 +72,10 @@ PAIR_CHUNK = 8192
 
 
 def attitude_pair_chunks(
-    result: EstimationResult, log: Log, chunk: int = PAIR_CHUNK
+    result: EstimationResult, log: Log, chunk: int | None = None
 ) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Estimated and true attitude at the same instants, in time order, ``chunk`` samples
-    at a time: ``(t_s, R_nb_est, R_nb_true)`` of shapes (M,), (M, 3, 3), (M, 3, 3).
+    (default :data:`PAIR_CHUNK`) at a time: ``(t_s, R_nb_est, R_nb_true)`` of shapes (M,), (M, 3, 3), (M, 3, 3).
 
     Simulated logs sample truth at the primary sample times; otherwise (imported ground
     truth) the truth is interpolated (slerp) and only gyro times inside the truth span
@@ -85,6 +85,7 @@ def attitude_pair_chunks(
     """
     truth = log.truth
     t_s = np.asarray(result.t_gyro_s, dtype=float)
+    chunk = PAIR_CHUNK if chunk is None else chunk
     if truth is None or len(truth.t_s) == 0 or len(t_s) == 0:
         return
     same = len(truth.t_s) == len(t_s) and np.allclose(truth.t_s, t_s, rtol=0, atol=SAME_TIME_TOL_S)

@@ -19,14 +19,15 @@ SPILL_MIN_BYTES = 8 * 1024 * 1024
 
 
 def spilled(
-    shape: tuple[int, ...], blocks: Iterable[np.ndarray], min_bytes: int = SPILL_MIN_BYTES
+    shape: tuple[int, ...], blocks: Iterable[np.ndarray], min_bytes: int | None = None
 ) -> np.ndarray:
     """A float64 array of ``shape`` made of ``blocks`` (consecutive along the first axis).
 
     Args:
         shape: shape of the whole array.
         blocks: its parts in order, each of shape ``(n_i, *shape[1:])``.
-        min_bytes: below this size the array is assembled in memory.
+        min_bytes: below this size the array is assembled in memory (default
+            :data:`SPILL_MIN_BYTES`).
 
     Returns:
         A read-only array backed by an unlinked temporary file (or an in-memory array).
@@ -35,7 +36,7 @@ def spilled(
         ValueError: the blocks do not add up to ``shape``.
     """
     nbytes = int(np.prod(shape)) * 8
-    if nbytes < min_bytes:
+    if nbytes < (SPILL_MIN_BYTES if min_bytes is None else min_bytes):
         parts = [np.asarray(b, dtype=float) for b in blocks]
         out = np.concatenate(parts) if parts else np.zeros(shape)
         if out.shape != tuple(shape):

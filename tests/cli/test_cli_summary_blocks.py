@@ -1,0 +1,93 @@
+"""The summary's attitude statistics and the diagnostics' gyro integration, computed block
+by block, equal the whole-array computations on a real batch result."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from diacube import diagnostics, so3
+from diacube.app import summary
+from diacube.app.summary import attitude_summary, unobservable_direction
+from diacube.frames import rotation_interpolator
+from diacube.graph.config import SmootherConfig
+from diacube.graph.run import run_batch
+from diacube.metrics import attitude_error_n, relative_attitude_error
+from diacube.sim.simulate import simulate_log
+from diacube.streams import Truth
+from diacube.testing import truth_fed_rotations
+from diacube.units import DEG
+
+STATS_TOL_DEG = 1e-12
+"""Block-by-block and whole-array statistics agree to this (summation order only)."""
+ROTATION_TOL_RAD = 1e-12
+"""Integrated rotations agree to this (products taken in a different grouping)."""
+SMALL_BLOCK = 333
+"""Samples per block in the tests (the logs have thousands)."""
+
+
+@pytest.fixture(scope="module")
+def run():
+    log = simulate_log("survey", 30.0, seed=5, images=False, progress=False)
+    rot = truth_fed_rotations(log, 0)
+    return log, rot, run_batch(log, rot, SmootherConfig())
+
+
+def _reference(R_est, R_true):
+    e = attitude_error_n(R_est, R_true) / DEG
+    series = np.column_stack([e, np.linalg.norm(e, axis=1)])
+    rel = np.linalg.norm(relative_attitude_error(R_est, R_true), axis=1) / DEG
+    return series, rel
+
+
+def _check(stats, series):
+    assert abs(stats["rms"] - np.sqrt(np.mean(series**2))) < STATS_TOL_DEG
+    assert abs(stats["max"] - np.max(np.abs(series))) < STATS_TOL_DEG
+    assert abs(stats["final"] - series[-1]) < STATS_TOL_DEG
+
+
+def _check_summary(result, log, R_true):
+    absolute, relative = attitude_summary(result, log)
+    n = len(R_true)
+    series, rel = _reference(result.R_nb_gyro[-n:] if n else result.R_nb_gyro, R_true)
+    for i, axis in enumerate(("north", "east", "down", "angle")):
+        _check(absolute[axis], series[:, i])
+    _check(relative["angle"], rel)
+
+
+def test_attitude_statistics_by_blocks_equal_whole_arrays(run, monkeypatch):
+    log, _, result = run
+    monkeypatch.setattr(summary, "PAIR_CHUNK", SMALL_BLOCK)
+    assert len(result.t_gyro_s) > 10 * SMALL_BLOCK
+    _check_summary(result, log, log.truth.R_nb)
+    e_final = unobservable_direction(result, log)["error_final_deg"]
+    assert e_final is not None and np.isfinite(e_final)
+
+
+def test_interpolated_truth_by_blocks_equals_whole_arrays(run, monkeypatch):
+    log, _, result = run
+    monkeypatch.setattr(summary, "PAIR_CHUNK", SMALL_BLOCK)
+    tr = log.truth
+    keep = slice(7, None, 3)
+    coarse = Truth(tr.t_s[keep], tr.R_nb[keep], tr.omega_b_radps[keep], tr.errors)
+    shifted = dataclasses.replace(log, truth=coarse)
+    t = result.t_gyro_s
+    inside = (t >= coarse.t_s[0]) & (t <= coarse.t_s[-1])
+    R_true = rotation_interpolator(coarse.t_s, coarse.R_nb)(t[inside])
+    absolute, relative = attitude_summary(result, shifted)
+    series, rel = _reference(result.R_nb_gyro[inside], R_true)
+    for i, axis in enumerate(("north", "east", "down", "angle")):
+        _check(absolute[axis], series[:, i])
+    _check(relative["angle"], rel)
+
+
+def test_integration_by_blocks_equals_whole_array(run, monkeypatch):
+    _, rot, result = run
+    monkeypatch.setattr(diagnostics, "INTEGRATION_CHUNK", SMALL_BLOCK)
+    t, omega = result.t_gyro_s, result.omega_corrected_b_radps
+    inc = so3.exp(omega[:-1] * np.diff(t)[:, None])
+    Q = np.concatenate([np.eye(3)[None], so3.cumulative_products(inc)])
+    at = rotation_interpolator(t, Q)
+    queries = (rot.t_ref_s, rot.t_test_s, np.array([t[0] - 1.0, t[-1], t[-1] + 1.0]))
+    for q, got in zip(queries, diagnostics._integrated_at(t, omega, queries), strict=True):
+        assert np.max(np.abs(so3.log(np.swapaxes(got, 1, 2) @ at(q)))) < ROTATION_TOL_RAD
