@@ -350,8 +350,10 @@ def read_log(path: str | Path, topics: TopicMap | None = None) -> Log:
 def open_log(path: str | Path, topics: TopicMap | None = None) -> Log:
     """:func:`read_log` whose camera frames stay in the file: ``Log.camera.data`` is an
     :class:`~diacube.logs.encoded_frames.EncodedFrames` read chunk by chunk when iterated,
-    so memory holds the gyro and truth arrays (about 110 MB per hour at 200 Hz) and one
-    chunk of images, whatever the log's length. Same errors as :func:`read_log`."""
+    so memory holds the gyro arrays (48 B per sample, 33 MiB per hour at 200 Hz) and one
+    chunk of images, whatever the log's length; the truth of a long log is parked in a
+    memory-mapped file (:mod:`diacube.logs.spill`) until it is read. Same errors as
+    :func:`read_log`."""
     return read_log_scan(path, topics)[0]
 
 

@@ -1,0 +1,35 @@
+"""The memory bench reads the kernel's high-water mark of the command it runs."""
+
+import sys
+
+import pytest
+
+from diacube.benchmarks.bench_memory import _fit_rows, peak_rss
+
+ALLOC_MIB = 200
+"""Memory the measured command touches."""
+INTERPRETER_MAX_MIB = 150
+"""A bare Python with numpy stays below this."""
+SEEN_FRACTION = 0.8
+"""Of the allocation, at least this shows in the peak (the two interpreters' own pages
+differ by a few tens of MiB)."""
+
+
+def test_peak_rss_sees_a_short_lived_allocation():
+    code = f"import numpy as np; a = np.ones({ALLOC_MIB} * 2**20 // 8); del a"
+    _, peak = peak_rss([sys.executable, "-c", code])
+    _, idle = peak_rss([sys.executable, "-c", "import numpy"])
+    assert idle < INTERPRETER_MAX_MIB
+    assert peak - idle > SEEN_FRACTION * ALLOC_MIB
+
+
+def test_failed_command_is_an_error():
+    with pytest.raises(RuntimeError, match="boom"):
+        peak_rss([sys.executable, "-c", "import sys; sys.exit('boom')"])
+
+
+def test_fit_reads_slope_and_ratio():
+    rows = {r.name: r for r in _fit_rows("x", [1800.0, 3600.0], [300.0, 400.0])}
+    assert rows["smooth_batch_rss_slope_x"].value == pytest.approx(200.0)
+    assert rows["smooth_batch_rss_4h_x"].value == pytest.approx(200.0 + 4 * 200.0)
+    assert rows["smooth_batch_rss_4h_over_30min_x"].value == pytest.approx(1000.0 / 300.0)
