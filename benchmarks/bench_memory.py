@@ -3,8 +3,8 @@ the logs with images (docs/design.md §9).
 
 For each simulated ``survey`` log with images: ``diacube simulate`` is timed (seconds per
 hour of log), the frontend cache is removed, and ``diacube smooth -e batch`` (frontend
-included) runs as a subprocess whose peak RSS is the kernel's high-water mark returned by
-``wait4`` (the largest of the process and the frontend workers it waited for), not a
+included) runs as a subprocess whose peak RSS is the kernel's high-water mark
+(``ru_maxrss``: the largest of the process and the frontend workers it waited for), not a
 sampled value. The slope in MiB per hour is fitted by least squares over the lengths run;
 the 30-minute and 4-hour figures are read from the fit when those lengths were not run
 (the note says so). ``--baseline DIACUBE`` measures a second installation's ``diacube`` on
@@ -14,7 +14,6 @@ As a script: ``python -m diacube.benchmarks.bench_memory [--quick] [--log L ...]
 [--baseline PATH/TO/diacube]`` (``--log`` reuses existing logs instead of simulating).
 """
 
-import os
 import shutil
 import subprocess
 import sys
@@ -42,24 +41,34 @@ def _diacube() -> str:
     return str(Path(sys.executable).with_name("diacube"))
 
 
+_LAUNCHER = """
+import resource, subprocess, sys
+code = subprocess.run(sys.argv[1:]).returncode
+print("\\nmaxrss_kib", resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, file=sys.stderr)
+sys.exit(code)
+"""
+"""Runs the command and prints its ``ru_maxrss`` (KiB). Linux carries a process's maximum
+RSS across ``exec``, and a child forked from a large process starts from that process's
+pages: launched from this small interpreter, the command's figure is its own."""
+
+
 def peak_rss(cmd: list[str]) -> tuple[float, float]:
-    """Run ``cmd``: ``(wall time s, peak RSS MiB)``, the peak being ``ru_maxrss`` of
-    ``wait4`` (kernel high-water mark of the process and its waited-for children).
+    """Run ``cmd``: ``(wall time s, peak RSS MiB)``, the peak being the kernel's high-water
+    mark of the command and the children it waited for (``ru_maxrss``, :data:`_LAUNCHER`).
 
     Raises:
         RuntimeError: the command failed (its last stderr lines).
     """
     start = time.perf_counter()
-    with tempfile.TemporaryFile() as err:
-        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err)
-        _, status, usage = os.wait4(proc.pid, 0)
-        proc.returncode = os.waitstatus_to_exitcode(status)
-        wall = time.perf_counter() - start
-        if proc.returncode != 0:
-            err.seek(0)
-            tail = err.read().decode(errors="replace").strip()[-500:]
-            raise RuntimeError(f"{' '.join(cmd)} failed: {tail}")
-    return wall, usage.ru_maxrss / 1024.0
+    proc = subprocess.run(
+        [sys.executable, "-c", _LAUNCHER, *cmd], check=False, stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    wall = time.perf_counter() - start
+    last = proc.stderr.strip().splitlines()[-1:]
+    if proc.returncode != 0 or not last or not last[0].startswith("maxrss_kib "):
+        raise RuntimeError(f"{' '.join(cmd)} failed: {proc.stderr.strip()[-500:]}")
+    return wall, int(last[0].split()[1]) / 1024.0
 
 
 def _duration_s(log: Path) -> float:

@@ -1,4 +1,5 @@
-"""The memory bench reads the kernel's high-water mark of the command it runs."""
+"""The memory bench reads the kernel's high-water mark of the command it runs, not of the
+large process that starts it."""
 
 import sys
 
@@ -10,17 +11,19 @@ ALLOC_MIB = 200
 """Memory the measured command touches."""
 INTERPRETER_MAX_MIB = 150
 """A bare Python with numpy stays below this."""
-SEEN_FRACTION = 0.8
-"""Of the allocation, at least this shows in the peak (the two interpreters' own pages
-differ by a few tens of MiB)."""
+SEEN_FRACTION = 0.9
+"""Of the allocation, at least this shows in the peak."""
 
 
 def test_peak_rss_sees_a_short_lived_allocation():
+    ballast = bytearray(300 * 2**20)  # this process's pages must not count
     code = f"import numpy as np; a = np.ones({ALLOC_MIB} * 2**20 // 8); del a"
     _, peak = peak_rss([sys.executable, "-c", code])
     _, idle = peak_rss([sys.executable, "-c", "import numpy"])
     assert idle < INTERPRETER_MAX_MIB
     assert peak - idle > SEEN_FRACTION * ALLOC_MIB
+    assert peak < ALLOC_MIB + INTERPRETER_MAX_MIB
+    del ballast
 
 
 def test_failed_command_is_an_error():
