@@ -46,10 +46,11 @@ def _check(stats, series):
     assert abs(stats["final"] - series[-1]) < STATS_TOL_DEG
 
 
-def _check_summary(result, log, R_true):
+def _check_summary(result, log, R_est, R_true):
+    """The block-wise summary of ``result`` on ``log`` against whole-array statistics of
+    ``R_est`` vs ``R_true``."""
     absolute, relative = attitude_summary(result, log)
-    n = len(R_true)
-    series, rel = _reference(result.R_nb_gyro[-n:] if n else result.R_nb_gyro, R_true)
+    series, rel = _reference(R_est, R_true)
     for i, axis in enumerate(("north", "east", "down", "angle")):
         _check(absolute[axis], series[:, i])
     _check(relative["angle"], rel)
@@ -59,7 +60,8 @@ def test_attitude_statistics_by_blocks_equal_whole_arrays(run, monkeypatch):
     log, _, result = run
     monkeypatch.setattr(summary, "PAIR_CHUNK", SMALL_BLOCK)
     assert len(result.t_gyro_s) > 10 * SMALL_BLOCK
-    _check_summary(result, log, log.truth.R_nb)
+    n = len(log.truth.R_nb)
+    _check_summary(result, log, result.R_nb_gyro[-n:] if n else result.R_nb_gyro, log.truth.R_nb)
     e_final = unobservable_direction(result, log)["error_final_deg"]
     assert e_final is not None and np.isfinite(e_final)
 
@@ -74,11 +76,7 @@ def test_interpolated_truth_by_blocks_equals_whole_arrays(run, monkeypatch):
     t = result.t_gyro_s
     inside = (t >= coarse.t_s[0]) & (t <= coarse.t_s[-1])
     R_true = rotation_interpolator(coarse.t_s, coarse.R_nb)(t[inside])
-    absolute, relative = attitude_summary(result, shifted)
-    series, rel = _reference(result.R_nb_gyro[inside], R_true)
-    for i, axis in enumerate(("north", "east", "down", "angle")):
-        _check(absolute[axis], series[:, i])
-    _check(relative["angle"], rel)
+    _check_summary(result, shifted, result.R_nb_gyro[inside], R_true)
 
 
 def test_integration_by_blocks_equals_whole_array(run, monkeypatch):
