@@ -190,7 +190,8 @@ def bench(
     suite: Annotated[
         str | None,
         typer.Option(
-            "--suite", help="Monte Carlo suite: quick or full (writes results.csv, summary.md)."
+            "--suite",
+            help="Monte Carlo suite: quick, full or acceptance (writes results.csv, summary.md).",
         ),
     ] = None,
     trials: Annotated[int, typer.Option("--trials", help="Seeds per case (--suite).")] = 3,
