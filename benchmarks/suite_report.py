@@ -164,7 +164,8 @@ def summary_markdown(aggregates: Sequence[dict], meta: dict) -> str:
         f"- machine: {meta.get('cpu_count')} CPUs, git {meta.get('git_sha') or 'unknown'}",
         (
             "- errors are estimate minus truth at the last keyframe unless stated; attitude error "
-            "`Log(R_est R_true^T)` in NED; b_g against the truth's constant drift"
+            "`Log(R_est R_true^T)` in NED; b_g against the mean of the true (wandering) drift "
+            "over the data each estimate uses (whole log: smoothers; up to the keyframe: filters)"
         ),
         "",
         "## What the sensors cannot see",
