@@ -15,7 +15,6 @@ sigma along it (:func:`diacube.metrics.earth_axis_sigma_rad`).
 """
 
 import json
-import math
 from collections import deque
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -23,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from diacube.atomic import atomic_path
-from diacube.diagnostics import DiagnosticsConfig, diagnose
+from diacube.diagnostics import DiagnosticsConfig, diagnose, json_float
 from diacube.frames import rotation_interpolator
 from diacube.logs.spill import evict
 from diacube.metrics import (
@@ -57,14 +56,8 @@ SAME_TIME_TOL_S = 1e-6
 """Truth stamps within this of the gyro stamps are taken as the same instants."""
 
 
-def _num(value: float) -> float | None:
-    """A JSON-safe float: None for NaN or infinity."""
-    value = float(value)
-    return value if math.isfinite(value) else None
-
-
 def _vec(values: np.ndarray) -> list[float | None]:
-    return [_num(v) for v in np.asarray(values, dtype=float).ravel()]
+    return [json_float(v) for v in np.asarray(values, dtype=float).ravel()]
 
 
 PAIR_CHUNK = 8192
@@ -108,18 +101,6 @@ def attitude_pair_chunks(
         yield t_s[c:d], result.R_nb_gyro[c:d], at(t_s[c:d])
 
 
-def attitude_pairs(
-    result: EstimationResult, log: Log
-) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """All of :func:`attitude_pair_chunks` at once: ``(t_s, R_nb_est, R_nb_true)``, shapes
-    (M,), (M, 3, 3), (M, 3, 3), or None when the log has no truth attitude or no gyro time
-    falls inside it."""
-    parts = list(attitude_pair_chunks(result, log))
-    if not parts:
-        return None
-    return tuple(np.concatenate(x) for x in zip(*parts, strict=True))
-
-
 class _Stats:
     """Running ``{rms, max, final}`` of ``n`` series given block by block: rms, max of the
     absolute value, final signed."""
@@ -139,9 +120,9 @@ class _Stats:
 
     def get(self, i: int) -> dict:
         return {
-            "rms": _num(np.sqrt(self.sum_sq[i] / self.count)),
-            "max": _num(self.max_abs[i]),
-            "final": _num(self.final[i]),
+            "rms": json_float(np.sqrt(self.sum_sq[i] / self.count)),
+            "max": json_float(self.max_abs[i]),
+            "final": json_float(self.final[i]),
         }
 
 
@@ -182,13 +163,13 @@ def unobservable_direction(result: EstimationResult, log: Log) -> dict:
     last = deque(attitude_pair_chunks(result, log), maxlen=1)
     if last:
         _, R_est, R_true = last[0]
-        error = _num(earth_axis_n(lat) @ attitude_error_n(R_est[-1], R_true[-1]) / DEG)
+        error = json_float(earth_axis_n(lat) @ attitude_error_n(R_est[-1], R_true[-1]) / DEG)
     return {
         "name": UNOBSERVABLE_DIRECTION,
         "axis_n": _vec(earth_axis_n(lat)),
         "sigma_deg": {
-            "initial": None if sigma is None else _num(sigma[0]),
-            "final": None if sigma is None else _num(sigma[-1]),
+            "initial": None if sigma is None else json_float(sigma[0]),
+            "final": None if sigma is None else json_float(sigma[-1]),
         },
         "error_final_deg": error,
         "note": UNOBSERVABLE_NOTE,
@@ -215,7 +196,7 @@ def _term(estimate, variance, truth, unit: float) -> dict:
     estimate = np.asarray(estimate, dtype=float) / unit
     sigma = np.sqrt(np.maximum(np.asarray(variance, dtype=float), 0.0)) / unit
     scalar = estimate.ndim == 0
-    pack = _num if scalar else _vec
+    pack = json_float if scalar else _vec
     return {
         "estimate": pack(estimate),
         "sigma": pack(sigma),
@@ -250,7 +231,7 @@ def _optional_term(value_s, var_s2, truth_ms: float | None) -> dict:
 
 
 def _opt_num(value: float | None) -> float | None:
-    return None if value is None else _num(value)
+    return None if value is None else json_float(value)
 
 
 def summarize(
@@ -295,9 +276,9 @@ def summarize(
     return {
         "estimator": result.estimator,
         "log": str(log_path),
-        "duration_s": _num(duration_s),
-        "runtime_s": _num(runtime_s),
-        "realtime_factor": _num(duration_s / runtime_s) if runtime_s > 0 else None,
+        "duration_s": json_float(duration_s),
+        "runtime_s": json_float(runtime_s),
+        "realtime_factor": json_float(duration_s / runtime_s) if runtime_s > 0 else None,
         "attitude_error_deg": attitude,
         "relative_attitude_error_deg": relative,
         "unobservable_direction": unobservable_direction(result, log),

@@ -124,12 +124,12 @@ class Chi2Test:
 
     def to_dict(self) -> dict:
         return {
-            "t_start_s": _num(self.t_start_s),
-            "t_end_s": _num(self.t_end_s),
-            "chi2": _num(self.chi2),
+            "t_start_s": json_float(self.t_start_s),
+            "t_end_s": json_float(self.t_end_s),
+            "chi2": json_float(self.chi2),
             "dof": int(self.dof),
-            "p_value": _num(self.p_value),
-            "rms_ratio": _num(self.rms_ratio),
+            "p_value": json_float(self.p_value),
+            "rms_ratio": json_float(self.rms_ratio),
             "passed": bool(self.passed),
         }
 
@@ -149,9 +149,9 @@ class FamilyReport:
     def to_dict(self) -> dict:
         return {
             **self.overall.to_dict(),
-            "rms": _num(self.rms),
+            "rms": json_float(self.rms),
             "rms_unit": self.rms_unit,
-            "relative_rms": None if self.relative_rms is None else _num(self.relative_rms),
+            "relative_rms": None if self.relative_rms is None else json_float(self.relative_rms),
             "segments": [s.to_dict() for s in self.segments],
         }
 
@@ -171,10 +171,10 @@ class PriorTest:
     def to_dict(self) -> dict:
         return {
             "sensor": self.sensor,
-            "estimate": _num(self.estimate),
-            "prior_sigma": _num(self.prior_sigma),
+            "estimate": json_float(self.estimate),
+            "prior_sigma": json_float(self.prior_sigma),
             "unit": self.unit,
-            "z": _num(self.z),
+            "z": json_float(self.z),
             "passed": bool(self.passed),
         }
 
@@ -210,7 +210,8 @@ class Diagnostics:
         }
 
 
-def _num(value: float) -> float | None:
+def json_float(value: float) -> float | None:
+    """A JSON-safe float: None for NaN or infinity."""
     value = float(value)
     return value if np.isfinite(value) else None
 
@@ -346,9 +347,16 @@ INTEGRATION_CHUNK = 65536
 def _interpolated(t_s: np.ndarray, R: np.ndarray, t_query_s: np.ndarray) -> np.ndarray:
     """``R`` (N, 3, 3) at ``t_s`` slerped to ``t_query_s`` (M,), clipped to the span:
     ``R_k Exp(u Log(R_k^T R_k+1))``, ``u = (t - t_k) / (t_k+1 - t_k)``; (M, 3, 3)."""
+    k, u = _bracket(t_s, t_query_s)
+    return _slerp(R[k], R[k + 1], u)
+
+
+def _bracket(t_s: np.ndarray, t_query_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Interval ``k`` (M,) of ``t_s`` holding each query (clipped to the span) and its
+    fraction ``u = (t - t_k) / (t_k+1 - t_k)`` (M,)."""
     t = np.clip(np.asarray(t_query_s, dtype=float), t_s[0], t_s[-1])
     k = np.clip(np.searchsorted(t_s, t, side="right") - 1, 0, len(t_s) - 2)
-    return _slerp(R[k], R[k + 1], (t - t_s[k]) / (t_s[k + 1] - t_s[k]))
+    return k, (t - t_s[k]) / (t_s[k + 1] - t_s[k])
 
 
 def _slerp(R0: np.ndarray, R1: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -367,11 +375,8 @@ def _integrated_at(
     around the queries are kept, so memory does not grow with the log.
     """
     N = len(t_s)
-    picks = []
-    for t_query in queries:
-        t = np.clip(np.asarray(t_query, dtype=float), t_s[0], t_s[-1])
-        picks.append(np.clip(np.searchsorted(t_s, t, side="right") - 1, 0, N - 2))
-    needed = np.unique(np.concatenate([np.concatenate([k, k + 1]) for k in picks]))
+    brackets = [_bracket(t_s, t_query) for t_query in queries]
+    needed = np.unique(np.concatenate([np.concatenate([k, k + 1]) for k, _ in brackets]))
     Q_needed = np.empty((len(needed), 3, 3))
     current = np.eye(3)
     for a in range(0, N - 1, INTEGRATION_CHUNK):
@@ -384,10 +389,9 @@ def _integrated_at(
         Q_needed[lo:hi] = Q[needed[lo:hi] - a]
         current = Q[-1]
     out = []
-    for t_query, k in zip(queries, picks, strict=True):
-        t = np.clip(np.asarray(t_query, dtype=float), t_s[0], t_s[-1])
+    for k, u in brackets:
         j = np.searchsorted(needed, k)
-        out.append(_slerp(Q_needed[j], Q_needed[j + 1], (t - t_s[k]) / (t_s[k + 1] - t_s[k])))
+        out.append(_slerp(Q_needed[j], Q_needed[j + 1], u))
     return tuple(out)
 
 
@@ -453,12 +457,9 @@ def _range_findings(result: EstimationResult, config: DiagnosticsConfig) -> list
     estimates = _final_estimates(result)
     bound = config.scale_factor_bound
     out = []
-    for term, sensor, role in (
-        ("scale_factor_x", "primary gyro x", "primary"),
-        ("scale_factor_y", "primary gyro y", "primary"),
-        ("scale_factor_z", "primary gyro z", "primary"),
-        ("secondary_scale_factor", "secondary gyro", "secondary"),
-    ):
+    for term, sensor, role, *_, label in _PRIOR_TERMS:
+        if label != "scale factor":
+            continue
         s, var = estimates[term]
         if not np.isfinite(s) or abs(s) > bound:
             sigma = np.sqrt(max(var, 0.0))

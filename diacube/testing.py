@@ -190,11 +190,6 @@ def assert_folder_holds(folder: Path, names: Sequence[str] = ()) -> None:
     assert sorted(p.name for p in folder.iterdir()) == sorted(names)
 
 
-def rotation_from_measurement(theta_meas_c: np.ndarray, f_e: float) -> np.ndarray:
-    """``Exp(diag(1 + f_e, 1 + f_e, 1) theta_meas_c)``: the corrected camera rotation (3, 3)."""
-    return so3.exp(np.array([1.0 + f_e, 1.0 + f_e, 1.0]) * theta_meas_c)
-
-
 def numerical_jacobian(
     f: Callable[[np.ndarray], np.ndarray], x: np.ndarray, eps: float = 1e-6
 ) -> np.ndarray:
