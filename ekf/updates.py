@@ -21,6 +21,7 @@ update.
 """
 
 import numpy as np
+from scipy.linalg import block_diag
 
 from diacube.ekf.state import ATT, BH, FE, SH, TAU, TAU_H, FilterState, Y
 from diacube.factors.delta import delta_rows as delta_constraint
@@ -106,10 +107,4 @@ def stack_rows(rows: list[UpdateRows]) -> UpdateRows:
         return rows[0]
     H = np.vstack([r[0] for r in rows])
     z = np.concatenate([r[1] for r in rows])
-    R = np.zeros((len(z), len(z)))
-    i = 0
-    for r in rows:
-        m = len(r[1])
-        R[i : i + m, i : i + m] = r[2]
-        i += m
-    return H, z, R
+    return H, z, block_diag(*(r[2] for r in rows))
