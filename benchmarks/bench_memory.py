@@ -23,22 +23,17 @@ from pathlib import Path
 
 import numpy as np
 
+from diacube.benchmarks.bench_stream import (
+    HOUR_S,
+    MEMORY_4H_MAX_MIB,
+    MEMORY_RATIO_MAX,
+    SIM_1H_IMAGES_MAX_S,
+    _diacube,
+)
 from diacube.benchmarks.rows import BenchRow
 
-MEMORY_RATIO_MAX = 1.2
-"""Peak RSS of a 4-hour log over a 30-minute one (issue target: within 20 %)."""
-MEMORY_4H_MAX_MIB = 1536.0
-"""Peak RSS of the 4-hour log (target < 1.5 GB)."""
-SIM_1H_IMAGES_MAX_S = 360.0
-"""Simulating one hour with images, s."""
 LOGS_S = {True: (60.0, 180.0), False: (300.0, 900.0, 1800.0)}
 """Log lengths simulated, s."""
-HOUR_S = 3600.0
-MIB = 2.0**20
-
-
-def _diacube() -> str:
-    return str(Path(sys.executable).with_name("diacube"))
 
 
 _LAUNCHER = """

@@ -84,18 +84,23 @@ TIME_LIMIT_PER_LOG_S = 0.5
 row fails with 'timed out' (enforced in a worker's main thread: the local pool; Dask runs
 tasks in threads, where no limit applies)."""
 
-TIMING_COLUMNS = (
-    "runtime_s",
-    "realtime_factor",
-    "trial_wall_s",
-    "trial_cpu_s",
-    "crlb_s",
+SPEED_COLUMNS = (
     "read_s",
     "decode_s",
     "frontend_s",
     "floor_s",
     "runtime_over_floor",
     "peak_rss_mib",
+)
+"""Timing columns that only the speed cases measure (averaged over the finite values)."""
+
+TIMING_COLUMNS = (
+    "runtime_s",
+    "realtime_factor",
+    "trial_wall_s",
+    "trial_cpu_s",
+    "crlb_s",
+    *SPEED_COLUMNS,
 )
 """Columns that measure the machine, not the estimate: they differ between reruns."""
 
@@ -541,14 +546,7 @@ def _aggregate_group(case: str, estimator: str, rows: list[dict]) -> dict:
     out["crlb_att_north_deg"] = _rms(_col(ok, "crlb_att_north_end_deg"))
     out["crlb_att_east_deg"] = _rms(_col(ok, "crlb_att_east_end_deg"))
     out["crlb_att_down_deg"] = _rms(_col(ok, "crlb_att_down_end_deg"))
-    for key in (
-        "read_s",
-        "decode_s",
-        "frontend_s",
-        "floor_s",
-        "runtime_over_floor",
-        "peak_rss_mib",
-    ):
+    for key in SPEED_COLUMNS:
         vals = _col(ok, key)
         if np.isfinite(vals).any():
             out[key] = float(np.nanmean(vals))

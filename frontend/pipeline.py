@@ -33,7 +33,7 @@ import queue
 import threading
 import time
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 
 import cv2
 import numpy as np
@@ -413,8 +413,8 @@ class FrontendTiming:
 
     def add(self, other: "FrontendTiming") -> None:
         """Accumulate ``other`` (e.g. a worker's timing) into this one."""
-        for name in ("frames", "decode_s", "decode_cpu_s", "process_s", "process_cpu_s"):
-            setattr(self, name, getattr(self, name) + getattr(other, name))
+        for f in fields(self):
+            setattr(self, f.name, getattr(self, f.name) + getattr(other, f.name))
 
 
 PREFETCH_FRAMES = 8

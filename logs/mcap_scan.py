@@ -129,7 +129,9 @@ class TopicData:
         self._store(np.frombuffer(payload, np.uint8)[None, :], payload, where, 1)
         self.count += 1
 
-    def add_run(self, log_times: np.ndarray, payloads: np.ndarray, where: tuple[int, int, int]):
+    def add_run(self, log_times: np.ndarray, payloads: np.ndarray, where: tuple):
+        """``where``: (file index, chunk position, payload offset), the offset of the first
+        of contiguous records or an (n,) array of each record's payload offset."""
         self._times.append(log_times)
         self._store(payloads, None, where, len(log_times))
         self.count += len(log_times)
@@ -140,7 +142,9 @@ class TopicData:
             file_index, chunk_pos, offset = where
             locs = np.empty((n, 4), np.int64)
             locs[:, 0], locs[:, 1] = file_index, chunk_pos
-            locs[:, 2] = offset + np.arange(n) * (size + _RECORD_OVERHEAD)
+            if np.ndim(offset) == 0:  # a contiguous run of records from ``offset``
+                offset = offset + np.arange(n) * (size + _RECORD_OVERHEAD)
+            locs[:, 2] = offset
             locs[:, 3] = size
             self._where.append(locs)
             self._data.extend(row[:PREFIX_BYTES].tobytes() for row in block)
@@ -444,15 +448,11 @@ def _read_records(data: bytes, schemas, channels, opts, out, chunk) -> int:
                     if topic is None:
                         raise ValueError(f"message on unknown channel {cid}")
                     sel = ids == cid
-                    first = pos + int(np.argmax(sel)) * size + _RECORD_OVERHEAD
                     if sel.all():
-                        topic.add_run(times, rows[:, 31:], (*chunk, first))
-                    elif topic.locate:
-                        for j in np.flatnonzero(sel):
-                            where = (*chunk, pos + int(j) * size + _RECORD_OVERHEAD)
-                            topic.add_run(times[j : j + 1], rows[j : j + 1, 31:], where)
+                        topic.add_run(times, rows[:, 31:], (*chunk, pos + _RECORD_OVERHEAD))
                     else:
-                        topic.add_run(times[sel], rows[sel, 31:], (*chunk, first))
+                        offsets = pos + np.flatnonzero(sel) * size + _RECORD_OVERHEAD
+                        topic.add_run(times[sel], rows[sel, 31:], (*chunk, offsets))
                 n += r
                 pos += r * size
                 continue
