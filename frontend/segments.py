@@ -63,21 +63,17 @@ def _run(camera: CameraFrames, segment: Segment, config: FrontendConfig):
     return [r for r in rows if r[0] >= segment.start], timing
 
 
-def _init_worker() -> None:
+_camera: CameraFrames | None = None
+
+
+def _init_worker_camera(camera: CameraFrames) -> None:
+    global _camera
     import cv2
 
     from diacube.progress import set_quiet
 
     set_quiet(True)
     cv2.setNumThreads(1)  # one worker per core
-
-
-_camera: CameraFrames | None = None
-
-
-def _init_worker_camera(camera: CameraFrames) -> None:
-    global _camera
-    _init_worker()
     _camera = camera
 
 
