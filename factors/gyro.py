@@ -33,10 +33,12 @@ _M_INDEX = ((0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1))
 
 
 def correction_matrix(p: np.ndarray) -> np.ndarray:
-    """``I + diag(s) + M`` from ``p = [s, m]`` (9,) -> (3, 3)."""
-    C = np.eye(3) + np.diag(p[:3])
+    """``I + diag(s) + M`` from ``p = [s, m]``: (..., 9) -> (..., 3, 3)."""
+    p = np.asarray(p, dtype=float)
+    C = np.zeros((*p.shape[:-1], 3, 3))
+    C[..., [0, 1, 2], [0, 1, 2]] = 1.0 + p[..., :3]
     for j, (r, c) in enumerate(_M_INDEX):
-        C[r, c] += p[3 + j]
+        C[..., r, c] = p[..., 3 + j]
     return C
 
 

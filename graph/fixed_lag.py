@@ -66,7 +66,7 @@ class FixedLagGraph(IncrementalGraph):
         super().__init__(problem)
         params = linear_isam2_params(find_unused_factor_slots=True)
         self.lag = problem.config.fixed_lag_s
-        self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag, params)
+        self.smoother = self.solver = gtsam.IncrementalFixedLagSmoother(self.lag, params)
         self.in_window = np.zeros(problem.K, dtype=bool)  # keyframes whose state is in the window
         self.first = 0  # no keyframe before this one is in the window
         self.on_leave = on_leave
@@ -136,9 +136,6 @@ class FixedLagGraph(IncrementalGraph):
         self.smoother.update(g, values, stamps, remove)
         return self.smoother.getISAM2Result()
 
-    def estimate(self, key: int) -> np.ndarray:
-        return self.smoother.calculateEstimateVector(key)
-
     def camera_weights(self, ms: np.ndarray) -> np.ndarray:
         """Robust weights at the current estimate (keyframes not in the graph yet: at their
         linearisation point). Weighed at the linearisation point instead, as iSAM2 does, the
@@ -187,15 +184,6 @@ class FixedLagGraph(IncrementalGraph):
         if P is None:
             P = self._covariances[key] = self.smoother.marginalCovariance(key)
         return P
-
-    def linearization_point(self) -> gtsam.Values:
-        return self.smoother.getLinearizationPoint()
-
-    def delta(self) -> gtsam.VectorValues:
-        return self.smoother.getDelta()
-
-    def full_estimate(self) -> gtsam.Values:
-        return self.smoother.calculateEstimate()
 
     def read(self, ks: np.ndarray, out: SolutionCollector, with_cov: bool = True) -> None:
         """Put the current estimates (SI) and, ``with_cov``, marginal covariances of

@@ -62,8 +62,12 @@ class IncrementalGraph(ABC):
     Holds the nominal attitudes, the linearisation point ``theta`` of every variable (graph
     units) and which factor sits at which graph index, and adds the keyframes
     (:meth:`run`); a subclass implements the abstract methods: how the graph is updated
-    (returning the ``ISAM2Result`` of the factors it was given) and how estimates are read.
+    (returning the ``ISAM2Result`` of the factors it was given) and which marginals it
+    keeps, and sets ``solver`` (``gtsam.ISAM2`` or ``gtsam.IncrementalFixedLagSmoother``,
+    which estimates are read from).
     """
+
+    solver: gtsam.ISAM2 | gtsam.IncrementalFixedLagSmoother
 
     def __init__(self, problem: Problem):
         self.problem = problem
@@ -112,10 +116,6 @@ class IncrementalGraph(ABC):
         linearisation point."""
 
     @abstractmethod
-    def estimate(self, key: int) -> np.ndarray:
-        """Current estimate of variable ``key``, graph units."""
-
-    @abstractmethod
     def available(self, k: int) -> bool:
         """Whether keyframe ``k``'s state is still in the graph (a camera reference may use it)."""
 
@@ -123,17 +123,21 @@ class IncrementalGraph(ABC):
     def covariance(self, key: int) -> np.ndarray:
         """Current marginal covariance of variable ``key``, graph units."""
 
-    @abstractmethod
+    def estimate(self, key: int) -> np.ndarray:
+        """Current estimate of variable ``key``, graph units."""
+        return self.solver.calculateEstimateVector(key)
+
     def linearization_point(self) -> gtsam.Values:
         """The values the variables in the graph were inserted at (iSAM2's own theta)."""
+        return self.solver.getLinearizationPoint()
 
-    @abstractmethod
     def delta(self) -> gtsam.VectorValues:
         """iSAM2's current delta from :meth:`linearization_point` (wildfire-updated)."""
+        return self.solver.getDelta()
 
-    @abstractmethod
     def full_estimate(self) -> gtsam.Values:
         """The fully back-substituted estimate of every variable in the graph."""
+        return self.solver.calculateEstimate()
 
     def state(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Current ``R_nb`` and ``x_k`` (SI) of keyframe k."""
@@ -489,7 +493,7 @@ class Isam2Graph(IncrementalGraph):
         gauss = gtsam.ISAM2GaussNewtonParams()
         gauss.setWildfireThreshold(problem.config.isam2_wildfire_threshold)
         params.setOptimizationParams(gauss)
-        self.isam = gtsam.ISAM2(params)
+        self.isam = self.solver = gtsam.ISAM2(params)
 
     def update(self, g, values, k, remove):
         return self.isam.update(g, values, remove)
@@ -499,18 +503,6 @@ class Isam2Graph(IncrementalGraph):
 
     def camera_weights(self, ms: np.ndarray) -> None:
         """Weighed at the linearisation point (the final passes reweigh at the solution)."""
-
-    def estimate(self, key: int) -> np.ndarray:
-        return self.isam.calculateEstimateVector(key)
-
-    def linearization_point(self) -> gtsam.Values:
-        return self.isam.getLinearizationPoint()
-
-    def delta(self) -> gtsam.VectorValues:
-        return self.isam.getDelta()
-
-    def full_estimate(self) -> gtsam.Values:
-        return self.isam.calculateEstimate()
 
     def available(self, k: int) -> bool:
         return True

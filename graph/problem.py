@@ -337,7 +337,7 @@ class Problem:
         and the corrected rate at exposure (:mod:`diacube.factors.time_offset`; the drift's
         share, ``b_g tau``, is below 1e-6 deg and left out)."""
         tau = c[:, self.layout.tau_c]
-        M = np.stack([correction_matrix(p) for p in self.layout.p_of(c)])
+        M = correction_matrix(self.layout.p_of(c))
         t_kf, t, w = self.intervals.t_kf_s, self.gyro_t_s, self.gyro_omega_b
         out = []
         for k in (self.camera.i[ms], self.camera.j[ms]):
