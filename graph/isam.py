@@ -244,7 +244,11 @@ class IncrementalGraph(ABC):
         self.relinearized += len(remove)
         if kept["prior"]:
             self.add_prior(g)
-        self.add_gyro(g, np.array(sorted(kept["gyro"]), dtype=int))
+        estimate_x = None
+        if kept["gyro"]:
+            estimate_x = self.theta_x.copy()
+            estimate_x[ks] = z_x
+        self.add_gyro(g, np.array(sorted(kept["gyro"]), dtype=int), estimate_x)
         self.add_camera_at_theta(g, np.array(sorted(kept["camera"]), dtype=int))
         return remove
 
@@ -286,9 +290,18 @@ class IncrementalGraph(ABC):
         f_x, _ = pb.prior_factors(R_0, x_0, self.theta_c[0] * self.sc, Jr_0)
         self.add(g, f_x, {state_key(0): self.theta_x[0]}, ("prior", 0))
 
-    def add_gyro(self, g, ks: np.ndarray) -> None:
+    def add_gyro(self, g, ks: np.ndarray, estimate_x: np.ndarray | None = None) -> None:
         """Gyro factors of intervals ``ks`` at the linearisation points of their keys (runs
-        of consecutive intervals of one constants block at once, :meth:`preintegration`)."""
+        of consecutive intervals of one constants block at once, :meth:`preintegration`).
+
+        ``estimate_x`` (K, 6), graph units: the current state estimates, at which the
+        p-regressor of the measurement-space rows is evaluated
+        (:meth:`diacube.graph.problem.Problem.gyro_factors`). It is the rotation between the
+        two keyframes, and their linearisation points need not agree on it: a frozen key
+        (fixed-lag) or a neighbour that moved less than the threshold keeps an older point,
+        off by up to the threshold, against a rotation of ~1e-5 rad per interval on a
+        staring carrier (fixed-lag, stare 90 s, 12 seeds: s sigma 4533 ppm against a
+        4999 ppm bound, s ANEES 5.5, with the regressor at the linearisation points)."""
         if len(ks) == 0:
             return
         pb = self.problem
@@ -304,8 +317,13 @@ class IncrementalGraph(ABC):
             b = X[:-1, DRIFT]
             pre, p_pre, b_pre = self.preintegration(run, p, b)
             C = np.repeat(c[None], len(run), axis=0)
+            R_reg = None
+            if estimate_x is not None:
+                z = estimate_x[k0 : k1 + 1, ATT] * self.sx[ATT]
+                R_est = self.R_nom[k0 : k1 + 1] @ so3.exp(z)
+                R_reg = (R_est[:-1], R_est[1:])
             factors = pb.gyro_factors(
-                run, pre, p_pre, b_pre, R[:-1], R[1:], X[:-1], C, Jr[:-1], Jr[1:]
+                run, pre, p_pre, b_pre, R[:-1], R[1:], X[:-1], C, Jr[:-1], Jr[1:], R_reg
             )
             for k, f in zip(run, factors, strict=True):
                 points = {

@@ -24,6 +24,7 @@ from diacube.factors.epsilon import epsilon_rows
 from diacube.factors.gyro import Preintegrated, correction_matrix, gyro_rows, preintegrate
 from diacube.factors.keyframes import Intervals
 from diacube.factors.linear import jacobian_factors, whiten
+from diacube.factors.measurement_space import measurement_space_rows, primary_measurement_rows
 from diacube.factors.priors import PriorSigmas, attitude_drift_prior_rows, constants_prior_rows
 from diacube.factors.random_walk import constants_walk_rows, drift_walk_rows
 from diacube.factors.robust import robust_weights
@@ -42,7 +43,6 @@ from diacube.factors.rows import (
     P,
     Rows,
     concatenate,
-    correlated,
 )
 from diacube.factors.time_offset import (
     cumulative_angle,
@@ -206,9 +206,12 @@ class Problem:
         c: np.ndarray,
         Jr_k: np.ndarray,
         Jr_k1: np.ndarray,
+        R_regressor: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> list[gtsam.JacobianFactor]:
         """Gyro factors of intervals ``ks`` on (x_k, x_k+1, c), with the delta row of the same
-        interval where the secondary covers it (one factor, correlated noise).
+        interval where the secondary covers it (one factor, correlated noise), both in
+        measurement space (:mod:`diacube.factors.measurement_space`: the primaries' noise out
+        of the regressors, the secondary compared with the attitude states).
 
         Args:
             ks: interval indices (n,).
@@ -217,12 +220,18 @@ class Problem:
             x_k: states at the linearisation point (n, 6); c: constants of each interval's
                 block (n, n_c).
             Jr_k, Jr_k1: ``Jr(dtheta)`` of both keyframes (n, 3, 3).
+            R_regressor: attitudes (R_k, R_k+1) at which the p-regressor of the
+                measurement-space rows is evaluated, when not at the linearisation point
+                (:func:`diacube.factors.measurement_space.primary_measurement_rows`).
         """
         lay, n = self.layout, len(ks)
         p_lin = lay.p_of(c)
         b_lin = x_k[:, DRIFT]
         E_k = self.earth_rotation(pre.dT)
         gyro = gyro_rows(pre, R_k, R_k1, p_lin, b_lin, p_pre, b_pre, E_k)
+        r_reg = None
+        if R_regressor is not None:
+            r_reg = gyro_rows(pre, *R_regressor, p_lin, b_lin, p_pre, b_pre, E_k).residual
         with_h = self.use_delta & self.intervals.has_h[ks]
         groups = [(np.flatnonzero(~with_h), None)]
         h = np.flatnonzero(with_h)
@@ -240,12 +249,18 @@ class Problem:
             if lay.secondary_time_offset:
                 J_tau = ((1.0 + s_h) * dH)[:, None, None]
                 delta = Rows(delta.residual, {**delta.jacobians, TAU_H: J_tau}, delta.cov)
-            groups.append((h, correlated(gyro.take(h), delta, pre.cross_h[h, :, None])))
+            rows = measurement_space_rows(
+                gyro.take(h), delta, pre.cross_h[h], p_lin[h], s_h, self.axis_b,
+                None if r_reg is None else r_reg[h],
+            )  # fmt: skip
+            groups.append((h, rows))
         out: list = [None] * n
         for sel, rows in groups:
             if len(sel) == 0:
                 continue
-            rows = gyro.take(sel) if rows is None else rows
+            if rows is None:
+                reg = None if r_reg is None else r_reg[sel]
+                rows = primary_measurement_rows(gyro.take(sel), p_lin[sel], reg)
             keys = [_keys(ks[sel]), _keys(ks[sel] + 1), self.const_keys(ks[sel])]
             blocks = self.state_blocks(rows, Jr_k[sel], Jr_k1[sel])
             factors, _ = self._factors(keys, rows, blocks, self._scales_abc)

@@ -17,6 +17,7 @@ from diacube import so3
 from diacube.factors.delta import delta_rows
 from diacube.factors.epsilon import epsilon_rows
 from diacube.factors.gyro import gyro_rows, preintegrate
+from diacube.factors.measurement_space import measurement_space_rows, primary_measurement_rows
 from diacube.factors.priors import PriorSigmas, attitude_drift_prior_rows, constants_prior_rows
 from diacube.factors.random_walk import constants_walk_rows, drift_walk_rows
 from diacube.factors.rows import (
@@ -28,6 +29,7 @@ from diacube.factors.rows import (
     F_E,
     S_H,
     TAU_C,
+    TAU_H,
     THETA_A,
     THETA_B,
     P,
@@ -81,6 +83,43 @@ def gyro_case(rng, size) -> Case:
     def rows(x):
         return gyro_rows(pre, x[THETA_A][None], x[THETA_B][None], x[P][None], x[B_G][None],
                          p_pre, b_pre, E)  # fmt: skip
+
+    return Case(rows, point)
+
+
+def primary_measurement_case(rng, size) -> Case:
+    """Gyro rows in measurement space, ``C(p)^-1 r_g``: the p block includes the derivative
+    of ``C(p)^-1``."""
+    gyro = gyro_case(rng, size)
+    return Case(lambda x: primary_measurement_rows(gyro.rows(x), x[P][None]), gyro.point)
+
+
+def measurement_space_case(rng, size) -> Case:
+    """Gyro and delta rows of one interval transformed together (secondary vs the attitude
+    states), the secondary angle shifted by its latency: ``H(tau_h) = H_0 + omega_h tau_h``."""
+    gyro = gyro_case(rng, size)
+    T = np.array([0.05])
+    W = (size + 1e-3) * rng.standard_normal((1, 3))
+    omega_h = 0.3 * rng.standard_normal()
+    cross = 0.999 * gyro.rows(gyro.point).cov[0] @ DEFAULT_SECONDARY_AXIS_B
+    point = {
+        **gyro.point,
+        S_H: np.array([10 * PPM * rng.standard_normal()]),
+        B_H: np.array([0.01 * DPH * rng.standard_normal()]),
+        TAU_H: np.array([0.01 * rng.standard_normal()]),
+    }
+    H_0 = DEFAULT_SECONDARY_AXIS_B @ W[0]
+
+    def rows(x):
+        s_h, tau = x[S_H][0], x[TAU_H][0]
+        H = np.array([H_0 + omega_h * tau])
+        delta = delta_rows(H, W, T, x[P][None], x[B_G][None], s_h, x[B_H][0],
+                           DEFAULT_SECONDARY_AXIS_B, 1e-4, 1e-6)  # fmt: skip
+        J_tau = np.full((1, 1, 1), (1.0 + s_h) * omega_h)
+        delta = Rows(delta.residual, {**delta.jacobians, TAU_H: J_tau}, delta.cov)
+        return measurement_space_rows(
+            gyro.rows(x), delta, cross[None], x[P][None], s_h, DEFAULT_SECONDARY_AXIS_B
+        )
 
     return Case(rows, point)
 
@@ -175,6 +214,8 @@ def constants_walk_case(rng, size) -> Case:
 CASES = {
     "gyro": gyro_case,
     "delta": delta_case,
+    "primary_measurement": primary_measurement_case,
+    "measurement_space": measurement_space_case,
     "epsilon": epsilon_case,
     "shifted_epsilon": shifted_epsilon_case,
     "attitude_drift_prior": attitude_prior_case,
