@@ -168,6 +168,7 @@ def simulate(
         camera_time_offset_ms=camera_time_offset_ms,
         secondary_time_offset_ms=secondary_time_offset_ms,
         initial_attitude_sigma_deg=initial_attitude_sigma_deg,
+        stream_images=True,
     )
     write_log(output, log)
     if not quiet:
@@ -526,7 +527,7 @@ def demo(
     log_path = output / f"{DEMO_SCENARIO}.mcap"
     if enabled():
         print(f"simulating {DEMO_SCENARIO}, {duration:g} s with images ...", file=sys.stderr)
-    sim = simulate_log(DEMO_SCENARIO, duration, seed, images=True)
+    sim = simulate_log(DEMO_SCENARIO, duration, seed, images=True, stream_images=True)
     with atomic_path(log_path) as tmp:
         write_log(tmp, sim)
     prepared = prepare_log(log_path, progress=not quiet)

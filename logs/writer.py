@@ -102,51 +102,53 @@ def write_log(path: str | os.PathLike, log: Log, topics: TopicMap | None = None)
             if not pending:
                 return
             end_ns = min(pending) + window_ns
-            for i, (topic, schema, t_ns, frame, values) in enumerate(streams):
-                hi = int(np.searchsorted(t_ns, end_ns, side="left"))
-                if hi > done[i]:
-                    w.write_stamped(topic, schema, t_ns[done[i] : hi], frame, values[done[i] : hi])
+            for i, (topic, schema, t_ns, frame, values_of) in enumerate(streams):
+                lo, hi = done[i], int(np.searchsorted(t_ns, end_ns, side="left"))
+                if hi > lo:
+                    w.write_stamped(topic, schema, t_ns[lo:hi], frame, values_of(lo, hi))
                     done[i] = hi
             if images is not None:
                 images.write_until(end_ns)
 
 
 def _stamped_streams(log: Log, tm: TopicMap) -> list[tuple]:
-    """(topic, schema, stamps_ns, frame_id, values) of every "header + float64" stream."""
+    """(topic, schema, stamps_ns, frame_id, values_of) of every "header + float64" stream;
+    ``values_of(lo, hi)`` gives the message values of samples ``lo:hi``, so the writer
+    builds them window by window (the Imu rows are 37 float64 per sample)."""
     out = []
     if log.primary is not None and tm.primary:
+        omega_b = log.primary.omega_b_radps
         out.append(
             (
                 tm.primary,
                 ros2_schemas.IMU,
                 stamps_ns(log.primary.t_s, log.t0_ns),
                 FRAME_BODY,
-                imu_values(log.primary.omega_b_radps),
+                lambda lo, hi: imu_values(omega_b[lo:hi]),
             )
         )
     if log.secondary is not None and tm.secondary:
-        vec = np.zeros((len(log.secondary.t_s), 3))
-        vec[:, 0] = log.secondary.omega_h_radps
+        omega_h = log.secondary.omega_h_radps
         out.append(
             (
                 tm.secondary,
                 ros2_schemas.VECTOR3_STAMPED,
                 stamps_ns(log.secondary.t_s, log.t0_ns),
                 FRAME_SECONDARY,
-                vec,
+                lambda lo, hi: _on_x(omega_h[lo:hi]),
             )
         )
     if log.truth is not None:
-        t_truth = stamps_ns(log.truth.t_s, log.t0_ns)
+        truth = log.truth
+        t_truth = stamps_ns(truth.t_s, log.t0_ns)
         if tm.truth_attitude:
-            q = quat_wxyz_from_matrix(log.truth.R_nb)
             out.append(
                 (
                     tm.truth_attitude,
                     ros2_schemas.QUATERNION_STAMPED,
                     t_truth,
                     FRAME_NED,
-                    q[:, [1, 2, 3, 0]],
+                    lambda lo, hi: quat_wxyz_from_matrix(truth.R_nb[lo:hi])[:, [1, 2, 3, 0]],
                 )
             )
         if tm.truth_angular_velocity:
@@ -156,20 +158,27 @@ def _stamped_streams(log: Log, tm: TopicMap) -> list[tuple]:
                     ros2_schemas.VECTOR3_STAMPED,
                     t_truth,
                     FRAME_BODY,
-                    log.truth.omega_b_radps,
+                    lambda lo, hi: truth.omega_b_radps[lo:hi],
                 )
             )
-        if log.truth.b_g_radps is not None and tm.truth_gyro_bias:
+        if truth.b_g_radps is not None and tm.truth_gyro_bias:
             out.append(
                 (
                     tm.truth_gyro_bias,
                     ros2_schemas.VECTOR3_STAMPED,
                     t_truth,
                     FRAME_BODY,
-                    log.truth.b_g_radps,
+                    lambda lo, hi: truth.b_g_radps[lo:hi],
                 )
             )
     return out
+
+
+def _on_x(omega_h_radps: np.ndarray) -> np.ndarray:
+    """Vector3 rows ``(omega_h, 0, 0)`` of secondary samples."""
+    vec = np.zeros((len(omega_h_radps), 3))
+    vec[:, 0] = omega_h_radps
+    return vec
 
 
 class _ImageWriter:
@@ -179,6 +188,7 @@ class _ImageWriter:
         self.w, self.cam, self.tm = w, cam, tm
         self.t_ns = stamps_ns(cam.t_s, t0_ns)
         self.next = 0
+        self._data = iter(cam.data)
 
     def write_until(self, end_ns: int) -> None:
         while self.next < len(self.t_ns) and self.t_ns[self.next] < end_ns:
@@ -190,7 +200,7 @@ class _ImageWriter:
                 msg = {
                     "header": header(t, FRAME_CAMERA),
                     "format": self.cam.format[k],
-                    "data": bytes(self.cam.data[k]),
+                    "data": bytes(next(self._data)),
                 }
                 self.w.write(self.tm.camera_image, ros2_schemas.COMPRESSED_IMAGE, msg, t)
             self.next += 1

@@ -19,8 +19,11 @@ sub-exposure instants when the camera turns by more than half a pixel during the
 s, given Gaussian sensor noise, quantised to 8 bits and JPEG-encoded.
 """
 
+import dataclasses
+import itertools
 import os
-from collections.abc import Callable, Sequence
+from collections import deque
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -143,6 +146,7 @@ def render_camera(
     image_noise_dn: float = DEFAULT_IMAGE_NOISE_DN,
     jpeg_quality: int = DEFAULT_JPEG_QUALITY,
     jobs: int | None = None,
+    lazy: bool = False,
 ) -> CameraFrames:
     """Render and JPEG-encode the camera frames of a log.
 
@@ -165,6 +169,8 @@ def render_camera(
             the same with any number (the random draws are made in frame order first).
             From :data:`PARALLEL_MIN_FRAMES` frames on, the workers are spawned: a script
             calling this needs the ``if __name__ == "__main__":`` guard.
+        lazy: return the frames as a :class:`RenderedFrames` that renders them as they are
+            iterated (memory: a few batches, whatever the log's length) instead of a tuple.
 
     Returns:
         Frames with CameraInfo carrying the NOMINAL K and the distortion.
@@ -178,37 +184,63 @@ def render_camera(
         camera_matrix(f_true, cam.width_px, cam.height_px), D, cam.width_px, cam.height_px
     )
     pano = pad_panorama(procedural_panorama(0) if panorama is None else panorama)
-    shared = (pano, rays_c, np.asarray(sensors.R_bc), image_noise_dn, jpeg_quality)
-    frames = _frame_plans(
-        t_frames_s, attitude_at, effects, seed, exposure_s, f_true, image_noise_dn
+    effects = tuple(effects)
+    frames = RenderedFrames(
+        t_s=t_frames_s,
+        frame_index=np.arange(len(t_frames_s)),
+        draws=_frame_draws(t_frames_s, effects, seed, image_noise_dn),
+        effects=effects,
+        attitude_at=attitude_at,
+        exposure_s=exposure_s,
+        focal_px=f_true,
+        shared=(pano, rays_c, np.asarray(sensors.R_bc), image_noise_dn, jpeg_quality),
+        jobs=min(MAX_RENDER_JOBS, os.cpu_count() or 1) if jobs is None else jobs,
     )
-    batches = [frames[k : k + RENDER_BATCH] for k in range(0, len(frames), RENDER_BATCH)]
-    jobs = min(MAX_RENDER_JOBS, os.cpu_count() or 1) if jobs is None else jobs
-    data: list[bytes] = []
-    if jobs <= 1 or len(frames) < PARALLEL_MIN_FRAMES:
-        for batch in track(batches, "rendering camera frames"):
-            data.extend(_render_batch(shared, batch))
-    else:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(
-            max_workers=jobs,
-            mp_context=multiprocessing.get_context("spawn"),
-            initializer=_init_render_worker,
-            initargs=(shared,),
-        ) as pool:
-            for encoded in track(
-                pool.map(_render_in_worker, batches), "rendering camera frames", total=len(batches)
-            ):
-                data.extend(encoded)
     info = CameraInfo(width_px=cam.width_px, height_px=cam.height_px, K=K_nom, D=D)
-    return CameraFrames(t_s=t_frames_s, data=tuple(data), format=("jpeg",) * len(data), info=info)
+    data = frames if lazy else tuple(frames)
+    return CameraFrames(t_s=t_frames_s, data=data, format=("jpeg",) * len(data), info=info)
+
+
+@dataclass(frozen=True, eq=False)
+class _FrameDraws:
+    """The random draws of every frame, made in frame order by the parent process.
+
+    Attributes:
+        active: (M, E) bool, effect ``j`` is active at frame ``k``.
+        blur_angle_rad: (M, E) direction of an active 'motion_blur' effect, else 0.
+        noise_seed: (M,) OpenCV RNG seed of the frame's sensor noise (-1: no noise).
+    """
+
+    active: np.ndarray
+    blur_angle_rad: np.ndarray
+    noise_seed: np.ndarray
+
+
+def _frame_draws(t_frames_s, effects, seed, image_noise_dn) -> _FrameDraws:
+    """Per frame, the random draws in the order of the one-process renderer (so the frames
+    do not depend on how many processes render them, nor on the batches)."""
+    rng = np.random.default_rng(seed)
+    n, m = len(t_frames_s), len(effects)
+    active = np.zeros((n, m), bool)
+    angle = np.zeros((n, m))
+    noise_seed = np.full(n, -1, np.int64)
+    for k, t in enumerate(t_frames_s):
+        for j, e in enumerate(effects):
+            if e.active(float(t)):
+                active[k, j] = True
+                if e.kind == "motion_blur":
+                    angle[k, j] = rng.uniform(0.0, np.pi)
+        # Independent noise per frame (a shifted copy of one noise pattern would be
+        # texture that moves, and pull the tracked motion). OpenCV's generator is
+        # 3x faster than numpy's; it is seeded per frame from ``rng``, so reproducible.
+        if image_noise_dn > 0:
+            noise_seed[k] = rng.integers(2**31)
+    return _FrameDraws(active, angle, noise_seed)
 
 
 @dataclass(frozen=True, eq=False)
 class _FramePlan:
-    """What one frame's render needs, drawn in frame order by the parent process.
+    """What one frame's render needs (sent to a render worker).
 
     Attributes:
         t_s: mid-exposure time.
@@ -223,26 +255,79 @@ class _FramePlan:
     noise_seed: int
 
 
-def _frame_plans(
-    t_frames_s, attitude_at, effects, seed, exposure_s, focal_px, image_noise_dn
-) -> list[_FramePlan]:
-    """Per frame, the attitudes and the random draws, in the order of the one-process
-    renderer (so the frames do not depend on how many processes render them)."""
-    rng = np.random.default_rng(seed)
-    plans = []
-    for t in t_frames_s:
-        active = []
-        for e in effects:
-            if e.active(float(t)):
-                angle = rng.uniform(0.0, np.pi) if e.kind == "motion_blur" else 0.0
-                active.append((e, angle))
-        # Independent noise per frame (a shifted copy of one noise pattern would be
-        # texture that moves, and pull the tracked motion). OpenCV's generator is
-        # 3x faster than numpy's; it is seeded per frame from ``rng``, so reproducible.
-        noise_seed = int(rng.integers(2**31)) if image_noise_dn > 0 else -1
-        R_nb = _exposure_attitudes(attitude_at, float(t), exposure_s, focal_px)
-        plans.append(_FramePlan(float(t), R_nb, tuple(active), noise_seed))
-    return plans
+_IN_FLIGHT_PER_JOB = 2
+"""Render batches queued per worker process while the frames stream out."""
+
+
+@dataclass(frozen=True, eq=False)
+class RenderedFrames(Sequence[bytes]):
+    """JPEG frames rendered when they are asked for, not held (``CameraFrames.data``).
+
+    Iterating renders the frames in time order, :data:`RENDER_BATCH` at a time, in
+    ``jobs`` worker processes with at most ``_IN_FLIGHT_PER_JOB`` batches per worker
+    queued, so memory holds a few batches whatever the log's length; the bytes are the
+    same as :func:`render_camera`'s tuple (the random draws are made up front, in frame
+    order). An item or a slice renders only what it covers. Built by
+    :func:`render_camera` with ``lazy=True``.
+    """
+
+    t_s: np.ndarray
+    frame_index: np.ndarray
+    draws: _FrameDraws
+    effects: tuple[CameraEffect, ...]
+    attitude_at: Callable[[np.ndarray], np.ndarray]
+    exposure_s: float
+    focal_px: float
+    shared: tuple
+    jobs: int
+
+    def __len__(self) -> int:
+        return len(self.frame_index)
+
+    def __getitem__(self, index):
+        if isinstance(index, slice):
+            return dataclasses.replace(self, frame_index=self.frame_index[index])
+        k = self.frame_index[range(len(self))[index]]
+        return _render_batch(self.shared, [self._plan(int(k))])[0]
+
+    def _plan(self, k: int) -> _FramePlan:
+        t = float(self.t_s[k])
+        effects = tuple(
+            (e, float(self.draws.blur_angle_rad[k, j]))
+            for j, e in enumerate(self.effects)
+            if self.draws.active[k, j]
+        )
+        R_nb = _exposure_attitudes(self.attitude_at, t, self.exposure_s, self.focal_px)
+        return _FramePlan(t, R_nb, effects, int(self.draws.noise_seed[k]))
+
+    def _batches(self) -> Iterator[list[_FramePlan]]:
+        for lo in range(0, len(self), RENDER_BATCH):
+            yield [self._plan(int(k)) for k in self.frame_index[lo : lo + RENDER_BATCH]]
+
+    def __iter__(self) -> Iterator[bytes]:
+        total = -(-len(self) // RENDER_BATCH)
+        if self.jobs <= 1 or len(self) < PARALLEL_MIN_FRAMES:
+            for batch in track(self._batches(), "rendering camera frames", total=total):
+                yield from _render_batch(self.shared, batch)
+            return
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(
+            max_workers=self.jobs,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_init_render_worker,
+            initargs=(self.shared,),
+        ) as pool:
+            pending: deque = deque()
+            batches = self._batches()
+            for batch in itertools.islice(batches, _IN_FLIGHT_PER_JOB * self.jobs):
+                pending.append(pool.submit(_render_in_worker, batch))
+            for _ in track(range(total), "rendering camera frames", total=total):
+                encoded = pending.popleft().result()
+                for batch in itertools.islice(batches, 1):
+                    pending.append(pool.submit(_render_in_worker, batch))
+                yield from encoded
 
 
 def _render_batch(shared, plans: list[_FramePlan]) -> list[bytes]:

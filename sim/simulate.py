@@ -87,6 +87,7 @@ def simulate_log(
     secondary_time_offset_ms: float | None = None,
     initial_attitude_sigma_deg: float = 1.0,
     focal_error_ppm: float | None = None,
+    stream_images: bool = False,
 ) -> Log:
     """Simulate ``duration_s`` of a named scenario.
 
@@ -113,6 +114,9 @@ def simulate_log(
             the estimators, deg (0: the true one, with ``sensors``' stated sigma).
         focal_error_ppm: the true focal error f_e, ppm, instead of its draw (the other
             drawn errors stay those of the seed); ignored when ``errors`` is given.
+        stream_images: ``Log.camera.data`` renders the frames as it is iterated (a
+            :class:`~diacube.sim.camera.RenderedFrames`, same bytes), so writing the log
+            holds a few render batches instead of every frame (``diacube simulate``).
 
     Returns:
         The log, with ``truth`` (attitude, true inertial rates, errors),
@@ -196,6 +200,7 @@ def simulate_log(
             int(streams[3].generate_state(1)[0]),
             panorama,
             noise_free,
+            stream_images,
         )
 
     given = _initial_attitude(
@@ -246,20 +251,24 @@ def _initial_attitude(
     )
 
 
-def _render(effects, t_frames_s, tau_c, attitude_at, sensors, errors, seed, panorama, noise_free):
+def _render(
+    effects, t_frames_s, tau_c, attitude_at, sensors, errors, seed, panorama, noise_free, lazy
+):
     """Camera frames from :func:`diacube.sim.camera.render_camera` (imported on demand),
-    exposed at ``t_frames_s`` and stamped ``tau_c`` later."""
+    exposed at ``t_frames_s`` and stamped ``tau_c`` later; the frames a negative ``tau_c``
+    would stamp before 0 (a prefix: the times increase) are dropped unrendered."""
     from diacube.sim.camera import render_camera
 
     kwargs = {"image_noise_dn": 0.0} if noise_free else {}
     focal_error = errors.focal_error_ppm * PPM
     frames = render_camera(
-        t_frames_s, attitude_at, sensors, focal_error, effects, seed, panorama, **kwargs
+        t_frames_s, attitude_at, sensors, focal_error, effects, seed, panorama, lazy=True, **kwargs
     )
-    keep = np.flatnonzero(frames.t_s + tau_c >= 0.0)
+    first = int(np.count_nonzero(frames.t_s + tau_c < 0.0))
+    data = frames.data[first:]
     return dataclasses.replace(
         frames,
-        t_s=frames.t_s[keep] + tau_c,
-        data=tuple(frames.data[i] for i in keep),
-        format=tuple(frames.format[i] for i in keep),
+        t_s=frames.t_s[first:] + tau_c,
+        data=data if lazy else tuple(data),
+        format=frames.format[first:],
     )
