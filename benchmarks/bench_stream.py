@@ -2,7 +2,8 @@
 and parallel rendering, measured side by side (fixed-lag against batch per keyframe:
 :mod:`diacube.benchmarks.bench_fixed_lag`).
 
-- memory: peak RSS of ``diacube smooth -e batch`` (frontend included, cold cache) on
+- memory: peak RSS of ``diacube simulate`` (images rendered while they are written) and of
+  ``diacube smooth -e batch`` (frontend included, cold cache) on
   simulated ``survey`` logs with images of several lengths, sampled every 0.1 s from
   ``/proc`` over the command's process and over its whole process tree (the frontend's
   workers included; shared pages are counted once per process there). The slope in MiB per
@@ -18,8 +19,9 @@ and parallel rendering, measured side by side (fixed-lag against batch per keyfr
   pipeline's wall time over the mean of the two floors. Then the stages of the same
   pipeline timed one by one in one process (open, frontend over its 2-process segments,
   batch), and the frontend's CPU per frame (decode and processing, summed over its workers).
-  ``python -m diacube.benchmarks.bench_stream --pipeline [--duration S]`` runs this part
-  alone (the 1-hour figure: ``--duration 3600``).
+  ``python -m diacube.benchmarks.bench_stream --pipeline [--duration S] [--log L]`` runs
+  this part alone (the 1-hour figure: ``--duration 3600``, on an existing 1-hour log with
+  ``--log``).
 
 Logs are written under the system temporary folder and deleted. ``quick`` shortens all.
 """
@@ -165,6 +167,10 @@ def _memory_rows(quick: bool, folder: Path) -> list[BenchRow]:
                              "MiB", "memory", note=f"process tree {smooth['tree_mib']:.0f} MiB"))  # fmt: skip
         rows.append(BenchRow("stream", f"simulate_{duration:.0f}s_with_images_s", sim["wall_s"],
                              "s", note="diacube simulate, 2 render processes"))  # fmt: skip
+        rows.append(BenchRow("stream", f"simulate_peak_rss_{duration:.0f}s", sim["tree_mib"],
+                             "MiB", "memory", note="diacube simulate with images, process "
+                             f"tree (own {sim['own_mib']:.0f} MiB): frames streamed to the "
+                             "writer, flat in length"))  # fmt: skip
         for f in folder.iterdir():
             if f.is_file():
                 f.unlink()
@@ -275,10 +281,15 @@ def _timed(cmd: list[str]) -> dict:
     return {"wall_s": wall, "cpu_s": cpu, "stdout": out.stdout}
 
 
-def pipeline_rows(duration_s: float, folder: Path) -> list[BenchRow]:
-    """The whole pipeline against the read+decode floor on one log (module docstring)."""
+def pipeline_rows(duration_s: float, folder: Path, log_path: Path | None = None) -> list[BenchRow]:
+    """The whole pipeline against the read+decode floor on one log (module docstring): a
+    simulated ``survey`` of ``duration_s``, or the existing ``log_path`` of that length
+    (linked into ``folder``, so the frontend cache goes there and the log stays as it is)."""
     log = folder / f"pipeline_{duration_s:.0f}s.mcap"
-    _timed([_diacube(), "simulate", "-o", str(log), "--duration", str(duration_s), "--quiet"])
+    if log_path is None:
+        _timed([_diacube(), "simulate", "-o", str(log), "--duration", str(duration_s), "--quiet"])
+    else:
+        log.symlink_to(Path(log_path).resolve())
     load_before = os.getloadavg()[0]
     floor = [_timed([sys.executable, "-c", _READ_DECODE, str(log)])]
     smooth = _timed([_diacube(), "smooth", str(log), "-e", "batch", "-o",
@@ -350,7 +361,9 @@ if __name__ == "__main__":
     if "--pipeline" in sys.argv:
         args = sys.argv[1:]
         duration = float(args[args.index("--duration") + 1]) if "--duration" in args else None
+        log_path = Path(args[args.index("--log") + 1]) if "--log" in args else None
         with tempfile.TemporaryDirectory(prefix="bench_stream_") as tmp:
-            _print(pipeline_rows(duration or PIPELINE_LOGS_S["--quick" in args], Path(tmp)))
+            duration = duration or PIPELINE_LOGS_S["--quick" in args]
+            _print(pipeline_rows(duration, Path(tmp), log_path))
     else:
         run(quick="--quick" in sys.argv)
