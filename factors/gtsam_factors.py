@@ -6,8 +6,9 @@ keys in data-sheet units (:data:`KEY_UNITS`): s (3) ppm, m (6, optional) urad, b
 deg/h, s_h (1) ppm, b_h (1) deg/h, f_e (1) ppm, so that values and priors stay readable and
 within a few orders of magnitude of 1 (in SI an HRG drift is 5e-8 rad/s). Residuals, Jacobians and
 covariances are those of the pure functions the diacube solvers use
-(:func:`diacube.factors.gyro.gyro_residual`, :func:`~diacube.factors.delta.delta_residual`,
-:func:`~diacube.factors.epsilon.epsilon_residual`); the factors here only read the Values,
+(:func:`diacube.factors.gyro.gyro_rows`, :func:`~diacube.factors.delta.delta_residual`,
+:mod:`~diacube.factors.measurement_space`, :func:`~diacube.factors.epsilon.epsilon_residual`);
+the gyro rows in measurement space like the smoothers'; the factors here only read the Values,
 call them and hand their blocks to GTSAM (chain rule through the first-order
 preintegration correction ``u = J_p (p - p_pre) + J_b (b - b_pre)``, docs/design.md §3).
 
@@ -24,10 +25,16 @@ import numpy as np
 
 from diacube import so3
 from diacube.errors import ConfigError
-from diacube.factors.delta import DeltaLinear, delta_residual
+from diacube.factors.delta import DeltaLinear, delta_residual, delta_rows
 from diacube.factors.epsilon import epsilon_residual
-from diacube.factors.gyro import Preintegrated, gyro_residual
+from diacube.factors.gyro import Preintegrated, gyro_rows
+from diacube.factors.measurement_space import (
+    measurement_space_rows,
+    primary_measurement_rows,
+    raw_noise_covariance,
+)
 from diacube.factors.robust import LOSSES
+from diacube.factors.rows import B_G, B_H, S_H, THETA_A, THETA_B, P, Rows
 from diacube.units import DPH, PPM
 
 S_UNIT = PPM
@@ -137,18 +144,49 @@ def _secondary_blocks(keys: SecondaryKeys, d_sh: np.ndarray, d_bh: np.ndarray) -
     return [np.reshape(d, (-1, 1)) for k, d in pairs if k is not None]
 
 
-def _gyro_rows(
-    values: gtsam.Values, key_k: int, key_k1: int, primary: PrimaryKeys, interval: GyroInterval
+def _measurement_blocks(
+    rows: Rows, primary: PrimaryKeys, secondary: SecondaryKeys | None
+) -> list[np.ndarray]:
+    """Blocks ``[R_k, R_k1, *primary, *secondary]`` (key units) of measurement-space rows of
+    one interval."""
+    J = rows.jacobians
+    blocks = [J[THETA_A][0], J[THETA_B][0], *_primary_blocks(primary, J[P][0], J[B_G][0])]
+    if secondary is not None:
+        blocks += _secondary_blocks(secondary, J[S_H][0, :, 0], J[B_H][0, :, 0])
+    return blocks
+
+
+def _measurement_rows(
+    values: gtsam.Values,
+    key_k: int,
+    key_k1: int,
+    primary: PrimaryKeys,
+    interval: GyroInterval,
+    secondary: SecondaryKeys | None = None,
+    noise: tuple[np.ndarray, float, float] | None = None,
 ) -> tuple[np.ndarray, list[np.ndarray]]:
-    """Gyro residual (3,) and blocks ``[R_k, R_k1, *primary]`` at ``values``."""
-    pre = interval.pre
+    """Measurement-space gyro rows (3) and, with ``secondary`` and the noise figures
+    ``noise = (axis_b, arw_primary, arw_secondary)``, the secondary row (1) of
+    :mod:`diacube.factors.measurement_space` at ``values``, with their blocks."""
     p, b = _primary_point(values, primary)
-    u = pre.J_p[0] @ (p - interval.p_pre) + pre.J_b[0] @ (b - interval.b_pre)
     R_k = values.atRot3(key_k).matrix()[None]
     R_k1 = values.atRot3(key_k1).matrix()[None]
-    r, J_k, J_k1, J_u = gyro_residual(R_k, R_k1, pre.dR, u[None], interval.earth_rotation())
-    d_p, d_b = J_u[0] @ pre.J_p[0], J_u[0] @ pre.J_b[0]
-    return r[0], [J_k[0], J_k1[0], *_primary_blocks(primary, d_p, d_b)]
+    gyro = gyro_rows(
+        interval.pre, R_k, R_k1, p[None], b[None], interval.p_pre, interval.b_pre[None],
+        interval.earth_rotation(),
+    )  # fmt: skip
+    if secondary is None:
+        rows = primary_measurement_rows(gyro, p[None])
+        return rows.residual[0], _measurement_blocks(rows, primary, None)
+    s_h = _vector(values, secondary.s_h, 1, SH_UNIT)[0]
+    b_h = _vector(values, secondary.b_h, 1, BH_UNIT)[0]
+    delta = delta_rows(
+        np.array([interval.H]), interval.W[None], interval.pre.dT, p[None], b[None], s_h, b_h,
+        *noise,
+    )  # fmt: skip
+    axis_b = noise[0]
+    rows = measurement_space_rows(gyro, delta, interval.pre.cross_h, p[None], s_h, axis_b)
+    return rows.residual[0], _measurement_blocks(rows, primary, secondary)
 
 
 def _delta(
@@ -211,16 +249,19 @@ def _custom(noise: gtsam.noiseModel.Base, keys: Sequence[int], rows) -> gtsam.Cu
 def gyro_factor(
     key_k: int, key_k1: int, primary: PrimaryKeys, interval: GyroInterval
 ) -> gtsam.CustomFactor:
-    """Gyro factor between ``R_nb`` at two keyframes over (s, b_g[, m]) (docs/design.md §3).
+    """Gyro factor between ``R_nb`` at two keyframes over (s, b_g[, m]) (docs/design.md §3),
+    in measurement space (:mod:`diacube.factors.measurement_space`).
 
-    ``r = Log((dR Exp(u))^T R_k^T Exp(omega_ie_n dT) R_k1)``, ``u = J_p (p - p_pre) +
-    J_b (b - b_pre)``; noise: the preintegrated ARW covariance ``interval.pre.cov``.
-    Keys in order: ``key_k, key_k1, s, b_g[, m]``.
+    ``r = C(p)^-1 Log((dR Exp(u))^T R_k^T Exp(omega_ie_n dT) R_k1)``, ``u = J_p (p - p_pre)
+    + J_b (b - b_pre)``, ``C(p) = I + diag(s) + M``: the residual of the measured primary
+    angle, whose p-regressor is the states' rotation, not the noisy angle; noise: the
+    preintegrated ARW covariance ``interval.pre.cov``. Keys in order: ``key_k, key_k1, s,
+    b_g[, m]``.
     """
     noise = _gaussian(np.asarray(interval.pre.cov[0]))
 
     def rows(values):
-        return _gyro_rows(values, key_k, key_k1, primary, interval)
+        return _measurement_rows(values, key_k, key_k1, primary, interval)
 
     return _custom(noise, [key_k, key_k1, *primary.keys()], rows)
 
@@ -238,7 +279,10 @@ def delta_factor(
     ``r = (1 + s_h) H - b_h T - a_b^T (W + G(W) p - b_g T)``, noise variance
     ``(sigma_h^2 + sigma_p^2) T``. Alone it ignores that its primary noise is the gyro
     factor's (correlation ``interval.pre.cross_h``); next to a gyro factor of the same
-    interval use :func:`gyro_delta_factor`. Keys in order: ``s, b_g[, m][, s_h][, b_h]``.
+    interval use :func:`gyro_delta_factor`. Its p-regressor is the raw primary angle ``W``,
+    which carries the same noise as the residual: where the rotation per interval is below
+    that noise (a staring carrier) it pulls ``1 + s`` toward 0 (errors in variables,
+    docs/estimator_consistency.md §9). Keys in order: ``s, b_g[, m][, s_h][, b_h]``.
     """
     noise_figures = (axis_b, arw_primary_radprs, arw_secondary_radprs)
     var = _delta_variance(interval, *noise_figures)
@@ -260,33 +304,27 @@ def gyro_delta_factor(
     arw_primary_radprs: float,
     arw_secondary_radprs: float,
 ) -> gtsam.CustomFactor:
-    """Gyro and delta factor of one interval with their joint noise (docs/design.md §3).
+    """Gyro and delta factor of one interval with their joint noise, in measurement space
+    (docs/design.md §3, :mod:`diacube.factors.measurement_space`).
 
-    Residual ``[r_gyro (3), r_delta (1)]`` of :func:`gyro_factor` and :func:`delta_factor`;
-    noise ``[[Sigma, c], [c^T, var]]`` with ``c = interval.pre.cross_h``: both residuals
-    carry the same primary noise (correlation ``sigma_p / sqrt(sigma_p^2 + sigma_h^2)``, near
-    1 for MEMS primaries and a high-grade secondary), which two independent factors would
-    count twice. This is what the diacube smoothers use. Keys in order:
+    Residual ``[C(p)^-1 r_gyro (3), (r_delta - a_b^T r_gyro) / (1 + s_h) (1)]``, ``r_gyro``
+    the gyro residual before ``C(p)^-1`` (:func:`gyro_factor`), ``r_delta`` that of
+    :func:`delta_factor`: the
+    primaries in measurement space and the secondary against the attitude states, so that
+    no p-regressor carries the primaries' noise. Noise ``T0 [[Sigma, c], [c^T, var]] T0^T``,
+    ``T0 = [[I, 0], [-a_b^T, 1]]``, ``c = interval.pre.cross_h``: the raw noises, nearly
+    uncorrelated (the stacked raw residuals share the primary noise with correlation
+    ``sigma_p / sqrt(sigma_p^2 + sigma_h^2)``, which two independent factors would count
+    twice). This is what the diacube smoothers use. Keys in order:
     ``key_k, key_k1, s, b_g[, m][, s_h][, b_h]``.
     """
     pre = interval.pre
     noise_figures = (axis_b, arw_primary_radprs, arw_secondary_radprs)
     var = _delta_variance(interval, *noise_figures)
-    cov = np.zeros((4, 4))
-    cov[:3, :3] = pre.cov[0]
-    cov[:3, 3] = cov[3, :3] = pre.cross_h[0]
-    cov[3, 3] = var
-    noise = _gaussian(cov)
-    n_sec = len(secondary.keys())
+    noise = _gaussian(raw_noise_covariance(pre.cov, pre.cross_h, np.array([var]), axis_b)[0])
 
     def rows(values):
-        r_g, blocks_g = _gyro_rows(values, key_k, key_k1, primary, interval)
-        r_d, blocks_d = _delta_rows(values, primary, secondary, interval, *noise_figures)
-        n_pri = len(blocks_g) - 2
-        blocks = [np.vstack([B, np.zeros((1, 3))]) for B in blocks_g[:2]]
-        blocks += [np.vstack([G, D]) for G, D in zip(blocks_g[2:], blocks_d[:n_pri], strict=True)]
-        blocks += [np.vstack([np.zeros((3, 1)), D]) for D in blocks_d[n_pri : n_pri + n_sec]]
-        return np.concatenate([r_g, r_d]), blocks
+        return _measurement_rows(values, key_k, key_k1, primary, interval, secondary, noise_figures)
 
     return _custom(noise, [key_k, key_k1, *primary.keys(), *secondary.keys()], rows)
 

@@ -96,9 +96,23 @@ def measurement_space_rows(
             J = J - np.einsum("j,njd->nd", axis_b, gyro.jacobians[name])[:, None, :]
         jacobians[name] = gain[:, None, None] * J
     jacobians[S_H] = jacobians[S_H] - (gain * r_h)[:, None, None]
-    a_cov = np.einsum("nij,j->ni", gyro.cov, axis_b)
-    var_h = delta.cov[:, 0, 0] - 2.0 * cross_h @ axis_b + a_cov @ axis_b
-    secondary = Rows(r_h[:, None], jacobians, var_h[:, None, None])
-    cross = (cross_h - a_cov)[:, :, None]
+    cov = raw_noise_covariance(gyro.cov, cross_h, delta.cov[:, 0, 0], axis_b)
+    secondary = Rows(r_h[:, None], jacobians, cov[:, 3:, 3:])
     primary = primary_measurement_rows(gyro, p, regressor_residual)
-    return correlated(primary, secondary, cross)
+    return correlated(primary, secondary, cov[:, :3, 3:])
+
+
+def raw_noise_covariance(
+    gyro_cov: np.ndarray, cross_h: np.ndarray, delta_var: np.ndarray, axis_b: np.ndarray
+) -> np.ndarray:
+    """``T0 Sigma T0^T`` (n, 4, 4), ``T0 = [[I, 0], [-a^T, 1]]``, ``Sigma = [[gyro_cov,
+    cross_h], [cross_h^T, delta_var]]``: the covariance of the measurement-space rows
+    (module doc), from the gyro covariance (n, 3, 3), its cross-covariance with the delta
+    (n, 3) and the delta variance (n,)."""
+    a_cov = np.einsum("nij,j->ni", gyro_cov, axis_b)
+    n = len(gyro_cov)
+    cov = np.empty((n, 4, 4))
+    cov[:, :3, :3] = gyro_cov
+    cov[:, :3, 3] = cov[:, 3, :3] = cross_h - a_cov
+    cov[:, 3, 3] = delta_var - 2.0 * cross_h @ axis_b + a_cov @ axis_b
+    return cov
