@@ -45,6 +45,7 @@ from diacube.ekf.state import (
     SH,
     TAU,
     TAU_H,
+    FilterState,
     KeyframeLog,
     initial_state,
 )
@@ -207,6 +208,7 @@ def run_filter(
                 a,
                 sigma_p,
                 sigma_h,
+                _regressor_rates(omega_sub[seg], omega_h_sub[seg], covered[seg], st, a),
             )
             T = tl.tau_s[ev] - tl.tau_s[i_prev]
             seg_start.append(i_prev)
@@ -310,6 +312,17 @@ def run_filter(
         delta_updates=delta_updates,
         warnings=tuple(warnings),
     )
+
+
+def _regressor_rates(
+    omega_b: np.ndarray, omega_h: np.ndarray, covered: np.ndarray, st: FilterState, a: np.ndarray
+) -> np.ndarray:
+    """Raw primary rates (K, 3) for the scale-factor columns of the transition: the measured
+    ones with the ``a_b`` component replaced by the secondary's where it covers the substep,
+    ``omega_b + a_b ((1 + s_h) omega_h - b_h + a_b . b_g - a_b . omega_b)``
+    (:mod:`diacube.ekf.propagation`: a noise-free regressor along ``a_b``)."""
+    along_h = (1.0 + st.s_h) * omega_h - st.b_h + a @ st.b_g
+    return omega_b + (covered * (along_h - omega_b @ a))[:, None] * a
 
 
 def _secondary_on_substeps(

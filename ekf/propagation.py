@@ -24,6 +24,15 @@ sensor errors ``x_e = [ds (3), db (3), ds_h, db_h]`` (true minus estimated):
 is ``sigma_p^2 T I`` up to the recomposed axis.
 The delta accumulator ``y = int a_b . (omega_true - omega_c) dt = int a_b . (D ds - db - n_p) dt``
 shares the primary noise ``n_p`` with the attitude error (exact cross-covariance).
+
+``D_k = diag(omega_meas_k)`` carries the same primary noise ``n_p`` as the process noise of
+that substep: the scale factors would regress on noise (errors in variables, -3.5 to -4.6
+standard errors on a 40-s stare; docs/estimator_consistency.md §9, §11). Where the secondary
+covers the substep the filter passes ``D_k`` from a proxy of the true raw rate instead, the
+measured rate with its ``a_b`` component replaced by the secondary's,
+``omega_meas + a_b (omega_hc + a_b . b_hat - a_b . omega_meas)`` (to first order in the
+errors): its remaining noise, across ``a_b``, is independent of the ``a_b`` noise the delta
+measures. ``(D_meas - D_proxy) ds`` is then a second-order term (noise times error) left out.
 """
 
 from dataclasses import dataclass
@@ -75,6 +84,7 @@ def propagate_interval(
     axis_b: np.ndarray,
     sigma_p_rad_rts: float,
     sigma_h_rad_rts: float,
+    omega_regressor_b_radps: np.ndarray | None = None,
 ) -> IntervalPropagation:
     """Propagate nominal attitude and error state over K substeps in closed form (module doc).
 
@@ -89,6 +99,9 @@ def propagate_interval(
         axis_b: secondary axis ``a_b`` (unit, b frame), (3,).
         sigma_p_rad_rts: primary angle random walk, rad/sqrt(s).
         sigma_h_rad_rts: secondary angle random walk, rad/sqrt(s).
+        omega_regressor_b_radps: the rates ``D_k`` of the scale-factor columns, (K, 3); None:
+            the measured ones (the exact derivative of the nominal integration). A noise-free
+            proxy keeps the primaries' noise out of the regressor (module doc).
     """
     a = axis_b
     omega_c = (1.0 + s) * omega_meas_b_radps - b_g_radps
@@ -108,7 +121,8 @@ def propagate_interval(
     T = dt_s.sum()
     Mdt_sum = (dt_s @ M.reshape(n, 9)).reshape(3, 3)
     Phi_att_e = np.zeros((3, N_SENSOR_ERRORS))
-    Phi_att_e[:, 0:3] = _sum_columns_scaled(M, dt_s[:, None] * omega_meas_b_radps)
+    D = omega_meas_b_radps if omega_regressor_b_radps is None else omega_regressor_b_radps
+    Phi_att_e[:, 0:3] = _sum_columns_scaled(M, dt_s[:, None] * D)
     Phi_att_e[:, 3:6] = -Mdt_sum
     sp2, sh2 = sigma_p_rad_rts**2, sigma_h_rad_rts**2
     Q_int = sp2 * T * _EYE3
@@ -116,7 +130,7 @@ def propagate_interval(
     if recompose:
         Ma = M @ a
         kMa = Ma * (kappa * dt_s)[:, None]
-        Phi_att_e[:, 0:3] -= kMa.T @ (a * omega_meas_b_radps)
+        Phi_att_e[:, 0:3] -= kMa.T @ (a * D)
         Phi_att_e[:, 3:6] += np.outer(kMa.sum(axis=0), a)
         Phi_att_e[:, 6] = kMa.T @ omega_h_radps
         Phi_att_e[:, 7] = -kMa.sum(axis=0)
@@ -125,7 +139,7 @@ def propagate_interval(
         cross -= sp2 * kMa.sum(axis=0)
     Phi_att_e = RT @ Phi_att_e
     Phi_y_e = np.zeros(N_SENSOR_ERRORS)
-    Phi_y_e[0:3] = a * (dt_s @ omega_meas_b_radps)
+    Phi_y_e[0:3] = a * (dt_s @ D)
     Phi_y_e[3:6] = -a * T
     Q = np.empty((4, 4))
     Q[:3, :3] = RT @ Q_int @ RT.T if recompose else Q_int  # RT Q_int RT^T = Q_int for sp2 T I
