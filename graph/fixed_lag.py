@@ -134,7 +134,7 @@ class FixedLagGraph(IncrementalGraph):
         self._covariances.clear()
         self._snapshot = self._partial = None
         self.smoother.update(g, values, stamps, remove)
-        return self.smoother.getISAM2Result()
+        return list(self.smoother.getISAM2Result().getNewFactorsIndices())
 
     def camera_weights(self, ms: np.ndarray) -> np.ndarray:
         """Robust weights at the current estimate (keyframes not in the graph yet: at their

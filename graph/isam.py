@@ -13,10 +13,15 @@ correction; for a constants block ``p`` and ``f_e``: ``s_h`` and ``b_h`` enter l
 from ``theta`` get
 ``theta <- estimate``, and every factor on them that is not exactly linear (gyro, camera,
 attitude prior) is linearised again (re-preintegrated at the new point) and replaces the
-old one (``removeFactorIndices``). At the end the same is repeated with the full estimate
-and the threshold :data:`FINAL_RELINEARIZE_THRESHOLD` until nothing moves (at most
-``batch_max_iterations`` passes), so a large initial error converges to the batch
-solution. Factorisation is QR (the HRG-grade delta rows make
+old one (``removeFactorIndices``). The constants' threshold is
+:data:`CONSTANTS_THRESHOLD_RATIO` times larger (they enter nearly linearly), and iSAM2 checks
+only the recent keyframes at each update, the whole graph each time it grew by
+:data:`FULL_CHECK_FRACTION` (:meth:`Isam2Graph.candidates`): so the cost of an update does not
+grow with the log through this check (docs/design.md §5). At the end the same is repeated
+with the full estimate and the threshold :data:`FINAL_RELINEARIZE_THRESHOLD` until nothing
+moves (at most ``batch_max_iterations`` passes), so a large initial error converges to the
+batch solution; a pass that replaces most factors starts a new ``gtsam.ISAM2`` from them
+(:data:`REBUILD_FRACTION`). Factorisation is QR (the HRG-grade delta rows make
 Cholesky ill-conditioned). The causal estimate and covariance of each keyframe are read
 right after its update; the smoothed ones at the end (full back-substitution).
 """
@@ -36,6 +41,30 @@ from diacube.graph.layout import ATT, DRIFT, STATE_DIM
 from diacube.graph.problem import Problem
 from diacube.graph.solution import Solution, SolutionCollector
 
+CONSTANTS_THRESHOLD_RATIO = 3.0
+"""During the run a constants block is relinearised when its ``p`` or ``f_e`` moved more than
+this many times ``relinearize_threshold`` (the final passes use one threshold for all). Both
+enter their factors almost linearly: ``p`` through the preintegration's first-order correction
+``u = J_p dp`` (second-order remainder ``|u|^2 / 2``: 0.05 rad per interval and a prior sigma
+of 5000 ppm give 3e-8 rad against a 1e-5 rad gyro sigma), ``f_e`` through
+``F^-1 = 1 / (1 + f_e)`` (remainder ``|Log D| df^2``). At the attitude threshold the tied
+blocks (``const_link_sigma_rel``) crossed it together and every factor of the log was
+linearised again: stare 600 s, 440 of ~500 factors per update replaced from 2 minutes on."""
+RECENT_CHECK_S = 20.0
+"""iSAM2 checks the keyframes of the last this many seconds (and every camera reference of
+the last update, and the constants blocks) for relinearisation at every update; the whole
+graph only when it grew by :data:`FULL_CHECK_FRACTION` since the last whole check. Reading
+every estimate is O(log length) per update (GTSAM copies its whole delta), the recent ones
+O(1); what the whole checks find is the slow, global motion (the attitude of old keyframes
+following the constants), which the final passes converge in any case."""
+FULL_CHECK_FRACTION = 0.1
+"""Whole-graph relinearisation check once the number of keyframes grew by this fraction
+since the last one (amortised O(1) per keyframe, :data:`RECENT_CHECK_S`)."""
+REBUILD_FRACTION = 0.5
+"""An update replacing more than this fraction of iSAM2's factors (the final passes replace
+nearly all) starts a new ``gtsam.ISAM2`` from the factors instead: one batch elimination
+(survey 1200 s, 36,000 factors: 0.9 s) instead of removing and re-eliminating them
+incrementally (2.0 s per pass)."""
 FINAL_RELINEARIZE_THRESHOLD = 0.01
 """Threshold of the final relinearisation passes, prior sigmas: the run's threshold keeps
 the per-update cost low; the end of the log is where the smoothed estimate must match the
@@ -102,9 +131,10 @@ class IncrementalGraph(ABC):
     @abstractmethod
     def update(
         self, g: gtsam.NonlinearFactorGraph, values: gtsam.Values, k: int, remove: list[int]
-    ) -> gtsam.ISAM2Result:
+    ) -> list[int]:
         """Add the factors ``g`` and new variables ``values`` of keyframes up to ``k``,
-        removing the factors at graph indices ``remove``; the result of that update."""
+        removing the factors at graph indices ``remove``; the graph indices of ``g``'s
+        factors."""
 
     @abstractmethod
     def before_update(self, k0: int, k1: int) -> None:
@@ -179,9 +209,9 @@ class IncrementalGraph(ABC):
             for key in points:
                 self.by_key[key].add(record)
 
-    def commit(self, result) -> None:
+    def commit(self, indices: list[int]) -> None:
         """Remember the graph index of each factor of the last update."""
-        for record, index in zip(self._pending, result.getNewFactorsIndices(), strict=True):
+        for record, index in zip(self._pending, indices, strict=True):
             if record is not None:
                 self.index_of[record] = int(index)
         self._pending = []
@@ -215,9 +245,10 @@ class IncrementalGraph(ABC):
         pb = self.problem
         cfg = pb.config
         thr = min(cfg.relinearize_threshold, final_threshold) if full else cfg.relinearize_threshold
-        blocks, z_c, ks, z_x = self.estimates(full)
+        thr_c = thr if full else CONSTANTS_THRESHOLD_RATIO * thr
+        blocks, z_c, ks, z_x = self.estimates(full) if full else self.candidates()
         nonlinear = self.nonlinear_constants
-        moved_c = np.max(np.abs(z_c - self.theta_c[blocks])[:, nonlinear], axis=1) > thr
+        moved_c = np.max(np.abs(z_c - self.theta_c[blocks])[:, nonlinear], axis=1) > thr_c
         moved_x = np.max(np.abs(z_x - self.theta_x[ks])[:, ATT], axis=1) > thr
         moved_c &= ~self.frozen_c[blocks]
         moved_x &= ~self.frozen_x[ks]
@@ -225,7 +256,7 @@ class IncrementalGraph(ABC):
             return []
         self.theta_c[blocks[moved_c]] = z_c[moved_c]
         self.theta_x[ks[moved_x]] = z_x[moved_x]
-        alive = {const_key(int(j)) for j in blocks} | {state_key(int(k)) for k in ks}
+        alive = self.alive_keys(blocks, ks)
         records: set[tuple[str, int]] = set()
         moved = [const_key(int(j)) for j in blocks[moved_c]]
         moved += [state_key(int(k)) for k in ks[moved_x]]
@@ -235,7 +266,7 @@ class IncrementalGraph(ABC):
         kept: dict[str, list[int]] = defaultdict(list)
         for record in records:
             index = self.index_of.pop(record)
-            if all(key in alive for key in self.record_keys(record)):
+            if alive is None or all(key in alive for key in self.record_keys(record)):
                 remove.append(index)
                 kept[record[0]].append(record[1])
             else:  # marginalised with one of its keys (fixed-lag)
@@ -247,6 +278,16 @@ class IncrementalGraph(ABC):
         self.add_gyro(g, np.array(sorted(kept["gyro"]), dtype=int))
         self.add_camera_at_theta(g, np.array(sorted(kept["camera"]), dtype=int))
         return remove
+
+    def candidates(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The variables checked for relinearisation between updates, as
+        :meth:`estimates`: every variable in the graph (its partial estimate)."""
+        return self.estimates(full=False)
+
+    def alive_keys(self, blocks: np.ndarray, ks: np.ndarray) -> set[int] | None:
+        """Keys still in the graph, given the checked ``blocks`` and keyframes ``ks`` (every
+        key in the graph); None: no key ever leaves."""
+        return {const_key(int(j)) for j in blocks} | {state_key(int(k)) for k in ks}
 
     @property
     def nonlinear_constants(self) -> np.ndarray:
@@ -493,10 +534,63 @@ class Isam2Graph(IncrementalGraph):
         gauss = gtsam.ISAM2GaussNewtonParams()
         gauss.setWildfireThreshold(problem.config.isam2_wildfire_threshold)
         params.setOptimizationParams(gauss)
+        self.params = params
         self.isam = self.solver = gtsam.ISAM2(params)
+        self.newest = -1
+        self.n_factors = 0  # factors in the graph
+        self._covariances: dict[int, np.ndarray] = {}  # read since the last update
+        self.checked_all_at = 0  # keyframes in the graph at the last whole check
+        self._references: np.ndarray = np.zeros(0, dtype=int)
+        t = problem.intervals.t_kf_s
+        self._recent_from = np.searchsorted(t, t - RECENT_CHECK_S)  # first recent keyframe
 
     def update(self, g, values, k, remove):
-        return self.isam.update(g, values, remove)
+        self.newest = k
+        self._covariances.clear()
+        self.n_factors += g.size() - len(remove)
+        if len(remove) > REBUILD_FRACTION * self.n_factors:
+            return self.rebuild(g, values, remove)
+        return list(self.isam.update(g, values, remove).getNewFactorsIndices())
+
+    def rebuild(self, g, values, remove) -> list[int]:
+        """A new ``gtsam.ISAM2`` on the factors kept and those of ``g`` (one batch
+        elimination, :data:`REBUILD_FRACTION`); every recorded graph index is renumbered."""
+        old = self.isam.getFactorsUnsafe()
+        removed = set(map(int, remove))
+        kept = [i for i in range(old.size()) if old.exists(i) and i not in removed]
+        renumber = {i: n for n, i in enumerate(kept)}
+        self.index_of = {record: renumber[i] for record, i in self.index_of.items()}
+        graph = gtsam.NonlinearFactorGraph()
+        for i in kept:
+            graph.add(old.at(i))
+        n_kept = graph.size()
+        graph.push_back(g)
+        theta = self.isam.getLinearizationPoint()
+        theta.insert(values)
+        self.isam = self.solver = gtsam.ISAM2(self.params)
+        self.isam.update(graph, theta)
+        return list(range(n_kept, n_kept + g.size()))
+
+    def add_camera(self, g, ms) -> None:
+        self._references = np.unique(self.problem.camera.i[ms]) if len(ms) else self._references
+        super().add_camera(g, ms)
+
+    def candidates(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The keyframes of the last :data:`RECENT_CHECK_S` before the newest, the camera
+        references of the last update and their constants blocks (read key by key); every
+        variable once the graph grew by :data:`FULL_CHECK_FRACTION` since the last time."""
+        n = self.newest + 1
+        if n >= (1.0 + FULL_CHECK_FRACTION) * self.checked_all_at:
+            self.checked_all_at = n
+            return self.estimates(full=False)
+        ks = np.union1d(np.arange(self._recent_from[self.newest], n), self._references)
+        blocks = np.unique(self.problem.block[ks])
+        z_c = np.array([self.estimate(const_key(int(j))) for j in blocks])
+        z_x = np.array([self.estimate(state_key(int(k))) for k in ks])
+        return blocks, z_c.reshape(len(blocks), -1), ks, z_x.reshape(len(ks), STATE_DIM)
+
+    def alive_keys(self, blocks: np.ndarray, ks: np.ndarray) -> None:
+        """iSAM2 keeps every variable."""
 
     def before_update(self, k0: int, k1: int) -> None:
         """iSAM2 keeps every keyframe: nothing to prepare (its final passes converge them)."""
@@ -508,7 +602,11 @@ class Isam2Graph(IncrementalGraph):
         return True
 
     def covariance(self, key: int) -> np.ndarray:
-        return self.isam.marginalCovariance(key)
+        """Read once per key between two updates (an update's keyframes share a block)."""
+        P = self._covariances.get(key)
+        if P is None:
+            P = self._covariances[key] = self.isam.marginalCovariance(key)
+        return P
 
 
 def solve_isam2(problem: Problem) -> Solution:
