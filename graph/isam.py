@@ -275,11 +275,14 @@ class IncrementalGraph(ABC):
         self.relinearized += len(remove)
         if kept["prior"]:
             self.add_prior(g)
+        gyro = np.array(sorted(kept["gyro"]), dtype=int)
         estimate_x = None
-        if kept["gyro"]:
+        if len(gyro):
             estimate_x = self.theta_x.copy()
+            if not np.isin(np.union1d(gyro, gyro + 1), ks).all():  # e.g. a whole block moved
+                _, _, ks, z_x = self.estimates(full)
             estimate_x[ks] = z_x
-        self.add_gyro(g, np.array(sorted(kept["gyro"]), dtype=int), estimate_x)
+        self.add_gyro(g, gyro, estimate_x)
         self.add_camera_at_theta(g, np.array(sorted(kept["camera"]), dtype=int))
         return remove
 
