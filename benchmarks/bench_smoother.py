@@ -1,11 +1,21 @@
 """Smoother speed, scaling and memory, measured side by side.
 
 Rows: batch time ratio for a log twice as long (target <= 2.3), 1-h batch and iSAM2 times
-(targets 60 s / 120 s), fixed-lag peak RSS for 10 vs 40 min (target within 20 %, measured in
-subprocesses), and a Python ``CustomFactor`` inside GTSAM's Gauss-Newton vs our
-built-in-JacobianFactor loop on the same chain (docs/design.md §5). ``quick`` shortens every log.
+(targets 60 s / 120 s), iSAM2 scaling (below), fixed-lag peak RSS for 10 vs 40 min (target
+within 20 %, measured in subprocesses), and a Python ``CustomFactor`` inside GTSAM's
+Gauss-Newton vs our built-in-JacobianFactor loop on the same chain (docs/design.md §5).
+``quick`` shortens every log.
+
+iSAM2 scaling: survey and stare, truth-fed, at :data:`ISAM2_LOGS_S` (one subprocess per log,
+iSAM2 then batch on the same log, process CPU time): iSAM2 CPU per keyframe over batch's,
+the time per update while keyframes are added (updates after the first tenth, before the
+final passes) on the longest log over the shortest (target :data:`ISAM2_FLAT_MAX`), and the
+whole run per keyframe likewise. GTSAM's own update on a plain chain of vector factors
+(:func:`_gtsam_chain_update_ms`) is timed beside it: its cost grows with the number of
+cliques (docs/design.md §5), a floor under the flatness of any iSAM2 here.
 """
 
+import argparse
 import json
 import subprocess
 import sys
@@ -22,6 +32,46 @@ ISAM2_1H_MAX_S = 120.0
 FIXED_LAG_MEMORY_RATIO_MAX = 1.2
 FIXED_LAG_SHORT_S = 600.0
 FIXED_LAG_LONG_S = 2400.0
+ISAM2_FLAT_MAX = 1.2
+"""iSAM2 time per update (and per keyframe), longest log over shortest (issue target)."""
+ISAM2_SCENARIOS = ("survey", "stare")
+ISAM2_LOGS_S = {True: (120.0, 480.0), False: (600.0, 1200.0, 2400.0)}
+CHAIN_VARIABLES = {True: (2000, 8000), False: (5000, 35000)}
+
+_ISAM2_CASE = """
+import json, sys, time
+import numpy as np
+from diacube.graph import isam
+from diacube.graph.config import SmootherConfig
+from diacube.graph.run import run_batch, run_isam2
+from diacube.sim.simulate import simulate_log
+from diacube.testing import truth_fed_rotations
+scenario, duration = sys.argv[1], float(sys.argv[2])
+log = simulate_log(scenario, duration, 0, images=False, progress=False)
+rot = truth_fed_rotations(log, 0)
+marks = []
+update = isam.Isam2Graph.update
+def timed_update(self, g, values, k, remove):
+    out = update(self, g, values, k, remove)
+    marks.append((k, time.process_time()))
+    return out
+isam.Isam2Graph.update = timed_update
+cfg = SmootherConfig()
+t0 = time.process_time()
+res = run_isam2(log, rot, cfg)
+t1 = time.process_time()
+run_batch(log, rot, cfg)
+t2 = time.process_time()
+K = len(res.keyframes.t_s)
+k, t = np.array(marks).T
+run_end = int(np.flatnonzero(k == K - 1)[0])
+start = run_end // 10
+print(json.dumps({
+    "keyframes": K, "isam2_cpu_s": t1 - t0, "batch_cpu_s": t2 - t1,
+    "per_update_ms": 1e3 * (t[run_end] - t[start]) / (run_end - start),
+    "final_cpu_s": t1 - t[run_end],
+}))
+"""
 
 _CHILD = """
 import gc, json, os, sys, threading, time
@@ -88,6 +138,82 @@ def _child(name: str, duration_s: float) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def _isam2_case(scenario: str, duration_s: float) -> dict:
+    out = subprocess.run(
+        [sys.executable, "-c", _ISAM2_CASE, scenario, str(duration_s)],
+        capture_output=True, text=True, check=True,
+    )  # fmt: skip
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _gtsam_chain_update_ms(n: int, updates: int = 300) -> float:
+    """CPU ms of one ``gtsam.ISAM2`` update adding 10 links to a chain of ``n`` 6-vectors
+    (relinearisation off, as here): GTSAM 4.3.0 frees the re-eliminated top of the Bayes
+    tree breadth-first through every clique below it, so this grows with ``n``."""
+    params = gtsam.ISAM2Params()
+    params.enableRelinearization = False
+    isam = gtsam.ISAM2(params)
+    unit = gtsam.noiseModel.Unit.Create(6)
+    g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    g.add(gtsam.PriorFactorVector(0, np.zeros(6), unit))
+    v.insert(0, np.zeros(6))
+    for k in range(1, n):
+        g.add(gtsam.BetweenFactorVector(k - 1, k, np.zeros(6), unit))
+        v.insert(k, np.zeros(6))
+    isam.update(g, v)
+    k = n
+    t = time.process_time()
+    for _ in range(updates):
+        g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        for _ in range(10):
+            g.add(gtsam.BetweenFactorVector(k - 1, k, np.zeros(6), unit))
+            v.insert(k, np.zeros(6))
+            k += 1
+        isam.update(g, v)
+    return 1e3 * (time.process_time() - t) / updates
+
+
+def isam2_scaling(quick: bool) -> list[BenchRow]:
+    """iSAM2 per keyframe and per update against log length, beside batch (module doc)."""
+    rows = []
+    logs = ISAM2_LOGS_S[quick]
+    for scenario in ISAM2_SCENARIOS:
+        res = {}
+        for duration in logs:
+            r = res[duration] = _isam2_case(scenario, duration)
+            K = r["keyframes"]
+            i_kf, b_kf = 1e3 * r["isam2_cpu_s"] / K, 1e3 * r["batch_cpu_s"] / K
+            print(f"isam2 {scenario} {duration:.0f} s, {K} keyframes: {i_kf:.3f} ms CPU per "
+                  f"keyframe (batch {b_kf:.3f}, ratio {i_kf / b_kf:.2f}); "
+                  f"{r['per_update_ms']:.2f} ms per update, final passes {r['final_cpu_s']:.1f} s")  # fmt: skip
+            rows.append(BenchRow("smoother", f"isam2_over_batch_{scenario}_{duration:.0f}s",
+                                 i_kf / b_kf, "ratio",
+                                 note=f"CPU {i_kf:.3f} vs {b_kf:.3f} ms per keyframe"))  # fmt: skip
+        short, long = res[logs[0]], res[logs[-1]]
+        span = f"{logs[-1]:.0f}s_over_{logs[0]:.0f}s_{scenario}"
+        per_kf = [1e3 * r["isam2_cpu_s"] / r["keyframes"] for r in (short, long)]
+        rows.append(BenchRow("smoother", f"isam2_per_update_{span}",
+                             long["per_update_ms"] / short["per_update_ms"], "ratio",
+                             target=ISAM2_FLAT_MAX,
+                             note=f"{long['per_update_ms']:.2f} vs {short['per_update_ms']:.2f} "
+                                  "ms CPU per update while adding keyframes, separate runs"))  # fmt: skip
+        rows.append(BenchRow("smoother", f"isam2_per_keyframe_{span}", per_kf[1] / per_kf[0],
+                             "ratio", target=ISAM2_FLAT_MAX,
+                             note=f"{per_kf[1]:.3f} vs {per_kf[0]:.3f} ms CPU per keyframe, "
+                                  "whole run with final passes and covariances"))  # fmt: skip
+    n_short, n_long = CHAIN_VARIABLES[quick]
+    chain = [_gtsam_chain_update_ms(n) for n in (n_short, n_long)]
+    print(
+        f"gtsam ISAM2 update on a chain of {n_short} / {n_long} variables: "
+        f"{chain[0]:.2f} / {chain[1]:.2f} ms"
+    )
+    rows.append(BenchRow("smoother", f"gtsam_chain_update_{n_long}_over_{n_short}",
+                         chain[1] / chain[0], "ratio",
+                         note=f"{chain[1]:.2f} vs {chain[0]:.2f} ms CPU per update: "
+                              "GTSAM's own floor"))  # fmt: skip
+    return rows
+
+
 def _custom_vs_builtin(n: int) -> tuple[float, float]:
     """Chain of n vector between-factors: CustomFactor in GaussNewton vs our own linear solve."""
     noise = gtsam.noiseModel.Isotropic.Sigma(3, 0.1)
@@ -141,6 +267,7 @@ def run(quick: bool = False) -> list[BenchRow]:
         print(f"{name} {hour:.0f} s log ({r['keyframes']} keyframes): {r['time_s']:.1f} s")
         rows.append(BenchRow("smoother", f"{name}_{hour:.0f}s_log_s", r["time_s"], "s", "speed",
                              target if not quick else None, note="survey, 10 Hz camera"))  # fmt: skip
+    rows.extend(isam2_scaling(quick))
     m_short, m_long = (120.0, 480.0) if quick else (FIXED_LAG_SHORT_S, FIXED_LAG_LONG_S)
     ma, mb = _child("fixed-lag-window", m_short), _child("fixed-lag-window", m_long)
     work = [m["peak_mib"] - m["base_mib"] - m["output_mib"] - m["input_repr_mib"] for m in (ma, mb)]
@@ -163,6 +290,18 @@ def run(quick: bool = False) -> list[BenchRow]:
     return rows
 
 
+def _print(rows: list[BenchRow]) -> None:
+    for row in rows:
+        status = "" if row.passed is None else (" ok" if row.passed else " MISSED")
+        target = "" if row.target is None else f" (target <= {row.target:g})"
+        print(f"smoother {row.name:<44} {row.value:9.3f} {row.unit}{target}{status}  {row.note}")
+
+
 if __name__ == "__main__":
-    for row in run(quick="--quick" in sys.argv):
-        print(row)
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="short logs (2-8 min)")
+    parser.add_argument(
+        "--isam2-only", action="store_true", help="only the iSAM2 scaling rows (module doc)"
+    )
+    args = parser.parse_args()
+    _print(isam2_scaling(args.quick) if args.isam2_only else run(quick=args.quick))
