@@ -11,6 +11,7 @@ longest log the last fifth over the first fifth after one lag (one run: free of 
 changes between runs). ``quick``: 2 and 6 minutes; else 10, 20, 40 and 60 minutes.
 """
 
+import argparse
 import json
 import subprocess
 import sys
@@ -108,4 +109,6 @@ def run(quick: bool = False) -> list[BenchRow]:
 
 
 if __name__ == "__main__":
-    run(quick="--quick" in sys.argv)
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="2 and 6 minute logs")
+    run(quick=parser.parse_args().quick)
