@@ -17,6 +17,15 @@ one process:
   ECC homography alignment (``cv2.findTransformECC``) of the reference onto the test image,
   rotation ``R = orth(K^-1 H K)^T``, initialised from the previous pair. Each with its time
   per frame and median errors.
+
+:func:`scenario_table` (``python -m diacube.benchmarks.bench_frontend --scenarios``) compares
+frontend configurations side by side on simulated logs with images (survey, stare, vehicle,
+degraded, several seeds): every configuration runs on the same log right after the others
+(one chain, ``cv2.setNumThreads(1)`` as in the segment workers), giving the accepted and
+two-view counts, the RMS error of the accepted relative rotations vs truth perpendicular to
+and about the optical axis, their average NEES with its chi-square interval (the frontend's
+own covariances, before the shared-reference term of ``for_estimators``) and the thread CPU
+per frame.
 """
 
 import time
@@ -24,14 +33,14 @@ import time
 import cv2
 import numpy as np
 
-from diacube import so3
+from diacube import metrics, so3
 from diacube.app import frontend_evaluation as evaluation
 from diacube.benchmarks.rows import BenchRow
 from diacube.frontend.bearings import CameraModel
 from diacube.frontend.config import FrontendConfig
 from diacube.frontend.pipeline import FrontendTiming, decode, run_frontend
 from diacube.frontend.rotation import fit_rotation, kabsch
-from diacube.units import DEG
+from diacube.units import DEG, PPM
 
 FRONTEND_DECODE_RATIO_TARGET = 3.0
 """Target: frontend time per frame <= 3x the JPEG decode time."""
@@ -219,5 +228,81 @@ def run(quick: bool = False) -> list[BenchRow]:
     return rows
 
 
+SCENARIO_VARIANTS = {"default": {}, "klt_levels=1": {"klt_levels": 1}}
+"""Configurations compared by :func:`scenario_table` (FrontendConfig overrides)."""
+SCENARIOS = ("survey", "stare", "vehicle", "degraded")
+SCENARIO_SEEDS = (0, 1, 2)
+SCENARIO_DURATION_S = 45.0
+
+
+def _scenario_run(log, config: FrontendConfig) -> dict:
+    """One frontend run on a simulated log: counts, errors vs truth, NEES sum, CPU/frame."""
+    from diacube.frames import rotation_interpolator
+
+    timing = FrontendTiming()
+    rot = run_frontend(log.camera, config, progress=False, timing=timing)
+    truth = log.truth
+    expected = evaluation.expected_theta_meas(
+        rot,
+        rotation_interpolator(truth.t_s, truth.R_nb),
+        log.sensors.R_bc,
+        truth.errors.focal_error_ppm * PPM,
+    )
+    acc = rot.accepted
+    err = evaluation.rotation_errors(rot, expected)[acc]
+    return {
+        "rows": len(rot),
+        "accepted": int(acc.sum()),
+        "two_view": int(rot.components["two_view"][acc].sum()),
+        "sq_perp": float(np.sum(err[:, :2] ** 2)),
+        "sq_axial": float(np.sum(err[:, 2] ** 2)),
+        "nees_sum": float(evaluation.nees(rot.subset(acc), err).sum()),
+        "cpu_s": timing.process_cpu_s,
+        "frames": timing.frames,
+    }
+
+
+def scenario_table(
+    variants: dict[str, dict] = SCENARIO_VARIANTS,
+    scenarios: tuple[str, ...] = SCENARIOS,
+    seeds: tuple[int, ...] = SCENARIO_SEEDS,
+    duration_s: float = SCENARIO_DURATION_S,
+) -> list[str]:
+    """Markdown rows, one per (scenario, variant), pooled over ``seeds`` (module docstring)."""
+    from diacube.sim.simulate import simulate_log
+
+    cv2.setNumThreads(1)
+    runs: dict[tuple[str, str], list[dict]] = {}
+    for scenario in scenarios:
+        for seed in seeds:
+            log = simulate_log(scenario, duration_s, seed, progress=False)
+            for name, overrides in variants.items():
+                runs.setdefault((scenario, name), []).append(
+                    _scenario_run(log, FrontendConfig(**overrides))
+                )
+    lines = [
+        f"{len(seeds)} seeds x {duration_s:.0f} s per scenario",
+        "| scenario | config | accepted | two-view | RMS perp / axial mdeg | ANEES [95 %] | CPU ms/frame |",
+        "|---|---|---|---|---|---|---|",
+    ]  # fmt: skip
+    for (scenario, name), rs in runs.items():
+        m = sum(r["accepted"] for r in rs)
+        lo, hi = metrics.average_nees_interval(max(m, 1), 3)
+        perp = 1e3 * np.sqrt(sum(r["sq_perp"] for r in rs) / max(2 * m, 1)) / DEG
+        axial = 1e3 * np.sqrt(sum(r["sq_axial"] for r in rs) / max(m, 1)) / DEG
+        cpu = 1e3 * sum(r["cpu_s"] for r in rs) / sum(r["frames"] for r in rs)
+        lines.append(
+            f"| {scenario} | {name} | {m}/{sum(r['rows'] for r in rs)} | "
+            f"{sum(r['two_view'] for r in rs)} | {perp:.2f} / {axial:.2f} | "
+            f"{sum(r['nees_sum'] for r in rs) / max(m, 1):.2f} [{lo:.2f}, {hi:.2f}] | {cpu:.2f} |"
+        )
+    return lines
+
+
 if __name__ == "__main__":
-    run(quick=True)
+    import sys
+
+    if "--scenarios" in sys.argv:
+        print("\n".join(scenario_table()))
+    else:
+        run(quick=True)

@@ -16,7 +16,10 @@ class FrontendConfig:
         min_corner_distance_px: minimum distance between corners.
         min_reference_corners: an image with fewer corners cannot become the reference.
         klt_window_px: KLT window side.
-        klt_levels: KLT pyramid levels above the base image.
+        klt_levels: KLT pyramid levels above the base image (0: the base only; the
+            predicted positions start KLT within a pixel or two, and a lost track retries
+            with ``klt_recovery_levels``; one level cost 0.2 ms/frame more for the same
+            accuracy, docs/frontend.md "Cost per frame").
         klt_recovery_levels: levels of the retry when tracking is lost (after an outage
             the predicted rotation can be off by several degrees).
         register_angle_deg: below this predicted rotation from the reference, KLT tracks
@@ -78,7 +81,7 @@ class FrontendConfig:
     min_corner_distance_px: float = bounded(12.0, 0.0, None)
     min_reference_corners: int = bounded(40, 3, 100000)
     klt_window_px: int = bounded(11, 3, 255)
-    klt_levels: int = bounded(1, 0, 10)
+    klt_levels: int = bounded(0, 0, 10)
     klt_recovery_levels: int = bounded(4, 0, 10)
     register_angle_deg: float = bounded(4.0, 0.0, 180.0)
     registration_pull: float = bounded(0.005, 0.0, 1.0)
