@@ -268,7 +268,8 @@ class RenderedFrames(Sequence[bytes]):
     queued, so memory holds a few batches whatever the log's length; the bytes are the
     same as :func:`render_camera`'s tuple (the random draws are made up front, in frame
     order). An item or a slice renders only what it covers. Built by
-    :func:`render_camera` with ``lazy=True``.
+    :func:`render_camera` with ``lazy=True``; it holds the truth interpolator, so it is
+    written to a log and read back (not pickled) before worker processes see the frames.
     """
 
     t_s: np.ndarray
