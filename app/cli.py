@@ -113,12 +113,22 @@ def simulate(
         bool, typer.Option("--no-images", help="Gyros and truth only, no camera frames.")
     ] = False,
     camera_time_offset_ms: Annotated[
-        float,
-        typer.Option(help="Camera latency, ms: a frame exposed at t is stamped t + X."),
-    ] = 0.0,
+        float | None,
+        typer.Option(
+            help=(
+                "Camera latency, ms: a frame exposed at t is stamped t + X "
+                "(default: drawn from the camera's time-offset prior)."
+            )
+        ),
+    ] = None,
     secondary_time_offset_ms: Annotated[
         float,
-        typer.Option(help="Secondary gyro latency, ms: its samples are stamped Y late."),
+        typer.Option(
+            help=(
+                "Secondary gyro latency, ms: its samples are stamped Y late (default 0: the "
+                "estimators' default configuration has no state for it)."
+            )
+        ),
     ] = 0.0,
     list_scenarios: Annotated[
         bool, typer.Option("--list", help="List scenarios and exit.")
@@ -157,7 +167,7 @@ def simulate(
         ("--camera-time-offset-ms", camera_time_offset_ms),
         ("--secondary-time-offset-ms", secondary_time_offset_ms),
     ):
-        if not abs(value) < 1000.0:
+        if value is not None and not abs(value) < 1000.0:
             raise ConfigError(f"must be within (-1000, 1000) ms, got {value}", field=name)
     log = simulate_log(
         scenario,

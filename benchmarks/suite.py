@@ -1,7 +1,8 @@
 """Monte Carlo benchmark suite: cases x estimators x seeds, against truth and the Cramér-Rao bound.
 
 A :class:`Case` is a scenario, a duration and where the camera measurements come from:
-``truth-fed`` (:func:`diacube.testing.truth_fed_rotations`, no images rendered) or
+``truth-fed`` (:func:`diacube.testing.truth_fed_rotations`, no images rendered; the frames
+of the scenario's camera outages are rejected and counted, ``cam_outage``) or
 ``frontend`` (rendered images through :func:`diacube.frontend.pipeline.run_frontend`). A
 trial is one case and one seed: :func:`run_trial` simulates the log from the seed (sensor
 errors, noise, camera images and the initial attitude handed to the estimators, drawn from
@@ -58,6 +59,7 @@ from diacube.metrics import (
     ned_covariance_rad2,
     nees,
 )
+from diacube.testing import OUTAGE_REASON
 from diacube.units import DEG, DPH, PPM
 
 CAMERA_SOURCES = ("truth-fed", "frontend")
@@ -300,6 +302,7 @@ def _one_line(exc: BaseException) -> str:
 
 def _inputs(case: Case, seed: int, config: RunConfig):
     """The trial's log, camera measurements and (speed cases) the stage times."""
+    from diacube.sim.scenarios import get_scenario
     from diacube.sim.simulate import simulate_log
     from diacube.testing import truth_fed_rotations
 
@@ -309,7 +312,8 @@ def _inputs(case: Case, seed: int, config: RunConfig):
     if case.speed:
         log, speed = _read_back(log)
     if not images:
-        return log, truth_fed_rotations(log, seed), speed
+        outages = get_scenario(case.scenario).outage_windows_s(case.duration_s)
+        return log, truth_fed_rotations(log, seed, outages_s=outages), speed
     from diacube.frontend.pipeline import FrontendTiming, for_estimators, run_frontend
 
     timing = FrontendTiming()
@@ -392,6 +396,7 @@ def trial_metrics(result, log, bounds, name: str) -> dict:
         "cam_measurements": result.camera.measurements,
         "cam_accepted": result.camera.accepted,
         "cam_rejected": result.camera.rejected,
+        "cam_outage": result.camera.rejected_by_reason.get(OUTAGE_REASON, 0),
         "att_rms_angle_deg": float(np.sqrt(np.mean(angle**2))),
         "att_p95_angle_deg": float(np.percentile(angle, 95)),
         "att_final_angle_deg": float(angle[-1]),
@@ -419,6 +424,10 @@ def trial_metrics(result, log, bounds, name: str) -> dict:
     for term, est, var, true, unit, label in scalars:
         row[f"{term}_err_{label}"] = float((est[-1] - true) / unit)
         row[f"{term}_sigma_{label}"] = float(np.sqrt(var[-1]) / unit)
+    for term, (est, var, true_s) in _latencies(k, errors).items():
+        estimated = est is not None
+        row[f"{term}_err_ms"] = float((est[-1] - true_s) * 1e3) if estimated else np.nan
+        row[f"{term}_sigma_ms"] = float(np.sqrt(var[-1]) * 1e3) if estimated else np.nan
 
     mid_bound = bounds.mid_filtered if causal else bounds.mid_smoothed
     for where, bound in (("end", bounds.end), ("mid", mid_bound)):
@@ -443,6 +452,14 @@ def trial_metrics(result, log, bounds, name: str) -> dict:
     return row
 
 
+def _latencies(k, errors) -> dict[str, tuple]:
+    """``(estimate (K,) s or None, variance (K,), truth s)`` of tau_c and tau_h."""
+    return {
+        "tau_c": (k.tau_c_s, k.var_tau_c, errors.camera_time_offset_ms * 1e-3),
+        "tau_h": (k.tau_h_s, k.var_tau_h, errors.secondary_time_offset_ms * 1e-3),
+    }
+
+
 def _held_priors(sensors, unobservable: tuple[str, ...]) -> dict[str, float]:
     """Prior sigmas (ppm, deg/h) of the secondary and focal terms an estimator holds at
     their priors (``EstimationResult.unobservable``): the bound of an estimator that does
@@ -460,16 +477,20 @@ def _nees_at(k, j: int, log, R_true_j: np.ndarray, b_true_j: np.ndarray, where: 
     keyframe ``j``."""
     errors = log.truth.errors
     dtheta = so3.log(k.R_nb[j].T @ R_true_j)
-    return {
+    out = {
         f"nees_att_{where}": float(nees(dtheta, k.P_att_rad2[j])),
         f"nees_s_{where}": float(nees(k.s[j] - errors.scale_factor_ppm * PPM, k.P_s[j])),
         f"nees_bg_{where}": float(nees(k.b_g_radps[j] - b_true_j, k.P_bg[j])),
         f"nees_fe_{where}": float((k.f_e[j] - errors.focal_error_ppm * PPM) ** 2 / k.var_f_e[j]),
     }
+    for term, (est, var, true_s) in _latencies(k, errors).items():
+        value = np.nan if est is None else (est[j] - true_s) ** 2 / var[j]
+        out[f"nees_{term}_{where}"] = float(value)
+    return out
 
 
-NEES_TERMS = {"att": 3, "s": 3, "bg": 3, "fe": 1}
-"""NEES terms and their degrees of freedom."""
+NEES_TERMS = {"att": 3, "s": 3, "bg": 3, "fe": 1, "tau_c": 1, "tau_h": 1}
+"""NEES terms and their degrees of freedom (the latencies NaN where not estimated)."""
 
 
 def aggregate(rows: Sequence[dict]) -> list[dict]:
@@ -527,13 +548,16 @@ def _aggregate_group(case: str, estimator: str, rows: list[dict]) -> dict:
     for term, dof in NEES_TERMS.items():
         lo, hi = average_nees_interval(n, dof)
         for where in ("end", "mid"):
-            anees = float(np.mean(_col(ok, f"nees_{term}_{where}")))
+            values = _col(ok, f"nees_{term}_{where}")
+            anees = float(np.mean(values)) if np.isfinite(values).all() else np.nan
             out[f"anees_{term}_{where}"] = anees
-            out[f"anees_{term}_{where}_outside"] = not lo <= anees <= hi
+            out[f"anees_{term}_{where}_outside"] = (
+                bool(np.isfinite(anees)) and not lo <= anees <= hi
+            )
         out[f"anees_{term}_interval"] = (lo, hi)
     bias_cols = [f"att_final_{a}_deg" for a in NED]
     bias_cols += [f"s_err_{a}_ppm" for a in AXES] + [f"bg_err_{a}_dph" for a in AXES]
-    bias_cols += ["f_e_err_ppm"]
+    bias_cols += ["f_e_err_ppm", "tau_c_err_ms", "tau_h_err_ms"]
     z = mean_in_standard_errors(np.column_stack([_col(ok, c) for c in bias_cols]))
     out["bias_z"] = dict(zip(bias_cols, (float(v) for v in z), strict=True))
     out["bias_worst_z"] = float(np.max(np.abs(z))) if n > 1 else float("nan")
@@ -542,6 +566,7 @@ def _aggregate_group(case: str, estimator: str, rows: list[dict]) -> dict:
     out["realtime_factor"] = float(np.mean(_col(ok, "realtime_factor")))
     out["cam_accepted"] = float(np.mean(_col(ok, "cam_accepted")))
     out["cam_measurements"] = float(np.mean(_col(ok, "cam_measurements")))
+    out["cam_outage"] = float(np.mean(_col(ok, "cam_outage")))
     out["crlb_att_earth_axis_deg"] = _rms(_col(ok, "crlb_att_earth_axis_end_deg"))
     out["crlb_att_north_deg"] = _rms(_col(ok, "crlb_att_north_end_deg"))
     out["crlb_att_east_deg"] = _rms(_col(ok, "crlb_att_east_end_deg"))

@@ -232,8 +232,9 @@ def summary_markdown(aggregates: Sequence[dict], meta: dict) -> str:
         (
             "Average NEES over the trials at the last keyframe / at mid-log, against the two-sided "
             "95 % chi-square interval for N trials (OUTSIDE when out of it); attitude and s, b_g "
-            "3 dof, f_e 1 dof. `worst |z|`: largest mean error over the trials in standard errors "
-            f"(attitude N/E/D, s, b_g, f_e; BIAS beyond {Z_FLAG:g})."
+            "3 dof, f_e and the latencies tau_c, tau_h 1 dof ('-' where not estimated). "
+            "`worst |z|`: largest mean error over the trials in standard errors "
+            f"(attitude N/E/D, s, b_g, f_e, tau_c, tau_h; BIAS beyond {Z_FLAG:g})."
         ),
         "",
     ]

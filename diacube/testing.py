@@ -23,6 +23,8 @@ TRUTH_FED_SIGMA_PERP_DEG = 0.01
 """Default 1-sigma about the two axes perpendicular to the optical axis (frontend class)."""
 TRUTH_FED_SIGMA_AXIAL_DEG = 0.03
 """Default 1-sigma about the optical axis."""
+OUTAGE_REASON = "camera_outage"
+"""Rejection reason of a truth-fed measurement whose frame falls in a camera outage."""
 
 
 def truth_attitude_at(log: Log, t_s: np.ndarray) -> np.ndarray:
@@ -41,6 +43,7 @@ def truth_fed_rotations(
     max_rotation_deg: float | None = None,
     max_reference_age_s: float = 30.0,
     t_frames_s: np.ndarray | None = None,
+    outages_s: Sequence[tuple[float, float]] = (),
 ) -> RelativeRotations:
     """Camera relative rotations from the truth attitude (stand-in for the frontend).
 
@@ -56,6 +59,12 @@ def truth_fed_rotations(
     field of view) and younger than ``max_reference_age_s``; then the current frame
     becomes the reference, as the frontend does.
 
+    Camera outages (a scenario's fog, lens cap, ...: ``Scenario.outage_windows_s``): a frame
+    exposed inside an ``outages_s`` window gives a rejected measurement (reason
+    :data:`OUTAGE_REASON`, counted by the estimators like the frontend's rejections) and is
+    never a reference; the first usable frame after an outage becomes the reference, as
+    the frontend restarts its tracks there.
+
     Args:
         log: a simulated log with truth (and camera frames or a camera spec).
         seed: noise seed.
@@ -65,9 +74,10 @@ def truth_fed_rotations(
         max_reference_age_s: reference-change age, s.
         t_frames_s: frame stamps; default the log's camera stamps, else the camera rate
             over the truth span (shifted by ``tau_c``).
+        outages_s: ``[start, end)`` exposure-time windows, s, whose frames are unusable.
 
     Returns:
-        All measurements accepted, confidence 1.
+        Every measurement accepted with confidence 1 but those of frames in an outage.
     """
     spec = log.sensors
     if log.truth is None:
@@ -94,26 +104,36 @@ def truth_fed_rotations(
     cov = np.diag(np.maximum(sigma, 1e-6 * DEG) ** 2)
     unscale = np.array([1.0 / (1.0 + f_e), 1.0 / (1.0 + f_e), 1.0])
 
-    t_ref, t_test, theta = [], [], []
-    i = 0
+    usable = np.ones(len(t_frames_s), dtype=bool)
+    for start, end in outages_s:
+        usable &= ~((t_frames_s - tau_c >= start) & (t_frames_s - tau_c < end))
+
+    t_ref, t_test, theta, accepted = [], [], [], []
+    i, restart = 0, not usable[0]
     for j in range(1, len(t_frames_s)):
+        if usable[j] and restart:
+            i, restart = j, False
+            continue
         theta_true = so3.log(R_nc[i].T @ R_nc[j])
         t_ref.append(t_frames_s[i])
         t_test.append(t_frames_s[j])
         theta.append(unscale * theta_true + sigma * rng.standard_normal(3))
+        accepted.append(bool(usable[j]))
+        restart |= not usable[j]
         too_far = np.linalg.norm(theta_true) > max_rotation_deg * DEG
         too_old = t_frames_s[j] - t_frames_s[i] >= max_reference_age_s
-        if too_far or too_old:
+        if usable[j] and (too_far or too_old):
             i = j
     m = len(t_test)
+    accepted = np.array(accepted, dtype=bool)
     return RelativeRotations(
         t_ref_s=np.array(t_ref),
         t_test_s=np.array(t_test),
         theta_meas_c=np.array(theta).reshape(m, 3),
         cov_c_rad2=np.repeat(cov[None], m, axis=0),
         confidence=np.ones(m),
-        accepted=np.ones(m, dtype=bool),
-        reason=("",) * m,
+        accepted=accepted,
+        reason=tuple("" if a else OUTAGE_REASON for a in accepted),
     )
 
 

@@ -86,16 +86,25 @@ def noise_free_spec(spec: SensorSpec) -> SensorSpec:
 
 
 def draw_errors(
-    spec: SensorSpec, rng: np.random.Generator, focal_error_ppm: float | None = None
+    spec: SensorSpec,
+    rng: np.random.Generator,
+    focal_error_ppm: float | None = None,
+    *,
+    camera_time_offset_ms: float | None = None,
+    secondary_time_offset_ms: float | None = None,
 ) -> SensorErrors:
     """Constant sensor errors drawn from the data sheet's 1-sigma priors, the priors the
     estimators are handed.
 
     Scale factors, drifts (each primary axis), misalignments (off-diagonal, only when
-    ``misalignment_sigma_urad > 0``), secondary scale factor and drift, and the focal error
-    ``f_e ~ N(0, camera.focal_error_sigma_ppm^2)``, drawn in that order (the draws before
-    ``f_e`` do not depend on it). ``focal_error_ppm`` fixes ``f_e`` instead; its draw is
-    still made, so the other errors of a seed are the same either way. Latencies stay at 0.
+    ``misalignment_sigma_urad > 0``), secondary scale factor and drift, the focal error
+    ``f_e ~ N(0, camera.focal_error_sigma_ppm^2)``, then the latencies
+    ``tau_c ~ N(0, camera.time_offset_sigma_ms^2)`` and
+    ``tau_h ~ N(0, secondary.time_offset_sigma_ms^2)`` (docs/design.md §2), drawn in that
+    order (a draw does not depend on the ones after it, so adding the latencies left every
+    other error of a seed unchanged). ``focal_error_ppm``, ``camera_time_offset_ms`` and
+    ``secondary_time_offset_ms`` fix that term instead; its draw is still made, so the
+    other errors of a seed are the same either way.
     """
     p, s = spec.primary, spec.secondary
     misalignment = np.zeros((3, 3))
@@ -106,14 +115,24 @@ def draw_errors(
     drift_dph = rng.normal(0.0, p.bias_sigma_dph, 3)
     secondary_scale_factor_ppm = float(rng.normal(0.0, s.scale_factor_sigma_ppm))
     secondary_drift_dph = float(rng.normal(0.0, s.bias_sigma_dph))
-    drawn_focal_ppm = float(rng.normal(0.0, spec.camera.focal_error_sigma_ppm))
+    drawn = {
+        "focal_error_ppm": (rng.normal(0.0, spec.camera.focal_error_sigma_ppm), focal_error_ppm),
+        "camera_time_offset_ms": (
+            rng.normal(0.0, spec.camera.time_offset_sigma_ms),
+            camera_time_offset_ms,
+        ),
+        "secondary_time_offset_ms": (
+            rng.normal(0.0, s.time_offset_sigma_ms),
+            secondary_time_offset_ms,
+        ),
+    }
     return SensorErrors(
         scale_factor_ppm=scale_factor_ppm,
         drift_dph=drift_dph,
         misalignment_urad=misalignment,
         secondary_scale_factor_ppm=secondary_scale_factor_ppm,
         secondary_drift_dph=secondary_drift_dph,
-        focal_error_ppm=drawn_focal_ppm if focal_error_ppm is None else float(focal_error_ppm),
+        **{k: float(d if fixed is None else fixed) for k, (d, fixed) in drawn.items()},
     )
 
 

@@ -48,6 +48,12 @@ class Scenario:
             start += self.effects_period_s
         return tuple(out)
 
+    def outage_windows_s(self, duration_s: float) -> tuple[tuple[float, float], ...]:
+        """``[start, end)`` exposure-time windows of the effects over ``[0, duration_s)``
+        that make frames unusable (:attr:`CameraEffect.outage`): what a camera stand-in
+        without images (:func:`diacube.testing.truth_fed_rotations`) must leave out."""
+        return tuple((e.t_start_s, e.t_end_s) for e in self.camera_effects(duration_s) if e.outage)
+
 
 def _there_and_back(axis: tuple[float, float, float], angle_deg: float, turn_s: float):
     """Turn by ``angle`` about ``axis``, hold, turn back, hold: keeps the attitude bounded."""

@@ -9,6 +9,13 @@ Time offsets (latencies, :mod:`diacube.sensors`): a camera frame exposed at prim
 ``t`` is stamped ``t + tau_c``, a secondary sample over ``[t, t + dt)`` is stamped
 ``t + tau_h``; both are exact restampings of the same measurements (a negative offset drops
 the samples it would stamp before 0). The truth record carries ``tau_c`` and ``tau_h``.
+``tau_c`` is drawn per seed from its prior ``camera.time_offset_sigma_ms`` (every estimator
+that uses the camera estimates it by default). ``tau_h`` is 0 unless asked for: the
+estimators' default configuration has no ``tau_h`` state, so they are told it is exactly 0
+and a drawn value would be an error they cannot represent (20 ms unmodelled costs the
+scale factors 5-30 standard errors on survey, docs/estimator_consistency.md §11);
+``secondary_time_offset_ms=None`` draws it from ``secondary.time_offset_sigma_ms``, for
+estimators configured with the state.
 
 Sample conventions (``GyroSpec.sample_convention``, :mod:`diacube.streams`): ``hold`` writes
 the interval-equivalent rate at the interval start; ``previous`` the same rate stamped at the
@@ -84,7 +91,7 @@ def simulate_log(
     progress: bool = True,
     initial_ypr_deg: tuple[float, float, float] | None = None,
     camera_time_offset_ms: float | None = None,
-    secondary_time_offset_ms: float | None = None,
+    secondary_time_offset_ms: float | None = 0.0,
     initial_attitude_sigma_deg: float = 1.0,
     focal_error_ppm: float | None = None,
 ) -> Log:
@@ -106,9 +113,11 @@ def simulate_log(
         progress: show the truth progress bar (subject to ``diacube.progress`` quiet/TTY);
             the renderer's bar follows ``diacube.progress.set_quiet`` only.
         initial_ypr_deg: initial TRUE heading/pitch/roll, deg; default the scenario's.
-        camera_time_offset_ms: camera latency tau_c, ms; default that of ``errors`` (0 when
-            drawn).
-        secondary_time_offset_ms: secondary latency tau_h, ms; default that of ``errors``.
+        camera_time_offset_ms: camera latency tau_c, ms, instead of that of ``errors``
+            (default: drawn from ``camera.time_offset_sigma_ms`` when ``errors`` is drawn).
+        secondary_time_offset_ms: secondary latency tau_h, ms (default 0, module docstring);
+            None: that of ``errors`` (drawn from ``secondary.time_offset_sigma_ms`` when
+            ``errors`` is drawn).
         initial_attitude_sigma_deg: 1-sigma per NED axis of the initial attitude handed to
             the estimators, deg (0: the true one, with ``sensors``' stated sigma).
         focal_error_ppm: the true focal error f_e, ppm, instead of its draw (the other

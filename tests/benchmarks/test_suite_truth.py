@@ -8,8 +8,9 @@ from diacube.app.config import RunConfig
 from diacube.app.pipeline import run_estimator
 from diacube.benchmarks.suite import Case, run_trial, true_drift_at_keyframes
 from diacube.sensors import SensorSpec
+from diacube.sim.scenarios import get_scenario
 from diacube.sim.simulate import simulate_log
-from diacube.testing import truth_fed_rotations
+from diacube.testing import OUTAGE_REASON, truth_fed_rotations
 from diacube.units import DPH
 
 SEED = 4
@@ -53,3 +54,32 @@ def test_bound_of_a_term_held_at_its_prior_is_the_prior():
     prior_ppm = SensorSpec().camera.focal_error_sigma_ppm
     assert rows["ekf"]["crlb_f_e_ppm"] == prior_ppm
     assert rows["batch"]["crlb_f_e_ppm"] < 0.5 * prior_ppm
+
+
+OUTAGE_CASE_S = 60.0
+"""Degraded log length: fog, low texture and lens cap (3 outages, 30 s of 60 s)."""
+
+
+def test_truth_fed_degraded_rejects_the_frames_of_the_camera_outages():
+    """Truth-fed ``degraded`` was ``survey`` to the digit: the camera stand-in ignored the
+    outages. Now every frame exposed in an outage window is a rejected measurement, counted
+    in the suite's row, and no accepted measurement has a frame inside one."""
+    outages = get_scenario("degraded").outage_windows_s(OUTAGE_CASE_S)
+    assert len(outages) == 3
+    (degraded,) = run_trial(Case("degraded", OUTAGE_CASE_S, estimators=("batch",)), SEED)
+    (survey,) = run_trial(Case("survey", OUTAGE_CASE_S, estimators=("batch",)), SEED)
+    log = simulate_log("degraded", OUTAGE_CASE_S, SEED, images=False, progress=False)
+    rot = truth_fed_rotations(log, SEED, outages_s=outages)
+    tau_c = log.truth.errors.camera_time_offset_ms * 1e-3
+
+    def inside(t_s):
+        return np.any([(t_s - tau_c >= a) & (t_s - tau_c < b) for a, b in outages], axis=0)
+
+    assert np.array_equal(~rot.accepted, inside(rot.t_test_s))
+    assert not inside(rot.t_ref_s[rot.accepted]).any()
+    assert set(np.array(rot.reason)[~rot.accepted]) == {OUTAGE_REASON}
+    frames_out = int((~rot.accepted).sum())
+    assert frames_out == round(sum(b - a for a, b in outages) * log.sensors.camera.rate_hz)
+    assert degraded["cam_outage"] == degraded["cam_rejected"] == frames_out
+    assert survey["cam_outage"] == survey["cam_rejected"] == 0
+    assert degraded["s_err_x_ppm"] != survey["s_err_x_ppm"]

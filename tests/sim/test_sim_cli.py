@@ -11,6 +11,8 @@ from diacube.units import PPM
 
 RATE_TOL_RADPS = 1e-9
 """Rates after the MCAP round trip (float64 fields)."""
+EXPOSURE_TOL_S = 1e-9
+"""Exposure times (stamp minus the drawn camera latency) after the ns round trip."""
 
 
 def test_simulate_writes_a_readable_log(tmp_path):
@@ -56,7 +58,9 @@ def test_images_on_gyro_stamps_with_nominal_intrinsics(tmp_path):
     log = read_log(out)
     cam = log.camera
     assert len(cam.t_s) == 15
-    assert np.isin(cam.t_s, log.primary.t_s).all()
+    exposed_s = cam.t_s - log.truth.errors.camera_time_offset_ms * 1e-3
+    nearest = log.primary.t_s[np.searchsorted(log.primary.t_s, exposed_s - 1e-6)]
+    assert_allclose(exposed_s, nearest, rtol=0, atol=EXPOSURE_TOL_S)
     img = cv2.imdecode(np.frombuffer(cam.data[0], np.uint8), cv2.IMREAD_GRAYSCALE)
     assert img.shape == (log.sensors.camera.height_px, log.sensors.camera.width_px)
     assert img.std() > 5.0, "the rendered scene must have texture"

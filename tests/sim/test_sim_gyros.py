@@ -177,10 +177,11 @@ DRAW_SIGMA_RTOL = 3.0 / np.sqrt(2.0 * DRAWS)
 
 
 def test_every_constant_error_is_drawn_from_the_prior_the_estimators_are_told():
-    """s, b_g, M, s_h, b_h and f_e: mean 0 and sigma the data sheet's, per seed (a fixed
-    f_e biased every estimator that does not estimate it the same way on every seed)."""
+    """s, b_g, M, s_h, b_h, f_e, tau_c and tau_h: mean 0 and sigma the data sheet's, per
+    seed (a fixed f_e biased every estimator that does not estimate it the same way on
+    every seed; the latencies were never drawn)."""
     spec = SensorSpec(primary=GyroSpec(misalignment_sigma_urad=300.0))
-    rng = np.random.default_rng(3)
+    rng = np.random.default_rng(4)
     draws = [draw_errors(spec, rng) for _ in range(DRAWS)]
     off = ~np.eye(3, dtype=bool)
     p, h, cam = spec.primary, spec.secondary, spec.camera
@@ -191,6 +192,8 @@ def test_every_constant_error_is_drawn_from_the_prior_the_estimators_are_told():
         "s_h": (np.array([d.secondary_scale_factor_ppm for d in draws]), h.scale_factor_sigma_ppm),
         "b_h": (np.array([d.secondary_drift_dph for d in draws]), h.bias_sigma_dph),
         "f_e": (np.array([d.focal_error_ppm for d in draws]), cam.focal_error_sigma_ppm),
+        "tau_c": (np.array([d.camera_time_offset_ms for d in draws]), cam.time_offset_sigma_ms),
+        "tau_h": (np.array([d.secondary_time_offset_ms for d in draws]), h.time_offset_sigma_ms),
     }
     for name, (x, sigma) in terms.items():
         x = x.reshape(DRAWS, -1)
@@ -205,6 +208,25 @@ def test_fixed_focal_error_leaves_the_other_draws_of_the_seed():
     assert fixed.truth.errors.focal_error_ppm == 5000.0 != drawn.truth.errors.focal_error_ppm
     assert np.array_equal(drawn.truth.errors.scale_factor_ppm, fixed.truth.errors.scale_factor_ppm)
     assert np.array_equal(drawn.primary.omega_b_radps, fixed.primary.omega_b_radps)
+
+
+def test_simulated_latencies_camera_drawn_secondary_zero_unless_asked():
+    """``simulate_log`` draws tau_c per seed (the estimators estimate it by default) and holds
+    tau_h at 0 (their default has no tau_h state) unless ``secondary_time_offset_ms=None``;
+    the other draws of the seed do not change."""
+    logs = [simulate_log("survey", 2.0, seed, images=False, progress=False) for seed in range(8)]
+    tau_c = np.array([log.truth.errors.camera_time_offset_ms for log in logs])
+    assert len(np.unique(tau_c)) == len(logs) and np.all(np.abs(tau_c) > 0.0)
+    assert all(log.truth.errors.secondary_time_offset_ms == 0.0 for log in logs)
+    drawn = simulate_log(
+        "survey", 2.0, 0, images=False, progress=False, secondary_time_offset_ms=None
+    )
+    fixed = simulate_log("survey", 2.0, 0, images=False, progress=False, camera_time_offset_ms=7.0)
+    assert drawn.truth.errors.secondary_time_offset_ms != 0.0
+    assert drawn.truth.errors.camera_time_offset_ms == logs[0].truth.errors.camera_time_offset_ms
+    assert fixed.truth.errors.camera_time_offset_ms == 7.0
+    assert fixed.truth.errors.focal_error_ppm == logs[0].truth.errors.focal_error_ppm
+    assert np.array_equal(fixed.primary.omega_b_radps, logs[0].primary.omega_b_radps)
 
 
 WANDER_BLOCK_S = 10.0

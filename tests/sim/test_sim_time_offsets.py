@@ -19,7 +19,7 @@ def test_offsets_restamp_the_streams(tmp_path):
     args = ["simulate", "--duration", "1.5", "--seed", "4", "-o", str(out), "-q"]
     assert main([*args, "--camera-time-offset-ms", "30", "--secondary-time-offset-ms", "-2"]) == 0
     late = read_log(out)
-    ref = simulate_log("survey", 1.5, 4, progress=False)
+    ref = simulate_log("survey", 1.5, 4, progress=False, camera_time_offset_ms=0.0)
     assert late.truth.errors.camera_time_offset_ms == 30.0
     assert late.truth.errors.secondary_time_offset_ms == -2.0
     assert_allclose(late.camera.t_s, ref.camera.t_s + 0.030, rtol=0, atol=STAMP_TOL_S)
