@@ -33,6 +33,13 @@ class EkfConfig:
             (prior ``camera.time_offset_sigma_ms``; docs/design.md §3), when the camera is used.
         estimate_secondary_time_offset: a state for the secondary gyro's latency (prior
             ``secondary.time_offset_sigma_ms``), in the delta observation only.
+        focal_hold_sigma: a camera measurement updates the focal error only when the
+            predicted rotation perpendicular to the optical axis is beyond this many of its
+            own sigmas (:func:`diacube.ekf.updates.focal_observed`); below, ``f_e`` is a
+            consider state for that update. 0: every measurement updates it.
+        latency_hold_sigma: the same for the camera latency ``tau_c``: its column (the gyro
+            rates at exposure) must be beyond this many sigmas of the rates' white noise
+            (:func:`diacube.ekf.updates.latency_observed`).
     """
 
     loop_rate_hz: float = bounded(10.0, 0.0, 10000.0, lo_open=True)
@@ -43,6 +50,8 @@ class EkfConfig:
     noise: ProcessNoise = field(default_factory=ProcessNoise)
     estimate_camera_time_offset: bool = True
     estimate_secondary_time_offset: bool = False
+    focal_hold_sigma: float = bounded(10.0, 0.0, None)
+    latency_hold_sigma: float = bounded(3.0, 0.0, None)
 
     def __post_init__(self) -> None:
         check_fields(self)

@@ -49,7 +49,14 @@ from diacube.ekf.state import (
     initial_state,
 )
 from diacube.ekf.timeline import Timeline, build_timeline, running_integral
-from diacube.ekf.updates import UpdateRows, camera_rows, delta_rows, stack_rows
+from diacube.ekf.updates import (
+    UpdateRows,
+    camera_rows,
+    delta_rows,
+    focal_observed,
+    latency_observed,
+    stack_rows,
+)
 from diacube.estimator_base import REFERENCE_NOT_CLONED
 from diacube.factors.time_offset import angle_at, cumulative_angle, latency_rotation, rate_at
 from diacube.frames import earth_rate_n
@@ -155,6 +162,7 @@ def run_filter(
         secondary is not None and options.use_secondary and config.estimate_secondary_time_offset
     )
     est[TAU], est[TAU_H] = time_offset, secondary_offset
+    sigma_rate = sigma_p / np.sqrt(np.mean(np.diff(t_gyro_s)))
     st = initial_state(spec, R_nb0, time_offset, secondary_offset)
     if secondary_offset:
         t_h, w_h = secondary
@@ -220,7 +228,7 @@ def run_filter(
             st.propagate(prop, q_rw * T)
             i_prev = ev
 
-        rows: list[UpdateRows] = []
+        rows_by_hold: dict[tuple[bool, bool], list[UpdateRows]] = {}
         finished = []
         for m in test_at.get(ev, []):
             key = float(meas.t_ref_s[m])
@@ -233,17 +241,21 @@ def run_filter(
             if time_offset:
                 (phi_ref, w_ref), (phi_test, w_test) = latency(key), latency(meas.t_test_s[m])
                 shift = (phi_ref, phi_test, w_ref, w_test)
-            rows.append(
-                camera_rows(
-                    st,
-                    j,
-                    meas.theta_meas_c[m],
-                    (1.0 - share) * meas.cov_c_rad2[m],
-                    R_bc,
-                    st.clone_R[key],
-                    shift,
-                )
+            cam = camera_rows(
+                st,
+                j,
+                meas.theta_meas_c[m],
+                (1.0 - share) * meas.cov_c_rad2[m],
+                R_bc,
+                st.clone_R[key],
+                shift,
             )
+            hold = (
+                est[FE] and not focal_observed(cam[0], st.P, st.f_e, config.focal_hold_sigma),
+                time_offset
+                and not latency_observed(cam[0], j, sigma_rate, config.latency_hold_sigma),
+            )
+            rows_by_hold.setdefault(hold, []).append(cam)
             used += 1
             if remaining[key] == 0:
                 finished.append(key)
@@ -262,12 +274,15 @@ def run_filter(
                 H_h = float(np.diff(angle_at(t_h, sec_angle, ends)[:, 0])[0])
                 w_ends = rate_at(t_h, w_h[:, None], ends)[:, 0]
                 dH = float(w_ends[1] - w_ends[0])
-            rows.append(
+            rows_by_hold.setdefault((False, False), []).append(
                 delta_rows(st, cum_omega[ev] - cum_omega[last_loop], H_h, T, a, sigma_h, dH)
             )
             delta_updates += 1
-        if rows:
-            st.update(*stack_rows(rows), est)
+        for (hold_fe, hold_tau), group in rows_by_hold.items():
+            mask = est.copy()
+            mask[FE] &= not hold_fe
+            mask[TAU] &= not hold_tau
+            st.update(*stack_rows(group), mask)
         for key in finished:
             st.remove_clone(key)
 

@@ -18,6 +18,16 @@ modules the factor graphs use (:func:`diacube.factors.delta.delta_rows`,
 
 Independent observations of one instant are stacked (:func:`stack_rows`) and applied in one
 update.
+
+The camera's focal-error column ``-diag(1, 1, 0) Log(D_pred) / (1 + f_e)^2`` is the rotation
+PREDICTED from the clone to the current state, never relinearised: where the true rotation
+is below that prediction's own error (a staring carrier: sway below 0.1 deg against a
+relative-attitude sigma of 0.01-0.2 deg), the regressor is mostly that error, which also
+sits in the innovation, and ``f_e`` moved +4100 ppm from its prior over 12 seeds with its
+sigma unchanged (docs/estimator_consistency.md §13). :func:`focal_observed` says whether a
+row may update ``f_e``. The latency column ``-(dr/dG_i omega_i + dr/dG_j omega_j)`` has the
+same structure with the raw gyro rate at exposure as regressor (0.05 deg/s of ARW noise per
+200 Hz sample against stare rates of hundredths of a deg/s): :func:`latency_observed`.
 """
 
 import numpy as np
@@ -63,6 +73,39 @@ def camera_rows(
     if TAU_C in J:
         H[:, TAU] = J[TAU_C][0, :, 0]
     return H, -rows.residual[0], rows.cov[0]
+
+
+def focal_observed(H: np.ndarray, P: np.ndarray, f_e: float, n_sigma: float) -> bool:
+    """Whether camera rows ``H`` (3, n) observe the focal error: the predicted rotation
+    perpendicular to the optical axis, ``rho = -(1 + f_e)^2 H[:2, FE]`` (the column of
+    :func:`camera_rows`), is beyond ``n_sigma`` of its own uncertainty,
+    ``rho^T C^-1 rho > n_sigma^2`` with ``C = (H0 P H0^T)[:2, :2]``, ``H0`` = ``H`` without
+    the f_e column (the attitude, clone and latency errors that make the prediction).
+    Always True for ``n_sigma = 0``."""
+    if n_sigma == 0.0:
+        return True
+    rho = -((1.0 + f_e) ** 2) * H[:2, FE]
+    H0 = H.copy()
+    H0[:, FE] = 0.0
+    C = (H0 @ P @ H0.T)[:2, :2]
+    return float(rho @ np.linalg.solve(C, rho)) > n_sigma**2
+
+
+def latency_observed(
+    H: np.ndarray, clone_slot: int, sigma_rate_radps: float, n_sigma: float
+) -> bool:
+    """Whether camera rows ``H`` (3, n) with a latency column observe ``tau_c``: that
+    column ``v = -(J_a omega_ref + J_b omega_test)`` (:func:`camera_rows`, ``J_a``, ``J_b``
+    its clone and attitude blocks) is beyond ``n_sigma`` of the part the rates' white noise
+    puts in it, ``v^T C^-1 v > n_sigma^2`` with
+    ``C = sigma_rate^2 (J_a J_a^T + J_b J_b^T)`` (``sigma_rate`` per sample and axis).
+    Always True for ``n_sigma = 0``."""
+    if n_sigma == 0.0:
+        return True
+    v = H[:, TAU]
+    J_a, J_b = H[:, clone_slot : clone_slot + 3], H[:, ATT]
+    C = sigma_rate_radps**2 * (J_a @ J_a.T + J_b @ J_b.T)
+    return float(v @ np.linalg.solve(C, v)) > n_sigma**2
 
 
 def delta_rows(

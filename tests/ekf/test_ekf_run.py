@@ -32,11 +32,17 @@ FILTERS = [name for name, entry in ESTIMATORS.items() if entry.target.startswith
 
 
 @functools.cache
-def _case(seed: int = 3):
+def _case(seed: int = 3, **latency_ms):
     # exact start: ATT_TOL_DEG bounds the error the filters add in a minute, and rotation
     # about the Earth's spin axis is observable only through the initial attitude
     log = simulate_log(
-        "survey", DURATION_S, seed, images=False, progress=False, initial_attitude_sigma_deg=0.0
+        "survey",
+        DURATION_S,
+        seed,
+        images=False,
+        progress=False,
+        initial_attitude_sigma_deg=0.0,
+        **latency_ms,
     )
     return log, truth_fed_rotations(log, seed)
 
@@ -98,8 +104,9 @@ def test_same_input_gives_identical_results():
 
 
 def test_camera_times_between_gyro_samples_are_split_exactly():
-    """Frames 2.5 ms off the 200 Hz gyro grid (real logs) give the same accuracy."""
-    log, _ = _case()
+    """Frames 2.5 ms off the 200 Hz gyro grid (real logs) give the same accuracy (stamps
+    are exposure times here: no camera latency)."""
+    log, _ = _case(camera_time_offset_ms=0.0)
     t_frames = np.arange(0.0025, DURATION_S - 0.1, 0.1)
     on = ekf_run.run_ekf(
         log, truth_fed_rotations(log, 5, t_frames_s=t_frames - 0.0025), EkfConfig()
