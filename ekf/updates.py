@@ -24,7 +24,7 @@ PREDICTED from the clone to the current state, never relinearised: where the tru
 is below that prediction's own error (a staring carrier: sway below 0.1 deg against a
 relative-attitude sigma of 0.01-0.2 deg), the regressor is mostly that error, which also
 sits in the innovation, and ``f_e`` moved +4100 ppm from its prior over 12 seeds with its
-sigma unchanged (docs/estimator_consistency.md §13). :func:`focal_observed` says whether a
+sigma unchanged (docs/estimator_consistency.md §14). :func:`focal_observed` says whether a
 row may update ``f_e``. The latency column ``-(dr/dG_i omega_i + dr/dG_j omega_j)`` has the
 same structure with the raw gyro rate at exposure as regressor (0.05 deg/s of ARW noise per
 200 Hz sample against stare rates of hundredths of a deg/s): :func:`latency_observed`.

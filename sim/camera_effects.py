@@ -5,7 +5,7 @@ from dataclasses import dataclass
 EFFECT_KINDS = ("fog", "low_texture", "lens_cap", "occluder", "motion_blur", "exposure")
 OUTAGE_KINDS = ("fog", "low_texture", "lens_cap", "motion_blur")
 """Kinds that make a frame unusable at :data:`OUTAGE_MIN_STRENGTH` or more. Measured through
-the frontend on ``degraded`` 120 s, seed 0 (docs/estimator_consistency.md §12): frames
+the frontend on ``degraded`` 120 s, seed 0 (docs/estimator_consistency.md §13): frames
 accepted in fog 0.8 0 of 120, low texture 0.9 0 of 100, lens cap 0 of 80, motion blur 1.0
 15 of 150; occluder 0.35 134 of 150 and exposure 0.6 100 of 100 stay usable."""
 OUTAGE_MIN_STRENGTH = 0.8

@@ -12,8 +12,9 @@ the samples it would stamp before 0). The truth record carries ``tau_c`` and ``t
 ``tau_c`` is drawn per seed from its prior ``camera.time_offset_sigma_ms`` (every estimator
 that uses the camera estimates it by default). ``tau_h`` is 0 unless asked for: the
 estimators' default configuration has no ``tau_h`` state, so they are told it is exactly 0
-and a drawn value would be an error they cannot represent (20 ms unmodelled costs the
-scale factors 5-30 standard errors on survey, docs/estimator_consistency.md §11);
+and a drawn value would be an error they cannot represent (drawn from the 20 ms prior and
+not modelled, it takes the scale-factor ANEES to 25-29 on survey,
+docs/estimator_consistency.md §12);
 ``secondary_time_offset_ms=None`` draws it from ``secondary.time_offset_sigma_ms``, for
 estimators configured with the state.
 

@@ -1,7 +1,7 @@
 """The EKF family on a staring carrier: the camera rows' f_e and tau_c columns are the
 predicted rotation and the raw gyro rates, mostly noise where the carrier barely turns;
 those rows now leave f_e and tau_c alone (:func:`diacube.ekf.updates.focal_observed`,
-:func:`diacube.ekf.updates.latency_observed`; docs/estimator_consistency.md §13)."""
+:func:`diacube.ekf.updates.latency_observed`; docs/estimator_consistency.md §14)."""
 
 import numpy as np
 import pytest
