@@ -19,7 +19,9 @@ the likely cause and the config key to look at:
     ``Q_k+1 = Q_k Exp(omega_corr_b,k dt_k)`` (so a filter's update jumps do not count), and
     covariance ``C_j + N_p^2 (t_j - t_i) I + J var(f_e) J^T``, ``J = (theta_x, theta_y, 0)``
     (measurement, the gyro's angle random walk between the two images, and the focal
-    error's remaining uncertainty: its prior where the estimator only considers it).
+    error's remaining uncertainty: its prior where the estimator only considers it);
+    ``t_i``, ``t_j`` are the exposure times, the stamps minus the estimated camera latency
+    ``tau_c`` where the estimator estimates it (docs/design.md §3).
 
   A family fails when its chi-square p-value is below ``alpha`` AND its RMS normalised
   residual exceeds ``noise_ratio_max`` (so that millions of samples do not turn a 5 %
@@ -311,18 +313,21 @@ def epsilon_residuals(
     t_p = result.t_gyro_s
     if rotations is None or len(t_p) < 2:
         return None
+    kf = result.keyframes
+    tau_c = 0.0 if kf.tau_c_s is None else float(kf.tau_c_s[-1])
     ok = (
         rotations.accepted
-        & (rotations.t_ref_s >= t_p[0])
-        & (rotations.t_test_s <= t_p[-1])
+        & (rotations.t_ref_s - tau_c >= t_p[0])
+        & (rotations.t_test_s - tau_c <= t_p[-1])
         & (rotations.t_test_s > rotations.t_ref_s)
     )
     if not ok.any():
         return None
     rot = rotations.subset(ok)
     spec = log.sensors
-    Q_ref, Q_test = _integrated_at(t_p, corrected_rates(log, result), (rot.t_ref_s, rot.t_test_s))
-    R_nb_i = _interpolated(t_p, result.R_nb_gyro, rot.t_ref_s)
+    t_i, t_j = rot.t_ref_s - tau_c, rot.t_test_s - tau_c
+    Q_ref, Q_test = _integrated_at(t_p, corrected_rates(log, result), (t_i, t_j))
+    R_nb_i = _interpolated(t_p, result.R_nb_gyro, t_i)
     omega_ie_b = np.einsum("kji,j->ki", R_nb_i, earth_rate_n(spec.latitude_deg * DEG))
     dt = rot.t_test_s - rot.t_ref_s
     R_bi_bj = so3.exp(-omega_ie_b * dt[:, None]) @ np.swapaxes(Q_ref, 1, 2) @ Q_test
