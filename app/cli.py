@@ -822,11 +822,13 @@ def frontend(
     rotations = run_segmented(data.camera, run_config.frontend, progress=not quiet, timing=timing)
     errors = None
     if data.truth is not None and len(data.truth.t_s) > 1:
-        f_e = 0.0
+        f_e, tau_c = 0.0, 0.0
         if data.truth.errors is not None and np.isfinite(data.truth.errors.focal_error_ppm):
             f_e = data.truth.errors.focal_error_ppm * PPM
+        if data.truth.errors is not None and np.isfinite(data.truth.errors.camera_time_offset_ms):
+            tau_c = data.truth.errors.camera_time_offset_ms * 1e-3
         expected = expected_theta_meas(
-            rotations, lambda t: truth_attitude_at(data, t), data.sensors.R_bc, f_e
+            rotations, lambda t: truth_attitude_at(data, t), data.sensors.R_bc, f_e, tau_c
         )
         errors = rotation_errors(rotations, expected)
     plot = output.with_suffix(".png")

@@ -29,10 +29,12 @@ def expected_theta_meas(
     attitude_at: Callable[[np.ndarray], np.ndarray],
     R_bc: np.ndarray,
     focal_error: float,
+    camera_latency_s: float = 0.0,
 ) -> np.ndarray:
-    """``theta_expected_c`` (M, 3), rad, from the truth attitude ``R_nb`` at any times."""
-    R_nc_ref = np.asarray(attitude_at(rotations.t_ref_s)) @ R_bc
-    R_nc_test = np.asarray(attitude_at(rotations.t_test_s)) @ R_bc
+    """``theta_expected_c`` (M, 3), rad, from the truth attitude ``R_nb`` at any times, at
+    the exposure times: the stamps minus the camera latency ``tau_c`` (docs/design.md §2)."""
+    R_nc_ref = np.asarray(attitude_at(rotations.t_ref_s - camera_latency_s)) @ R_bc
+    R_nc_test = np.asarray(attitude_at(rotations.t_test_s - camera_latency_s)) @ R_bc
     theta_true = so3.log(np.swapaxes(R_nc_ref, -1, -2) @ R_nc_test)
     return theta_true / np.array([1.0 + focal_error, 1.0 + focal_error, 1.0])
 

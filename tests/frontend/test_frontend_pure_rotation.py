@@ -81,7 +81,8 @@ def survey_run():
     rot = run_frontend(log.camera, FrontendConfig(), progress=False)
     attitude_at = rotation_interpolator(log.truth.t_s, log.truth.R_nb)
     fe = log.truth.errors.focal_error_ppm * PPM
-    expected = evaluation.expected_theta_meas(rot, attitude_at, log.sensors.R_bc, fe)
+    tau_c = log.truth.errors.camera_time_offset_ms * 1e-3
+    expected = evaluation.expected_theta_meas(rot, attitude_at, log.sensors.R_bc, fe, tau_c)
     return rot, expected, evaluation.rotation_errors(rot, expected)
 
 

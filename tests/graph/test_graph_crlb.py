@@ -56,7 +56,9 @@ def test_bound_equals_the_batch_covariance_on_a_linear_gaussian_toy():
 
 
 def test_the_earth_axis_keeps_its_prior_and_filtering_knows_less_than_smoothing():
-    log = simulate_log("survey", 60.0, 2, images=False, progress=False)
+    # frames on the gyro grid (no camera latency): the cut log's last keyframe is then the
+    # mid-log keyframe itself
+    log = simulate_log("survey", 60.0, 2, images=False, progress=False, camera_time_offset_ms=0.0)
     bound = cramer_rao(log, truth_fed_rotations(log, 2))
     prior_deg = log.sensors.initial_attitude_sigma_deg
     for b in (bound.end, bound.mid_smoothed, bound.mid_filtered):

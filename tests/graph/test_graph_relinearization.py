@@ -31,16 +31,25 @@ below at 120 s with a 1 deg prior, 82 % below with the 10 deg prior)."""
 
 
 def _log(unknown_attitude: bool):
+    # no camera latency: with seed 0's drawn 19 ms the fixed-lag smoother ends 0.26 sigma
+    # from batch in attitude from the 10 deg prior (docs/estimator_consistency.md §12)
+    latency = {"camera_time_offset_ms": 0.0}
     if unknown_attitude:
         # no initial attitude in the log: the 10 deg default prior at identity
         log = simulate_log(
-            "survey", DURATION_S, 0, images=False, progress=False, initial_ypr_deg=(0, 0, 0)
+            "survey",
+            DURATION_S,
+            0,
+            images=False,
+            progress=False,
+            initial_ypr_deg=(0, 0, 0),
+            **latency,
         )
         log = dataclasses.replace(
             log, sensors=dataclasses.replace(log.sensors, initial_q_nb_wxyz=None)
         )
     else:
-        log = simulate_log("survey", DURATION_S, 0, images=False, progress=False)
+        log = simulate_log("survey", DURATION_S, 0, images=False, progress=False, **latency)
     return log, truth_fed_rotations(log, 0)
 
 
