@@ -113,12 +113,22 @@ def simulate(
         bool, typer.Option("--no-images", help="Gyros and truth only, no camera frames.")
     ] = False,
     camera_time_offset_ms: Annotated[
-        float,
-        typer.Option(help="Camera latency, ms: a frame exposed at t is stamped t + X."),
-    ] = 0.0,
+        float | None,
+        typer.Option(
+            help=(
+                "Camera latency, ms: a frame exposed at t is stamped t + X "
+                "(default: drawn from the camera's time-offset prior)."
+            )
+        ),
+    ] = None,
     secondary_time_offset_ms: Annotated[
         float,
-        typer.Option(help="Secondary gyro latency, ms: its samples are stamped Y late."),
+        typer.Option(
+            help=(
+                "Secondary gyro latency, ms: its samples are stamped Y late (default 0: the "
+                "estimators' default configuration has no state for it)."
+            )
+        ),
     ] = 0.0,
     list_scenarios: Annotated[
         bool, typer.Option("--list", help="List scenarios and exit.")
@@ -157,7 +167,7 @@ def simulate(
         ("--camera-time-offset-ms", camera_time_offset_ms),
         ("--secondary-time-offset-ms", secondary_time_offset_ms),
     ):
-        if not abs(value) < 1000.0:
+        if value is not None and not abs(value) < 1000.0:
             raise ConfigError(f"must be within (-1000, 1000) ms, got {value}", field=name)
     log = simulate_log(
         scenario,
@@ -812,11 +822,13 @@ def frontend(
     rotations = run_segmented(data.camera, run_config.frontend, progress=not quiet, timing=timing)
     errors = None
     if data.truth is not None and len(data.truth.t_s) > 1:
-        f_e = 0.0
+        f_e, tau_c = 0.0, 0.0
         if data.truth.errors is not None and np.isfinite(data.truth.errors.focal_error_ppm):
             f_e = data.truth.errors.focal_error_ppm * PPM
+        if data.truth.errors is not None and np.isfinite(data.truth.errors.camera_time_offset_ms):
+            tau_c = data.truth.errors.camera_time_offset_ms * 1e-3
         expected = expected_theta_meas(
-            rotations, lambda t: truth_attitude_at(data, t), data.sensors.R_bc, f_e
+            rotations, lambda t: truth_attitude_at(data, t), data.sensors.R_bc, f_e, tau_c
         )
         errors = rotation_errors(rotations, expected)
     plot = output.with_suffix(".png")
