@@ -182,7 +182,11 @@ def test_epsilon_factor_robust_loss_and_bad_name():
 
 @pytest.fixture(scope="module")
 def survey():
-    log = simulate_log("survey", SEGMENT_S, 3, images=False, progress=False)
+    # no camera latency: the GTSAM factors have no time offset (the oracle needs data of
+    # its model; with the seed's drawn 16 ms both solvers ignore it and part by 0.14 sigma)
+    log = simulate_log(
+        "survey", SEGMENT_S, 3, images=False, progress=False, camera_time_offset_ms=0.0
+    )
     return log, truth_fed_rotations(log, 3)
 
 
