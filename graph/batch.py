@@ -10,6 +10,7 @@ linear system's Bayes tree (:mod:`diacube.graph.marginals`).
 """
 
 import ctypes
+from dataclasses import dataclass
 
 import gtsam
 import numpy as np
@@ -42,31 +43,59 @@ def dead_reckoning(problem: Problem, X: np.ndarray, C: np.ndarray) -> np.ndarray
     return R
 
 
+@dataclass(frozen=True)
+class FactorRange:
+    """The factors of a contiguous part of the log: gyro and drift-walk factors of intervals
+    ``k0..k1-1``, camera measurements ``m0..m1-1`` (sorted by test keyframe), constants
+    links ``j0..j1-1`` (block j to j+1) and, when ``prior``, the priors on x_0 and c_0."""
+
+    k0: int
+    k1: int
+    m0: int
+    m1: int
+    j0: int
+    j1: int
+    prior: bool
+
+
+def whole_log(problem: Problem) -> FactorRange:
+    """Every factor of ``problem``."""
+    return FactorRange(0, problem.K - 1, 0, len(problem.camera.i), 0, problem.n_blocks - 1, True)
+
+
 def linearize(
-    problem: Problem, R: np.ndarray, X: np.ndarray, C: np.ndarray, cache: dict | None = None
+    problem: Problem,
+    R: np.ndarray,
+    X: np.ndarray,
+    C: np.ndarray,
+    cache: dict | None = None,
+    part: FactorRange | None = None,
 ) -> tuple:
-    """All factors at (R, X, C) with zero dtheta: the linear graph and the camera weights.
+    """The factors of ``part`` (default: all) at (R, X, C) with zero dtheta: the linear graph
+    and the camera weights of measurements ``part.m0..m1-1``.
 
     Args:
         R: attitudes (K, 3, 3); X: states (K, 6); C: constants per block (n_blocks, n_c).
         cache: preintegrations per chunk, reused while (p, b_g) moved less than
             ``REPREINTEGRATE_SIGMA`` prior sigmas since they were computed (the gyro
             factor's first-order correction covers the difference exactly to first order).
+        part: the factors to linearise; chunks of ``CHUNK`` intervals start at ``part.k0``.
     """
-    K = problem.K
+    part = whole_log(problem) if part is None else part
     block = problem.block
     cache = {} if cache is None else cache
     sx, sc = problem.scale_x, problem.scale_c
     I3 = np.broadcast_to(np.eye(3), (CHUNK, 3, 3))
     g = gtsam.GaussianFactorGraph()
-    for f in problem.prior_factors(R[0], X[0], C[0], np.eye(3)):
-        g.add(f)
-    js = np.arange(problem.n_blocks - 1)
+    if part.prior:
+        for f in problem.prior_factors(R[0], X[0], C[0], np.eye(3)):
+            g.add(f)
+    js = np.arange(part.j0, part.j1)
     for f in problem.const_link_factors(js, C[js], C[js + 1]):
         g.add(f)
     lay = problem.layout
-    for k0 in range(0, K - 1, CHUNK):
-        k1 = min(k0 + CHUNK, K - 1)
+    for k0 in range(part.k0, part.k1, CHUNK):
+        k1 = min(k0 + CHUNK, part.k1)
         ks = np.arange(k0, k1)
         n = len(ks)
         c_now, b_now = C[block[k0]], X[ks, DRIFT]
@@ -87,11 +116,11 @@ def linearize(
         for f in problem.link_factors(ks, X[ks], X[ks + 1]):
             g.add(f)
     cam = problem.camera
-    weights = np.ones(len(cam.i))
-    for m0 in range(0, len(cam.i), CHUNK):
-        ms = np.arange(m0, min(m0 + CHUNK, len(cam.i)))
+    weights = np.ones(part.m1 - part.m0)
+    for m0 in range(part.m0, part.m1, CHUNK):
+        ms = np.arange(m0, min(m0 + CHUNK, part.m1))
         n = len(ms)
-        factors, weights[ms] = problem.camera_factors(
+        factors, weights[ms - part.m0] = problem.camera_factors(
             ms, R[cam.i[ms]], R[cam.j[ms]], C[block[cam.j[ms]]], I3[:n], I3[:n]
         )
         for f in factors:

@@ -36,6 +36,10 @@ class SmootherConfig:
             relinearisation passes of iSAM2 / fixed-lag at the end of the log).
         batch_tolerance: stop when the largest increment, relative to the prior sigmas,
             falls below this.
+        batch_segment_s: the batch smoother holds one segment of about this length in
+            memory at a time: a log of ``n = round(duration / batch_segment_s) >= 2``
+            segments is solved segment by segment (:mod:`diacube.graph.segments`, the same
+            steps and covariances to rounding), a shorter one in one graph.
         fixed_lag_s: window of the fixed-lag smoother, s (camera references older than the
             window are rejected and counted).
         isam2_update_keyframes: keyframes added per iSAM2 / fixed-lag update (1: the causal
@@ -64,6 +68,7 @@ class SmootherConfig:
     const_link_sigma_rel: float = bounded(1e-5, 0.0, None, lo_open=True)
     batch_max_iterations: int = bounded(8, 1, 1000)
     batch_tolerance: float = bounded(1e-5, 0.0, None, lo_open=True)
+    batch_segment_s: float = bounded(300.0, 0.0, None, lo_open=True)
     fixed_lag_s: float = bounded(40.0, 0.0, None, lo_open=True)
     isam2_update_keyframes: int = bounded(10, 1, 100000)
     isam2_wildfire_threshold: float = bounded(0.1, 0.0, None)

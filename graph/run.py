@@ -142,14 +142,20 @@ def _estimated(problem: Problem) -> tuple[str, ...]:
 
 
 class BatchSmoother(Smoother):
-    """Fixed-interval batch smoothing of the whole log (:mod:`diacube.graph.batch`)."""
+    """Fixed-interval batch smoothing of the whole log (:mod:`diacube.graph.batch`), segment
+    by segment when it is longer than ``smoother.batch_segment_s`` allows
+    (:mod:`diacube.graph.segments`)."""
 
     name = "batch"
 
     def solve_problem(self, problem: Problem):
         from diacube.graph.batch import solve_batch
+        from diacube.graph.segments import segment_problem, solve_segmented
 
-        return solve_batch(problem)
+        segs = segment_problem(problem, problem.config.batch_segment_s)
+        if segs.n == 1:
+            return solve_batch(problem)
+        return solve_segmented(problem, segs)
 
 
 class Isam2Smoother(Smoother):
