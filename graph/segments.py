@@ -173,14 +173,17 @@ def _marginal(graph: gtsam.GaussianFactorGraph, eliminate: list[int], keep: list
 
 
 class _Dims(dict):
-    """Dimension of any graph key (``tree_marginals``' ``dims``), without listing the keys."""
+    """Dimension of the graph keys ``tree_marginals`` asks for (``dims``), filled as asked:
+    one per segment, so it never lists the whole log's keys."""
 
     def __init__(self, n_c: int):
         super().__init__()
         self.n_c = n_c
 
     def __missing__(self, key: int) -> int:
-        return STATE_DIM if chr(gtsam.Symbol(key).chr()) == "x" else self.n_c
+        dim = STATE_DIM if gtsam.Symbol(key).chr() == ord("x") else self.n_c
+        self[key] = dim
+        return dim
 
 
 @dataclass(frozen=True, eq=False)
@@ -212,11 +215,15 @@ def _pass(
     C: np.ndarray,
     cache: SpilledPreintegrations,
     out: _Pass,
+    tolerance: float | None = None,
 ) -> None:
     """Step and marginals of the whole log at (R, X, C), segment by segment (module doc),
-    into ``out``."""
+    into ``out``. With a ``tolerance``, the marginals are left out from the first segment
+    whose step exceeds it on (the backward sweep's order): the pass is then not the last
+    one of the Gauss-Newton loop, whose covariances are those of its last linear system."""
     D, DC, P, P_c, weights = out.D, out.DC, out.P, out.P_c, out.weights
-    dims = _Dims(problem.layout.dim)
+    n_c = problem.layout.dim
+    wanted = True
     forward = []
     for i, part in enumerate(segs.parts[:-1]):
         g, _ = linearize(problem, R, X, C, cache, part)
@@ -241,16 +248,19 @@ def _pass(
         del g
         home = segs.first_in(i)
         delta = tree.optimize()
-        marginals = tree_marginals(tree, ordering, dims, set(home))
+        step = {key: delta.at(key) for key in home}
+        del delta
+        if tolerance is not None and max(np.max(np.abs(d)) for d in step.values()) >= tolerance:
+            wanted = False
+        marginals = tree_marginals(tree, ordering, _Dims(n_c), set(home)) if wanted else {}
         del tree
-        for key in home:
+        for key, d in step.items():
             sym = gtsam.Symbol(key)
-            idx = sym.index()
-            if chr(sym.chr()) == "x":
-                D[idx], P[idx] = delta.at(key), marginals[key]
-            else:
-                DC[idx], P_c[idx] = delta.at(key), marginals[key]
-        del delta, marginals
+            states = sym.chr() == ord("x")
+            (D if states else DC)[sym.index()] = d
+            if wanted:
+                (P if states else P_c)[sym.index()] = marginals[key]
+        del step, marginals
         release_freed_memory()
 
 
@@ -268,7 +278,7 @@ def solve_segmented(problem: Problem, segs: Segmentation) -> Solution:
     step = _Pass.empty(problem)
     for it in range(1, problem.config.batch_max_iterations + 1):
         iterations = it
-        _pass(problem, segs, R, X, C, cache, step)
+        _pass(problem, segs, R, X, C, cache, step, problem.config.batch_tolerance)
         R = R @ so3.exp(step.D[:, ATT] * sx[ATT])
         X[:, DRIFT] += step.D[:, DRIFT] * sx[DRIFT]
         C = C + step.DC * sc

@@ -2,6 +2,8 @@
 Gauss-Newton step and marginal covariances of one linear system on real GTSAM graphs, and the
 same converged solution."""
 
+import dataclasses
+
 import gtsam
 import numpy as np
 import pytest
@@ -101,11 +103,17 @@ def test_segments_cover_every_factor_once():
         assert lo[1:] == hi[:-1]
 
 
-def test_converged_solution_equals_in_memory_batch():
+@pytest.mark.parametrize("max_iterations", [None, 2])
+def test_solution_equals_in_memory_batch(max_iterations):
+    """Converged, and stopped by ``batch_max_iterations`` (covariances of a last pass at the
+    final point, whose step is not applied)."""
     problem = _problem("vehicle", 90.0, 2)
+    if max_iterations is not None:
+        config = dataclasses.replace(problem.config, batch_max_iterations=max_iterations)
+        problem = dataclasses.replace(problem, config=config)
     ref = solve_batch(problem)
     sol = solve_segmented(problem, segment_problem(problem, 20.0))
-    assert sol.iterations == ref.iterations > 1
+    assert sol.iterations == ref.iterations == (max_iterations or ref.iterations) > 1
     sigma_x = np.sqrt(np.einsum("kii->ki", ref.P))
     sigma_c = np.sqrt(np.einsum("kii->ki", ref.P_c))
     dtheta = so3.log(np.einsum("kji,kjl->kil", ref.R_nb, sol.R_nb))
