@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-from diacube.benchmarks.bench_memory import _fit_rows, peak_rss
+from diacube.benchmarks.bench_memory import _fit_rows, peak_rss, peak_rss_cpu
 
 ALLOC_MIB = 200
 """Memory the measured command touches."""
@@ -13,6 +13,8 @@ INTERPRETER_MAX_MIB = 150
 """A bare Python with numpy stays below this."""
 SEEN_FRACTION = 0.9
 """Of the allocation, at least this shows in the peak."""
+BUSY_CPU_S = 0.5
+"""CPU time the measured command spends."""
 
 
 def test_peak_rss_sees_a_short_lived_allocation():
@@ -24,6 +26,15 @@ def test_peak_rss_sees_a_short_lived_allocation():
     assert peak - idle > SEEN_FRACTION * ALLOC_MIB
     assert peak < ALLOC_MIB + INTERPRETER_MAX_MIB
     del ballast
+
+
+def test_cpu_time_is_the_commands():
+    code = (
+        "import time\nt = time.process_time()\n"
+        f"while time.process_time() - t < {BUSY_CPU_S}:\n    pass"
+    )
+    wall, _, cpu = peak_rss_cpu([sys.executable, "-c", code])
+    assert BUSY_CPU_S <= cpu < wall + 0.1
 
 
 def test_failed_command_is_an_error():
