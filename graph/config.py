@@ -68,7 +68,7 @@ class SmootherConfig:
     const_link_sigma_rel: float = bounded(1e-5, 0.0, None, lo_open=True)
     batch_max_iterations: int = bounded(8, 1, 1000)
     batch_tolerance: float = bounded(1e-5, 0.0, None, lo_open=True)
-    batch_segment_s: float = bounded(300.0, 0.0, None, lo_open=True)
+    batch_segment_s: float = bounded(600.0, 0.0, None, lo_open=True)
     fixed_lag_s: float = bounded(40.0, 0.0, None, lo_open=True)
     isam2_update_keyframes: int = bounded(10, 1, 100000)
     isam2_wildfire_threshold: float = bounded(0.1, 0.0, None)
