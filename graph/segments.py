@@ -286,7 +286,8 @@ def solve_segmented(problem: Problem, segs: Segmentation) -> Solution:
             break
     else:
         _pass(problem, segs, R, X, C, cache, step)
-    P = step.P * sx[None, :, None] * sx[None, None, :]
+    P = step.P
+    P *= sx[None, :, None] * sx[None, None, :]
     P_c = step.P_c * sc[None, :, None] * sc[None, None, :]
     block = problem.block
     return Solution(R, X, P, C[block], P_c[block], step.weights, iterations)
