@@ -130,20 +130,20 @@ print(json.dumps({"time_s": dt, "peak_mib": peak / 2**20, "base_mib": base / 2**
 """
 
 
-def _child(name: str, duration_s: float) -> dict:
+def _run_script(script: str, *args: str) -> dict:
+    """The JSON line a fresh interpreter running ``script`` with ``args`` prints last."""
     out = subprocess.run(
-        [sys.executable, "-c", _CHILD, name, str(duration_s)],
-        capture_output=True, text=True, check=True,
-    )  # fmt: skip
+        [sys.executable, "-c", script, *args], capture_output=True, text=True, check=True
+    )
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _child(name: str, duration_s: float) -> dict:
+    return _run_script(_CHILD, name, str(duration_s))
 
 
 def _isam2_case(scenario: str, duration_s: float) -> dict:
-    out = subprocess.run(
-        [sys.executable, "-c", _ISAM2_CASE, scenario, str(duration_s)],
-        capture_output=True, text=True, check=True,
-    )  # fmt: skip
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return _run_script(_ISAM2_CASE, scenario, str(duration_s))
 
 
 def _gtsam_chain_update_ms(n: int, updates: int = 300) -> float:

@@ -137,6 +137,16 @@ def truth_fed_rotations(
     )
 
 
+def scale_factor_trial(log: Log, keyframes) -> tuple[np.ndarray, float, float]:
+    """One trial's end-of-log scale-factor error (ppm, (3,)), its NEES against the estimator's
+    covariance, and the NEES of the drawn truth against the prior (what an estimator that
+    rightly learns nothing about s gets)."""
+    truth = log.truth.errors.scale_factor_ppm * PPM
+    err = keyframes.s[-1] - truth
+    prior = log.sensors.primary.scale_factor_sigma_ppm * PPM
+    return err / PPM, float(err @ np.linalg.solve(keyframes.P_s[-1], err)), truth @ truth / prior**2
+
+
 def rms(values) -> float:
     """Root mean square ``sqrt(mean(x^2))`` over all elements."""
     return float(np.sqrt(np.mean(np.square(values))))

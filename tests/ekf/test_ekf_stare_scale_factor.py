@@ -12,8 +12,7 @@ import pytest
 from diacube.ekf import run as ekf_run
 from diacube.ekf.config import EkfConfig
 from diacube.sim.simulate import simulate_log
-from diacube.testing import truth_fed_rotations
-from diacube.units import PPM
+from diacube.testing import scale_factor_trial, truth_fed_rotations
 
 SEEDS = range(12)
 DURATION_S = 40.0
@@ -31,12 +30,10 @@ def test_ekf_stare_scale_factors_unbiased_and_consistent_over_seeds(run):
     for seed in SEEDS:
         log = simulate_log("stare", DURATION_S, seed, images=False, progress=False)
         kf = run(log, truth_fed_rotations(log, seed), EkfConfig()).keyframes
-        truth = log.truth.errors.scale_factor_ppm * PPM
-        err = kf.s[-1] - truth
-        errors.append(err / PPM)
-        nees.append(err @ np.linalg.solve(kf.P_s[-1], err))
-        prior = log.sensors.primary.scale_factor_sigma_ppm * PPM
-        nees_prior.append(truth @ truth / prior**2)
+        err_ppm, nees_s, nees_truth = scale_factor_trial(log, kf)
+        errors.append(err_ppm)
+        nees.append(nees_s)
+        nees_prior.append(nees_truth)
     errors = np.array(errors)
     z = errors.mean(axis=0) / (errors.std(axis=0, ddof=1) / np.sqrt(len(SEEDS)))
     assert np.all(np.abs(z) < BIAS_SE), f"mean s error {errors.mean(axis=0)} ppm, {z} SE"

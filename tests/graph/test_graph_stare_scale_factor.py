@@ -13,8 +13,7 @@ import pytest
 from diacube.graph.config import SmootherConfig
 from diacube.graph.run import run_batch, run_fixed_lag
 from diacube.sim.simulate import simulate_log
-from diacube.testing import truth_fed_rotations
-from diacube.units import PPM
+from diacube.testing import scale_factor_trial, truth_fed_rotations
 
 SEEDS = range(12)
 DURATION_S = 40.0
@@ -43,12 +42,10 @@ def test_stare_scale_factors_unbiased_and_consistent_over_seeds():
     for seed in SEEDS:
         log, rotations = _stare(seed, DURATION_S)
         kf = run_batch(log, rotations, SmootherConfig()).keyframes
-        truth = log.truth.errors.scale_factor_ppm * PPM
-        err = kf.s[-1] - truth
-        errors.append(err / PPM)
-        nees.append(err @ np.linalg.solve(kf.P_s[-1], err))
-        prior = log.sensors.primary.scale_factor_sigma_ppm * PPM
-        nees_prior.append(truth @ truth / prior**2)
+        err_ppm, nees_s, nees_truth = scale_factor_trial(log, kf)
+        errors.append(err_ppm)
+        nees.append(nees_s)
+        nees_prior.append(nees_truth)
     errors = np.array(errors)
     se = errors.std(axis=0, ddof=1) / np.sqrt(len(SEEDS))
     z = errors.mean(axis=0) / se
