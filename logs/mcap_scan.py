@@ -56,6 +56,10 @@ Decoder = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray] | None]
 """Decodes an (n, size) uint8 block of equal-size payloads into (t_ns (n,), values (n, m)),
 or returns None when the block is not of its layout (the block is then kept raw)."""
 
+Sink = Callable[["TopicData", object], None]
+"""Receives each stored item of a kept topic as it is read, instead of the topic keeping it:
+a decoded ``(t_ns, values)`` block or a raw (n, size) uint8 block (:meth:`TopicData.parts`)."""
+
 
 @dataclass(frozen=True, eq=False)
 class PayloadLocations:
@@ -110,6 +114,8 @@ class TopicData:
         keep: whether payloads are kept (else only log times).
         locate: keep payload prefixes and locations instead of payloads.
         decoder: decodes blocks of payloads as they are read (None = keep them raw).
+        sink: receives each item instead of the topic storing it (None = stored).
+        times: keep the log times (:meth:`log_time_ns`); else only :attr:`count`.
     """
 
     schema_name: str
@@ -119,20 +125,24 @@ class TopicData:
     keep: bool = True
     locate: bool = False
     decoder: Decoder | None = None
+    sink: Sink | None = None
+    times: bool = True
     _times: list = field(default_factory=list)
     _data: list = field(default_factory=list)
     _where: list = field(default_factory=list)
     count: int = 0
 
     def add_one(self, log_time: int, payload: bytes, where: tuple[int, int, int]) -> None:
-        self._times.append(np.array([log_time], np.uint64))
+        if self.times:
+            self._times.append(np.array([log_time], np.uint64))
         self._store(np.frombuffer(payload, np.uint8)[None, :], payload, where, 1)
         self.count += 1
 
     def add_run(self, log_times: np.ndarray, payloads: np.ndarray, where: tuple):
         """``where``: (file index, chunk position, payload offset), the offset of the first
         of contiguous records or an (n,) array of each record's payload offset."""
-        self._times.append(log_times)
+        if self.times:
+            self._times.append(log_times)
         self._store(payloads, None, where, len(log_times))
         self.count += len(log_times)
 
@@ -150,13 +160,17 @@ class TopicData:
             self._data.extend(row[:PREFIX_BYTES].tobytes() for row in block)
         elif self.keep:
             decoded = self.decoder(block) if self.decoder is not None else None
-            if decoded is not None:
+            if self.sink is not None:
+                self.sink(self, decoded if decoded is not None else block)
+            elif decoded is not None:
                 self._data.append(decoded)
             else:
                 self._data.append(one if one is not None else block)
 
     def log_time_ns(self) -> np.ndarray:
         """MCAP log times, int64 ns, file order."""
+        if not self.times:
+            raise ValueError("the log times of this topic were not kept")
         if not self._times:
             return np.zeros(0, np.int64)
         return np.concatenate(self._times).astype(np.int64)
@@ -258,6 +272,8 @@ def scan(
     keep_data: set[str] | None = None,
     locate: set[str] | None = None,
     decoders: dict[str, Decoder] | None = None,
+    sinks: dict[str, Sink] | None = None,
+    times: bool = True,
 ) -> Scan:
     """Read every record of the log at ``path``, one record at a time.
 
@@ -267,12 +283,14 @@ def scan(
             for every topic.
         locate: topics whose payloads are located, not kept (:class:`TopicData`).
         decoders: per topic, a decoder applied to its blocks as they are read.
+        sinks: per kept topic, where its items go as they are read (else kept).
+        times: keep every topic's log times (else only the message counts).
 
     Raises:
         LogFormatError: not an MCAP file, or nothing readable (naming the file).
     """
     result = Scan(files=mcap_files(path))
-    opts = _Options(keep_data, locate or set(), decoders or {})
+    opts = _Options(keep_data, locate or set(), decoders or {}, sinks or {}, times)
     for index, file in enumerate(result.files):
         _scan_file(index, file, opts, result)
     return result
@@ -283,6 +301,8 @@ class _Options:
     keep_data: set[str] | None
     locate: set[str]
     decoders: dict[str, Decoder]
+    sinks: dict[str, Sink]
+    times: bool
 
 
 def _read_exact(f, n: int) -> bytes:
@@ -337,6 +357,8 @@ def _scan_file(index: int, file: Path, opts: _Options, out: Scan) -> None:
                 pos += 9 + length
             if not footer:
                 raise EOFError("no footer")
+        except LogFormatError:  # a sink's verdict on the content, not damage
+            raise
         except Exception as exc:  # any parse failure of a damaged file: salvage what precedes
             if pos == 8:
                 raise LogFormatError(f"not a readable MCAP file ({exc})", str(file)) from exc
@@ -496,6 +518,8 @@ def _read_definition(op, body: bytes, schemas, channels, opts: _Options, out: Sc
                 keep,
                 locate=c.topic in opts.locate,
                 decoder=opts.decoders.get(c.topic) if keep else None,
+                sink=opts.sinks.get(c.topic) if keep else None,
+                times=opts.times,
             )
             out.topics[c.topic] = topic
         elif topic.schema_name != name:

@@ -32,7 +32,7 @@ from diacube.frames import matrix_from_quat_wxyz
 from diacube.logs import cdr_fast, ros2_schemas
 from diacube.logs.encoded_frames import EncodedFrames
 from diacube.logs.mcap_scan import Scan, TopicData, scan
-from diacube.logs.spill import spilled
+from diacube.logs.spill import Appender, evict
 from diacube.logs.topics import TopicMap
 from diacube.sensors import SensorErrors, SensorSpec
 from diacube.streams import (
@@ -48,8 +48,8 @@ from diacube.streams import (
 from diacube.units import NS_PER_S, seconds_from_ns
 
 TRUTH_BLOCK = 65536
-"""Truth samples converted per block (quaternion to matrix) on their way to
-:func:`~diacube.logs.spill.spilled`."""
+"""Samples converted per block (stamps to seconds, quaternions to matrices) on their way to
+their final arrays (:class:`~diacube.logs.spill.Appender`)."""
 
 QUAT_NORM_TOL = 1e-3
 """A truth quaternion whose norm differs from 1 by more than this is skipped."""
@@ -123,7 +123,7 @@ def _block_decoder(schema_name: str, pick: slice):
 
 
 class _Reader:
-    def __init__(self, path: str | Path, topics: TopicMap | None):
+    def __init__(self, path: str | Path, topics: TopicMap | None, keep_times: bool = True):
         self.where = str(path)
         self.map = topics or TopicMap()
         default = TopicMap()
@@ -138,8 +138,19 @@ class _Reader:
             for role, found in _FAST_ROLES.items()
             if getattr(self.map, role)
         }
+        self.skipped: dict[str, int] = {}
+        self.streams = {
+            role: _Stream(self, role, found[0])
+            for role, found in _FAST_ROLES.items()
+            if getattr(self.map, role)
+        }
         self.scan: Scan = scan(
-            path, keep_data=wanted, locate={self.map.camera_image} - {""}, decoders=decoders
+            path,
+            keep_data=wanted,
+            locate={self.map.camera_image} - {""},
+            decoders=decoders,
+            sinks={getattr(self.map, role): stream.add for role, stream in self.streams.items()},
+            times=keep_times,
         )
         for role, name in explicit.items():
             if name and name not in self.scan.topics:
@@ -149,7 +160,6 @@ class _Reader:
                     self.where,
                     name,
                 )
-        self.skipped: dict[str, int] = {}
         self.warnings: list[str] = list(self.scan.salvage)
 
     def topic(self, role: str, schema_name: str) -> tuple[str, TopicData] | None:
@@ -196,33 +206,14 @@ class _Reader:
         return out
 
     def stamped(self, role: str, schema_name: str) -> tuple[str, np.ndarray, np.ndarray]:
-        """(topic, t_ns, values) of a header + float64 stream, cleaned (the values of
-        :data:`_FAST_ROLES`)."""
+        """(topic, t_ns, values) of a header + float64 stream, cleaned as it was read
+        (:class:`_Stream`; the values of :data:`_FAST_ROLES`)."""
         found = self.topic(role, schema_name)
         if found is None:
             return "", np.zeros(0, np.int64), np.zeros((0, 0))
-        name, data = found
-        decode = _block_decoder(schema_name, _FAST_ROLES[role][1])
-        t_parts, v_parts = [], []
-        for part in data.parts():
-            fast = part if isinstance(part, tuple) else decode(part)
-            if fast is None:
-                msgs = self.decode_generic(name, data, [row.tobytes() for row in part])
-                msgs = [m for m in msgs if m is not None]
-                t = [m.header.stamp.sec * NS_PER_S + m.header.stamp.nanosec for m in msgs]
-                v = np.array([_generic_values(schema_name, m) for m in msgs], float)
-                # _generic_values gives the Imu's angular velocity only.
-                pick = slice(None) if schema_name == ros2_schemas.IMU else _FAST_ROLES[role][1]
-                fast = (np.array(t, np.int64), v.reshape(len(msgs), -1)[:, pick])
-            t_parts.append(fast[0])
-            v_parts.append(fast[1])
-        t_ns = np.concatenate(t_parts) if t_parts else np.zeros(0, np.int64)
-        values = np.concatenate(v_parts) if v_parts else np.zeros((0, 0))
-        finite = np.isfinite(values).all(axis=1)
-        self.skip(name, "non-finite value", np.count_nonzero(~finite))
-        t_ns, values = t_ns[finite], values[finite]
-        keep = self.monotonic(name, t_ns)
-        return name, t_ns[keep], values[keep]
+        name, _ = found
+        t_ns, values = self.streams[role].arrays()
+        return name, t_ns, values
 
     def monotonic(self, name: str, t_ns: np.ndarray) -> np.ndarray:
         """Mask keeping samples whose stamp exceeds every earlier kept stamp."""
@@ -309,6 +300,63 @@ class _Reader:
         )
 
 
+class _Stream:
+    """One header + float64 stream, cleaned chunk by chunk as the scan reads it: samples
+    with a non-finite value, a duplicate stamp or a stamp going backwards (against every
+    earlier kept stamp) are skipped and counted; the kept ones are appended to their final
+    arrays (:class:`~diacube.logs.spill.Appender`: a long stream goes to a file, not to
+    memory)."""
+
+    def __init__(self, reader: "_Reader", role: str, schema_name: str) -> None:
+        self.reader, self.role, self.schema_name = reader, role, schema_name
+        self.pick = _FAST_ROLES[role][1]
+        self.width = len(range(*self.pick.indices(cdr_fast.N_DOUBLES[schema_name])))
+        self.t_ns = Appender((), np.int64)
+        self.values = Appender((self.width,))
+        self.last_ns = np.iinfo(np.int64).min
+
+    def add(self, data: TopicData, item) -> None:
+        """Clean and append one item of the scan (a decoded block or a raw one)."""
+        if not _same_type(data.schema_name, self.schema_name) or data.message_encoding != "cdr":
+            return  # the reader names the wrong-typed topic (_Reader.topic)
+        name = getattr(self.reader.map, self.role)
+        if isinstance(item, tuple):
+            t_ns, values = item
+        else:
+            t_ns, values = self._generic(name, data, item)
+        finite = np.isfinite(values).all(axis=1)
+        self.reader.skip(name, "non-finite value", np.count_nonzero(~finite))
+        t_ns, values = t_ns[finite], values[finite]
+        if not len(t_ns):
+            return
+        prev_max = np.maximum.accumulate(np.concatenate([[self.last_ns], t_ns[:-1]]))
+        self.reader.skip(name, "duplicate stamp", np.count_nonzero(t_ns == prev_max))
+        self.reader.skip(name, "stamp goes backwards", np.count_nonzero(t_ns < prev_max))
+        keep = t_ns > prev_max
+        self.last_ns = max(self.last_ns, int(t_ns[-1]), int(prev_max[-1]))
+        if self.role == "truth_attitude":
+            unit = np.abs(np.linalg.norm(values, axis=1) - 1.0) <= QUAT_NORM_TOL
+            self.reader.skip(name, "non-unit quaternion", np.count_nonzero(keep & ~unit))
+            keep &= unit
+        self.t_ns.append(t_ns[keep])
+        self.values.append(values[keep])
+
+    def _generic(self, name: str, data: TopicData, block: np.ndarray):
+        msgs = self.reader.decode_generic(name, data, [row.tobytes() for row in block])
+        msgs = [m for m in msgs if m is not None]
+        if not msgs:
+            return np.zeros(0, np.int64), np.zeros((0, self.width))
+        t = [m.header.stamp.sec * NS_PER_S + m.header.stamp.nanosec for m in msgs]
+        v = np.array([_generic_values(self.schema_name, m) for m in msgs], float)
+        # _generic_values gives the Imu's angular velocity only.
+        pick = slice(None) if self.schema_name == ros2_schemas.IMU else self.pick
+        return np.array(t, np.int64), v.reshape(len(msgs), -1)[:, pick]
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """(t_ns (N,), values (N, width)) of the kept samples."""
+        return self.t_ns.array(), self.values.array()
+
+
 def _generic_values(schema_name: str, m) -> list[float]:
     if schema_name == ros2_schemas.IMU:
         v = m.angular_velocity
@@ -350,11 +398,12 @@ def read_log(path: str | Path, topics: TopicMap | None = None) -> Log:
 def open_log(path: str | Path, topics: TopicMap | None = None) -> Log:
     """:func:`read_log` whose camera frames stay in the file: ``Log.camera.data`` is an
     :class:`~diacube.logs.encoded_frames.EncodedFrames` read chunk by chunk when iterated,
-    so memory holds the gyro arrays (48 B per sample, 33 MiB per hour at 200 Hz) and one
-    chunk of images, whatever the log's length; the truth of a long log is parked in a
-    memory-mapped file (:mod:`diacube.logs.spill`) until it is read. Same errors as
-    :func:`read_log`."""
-    return read_log_scan(path, topics)[0]
+    so memory holds one chunk of images, whatever the log's length. The gyro and truth
+    streams are decoded and cleaned chunk by chunk straight into their final arrays
+    (:class:`_Stream`); those of a long log are appended to unlinked files and
+    memory-mapped (:mod:`diacube.logs.spill`), so their pages are resident only while
+    read (docs/design.md §9). Same errors as :func:`read_log`."""
+    return read_log_scan(path, topics, keep_times=False)[0]
 
 
 def in_memory(log: Log) -> Log:
@@ -364,22 +413,19 @@ def in_memory(log: Log) -> Log:
     return replace(log, camera=replace(log.camera, data=tuple(log.camera.data)))
 
 
-def read_log_scan(path: str | Path, topics: TopicMap | None = None) -> tuple[Log, Scan]:
+def read_log_scan(
+    path: str | Path, topics: TopicMap | None = None, keep_times: bool = True
+) -> tuple[Log, Scan]:
     """:func:`open_log` that also returns the raw :class:`~diacube.logs.mcap_scan.Scan`
-    (every topic's log times and the metadata; used by ``diacube inspect``)."""
-    r = _Reader(path, topics)
+    (the metadata, and every topic's log times unless ``keep_times`` is False; used by
+    ``diacube inspect``)."""
+    r = _Reader(path, topics, keep_times)
     p_name, p_t, p_w = r.stamped("primary", ros2_schemas.IMU)
     s_name, s_t, s_w = r.stamped("secondary", ros2_schemas.VECTOR3_STAMPED)
     a_name, a_t, a_q = r.stamped("truth_attitude", ros2_schemas.QUATERNION_STAMPED)
     w_name, w_t, w_w = r.stamped("truth_angular_velocity", ros2_schemas.VECTOR3_STAMPED)
     b_name, b_t, b_b = r.stamped("truth_gyro_bias", ros2_schemas.VECTOR3_STAMPED)
     c_name, c_t, c_data, c_fmt = r.camera()
-
-    if len(a_t):
-        norm = np.linalg.norm(a_q, axis=1)
-        ok = np.abs(norm - 1.0) <= QUAT_NORM_TOL
-        r.skip(a_name, "non-unit quaternion", np.count_nonzero(~ok))
-        a_t, a_q = a_t[ok], a_q[ok]
 
     meta = r.scan.metadata
     firsts = [t[0] for t in (p_t, s_t, a_t, w_t, c_t) if len(t)]
@@ -392,11 +438,12 @@ def read_log_scan(path: str | Path, topics: TopicMap | None = None) -> tuple[Log
         t0_ns = choose_t0_ns(min(firsts)) if firsts else 0
 
     def secs(t_ns: np.ndarray) -> np.ndarray:
-        return seconds_from_ns(t_ns, t0_ns)
+        return _blockwise(lambda t: seconds_from_ns(t, t0_ns), (), t_ns)
 
     for name, t in ((p_name, p_t), (s_name, s_t), (c_name, c_t)):
         if len(t):
             r.gaps(name, t, t0_ns)
+            evict(t)
 
     if not len(p_t) and r.map.primary not in r.scan.topics:
         imus = sorted(
@@ -477,25 +524,47 @@ def _truth(r: _Reader, meta, att, rate, bias, secs) -> Truth | None:
                 f"({r.map.truth_attitude}, {r.map.truth_angular_velocity}); truth ignored"
             )
         return None
-    t = np.intersect1d(a_t, w_t)
-    r.skip(a_name, f"no matching stamp on {w_name}", len(a_t) - len(t))
-    r.skip(w_name, f"no matching stamp on {a_name}", len(w_t) - len(t))
-    q_xyzw = a_q[np.isin(a_t, t)]
-    omega = w_w[np.isin(w_t, t)]
+    if _equal(a_t, w_t):
+        t, q_xyzw, omega = a_t, a_q, w_w
+    else:
+        t = np.intersect1d(a_t, w_t)
+        r.skip(a_name, f"no matching stamp on {w_name}", len(a_t) - len(t))
+        r.skip(w_name, f"no matching stamp on {a_name}", len(w_t) - len(t))
+        q_xyzw = a_q[np.isin(a_t, t)]
+        omega = w_w[np.isin(w_t, t)]
     b_g = None
     if len(b_t):
-        if not np.array_equal(b_t, t):
+        if not _equal(b_t, t):
             raise LogFormatError(
                 f"gyro-bias stamps differ from the truth attitude stamps of {a_name}",
                 r.where,
                 b_name,
             )
-        b_g = spilled(b_b.shape, [b_b])
-    n = len(t)
-    blocks = range(0, n, TRUTH_BLOCK)
-    R_nb = spilled(
-        (n, 3, 3),
-        (matrix_from_quat_wxyz(q_xyzw[a : a + TRUTH_BLOCK][:, [3, 0, 1, 2]]) for a in blocks),
-    )
-    t_s = spilled((n,), (secs(t[a : a + TRUTH_BLOCK]) for a in blocks))
-    return Truth(t_s, R_nb, spilled(omega.shape, [omega]), errors, b_g)
+        b_g = b_b
+    R_nb = _blockwise(lambda q: matrix_from_quat_wxyz(q[:, [3, 0, 1, 2]]), (3, 3), q_xyzw)
+    return Truth(secs(t), R_nb, omega, errors, b_g)
+
+
+def _equal(a: np.ndarray, b: np.ndarray) -> bool:
+    """``np.array_equal`` of two long 1-D arrays, block by block (pages dropped after)."""
+    if len(a) != len(b):
+        return False
+    for start in range(0, len(a), TRUTH_BLOCK):
+        stop = start + TRUTH_BLOCK
+        same = np.array_equal(a[start:stop], b[start:stop])
+        evict(a, start, stop)
+        evict(b, start, stop)
+        if not same:
+            return False
+    return True
+
+
+def _blockwise(fn, row_shape: tuple[int, ...], array: np.ndarray) -> np.ndarray:
+    """``fn`` applied to ``array`` block by block (:data:`TRUTH_BLOCK` rows), the results
+    appended to one float64 array (:class:`~diacube.logs.spill.Appender`); the pages of
+    ``array`` are dropped after each block."""
+    out = Appender(row_shape)
+    for start in range(0, len(array), TRUTH_BLOCK):
+        out.append(fn(array[start : start + TRUTH_BLOCK]))
+        evict(array, start, start + TRUTH_BLOCK)
+    return out.array()

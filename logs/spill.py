@@ -5,6 +5,10 @@ A long log's truth (time, attitude matrix and rate: 104 B per sample, 71 MiB per
 written block by block to a temporary file that is unlinked at once (the mapping keeps it
 alive; nothing is left behind, even after a crash), so its pages are in memory only while
 they are read, not during the solve. Small arrays stay in memory.
+
+A stream of unknown length (a log's gyro and truth streams as the reader decodes them, chunk
+by chunk) is appended to such a file with :class:`Appender`: rows go straight to the file, so
+the stream is never held in memory whole nor copied to be assembled.
 """
 
 import mmap
@@ -56,6 +60,65 @@ def spilled(
     finally:
         os.unlink(path)
     return mapped.view(np.ndarray)
+
+
+class Appender:
+    """Rows of one dtype appended block by block; :meth:`array` gives them as one array.
+
+    The first :data:`SPILL_MIN_BYTES` (or ``min_bytes``) are kept in memory; past that
+    every row is written to an unlinked temporary file, which :meth:`array` maps read-only
+    (pages resident only while read, dropped with :func:`evict`).
+
+    Args:
+        row_shape: shape of one row (``()`` for a 1-D array).
+        dtype: the rows' dtype.
+        min_bytes: size from which rows go to a file (default :data:`SPILL_MIN_BYTES`).
+    """
+
+    def __init__(
+        self, row_shape: tuple[int, ...], dtype=np.float64, min_bytes: int | None = None
+    ) -> None:
+        self.row_shape = tuple(row_shape)
+        self.dtype = np.dtype(dtype)
+        self.min_bytes = SPILL_MIN_BYTES if min_bytes is None else min_bytes
+        self.rows = 0
+        self._parts: list[np.ndarray] = []
+        self._held = 0
+        self._file = None
+
+    def append(self, block: np.ndarray) -> None:
+        """Append ``block``, shape ``(n, *row_shape)`` (cast to the dtype)."""
+        block = np.ascontiguousarray(block, dtype=self.dtype)
+        if block.shape[1:] != self.row_shape:
+            raise ValueError(f"block rows {block.shape[1:]}, expected {self.row_shape}")
+        self.rows += len(block)
+        if self._file is not None:
+            self._file.write(block.tobytes())
+            return
+        self._parts.append(block)
+        self._held += block.nbytes
+        if self._held and self._held >= self.min_bytes:
+            fd, path = tempfile.mkstemp(prefix="diacube-spill-", suffix=".bin")
+            os.unlink(path)
+            self._file = os.fdopen(fd, "w+b")
+            for part in self._parts:
+                self._file.write(part.tobytes())
+            self._parts = []
+
+    def array(self) -> np.ndarray:
+        """The rows appended, ``(rows, *row_shape)``: in memory, or mapped from the file
+        (read-only); the appender is closed."""
+        shape = (self.rows, *self.row_shape)
+        if self._file is None:
+            parts, self._parts = self._parts, []
+            if not parts:
+                return np.zeros(shape, self.dtype)
+            return parts[0] if len(parts) == 1 else np.concatenate(parts)
+        f, self._file = self._file, None
+        with f:
+            f.flush()
+            mapped = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+        return np.frombuffer(mapped, dtype=self.dtype).reshape(shape)
 
 
 def evict(array: np.ndarray, start: int = 0, stop: int | None = None) -> None:
