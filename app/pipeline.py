@@ -121,6 +121,9 @@ def prepare_log(
 
         measured = load_or_run(log_path, log, config.frontend, progress=progress)
         rotations = for_estimators(measured, config.frontend)
+    from diacube.graph.batch import release_freed_memory
+
+    release_freed_memory()  # the read's and the frontend's freed heap (docs/design.md §9)
     return PreparedLog(str(log_path), log, config, rotations)
 
 
@@ -129,7 +132,11 @@ def run_estimator(
 ) -> EstimationResult:
     """Run one registered estimator (it measures its own ``runtime_s``,
     :mod:`diacube.estimator_base`)."""
-    return get_estimator(name)(log, rotations, config)
+    from diacube.graph.batch import release_freed_memory
+
+    result = get_estimator(name)(log, rotations, config)
+    release_freed_memory()
+    return result
 
 
 def without_pixels(log: Log) -> Log:

@@ -88,6 +88,7 @@ def attitude_pair_chunks(
             b = a + chunk
             yield t_s[a:b], result.R_nb_gyro[a:b], truth.R_nb[a:b]
             evict(truth.R_nb, a, b)
+            evict(result.R_nb_gyro, a, b)
         return
     if len(truth.t_s) < 2:
         return
@@ -99,6 +100,7 @@ def attitude_pair_chunks(
     for c in range(a, b, chunk):
         d = min(c + chunk, b)
         yield t_s[c:d], result.R_nb_gyro[c:d], at(t_s[c:d])
+        evict(result.R_nb_gyro, c, d)
 
 
 class _Stats:
@@ -271,6 +273,8 @@ def summarize(
     attitude, relative = attitude_summary(result, log)
 
     last = -1
+    report = diagnose(result, log, rotations, diagnostics).to_dict()
+    drop_full_rate_pages(result, log)
     skips = [f"{where}: skipped {n} samples" for where, n in log.skipped.items() if n]
     warnings = list(dict.fromkeys([*log.warnings, *result.warnings, *skips]))
     return {
@@ -326,8 +330,28 @@ def summarize(
         },
         "unobservable": list(result.unobservable),
         "warnings": warnings,
-        "diagnostics": diagnose(result, log, rotations, diagnostics).to_dict(),
+        "diagnostics": report,
     }
+
+
+def drop_full_rate_pages(result: EstimationResult, log: Log) -> None:
+    """Drop the resident pages of the full-rate arrays (the result's outputs, the log's gyro
+    streams) that a long log keeps in unlinked files (:func:`diacube.logs.spill.evict`;
+    nothing for arrays in memory): what one pass over them touched does not stay in memory
+    during the next (docs/design.md §9)."""
+    arrays = [
+        result.t_gyro_s,
+        result.omega_corrected_b_radps,
+        result.omega_fused_b_radps,
+        result.R_nb_gyro,
+    ]
+    for stream in (log.primary, log.secondary):
+        if stream is not None:
+            arrays += [stream.t_s, getattr(stream, "omega_b_radps", None)]
+            arrays.append(getattr(stream, "omega_h_radps", None))
+    for array in arrays:
+        if array is not None:
+            evict(array)
 
 
 def term_error(term: dict) -> list[float | None] | float | None:

@@ -15,12 +15,16 @@ from diacube.factors.gyro import correction_matrix
 from diacube.fusion import fuse_secondary
 from diacube.graph.layout import ATT, DRIFT
 from diacube.graph.problem import Problem
+from diacube.logs import spill
 from diacube.results import KeyframeStates, prior_constant
 from diacube.streams import Log
 from diacube.units import DPRH
 
 CHUNK = 2000
 """Intervals per vectorised block."""
+
+FUSE_CHUNK = 65536
+"""Samples fused per block."""
 
 
 def keyframe_states(problem: Problem, R, X, P, C, P_c) -> KeyframeStates:
@@ -70,7 +74,9 @@ def keyframe_states(problem: Problem, R, X, P, C, P_c) -> KeyframeStates:
 
 
 def full_rate(problem: Problem, log: Log, states: KeyframeStates, C: np.ndarray):
-    """Corrected rates, fused rates and attitudes at every primary sample.
+    """Corrected rates, fused rates and attitudes at every primary sample, block by block
+    into arrays that a long log keeps in unlinked files (:func:`diacube.logs.spill.empty`),
+    each block's pages dropped once written (docs/design.md §9).
 
     Returns:
         t_s (N,), omega_corrected (N, 3), omega_fused (N, 3), R_nb (N, 3, 3).
@@ -81,15 +87,18 @@ def full_rate(problem: Problem, log: Log, states: KeyframeStates, C: np.ndarray)
     K = len(iv.t_kf_s)
     kidx = np.clip(np.searchsorted(iv.t_kf_s, t_p, side="right") - 1, 0, K - 2)
     n_inner = int(np.searchsorted(t_p, iv.t_kf_s[-1]))
-    omega_c = np.empty((N, 3))
-    R_out = np.empty((N, 3, 3))
+    omega_c = spill.empty((N, 3))
+    R_out = spill.empty((N, 3, 3))
     R_out[n_inner:] = states.R_nb[-1]
+    spill.evict(R_out, n_inner)
     for k0 in range(0, K - 1, CHUNK):
         k1 = min(k0 + CHUNK, K - 1)
         a = int(np.searchsorted(kidx, k0))
         b = N if k1 == K - 1 else int(np.searchsorted(kidx, k1))
         M = correction_matrix(lay.p_of(C[k0]))
         omega_c[a:b] = omega_p[a:b] @ M.T - states.b_g_radps[kidx[a:b]]
+        spill.evict(omega_c, a, b)
+        spill.evict(omega_p, a, b)
         om, dt = iv.padded(k0, k1)
         w = om @ M.T - states.b_g_radps[k0:k1, None, :]
         E = so3.exp(w * dt[..., None])
@@ -105,16 +114,25 @@ def full_rate(problem: Problem, log: Log, states: KeyframeStates, C: np.ndarray)
         seg = iv.sample_seg[a:b]
         kk = np.searchsorted(first, seg, side="right") - 1
         R_out[a:b] = R_seg[kk, seg - first[kk]]
+        spill.evict(R_out, a, b)
     omega_f = omega_c
     sec = log.secondary
     if sec is not None and len(sec.t_s) > 1 and problem.use_delta:
-        j = np.searchsorted(sec.t_s, t_p, side="right") - 1
-        ok = (j >= 0) & (j < len(sec.t_s) - 1)
-        j = np.clip(j, 0, len(sec.t_s) - 2)
-        y = (1.0 + states.s_h[kidx]) * sec.omega_h_radps[j] - states.b_h_radps[kidx]
         dt_p = np.median(np.diff(t_p)) if N > 1 else 1.0
         dt_h = np.median(np.diff(sec.t_s))
         P_var = max(problem.arw_primary, 1e-12 * DPRH) ** 2 / dt_p
         R_var = max(problem.arw_secondary, 1e-12 * DPRH) ** 2 / dt_h
-        omega_f = fuse_secondary(omega_c, y, problem.axis_b, P_var, R_var, valid=ok)
+        omega_f = spill.empty((N, 3))
+        for a in range(0, N, FUSE_CHUNK):
+            b = a + FUSE_CHUNK
+            j = np.searchsorted(sec.t_s, t_p[a:b], side="right") - 1
+            ok = (j >= 0) & (j < len(sec.t_s) - 1)
+            j = np.clip(j, 0, len(sec.t_s) - 2)
+            k = kidx[a:b]
+            y = (1.0 + states.s_h[k]) * sec.omega_h_radps[j] - states.b_h_radps[k]
+            omega_f[a:b] = fuse_secondary(omega_c[a:b], y, problem.axis_b, P_var, R_var, valid=ok)
+            for array in (omega_f, omega_c):
+                spill.evict(array, a, b)
+        for array in (t_p, sec.t_s, sec.omega_h_radps):
+            spill.evict(array)
     return t_p, omega_c, omega_f, R_out

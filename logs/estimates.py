@@ -36,6 +36,7 @@ from diacube.frames import matrix_from_quat_wxyz, quat_wxyz_from_matrix
 from diacube.logs import cdr_fast, ros2_schemas
 from diacube.logs.mcap_scan import scan
 from diacube.logs.mcap_writer import Ros2McapWriter
+from diacube.logs.spill import evict
 from diacube.logs.writer import FORMAT_VERSION, FRAME_BODY, FRAME_NED
 from diacube.results import CameraStats, EstimationResult, KeyframeStates
 from diacube.streams import Log
@@ -49,6 +50,10 @@ CAUSAL_PREFIX = "/estimate/causal/"
 WRITE_CHUNK = 20000
 """Full-rate samples encoded per block (100 s at 200 Hz): the writer's temporaries stay
 bounded whatever the log's length; the topics are interleaved block by block."""
+
+_FULL_RATE = ("t_gyro_s", "omega_corrected_b_radps", "omega_fused_b_radps", "R_nb_gyro")
+"""Full-rate arrays of the result, whose pages are dropped once written (a long log's are
+kept in unlinked files, :mod:`diacube.logs.spill`)."""
 
 
 def _sigma_diag(P: np.ndarray) -> np.ndarray:
@@ -185,6 +190,8 @@ def write_estimates(path: str | os.PathLike, result: EstimationResult, log: Log)
             w.write_stamped(
                 ANGULAR_VELOCITY_FUSED, v3, t, FRAME_BODY, result.omega_fused_b_radps[a:b]
             )
+            for array in _FULL_RATE:
+                evict(getattr(result, array), a, b)
         _write_keyframes(w, KEYFRAME_PREFIX, result.keyframes, t0)
         if result.causal is not None:
             _write_keyframes(w, CAUSAL_PREFIX, result.causal, t0)

@@ -62,6 +62,26 @@ def spilled(
     return mapped.view(np.ndarray)
 
 
+def empty(shape: tuple[int, ...], min_bytes: int | None = None) -> np.ndarray:
+    """A writable float64 array of ``shape``, backed by an unlinked temporary file when it
+    has at least ``min_bytes`` (default :data:`SPILL_MIN_BYTES`), else in memory.
+
+    A filled block's pages are dropped with :func:`evict` (they are kept in the file, so
+    memory holds only the block being filled, whatever the array's length).
+    """
+    nbytes = int(np.prod(shape)) * 8
+    if nbytes == 0 or nbytes < (SPILL_MIN_BYTES if min_bytes is None else min_bytes):
+        return np.empty(shape)
+    fd, path = tempfile.mkstemp(prefix="diacube-spill-", suffix=".f64")
+    try:
+        os.ftruncate(fd, nbytes)
+        mapped = mmap.mmap(fd, nbytes, access=mmap.ACCESS_WRITE)
+    finally:
+        os.close(fd)
+        os.unlink(path)
+    return np.frombuffer(mapped, dtype=np.float64).reshape(shape)
+
+
 class Appender:
     """Rows of one dtype appended block by block; :meth:`array` gives them as one array.
 
@@ -125,11 +145,13 @@ def evict(array: np.ndarray, start: int = 0, stop: int | None = None) -> None:
     """Drop the resident pages of rows ``start:stop`` of a :func:`spilled` array (they are
     read again from the file if needed); nothing for an in-memory array.
 
-    Only whole pages inside the rows are dropped (``madvise(MADV_DONTNEED)``).
+    Every page holding part of the rows is dropped (``madvise(MADV_DONTNEED)``): the
+    mapping is shared with the file, so a page is read back (with what was written to it)
+    when touched again, and blocks dropped one after another leave no page behind.
     """
     base = array
     while base is not None and not isinstance(base, mmap.mmap):
-        base = getattr(base, "base", None)
+        base = base.obj if isinstance(base, memoryview) else getattr(base, "base", None)
     if base is None or len(array) == 0:
         return
     stop = len(array) if stop is None else min(stop, len(array))
@@ -140,7 +162,7 @@ def evict(array: np.ndarray, start: int = 0, stop: int | None = None) -> None:
     first = array.ctypes.data - origin + start * row
     last = array.ctypes.data - origin + stop * row
     page = mmap.PAGESIZE
-    first = -(-first // page) * page
-    last = last // page * page
+    first = first // page * page
+    last = min(-(-last // page) * page, len(base))
     if last > first:
         base.madvise(mmap.MADV_DONTNEED, first, last - first)
