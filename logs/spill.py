@@ -141,13 +141,19 @@ class Appender:
         return np.frombuffer(mapped, dtype=self.dtype).reshape(shape)
 
 
+FAULT_AROUND_BYTES = 64 * 1024
+"""A read fault on a file mapping also maps the already-cached pages around it (the
+kernel's fault-around, 64 KiB by default): reading a block maps some of the block before."""
+
+
 def evict(array: np.ndarray, start: int = 0, stop: int | None = None) -> None:
     """Drop the resident pages of rows ``start:stop`` of a :func:`spilled` array (they are
     read again from the file if needed); nothing for an in-memory array.
 
-    Every page holding part of the rows is dropped (``madvise(MADV_DONTNEED)``): the
-    mapping is shared with the file, so a page is read back (with what was written to it)
-    when touched again, and blocks dropped one after another leave no page behind.
+    Every page holding part of the rows is dropped (``madvise(MADV_DONTNEED)``), and the
+    :data:`FAULT_AROUND_BYTES` before them: the mapping is shared with the file, so a page
+    is read back (with what was written to it) when touched again, and blocks read and
+    dropped one after another leave no page behind.
     """
     base = array
     while base is not None and not isinstance(base, mmap.mmap):
@@ -162,7 +168,24 @@ def evict(array: np.ndarray, start: int = 0, stop: int | None = None) -> None:
     first = array.ctypes.data - origin + start * row
     last = array.ctypes.data - origin + stop * row
     page = mmap.PAGESIZE
-    first = first // page * page
+    first = max(0, first - FAULT_AROUND_BYTES) // page * page
     last = min(-(-last // page) * page, len(base))
     if last > first:
         base.madvise(mmap.MADV_DONTNEED, first, last - first)
+
+
+def resident_kib() -> int:
+    """Resident KiB of this process's mappings of spill files (``/proc/self/smaps``; 0
+    where that is not available): what :func:`evict` has not dropped."""
+    total, name = 0, ""
+    try:
+        with open("/proc/self/smaps") as f:
+            for line in f:
+                fields = line.split()
+                if not fields[0].endswith(":"):
+                    name = " ".join(fields[5:])
+                elif fields[0] == "Rss:" and "diacube-spill-" in name:
+                    total += int(fields[1])
+    except OSError:
+        return 0
+    return total

@@ -22,6 +22,8 @@ N_SAMPLES = 60_000
 """Primary samples written (about 330 B per Imu message, 20 MB before compression)."""
 MIN_BLOCKS = 10
 """Blocks the scan hands over at least (damage is put at their seams)."""
+LEFT_MAPPED_MAX_KIB = 128
+"""Resident pages of the spilled streams left after the read (its passes drop theirs)."""
 N_BAD = 200
 """Samples of each kind of damage (non-finite value, duplicate stamp, stamp going back)."""
 
@@ -103,6 +105,7 @@ def test_streamed_log_is_the_same_spilled_or_in_memory(tmp_path, monkeypatch):
     monkeypatch.setattr(spill, "SPILL_MIN_BYTES", 1)
     monkeypatch.setattr(reader, "TRUTH_BLOCK", 1000)
     parked = open_log(path)
+    assert spill.resident_kib() <= LEFT_MAPPED_MAX_KIB  # the reader's passes dropped their pages
     pairs = {
         "primary.t_s": (in_memory.primary.t_s, parked.primary.t_s),
         "primary.omega": (in_memory.primary.omega_b_radps, parked.primary.omega_b_radps),

@@ -1,0 +1,47 @@
+"""Full-rate outputs built block by block into file-backed arrays (docs/design.md §9): the
+same values as the in-memory arrays, and the estimates writer, which writes them block by
+block, writes the same file from either; their pages are dropped once written."""
+
+import dataclasses
+
+from numpy.testing import assert_array_equal
+
+from diacube.graph import outputs
+from diacube.graph.config import SmootherConfig
+from diacube.graph.run import run_batch
+from diacube.logs import estimates, spill
+from diacube.logs.estimates import write_estimates
+from diacube.sim.simulate import simulate_log
+from diacube.testing import truth_fed_rotations
+
+DURATION_S = 90.0
+LEFT_MAPPED_MAX_KIB = 128
+"""Resident pages of the spilled outputs left after they were filled (or written): the
+kernel's fault-around maps up to 64 KiB of cached neighbours per touch, so a few of those;
+the outputs themselves are about 2.2 MB."""
+FULL_RATE = ("t_gyro_s", "omega_corrected_b_radps", "omega_fused_b_radps", "R_nb_gyro")
+
+
+def test_spilled_full_rate_outputs_and_estimates_file_equal_in_memory(tmp_path, monkeypatch):
+    log = simulate_log("survey", DURATION_S, 4, images=False, progress=False)
+    rotations = truth_fed_rotations(log, 4)
+    in_memory = run_batch(log, rotations, SmootherConfig())
+    monkeypatch.setattr(spill, "SPILL_MIN_BYTES", 1)
+    monkeypatch.setattr(outputs, "FUSE_CHUNK", 1000)
+    monkeypatch.setattr(estimates, "WRITE_CHUNK", 777)
+    spilled = run_batch(log, rotations, SmootherConfig())
+    assert spill.resident_kib() <= LEFT_MAPPED_MAX_KIB  # each block's pages dropped once filled
+    for name in FULL_RATE:
+        assert_array_equal(getattr(spilled, name), getattr(in_memory, name), err_msg=name)
+    assert (
+        spill.resident_kib() > 2 * LEFT_MAPPED_MAX_KIB
+    )  # file-backed: read back by the comparison
+    for name in FULL_RATE:
+        spill.evict(getattr(spilled, name))
+    assert spill.resident_kib() == 0
+
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    write_estimates(a, in_memory, log)
+    write_estimates(b, dataclasses.replace(spilled, runtime_s=in_memory.runtime_s), log)
+    assert a.read_bytes() == b.read_bytes()
+    assert spill.resident_kib() <= LEFT_MAPPED_MAX_KIB
