@@ -13,6 +13,14 @@ dr/dG Exp(phi)``. A longer latency ``tau + d`` extends the rotation at its start
 ``t - tau``, so ``G -> G Exp(-omega_a d)`` and
 ``dr/dtau = -(dr/dG_i omega_a,i + dr/dG_j omega_a,j)``: the Jacobian runs through the gyro
 rate (zero at rest, where the offset is unobservable).
+
+The smoothers' regressor ``omega_a`` (docs/estimator_consistency.md §17): the held sample at
+``t - tau`` is mostly angle-random-walk noise where the carrier barely turns, and that noise
+is also in the residual through ``phi`` (errors in variables). They take instead the rate
+predicted from the samples around the exposure, corrected and minus the drift state,
+``C(p) w_hat - b_g`` (:func:`rate_instrument`: the window mean where the window is white
+noise, the held sample where the rate varies faster than the window), an instrument held
+where it is evaluated (the column is not differentiated in ``b_g``, ``p`` or ``tau``).
 """
 
 import numpy as np
@@ -20,6 +28,14 @@ import numpy as np
 from diacube import so3
 from diacube.factors.epsilon import epsilon_residual
 from diacube.factors.rows import F_E, TAU_C, THETA_A, THETA_B, Rows
+
+LATENCY_RATE_HALF_WINDOW_S = 0.1
+"""Half width of the window of :func:`mean_rate_at` for the latency regressor: 40 samples of
+the primaries at 200 Hz in all (stare 40 s, seeds 0-11, batch: tau_c ANEES 5.16 with the
+held sample, docs/estimator_consistency.md §16-17)."""
+NOISE_VAR_MARGIN_SE = 3.0
+""":func:`rate_instrument` treats a window as white noise unless its sample variance exceeds
+the noise variance by this many of its standard errors (``sqrt(2 / n)`` relative)."""
 
 
 def shifted_epsilon_residual(
@@ -101,6 +117,49 @@ def cumulative_angle(t_s: np.ndarray, omega: np.ndarray) -> np.ndarray:
     under the hold convention."""
     dt = np.diff(t_s)
     return np.concatenate([np.zeros((1, omega.shape[1])), np.cumsum(omega[:-1] * dt[:, None], 0)])
+
+
+def mean_rate_at(
+    t_s: np.ndarray, theta_cum: np.ndarray, t_query_s: np.ndarray, half_window_s: float
+) -> np.ndarray:
+    """Mean raw rate (n, 3) over ``[t - h, t + h]`` clipped to the span of the stamps:
+    ``(theta(b) - theta(a)) / (b - a)`` from the cumulative raw angle ``theta_cum`` (N, 3) at
+    ``t_s`` (the window is shortened at the ends of the log, not padded with zeros)."""
+    t_query_s = np.asarray(t_query_s, dtype=float)
+    a = np.clip(t_query_s - half_window_s, t_s[0], t_s[-1])
+    b = np.clip(t_query_s + half_window_s, t_s[0], t_s[-1])
+    span = np.maximum(b - a, np.min(np.diff(t_s)))
+    return (angle_at(t_s, theta_cum, b) - angle_at(t_s, theta_cum, a)) / span[:, None]
+
+
+def rate_instrument(
+    t_s: np.ndarray,
+    omega: np.ndarray,
+    theta_cum: np.ndarray,
+    theta_sq_cum: np.ndarray,
+    t_query_s: np.ndarray,
+    half_window_s: float,
+    noise_var: float,
+) -> np.ndarray:
+    """The rate at ``t_query_s`` predicted from the raw samples around it (n, 3), per axis
+    ``w_bar + k (w_t - w_bar)``: ``w_bar`` the window mean (:func:`mean_rate_at`), ``w_t``
+    the held sample, ``k = max(0, 1 - c noise_var / v)``, ``v`` the samples' variance over
+    the window and ``c = 1 + NOISE_VAR_MARGIN_SE sqrt(2 / n)`` for its ``n`` samples (the
+    shrinkage of a noisy regressor toward its smooth part, the noise variance taken
+    ``NOISE_VAR_MARGIN_SE`` standard errors of ``v`` high: ``k = 0`` where the window is
+    white noise, ``k ~ 1`` where the rate varies faster than the window, e.g. vibration).
+
+    Args:
+        omega: raw rates (N, 3) at ``t_s``; ``theta_cum``, ``theta_sq_cum``: cumulative
+            :func:`cumulative_angle` of ``omega`` and of ``omega**2``.
+        noise_var: variance of one raw sample's white noise, (rad/s)^2 (``ARW^2 / dt``).
+    """
+    mean = mean_rate_at(t_s, theta_cum, t_query_s, half_window_s)
+    var = mean_rate_at(t_s, theta_sq_cum, t_query_s, half_window_s) - mean**2
+    n = 2.0 * half_window_s / float(np.median(np.diff(t_s)))
+    c = 1.0 + NOISE_VAR_MARGIN_SE * np.sqrt(2.0 / n)
+    k = np.clip(1.0 - c * noise_var / np.maximum(var, np.finfo(float).tiny), 0.0, 1.0)
+    return mean + k * (rate_at(t_s, omega, t_query_s) - mean)
 
 
 def rate_at(t_s: np.ndarray, omega: np.ndarray, t_query_s: np.ndarray) -> np.ndarray:

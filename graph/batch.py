@@ -120,8 +120,9 @@ def linearize(
     for m0 in range(part.m0, part.m1, CHUNK):
         ms = np.arange(m0, min(m0 + CHUNK, part.m1))
         n = len(ms)
+        b_reg = (X[cam.i[ms], DRIFT], X[cam.j[ms], DRIFT])
         factors, weights[ms - part.m0] = problem.camera_factors(
-            ms, R[cam.i[ms]], R[cam.j[ms]], C[block[cam.j[ms]]], I3[:n], I3[:n]
+            ms, R[cam.i[ms]], R[cam.j[ms]], C[block[cam.j[ms]]], I3[:n], I3[:n], b_reg
         )
         for f in factors:
             g.add(f)

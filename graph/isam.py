@@ -412,6 +412,24 @@ class IncrementalGraph(ABC):
         self.pre_b[k0:k1] = b
         return fresh
 
+    def regressor_drift(self, ks: np.ndarray) -> np.ndarray:
+        """Current drift estimates (n, 3), rad/s, of keyframes ``ks`` for the camera rows'
+        latency regressor (:meth:`diacube.graph.problem.Problem.camera_factors`); a keyframe
+        not in the graph yet takes the newest one's. A linearisation point's drift is where
+        the keyframe was inserted: only the attitudes and the nonlinear constants move it
+        (:meth:`relinearize`). On the EuRoC static start (drift 0.08 rad/s), tau_c with
+        the linearisation points' drifts: -0.50 ms, with the estimates -0.58 ms, batch
+        -0.58 ms."""
+        newest = max(self.newest, 0)
+        cache: dict[int, np.ndarray] = {}
+        out = np.empty((len(ks), 3))
+        for n, k in enumerate(np.minimum(ks, newest)):
+            k = int(k)
+            if k not in cache:
+                cache[k] = self.estimate(state_key(k))[DRIFT] * self.sx[DRIFT]
+            out[n] = cache[k]
+        return out
+
     def add_camera_at_theta(self, g, ms: np.ndarray) -> None:
         """Camera factors of measurements ``ms`` at the linearisation points of their keys,
         each with the robust weighting it was added with."""
@@ -430,6 +448,7 @@ class IncrementalGraph(ABC):
                 self.theta_c[blocks] * self.sc,
                 Jr_i,
                 Jr_j,
+                (self.regressor_drift(cam.i[sel]), self.regressor_drift(cam.j[sel])),
                 robust=robust,
                 weights=self.camera_weights(sel) if robust else None,
             )

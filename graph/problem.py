@@ -45,9 +45,11 @@ from diacube.factors.rows import (
     concatenate,
 )
 from diacube.factors.time_offset import (
+    LATENCY_RATE_HALF_WINDOW_S,
     cumulative_angle,
     latency_rotation,
     rate_at,
+    rate_instrument,
     shifted_epsilon_rows,
 )
 from diacube.graph.config import SmootherConfig
@@ -91,6 +93,17 @@ class Problem:
     def gyro_angle(self) -> np.ndarray:
         """Cumulative raw primary angle at the gyro stamps (N, 3), for the latency rotation."""
         return cumulative_angle(self.gyro_t_s, self.gyro_omega_b)
+
+    @cached_property
+    def gyro_angle_sq(self) -> np.ndarray:
+        """Cumulative ``omega_meas**2 dt`` at the gyro stamps (N, 3), for the latency
+        regressor's window variance."""
+        return cumulative_angle(self.gyro_t_s, self.gyro_omega_b**2)
+
+    @cached_property
+    def gyro_sample_var(self) -> float:
+        """Variance of one raw primary sample's white noise, ``ARW^2 / dt``, (rad/s)^2."""
+        return self.arw_primary**2 / float(np.median(np.diff(self.gyro_t_s)))
 
     @cached_property
     def secondary_angle(self) -> np.ndarray:
@@ -295,6 +308,7 @@ class Problem:
         c: np.ndarray,
         Jr_i: np.ndarray,
         Jr_j: np.ndarray,
+        b_regressor: tuple[np.ndarray, np.ndarray],
         robust: bool = True,
         weights: np.ndarray | None = None,
     ) -> tuple[list[gtsam.JacobianFactor], np.ndarray]:
@@ -302,10 +316,15 @@ class Problem:
         (unit weights when ``robust`` is false; ``weights`` (n,) when given, e.g. the ones of
         :meth:`camera_weights` at another point).
 
+        Args:
+            b_regressor: drifts (b_g,i, b_g,j) (n, 3) each, rad/s, of the latency
+                regressor (:meth:`_latency`): the linearisation point's (batch) or the
+                current estimate (iSAM2, fixed-lag).
+
         Returns:
             The factors and the robust weights (n,).
         """
-        rows = self._camera_rows(ms, R_i, R_j, c)
+        rows = self._camera_rows(ms, R_i, R_j, c, b_regressor)
         cfg = self.config
 
         def weigh(e: np.ndarray) -> np.ndarray:
@@ -325,16 +344,25 @@ class Problem:
         self, ms: np.ndarray, R_i: np.ndarray, R_j: np.ndarray, c: np.ndarray
     ) -> np.ndarray:
         """Robust weights (n,) of measurements ``ms`` at (R_i, R_j, c): the loss of their
-        whitened residual norms."""
-        rows = self._camera_rows(ms, R_i, R_j, c)
+        whitened residual norms (the residual does not depend on the latency regressor,
+        taken at zero drift here)."""
+        zero = np.zeros((len(ms), 3))
+        rows = self._camera_rows(ms, R_i, R_j, c, (zero, zero))
         _, _, e = whiten([], rows.residual, rows.cov)
         return robust_weights(e, self.config.robust_loss, self.config.robust_threshold)
 
-    def _camera_rows(self, ms: np.ndarray, R_i: np.ndarray, R_j: np.ndarray, c: np.ndarray) -> Rows:
+    def _camera_rows(
+        self,
+        ms: np.ndarray,
+        R_i: np.ndarray,
+        R_j: np.ndarray,
+        c: np.ndarray,
+        b_regressor: tuple[np.ndarray, np.ndarray],
+    ) -> Rows:
         """Epsilon rows of measurements ``ms`` at (R_i, R_j, c), in the order of ``ms``."""
         lay, cam, n = self.layout, self.camera, len(ms)
         f_e = c[:, lay.f_e] if lay.focal else np.zeros(n)
-        shift = self._latency(ms, c) if lay.time_offset else None
+        shift = self._latency(ms, c, b_regressor) if lay.time_offset else None
         parts, order = [], []
         for fe in np.unique(f_e):
             g = np.flatnonzero(f_e == fe)
@@ -346,20 +374,32 @@ class Problem:
             order.append(g)
         return concatenate(parts).take(np.argsort(np.concatenate(order)))
 
-    def _latency(self, ms: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, ...]:
+    def _latency(
+        self, ms: np.ndarray, c: np.ndarray, b_regressor: tuple[np.ndarray, np.ndarray]
+    ) -> tuple[np.ndarray, ...]:
         """``(phi_i, phi_j, omega_i, omega_j)`` of measurements ``ms`` at their linearisation
-        points ``c`` (n, n_c): corrected rotation over the latency before each image stamp
-        and the corrected rate at exposure (:mod:`diacube.factors.time_offset`; the drift's
-        share, ``b_g tau``, is below 1e-6 deg and left out)."""
+        points ``c`` (n, n_c): corrected rotation over the latency before each image stamp,
+        ``C(p) int omega_meas`` (:mod:`diacube.factors.time_offset`; the drift's share
+        ``b_g tau`` is common to both images and left out), and the latency regressor
+        ``C(p) mean(omega_meas) - b_g`` around the exposure with the drifts ``b_regressor``
+        ((n, 3) each, docs/estimator_consistency.md §17). The regressor is an instrument
+        held where it is evaluated: the column is not differentiated in ``b_g``, ``p`` or
+        ``tau`` (second order in Gauss-Newton), and it replaces the held sample's noise,
+        which the exact derivative of the residual would carry."""
         tau = c[:, self.layout.tau_c]
         M = correction_matrix(self.layout.p_of(c))
-        t_kf, t, w = self.intervals.t_kf_s, self.gyro_t_s, self.gyro_omega_b
+        t_kf, t = self.intervals.t_kf_s, self.gyro_t_s
+        cam = self.camera
         out = []
-        for k in (self.camera.i[ms], self.camera.j[ms]):
+        for k in (cam.i[ms], cam.j[ms]):
             phi = latency_rotation(t, self.gyro_angle, t_kf[k], tau)
             out.append(np.einsum("nij,nj->ni", M, phi))
-        for k in (self.camera.i[ms], self.camera.j[ms]):
-            out.append(np.einsum("nij,nj->ni", M, rate_at(t, w, t_kf[k] - tau)))
+        for k, b in zip((cam.i[ms], cam.j[ms]), b_regressor, strict=True):
+            w = rate_instrument(
+                t, self.gyro_omega_b, self.gyro_angle, self.gyro_angle_sq, t_kf[k] - tau,
+                LATENCY_RATE_HALF_WINDOW_S, self.gyro_sample_var,
+            )  # fmt: skip
+            out.append(np.einsum("nij,nj->ni", M, w) - b)
         return tuple(out)
 
     def prior_factors(
