@@ -155,10 +155,11 @@ def evict(array: np.ndarray, start: int = 0, stop: int | None = None) -> None:
     is read back (with what was written to it) when touched again, and blocks read and
     dropped one after another leave no page behind.
     """
-    base = array
-    while base is not None and not isinstance(base, mmap.mmap):
+    base, seen = array, set()
+    while base is not None and not isinstance(base, mmap.mmap) and id(base) not in seen:
+        seen.add(id(base))
         base = base.obj if isinstance(base, memoryview) else getattr(base, "base", None)
-    if base is None or len(array) == 0:
+    if not isinstance(base, mmap.mmap) or len(array) == 0:
         return
     stop = len(array) if stop is None else min(stop, len(array))
     if stop <= start:
