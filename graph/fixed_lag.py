@@ -30,7 +30,7 @@ keyframe keep their linearisation point from then on (:meth:`IncrementalGraph.fr
 So before a group leaves, the window is relinearised with the full estimate until nothing
 moves (:data:`LEAVE_RELINEARIZE_THRESHOLD`, :meth:`FixedLagGraph.before_update`), and camera
 factors are weighed by the robust loss at the current estimate, not at their linearisation
-point (:meth:`FixedLagGraph.camera_weights`): from a 10 deg initial-attitude prior the end
+point (:meth:`FixedLagGraph.camera_weight_shift`): from a 10 deg initial-attitude prior the end
 was 1.4 batch sigma from batch, now within 0.15 but f_e 0.2-0.4 (docs/design.md §5).
 
 Estimates and covariances are read at most once per key between two updates, the estimates of
@@ -136,23 +136,25 @@ class FixedLagGraph(IncrementalGraph):
         self.smoother.update(g, values, stamps, remove)
         return list(self.smoother.getISAM2Result().getNewFactorsIndices())
 
-    def camera_weights(self, ms: np.ndarray) -> np.ndarray:
+    def camera_weight_shift(self, ms: np.ndarray) -> list[np.ndarray]:
         """Robust weights at the current estimate (keyframes not in the graph yet: at their
-        linearisation point). Weighed at the linearisation point instead, as iSAM2 does, the
-        weights of the factors that are marginalised stay there for good, and the keys of
-        marginalised keyframes keep their linearisation point, frozen: from a 10 deg
-        initial-attitude prior, valid measurements became outliers (120 s survey: 212 of
-        1200 down-weighted, to 0.005, against 39 by batch, and 0.8 sigma from batch at the end)."""
+        linearisation point), to first order from the factors' own rows
+        (:meth:`diacube.graph.problem.Problem.camera_factors`). Weighed at the linearisation
+        point instead, as iSAM2 does, the weights of the factors that are marginalised stay
+        there for good, and the keys of marginalised keyframes keep their linearisation
+        point, frozen: from a 10 deg initial-attitude prior, valid measurements became
+        outliers (120 s survey: 212 of 1200 down-weighted, to 0.005, against 39 by batch,
+        and 0.8 sigma from batch at the end)."""
         pb = self.problem
         row_c, z_c, row_x, z_x = self.current()
 
-        def now(k):
-            z = np.where((row_x[k] >= 0)[:, None], z_x[row_x[k]], self.theta_x[k]) * self.sx
-            return self.R_nom[k] @ so3.exp(z[:, ATT])
+        def shift_x(k):
+            return np.where((row_x[k] >= 0)[:, None], z_x[row_x[k]] - self.theta_x[k], 0.0)
 
         blocks = pb.block[pb.camera.j[ms]]
-        z = np.where((row_c[blocks] >= 0)[:, None], z_c[row_c[blocks]], self.theta_c[blocks])
-        return pb.camera_weights(ms, now(pb.camera.i[ms]), now(pb.camera.j[ms]), z * self.sc)
+        at = row_c[blocks]
+        shift_c = np.where((at >= 0)[:, None], z_c[at] - self.theta_c[blocks], 0.0)
+        return [shift_x(pb.camera.i[ms]), shift_x(pb.camera.j[ms]), shift_c]
 
     def estimates(self, full: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """As :meth:`IncrementalGraph.estimates`; the partial (wildfire) ones are read once

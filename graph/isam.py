@@ -127,6 +127,7 @@ class IncrementalGraph(ABC):
         self.frozen_c = np.zeros(problem.n_blocks, dtype=bool)
         self.relinearized = 0
         self._pending: list[tuple[str, int] | None] = []
+        self._points: dict[int, np.ndarray] = {}  # linearisation points of the pending factors
 
     @abstractmethod
     def update(
@@ -141,9 +142,10 @@ class IncrementalGraph(ABC):
         """Called before the update adding keyframes ``k0 + 1 .. k1`` is built."""
 
     @abstractmethod
-    def camera_weights(self, ms: np.ndarray) -> np.ndarray | None:
-        """Robust weights of camera measurements ``ms``, or None to weigh them at their
-        linearisation point."""
+    def camera_weight_shift(self, ms: np.ndarray) -> list[np.ndarray] | None:
+        """Where camera measurements ``ms`` are weighed by the robust loss: increments of
+        (x_i, x_j, c) from their linearisation points (graph units, (n, d) each), or None
+        to weigh them at their linearisation points."""
 
     @abstractmethod
     def available(self, k: int) -> bool:
@@ -194,20 +196,27 @@ class IncrementalGraph(ABC):
         )
         theta[index] = inserted[index] = z
 
-    def lcf(self, factor: gtsam.JacobianFactor, points: dict[int, np.ndarray]):
-        values = gtsam.Values()
-        for key, z in points.items():
-            values.insert(key, z)
-        return gtsam.LinearContainerFactor(factor, values)
-
     def add(self, g, factor, points: dict[int, np.ndarray], record=None) -> None:
-        """Add ``factor`` (linearised at ``points``) to ``g``; ``record`` (kind, id) names a
-        factor that is not exactly linear, to be relinearised when one of its keys moves."""
-        g.add(self.lcf(factor, points))
+        """Add ``factor`` (linearised at ``points``) to the linear graph ``g``; ``record``
+        (kind, id) names a factor that is not exactly linear, to be relinearised when one of
+        its keys moves. Every point is the key's ``theta`` (:meth:`submit` wraps them)."""
+        g.add(factor)
+        self._points.update(points)
         self._pending.append(record)
         if record is not None:
             for key in points:
                 self.by_key[key].add(record)
+
+    def submit(self, g: gtsam.GaussianFactorGraph, values: gtsam.Values, k: int, remove) -> None:
+        """Update with the factors of ``g``, each wrapped in a ``LinearContainerFactor`` at
+        its linearisation point (the whole graph in one call), and remember their graph
+        indices (:meth:`commit`)."""
+        theta = gtsam.Values()
+        for key, z in self._points.items():
+            theta.insert(key, z)
+        self._points = {}
+        nonlinear = gtsam.LinearContainerFactor.ConvertLinearGraph(g, theta)
+        self.commit(self.update(nonlinear, values, k, remove))
 
     def commit(self, indices: list[int]) -> None:
         """Remember the graph index of each factor of the last update."""
@@ -431,7 +440,7 @@ class IncrementalGraph(ABC):
                 Jr_i,
                 Jr_j,
                 robust=robust,
-                weights=self.camera_weights(sel) if robust else None,
+                shift=self.camera_weight_shift(sel) if robust else None,
             )
             self.weights[sel] = w
             for f, m, jb in zip(factors, sel, blocks, strict=True):
@@ -457,14 +466,14 @@ class IncrementalGraph(ABC):
         cam, lay, block = pb.camera, pb.layout, pb.block
         sx, sc = self.sx, self.sc
         self.R_nom[0] = pb.R_prior
-        g = gtsam.NonlinearFactorGraph()
+        g = gtsam.GaussianFactorGraph()
         values = gtsam.Values()
         self.insert(values, state_key(0), np.zeros(STATE_DIM))
         self.insert(values, const_key(0), np.zeros(lay.dim))
         _, f_c = pb.prior_factors(pb.R_prior, np.zeros(STATE_DIM), np.zeros(lay.dim), np.eye(3))
         self.add(g, f_c, {const_key(0): self.theta_c[0]})
         self.add_prior(g)
-        self.commit(self.update(g, values, 0, []))
+        self.submit(g, values, 0, [])
         if on_update:
             on_update(np.arange(1))
         m_next = 0
@@ -473,7 +482,7 @@ class IncrementalGraph(ABC):
             ks = np.arange(k0, k1)
             n = len(ks)
             self.before_update(k0, k1)
-            g = gtsam.NonlinearFactorGraph()
+            g = gtsam.GaussianFactorGraph()
             remove = self.relinearize(g)
             R_0, x_0, _ = self.lin_state(k0)
             z_c = self.theta_c[block[k0]]
@@ -508,7 +517,7 @@ class IncrementalGraph(ABC):
             if m_end > m_next:
                 self.add_camera(g, np.arange(m_next, m_end))
                 m_next = m_end
-            self.commit(self.update(g, values, k1, remove))
+            self.submit(g, values, k1, remove)
             if on_update:
                 on_update(np.arange(k0 + 1, k1 + 1))
         self.converge(K - 1)
@@ -518,11 +527,11 @@ class IncrementalGraph(ABC):
         moves, at most ``batch_max_iterations`` passes; ``k`` is the newest keyframe in the
         graph."""
         for _ in range(self.problem.config.batch_max_iterations):
-            g = gtsam.NonlinearFactorGraph()
+            g = gtsam.GaussianFactorGraph()
             remove = self.relinearize(g, full=True, final_threshold=threshold)
             if not remove:
                 break
-            self.commit(self.update(g, gtsam.Values(), k, remove))
+            self.submit(g, gtsam.Values(), k, remove)
 
     def add_camera(self, g, ms) -> None:
         """New camera factors (test keyframes in this batch) whose reference is still in the
@@ -616,7 +625,7 @@ class Isam2Graph(IncrementalGraph):
     def before_update(self, k0: int, k1: int) -> None:
         """iSAM2 keeps every keyframe: nothing to prepare (its final passes converge them)."""
 
-    def camera_weights(self, ms: np.ndarray) -> None:
+    def camera_weight_shift(self, ms: np.ndarray) -> None:
         """Weighed at the linearisation point (the final passes reweigh at the solution)."""
 
     def available(self, k: int) -> bool:

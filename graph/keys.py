@@ -10,6 +10,7 @@ elimination super-linear (36k keyframes 2.8 s, 72k 10.7 s) and every iSAM2 updat
 """
 
 import gtsam
+import numpy as np
 
 
 def state_key(k: int) -> int:
@@ -20,3 +21,14 @@ def state_key(k: int) -> int:
 def const_key(j: int) -> int:
     """Key of the constants of block j."""
     return gtsam.symbol("c", j)
+
+
+def state_keys(ks: np.ndarray) -> np.ndarray:
+    """:func:`state_key` of every keyframe in ``ks`` (n,) int64 (GTSAM's ``Symbol``: the
+    character in the top byte, the index below it)."""
+    return np.int64(state_key(0)) | np.asarray(ks, dtype=np.int64)
+
+
+def const_keys_of(js: np.ndarray) -> np.ndarray:
+    """:func:`const_key` of every block in ``js`` (n,) int64."""
+    return np.int64(const_key(0)) | np.asarray(js, dtype=np.int64)

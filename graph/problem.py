@@ -51,7 +51,7 @@ from diacube.factors.time_offset import (
     shifted_epsilon_rows,
 )
 from diacube.graph.config import SmootherConfig
-from diacube.graph.keys import const_key, state_key
+from diacube.graph.keys import const_key, const_keys_of, state_keys
 from diacube.graph.layout import ATT, DRIFT, STATE_DIM, ConstLayout
 
 
@@ -155,15 +155,20 @@ class Problem:
         omega, dt = self.intervals.padded(k0, k1)
         return preintegrate(omega, dt, p, b, self.arw_primary, self.axis_b)
 
-    def _factors(self, keys, rows: Rows, blocks, scales, weights=None):
+    def _factors(self, keys, rows: Rows, blocks, scales, weights=None, shift=None):
         """Whitened factors of ``rows`` with Jacobian ``blocks`` on ``keys``; columns in graph
-        units (``scales``); IRLS ``weights(e)`` of the whitened residual norms when given."""
+        units (``scales``); IRLS ``weights(e)`` of the whitened residual norms when given,
+        at the linearisation point or, with ``shift`` (per key (n, d_i), graph units), at
+        ``point + shift`` to first order: ``|L^-1 r0 + sum_i A_i shift_i|``."""
         blocks, rhs, e = whiten(blocks, rows.residual, rows.cov)
+        blocks = [B * s for B, s in zip(blocks, scales, strict=True)]
+        if shift is not None:
+            moved = sum(np.einsum("nmd,nd->nm", B, d) for B, d in zip(blocks, shift, strict=True))
+            e = np.linalg.norm(moved - rhs, axis=1)
         if weights is not None:
             w = np.sqrt(weights(e))
             blocks = [B * w[:, None, None] for B in blocks]
             rhs = rhs * w[:, None]
-        blocks = [B * s for B, s in zip(blocks, scales, strict=True)]
         return jacobian_factors(keys, blocks, rhs), e
 
     def state_blocks(
@@ -261,7 +266,7 @@ class Problem:
             if rows is None:
                 reg = None if r_reg is None else r_reg[sel]
                 rows = primary_measurement_rows(gyro.take(sel), p_lin[sel], reg)
-            keys = [_keys(ks[sel]), _keys(ks[sel] + 1), self.const_keys(ks[sel])]
+            keys = [state_keys(ks[sel]), state_keys(ks[sel] + 1), self.const_keys(ks[sel])]
             blocks = self.state_blocks(rows, Jr_k[sel], Jr_k1[sel])
             factors, _ = self._factors(keys, rows, blocks, self._scales_abc)
             for f, s in zip(factors, sel, strict=True):
@@ -284,7 +289,7 @@ class Problem:
             1e-6 * self.sigmas.drift_radps,
         )
         blocks = self.state_blocks(rows)[:2]
-        keys = [_keys(ks), _keys(ks + 1)]
+        keys = [state_keys(ks), state_keys(ks + 1)]
         return self._factors(keys, rows, blocks, self._scales_abc[:2])[0]
 
     def camera_factors(
@@ -296,11 +301,12 @@ class Problem:
         Jr_i: np.ndarray,
         Jr_j: np.ndarray,
         robust: bool = True,
-        weights: np.ndarray | None = None,
+        shift: list[np.ndarray] | None = None,
     ) -> tuple[list[gtsam.JacobianFactor], np.ndarray]:
-        """Epsilon factors of measurements ``ms`` on (x_i, x_j, c), IRLS-weighted at this point
-        (unit weights when ``robust`` is false; ``weights`` (n,) when given, e.g. the ones of
-        :meth:`camera_weights` at another point).
+        """Epsilon factors of measurements ``ms`` on (x_i, x_j, c), IRLS-weighted (unit
+        weights when ``robust`` is false) at this point or, ``shift`` given (increments of
+        x_i, x_j, c from it, graph units), at the shifted point to first order
+        (:meth:`_factors`).
 
         Returns:
             The factors and the robust weights (n,).
@@ -309,26 +315,15 @@ class Problem:
         cfg = self.config
 
         def weigh(e: np.ndarray) -> np.ndarray:
-            if weights is not None:
-                return weights
             if not robust:
                 return np.ones_like(e)
             return robust_weights(e, cfg.robust_loss, cfg.robust_threshold)
 
         cam = self.camera
-        keys = [_keys(cam.i[ms]), _keys(cam.j[ms]), self.const_keys(cam.j[ms])]
+        keys = [state_keys(cam.i[ms]), state_keys(cam.j[ms]), self.const_keys(cam.j[ms])]
         blocks = self.state_blocks(rows, Jr_i, Jr_j)
-        factors, e = self._factors(keys, rows, blocks, self._scales_abc, weights=weigh)
+        factors, e = self._factors(keys, rows, blocks, self._scales_abc, weigh, shift)
         return factors, weigh(e)
-
-    def camera_weights(
-        self, ms: np.ndarray, R_i: np.ndarray, R_j: np.ndarray, c: np.ndarray
-    ) -> np.ndarray:
-        """Robust weights (n,) of measurements ``ms`` at (R_i, R_j, c): the loss of their
-        whitened residual norms."""
-        rows = self._camera_rows(ms, R_i, R_j, c)
-        _, _, e = whiten([], rows.residual, rows.cov)
-        return robust_weights(e, self.config.robust_loss, self.config.robust_threshold)
 
     def _camera_rows(self, ms: np.ndarray, R_i: np.ndarray, R_j: np.ndarray, c: np.ndarray) -> Rows:
         """Epsilon rows of measurements ``ms`` at (R_i, R_j, c), in the order of ``ms``."""
@@ -368,7 +363,7 @@ class Problem:
         """Priors on x_0 (attitude about the prior attitude, drift) and on the constants."""
         x_rows = attitude_drift_prior_rows(self.R_prior, R_0, x_0[DRIFT], self.sigmas)
         fx, _ = self._factors(
-            [_keys(np.array([0]))],
+            [state_keys(np.array([0]))],
             x_rows,
             self.state_blocks(x_rows, Jr_0[None])[:1],
             [self.scale_x],
@@ -381,7 +376,7 @@ class Problem:
 
     def const_keys(self, ks: np.ndarray) -> np.ndarray:
         """Constants keys of keyframes ``ks``."""
-        return np.array([const_key(int(j)) for j in self.block[ks]], dtype=np.int64)
+        return const_keys_of(self.block[ks])
 
     def const_link_factors(
         self, js: np.ndarray, c_j: np.ndarray, c_j1: np.ndarray
@@ -396,13 +391,6 @@ class Problem:
         q_s = cfg.noise.scale_factor_density
         sig[s] = np.sqrt(sig[s] ** 2 + q_s**2 * cfg.const_block_s)
         rows = constants_walk_rows(c_j, c_j1, sig)
-        keys = [
-            np.array([const_key(int(j)) for j in js]),
-            np.array([const_key(int(j) + 1) for j in js]),
-        ]
+        keys = [const_keys_of(js), const_keys_of(js + 1)]
         blocks = [rows.jacobians[CONSTANTS], rows.jacobians[CONSTANTS_B]]
         return self._factors(keys, rows, blocks, [sc, sc])[0]
-
-
-def _keys(ks: np.ndarray) -> np.ndarray:
-    return np.array([state_key(int(k)) for k in ks], dtype=np.int64)
