@@ -8,7 +8,10 @@ the steadier figure, and the ratios are taken on it (the wall-time ratio is in t
 Rows: fixed-lag over batch per keyframe on each log (target 1.5), and per scenario the
 fixed-lag time per keyframe on the longest log over the shortest (target 1.2), and in the
 longest log the last fifth over the first fifth after one lag (one run: free of the load
-changes between runs). ``quick``: 2 and 6 minutes; else 10, 20, 40 and 60 minutes.
+changes between runs). ``quick``: 2 and 6 minutes; else 10, 20, 40 and 60 minutes
+(``--minutes`` and ``--scenario`` choose others). ``--baseline PYTHON`` runs every case also
+with another interpreter (e.g. another checkout's venv), alternating which goes first, and
+adds its fixed-lag CPU time over this one's per log (the speed-up, measured side by side).
 """
 
 import argparse
@@ -65,21 +68,40 @@ print(json.dumps({
 """
 
 
-def _case(scenario: str, duration_s: float) -> dict:
+def _case(scenario: str, duration_s: float, python: str = sys.executable) -> dict:
     out = subprocess.run(
-        [sys.executable, "-c", _CASE, scenario, str(duration_s), str(SEED)],
+        [python, "-c", _CASE, scenario, str(duration_s), str(SEED)],
         capture_output=True, text=True, check=True, timeout=TIMEOUT_S,
     )  # fmt: skip
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def run(quick: bool = False) -> list[BenchRow]:
+def _cases(scenario: str, duration_s: float, baseline: str | None, first: bool) -> tuple:
+    """This interpreter's result and the baseline's (None without), the baseline run
+    first when ``first``."""
+    if baseline is None:
+        return _case(scenario, duration_s), None
+    if first:
+        b = _case(scenario, duration_s, baseline)
+        return _case(scenario, duration_s), b
+    r = _case(scenario, duration_s)
+    return r, _case(scenario, duration_s, baseline)
+
+
+def run(
+    quick: bool = False,
+    scenarios: tuple[str, ...] = SCENARIOS,
+    logs_s: tuple[float, ...] | None = None,
+    baseline: str | None = None,
+) -> list[BenchRow]:
     rows = []
-    logs = LOGS_S[quick]
-    for scenario in SCENARIOS:
+    logs = logs_s or LOGS_S[quick]
+    n_case = 0
+    for scenario in scenarios:
         per_kf = {}
         for duration in logs:
-            r = _case(scenario, duration)
+            r, r_b = _cases(scenario, duration, baseline, first=n_case % 2 == 0)
+            n_case += 1
             K = r["keyframes"]
             fl, b = 1e3 * r["fl_cpu_s"] / K, 1e3 * r["batch_cpu_s"] / K
             fl_w, b_w = 1e3 * r["fl_wall_s"] / K, 1e3 * r["batch_wall_s"] / K
@@ -91,6 +113,14 @@ def run(quick: bool = False) -> list[BenchRow]:
                                  "ratio", target=RATIO_MAX,
                                  note=f"CPU {fl:.3f} vs {b:.3f} ms per keyframe, {K} keyframes; "
                                       f"wall ratio {fl_w / b_w:.2f}"))  # fmt: skip
+            if r_b is not None:
+                fl_b, b_b = 1e3 * r_b["fl_cpu_s"] / K, 1e3 * r_b["batch_cpu_s"] / K
+                print(f"fixed_lag {scenario} {duration:.0f} s baseline: fixed-lag {fl_b:.3f}, "
+                      f"batch {b_b:.3f} ms CPU per keyframe (ratio {fl_b / b_b:.2f})")  # fmt: skip
+                rows.append(BenchRow("fixed_lag", f"baseline_over_this_{scenario}_{duration:.0f}s",
+                                     fl_b / fl, "ratio",
+                                     note=f"fixed-lag CPU per keyframe, baseline {fl_b:.3f} vs "
+                                          f"{fl:.3f} ms; baseline over its batch {fl_b / b_b:.2f}"))  # fmt: skip
         short, long = logs[0], logs[-1]
         (fl_s, _), (fl_l, r_l) = per_kf[short], per_kf[long]
         rows.append(BenchRow("fixed_lag", f"per_keyframe_{long:.0f}s_over_{short:.0f}s_{scenario}",
@@ -103,12 +133,21 @@ def run(quick: bool = False) -> list[BenchRow]:
                                   "keyframe after one lag"))  # fmt: skip
     for row in rows:
         status = "" if row.passed is None else (" ok" if row.passed else " MISSED")
-        print(f"fixed_lag {row.name:<44} {row.value:8.3f} {row.unit} (target <= {row.target:g})"
-              f"{status}  {row.note}")  # fmt: skip
+        target = "" if row.target is None else f" (target <= {row.target:g})"
+        print(f"fixed_lag {row.name:<44} {row.value:8.3f} {row.unit}{target}{status}  {row.note}")
     return rows
 
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="2 and 6 minute logs")
-    run(quick=parser.parse_args().quick)
+    parser.add_argument("--scenario", action="append", choices=SCENARIOS, help="repeatable")
+    parser.add_argument("--minutes", type=float, nargs="+", help="log lengths, minutes")
+    parser.add_argument("--baseline", help="another Python interpreter to run every case with")
+    args = parser.parse_args()
+    run(
+        quick=args.quick,
+        scenarios=tuple(args.scenario or SCENARIOS),
+        logs_s=tuple(60.0 * m for m in args.minutes) if args.minutes else None,
+        baseline=args.baseline,
+    )
