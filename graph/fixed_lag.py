@@ -46,7 +46,7 @@ import numpy as np
 from diacube import so3
 from diacube.graph.isam import IncrementalGraph, linear_isam2_params
 from diacube.graph.keys import const_key, state_key
-from diacube.graph.layout import ATT, STATE_DIM
+from diacube.graph.layout import ATT, DRIFT, STATE_DIM
 from diacube.graph.problem import Problem
 from diacube.graph.solution import Solution, SolutionCollector
 
@@ -155,6 +155,14 @@ class FixedLagGraph(IncrementalGraph):
         at = row_c[blocks]
         shift_c = np.where((at >= 0)[:, None], z_c[at] - self.theta_c[blocks], 0.0)
         return [shift_x(pb.camera.i[ms]), shift_x(pb.camera.j[ms]), shift_c]
+
+    def regressor_drift(self, ks: np.ndarray) -> np.ndarray:
+        """As :meth:`IncrementalGraph.regressor_drift`, from the window's estimates read once
+        per update (:meth:`current`, the same values) instead of key by key."""
+        _, _, row_x, z_x = self.current()
+        k = np.minimum(ks, max(self.newest, 0))
+        z = np.where((row_x[k] >= 0)[:, None], z_x[row_x[k]], self.theta_x[k])
+        return z[:, DRIFT] * self.sx[DRIFT]
 
     def estimates(self, full: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """As :meth:`IncrementalGraph.estimates`; the partial (wildfire) ones are read once
