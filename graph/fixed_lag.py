@@ -29,13 +29,16 @@ What is marginalised can no longer be relinearised, and the keys next to a margi
 keyframe keep their linearisation point from then on (:meth:`IncrementalGraph.freeze_blanket`).
 So before a group leaves, the window is relinearised with the full estimate until nothing
 moves (:data:`LEAVE_RELINEARIZE_THRESHOLD`, :meth:`FixedLagGraph.before_update`), and camera
-factors are weighed by the robust loss at the current estimate, not at their linearisation
-point (:meth:`FixedLagGraph.camera_weight_shift`): from a 10 deg initial-attitude prior the end
-was 1.4 batch sigma from batch, now within 0.15 but f_e 0.2-0.4 (docs/design.md §5).
+factors are weighed by the robust loss at the current estimate (to first order), not at
+their linearisation point (:meth:`FixedLagGraph.camera_weight_shift`): from a 10 deg
+initial-attitude prior the end was 1.4 batch sigma from batch, now within 0.3 but f_e
+0.46-0.73 with a drawn camera latency (the blanket frozen while the window's attitude still
+moves by degrees, docs/design.md §5).
 
 Estimates and covariances are read at most once per key between two updates, the estimates of
-the whole window at once (:meth:`FixedLagGraph.current`), those of an update's keyframes or
-of a leaving group together (:meth:`FixedLagGraph.read`).
+the whole window at once (:meth:`FixedLagGraph.current`, also the latency regressor's drifts,
+:meth:`FixedLagGraph.regressor_drift`), those of an update's keyframes or of a leaving group
+together (:meth:`FixedLagGraph.read`).
 """
 
 import dataclasses

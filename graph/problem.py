@@ -101,9 +101,16 @@ class Problem:
         return cumulative_angle(self.gyro_t_s, self.gyro_omega_b**2)
 
     @cached_property
+    def gyro_steps_s(self) -> tuple[float, float]:
+        """Median and smallest step of the primary gyro stamps, s (the latency regressor's
+        window, :func:`diacube.factors.time_offset.rate_instrument`, asks at every update)."""
+        dt = np.diff(self.gyro_t_s)
+        return float(np.median(dt)), float(np.min(dt))
+
+    @cached_property
     def gyro_sample_var(self) -> float:
         """Variance of one raw primary sample's white noise, ``ARW^2 / dt``, (rad/s)^2."""
-        return self.arw_primary**2 / float(np.median(np.diff(self.gyro_t_s)))
+        return self.arw_primary**2 / self.gyro_steps_s[0]
 
     @cached_property
     def secondary_angle(self) -> np.ndarray:
@@ -390,7 +397,7 @@ class Problem:
         for k, b in zip((cam.i[ms], cam.j[ms]), b_regressor, strict=True):
             w = rate_instrument(
                 t, self.gyro_omega_b, self.gyro_angle, self.gyro_angle_sq, t_kf[k] - tau,
-                LATENCY_RATE_HALF_WINDOW_S, self.gyro_sample_var,
+                LATENCY_RATE_HALF_WINDOW_S, self.gyro_sample_var, self.gyro_steps_s,
             )  # fmt: skip
             out.append(np.einsum("nij,nj->ni", M, w) - b)
         return tuple(out)

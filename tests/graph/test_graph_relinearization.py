@@ -22,9 +22,10 @@ AGREE_SIGMA = 0.2
 """Largest |incremental - batch| at the end, in batch sigmas (issue acceptance)."""
 FIXED_LAG_FE_AGREE_SIGMA = 0.5
 """Largest |fixed-lag - batch| of f_e at the end from the 10 deg prior, batch sigmas: the
-issue's 0.2 is not met there (measured 0.25 and 0.39 on seeds 0 and 1; f_e's batch sigma is
-about 1 % of its prior, and what left the window keeps its linearisation); 1.4 before the
-window was relinearised before keyframes leave."""
+issue's 0.2 is not met there (measured 0.25 and 0.41 on seeds 0 and 1; 0.46 and 0.73 with a
+drawn camera latency; f_e's batch sigma is about 1 % of its prior, and the blanket of what
+left the window stays frozen while the window's attitude still moves by degrees,
+docs/design.md §5); 1.4 before the window was relinearised before keyframes leave."""
 EARTH_AXIS_SIGMA_REL_TOL = 1e-3
 """Sigma about the Earth's spin axis vs the batch smoother's, relative (before: iSAM2 0.4 %
 below at 120 s with a 1 deg prior, 82 % below with the 10 deg prior)."""
