@@ -228,7 +228,7 @@ def run(quick: bool = False) -> list[BenchRow]:
     return rows
 
 
-SCENARIO_VARIANTS = {"default": {}, "klt_levels=1": {"klt_levels": 1}}
+SCENARIO_VARIANTS = {"default": {}, "residual_check_frames=1": {"residual_check_frames": 1}}
 """Configurations compared by :func:`scenario_table` (FrontendConfig overrides)."""
 SCENARIOS = ("survey", "stare", "vehicle", "degraded")
 SCENARIO_SEEDS = (0, 1, 2)

@@ -45,7 +45,7 @@ Attitude about the Earth's spin axis is observable only through the initial atti
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.stats import chi2 as chi2_dist
+from scipy.special import chdtr, chdtrc
 
 from diacube import so3
 from diacube.frames import earth_rate_n
@@ -228,10 +228,10 @@ def chi2_test(
     if dof == 0:
         return Chi2Test(0.0, 0, 1.0, 0.0, True, t_start_s, t_end_s)
     chi2 = float(np.sum(r * r))
-    p = float(chi2_dist.sf(chi2, dof))
+    p = float(chdtrc(dof, chi2))  # chi2(dof) survival function
     ratio = float(np.sqrt(chi2 / dof))
     too_large = p < config.alpha and ratio > config.noise_ratio_max
-    too_small = chi2_dist.cdf(chi2, dof) < config.alpha and ratio < config.noise_ratio_min
+    too_small = chdtr(dof, chi2) < config.alpha and ratio < config.noise_ratio_min
     passed = not (too_large or too_small)
     return Chi2Test(chi2, dof, p, ratio, passed, t_start_s, t_end_s)
 

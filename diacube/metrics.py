@@ -15,7 +15,7 @@ covariance is honest (:func:`average_nees_interval`).
 """
 
 import numpy as np
-from scipy import stats
+from scipy.special import gammaincinv
 
 from diacube import so3
 
@@ -79,7 +79,11 @@ def average_nees_interval(n_trials: int, dof: int, level: float = 0.95) -> tuple
     each: ``chi2.ppf([a, 1 - a], N dof) / N``."""
     a = (1.0 - level) / 2.0
     k = n_trials * dof
-    return float(stats.chi2.ppf(a, k) / n_trials), float(stats.chi2.ppf(1.0 - a, k) / n_trials)
+    # chi2.ppf(q, k) = 2 gammaincinv(k / 2, q) (scipy.special: scipy.stats costs ~1 s to import).
+    return (
+        float(2.0 * gammaincinv(0.5 * k, a) / n_trials),
+        float(2.0 * gammaincinv(0.5 * k, 1.0 - a) / n_trials),
+    )
 
 
 def mean_in_standard_errors(errors: np.ndarray) -> np.ndarray:

@@ -90,7 +90,9 @@ def registered_correlation(
     num = block_means(cv2.multiply(hp_ref, hp_warp))
     den = np.sqrt(np.maximum(ref_energy * block_means(cv2.multiply(hp_warp, hp_warp)), 0.0))
     ncc = np.where(den > 0, num / np.maximum(den, 1e-12), 0.0)
-    return float(np.median(ncc[ok]))
+    v = np.sort(ncc[ok])
+    m = len(v)
+    return float(0.5 * (v[(m - 1) // 2] + v[m // 2]))  # the median, without np.median's cost
 
 
 def residual_score(ncc: float, config: FrontendConfig) -> float:

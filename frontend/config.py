@@ -59,6 +59,10 @@ class FrontendConfig:
         ncc_zero: high-pass normalised cross-correlation of the registered images giving
             residual score 0 (unrelated images sit near 0).
         ncc_full: correlation giving residual score 1.
+        residual_check_frames: the residual component is measured on the first frame
+            against each reference, at least every this many frames, and on every frame whose
+            other components or fit statistics say it could be below full; in between it is
+            full (docs/frontend.md, "Residual on demand"). 1: measured on every frame.
         inliers_full: inlier count giving full inlier-count credit.
         sigma_floor_deg: covariance floor added per axis (unmodelled errors), deg.
         covariance_scale: multiplies the least-squares covariance (calibrated on
@@ -102,6 +106,7 @@ class FrontendConfig:
     texture_full_fraction: float = bounded(0.3, 0.0, 1.0, lo_open=True)
     ncc_zero: float = bounded(0.2, -1.0, 1.0)
     ncc_full: float = bounded(0.7, -1.0, 1.0)
+    residual_check_frames: int = bounded(10, 1, 100000)
     inliers_full: int = bounded(60, 1, 1000000)
     sigma_floor_deg: float = bounded(0.0003, 0.0, None)
     covariance_scale: float = bounded(1.0, 0.0, None, lo_open=True)

@@ -66,22 +66,35 @@ class PhotometricGrid:
         """Grey levels (N,) float32 of a (normalised) reference image on the grid."""
         return ref_image[self.rows, self.cols].astype(np.float32)
 
+    def _test_pixels(self, R_cref_ctest: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest test-image pixel (column, row) of every grid point mapped with
+        ``R_cref_ctest``, and whether it lies inside the test image (and in front)."""
+        cam = self.camera
+        if cam.distorted:
+            b = self.bearings @ R_cref_ctest  # rows: R^T b, the grid directions in the test camera
+            front = b[:, 2] > 1e-6
+            b[:, 2] = np.maximum(b[:, 2], 1e-6)  # behind the camera: excluded by ``front``
+            q = cam.project(b)
+            col, row = np.rint(q[:, 0]), np.rint(q[:, 1])
+        else:
+            # Without distortion, K R^T b in one product: (u z, v z, z).
+            h = self.bearings @ (R_cref_ctest @ cam.K.T)
+            z = h[:, 2]
+            front = z > 1e-6
+            z = np.maximum(z, 1e-6)  # behind the camera: excluded by ``front``
+            col, row = np.rint(h[:, 0] / z), np.rint(h[:, 1] / z)
+        half_w, half_h = 0.5 * (cam.width_px - 1), 0.5 * (cam.height_px - 1)
+        inside = front & (np.abs(col - half_w) <= half_w) & (np.abs(row - half_h) <= half_h)
+        return col, row, inside
+
     def match(self, ref_values: np.ndarray, img: np.ndarray, R_cref_ctest: np.ndarray):
         """The test image ``img`` (uint8) mapped affinely to the reference's grey levels on
         the region both see, with ``R_cref_ctest`` the (predicted) rotation (module
         docstring)."""
-        cam = self.camera
-        b = self.bearings @ R_cref_ctest  # rows: R^T b, the grid directions in the test camera
-        front = b[:, 2] > 1e-6
-        b[:, 2] = np.maximum(b[:, 2], 1e-6)  # behind the camera: excluded by ``front``
-        q = cam.project(b)
-        col, row = np.rint(q[:, 0]), np.rint(q[:, 1])
-        inside = (
-            front & (col >= 0) & (col <= cam.width_px - 1) & (row >= 0) & (row <= cam.height_px - 1)
-        )
+        col, row, inside = self._test_pixels(R_cref_ctest)
         if np.count_nonzero(inside) < MIN_COMMON_FRACTION * len(inside):
             return normalize_image(img)
-        test = img[row[inside].astype(np.intp), col[inside].astype(np.intp)]
-        m_test, s_test = cv2.meanStdDev(test)
+        flat = (row[inside] * img.shape[1] + col[inside]).astype(np.intp)
+        m_test, s_test = cv2.meanStdDev(np.take(img, flat))
         m_ref, s_ref = cv2.meanStdDev(ref_values[inside])
         return _affine(img, m_test.item(), s_test.item(), m_ref.item(), s_ref.item())

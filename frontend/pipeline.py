@@ -29,6 +29,7 @@ below the confidence gate), ``low_confidence``.
 """
 
 import contextlib
+import math
 import queue
 import threading
 import time
@@ -79,6 +80,13 @@ _OVERLAP_MARGIN_PX = 6.0
 """Residual blocks must map this far inside the test image (half-resolution px): the
 high-pass of the zero border of the registered image (5-tap pyramid kernels at half and
 quarter resolution) reaches about 6 px in."""
+RESIDUAL_NCC_MARGIN = 0.1
+"""The residual component is taken from the last check only when that check's correlation
+was at least this far above ``ncc_full`` (its score then had a margin at full)."""
+RESIDUAL_SIGMA_GROWTH = 1.5
+"""A fit residual 1-sigma beyond this multiple of the last check's triggers a check."""
+RESIDUAL_INLIER_DROP = 0.8
+"""Fewer inliers than this fraction of the last check's trigger a check."""
 
 
 @dataclass
@@ -90,6 +98,31 @@ class _Row:
     accepted: bool = False
     reason: str = ""
     comp: dict = field(default_factory=lambda: dict.fromkeys(COMPONENTS, 0.0))
+
+
+class _FrameRng:
+    """The RANSAC generator of one frame, ``np.random.default_rng(seed)``, created on the
+    first draw (seeding costs about 15 us, and most frames need no RANSAC: the predicted
+    rotation explains their tracks, :func:`.rotation.fit_rotation`)."""
+
+    def __init__(self, seed: tuple[int, int]):
+        self._seed = seed
+        self._rng: np.random.Generator | None = None
+
+    def integers(self, *args, **kwargs) -> np.ndarray:
+        if self._rng is None:
+            self._rng = np.random.default_rng(self._seed)
+        return self._rng.integers(*args, **kwargs)
+
+
+@dataclass(frozen=True)
+class _FitStats:
+    """What the residual check of :meth:`Frontend._residual_needed` compares between frames:
+    the frame index, the fit's residual 1-sigma (px) and its inlier count."""
+
+    index: int
+    sigma_px: float
+    n_inliers: int
 
 
 @dataclass(frozen=True, eq=False)
@@ -106,6 +139,11 @@ class _Frame:
     image: np.ndarray
     half: np.ndarray
     texture_fraction: float
+
+
+def _angle_rad(R: np.ndarray) -> float:
+    """Rotation angle ``|Log R|`` of one rotation matrix, rad."""
+    return math.hypot(*so3.log_one(R))
 
 
 def decode(data: bytes) -> np.ndarray | None:
@@ -137,6 +175,8 @@ class Frontend:
         self.reference: Reference | None = None
         self._last: tuple[float, np.ndarray] | None = None  # (t, R_cref_ctest) accepted
         self._omega_c = np.zeros(3)  # last angular rate in c, rad/s
+        # Last residual check: (reference index, correlation, fit statistics).
+        self._checked: tuple[int, float, _FitStats] | None = None
 
     # ----------------------------------------------------------------------------------
     def process(self, index: int, t_s: float, img: np.ndarray | None) -> _Row | None:
@@ -145,7 +185,7 @@ class Frontend:
         The RANSAC draws of frame ``index`` come from its own generator, seeded with
         ``(config.seed, index)``: a frame's result does not depend on how many frames were
         processed before it (the segments of :mod:`.segments` rely on it)."""
-        self.rng = np.random.default_rng((self.config.seed, index))
+        self.rng = _FrameRng((self.config.seed, index))
         if img is None:
             return _Row(t_ref=self._t_ref(t_s), reason="decode_error")
         if img.shape != (self.camera.height_px, self.camera.width_px):
@@ -160,7 +200,7 @@ class Frontend:
             first = index == 0
             self._set_reference(index, t_s, frame)
             return None if first else _Row(t_ref=t_s, reason="no_reference")
-        row = self._measure(t_s, frame)
+        row = self._measure(index, t_s, frame)
         self._update_reference(index, t_s, frame, row)
         every = self.config.segment_frames
         if every and index % every == 0 and self.reference.index != index:
@@ -201,7 +241,7 @@ class Frontend:
         cfg = self.config if levels is None else replace(self.config, klt_levels=levels)
         q = cam.project(ref.bearings @ R_pred)  # predicted positions in the test image
         inside = within_image(q, cam, cfg.klt_window_px / 2 + 1)
-        if np.linalg.norm(so3.log_one(R_pred)) < np.radians(cfg.register_angle_deg):
+        if _angle_rad(R_pred) < np.radians(cfg.register_angle_deg):
             # Small rotation from the reference: track on the raw test image from the
             # predicted positions (resampling it would bias KLT towards the prediction).
             pts_t, ok = track(ref.image, norm, ref.pts_px[inside], cfg, pts_init=q[inside])
@@ -227,7 +267,7 @@ class Frontend:
         )
         return fit, b_ref, b_test, n
 
-    def _measure(self, t_s: float, frame: _Frame) -> _Row:
+    def _measure(self, index: int, t_s: float, frame: _Frame) -> _Row:
         cfg, ref, image = self.config, self.reference, frame.image
         row = _Row(t_ref=ref.t_s)
         texture = conf.texture_score(min(frame.texture_fraction, ref.texture_fraction), cfg)
@@ -246,7 +286,7 @@ class Frontend:
             # Lost track (a poor prediction after an outage): retry with a deeper pyramid.
             fit, b_ref, b_test, n = self._track_and_fit(norm, R_pred, cfg.klt_recovery_levels)
         if fit is not None:
-            off = np.linalg.norm(so3.log_one(R_pred.T @ fit.R_cref_ctest))
+            off = _angle_rad(R_pred.T @ fit.R_cref_ctest)
             if off > np.radians(cfg.refine_angle_deg):
                 fit2, b2r, b2t, n2 = self._track_and_fit(norm, fit.R_cref_ctest)
                 if fit2 is not None:
@@ -265,13 +305,12 @@ class Frontend:
             row.comp["parallax_px"] = parallax_px
             return row
         n_inl = int(inliers.sum())
-        warped_half = self.warp_half.warp(frame.half, R)
-        inside = self.warp_half.inside(self._block_bearings, R, _OVERLAP_MARGIN_PX)
-        ncc = conf.registered_correlation(
-            ref.highpass_half, conf.highpass(warped_half), inside, ref.highpass_energy
-        )
-        residual = conf.residual_score(ncc, cfg)
         inl_score = conf.inlier_score(n_inl, n, cfg)
+        stats = _FitStats(index, fit.sigma_px, n_inl)
+        if self._residual_needed(stats, texture, inl_score, two_view):
+            residual = self._residual(frame, R, stats)
+        else:
+            residual = 1.0
         c = conf.combine(texture, residual, inl_score)
         row.theta = theta
         if not two_view:
@@ -297,15 +336,55 @@ class Frontend:
             row.accepted = True
         return row
 
+    def _residual(self, frame: _Frame, R: np.ndarray, stats: "_FitStats") -> float:
+        """The residual component: the registered correlation of the half-resolution images
+        (:mod:`.confidence`), remembered with ``stats`` as the reference's last check."""
+        ref = self.reference
+        warped_half = self.warp_half.warp(frame.half, R)
+        inside = self.warp_half.inside(self._block_bearings, R, _OVERLAP_MARGIN_PX)
+        ncc = conf.registered_correlation(
+            ref.highpass_half, conf.highpass(warped_half), inside, ref.highpass_energy
+        )
+        self._checked = (ref.index, ncc, stats)
+        return conf.residual_score(ncc, self.config)
+
+    def _residual_needed(
+        self, stats: "_FitStats", texture: float, inl_score: float, two_view: bool
+    ) -> bool:
+        """Whether the residual component must be measured on this frame, or can be taken
+        as full (1) from the reference's last check (docs/frontend.md, "Residual on demand").
+
+        It is measured on the first measurement against each reference, at least every
+        ``residual_check_frames`` frames, and whenever anything suggests it could be below
+        full: the last check's correlation within ``RESIDUAL_NCC_MARGIN`` of ``ncc_full``,
+        a texture or inlier component below full, the two-view model, or fit statistics
+        that moved since the last check (residual 1-sigma beyond ``RESIDUAL_SIGMA_GROWTH``
+        times, inliers below ``RESIDUAL_INLIER_DROP`` times the last check's).
+        """
+        every = self.config.residual_check_frames
+        if every <= 1 or self._checked is None:
+            return True
+        ref_index, ncc, last = self._checked
+        return (
+            ref_index != self.reference.index
+            or stats.index - last.index >= every
+            or ncc < self.config.ncc_full + RESIDUAL_NCC_MARGIN
+            or texture < 1.0
+            or inl_score < 1.0
+            or two_view
+            or stats.sigma_px > RESIDUAL_SIGMA_GROWTH * last.sigma_px
+            or stats.n_inliers < RESIDUAL_INLIER_DROP * last.n_inliers
+        )
+
     def _registration_pull_cov(self, R_used: np.ndarray, R: np.ndarray) -> np.ndarray:
         """Covariance (rad^2) of the pull of registered tracks towards the rotation they were
         registered with: ``(registration_pull |Log(R_used^T R)|)^2 I`` when the tracks ran on
         the registered image, else 0. The pull moves all tracks together, so it is a rotation
         error that the residuals do not show (docs/frontend.md, "Registration pull")."""
         cfg = self.config
-        if np.linalg.norm(so3.log_one(R_used)) < np.radians(cfg.register_angle_deg):
+        if _angle_rad(R_used) < np.radians(cfg.register_angle_deg):
             return np.zeros((3, 3))
-        off = float(np.linalg.norm(so3.log_one(R_used.T @ R)))
+        off = _angle_rad(R_used.T @ R)
         return (cfg.registration_pull * off) ** 2 * np.eye(3)
 
     def _select_model(self, fit: RotationFit, b_ref: np.ndarray, b_test: np.ndarray):
@@ -381,7 +460,7 @@ class Frontend:
             if t_s > t_last:
                 self._omega_c = so3.log_one(R_last.T @ R) / (t_s - t_last)
             self._last = (t_s, R)
-            angle = float(np.linalg.norm(row.theta))
+            angle = math.hypot(*row.theta)
             n_tracked = int(row.comp["n_tracked"])
             if not keep_after_accepted(
                 angle, n_tracked, self.reference, t_s, self.camera, self.config

@@ -136,16 +136,25 @@ def _focal_residuals(
 
     ``e = f (pi(R^T [kappa x_ref, 1]) / kappa - x_test)`` with nominal normalised
     coordinates ``x`` (pi is scale-free, so the bearing needs no normalisation);
+    ``de/dd = (f / kappa) dpi/dv [v]_x`` (:func:`_interaction`) and
     ``de/dkappa = f (dpi/dv R^T [x_ref, 0] / kappa - pi(v) / kappa^2)``.
     """
     a = x_ref @ R[:2]  # rows R^T [x_ref, 0]
     v = kappa * a + R[2]
-    pv = v[:, :2] / v[:, 2:3]
+    z = v[:, 2:3]
+    pv = v[:, :2] / z
     e = focal_px * (pv / kappa - x_test)
+    u, w = pv[:, 0], pv[:, 1]
+    s = focal_px / kappa
     J = np.empty((len(v), 2, 4))
-    J[:, :, :3] = (focal_px / kappa) * _interaction(pv[:, 0], pv[:, 1])
-    dpi_a = (a[:, :2] - pv * a[:, 2:3]) / v[:, 2:3]
-    J[:, :, 3] = focal_px * (dpi_a / kappa - pv / kappa**2)
+    uw = s * (u * w)
+    J[:, 0, 0] = uw
+    J[:, 1, 1] = -uw
+    J[:, 0, 1] = -s * (1.0 + u * u)
+    J[:, 0, 2] = s * w
+    J[:, 1, 0] = s * (1.0 + w * w)
+    J[:, 1, 2] = -s * u
+    J[:, :, 3] = focal_px * ((a[:, :2] - pv * a[:, 2:3]) / z / kappa - pv / kappa**2)
     return e, J
 
 
@@ -187,38 +196,38 @@ def refine_rotation_focal(
     x_ref = b_ref[:, :2] / b_ref[:, 2:3]
     x_test = b_test[:, :2] / b_test[:, 2:3]
     kappa = 1.0
-    w_prior = sigma_px / focal_error_sigma  # prior residual in pixel units
-
-    def cost(e: np.ndarray, k: float) -> float:
-        return float(np.sum(e**2)) + (w_prior * (k - 1.0)) ** 2
+    w2_prior = (sigma_px / focal_error_sigma) ** 2  # prior weight in pixel units
 
     e, J = _focal_residuals(R, kappa, x_ref, x_test, focal_px)
+    e_flat = e.ravel()
+    cost_now = float(e_flat @ e_flat)
     for _ in range(iterations):
         J2 = J.reshape(-1, 4)
         H = J2.T @ J2
-        g = J2.T @ e.ravel()
-        H[3, 3] += w_prior**2
-        g[3] += w_prior**2 * (kappa - 1.0)
+        g = J2.T @ e_flat
+        H[3, 3] += w2_prior
+        g[3] += w2_prior * (kappa - 1.0)
         step = -np.linalg.solve(H, g)
-        cost_now = cost(e, kappa)
         for _halving in range(4):  # backtracking: never accept a cost increase
             R_new, k_new = R @ so3.exp_one(step[:3]), kappa + step[3]
             e_new, J_new = _focal_residuals(R_new, k_new, x_ref, x_test, focal_px)
-            if cost(e_new, k_new) <= cost_now:
-                R, kappa, e, J = R_new, k_new, e_new, J_new
+            e_new_flat = e_new.ravel()
+            cost_new = float(e_new_flat @ e_new_flat) + w2_prior * (k_new - 1.0) ** 2
+            if cost_new <= cost_now:
+                R, kappa, e, J, e_flat, cost_now = R_new, k_new, e_new, J_new, e_new_flat, cost_new
                 break
             step = 0.5 * step
-        if np.linalg.norm(step) < 1e-12:
+        if float(step @ step) < 1e-24:
             break
-    sigma2 = float(np.sum(e**2)) / max(2 * len(e) - 4, 1)
+    sigma2 = float(e_flat @ e_flat) / max(2 * len(e) - 4, 1)
     J2 = J.reshape(-1, 4)
     H = J2.T @ J2
     H[3, 3] += sigma2 / focal_error_sigma**2
     cov_x = sigma2 * np.linalg.inv(H)
     theta = so3.log_one(R)
     scale = np.array([1.0 / kappa, 1.0 / kappa, 1.0])
-    G = np.zeros((3, 4))
-    G[:, :3] = np.diag(scale) @ so3.right_jacobian_inv_one(theta)
+    G = np.empty((3, 4))
+    G[:, :3] = scale[:, None] * so3.right_jacobian_inv_one(theta)
     G[:, 3] = -theta * np.array([1.0, 1.0, 0.0]) / kappa**2
     return FocalFit(R, scale * theta, G @ cov_x @ G.T, float(kappa), e, float(np.sqrt(sigma2)))
 
