@@ -242,11 +242,13 @@ def _scenario_run(log, config: FrontendConfig) -> dict:
     timing = FrontendTiming()
     rot = run_frontend(log.camera, config, progress=False, timing=timing)
     truth = log.truth
+    tau_c_ms = truth.errors.camera_time_offset_ms
     expected = evaluation.expected_theta_meas(
         rot,
         rotation_interpolator(truth.t_s, truth.R_nb),
         log.sensors.R_bc,
         truth.errors.focal_error_ppm * PPM,
+        camera_latency_s=1e-3 * tau_c_ms if np.isfinite(tau_c_ms) else 0.0,
     )
     acc = rot.accepted
     err = evaluation.rotation_errors(rot, expected)[acc]

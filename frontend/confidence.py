@@ -44,7 +44,7 @@ def exploitable_fraction(img_half: np.ndarray, gradient_dn: float) -> float:
 
 
 def texture_score(fraction: float, config: FrontendConfig) -> float:
-    return float(np.clip(fraction / config.texture_full_fraction, 0.0, 1.0))
+    return min(max(float(fraction) / config.texture_full_fraction, 0.0), 1.0)
 
 
 def highpass(img_half: np.ndarray) -> np.ndarray:
@@ -96,7 +96,7 @@ def registered_correlation(
 
 
 def residual_score(ncc: float, config: FrontendConfig) -> float:
-    return float(np.clip((ncc - config.ncc_zero) / (config.ncc_full - config.ncc_zero), 0, 1))
+    return min(max((float(ncc) - config.ncc_zero) / (config.ncc_full - config.ncc_zero), 0.0), 1.0)
 
 
 def inlier_score(n_inliers: int, n_tracked: int, config: FrontendConfig) -> float:
