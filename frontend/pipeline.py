@@ -142,8 +142,10 @@ class _Frame:
 
 
 def _angle_rad(R: np.ndarray) -> float:
-    """Rotation angle ``|Log R|`` of one rotation matrix, rad."""
-    return math.hypot(*so3.log_one(R))
+    """Rotation angle ``|Log R|`` of one rotation matrix, rad (``np.linalg.norm``'s
+    arithmetic, without its overhead)."""
+    phi = so3.log_one(R)
+    return math.sqrt(float(phi @ phi))
 
 
 def decode(data: bytes) -> np.ndarray | None:
@@ -460,7 +462,7 @@ class Frontend:
             if t_s > t_last:
                 self._omega_c = so3.log_one(R_last.T @ R) / (t_s - t_last)
             self._last = (t_s, R)
-            angle = math.hypot(*row.theta)
+            angle = math.sqrt(float(row.theta @ row.theta))
             n_tracked = int(row.comp["n_tracked"])
             if not keep_after_accepted(
                 angle, n_tracked, self.reference, t_s, self.camera, self.config

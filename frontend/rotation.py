@@ -196,11 +196,12 @@ def refine_rotation_focal(
     x_ref = b_ref[:, :2] / b_ref[:, 2:3]
     x_test = b_test[:, :2] / b_test[:, 2:3]
     kappa = 1.0
-    w2_prior = (sigma_px / focal_error_sigma) ** 2  # prior weight in pixel units
+    w_prior = sigma_px / focal_error_sigma  # prior residual in pixel units
+    w2_prior = w_prior**2
 
     e, J = _focal_residuals(R, kappa, x_ref, x_test, focal_px)
     e_flat = e.ravel()
-    cost_now = float(e_flat @ e_flat)
+    cost_now = float(np.sum(e**2))
     for _ in range(iterations):
         J2 = J.reshape(-1, 4)
         H = J2.T @ J2
@@ -211,15 +212,21 @@ def refine_rotation_focal(
         for _halving in range(4):  # backtracking: never accept a cost increase
             R_new, k_new = R @ so3.exp_one(step[:3]), kappa + step[3]
             e_new, J_new = _focal_residuals(R_new, k_new, x_ref, x_test, focal_px)
-            e_new_flat = e_new.ravel()
-            cost_new = float(e_new_flat @ e_new_flat) + w2_prior * (k_new - 1.0) ** 2
+            cost_new = float(np.sum(e_new**2)) + (w_prior * (k_new - 1.0)) ** 2
             if cost_new <= cost_now:
-                R, kappa, e, J, e_flat, cost_now = R_new, k_new, e_new, J_new, e_new_flat, cost_new
+                R, kappa, e, J, e_flat, cost_now = (
+                    R_new,
+                    k_new,
+                    e_new,
+                    J_new,
+                    e_new.ravel(),
+                    cost_new,
+                )
                 break
             step = 0.5 * step
-        if float(step @ step) < 1e-24:
+        if np.linalg.norm(step) < 1e-12:
             break
-    sigma2 = float(e_flat @ e_flat) / max(2 * len(e) - 4, 1)
+    sigma2 = float(np.sum(e**2)) / max(2 * len(e) - 4, 1)
     J2 = J.reshape(-1, 4)
     H = J2.T @ J2
     H[3, 3] += sigma2 / focal_error_sigma**2
