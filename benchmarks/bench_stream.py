@@ -10,7 +10,11 @@ and parallel rendering, measured side by side (fixed-lag against batch per keyfr
   hour is fitted by least squares; the 4-hour and 30-minute figures are extrapolated from it
   when the logs timed are shorter (the row's note says so);
 - pipeline: the same ``smooth`` run's wall time over the time to only read and decode the
-  log's frames in one process (``open_log`` + ``cv2.imdecode``), run just before it;
+  log's frames in one process (``open_log`` + ``cv2.imdecode``), run just before it. This
+  read+decode floor (``_READ_DECODE``) is one process and one thread: ``open_log`` of the
+  whole log (every stream: gyros, truth, the camera index), then every frame read from the
+  file in time order and decoded to grey with ``cv2.imdecode`` (``frontend.pipeline.decode``,
+  the frontend's own decode); nothing else;
 - render: camera frames per second with 1 and 2 render processes on the same frames, and
   one hour with images extrapolated (the gyro/truth simulation of an hour is timed too);
 - pipeline vs floor (:func:`pipeline_rows`): on one simulated ``survey`` log with images,
