@@ -228,7 +228,7 @@ def run(quick: bool = False) -> list[BenchRow]:
     return rows
 
 
-SCENARIO_VARIANTS = {"default": {}, "klt_levels=1": {"klt_levels": 1}}
+SCENARIO_VARIANTS = {"default": {}, "residual_check_frames=1": {"residual_check_frames": 1}}
 """Configurations compared by :func:`scenario_table` (FrontendConfig overrides)."""
 SCENARIOS = ("survey", "stare", "vehicle", "degraded")
 SCENARIO_SEEDS = (0, 1, 2)
@@ -242,11 +242,13 @@ def _scenario_run(log, config: FrontendConfig) -> dict:
     timing = FrontendTiming()
     rot = run_frontend(log.camera, config, progress=False, timing=timing)
     truth = log.truth
+    tau_c_ms = truth.errors.camera_time_offset_ms
     expected = evaluation.expected_theta_meas(
         rot,
         rotation_interpolator(truth.t_s, truth.R_nb),
         log.sensors.R_bc,
         truth.errors.focal_error_ppm * PPM,
+        camera_latency_s=1e-3 * tau_c_ms if np.isfinite(tau_c_ms) else 0.0,
     )
     acc = rot.accepted
     err = evaluation.rotation_errors(rot, expected)[acc]
