@@ -44,7 +44,7 @@ def exploitable_fraction(img_half: np.ndarray, gradient_dn: float) -> float:
 
 
 def texture_score(fraction: float, config: FrontendConfig) -> float:
-    return float(np.clip(fraction / config.texture_full_fraction, 0.0, 1.0))
+    return min(max(float(fraction) / config.texture_full_fraction, 0.0), 1.0)
 
 
 def highpass(img_half: np.ndarray) -> np.ndarray:
@@ -90,11 +90,13 @@ def registered_correlation(
     num = block_means(cv2.multiply(hp_ref, hp_warp))
     den = np.sqrt(np.maximum(ref_energy * block_means(cv2.multiply(hp_warp, hp_warp)), 0.0))
     ncc = np.where(den > 0, num / np.maximum(den, 1e-12), 0.0)
-    return float(np.median(ncc[ok]))
+    v = np.sort(ncc[ok])
+    m = len(v)
+    return float(0.5 * (v[(m - 1) // 2] + v[m // 2]))  # the median, without np.median's cost
 
 
 def residual_score(ncc: float, config: FrontendConfig) -> float:
-    return float(np.clip((ncc - config.ncc_zero) / (config.ncc_full - config.ncc_zero), 0, 1))
+    return min(max((float(ncc) - config.ncc_zero) / (config.ncc_full - config.ncc_zero), 0.0), 1.0)
 
 
 def inlier_score(n_inliers: int, n_tracked: int, config: FrontendConfig) -> float:

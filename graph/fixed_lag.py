@@ -29,13 +29,16 @@ What is marginalised can no longer be relinearised, and the keys next to a margi
 keyframe keep their linearisation point from then on (:meth:`IncrementalGraph.freeze_blanket`).
 So before a group leaves, the window is relinearised with the full estimate until nothing
 moves (:data:`LEAVE_RELINEARIZE_THRESHOLD`, :meth:`FixedLagGraph.before_update`), and camera
-factors are weighed by the robust loss at the current estimate, not at their linearisation
-point (:meth:`FixedLagGraph.camera_weights`): from a 10 deg initial-attitude prior the end
-was 1.4 batch sigma from batch, now within 0.15 but f_e 0.2-0.4 (docs/design.md §5).
+factors are weighed by the robust loss at the current estimate (to first order), not at
+their linearisation point (:meth:`FixedLagGraph.camera_weight_shift`): from a 10 deg
+initial-attitude prior the end was 1.4 batch sigma from batch, now within 0.3 but f_e
+0.46-0.73 with a drawn camera latency (the blanket frozen while the window's attitude still
+moves by degrees, docs/design.md §5).
 
 Estimates and covariances are read at most once per key between two updates, the estimates of
-the whole window at once (:meth:`FixedLagGraph.current`), those of an update's keyframes or
-of a leaving group together (:meth:`FixedLagGraph.read`).
+the whole window at once (:meth:`FixedLagGraph.current`, also the latency regressor's drifts,
+:meth:`FixedLagGraph.regressor_drift`), those of an update's keyframes or of a leaving group
+together (:meth:`FixedLagGraph.read`).
 """
 
 import dataclasses
@@ -46,7 +49,7 @@ import numpy as np
 from diacube import so3
 from diacube.graph.isam import IncrementalGraph, linear_isam2_params
 from diacube.graph.keys import const_key, state_key
-from diacube.graph.layout import ATT, STATE_DIM
+from diacube.graph.layout import ATT, DRIFT, STATE_DIM
 from diacube.graph.problem import Problem
 from diacube.graph.solution import Solution, SolutionCollector
 
@@ -136,23 +139,33 @@ class FixedLagGraph(IncrementalGraph):
         self.smoother.update(g, values, stamps, remove)
         return list(self.smoother.getISAM2Result().getNewFactorsIndices())
 
-    def camera_weights(self, ms: np.ndarray) -> np.ndarray:
+    def camera_weight_shift(self, ms: np.ndarray) -> list[np.ndarray]:
         """Robust weights at the current estimate (keyframes not in the graph yet: at their
-        linearisation point). Weighed at the linearisation point instead, as iSAM2 does, the
-        weights of the factors that are marginalised stay there for good, and the keys of
-        marginalised keyframes keep their linearisation point, frozen: from a 10 deg
-        initial-attitude prior, valid measurements became outliers (120 s survey: 212 of
-        1200 down-weighted, to 0.005, against 39 by batch, and 0.8 sigma from batch at the end)."""
+        linearisation point), to first order from the factors' own rows
+        (:meth:`diacube.graph.problem.Problem.camera_factors`). Weighed at the linearisation
+        point instead, as iSAM2 does, the weights of the factors that are marginalised stay
+        there for good, and the keys of marginalised keyframes keep their linearisation
+        point, frozen: from a 10 deg initial-attitude prior, valid measurements became
+        outliers (120 s survey: 212 of 1200 down-weighted, to 0.005, against 39 by batch,
+        and 0.8 sigma from batch at the end)."""
         pb = self.problem
         row_c, z_c, row_x, z_x = self.current()
 
-        def now(k):
-            z = np.where((row_x[k] >= 0)[:, None], z_x[row_x[k]], self.theta_x[k]) * self.sx
-            return self.R_nom[k] @ so3.exp(z[:, ATT])
+        def shift_x(k):
+            return np.where((row_x[k] >= 0)[:, None], z_x[row_x[k]] - self.theta_x[k], 0.0)
 
         blocks = pb.block[pb.camera.j[ms]]
-        z = np.where((row_c[blocks] >= 0)[:, None], z_c[row_c[blocks]], self.theta_c[blocks])
-        return pb.camera_weights(ms, now(pb.camera.i[ms]), now(pb.camera.j[ms]), z * self.sc)
+        at = row_c[blocks]
+        shift_c = np.where((at >= 0)[:, None], z_c[at] - self.theta_c[blocks], 0.0)
+        return [shift_x(pb.camera.i[ms]), shift_x(pb.camera.j[ms]), shift_c]
+
+    def regressor_drift(self, ks: np.ndarray) -> np.ndarray:
+        """As :meth:`IncrementalGraph.regressor_drift`, from the window's estimates read once
+        per update (:meth:`current`, the same values) instead of key by key."""
+        _, _, row_x, z_x = self.current()
+        k = np.minimum(ks, max(self.newest, 0))
+        z = np.where((row_x[k] >= 0)[:, None], z_x[row_x[k]], self.theta_x[k])
+        return z[:, DRIFT] * self.sx[DRIFT]
 
     def estimates(self, full: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """As :meth:`IncrementalGraph.estimates`; the partial (wildfire) ones are read once
