@@ -6,13 +6,14 @@ hour of log), the frontend cache is removed, and ``diacube smooth -e batch`` (fr
 included) runs as a subprocess whose peak RSS is the kernel's high-water mark
 (``ru_maxrss``: the largest of the process and the frontend workers it waited for), not a
 sampled value. The slope in MiB per hour is fitted by least squares over the lengths run;
-the 30-minute and 4-hour figures are read from the fit when those lengths were not run
-(the note says so). ``--in-memory`` also runs the in-memory batch (one graph for the whole
-log: ``[smoother] batch_segment_s`` above the log length) and ``--baseline DIACUBE`` a
-second installation's ``diacube`` on the same logs, interleaved run by run, so all see the
-same machine load; each run prints its wall and CPU time (process and waited-for children).
-``--solver-cpu S`` times the solve alone, segment-wise against in-memory, on a truth-fed
-survey log of S seconds, interleaved, with the largest difference of their solutions.
+the 30-minute and 4-hour figures are the runs' own where logs of those lengths were run,
+else read from the fit (the note says which). ``--in-memory`` also runs the in-memory
+batch (one graph for the whole log: ``[smoother] batch_segment_s`` above the log length)
+and ``--baseline DIACUBE`` a second installation's ``diacube`` on the same logs, interleaved
+run by run, so all see the same machine load; each run prints its wall and CPU time
+(process and waited-for children). ``--solver-cpu S`` times the solve alone, segment-wise
+against in-memory, on a truth-fed survey log of S seconds, interleaved, with the largest
+difference of their solutions.
 
 As a script: ``python -m diacube.benchmarks.bench_memory [--quick] [--log L ...]
 [--in-memory] [--baseline PATH/TO/diacube] [--solver-cpu S]`` (``--log`` reuses existing
@@ -102,13 +103,25 @@ def _smooth(command: list[str], log: Path, folder: Path) -> tuple[float, float, 
     return peak_rss_cpu(cmd)
 
 
+def _peak_at(
+    length_s: float, lengths_s: list[float], peaks_mib: list[float], intercept: float, slope: float
+) -> tuple[float, str]:
+    """Peak RSS at ``length_s``: the run's own where a log of that length (within a minute)
+    was run, else the linear fit's; with which one it is."""
+    for duration, peak in zip(lengths_s, peaks_mib, strict=True):
+        if abs(duration - length_s) <= 60.0:
+            return peak, "measured"
+    return intercept + slope * length_s / HOUR_S, "from the fit"
+
+
 def _fit_rows(label: str, lengths_s: list[float], peaks_mib: list[float]) -> list[BenchRow]:
     slope, intercept = np.polyfit(np.array(lengths_s) / HOUR_S, peaks_mib, 1)
-    at_4h, at_30m = intercept + 4.0 * slope, intercept + 0.5 * slope
+    at_30m, how_30m = _peak_at(0.5 * HOUR_S, lengths_s, peaks_mib, intercept, slope)
+    at_4h, how_4h = _peak_at(4.0 * HOUR_S, lengths_s, peaks_mib, intercept, slope)
     runs = ", ".join(f"{d:.0f} s {p:.0f} MiB" for d, p in zip(lengths_s, peaks_mib, strict=True))
     note = (
         f"{label}: {runs}; fit {intercept:.0f} MiB + {slope:.0f} MiB/h; 30 min {at_30m:.0f} "
-        f"MiB, 4 h {at_4h:.0f} MiB (from the fit)"
+        f"MiB ({how_30m}), 4 h {at_4h:.0f} MiB ({how_4h})"
     )
     return [
         BenchRow("memory", f"smooth_batch_rss_slope_{label}", slope, "MiB/h", "memory", note=note),

@@ -47,3 +47,10 @@ def test_fit_reads_slope_and_ratio():
     assert rows["smooth_batch_rss_slope_x"].value == pytest.approx(200.0)
     assert rows["smooth_batch_rss_4h_x"].value == pytest.approx(200.0 + 4 * 200.0)
     assert rows["smooth_batch_rss_4h_over_30min_x"].value == pytest.approx(1000.0 / 300.0)
+
+
+def test_fit_takes_the_measured_peak_where_that_length_was_run():
+    rows = {r.name: r for r in _fit_rows("x", [1800.0, 3600.0, 14400.0], [300.0, 500.0, 900.0])}
+    assert rows["smooth_batch_rss_4h_x"].value == pytest.approx(900.0)
+    assert rows["smooth_batch_rss_4h_over_30min_x"].value == pytest.approx(3.0)
+    assert "4 h 900 MiB (measured)" in rows["smooth_batch_rss_4h_x"].note
