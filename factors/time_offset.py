@@ -119,23 +119,29 @@ def cumulative_angle(t_s: np.ndarray, omega: np.ndarray) -> np.ndarray:
     return np.concatenate([np.zeros((1, omega.shape[1])), np.cumsum(omega[:-1] * dt[:, None], 0)])
 
 
+def stamp_steps(t_s: np.ndarray) -> tuple[float, float]:
+    """Median and smallest step of the stamps ``t_s``, s (the windows of
+    :func:`mean_rate_at` and :func:`rate_instrument`; an O(N log N) pass, done once per
+    stream by the caller)."""
+    dt = np.diff(t_s)
+    return float(np.median(dt)), float(np.min(dt))
+
+
 def mean_rate_at(
     t_s: np.ndarray,
     theta_cum: np.ndarray,
     t_query_s: np.ndarray,
     half_window_s: float,
-    min_step_s: float | None = None,
+    min_step_s: float,
 ) -> np.ndarray:
     """Mean raw rate (n, 3) over ``[t - h, t + h]`` clipped to the span of the stamps:
     ``(theta(b) - theta(a)) / (b - a)`` from the cumulative raw angle ``theta_cum`` (N, 3) at
     ``t_s`` (the window is shortened at the ends of the log, not padded with zeros), the span
-    at least the smallest stamp step ``min_step_s`` (taken from ``t_s`` when not given: an
-    O(N) pass, which a caller asking per update passes in instead)."""
+    at least the smallest stamp step ``min_step_s`` (:func:`stamp_steps`)."""
     t_query_s = np.asarray(t_query_s, dtype=float)
     a = np.clip(t_query_s - half_window_s, t_s[0], t_s[-1])
     b = np.clip(t_query_s + half_window_s, t_s[0], t_s[-1])
-    step = np.min(np.diff(t_s)) if min_step_s is None else min_step_s
-    span = np.maximum(b - a, step)
+    span = np.maximum(b - a, min_step_s)
     return (angle_at(t_s, theta_cum, b) - angle_at(t_s, theta_cum, a)) / span[:, None]
 
 
@@ -147,7 +153,7 @@ def rate_instrument(
     t_query_s: np.ndarray,
     half_window_s: float,
     noise_var: float,
-    steps_s: tuple[float, float] | None = None,
+    steps_s: tuple[float, float],
 ) -> np.ndarray:
     """The rate at ``t_query_s`` predicted from the raw samples around it (n, 3), per axis
     ``w_bar + k (w_t - w_bar)``: ``w_bar`` the window mean (:func:`mean_rate_at`), ``w_t``
@@ -161,14 +167,9 @@ def rate_instrument(
         omega: raw rates (N, 3) at ``t_s``; ``theta_cum``, ``theta_sq_cum``: cumulative
             :func:`cumulative_angle` of ``omega`` and of ``omega**2``.
         noise_var: variance of one raw sample's white noise, (rad/s)^2 (``ARW^2 / dt``).
-        steps_s: the median and the smallest step of ``t_s``, s, when the caller has them
-            (else computed here, O(N log N) per call).
+        steps_s: the median and the smallest step of ``t_s``, s (:func:`stamp_steps`).
     """
-    median_step, min_step = (
-        (float(np.median(np.diff(t_s))), float(np.min(np.diff(t_s))))
-        if steps_s is None
-        else steps_s
-    )
+    median_step, min_step = steps_s
     mean = mean_rate_at(t_s, theta_cum, t_query_s, half_window_s, min_step)
     var = mean_rate_at(t_s, theta_sq_cum, t_query_s, half_window_s, min_step) - mean**2
     n = 2.0 * half_window_s / median_step

@@ -51,6 +51,7 @@ from diacube.factors.time_offset import (
     rate_at,
     rate_instrument,
     shifted_epsilon_rows,
+    stamp_steps,
 )
 from diacube.graph.config import SmootherConfig
 from diacube.graph.keys import const_key, const_keys_of, state_keys
@@ -104,8 +105,7 @@ class Problem:
     def gyro_steps_s(self) -> tuple[float, float]:
         """Median and smallest step of the primary gyro stamps, s (the latency regressor's
         window, :func:`diacube.factors.time_offset.rate_instrument`, asks at every update)."""
-        dt = np.diff(self.gyro_t_s)
-        return float(np.median(dt)), float(np.min(dt))
+        return stamp_steps(self.gyro_t_s)
 
     @cached_property
     def gyro_sample_var(self) -> float:

@@ -11,6 +11,7 @@ from diacube.factors.time_offset import (
     mean_rate_at,
     rate_at,
     rate_instrument,
+    stamp_steps,
 )
 
 DT_S = 0.005
@@ -19,6 +20,7 @@ SIGMA_RADPS = 1e-3
 """White noise of one raw sample."""
 T_S = np.arange(0.0, 4.0, DT_S)
 QUERY_S = np.arange(0.5, 3.5, 0.05)
+MIN_STEP_S = stamp_steps(T_S)[1]
 MEAN_TOL_RADPS = 1e-12
 """Window mean of a constant rate (exact up to rounding)."""
 VIBRATION_TOL = 0.02
@@ -29,7 +31,7 @@ VIBRATION_TOL = 0.02
 def _instrument(omega: np.ndarray) -> np.ndarray:
     return rate_instrument(
         T_S, omega, cumulative_angle(T_S, omega), cumulative_angle(T_S, omega**2), QUERY_S,
-        LATENCY_RATE_HALF_WINDOW_S, SIGMA_RADPS**2,
+        LATENCY_RATE_HALF_WINDOW_S, SIGMA_RADPS**2, stamp_steps(T_S),
     )  # fmt: skip
 
 
@@ -38,7 +40,9 @@ def test_window_mean_of_a_constant_rate_and_at_the_ends():
     theta = cumulative_angle(T_S, omega)
     ends = np.array([0.0, 0.03, T_S[-1]])  # windows cut by the start and the end of the log
     for t in (QUERY_S, ends):
-        assert_allclose(mean_rate_at(T_S, theta, t, 0.1), omega[: len(t)], atol=MEAN_TOL_RADPS)
+        assert_allclose(
+            mean_rate_at(T_S, theta, t, 0.1, MIN_STEP_S), omega[: len(t)], atol=MEAN_TOL_RADPS
+        )
 
 
 def test_white_noise_gives_the_window_mean():
@@ -46,7 +50,7 @@ def test_white_noise_gives_the_window_mean():
     rng = np.random.default_rng(0)
     omega = np.array([0.02, 0.0, 0.078]) + SIGMA_RADPS * rng.standard_normal((len(T_S), 3))
     theta = cumulative_angle(T_S, omega)
-    mean = mean_rate_at(T_S, theta, QUERY_S, LATENCY_RATE_HALF_WINDOW_S)
+    mean = mean_rate_at(T_S, theta, QUERY_S, LATENCY_RATE_HALF_WINDOW_S, MIN_STEP_S)
     assert_allclose(_instrument(omega), mean, rtol=0, atol=MEAN_TOL_RADPS)
 
 
