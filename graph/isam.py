@@ -429,15 +429,9 @@ class IncrementalGraph(ABC):
         (:meth:`relinearize`). On the EuRoC static start (drift 0.08 rad/s), tau_c with
         the linearisation points' drifts: -0.50 ms, with the estimates -0.58 ms, batch
         -0.58 ms."""
-        newest = max(self.newest, 0)
-        cache: dict[int, np.ndarray] = {}
-        out = np.empty((len(ks), 3))
-        for n, k in enumerate(np.minimum(ks, newest)):
-            k = int(k)
-            if k not in cache:
-                cache[k] = self.estimate(state_key(k))[DRIFT] * self.sx[DRIFT]
-            out[n] = cache[k]
-        return out
+        unique, inverse = np.unique(np.minimum(ks, max(self.newest, 0)), return_inverse=True)
+        drifts = [self.estimate(state_key(int(k)))[DRIFT] * self.sx[DRIFT] for k in unique]
+        return np.reshape(drifts, (len(unique), 3))[inverse]
 
     def add_camera_at_theta(self, g, ms: np.ndarray) -> None:
         """Camera factors of measurements ``ms`` at the linearisation points of their keys,
