@@ -25,7 +25,8 @@ SPILL_MIN_BYTES = 8 * 1024 * 1024
 def spilled(
     shape: tuple[int, ...], blocks: Iterable[np.ndarray], min_bytes: int | None = None
 ) -> np.ndarray:
-    """A float64 array of ``shape`` made of ``blocks`` (consecutive along the first axis).
+    """A float64 array of ``shape`` made of ``blocks`` (consecutive along the first axis),
+    through an :class:`Appender`.
 
     Args:
         shape: shape of the whole array.
@@ -39,27 +40,20 @@ def spilled(
     Raises:
         ValueError: the blocks do not add up to ``shape``.
     """
-    nbytes = int(np.prod(shape)) * 8
-    if nbytes < (SPILL_MIN_BYTES if min_bytes is None else min_bytes):
-        parts = [np.asarray(b, dtype=float) for b in blocks]
-        out = np.concatenate(parts) if parts else np.zeros(shape)
-        if out.shape != tuple(shape):
-            raise ValueError(f"spilled blocks make {out.shape}, expected {tuple(shape)}")
-        return out
-    fd, path = tempfile.mkstemp(prefix="diacube-spill-", suffix=".f64")
-    try:
-        rows = 0
-        with os.fdopen(fd, "wb") as f:
-            for block in blocks:
-                block = np.ascontiguousarray(block, dtype=np.float64)
-                f.write(block.tobytes())
-                rows += len(block)
-        if rows != shape[0]:
-            raise ValueError(f"spilled blocks make {rows} rows, expected {shape[0]}")
-        mapped = np.memmap(path, dtype=np.float64, mode="r", shape=tuple(shape))
-    finally:
-        os.unlink(path)
-    return mapped.view(np.ndarray)
+    appender = Appender(tuple(shape[1:]), np.float64, min_bytes)
+    for block in blocks:
+        appender.append(block)
+    out = appender.array()
+    if out.shape != tuple(shape):
+        raise ValueError(f"spilled blocks make {out.shape}, expected {tuple(shape)}")
+    return out
+
+
+def _unlinked_file() -> int:
+    """Descriptor of a new temporary file already unlinked (gone with its last mapping)."""
+    fd, path = tempfile.mkstemp(prefix="diacube-spill-", suffix=".bin")
+    os.unlink(path)
+    return fd
 
 
 def empty(shape: tuple[int, ...], min_bytes: int | None = None) -> np.ndarray:
@@ -72,13 +66,12 @@ def empty(shape: tuple[int, ...], min_bytes: int | None = None) -> np.ndarray:
     nbytes = int(np.prod(shape)) * 8
     if nbytes == 0 or nbytes < (SPILL_MIN_BYTES if min_bytes is None else min_bytes):
         return np.empty(shape)
-    fd, path = tempfile.mkstemp(prefix="diacube-spill-", suffix=".f64")
+    fd = _unlinked_file()
     try:
         os.ftruncate(fd, nbytes)
         mapped = mmap.mmap(fd, nbytes, access=mmap.ACCESS_WRITE)
     finally:
         os.close(fd)
-        os.unlink(path)
     return np.frombuffer(mapped, dtype=np.float64).reshape(shape)
 
 
@@ -118,9 +111,7 @@ class Appender:
         self._parts.append(block)
         self._held += block.nbytes
         if self._held and self._held >= self.min_bytes:
-            fd, path = tempfile.mkstemp(prefix="diacube-spill-", suffix=".bin")
-            os.unlink(path)
-            self._file = os.fdopen(fd, "w+b")
+            self._file = os.fdopen(_unlinked_file(), "w+b")
             for part in self._parts:
                 self._file.write(part.tobytes())
             self._parts = []
