@@ -28,6 +28,13 @@ class FrontendConfig:
             holds under large rolls: at 10-20 deg from the reference it halves the error;
             below 4 deg the raw image is as accurate, and at rest the resampling would bias
             KLT towards the prediction by about 0.01 px).
+        register_zoom: the registered image is sampled on a grid scaled by ``1 +
+            register_zoom`` about the principal point (frontend/warp.py), so the features'
+            sub-pixel phases spread over the image. On the reference's own grid (0, the
+            default) KLT pulls every track towards the prediction together, 2.5-3.5 % of
+            the prediction's error (the vehicle s_x bias, docs/estimator_consistency.md
+            §19); 0.01 removes the pull, but is not the default yet: docs/frontend.md,
+            "Registration grid".
         registration_pull: fraction of the offset between the registration rotation and the
             estimate by which registered tracks are pulled towards the registration rotation
             (measured on rendered sequences); its square times the offset squared is added
@@ -88,6 +95,7 @@ class FrontendConfig:
     klt_levels: int = bounded(0, 0, 10)
     klt_recovery_levels: int = bounded(4, 0, 10)
     register_angle_deg: float = bounded(4.0, 0.0, 180.0)
+    register_zoom: float = bounded(0.0, 0.0, 0.1)
     registration_pull: float = bounded(0.005, 0.0, 1.0)
     fb_max_px: float = bounded(0.3, 0.0, None, lo_open=True)
     ransac_threshold_px: float = bounded(1.0, 0.0, None, lo_open=True)

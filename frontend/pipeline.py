@@ -164,7 +164,7 @@ class Frontend:
     def __init__(self, camera: CameraModel, config: FrontendConfig):
         self.camera = camera
         self.config = config
-        self.warp = InfiniteWarp(camera)
+        self.warp = InfiniteWarp(camera, config.register_zoom)
         self.warp_half = InfiniteWarp(camera.scaled(0.5))
         self.grid = PhotometricGrid(camera)
         corners = conf.block_corners_px(
@@ -251,10 +251,14 @@ class Frontend:
             b_test = cam.bearings(pts_t[ok])
         else:
             warped = self.warp.warp(norm, R_pred)
-            pts_w, ok = track(ref.image, warped, ref.pts_px[inside], cfg)
+            pts_ref = ref.pts_px[inside]
+            pts_w, ok = track(
+                ref.image, warped, pts_ref, cfg, pts_init=self.warp.to_registered(pts_ref)
+            )
             b_ref = ref.bearings[inside][ok]
-            # W(p) = I_test(h(p)): a point p of the registered image has the bearing R^T b(p).
-            b_test = cam.bearings(pts_w[ok]) @ R_pred
+            # W(q) = I_test(h(z(q))): a point q of the registered image has the bearing
+            # R^T b(z(q)).
+            b_test = cam.bearings(self.warp.to_reference(pts_w[ok])) @ R_pred
         n = len(b_ref)
         if n < cfg.min_inliers:
             return None, b_ref, b_test, n

@@ -9,6 +9,20 @@ test image registered onto the reference is
 which without distortion is the homography ``h(p) ~ K R^T K^-1 p`` (the patent's
 "images reajustadas", section C). With distortion the map is built from the reference
 pixel rays.
+
+Registration grid. Sampled on the reference's own pixel grid, every feature of the
+registered image lies at the reference's sub-pixel phase shifted by the prediction's error
+alone, the same for all features; KLT's bilinear interpolation then pulls every track
+towards the prediction together (2.5-3 % of the prediction's error, a rotation error the
+fit cannot see; docs/frontend.md, "Registration grid"). With ``zoom = epsilon`` the
+registered image is sampled on a grid scaled by ``1 + epsilon`` about the principal point,
+
+``W(q) = I_test(h(z(q)))``, ``z(q) = c + (1 + epsilon) (q - c)``,
+
+so a reference point ``p`` lies at ``z^-1(p)`` in it and the sub-pixel phases of the
+features spread uniformly over the image: the pulls point every way and cancel in the
+rotation fit. The default is still ``epsilon = 0`` (docs/frontend.md, "Registration grid":
+what stops it being the default).
 """
 
 import cv2
@@ -22,20 +36,48 @@ class InfiniteWarp:
 
     Args:
         camera: nominal camera model (use :meth:`CameraModel.scaled` for a pyramid level).
+        zoom: ``epsilon`` of the registration grid ``z`` (module docstring); 0: the
+            reference's own grid.
     """
 
-    def __init__(self, camera: CameraModel):
+    def __init__(self, camera: CameraModel, zoom: float = 0.0):
         self.camera = camera
         self.size = (camera.width_px, camera.height_px)
         self._K_inv = np.linalg.inv(camera.K)
-        self._rays = camera.pixel_rays() if camera.distorted else None
+        self._scale = 1.0 + zoom
+        self._centre = camera.K[:2, 2]
+        Z = np.eye(3)
+        Z[:2, :2] *= self._scale
+        Z[:2, 2] = (1.0 - self._scale) * self._centre
+        self._Z = Z
+        self._rays = None
+        if camera.distorted:
+            u, v = np.meshgrid(np.arange(camera.width_px, dtype=float), np.arange(camera.height_px))
+            q = self.to_reference(np.stack([u.ravel(), v.ravel()], axis=1))
+            rays = camera.bearings(q).reshape(camera.height_px, camera.width_px, 3)
+            self._rays = rays.astype(np.float32)
+
+    def to_reference(self, q_px: np.ndarray) -> np.ndarray:
+        """``z(q)``: registered-image pixels (N, 2) to reference pixels (``q`` itself
+        without zoom)."""
+        if self._scale == 1.0:
+            return q_px
+        return self._centre + self._scale * (np.asarray(q_px, float) - self._centre)
+
+    def to_registered(self, p_px: np.ndarray) -> np.ndarray:
+        """``z^-1(p)``: reference pixels (N, 2) to registered-image pixels, float32."""
+        if self._scale == 1.0:
+            return np.asarray(p_px, np.float32).copy()
+        q = self._centre + (np.asarray(p_px, float) - self._centre) / self._scale
+        return q.astype(np.float32)
 
     def homography(self, R_cref_ctest: np.ndarray) -> np.ndarray:
-        """``K R^T K^-1``: reference pixel to test pixel (no distortion)."""
-        return self.camera.K @ R_cref_ctest.T @ self._K_inv
+        """``K R^T K^-1 Z``: registered-image pixel to test pixel (no distortion; ``Z`` the
+        registration grid's scaling, the identity without zoom)."""
+        return self.camera.K @ R_cref_ctest.T @ self._K_inv @ self._Z
 
     def warp(self, img_test: np.ndarray, R_cref_ctest: np.ndarray) -> np.ndarray:
-        """``W = I_test o h``; pixels mapped outside the test image are 0."""
+        """``W = I_test o h o z``; pixels mapped outside the test image are 0."""
         if self._rays is None:
             H = self.homography(R_cref_ctest)
             return cv2.warpPerspective(

@@ -1,0 +1,150 @@
+"""Registered tracking and the predicted rotation (frontend/warp.py, "Registration grid";
+docs/frontend.md): on the reference's own grid (the default) KLT pulls the measured
+rotation towards the prediction; on the zoomed grid (``register_zoom = 0.01``) it does not.
+
+Rendered pairs (real renderer, JPEG, sensor noise) 5-8 deg apart, so the test image is
+registered with the prediction before KLT. The same pair is measured with the prediction
+off by +delta and -delta about each camera axis; the measured rotation moves by
+``pull * 2 delta``. On the reference's own grid the pull was 2.5-3 % (0.025-0.030), and on
+the vehicle's sway the constant-rate prediction is off in proportion to the sway angle, which
+made a +170 ppm scale-factor error (docs/estimator_consistency.md §19). Sub-pixel rotations
+(a staring carrier) tracked on the raw image read short for the same reason (every track
+pulled towards a whole-pixel displacement together).
+"""
+
+import cv2
+import numpy as np
+import pytest
+
+from diacube import so3
+from diacube.frontend.bearings import CameraModel
+from diacube.frontend.config import FrontendConfig
+from diacube.frontend.pipeline import Frontend, decode
+from diacube.sensors import SensorSpec
+from diacube.sim.camera import render_camera
+from diacube.units import DEG
+
+PULL_TOL = 0.01
+"""Largest mean pull of the measured rotation towards the prediction (fraction of the
+prediction's error), per axis: measured 0.001 / 0.000 / -0.006 on the zoomed grid, against
+0.027 / 0.030 / 0.035 on the reference's own grid."""
+PULL_ZERO_GRID_MIN = 0.015
+"""On the reference's own grid (``register_zoom = 0``) the pull is at least this: the check
+can tell the two apart."""
+DELTA_DEG = 0.03
+"""Prediction error, deg (about 0.3 px at the 550 px focal)."""
+FOCAL_ERROR = 0.005
+ROTATIONS_C_DEG = (
+    (5.0, 1.0, 0.5),
+    (-1.5, 6.0, -1.0),
+    (3.0, -4.0, 2.0),
+    (-4.5, -3.0, -3.0),
+    (0.5, 2.0, 7.0),
+    (-6.0, 1.0, 2.5),
+)
+"""Test-camera rotations from the reference, camera axes, deg (all beyond the 4 deg of
+``register_angle_deg``)."""
+
+
+SMALL_ROTATIONS_C_DEG = (
+    (0.03, 0.01, 0.0),
+    (-0.01, 0.04, 0.0),
+    (0.02, -0.03, 0.01),
+    (0.04, 0.02, -0.02),
+    (-0.03, -0.02, 0.03),
+    (0.01, -0.04, 0.0),
+)
+"""Sub-pixel rotations of a staring carrier (0.1-0.4 px perpendicular to the axis)."""
+SMALL_SCALE_TOL = 0.01
+"""Largest relative error of the measured perpendicular rotation on those, registered on the
+zoomed grid (measured +0.2 %; on the raw image, the default below ``register_angle_deg``,
+-2.3 % here and -3 to -5 % on the rendered stare logs)."""
+SMALL_SCALE_RAW_MIN = 0.015
+"""On the raw image the sub-pixel rotations read at least this much short."""
+
+
+@pytest.fixture(scope="module")
+def pairs():
+    """The rendered frames (reference first) and the rotations the nominal camera sees."""
+    sensors = SensorSpec()
+    R_bc = np.asarray(sensors.R_bc)
+    R_nc0 = so3.exp(np.array([0.2, -0.4, 0.9])) @ R_bc
+    theta_c = np.radians(np.vstack([np.zeros(3), ROTATIONS_C_DEG, SMALL_ROTATIONS_C_DEG]))
+
+    def attitude_at(t_s):
+        k = np.rint(np.asarray(t_s)).astype(int).clip(0, len(theta_c) - 1)
+        return R_nc0 @ so3.exp(theta_c[k]) @ R_bc.T
+
+    frames = render_camera(
+        np.arange(len(theta_c), dtype=float), attitude_at, sensors, FOCAL_ERROR, (), seed=3,
+        exposure_s=0.0, jobs=1,
+    )  # fmt: skip
+    scale = np.array([1.0 + FOCAL_ERROR, 1.0 + FOCAL_ERROR, 1.0])
+    return frames, [so3.exp(th / scale) for th in theta_c[1:]]
+
+
+def _measure(pairs, config: FrontendConfig, frames_k, offset_rad: np.ndarray) -> list:
+    """theta_meas of frames ``frames_k`` against frame 0, the prediction off by
+    ``offset_rad`` (camera axes) from the true rotation."""
+    cv2.setNumThreads(1)
+    frames, expected = pairs
+    fe = Frontend(CameraModel.from_info(frames.info), config)
+    fe.process(0, 0.0, decode(frames.data[0]))
+    out = []
+    for k in frames_k:
+        img = decode(frames.data[k])
+        R_pred = expected[k - 1] @ so3.exp_one(offset_rad)
+        fe.rng = np.random.default_rng(k)
+        norm = fe.grid.match(fe.reference.grid_values, img, R_pred)
+        fit, b_ref, b_test, _ = fe._track_and_fit(norm, R_pred)
+        out.append(fe._select_model(fit, b_ref, b_test)[1])
+    return out
+
+
+def _pull(pairs, config: FrontendConfig) -> np.ndarray:
+    """Mean pull per camera axis over the large rotations (module docstring)."""
+    ks = range(1, 1 + len(ROTATIONS_C_DEG))
+    pull = []
+    for axis in range(3):
+        d = np.zeros(3)
+        d[axis] = DELTA_DEG * DEG
+        plus, minus = _measure(pairs, config, ks, d), _measure(pairs, config, ks, -d)
+        diff = np.array(plus)[:, axis] - np.array(minus)[:, axis]
+        pull.append(diff.mean() / (2 * d[axis]))
+    return np.array(pull)
+
+
+def _small_scale(pairs, config: FrontendConfig) -> float:
+    """Relative error of the measured perpendicular rotation over the sub-pixel rotations,
+    ``sum theta_meas . theta_true / sum |theta_true|^2 - 1`` (x, y)."""
+    n = len(ROTATIONS_C_DEG)
+    ks = range(1 + n, 1 + n + len(SMALL_ROTATIONS_C_DEG))
+    meas = np.array(_measure(pairs, config, ks, np.zeros(3)))[:, :2]
+    true = np.array([so3.log_one(pairs[1][k - 1]) for k in ks])[:, :2]
+    return float(np.sum(meas * true) / np.sum(true * true) - 1.0)
+
+
+ZOOMED = FrontendConfig(register_zoom=0.01)
+"""The zoomed registration grid (not the default yet, docs/frontend.md)."""
+
+
+def test_zoomed_grid_tracks_not_pulled_towards_prediction(pairs) -> None:
+    pull = _pull(pairs, ZOOMED)
+    assert np.all(np.abs(pull) <= PULL_TOL), f"pull towards the prediction {pull} > {PULL_TOL}"
+
+
+def test_reference_grid_registration_is_pulled(pairs) -> None:
+    """The default grid: the same pairs show the pull (the cause of the vehicle s_x bias)."""
+    pull = _pull(pairs, FrontendConfig())
+    assert np.all(pull >= PULL_ZERO_GRID_MIN), f"pull {pull} < {PULL_ZERO_GRID_MIN}"
+
+
+def test_zoomed_grid_reads_sub_pixel_rotations_full_size(pairs) -> None:
+    scale = _small_scale(pairs, FrontendConfig(register_zoom=0.01, register_angle_deg=0.0))
+    assert abs(scale) <= SMALL_SCALE_TOL, f"sub-pixel rotations read {scale:+.4f} off"
+
+
+def test_raw_image_reads_sub_pixel_rotations_short(pairs) -> None:
+    """The default below 4 deg: tracked on the raw image, the same rotations read short."""
+    scale = _small_scale(pairs, FrontendConfig())
+    assert scale <= -SMALL_SCALE_RAW_MIN, f"raw image reads {scale:+.4f}"
