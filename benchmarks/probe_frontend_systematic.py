@@ -60,8 +60,8 @@ class Variant:
 
 VARIANTS = {
     "default": Variant(),
-    "reference_grid": Variant({"register_zoom": 0.0, "register_angle_deg": 4.0}),
-    "raw_below_4deg": Variant({"register_angle_deg": 4.0}),
+    "zoom=0.01": Variant({"register_zoom": 0.01}),
+    "zoom=0.01_every_frame": Variant({"register_zoom": 0.01, "register_angle_deg": 0.0}),
     "zoom=0.003": Variant({"register_zoom": 0.003}),
     "zoom=0.03": Variant({"register_zoom": 0.03}),
     "klt_levels=2": Variant({"klt_levels": 2}),
@@ -73,8 +73,8 @@ VARIANTS = {
     "true_tracks": Variant(oracle="tracks"),
     "no_image_noise": Variant(render={"noise_free": True}),
 }
-"""``reference_grid`` is the registration of docs/estimator_consistency.md §18 (the raw
-image below 4 deg, the reference's own grid above)."""
+"""``zoom=*``: the registration grid of docs/estimator_consistency.md §19 (the default is
+the reference's own grid)."""
 
 
 class _OracleFrontend(fp.Frontend):
