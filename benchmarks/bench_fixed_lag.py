@@ -43,12 +43,11 @@ log = simulate_log(scenario, duration, seed, images=False, progress=False)
 rot = truth_fed_rotations(log, seed)
 cfg = SmootherConfig()
 marks = []
-update = fixed_lag.FixedLagGraph.update
-def timed_update(self, g, values, k, *rest):
-    result = update(self, g, values, k, *rest)
+step = fixed_lag.FixedLagWindow.step
+def timed_step(self, k, *rest):
+    step(self, k, *rest)
     marks.append((k, time.process_time()))
-    return result
-fixed_lag.FixedLagGraph.update = timed_update
+fixed_lag.FixedLagWindow.step = timed_step
 wall, cpu = time.perf_counter(), time.process_time()
 res = run_fixed_lag(log, rot, cfg)
 fl_wall, fl_cpu = time.perf_counter() - wall, time.process_time() - cpu

@@ -1,44 +1,48 @@
-"""Fixed-lag smoother: ``gtsam.IncrementalFixedLagSmoother`` over a bounded window (docs/design.md §5).
+"""Fixed-lag smoother: a bounded window solved in groups, the past as one Gaussian message
+(docs/design.md §5).
 
-Same factors, linearisation and relinearisation as :mod:`diacube.graph.isam` (factors
-of marginalised keyframes are no longer relinearised: they live on in the marginal); keyframes
-not used for ``fixed_lag_s`` are marginalised, so memory and cost per update stay flat over
-the log. A keyframe is used by its own update and, as a camera reference, by every update
-that adds a measurement against it: its key is then stamped again (the smoother keeps the
-newest stamp of a key), and so are the constants of its block. A reference image can serve
-longer than the lag (on ``stare`` one reference serves ~30 s): if its keyframe left first,
-the marginal would join every keyframe measured against it into one dense clique (stare,
-40 s lag: 3 s of solve at 35 s of log, over 100 s at 45 s); kept, the keyframes measured
-against it leave before it and their marginal lies on the reference, the first keyframe
-after them and the constants. So keyframes do not leave in index order: the window is the
-boolean mask :attr:`FixedLagGraph.in_window`. The constants' timestamp is re-sent with every update
-(otherwise they would be marginalised once out of the lag) and ``findUnusedFactorSlots`` is
-on (docs/design.md §5 pitfalls). A keyframe's reported estimate is the one it had when it
-left the window (lag-smoothed); camera measurements whose reference keyframe already left
-the window are rejected and counted.
+The keyframes arrive in groups of ``Q = LEAVE_GROUP_FRACTION * fixed_lag_s`` seconds of
+log. For each group the window (the keyframes still in it, the new ones and their constants
+blocks) is solved by Gauss-Newton from a warm start: the previous estimates, dead reckoning
+from the newest estimate for the new keyframes. Everything that left the window enters as
+one linear factor ``m`` on the separator ``S`` (the keys of the window that factors of the
+past touch): the Schur complement of the factors that left, computed like the forward
+messages of the segment-wise batch smoother (:mod:`diacube.graph.segments`),
 
-Keyframes leave in groups: the smoother's stamps are the update times rounded down to a
-multiple of ``Q = LEAVE_GROUP_FRACTION * fixed_lag_s``, so a keyframe stays in the window
-for more than ``fixed_lag_s`` and less than ``fixed_lag_s + Q`` plus two update spans
-(``isam2_update_keyframes`` keyframes) after its last use. Marginalising
-re-eliminates the Bayes tree from the leaving keyframes (its leaves) up to the root, i.e. the
-whole window; grouped, that cost is paid once per group instead of once per update (600 s
-survey log, 120 s: the smoother updates took 5.8 ms per keyframe one by one, 0.43 ms grouped).
+    m_new = marg_{S_new} (m + F_leaving),
 
-What is marginalised can no longer be relinearised, and the keys next to a marginalised
-keyframe keep their linearisation point from then on (:meth:`IncrementalGraph.freeze_blanket`).
-So before a group leaves, the window is relinearised with the full estimate until nothing
-moves (:data:`LEAVE_RELINEARIZE_THRESHOLD`, :meth:`FixedLagGraph.before_update`), and camera
-factors are weighed by the robust loss at the current estimate (to first order), not at
-their linearisation point (:meth:`FixedLagGraph.camera_weight_shift`): from a 10 deg
-initial-attitude prior the end was 1.4 batch sigma from batch, now within 0.3 but f_e
-0.46-0.73 with a drawn camera latency (the blanket frozen while the window's attitude still
-moves by degrees, docs/design.md §5).
+``F_leaving`` the factors on a leaving key (:func:`diacube.graph.marginals.marginal_factor`).
+Each variable has one linearisation point ``theta`` (graph units, attitude about a fixed
+nominal ``R = R_nom Exp(dtheta)``) and the linear system is on the increments from it, as in
+:mod:`diacube.graph.isam`. A Gauss-Newton pass eliminates the window (COLAMD, multifrontal
+QR) and moves the estimate ``z = theta + delta``; a variable whose attitude (constants:
+``p``, ``f_e``) left ``theta`` by more than the threshold (:data:`WINDOW_THRESHOLD` prior
+sigmas, :data:`diacube.graph.isam.FINAL_RELINEARIZE_THRESHOLD` for the last group) gets
+``theta <- z``, and only the factors on such variables are linearised again (the others are
+reused), until nothing moves (at most ``batch_max_iterations`` passes). So a keyframe is
+linearised and eliminated about ``(fixed_lag_s + Q) / Q`` times, not at every update.
 
-Estimates and covariances are read at most once per key between two updates, the estimates of
-the whole window at once (:meth:`FixedLagGraph.current`, also the latency regressor's drifts,
-:meth:`FixedLagGraph.regressor_drift`), those of an update's keyframes or of a leaving group
-together (:meth:`FixedLagGraph.read`).
+Then the keyframes not used for ``fixed_lag_s`` leave: a keyframe is used by its own group
+and, as a camera reference, by every measurement against it, so a reference stays while
+measured against and the keyframes measured against it leave first (otherwise their
+marginal joins them all into one dense clique: stare, one reference serves ~30 s), and the
+window is the boolean mask :attr:`FixedLagWindow.in_window`; a constants block leaves with
+its last keyframe. A keyframe stays more than ``fixed_lag_s`` and less than
+``fixed_lag_s + Q`` after its last use. The past is marginalised only after the window
+converged with it; the separator's keys keep their linearisation point from then on
+(``frozen``), the one the message was computed at, so the message and the factors left on
+them share one linearisation and the rotation about the Earth's spin axis keeps exactly its
+prior information.
+
+Outputs, from the last linear system of the group's solve (its Bayes tree,
+:func:`diacube.graph.marginals.tree_marginals`): a keyframe's estimate and marginal
+covariances when it leaves (lag-smoothed: data up to ``fixed_lag_s + Q`` after its last
+use), and, as the causal solution, those of the group that added it (data up to ``Q``
+after it). Camera factors are weighed by the robust loss at the current estimate, to first
+order from their own rows (:meth:`diacube.graph.problem.Problem.camera_factors`), when they
+are (re)linearised; the first ``robust_warmup_measurements`` get unit weight. The latency
+regressor's drifts are the current estimates. Camera measurements whose reference left the
+window are rejected and counted.
 """
 
 import dataclasses
@@ -47,173 +51,383 @@ import gtsam
 import numpy as np
 
 from diacube import so3
-from diacube.graph.isam import IncrementalGraph, linear_isam2_params
+from diacube.graph.isam import CONSTANTS_THRESHOLD_RATIO, FINAL_RELINEARIZE_THRESHOLD
 from diacube.graph.keys import const_key, state_key
 from diacube.graph.layout import ATT, DRIFT, STATE_DIM
+from diacube.graph.marginals import KeyDims, marginal_factor, tree_marginals
+from diacube.graph.preintegration import PreintegrationCache
 from diacube.graph.problem import Problem
 from diacube.graph.solution import Solution, SolutionCollector
 
 LEAVE_GROUP_FRACTION = 0.5
-"""Keyframes leave the window in groups spanning this fraction of the lag (module docstring)."""
-LEAVE_RELINEARIZE_THRESHOLD = 0.03
-"""Prior sigmas: before keyframes leave, the window is relinearised at this threshold until
-nothing moves (:meth:`FixedLagGraph.before_update`); 0.01 (the final passes') cost 2.26
-against 1.69 ms CPU per keyframe on 600 s survey and left f_e from the 10 deg prior no
-closer to batch (60 s survey, 20 s lag: 0.32 against 0.25 batch sigma)."""
+"""A group (solved together, leaving together) spans this fraction of the lag."""
+WINDOW_THRESHOLD = 0.03
+"""Prior sigmas: a group's Gauss-Newton passes relinearise the keyframes whose attitude moved
+more than this, and the constants blocks whose ``p`` or ``f_e`` moved more than
+``CONSTANTS_THRESHOLD_RATIO`` times this, until nothing does (the last group: both at
+``FINAL_RELINEARIZE_THRESHOLD``). The constants enter nearly linearly
+(:data:`diacube.graph.isam.CONSTANTS_THRESHOLD_RATIO`); at the attitude threshold they took
+a third pass in most groups on stare (600 s: s swings 0.35 prior sigma and back), the end
+as near batch (s 0.017 / 0.018, b_g 0.008 batch sigma)."""
 
 
-class FixedLagGraph(IncrementalGraph):
-    """IncrementalFixedLagSmoother on linear factors relinearised by :mod:`diacube.graph.isam`, QR."""
+class FixedLagWindow:
+    """The window's variables, linear factors and message (module docstring).
 
-    def __init__(self, problem: Problem, on_leave):
-        super().__init__(problem)
-        params = linear_isam2_params(find_unused_factor_slots=True)
-        self.lag = problem.config.fixed_lag_s
-        self.smoother = self.solver = gtsam.IncrementalFixedLagSmoother(self.lag, params)
-        self.in_window = np.zeros(problem.K, dtype=bool)  # keyframes whose state is in the window
-        self.first = 0  # no keyframe before this one is in the window
-        self.on_leave = on_leave
-        self.t = problem.intervals.t_kf_s
-        self.group_s = LEAVE_GROUP_FRACTION * self.lag
-        self.stamp = np.zeros(problem.K)  # smoother stamp of each keyframe's key
-        self.newest = -1
-        self._references: set[int] = set()  # references of this update's camera factors
-        self._covariances: dict[int, np.ndarray] = {}
-        self._partial: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
-        self._snapshot: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
-        self._sxx, self._scc = np.outer(self.sx, self.sx), np.outer(self.sc, self.sc)
+    Graph units throughout (``Problem.scale_x``, ``Problem.scale_c``); ``theta_*`` are the
+    linearisation points, ``z_*`` the current estimates, arrays over the whole log (K, 6) and
+    (n_blocks, n_c) of which only the window's rows change.
+    """
 
-    def add_camera(self, g, ms) -> None:
-        cam = self.problem.camera
-        self._references.update(int(i) for i in cam.i[ms] if self.available(int(i)))
-        super().add_camera(g, ms)
+    def __init__(self, problem: Problem):
+        pb = self.problem = problem
+        K, J, n_c = pb.K, pb.n_blocks, pb.layout.dim
+        self.sx, self.sc = pb.scale_x, pb.scale_c
+        self.t = pb.intervals.t_kf_s
+        self.R_nom = np.empty((K, 3, 3))
+        self.theta_x, self.z_x = np.zeros((K, STATE_DIM)), np.zeros((K, STATE_DIM))
+        self.theta_c, self.z_c = np.zeros((J, n_c)), np.zeros((J, n_c))
+        self.frozen_x = np.zeros(K, dtype=bool)
+        self.frozen_c = np.zeros(J, dtype=bool)
+        self.in_window = np.zeros(K, dtype=bool)
+        self.block_in = np.zeros(J, dtype=bool)
+        self.last_use_s = self.t.copy()
+        self.pre = PreintegrationCache(pb)
+        self.interval_in = np.zeros(max(K - 1, 0), dtype=bool)
+        self.link_in = np.zeros(max(J - 1, 0), dtype=bool)
+        self.gyro: dict[int, gtsam.JacobianFactor] = {}
+        self.walk: dict[int, gtsam.JacobianFactor] = {}
+        self.camera: dict[int, gtsam.JacobianFactor] = {}
+        self.const_link: dict[int, gtsam.JacobianFactor] = {}
+        self.prior: dict[str, gtsam.JacobianFactor] = {}
+        self.cams = np.zeros(0, dtype=int)  # camera measurements in the window
+        self.message: gtsam.JacobianFactor | None = None
+        self.message_keys: set[int] = set()
+        M = len(pb.camera.i)
+        self.weights = np.ones(M)
+        self.robust = np.zeros(M, dtype=bool)
+        self.camera_added = 0
+        self.rejected_outside_window = 0
+        self.m_next = 0
+        self.first = 0
+        self.newest = 0
+        self.reported = -1  # newest keyframe with a causal estimate
+        lay = pb.layout
+        cols = list(lay.p_active) + ([lay.f_e] if lay.focal else [])
+        self.nonlinear_c = np.array(cols, dtype=int)
+        self.R_nom[0] = pb.R_prior
+        self.in_window[0] = self.block_in[0] = True
+        self._build_priors(("x", "c"))
 
-    def stamp_at(self, k: int) -> float:
-        """The smoother stamp of an update whose newest keyframe is ``k``."""
-        return float(np.floor(self.t[k] / self.group_s) * self.group_s)
+    # -- linearisation --------------------------------------------------------------
 
-    def leaving(self, stamp_now: float) -> np.ndarray:
-        """Keyframes in the window whose stamp is older than ``stamp_now - lag``."""
-        span = slice(self.first, self.newest + 1)
-        old = self.in_window[span] & (self.stamp[span] < stamp_now - self.lag)
-        return self.first + np.flatnonzero(old)
+    def _lin(self, ks) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``R_nb``, ``x`` (SI) and ``Jr(dtheta)`` of keyframes ``ks`` at ``theta``."""
+        x = self.theta_x[ks] * self.sx
+        return self.R_nom[ks] @ so3.exp(x[..., ATT]), x, so3.right_jacobian(x[..., ATT])
 
-    def before_update(self, k0: int, k1: int) -> None:
-        """Before keyframes leave, converge the window (:meth:`IncrementalGraph.converge`):
-        their marginal is then taken at the relinearised point, not at the point their
-        factors were first linearised at (from a 10 deg initial-attitude prior, far away)."""
-        if len(self.leaving(self.stamp_at(k1))):
-            self.converge(k0, LEAVE_RELINEARIZE_THRESHOLD)
+    def _R_est(self, ks) -> np.ndarray:
+        """Current attitude estimates ``R_nb`` of keyframes ``ks``."""
+        return self.R_nom[ks] @ so3.exp(self.z_x[ks, ATT] * self.sx[ATT])
 
-    def update(self, g, values, k, remove):
-        stamp_now = self.stamp_at(k)
-        stamps = gtsam.FixedLagSmootherKeyTimestampMap()
-        for key in values.keys():  # noqa: SIM118 (gtsam.Values)
-            stamps.insert((key, stamp_now))
-        # A camera reference stays as long as the newest measurement against it, constants
-        # as long as the newest of their keyframes.
-        refs = np.array(sorted(self._references), dtype=int)
-        self._references.clear()
-        for r in refs:
-            stamps.insert((state_key(int(r)), stamp_now))
-        self.stamp[refs] = stamp_now
-        blocks = self.problem.block
-        for block in np.unique(np.concatenate([blocks[self.newest + 1 : k + 1], blocks[refs]])):
-            ck = const_key(int(block))
-            if not values.exists(ck):
-                stamps.insert((ck, stamp_now))
-        new = range(self.newest + 1, k + 1)  # the keyframes of this update
-        self.stamp[new.start : new.stop] = stamp_now
-        self.in_window[new.start : new.stop] = True
-        self.newest = k
-        # The keys the smoother marginalises in this update (stamp < newest stamp - lag).
-        leaving = self.leaving(stamp_now)
-        if len(leaving):
-            for j in leaving:
-                self.freeze_blanket(int(j))
-            self.on_leave(leaving)
-            self.in_window[leaving] = False
-            self.first += int(np.argmax(self.in_window[self.first : k + 1]))
-        self._covariances.clear()
-        self._snapshot = self._partial = None
-        self.smoother.update(g, values, stamps, remove)
-        return list(self.smoother.getISAM2Result().getNewFactorsIndices())
-
-    def camera_weight_shift(self, ms: np.ndarray) -> list[np.ndarray]:
-        """Robust weights at the current estimate (keyframes not in the graph yet: at their
-        linearisation point), to first order from the factors' own rows
-        (:meth:`diacube.graph.problem.Problem.camera_factors`). Weighed at the linearisation
-        point instead, as iSAM2 does, the weights of the factors that are marginalised stay
-        there for good, and the keys of marginalised keyframes keep their linearisation
-        point, frozen: from a 10 deg initial-attitude prior, valid measurements became
-        outliers (120 s survey: 212 of 1200 down-weighted, to 0.005, against 39 by batch,
-        and 0.8 sigma from batch at the end)."""
+    def _build_priors(self, which) -> None:
         pb = self.problem
-        row_c, z_c, row_x, z_x = self.current()
+        R_0, x_0, Jr_0 = self._lin(0)
+        f_x, f_c = pb.prior_factors(R_0, x_0, self.theta_c[0] * self.sc, Jr_0)
+        for name, f in (("x", f_x), ("c", f_c)):
+            if name in which:
+                self.prior[name] = f
 
-        def shift_x(k):
-            return np.where((row_x[k] >= 0)[:, None], z_x[row_x[k]] - self.theta_x[k], 0.0)
+    def _build_gyro(self, ks: np.ndarray) -> None:
+        """Gyro factors of intervals ``ks`` (runs of consecutive intervals of one block at
+        once); the p-regressor of their measurement-space rows at the current estimate
+        (:meth:`diacube.graph.problem.Problem.gyro_factors`)."""
+        if len(ks) == 0:
+            return
+        pb, block = self.problem, self.problem.block
+        cut = np.flatnonzero((np.diff(ks) != 1) | (np.diff(block[ks]) != 0)) + 1
+        for run in np.split(ks, cut):
+            k0, k1 = int(run[0]), int(run[-1]) + 1
+            c = self.theta_c[block[k0]] * self.sc
+            R, X, Jr = self._lin(np.arange(k0, k1 + 1))
+            pre, p_pre, b_pre = self.pre.get(run, pb.layout.p_of(c), X[:-1, DRIFT])
+            R_reg = None
+            if not np.array_equal(self.z_x[k0 : k1 + 1, ATT], self.theta_x[k0 : k1 + 1, ATT]):
+                R_est = self._R_est(np.arange(k0, k1 + 1))
+                R_reg = (R_est[:-1], R_est[1:])
+            C = np.repeat(c[None], len(run), axis=0)
+            factors = pb.gyro_factors(
+                run, pre, p_pre, b_pre, R[:-1], R[1:], X[:-1], C, Jr[:-1], Jr[1:], R_reg
+            )
+            self.gyro.update(zip(run.tolist(), factors, strict=True))
 
-        blocks = pb.block[pb.camera.j[ms]]
-        at = row_c[blocks]
-        shift_c = np.where((at >= 0)[:, None], z_c[at] - self.theta_c[blocks], 0.0)
-        return [shift_x(pb.camera.i[ms]), shift_x(pb.camera.j[ms]), shift_c]
+    def _build_walk(self, ks: np.ndarray) -> None:
+        """Drift random-walk factors of intervals ``ks``."""
+        if len(ks):
+            X = self.theta_x * self.sx
+            factors = self.problem.link_factors(ks, X[ks], X[ks + 1])
+            self.walk.update(zip(ks.tolist(), factors, strict=True))
 
-    def regressor_drift(self, ks: np.ndarray) -> np.ndarray:
-        """As :meth:`IncrementalGraph.regressor_drift`, from the window's estimates read once
-        per update (:meth:`current`, the same values) instead of key by key."""
-        _, _, row_x, z_x = self.current()
-        k = np.minimum(ks, max(self.newest, 0))
-        z = np.where((row_x[k] >= 0)[:, None], z_x[row_x[k]], self.theta_x[k])
-        return z[:, DRIFT] * self.sx[DRIFT]
+    def _build_const_links(self, js: np.ndarray) -> None:
+        if len(js):
+            C = self.theta_c * self.sc
+            factors = self.problem.const_link_factors(js, C[js], C[js + 1])
+            self.const_link.update(zip(js.tolist(), factors, strict=True))
 
-    def estimates(self, full: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """As :meth:`IncrementalGraph.estimates`; the partial (wildfire) ones are read once
-        between two updates (their back-substitution is the cost)."""
-        if full:
-            return super().estimates(full)
-        if self._partial is None:
-            self._partial = super().estimates(full)
-        return self._partial
+    def _build_cameras(self, ms: np.ndarray) -> None:
+        """Camera factors of measurements ``ms`` at ``theta``, robust ones weighed at the
+        current estimate; the latency regressor with the current drifts."""
+        pb, cam = self.problem, self.problem.camera
+        sx, sc = self.sx, self.sc
+        for robust in (False, True):
+            sel = ms[self.robust[ms] == robust]
+            if len(sel) == 0:
+                continue
+            i, j = cam.i[sel], cam.j[sel]
+            blocks = pb.block[j]
+            R_i, _, Jr_i = self._lin(i)
+            R_j, _, Jr_j = self._lin(j)
+            drifts = (self.z_x[i, DRIFT] * sx[DRIFT], self.z_x[j, DRIFT] * sx[DRIFT])
+            shift = None
+            if robust:
+                shift = [
+                    self.z_x[i] - self.theta_x[i],
+                    self.z_x[j] - self.theta_x[j],
+                    self.z_c[blocks] - self.theta_c[blocks],
+                ]
+            factors, w = pb.camera_factors(
+                sel, R_i, R_j, self.theta_c[blocks] * sc, Jr_i, Jr_j, drifts, robust, shift
+            )
+            self.weights[sel] = w
+            self.camera.update(zip(sel.tolist(), factors, strict=True))
 
-    def current(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Current estimates (graph units) of every keyframe and constants block in the
-        window: ``(row of each block, z_c, row of each keyframe, z_x)``, rows -1 outside;
-        the same values as :meth:`estimate` (linearisation point plus delta)."""
-        if self._snapshot is None:
-            blocks, z_c, ks, z_x = self.estimates(full=False)
-            row_c = np.full(self.problem.n_blocks, -1)
-            row_x = np.full(self.problem.K, -1)
-            row_c[blocks] = np.arange(len(blocks))
-            row_x[ks] = np.arange(len(ks))
-            self._snapshot = row_c, z_c, row_x, z_x
-        return self._snapshot
+    # -- the window -------------------------------------------------------------------
 
-    def available(self, k: int) -> bool:
-        return k > self.newest or bool(self.in_window[k])
+    def window_keyframes(self) -> np.ndarray:
+        return self.first + np.flatnonzero(self.in_window[self.first : self.newest + 1])
 
-    def covariance(self, key: int) -> np.ndarray:
-        P = self._covariances.get(key)
-        if P is None:
-            P = self._covariances[key] = self.smoother.marginalCovariance(key)
-        return P
-
-    def read(self, ks: np.ndarray, out: SolutionCollector, with_cov: bool = True) -> None:
-        """Put the current estimates (SI) and, ``with_cov``, marginal covariances of
-        keyframes ``ks`` into ``out`` (zeros without)."""
+    def add_group(self, k1: int) -> None:
+        """Add keyframes ``newest + 1 .. k1`` (dead reckoning from the newest estimate),
+        their factors and the camera measurements whose test keyframe is among them."""
         pb = self.problem
-        row_c, z_c, row_x, z_x = self.current()
+        block, lay, cam = pb.block, pb.layout, pb.camera
+        k0 = self.newest
+        j0 = int(block[k0])
+        z_c = self.z_c[j0]
+        z_0 = self.z_x[k0]
+        b_0 = np.repeat(z_0[None, DRIFT] * self.sx[DRIFT], k1 - k0, axis=0)
+        pre = self.pre.preintegrate(k0, k1, lay.p_of(z_c * self.sc), b_0)
+        E_t = np.swapaxes(pb.earth_rotation(pre.dT), 1, 2)
+        R = self._R_est(k0)
+        for n, k in enumerate(range(k0 + 1, k1 + 1)):
+            R = E_t[n] @ R @ pre.dR[n]
+            self.R_nom[k] = R
+        new = slice(k0 + 1, k1 + 1)
+        self.theta_x[new] = 0.0
+        self.theta_x[new, DRIFT] = z_0[DRIFT]
+        self.z_x[new] = self.theta_x[new]
+        self.in_window[new] = True
+        blocks = np.arange(j0 + 1, int(block[k1]) + 1)
+        self.theta_c[blocks] = self.z_c[blocks] = z_c
+        self.block_in[blocks] = True
+        self.link_in[blocks - 1] = True
+        self.newest = k1
+        intervals = np.arange(k0, k1)
+        self.interval_in[intervals] = True
+        self._build_gyro(intervals)
+        self._build_walk(intervals)
+        self._build_const_links(blocks - 1)
+        m_end = int(np.searchsorted(cam.j, k1, side="right"))
+        ms = np.arange(self.m_next, m_end)
+        self.m_next = m_end
+        ok = (cam.i[ms] > k0) | self.in_window[cam.i[ms]]
+        self.rejected_outside_window += int(np.sum(~ok))
+        ms = ms[ok]
+        if len(ms) == 0:
+            return
+        order = self.camera_added + np.arange(len(ms))
+        self.robust[ms] = order >= pb.config.robust_warmup_measurements
+        self.camera_added += len(ms)
+        np.maximum.at(self.last_use_s, cam.i[ms], self.t[cam.j[ms]])
+        self.cams = np.concatenate([self.cams, ms])
+        self._build_cameras(ms)
+
+    def graph(self) -> gtsam.GaussianFactorGraph:
+        g = gtsam.GaussianFactorGraph()
+        for store in (self.gyro, self.walk, self.camera, self.const_link, self.prior):
+            for f in store.values():
+                g.add(f)
+        if self.message is not None:
+            g.add(self.message)
+        return g
+
+    def solve(
+        self, threshold: float, threshold_c: float
+    ) -> tuple[gtsam.GaussianBayesTree, gtsam.Ordering]:
+        """Gauss-Newton passes until no attitude moves beyond ``threshold`` and no constant
+        beyond ``threshold_c`` (at most ``batch_max_iterations``); the last pass's Bayes
+        tree and ordering."""
+        n_c = self.problem.layout.dim
+        for _ in range(self.problem.config.batch_max_iterations):
+            g = self.graph()
+            ordering = gtsam.Ordering.ColamdGaussianFactorGraph(g)
+            tree = g.eliminateMultifrontal(ordering, gtsam.EliminateQR)
+            delta = tree.optimize().vector()  # keys in order: constants, then states
+            js, ks = np.flatnonzero(self.block_in), self.window_keyframes()
+            self.z_c[js] = self.theta_c[js] + delta[: len(js) * n_c].reshape(-1, n_c)
+            self.z_x[ks] = self.theta_x[ks] + delta[len(js) * n_c :].reshape(-1, STATE_DIM)
+            if not self.relinearize(threshold, threshold_c, js, ks):
+                break
+        return tree, ordering
+
+    def relinearize(
+        self, threshold: float, threshold_c: float, js: np.ndarray, ks: np.ndarray
+    ) -> bool:
+        """``theta <- z`` for the keyframes ``ks`` and constants blocks ``js`` that moved
+        beyond their threshold (not frozen) and every factor on them linearised again;
+        whether any did."""
+        pb = self.problem
+        cam, block = pb.camera, pb.block
+        nl = self.nonlinear_c
+        moved_x = np.max(np.abs(self.z_x[ks, ATT] - self.theta_x[ks, ATT]), axis=1) > threshold
+        moved_c = np.max(np.abs(self.z_c[js][:, nl] - self.theta_c[js][:, nl]), axis=1)
+        moved_c = moved_c > threshold_c
+        moved_x &= ~self.frozen_x[ks]
+        moved_c &= ~self.frozen_c[js]
+        if not (moved_x.any() or moved_c.any()):
+            return False
+        mk, mj = ks[moved_x], js[moved_c]
+        self.theta_x[mk] = self.z_x[mk]
+        self.theta_c[mj] = self.z_c[mj]
+        mx = np.zeros(pb.K, dtype=bool)
+        mc = np.zeros(pb.n_blocks, dtype=bool)
+        mx[mk], mc[mj] = True, True
+        iv = np.arange(self.first, self.newest)
+        iv = iv[self.interval_in[iv]]
+        on_x = mx[iv] | mx[iv + 1]
+        self._build_gyro(iv[on_x | mc[block[iv]]])
+        self._build_walk(iv[on_x])
+        c = self.cams
+        self._build_cameras(c[mx[cam.i[c]] | mx[cam.j[c]] | mc[block[cam.j[c]]]])
+        jl = np.flatnonzero(self.link_in)
+        self._build_const_links(jl[mc[jl] | mc[jl + 1]])
+        self._build_priors(
+            [n for n, hit in (("x", mx[0]), ("c", mc[0])) if n in self.prior and hit]
+        )
+        return True
+
+    def leaving(self) -> np.ndarray:
+        """Keyframes in the window not used for ``fixed_lag_s`` before the newest."""
+        ks = self.window_keyframes()
+        old = self.last_use_s[ks] < self.t[self.newest] - self.problem.config.fixed_lag_s
+        return ks[old]
+
+    def marginalise(self, leaving: np.ndarray) -> None:
+        """Replace the factors on the ``leaving`` keyframes (and on the constants blocks
+        left without a keyframe) and the message by their marginal on the rest, the new
+        message; its keys keep their linearisation point from now on."""
+        pb = self.problem
+        cam, block = pb.camera, pb.block
+        gone_x = np.zeros(pb.K, dtype=bool)
+        gone_x[leaving] = True
+        self.in_window[leaving] = False
+        newest_block = int(block[self.newest])
+        gone_c = np.zeros(pb.n_blocks, dtype=bool)
+        for j in np.unique(block[leaving]):
+            lo, hi = np.searchsorted(block, [j, j + 1])
+            gone_c[j] = j != newest_block and not self.in_window[lo:hi].any()
+        self.block_in &= ~gone_c
+        g = gtsam.GaussianFactorGraph()
+        keys: set[int] = set(self.message_keys)
+        iv = np.union1d(leaving, leaving - 1)
+        iv = iv[(iv >= 0) & (iv < pb.K - 1)]
+        iv = iv[self.interval_in[iv]]
+        self.interval_in[iv] = False
+        for k in iv.tolist():
+            g.add(self.gyro.pop(k))
+            g.add(self.walk.pop(k))
+            keys |= {state_key(k), state_key(k + 1), const_key(int(block[k]))}
+        c = self.cams
+        out = gone_x[cam.i[c]] | gone_x[cam.j[c]]
+        for m in c[out].tolist():
+            g.add(self.camera.pop(m))
+            keys |= {state_key(int(cam.i[m])), state_key(int(cam.j[m]))}
+            keys.add(const_key(int(block[cam.j[m]])))
+        self.cams = c[~out]
+        jl = np.flatnonzero(self.link_in)
+        jl = jl[gone_c[jl] | gone_c[jl + 1]]
+        self.link_in[jl] = False
+        for j in jl.tolist():
+            g.add(self.const_link.pop(j))
+            keys |= {const_key(j), const_key(j + 1)}
+        for name, gone, key in (("x", gone_x[0], state_key(0)), ("c", gone_c[0], const_key(0))):
+            if gone and name in self.prior:
+                g.add(self.prior.pop(name))
+                keys.add(key)
+        if self.message is not None:
+            g.add(self.message)
+        eliminate = {state_key(int(k)) for k in leaving}
+        eliminate |= {const_key(int(j)) for j in np.flatnonzero(gone_c)}
+        keep = sorted(keys - eliminate)
+        self.message = marginal_factor(g, sorted(eliminate & keys), keep)
+        self.message_keys = set(keep)
+        for key in keep:
+            sym = gtsam.Symbol(key)
+            (self.frozen_x if sym.chr() == ord("x") else self.frozen_c)[sym.index()] = True
+        self.first += int(np.argmax(self.in_window[self.first : self.newest + 1]))
+
+    def read(self, ks: np.ndarray, marginals: dict | None, out: SolutionCollector) -> None:
+        """Put the current estimates (SI) of keyframes ``ks`` and their marginal
+        covariances (zeros without ``marginals``) into ``out``."""
+        if len(ks) == 0:
+            return
+        pb = self.problem
         blocks = pb.block[ks]
-        x = z_x[row_x[ks]] * self.sx
-        c = z_c[row_c[blocks]] * self.sc
+        x = self.z_x[ks] * self.sx
         R = self.R_nom[ks] @ so3.exp(x[:, ATT])
-        ck = [const_key(int(j)) for j in blocks]
-        n, n_c = len(ks), pb.layout.dim
-        P, P_c = np.zeros((n, STATE_DIM, STATE_DIM)), np.zeros((n, n_c, n_c))
-        if with_cov:
-            P = np.array([self.covariance(state_key(int(k))) for k in ks]) * self._sxx
-            P_c = np.array([self.covariance(key) for key in ck]) * self._scc
+        c = self.z_c[blocks] * self.sc
+        n_c = pb.layout.dim
+        P = np.zeros((len(ks), STATE_DIM, STATE_DIM))
+        P_c = np.zeros((len(ks), n_c, n_c))
+        if marginals is not None:
+            P = np.array([marginals[state_key(int(k))] for k in ks]) * np.outer(self.sx, self.sx)
+            P_c = np.array([marginals[const_key(int(j))] for j in blocks])
+            P_c *= np.outer(self.sc, self.sc)
         out.put(ks, R, x, P, c, P_c)
+
+    def step(self, k1: int, final: SolutionCollector, causal: SolutionCollector) -> None:
+        """One group: add keyframes up to ``k1``, solve the window, report the group's
+        keyframes (causal) and those leaving (final), marginalise them. The last group
+        (``k1 = K - 1``) is solved at the final threshold and every keyframe left reports."""
+        pb = self.problem
+        last = k1 == pb.K - 1
+        new = np.arange(self.reported + 1, k1 + 1)
+        self.reported = k1
+        if k1 > self.newest:
+            self.add_group(k1)
+        leaving = self.window_keyframes() if last else self.leaving()
+        want_cov = pb.config.causal_covariances
+        ks = np.union1d(leaving, new) if want_cov else leaving
+        wanted = {state_key(int(k)) for k in ks} | {const_key(int(j)) for j in pb.block[ks]}
+        if last:
+            tree, ordering = self.solve(FINAL_RELINEARIZE_THRESHOLD, FINAL_RELINEARIZE_THRESHOLD)
+        else:
+            tree, ordering = self.solve(
+                WINDOW_THRESHOLD, CONSTANTS_THRESHOLD_RATIO * WINDOW_THRESHOLD
+            )
+        marginals = tree_marginals(tree, ordering, KeyDims(pb.layout.dim), wanted)
+        del tree
+        self.read(new, marginals if want_cov else None, causal)
+        self.read(leaving, marginals, final)
+        if not last and len(leaving):
+            self.marginalise(leaving)
+
+
+def group_ends(t_kf_s: np.ndarray, group_s: float) -> np.ndarray:
+    """Last keyframe of each group: keyframes whose times fall in one multiple of
+    ``group_s`` form a group (the last one ends the log)."""
+    g = np.floor(t_kf_s / group_s)
+    return np.flatnonzero(np.append(np.diff(g) != 0, True))
 
 
 def solve_fixed_lag(problem: Problem) -> Solution:
@@ -221,12 +435,12 @@ def solve_fixed_lag(problem: Problem) -> Solution:
     K, n_c = problem.K, problem.layout.dim
     final = SolutionCollector(K, n_c)
     causal = SolutionCollector(K, n_c)
-    want_cov = problem.config.causal_covariances
-    graph = FixedLagGraph(problem, lambda ks: graph.read(ks, final))
-    graph.run(lambda ks: graph.read(ks, causal, want_cov))
-    graph.read(np.flatnonzero(graph.in_window), final)
+    window = FixedLagWindow(problem)
+    group_s = LEAVE_GROUP_FRACTION * problem.config.fixed_lag_s
+    for k1 in group_ends(problem.intervals.t_kf_s, group_s):
+        window.step(int(k1), final, causal)
     return dataclasses.replace(
-        final.solution(graph.weights),
-        causal=causal.solution(graph.weights),
-        rejected_outside_window=graph.rejected_outside_window,
+        final.solution(window.weights),
+        causal=causal.solution(window.weights),
+        rejected_outside_window=window.rejected_outside_window,
     )

@@ -34,10 +34,9 @@ import gtsam
 import numpy as np
 
 from diacube import so3
-from diacube.factors.gyro import N_PRIMARY_PARAMS, Preintegrated
-from diacube.graph.batch import REPREINTEGRATE_SIGMA
 from diacube.graph.keys import const_key, state_key
 from diacube.graph.layout import ATT, DRIFT, STATE_DIM
+from diacube.graph.preintegration import PreintegrationCache
 from diacube.graph.problem import Problem
 from diacube.graph.solution import Solution, SolutionCollector
 
@@ -112,17 +111,7 @@ class IncrementalGraph(ABC):
         self.inserted_c = np.full((problem.n_blocks, problem.layout.dim), np.nan)
         self.index_of: dict[tuple[str, int], int] = {}
         self.by_key: dict[int, set[tuple[str, int]]] = defaultdict(set)
-        n = problem.K - 1
-        self.pre_store = {
-            "dR": np.zeros((n, 3, 3)),
-            "J_b": np.zeros((n, 3, 3)),
-            "J_p": np.zeros((n, 3, N_PRIMARY_PARAMS)),
-            "cov": np.zeros((n, 3, 3)),
-            "cross_h": np.zeros((n, 3)),
-            "dT": np.zeros(n),
-        }
-        self.pre_p = np.full((n, N_PRIMARY_PARAMS), np.nan)
-        self.pre_b = np.full((n, 3), np.nan)
+        self.pre = PreintegrationCache(problem)
         self.frozen_x = np.zeros(problem.K, dtype=bool)
         self.frozen_c = np.zeros(problem.n_blocks, dtype=bool)
         self.relinearized = 0
@@ -345,7 +334,7 @@ class IncrementalGraph(ABC):
 
     def add_gyro(self, g, ks: np.ndarray, estimate_x: np.ndarray | None = None) -> None:
         """Gyro factors of intervals ``ks`` at the linearisation points of their keys (runs
-        of consecutive intervals of one constants block at once, :meth:`preintegration`).
+        of consecutive intervals of one constants block at once, :class:`PreintegrationCache`).
 
         ``estimate_x`` (K, 6), graph units: the current state estimates, at which the
         p-regressor of the measurement-space rows is evaluated
@@ -368,7 +357,7 @@ class IncrementalGraph(ABC):
             p = lay.p_of(c)
             R, X, Jr = self.lin_state(np.arange(k0, k1 + 1))
             b = X[:-1, DRIFT]
-            pre, p_pre, b_pre = self.preintegration(run, p, b)
+            pre, p_pre, b_pre = self.pre.get(run, p, b)
             C = np.repeat(c[None], len(run), axis=0)
             R_reg = None
             if estimate_x is not None:
@@ -385,41 +374,6 @@ class IncrementalGraph(ABC):
                     const_key(j): z_c,
                 }
                 self.add(g, f, points, ("gyro", int(k)))
-
-    def preintegration(
-        self, ks: np.ndarray, p: np.ndarray, b: np.ndarray
-    ) -> tuple[Preintegrated, np.ndarray, np.ndarray]:
-        """Preintegration of consecutive intervals ``ks`` for linearisation at ``p`` (9,)
-        and drifts ``b`` (n, 3): the stored one of each interval while its point is within
-        ``REPREINTEGRATE_SIGMA`` prior sigmas (the gyro factor's first-order correction
-        covers the rest), else preintegrated again at ``(p, b)`` and stored.
-
-        Returns:
-            The preintegration and the points it was done at, (n, 9) and (n, 3).
-        """
-        lay = self.problem.layout
-        act = lay.p_active
-        near_p = np.abs(self.pre_p[ks][:, act] - p[act]) / self.sc[act] <= REPREINTEGRATE_SIGMA
-        near_b = np.abs(self.pre_b[ks] - b) / self.sx[DRIFT] <= REPREINTEGRATE_SIGMA
-        stale = ~(near_p.all(axis=1) & near_b.all(axis=1))
-        idx = np.flatnonzero(stale)
-        for sub in np.split(idx, np.flatnonzero(np.diff(idx) != 1) + 1) if len(idx) else []:
-            k0, k1 = int(ks[sub[0]]), int(ks[sub[-1]]) + 1
-            self.preintegrate_and_store(k0, k1, p, b[sub])
-        pre = Preintegrated(**{name: store[ks] for name, store in self.pre_store.items()})
-        return pre, self.pre_p[ks], self.pre_b[ks]
-
-    def preintegrate_and_store(
-        self, k0: int, k1: int, p: np.ndarray, b: np.ndarray
-    ) -> Preintegrated:
-        """Preintegrate intervals ``k0..k1-1`` at ``p`` (9,), ``b`` (n, 3) and keep the
-        result for :meth:`preintegration`."""
-        fresh = self.problem.preintegrate(k0, k1, p, b)
-        for name, store in self.pre_store.items():
-            store[k0:k1] = getattr(fresh, name)
-        self.pre_p[k0:k1] = p
-        self.pre_b[k0:k1] = b
-        return fresh
 
     def regressor_drift(self, ks: np.ndarray) -> np.ndarray:
         """Current drift estimates (n, 3), rad/s, of keyframes ``ks`` for the camera rows'
@@ -501,7 +455,7 @@ class IncrementalGraph(ABC):
             z_c = self.theta_c[block[k0]]
             c = z_c * sc
             b_0 = np.repeat(x_0[None, DRIFT], n, axis=0)
-            pre = self.preintegrate_and_store(k0, k1, lay.p_of(c), b_0)
+            pre = self.pre.preintegrate(k0, k1, lay.p_of(c), b_0)
             E_t = np.swapaxes(pb.earth_rotation(pre.dT), 1, 2)
             R = R_0
             values = gtsam.Values()

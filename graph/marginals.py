@@ -7,7 +7,8 @@ frontal and separator variables), with ``A = R^-1 S``:
 
     Sigma_FF = R^-1 R^-T + A Sigma_SS A^T,    Sigma_FS = -A Sigma_SS,
 
-so visiting the cliques parents first (reverse elimination order) gives every marginal.
+so visiting the cliques parents first (reverse elimination order) gives every marginal;
+only the cliques on the paths from the wanted keys to the root are visited.
 A clique's joint covariance over ``F + S`` is kept only until its last child has read it,
 so memory is bounded by the tree's width, not the number of variables (GTSAM's
 ``marginalFactor`` caches a separator marginal in every clique it passes, a few kB each).
@@ -15,6 +16,8 @@ so memory is bounded by the tree's width, not the number of variables (GTSAM's
 
 import gtsam
 import numpy as np
+
+from diacube.graph.layout import STATE_DIM
 
 
 def _whitened(conditional: gtsam.GaussianConditional) -> tuple[np.ndarray, np.ndarray]:
@@ -44,13 +47,22 @@ def tree_marginals(
     Returns:
         ``{key: (d, d) covariance}`` for the keys of ``wanted``.
     """
+    needed: set[int] = set()  # first frontal key of each clique on a path to a wanted key
+    for key in wanted:
+        clique = bayes_tree[key]
+        while clique is not None:
+            first = clique.conditional().firstFrontalKey()
+            if first in needed:
+                break
+            needed.add(first)
+            clique = clique.parent()
     order = [ordering.at(i) for i in range(ordering.size())]
     cliques = []
     seen: set[int] = set()
     for key in reversed(order):
         clique = bayes_tree[key]
         first = clique.conditional().firstFrontalKey()
-        if first not in seen:
+        if first in needed and first not in seen:
             seen.add(first)
             cliques.append(clique)
     children: dict[int, int] = {}
@@ -99,3 +111,32 @@ def tree_marginals(
             if key in wanted:
                 out[key] = joint[offsets[key], offsets[key]].copy()
     return out
+
+
+def _ordering(keys: list[int]) -> gtsam.Ordering:
+    out = gtsam.Ordering()
+    for key in keys:
+        out.push_back(key)
+    return out
+
+
+def marginal_factor(graph: gtsam.GaussianFactorGraph, eliminate: list[int], keep: list[int]):
+    """``graph``'s marginal on ``keep`` as one ``JacobianFactor`` (a Schur complement):
+    ``eliminate`` (the other keys) eliminated by multifrontal QR in a COLAMD ordering."""
+    _, remaining = graph.eliminatePartialMultifrontal(eliminate, gtsam.EliminateQR)
+    return gtsam.JacobianFactor(remaining, _ordering(keep))
+
+
+class KeyDims(dict):
+    """Dimension of the graph keys ``tree_marginals`` asks for (``dims``), filled as asked
+    (a state key: ``STATE_DIM``, a constants key: ``n_c``), so it never lists the whole
+    log's keys."""
+
+    def __init__(self, n_c: int):
+        super().__init__()
+        self.n_c = n_c
+
+    def __missing__(self, key: int) -> int:
+        dim = STATE_DIM if gtsam.Symbol(key).chr() == ord("x") else self.n_c
+        self[key] = dim
+        return dim

@@ -38,7 +38,7 @@ from diacube.graph.batch import (
 )
 from diacube.graph.keys import const_key, state_key
 from diacube.graph.layout import ATT, DRIFT, STATE_DIM
-from diacube.graph.marginals import tree_marginals
+from diacube.graph.marginals import KeyDims, marginal_factor, tree_marginals
 from diacube.graph.problem import Problem
 from diacube.graph.solution import Solution
 from diacube.logs.spill import evict, spilled
@@ -158,34 +158,6 @@ class SpilledPreintegrations(dict):
                     evict(getattr(pre, f.name))
 
 
-def _ordering(keys: list[int]) -> gtsam.Ordering:
-    out = gtsam.Ordering()
-    for key in keys:
-        out.push_back(key)
-    return out
-
-
-def _marginal(graph: gtsam.GaussianFactorGraph, eliminate: list[int], keep: list[int]):
-    """``graph``'s marginal on ``keep`` as one ``JacobianFactor``: ``eliminate`` (the other
-    keys) eliminated by multifrontal QR in a COLAMD ordering."""
-    _, remaining = graph.eliminatePartialMultifrontal(eliminate, gtsam.EliminateQR)
-    return gtsam.JacobianFactor(remaining, _ordering(keep))
-
-
-class _Dims(dict):
-    """Dimension of the graph keys ``tree_marginals`` asks for (``dims``), filled as asked:
-    one per segment, so it never lists the whole log's keys."""
-
-    def __init__(self, n_c: int):
-        super().__init__()
-        self.n_c = n_c
-
-    def __missing__(self, key: int) -> int:
-        dim = STATE_DIM if gtsam.Symbol(key).chr() == ord("x") else self.n_c
-        self[key] = dim
-        return dim
-
-
 @dataclass(frozen=True, eq=False)
 class _Pass:
     """Outputs of one pass at its linearisation point, filled in place: the Gauss-Newton step
@@ -230,7 +202,7 @@ def _pass(
         cache.evict(part)
         if forward:
             g.add(forward[-1])
-        forward.append(_marginal(g, segs.last_in(i), segs.separator(i)))
+        forward.append(marginal_factor(g, segs.last_in(i), segs.separator(i)))
         del g
         release_freed_memory()
     future = None
@@ -241,7 +213,7 @@ def _pass(
         if future is not None:
             g.add(future)
         if i > 0:
-            future = _marginal(g, segs.first_in(i), segs.separator(i - 1))
+            future = marginal_factor(g, segs.first_in(i), segs.separator(i - 1))
             g.add(forward[i - 1])
         ordering = gtsam.Ordering.ColamdGaussianFactorGraph(g)
         tree = g.eliminateMultifrontal(ordering, gtsam.EliminateQR)
@@ -252,7 +224,7 @@ def _pass(
         del delta
         if tolerance is not None and max(np.max(np.abs(d)) for d in step.values()) >= tolerance:
             wanted = False
-        marginals = tree_marginals(tree, ordering, _Dims(n_c), set(home)) if wanted else {}
+        marginals = tree_marginals(tree, ordering, KeyDims(n_c), set(home)) if wanted else {}
         del tree
         for key, d in step.items():
             sym = gtsam.Symbol(key)

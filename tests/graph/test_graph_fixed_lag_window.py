@@ -1,6 +1,6 @@
-"""The fixed-lag window stays bounded: keyframes leave in groups, a lag to 1.5 lag + 2
-updates after their last use (their own time, or the newest camera measurement against them
-for a reference), and a long-lived camera reference no longer makes the window dense."""
+"""The fixed-lag window stays bounded: keyframes leave in groups, a lag to 1.5 lag after
+their last use (their own time, or the newest camera measurement against them for a
+reference), and a long-lived camera reference no longer makes the window dense."""
 
 import time
 
@@ -15,8 +15,8 @@ from diacube.sim.simulate import simulate_log
 from diacube.testing import truth_fed_rotations
 
 LAG_S = 10.0
-UPDATE_SPAN_S = 1.0
-"""Keyframes of one update (10 at 0.1 s) share the stamp of its newest one."""
+KEYFRAME_S = 0.1
+"""Keyframe spacing of the simulated logs (a camera frame every 0.1 s)."""
 STARE_DURATION_S = 70.0
 STARE_LAG_S = 20.0
 STARE_OVER_BATCH_MAX = 10.0
@@ -25,18 +25,24 @@ lag (before: 35 s of log past a 40 s lag took over 20x batch, growing without bo
 
 
 def _recorded(monkeypatch):
-    records = {"window_keys": [], "leaving": [], "updates": []}
-    update = fixed_lag.FixedLagGraph.update
+    """Per group: the window's keyframes when it is solved, and the keyframes leaving."""
+    records = {"window": [], "leaving": []}
+    step = fixed_lag.FixedLagWindow.step
 
-    def recording_update(self, g, values, k, *rest):
+    def recording_step(self, k, *rest):
+        solve = self.solve
+
+        def recording_solve(*args):
+            records["window"].append(len(self.window_keyframes()))
+            return solve(*args)
+
+        self.solve = recording_solve
         before = self.in_window.copy()
-        result = update(self, g, values, k, *rest)
-        records["window_keys"].append(self.smoother.getLinearizationPoint().size())
+        step(self, k, *rest)
+        del self.solve
         records["leaving"].append((k, np.flatnonzero(before & ~self.in_window).tolist()))
-        records["updates"].append(k)
-        return result
 
-    monkeypatch.setattr(fixed_lag.FixedLagGraph, "update", recording_update)
+    monkeypatch.setattr(fixed_lag.FixedLagWindow, "step", recording_step)
     return records
 
 
@@ -58,17 +64,18 @@ def test_window_is_bounded_and_keyframes_leave_in_groups(monkeypatch):
     ages = [t_kf[k] - last[m] for k, gone in rec["leaving"] for m in gone]
     group_s = fixed_lag.LEAVE_GROUP_FRACTION * LAG_S
     assert min(ages) >= LAG_S
-    assert max(ages) <= LAG_S + group_s + 2 * UPDATE_SPAN_S
-    # one marginalisation per group, not per update
-    n_updates = len(rec["updates"])
-    n_leaving = sum(1 for _, gone in rec["leaving"] if gone)
-    assert n_leaving <= log.duration_s / group_s + 1 < n_updates / 2
+    assert max(ages) <= LAG_S + group_s + KEYFRAME_S
+    # every keyframe leaves once, the last window reports the rest
+    left = [m for _, gone in rec["leaving"] for m in gone]
+    assert len(left) == len(set(left)) and max(left) < len(t_kf) - 1
+    # one solve and one marginalisation per group
+    assert len(rec["leaving"]) <= log.duration_s / group_s + 1
     kf_per_s = len(t_kf) / log.duration_s
-    window = rec["window_keys"]
-    bound = (LAG_S + group_s + UPDATE_SPAN_S) * kf_per_s + 10
-    assert max(window) <= bound
+    window = rec["window"]
+    # the keyframes of lag + group, and a few references older than that still measured
+    assert max(window) <= (LAG_S + group_s + KEYFRAME_S) * kf_per_s + 10
     half = window[len(window) // 2 :]
-    assert max(half) <= max(window[: len(window) // 2]) + 2 * UPDATE_SPAN_S * kf_per_s
+    assert max(half) <= max(window[: len(window) // 2]) + 1
     assert REFERENCE_OUTSIDE_WINDOW not in result.camera.rejected_by_reason
     assert np.isfinite(result.keyframes.P_att_rad2).all()
     assert np.isfinite(result.causal.P_att_rad2).all()
