@@ -16,6 +16,7 @@ so memory is bounded by the tree's width, not the number of variables (GTSAM's
 
 import gtsam
 import numpy as np
+from scipy.linalg.lapack import dtrtri
 
 from diacube.graph.layout import STATE_DIM
 
@@ -65,39 +66,38 @@ def tree_marginals(
         if first in needed and first not in seen:
             seen.add(first)
             cliques.append(clique)
+    parents = []
     children: dict[int, int] = {}
     for clique in cliques:
         parent = clique.parent()
-        if parent is not None:
-            p = parent.conditional().firstFrontalKey()
+        p = None if parent is None else parent.conditional().firstFrontalKey()
+        parents.append(p)
+        if p is not None:
             children[p] = children.get(p, 0) + 1
-    joints: dict[int, tuple[dict[int, slice], np.ndarray]] = {}
+    joints: dict[int, tuple[dict[int, int], np.ndarray]] = {}
     out: dict[int, np.ndarray] = {}
-    for clique in cliques:
+    for clique, p in zip(cliques, parents, strict=True):
         cond = clique.conditional()
         keys = list(cond.keys())
         R, S = _whitened(cond)
-        n_f, offsets, at = 0, {}, 0
-        for key in keys:
-            offsets[key] = slice(at, at + dims[key])
-            at += dims[key]
-            if offsets[key].stop <= R.shape[0]:
-                n_f += 1
         frontal_dim = R.shape[0]
-        Rinv = np.linalg.inv(R)
+        offsets, at, n_f = {}, 0, 0
+        for key in keys:
+            offsets[key] = at
+            at += dims[key]
+            n_f += at <= frontal_dim
+        Rinv, _ = dtrtri(R)  # R is upper triangular
         joint = np.empty((at, at))
         joint[:frontal_dim, :frontal_dim] = Rinv @ Rinv.T
-        parent = clique.parent()
-        if parent is not None:
-            p = parent.conditional().firstFrontalKey()
+        if p is not None:
             p_offsets, p_joint = joints[p]
             idx = np.concatenate(
-                [np.arange(p_offsets[k].start, p_offsets[k].stop) for k in keys[n_f:]]
+                [np.arange(p_offsets[k], p_offsets[k] + dims[k]) for k in keys[n_f:]]
             )
-            sigma_ss = p_joint[np.ix_(idx, idx)]
+            sigma_ss = p_joint.take(idx, axis=0).take(idx, axis=1)
             A = Rinv @ S
             sigma_fs = -A @ sigma_ss
-            joint[:frontal_dim, :frontal_dim] += A @ sigma_ss @ A.T
+            joint[:frontal_dim, :frontal_dim] -= sigma_fs @ A.T
             joint[:frontal_dim, frontal_dim:] = sigma_fs
             joint[frontal_dim:, :frontal_dim] = sigma_fs.T
             joint[frontal_dim:, frontal_dim:] = sigma_ss
@@ -109,7 +109,8 @@ def tree_marginals(
             joints[first] = (offsets, joint)
         for key in keys[:n_f]:
             if key in wanted:
-                out[key] = joint[offsets[key], offsets[key]].copy()
+                o = offsets[key]
+                out[key] = joint[o : o + dims[key], o : o + dims[key]].copy()
     return out
 
 
