@@ -59,8 +59,19 @@ from diacube.graph.preintegration import PreintegrationCache
 from diacube.graph.problem import Problem
 from diacube.graph.solution import Solution, SolutionCollector
 
-LEAVE_GROUP_FRACTION = 0.5
-"""A group (solved together, leaving together) spans this fraction of the lag."""
+LEAVE_GROUP_FRACTION = 1.0
+"""A group (solved together, leaving together) spans this fraction of the lag. 600 s,
+40 s lag, seed 0, truth-fed, same runs: half the lag cost 1.24-1.53x batch per keyframe on
+survey and 0.98-1.09x on stare, the whole lag 0.94-0.99x and 0.67-0.79x (each keyframe is
+solved in two groups instead of three), and the end nearer batch (stare f_e 1.07 against
+0.18 batch sigma from batch; from a 10 deg prior, 60 s, 20 s lag, seeds 0-1: f_e 0.51-0.75
+against 0.17-0.36)."""
+REPREINTEGRATE_SIGMA = 0.1
+"""Prior sigmas of ``p`` and the drift: the window preintegrates an interval again only when
+its linearisation point moved more than this since (the gyro factor's first-order correction
+covers the rest; the batch smoother's 0.01 re-preintegrated most of the window at every
+relinearisation). 600 s survey and stare, and the 10 deg prior cases: the ends identical to
+three digits at 0.01, 0.1 and 1."""
 WINDOW_THRESHOLD = 0.03
 """Prior sigmas: a group's Gauss-Newton passes relinearise the keyframes whose attitude moved
 more than this, and the constants blocks whose ``p`` or ``f_e`` moved more than
@@ -92,7 +103,7 @@ class FixedLagWindow:
         self.in_window = np.zeros(K, dtype=bool)
         self.block_in = np.zeros(J, dtype=bool)
         self.last_use_s = self.t.copy()
-        self.pre = PreintegrationCache(pb)
+        self.pre = PreintegrationCache(pb, REPREINTEGRATE_SIGMA)
         self.interval_in = np.zeros(max(K - 1, 0), dtype=bool)
         self.link_in = np.zeros(max(J - 1, 0), dtype=bool)
         self.gyro: dict[int, gtsam.JacobianFactor] = {}

@@ -17,8 +17,9 @@ from diacube.graph.problem import Problem
 class PreintegrationCache:
     """The preintegration of every interval of a problem and the point it was done at."""
 
-    def __init__(self, problem: Problem):
+    def __init__(self, problem: Problem, tolerance: float = REPREINTEGRATE_SIGMA):
         self.problem = problem
+        self.tolerance = tolerance
         n = problem.K - 1
         self.store = {
             "dR": np.zeros((n, 3, 3)),
@@ -44,8 +45,8 @@ class PreintegrationCache:
         pb = self.problem
         act = pb.layout.p_active
         sc, sb = pb.scale_c[act], pb.scale_x[DRIFT]
-        near_p = np.abs(self.p[ks][:, act] - p[act]) / sc <= REPREINTEGRATE_SIGMA
-        near_b = np.abs(self.b[ks] - b) / sb <= REPREINTEGRATE_SIGMA
+        near_p = np.abs(self.p[ks][:, act] - p[act]) / sc <= self.tolerance
+        near_b = np.abs(self.b[ks] - b) / sb <= self.tolerance
         idx = np.flatnonzero(~(near_p.all(axis=1) & near_b.all(axis=1)))
         for sub in np.split(idx, np.flatnonzero(np.diff(idx) != 1) + 1) if len(idx) else []:
             self.preintegrate(int(ks[sub[0]]), int(ks[sub[-1]]) + 1, p, b[sub])
