@@ -33,7 +33,7 @@ TIMEOUT_S = 3600.0
 _CASE = """
 import json, sys, time
 import numpy as np
-from diacube.graph import fixed_lag
+from diacube.graph import solution
 from diacube.graph.config import SmootherConfig
 from diacube.graph.run import run_batch, run_fixed_lag
 from diacube.sim.simulate import simulate_log
@@ -43,11 +43,13 @@ log = simulate_log(scenario, duration, seed, images=False, progress=False)
 rot = truth_fed_rotations(log, seed)
 cfg = SmootherConfig()
 marks = []
-step = fixed_lag.FixedLagWindow.step
-def timed_step(self, k, *rest):
-    step(self, k, *rest)
-    marks.append((k, time.process_time()))
-fixed_lag.FixedLagWindow.step = timed_step
+put = solution.SolutionCollector.put
+def timed_put(self, k, *rest):
+    put(self, k, *rest)
+    newest = int(np.max(k))
+    if not marks or newest > marks[-1][0]:
+        marks.append((newest, time.process_time()))
+solution.SolutionCollector.put = timed_put
 wall, cpu = time.perf_counter(), time.process_time()
 res = run_fixed_lag(log, rot, cfg)
 fl_wall, fl_cpu = time.perf_counter() - wall, time.process_time() - cpu
@@ -57,7 +59,7 @@ b_wall, b_cpu = time.perf_counter() - wall, time.process_time() - cpu
 t_kf = res.keyframes.t_s
 kf = np.array([k for k, _ in marks if t_kf[k] >= cfg.fixed_lag_s])
 tm = np.array([x for k, x in marks if t_kf[k] >= cfg.fixed_lag_s])
-n = len(kf) // 5
+n = max(1, len(kf) // 5)
 print(json.dumps({
     "keyframes": len(t_kf), "fl_wall_s": fl_wall, "fl_cpu_s": fl_cpu,
     "batch_wall_s": b_wall, "batch_cpu_s": b_cpu,
