@@ -33,23 +33,26 @@ class SmootherConfig:
         const_link_sigma_rel: 1-sigma of the link between consecutive constants blocks,
             relative to the prior sigmas (1e-5 over 360 one-hour blocks: 2e-4 prior sigma).
         batch_max_iterations: Gauss-Newton iterations of the batch smoother at most (and
-            relinearisation passes of iSAM2 / fixed-lag at the end of the log).
+            relinearisation passes of iSAM2 at the end of the log, of each fixed-lag group).
         batch_tolerance: stop when the largest increment, relative to the prior sigmas,
             falls below this.
         batch_segment_s: the batch smoother holds one segment of about this length in
             memory at a time: a log of ``n = round(duration / batch_segment_s) >= 2``
             segments is solved segment by segment (:mod:`diacube.graph.segments`, the same
             steps and covariances to rounding), a shorter one in one graph.
-        fixed_lag_s: window of the fixed-lag smoother, s (camera references older than the
-            window are rejected and counted).
-        isam2_update_keyframes: keyframes added per iSAM2 / fixed-lag update (1: the causal
-            estimate of each keyframe uses data up to it; n: up to the end of its batch).
+        fixed_lag_s: window of the fixed-lag smoother, s: a keyframe leaves between this and
+            twice this after its last use (groups of this length, :mod:`diacube.graph.fixed_lag`;
+            camera references that left are rejected and counted).
+        isam2_update_keyframes: keyframes added per iSAM2 update (1: the causal estimate of
+            each keyframe uses data up to it; n: up to the end of its batch; the fixed-lag
+            smoother's causal estimate is its group's).
         isam2_wildfire_threshold: iSAM2 partial back-substitution threshold, in prior-sigma
             units (the final estimate is always fully back-substituted).
-        relinearize_threshold: iSAM2 / fixed-lag relinearise the factors of a keyframe or a
-            constants block when its attitude or constants estimate moved more than this
-            from their linearisation point, prior-sigma units (any component; GTSAM's
-            ``relinearizeThreshold``).
+        relinearize_threshold: iSAM2 relinearises the factors of a keyframe or a constants
+            block when its attitude or constants estimate moved more than this from their
+            linearisation point, prior-sigma units (any component; GTSAM's
+            ``relinearizeThreshold``; the fixed-lag smoother converges each group at
+            ``fixed_lag.WINDOW_THRESHOLD``).
         causal_covariances: compute the causal marginal covariances at every keyframe.
         noise: drift and scale-factor random walks, shared with the EKF (``[noise]``).
     """

@@ -16,11 +16,14 @@ Each variable has one linearisation point ``theta`` (graph units, attitude about
 nominal ``R = R_nom Exp(dtheta)``) and the linear system is on the increments from it, as in
 :mod:`diacube.graph.isam`. A Gauss-Newton pass eliminates the window (COLAMD, multifrontal
 QR) and moves the estimate ``z = theta + delta``; a variable whose attitude (constants:
-``p``, ``f_e``) left ``theta`` by more than the threshold (:data:`WINDOW_THRESHOLD` prior
-sigmas, :data:`diacube.graph.isam.FINAL_RELINEARIZE_THRESHOLD` for the last group) gets
+``p``, ``f_e``) left ``theta`` by more than its threshold (:data:`WINDOW_THRESHOLD` prior
+sigmas, the constants ``CONSTANTS_THRESHOLD_RATIO`` times that;
+:data:`diacube.graph.isam.FINAL_RELINEARIZE_THRESHOLD` for both in the last group) gets
 ``theta <- z``, and only the factors on such variables are linearised again (the others are
-reused), until nothing moves (at most ``batch_max_iterations`` passes). So a keyframe is
-linearised and eliminated about ``(fixed_lag_s + Q) / Q`` times, not at every update.
+reused; a preintegration while within :data:`REPREINTEGRATE_SIGMA`), until nothing moves
+(at most ``batch_max_iterations`` passes). So a keyframe is solved in about
+``(fixed_lag_s + Q) / Q`` groups (two, ``Q = fixed_lag_s``) of one or two passes each, not
+at every update.
 
 Then the keyframes not used for ``fixed_lag_s`` leave: a keyframe is used by its own group
 and, as a camera reference, by every measurement against it, so a reference stays while
@@ -28,7 +31,7 @@ measured against and the keyframes measured against it leave first (otherwise th
 marginal joins them all into one dense clique: stare, one reference serves ~30 s), and the
 window is the boolean mask :attr:`FixedLagWindow.in_window`; a constants block leaves with
 its last keyframe. A keyframe stays more than ``fixed_lag_s`` and less than
-``fixed_lag_s + Q`` after its last use. The past is marginalised only after the window
+``fixed_lag_s + Q`` after its last use; the last group reports every keyframe left. The past is marginalised only after the window
 converged with it; the separator's keys keep their linearisation point from then on
 (``frozen``), the one the message was computed at, so the message and the factors left on
 them share one linearisation and the rotation about the Earth's spin axis keeps exactly its

@@ -85,17 +85,16 @@ def linear_isam2_params(find_unused_factor_slots: bool) -> gtsam.ISAM2Params:
 
 
 class IncrementalGraph(ABC):
-    """Shared incremental machinery of the iSAM2 and fixed-lag smoothers.
+    """Incremental machinery of the iSAM2 smoother.
 
     Holds the nominal attitudes, the linearisation point ``theta`` of every variable (graph
     units) and which factor sits at which graph index, and adds the keyframes
     (:meth:`run`); a subclass implements the abstract methods: how the graph is updated
     (returning the ``ISAM2Result`` of the factors it was given) and which marginals it
-    keeps, and sets ``solver`` (``gtsam.ISAM2`` or ``gtsam.IncrementalFixedLagSmoother``,
-    which estimates are read from).
+    keeps, and sets ``solver`` (the ``gtsam.ISAM2`` estimates are read from).
     """
 
-    solver: gtsam.ISAM2 | gtsam.IncrementalFixedLagSmoother
+    solver: gtsam.ISAM2
 
     def __init__(self, problem: Problem):
         self.problem = problem
@@ -104,7 +103,6 @@ class IncrementalGraph(ABC):
         self.weights = np.ones(len(problem.camera.i))
         self.robust = np.ones(len(problem.camera.i), dtype=bool)
         self.camera_added = 0
-        self.rejected_outside_window = 0
         self.theta_x = np.full((problem.K, STATE_DIM), np.nan)
         self.theta_c = np.full((problem.n_blocks, problem.layout.dim), np.nan)
         self.inserted_x = np.full((problem.K, STATE_DIM), np.nan)
@@ -112,8 +110,6 @@ class IncrementalGraph(ABC):
         self.index_of: dict[tuple[str, int], int] = {}
         self.by_key: dict[int, set[tuple[str, int]]] = defaultdict(set)
         self.pre = PreintegrationCache(problem)
-        self.frozen_x = np.zeros(problem.K, dtype=bool)
-        self.frozen_c = np.zeros(problem.n_blocks, dtype=bool)
         self.relinearized = 0
         self._pending: list[tuple[str, int] | None] = []
         self._points: dict[int, np.ndarray] = {}  # linearisation points of the pending factors
@@ -125,20 +121,6 @@ class IncrementalGraph(ABC):
         """Add the factors ``g`` and new variables ``values`` of keyframes up to ``k``,
         removing the factors at graph indices ``remove``; the graph indices of ``g``'s
         factors."""
-
-    @abstractmethod
-    def before_update(self, k0: int, k1: int) -> None:
-        """Called before the update adding keyframes ``k0 + 1 .. k1`` is built."""
-
-    @abstractmethod
-    def camera_weight_shift(self, ms: np.ndarray) -> list[np.ndarray] | None:
-        """Where camera measurements ``ms`` are weighed by the robust loss: increments of
-        (x_i, x_j, c) from their linearisation points (graph units, (n, d) each), or None
-        to weigh them at their linearisation points."""
-
-    @abstractmethod
-    def available(self, k: int) -> bool:
-        """Whether keyframe ``k``'s state is still in the graph (a camera reference may use it)."""
 
     @abstractmethod
     def covariance(self, key: int) -> np.ndarray:
@@ -233,28 +215,25 @@ class IncrementalGraph(ABC):
         z_x = delta[len(blocks) * n_c :].reshape(-1, STATE_DIM) + self.inserted_x[ks]
         return blocks, z_c, ks, z_x
 
-    def relinearize(
-        self, g, full: bool = False, final_threshold: float = FINAL_RELINEARIZE_THRESHOLD
-    ) -> list[int]:
+    def relinearize(self, g, full: bool = False) -> list[int]:
         """Move the linearisation point of every variable whose estimate left it by more than
         the threshold, add the factors on those variables linearised again to ``g`` and
         return the graph indices of the factors they replace (module docstring); ``full``:
-        with the full estimate and ``final_threshold``."""
+        with the full estimate and :data:`FINAL_RELINEARIZE_THRESHOLD`."""
         pb = self.problem
         cfg = pb.config
-        thr = min(cfg.relinearize_threshold, final_threshold) if full else cfg.relinearize_threshold
+        thr = cfg.relinearize_threshold
+        if full:
+            thr = min(thr, FINAL_RELINEARIZE_THRESHOLD)
         thr_c = thr if full else CONSTANTS_THRESHOLD_RATIO * thr
         blocks, z_c, ks, z_x = self.estimates(full) if full else self.candidates()
         nonlinear = self.nonlinear_constants
         moved_c = np.max(np.abs(z_c - self.theta_c[blocks])[:, nonlinear], axis=1) > thr_c
         moved_x = np.max(np.abs(z_x - self.theta_x[ks])[:, ATT], axis=1) > thr
-        moved_c &= ~self.frozen_c[blocks]
-        moved_x &= ~self.frozen_x[ks]
         if not (moved_c.any() or moved_x.any()):
             return []
         self.theta_c[blocks[moved_c]] = z_c[moved_c]
         self.theta_x[ks[moved_x]] = z_x[moved_x]
-        alive = self.alive_keys(blocks, ks)
         records: set[tuple[str, int]] = set()
         moved = [const_key(int(j)) for j in blocks[moved_c]]
         moved += [state_key(int(k)) for k in ks[moved_x]]
@@ -263,13 +242,8 @@ class IncrementalGraph(ABC):
         remove = []
         kept: dict[str, list[int]] = defaultdict(list)
         for record in records:
-            index = self.index_of.pop(record)
-            if alive is None or all(key in alive for key in self.record_keys(record)):
-                remove.append(index)
-                kept[record[0]].append(record[1])
-            else:  # marginalised with one of its keys (fixed-lag)
-                for key in self.record_keys(record):
-                    self.by_key[key].discard(record)
+            remove.append(self.index_of.pop(record))
+            kept[record[0]].append(record[1])
         self.relinearized += len(remove)
         if kept["prior"]:
             self.add_prior(g)
@@ -289,11 +263,6 @@ class IncrementalGraph(ABC):
         :meth:`estimates`: every variable in the graph (its partial estimate)."""
         return self.estimates(full=False)
 
-    def alive_keys(self, blocks: np.ndarray, ks: np.ndarray) -> set[int] | None:
-        """Keys still in the graph, given the checked ``blocks`` and keyframes ``ks`` (every
-        key in the graph); None: no key ever leaves."""
-        return {const_key(int(j)) for j in blocks} | {state_key(int(k)) for k in ks}
-
     @property
     def nonlinear_constants(self) -> np.ndarray:
         """Constants the factors depend on nonlinearly: the primaries' ``p`` (through the
@@ -303,15 +272,6 @@ class IncrementalGraph(ABC):
         if lay.focal:
             cols.append(lay.f_e)
         return np.array(cols, dtype=int)
-
-    def freeze_blanket(self, k: int) -> None:
-        """Keyframe k is being marginalised (fixed-lag): the keys of its factors keep their
-        linearisation point from now on, the one the marginal factor was computed at (first
-        estimates, so the marginal and the factors left share one linearisation)."""
-        for record in self.by_key[state_key(k)]:
-            for key in self.record_keys(record):
-                kind, index = _split_key(key)
-                (self.frozen_x if kind == "x" else self.frozen_c)[index] = True
 
     def record_keys(self, record: tuple[str, int]) -> tuple[int, ...]:
         """Graph keys of a relinearisable factor."""
@@ -339,8 +299,8 @@ class IncrementalGraph(ABC):
         ``estimate_x`` (K, 6), graph units: the current state estimates, at which the
         p-regressor of the measurement-space rows is evaluated
         (:meth:`diacube.graph.problem.Problem.gyro_factors`). It is the rotation between the
-        two keyframes, and their linearisation points need not agree on it: a frozen key
-        (fixed-lag) or a neighbour that moved less than the threshold keeps an older point,
+        two keyframes, and their linearisation points need not agree on it: a neighbour that
+        moved less than the threshold (or a frozen one) keeps an older point,
         off by up to the threshold, against a rotation of ~1e-5 rad per interval on a
         staring carrier (fixed-lag, stare 90 s, 12 seeds: s sigma 4533 ppm against a
         4999 ppm bound, s ANEES 5.5, with the regressor at the linearisation points)."""
@@ -407,7 +367,6 @@ class IncrementalGraph(ABC):
                 Jr_j,
                 (self.regressor_drift(cam.i[sel]), self.regressor_drift(cam.j[sel])),
                 robust=robust,
-                shift=self.camera_weight_shift(sel) if robust else None,
             )
             self.weights[sel] = w
             for f, m, jb in zip(factors, sel, blocks, strict=True):
@@ -448,7 +407,6 @@ class IncrementalGraph(ABC):
             k1 = min(k0 + chunk, K - 1)
             ks = np.arange(k0, k1)
             n = len(ks)
-            self.before_update(k0, k1)
             g = gtsam.GaussianFactorGraph()
             remove = self.relinearize(g)
             R_0, x_0, _ = self.lin_state(k0)
@@ -489,30 +447,21 @@ class IncrementalGraph(ABC):
                 on_update(np.arange(k0 + 1, k1 + 1))
         self.converge(K - 1)
 
-    def converge(self, k: int, threshold: float = FINAL_RELINEARIZE_THRESHOLD) -> None:
-        """Relinearise with the full estimate (at ``threshold``) and update until nothing
-        moves, at most ``batch_max_iterations`` passes; ``k`` is the newest keyframe in the
-        graph."""
+    def converge(self, k: int) -> None:
+        """Relinearise with the full estimate (at :data:`FINAL_RELINEARIZE_THRESHOLD`) and
+        update until nothing moves, at most ``batch_max_iterations`` passes; ``k`` is the
+        newest keyframe in the graph."""
         for _ in range(self.problem.config.batch_max_iterations):
             g = gtsam.GaussianFactorGraph()
-            remove = self.relinearize(g, full=True, final_threshold=threshold)
+            remove = self.relinearize(g, full=True)
             if not remove:
                 break
             self.submit(g, gtsam.Values(), k, remove)
 
     def add_camera(self, g, ms) -> None:
-        """New camera factors (test keyframes in this batch) whose reference is still in the
-        graph; the first ``robust_warmup_measurements`` get unit weight."""
-        pb, cam = self.problem, self.problem.camera
-        keep = []
-        for m in ms:
-            if self.available(int(cam.i[m])):
-                keep.append(m)
-            else:
-                self.rejected_outside_window += 1
-        if not keep:
-            return
-        ms = np.array(keep)
+        """New camera factors (test keyframes in this batch); the first
+        ``robust_warmup_measurements`` get unit weight."""
+        pb = self.problem
         self.robust[ms] = self.camera_added >= pb.config.robust_warmup_measurements
         self.camera_added += len(ms)
         self.add_camera_at_theta(g, ms)
@@ -585,18 +534,6 @@ class Isam2Graph(IncrementalGraph):
         z_c = np.array([self.estimate(const_key(int(j))) for j in blocks])
         z_x = np.array([self.estimate(state_key(int(k))) for k in ks])
         return blocks, z_c.reshape(len(blocks), -1), ks, z_x.reshape(len(ks), STATE_DIM)
-
-    def alive_keys(self, blocks: np.ndarray, ks: np.ndarray) -> None:
-        """iSAM2 keeps every variable."""
-
-    def before_update(self, k0: int, k1: int) -> None:
-        """iSAM2 keeps every keyframe: nothing to prepare (its final passes converge them)."""
-
-    def camera_weight_shift(self, ms: np.ndarray) -> None:
-        """Weighed at the linearisation point (the final passes reweigh at the solution)."""
-
-    def available(self, k: int) -> bool:
-        return True
 
     def covariance(self, key: int) -> np.ndarray:
         """Read once per key between two updates (an update's keyframes share a block)."""
