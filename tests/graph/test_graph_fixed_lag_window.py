@@ -1,6 +1,6 @@
-"""The fixed-lag window stays bounded: keyframes leave in groups, a lag to 1.5 lag after
-their last use (their own time, or the newest camera measurement against them for a
-reference), and a long-lived camera reference no longer makes the window dense."""
+"""The fixed-lag window stays bounded: keyframes leave in groups, a lag to a lag plus a
+group after their last use (their own time, or the newest camera measurement against them
+for a reference), and a long-lived camera reference no longer makes the window dense."""
 
 import time
 
