@@ -83,7 +83,8 @@ def test_fixed_lag_keeps_the_earth_axis_at_its_prior_and_ends_near_batch(case):
     the window converges before its past is marginalised, and camera factors are weighed at
     the current estimate. From the 10 deg prior, seeds 0-3 here, the largest difference is
     0.16, 0.35, 0.09, 0.02 batch sigma (f_e, f_e, s, f_e; seed 1 misses 0.2: s 0.22, f_e
-    0.35); with the IncrementalFixedLagSmoother before, f_e 0.25 and 0.41 on seeds 0-1."""
+    0.35); with the IncrementalFixedLagSmoother before, f_e 0.25 and 0.41 on seeds 0-1
+    (12 seeds with a drawn latency: docs/design.md §5)."""
     _, log, rot, ref = case
     kf = run_fixed_lag(log, rot, SmootherConfig(fixed_lag_s=20.0)).keyframes
     lat = log.sensors.latitude_deg * DEG
