@@ -16,7 +16,9 @@ exposure times and the true focal error), and the probe prints:
 - with ``--batch``: the shift of the batch smoother's final scale factors ``s`` (ppm) when
   it is given the frontend's rotations instead of the true ones ``theta_expected_c`` (same
   pairs, the same covariances with the shared-reference term of ``for_estimators``): the
-  decomposition of §18, which isolates what the camera's errors do to ``s``.
+  decomposition of §18, which isolates what the camera's errors do to ``s``; likewise the
+  shift of the focal error ``f_e`` (ppm, with its batch sigma) and of the camera latency
+  ``tau_c`` (ms), docs/estimator_consistency.md §19.
 
 Variants (names of :data:`VARIANTS`): frontend options, oracles that replace one stage by
 the truth (the prediction that starts KLT; the tracks themselves, projected through the
@@ -198,17 +200,52 @@ def within_reference_map(rot, err: np.ndarray, theta: np.ndarray) -> np.ndarray:
     return np.linalg.lstsq(th, e, rcond=None)[0].T
 
 
-def batch_shift_ppm(log, rot, theta_true: np.ndarray) -> np.ndarray:
-    """Final batch ``s`` with the frontend's rotations minus with the true ones, ppm."""
+@dataclasses.dataclass(frozen=True)
+class BatchShift:
+    """Final batch estimates with the frontend's rotations minus with the true ones.
+
+    Attributes:
+        s_ppm: primary scale factors, ppm (3,).
+        f_e_ppm: camera focal error, ppm.
+        tau_c_ms: camera latency, ms (nan when the run does not estimate it).
+        sigma_f_e_ppm: the batch sigma of f_e with the true rotations, ppm.
+        f_e_true_fed_ppm: f_e estimated with the true rotations, ppm (prior mean 0): what
+            the pairs, covariances and motion alone do to f_e.
+        f_e_truth_ppm: the log's true focal error, ppm.
+    """
+
+    s_ppm: np.ndarray
+    f_e_ppm: float
+    tau_c_ms: float
+    sigma_f_e_ppm: float
+    f_e_true_fed_ppm: float
+    f_e_truth_ppm: float
+
+
+def batch_shift(log, rot, theta_true: np.ndarray) -> BatchShift:
+    """The batch smoother run twice on the same pairs and covariances: the frontend's
+    rotations against the true ones ``theta_expected_c`` (the §18 decomposition)."""
     from diacube.app.config import RunConfig
     from diacube.app.registry import get_estimator
 
     run = get_estimator("batch")
     config = RunConfig()
     handed = fp.for_estimators(rot, config.frontend)
-    s_meas = run(log, handed, config).keyframes.s[-1]
-    s_true = run(log, dataclasses.replace(handed, theta_meas_c=theta_true), config).keyframes.s[-1]
-    return (s_meas - s_true) / PPM
+    k_meas = run(log, handed, config).keyframes
+    k_true = run(log, dataclasses.replace(handed, theta_meas_c=theta_true), config).keyframes
+    tau_ms = (
+        1e3 * (k_meas.tau_c_s[-1] - k_true.tau_c_s[-1])
+        if k_meas.tau_c_s is not None and k_true.tau_c_s is not None
+        else float("nan")
+    )
+    return BatchShift(
+        s_ppm=(k_meas.s[-1] - k_true.s[-1]) / PPM,
+        f_e_ppm=float(k_meas.f_e[-1] - k_true.f_e[-1]) / PPM,
+        tau_c_ms=float(tau_ms),
+        sigma_f_e_ppm=float(np.sqrt(k_true.var_f_e[-1])) / PPM,
+        f_e_true_fed_ppm=float(k_true.f_e[-1]) / PPM,
+        f_e_truth_ppm=float(log.truth.errors.focal_error_ppm),
+    )
 
 
 def probe(scenario: str, seeds, duration_s: float, variants, with_batch: bool) -> list[str]:
@@ -241,8 +278,13 @@ def probe(scenario: str, seeds, duration_s: float, variants, with_batch: bool) -
                 f"{rms[2]:6.1f} | ANEES {anees:5.2f} | cpu {cpu_s:5.1f} s"
             )
             if with_batch:
-                ds = batch_shift_ppm(log, rot, theta)
-                line += f" | batch ds ppm {ds[0]:+6.1f} {ds[1]:+6.1f} {ds[2]:+6.1f}"
+                d = batch_shift(log, rot, theta)
+                line += (
+                    f" | batch ds ppm {d.s_ppm[0]:+6.1f} {d.s_ppm[1]:+6.1f} {d.s_ppm[2]:+6.1f}"
+                    f" df_e ppm {d.f_e_ppm:+8.1f} (sigma {d.sigma_f_e_ppm:.0f},"
+                    f" true-fed f_e {d.f_e_true_fed_ppm:+.0f}, truth {d.f_e_truth_ppm:+.0f})"
+                    f" dtau_c ms {d.tau_c_ms:+6.3f}"
+                )
             print(line, flush=True)
             lines.append(line)
     return lines
