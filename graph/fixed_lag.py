@@ -60,6 +60,7 @@ from diacube.graph.layout import ATT, DRIFT, STATE_DIM
 from diacube.graph.marginals import KeyDims, marginal_factor, tree_marginals
 from diacube.graph.preintegration import PreintegrationCache
 from diacube.graph.problem import Problem
+from diacube.graph.sliding import SlidingRows
 from diacube.graph.solution import Solution, SolutionCollector
 
 LEAVE_GROUP_FRACTION = 1.0
@@ -89,8 +90,11 @@ class FixedLagWindow:
     """The window's variables, linear factors and message (module docstring).
 
     Graph units throughout (``Problem.scale_x``, ``Problem.scale_c``); ``theta_*`` are the
-    linearisation points, ``z_*`` the current estimates, arrays over the whole log (K, 6) and
-    (n_blocks, n_c) of which only the window's rows change.
+    linearisation points, ``z_*`` the current estimates, indexed by keyframe (6 per row) and
+    constants block (n_c) but held only from the window's first keyframe (block, interval)
+    to its newest (:class:`diacube.graph.sliding.SlidingRows`, like the preintegrations and
+    the keyframes' last use), so they cost the window's span, not the log; the boolean
+    masks are over the whole log (a byte per keyframe).
     """
 
     def __init__(self, problem: Problem):
@@ -98,14 +102,14 @@ class FixedLagWindow:
         K, J, n_c = pb.K, pb.n_blocks, pb.layout.dim
         self.sx, self.sc = pb.scale_x, pb.scale_c
         self.t = pb.intervals.t_kf_s
-        self.R_nom = np.empty((K, 3, 3))
-        self.theta_x, self.z_x = np.zeros((K, STATE_DIM)), np.zeros((K, STATE_DIM))
-        self.theta_c, self.z_c = np.zeros((J, n_c)), np.zeros((J, n_c))
+        self.R_nom = SlidingRows((3, 3))
+        self.theta_x, self.z_x = SlidingRows((STATE_DIM,)), SlidingRows((STATE_DIM,))
+        self.theta_c, self.z_c = SlidingRows((n_c,)), SlidingRows((n_c,))
         self.frozen_x = np.zeros(K, dtype=bool)
         self.frozen_c = np.zeros(J, dtype=bool)
         self.in_window = np.zeros(K, dtype=bool)
         self.block_in = np.zeros(J, dtype=bool)
-        self.last_use_s = self.t.copy()
+        self.last_use_s = SlidingRows()
         self.pre = PreintegrationCache(pb, REPREINTEGRATE_SIGMA)
         self.interval_in = np.zeros(max(K - 1, 0), dtype=bool)
         self.link_in = np.zeros(max(J - 1, 0), dtype=bool)
@@ -129,9 +133,32 @@ class FixedLagWindow:
         lay = pb.layout
         cols = list(lay.p_active) + ([lay.f_e] if lay.focal else [])
         self.nonlinear_c = np.array(cols, dtype=int)
+        self._extend(0)
         self.R_nom[0] = pb.R_prior
         self.in_window[0] = self.block_in[0] = True
         self._build_priors(("x", "c"))
+
+    # -- storage ----------------------------------------------------------------------
+
+    def _keyframe_rows(self) -> tuple[SlidingRows, ...]:
+        return self.R_nom, self.theta_x, self.z_x, self.last_use_s
+
+    def _extend(self, k1: int) -> None:
+        """Rows for keyframes up to ``k1`` and their constants blocks."""
+        k0 = self.last_use_s.hi
+        for rows in self._keyframe_rows():
+            rows.extend(k1 + 1)
+        self.last_use_s[k0 : k1 + 1] = self.t[k0 : k1 + 1]
+        for rows in (self.theta_c, self.z_c):
+            rows.extend(int(self.problem.block[k1]) + 1)
+
+    def _release(self) -> None:
+        """Drop the rows before the window's first keyframe (and its interval and block)."""
+        for rows in self._keyframe_rows():
+            rows.release(self.first)
+        self.pre.release(self.first)
+        for rows in (self.theta_c, self.z_c):
+            rows.release(int(self.problem.block[self.first]))
 
     # -- linearisation --------------------------------------------------------------
 
@@ -146,7 +173,12 @@ class FixedLagWindow:
 
     def _build_priors(self, which) -> None:
         pb = self.problem
-        R_0, x_0, Jr_0 = self._lin(0)
+        if not which:
+            return
+        if "x" in which:
+            R_0, x_0, Jr_0 = self._lin(0)
+        else:  # keyframe 0 may have left: the constants prior does not depend on it
+            R_0, x_0, Jr_0 = pb.R_prior, np.zeros(STATE_DIM), np.eye(3)
         f_x, f_c = pb.prior_factors(R_0, x_0, self.theta_c[0] * self.sc, Jr_0)
         for name, f in (("x", f_x), ("c", f_c)):
             if name in which:
@@ -178,14 +210,14 @@ class FixedLagWindow:
     def _build_walk(self, ks: np.ndarray) -> None:
         """Drift random-walk factors of intervals ``ks``."""
         if len(ks):
-            X = self.theta_x * self.sx
-            factors = self.problem.link_factors(ks, X[ks], X[ks + 1])
+            X_k, X_k1 = self.theta_x[ks] * self.sx, self.theta_x[ks + 1] * self.sx
+            factors = self.problem.link_factors(ks, X_k, X_k1)
             self.walk.update(zip(ks.tolist(), factors, strict=True))
 
     def _build_const_links(self, js: np.ndarray) -> None:
         if len(js):
-            C = self.theta_c * self.sc
-            factors = self.problem.const_link_factors(js, C[js], C[js + 1])
+            C_j, C_j1 = self.theta_c[js] * self.sc, self.theta_c[js + 1] * self.sc
+            factors = self.problem.const_link_factors(js, C_j, C_j1)
             self.const_link.update(zip(js.tolist(), factors, strict=True))
 
     def _build_cameras(self, ms: np.ndarray) -> None:
@@ -226,6 +258,7 @@ class FixedLagWindow:
         pb = self.problem
         block, lay, cam = pb.block, pb.layout, pb.camera
         k0 = self.newest
+        self._extend(k1)
         j0 = int(block[k0])
         z_c = self.z_c[j0]
         z_0 = self.z_x[k0]
@@ -262,7 +295,10 @@ class FixedLagWindow:
         order = self.camera_added + np.arange(len(ms))
         self.robust[ms] = order >= pb.config.robust_warmup_measurements
         self.camera_added += len(ms)
-        np.maximum.at(self.last_use_s, cam.i[ms], self.t[cam.j[ms]])
+        i0 = int(cam.i[ms].min())
+        last_use = self.last_use_s[i0 : k1 + 1]
+        np.maximum.at(last_use, cam.i[ms] - i0, self.t[cam.j[ms]])
+        self.last_use_s[i0 : k1 + 1] = last_use
         self.cams = np.concatenate([self.cams, ms])
         self._build_cameras(ms)
 
@@ -389,6 +425,7 @@ class FixedLagWindow:
             sym = gtsam.Symbol(key)
             (self.frozen_x if sym.chr() == ord("x") else self.frozen_c)[sym.index()] = True
         self.first += int(np.argmax(self.in_window[self.first : self.newest + 1]))
+        self._release()
 
     def read(self, ks: np.ndarray, marginals: dict | None, out: SolutionCollector) -> None:
         """Put the current estimates (SI) of keyframes ``ks`` and their marginal
