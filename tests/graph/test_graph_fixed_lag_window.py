@@ -17,6 +17,8 @@ from diacube.testing import truth_fed_rotations
 LAG_S = 10.0
 KEYFRAME_S = 0.1
 """Keyframe spacing of the simulated logs (a camera frame every 0.1 s)."""
+STORAGE_DURATION_S = 120.0
+"""Long enough that the window's span is under half the log."""
 STARE_DURATION_S = 70.0
 STARE_LAG_S = 20.0
 STARE_OVER_BATCH_MAX = 10.0
@@ -79,6 +81,36 @@ def test_window_is_bounded_and_keyframes_leave_in_groups(monkeypatch):
     assert REFERENCE_OUTSIDE_WINDOW not in result.camera.rejected_by_reason
     assert np.isfinite(result.keyframes.P_att_rad2).all()
     assert np.isfinite(result.causal.P_att_rad2).all()
+
+
+def test_window_storage_spans_the_window_not_the_log(monkeypatch):
+    """The per-keyframe, per-interval and per-block arrays hold rows from the window's
+    first keyframe to its newest only: after a group left, at most the keyframes of a lag
+    plus a group (and a few references); before, those and the new group; their buffers at
+    most twice that, whatever the log's length."""
+    log = simulate_log("survey", STORAGE_DURATION_S, 3, images=False, progress=False)
+    before, after, allocated = [], [], []
+    release = fixed_lag.FixedLagWindow._release
+
+    def recording_release(self):
+        stores = [self.theta_x, self.z_x, self.R_nom, self.last_use_s, *self.pre.store.values()]
+        stores += [self.pre.p, self.pre.b]
+        before.append(max(rows.hi - rows.lo for rows in stores))
+        allocated.append(max(rows.nbytes // rows[rows.lo].nbytes for rows in stores))
+        release(self)
+        after.append(max(rows.hi - rows.lo for rows in stores))
+        assert all(rows.lo == self.first for rows in stores)
+        assert self.theta_c.lo == self.z_c.lo == self.problem.block[self.first]
+
+    monkeypatch.setattr(fixed_lag.FixedLagWindow, "_release", recording_release)
+    result = run_fixed_lag(log, truth_fed_rotations(log, 3), SmootherConfig(fixed_lag_s=LAG_S))
+    kf_per_s = len(result.keyframes.t_s) / log.duration_s
+    group_s = fixed_lag.LEAVE_GROUP_FRACTION * LAG_S
+    window = (LAG_S + group_s + KEYFRAME_S) * kf_per_s + 10
+    assert len(after) >= 4 and window + group_s * kf_per_s < len(result.keyframes.t_s) / 2
+    assert max(after) <= window
+    assert max(before) <= window + group_s * kf_per_s
+    assert max(allocated) <= 2 * (window + group_s * kf_per_s)
 
 
 def test_long_lived_reference_stays_and_the_cost_stays_bounded(monkeypatch):
