@@ -40,6 +40,9 @@ class SmootherConfig:
             memory at a time: a log of ``n = round(duration / batch_segment_s) >= 2``
             segments is solved segment by segment (:mod:`diacube.graph.segments`, the same
             steps and covariances to rounding), a shorter one in one graph.
+        batch_jobs: processes of the segment-wise batch solve: 2 runs the later half of
+            the segments of each pass in a forked second process
+            (:mod:`diacube.graph.segment_pair`, the same numbers); 1 runs all in this one.
         fixed_lag_s: window of the fixed-lag smoother, s (camera references older than the
             window are rejected and counted).
         isam2_update_keyframes: keyframes added per iSAM2 / fixed-lag update (1: the causal
@@ -69,6 +72,7 @@ class SmootherConfig:
     batch_max_iterations: int = bounded(8, 1, 1000)
     batch_tolerance: float = bounded(1e-5, 0.0, None, lo_open=True)
     batch_segment_s: float = bounded(600.0, 0.0, None, lo_open=True)
+    batch_jobs: int = bounded(2, 1, 2)
     fixed_lag_s: float = bounded(40.0, 0.0, None, lo_open=True)
     isam2_update_keyframes: int = bounded(10, 1, 100000)
     isam2_wildfire_threshold: float = bounded(0.1, 0.0, None)

@@ -22,7 +22,9 @@ The preintegration cache of the batch smoother is kept in unlinked memory-mapped
 (:mod:`diacube.logs.spill`) whose pages are dropped after each segment.
 """
 
+from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
+from typing import Self
 
 import gtsam
 import numpy as np
@@ -199,12 +201,135 @@ class _Pass:
     weights: np.ndarray
 
     @classmethod
-    def empty(cls, problem: Problem) -> "_Pass":
+    def empty(cls, problem: Problem, zeros: Callable[[tuple], np.ndarray] = np.zeros) -> "_Pass":
+        """Zeroed outputs (``zeros``: the allocator, :func:`diacube.graph.segment_pair.shared_zeros`
+        for outputs written by two processes); unit camera weights."""
         K, J, n_c = problem.K, problem.n_blocks, problem.layout.dim
-        return cls(
-            np.zeros((K, STATE_DIM)), np.zeros((J, n_c)), np.zeros((K, STATE_DIM, STATE_DIM)),
-            np.zeros((J, n_c, n_c)), np.ones(len(problem.camera.i)),
+        out = cls(
+            zeros((K, STATE_DIM)), zeros((J, n_c)), zeros((K, STATE_DIM, STATE_DIM)),
+            zeros((J, n_c, n_c)), zeros((len(problem.camera.i),)),
         )  # fmt: skip
+        out.weights[:] = 1.0
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class _Point:
+    """A pass's linearisation point, its preintegration cache and where its outputs go."""
+
+    R: np.ndarray
+    X: np.ndarray
+    C: np.ndarray
+    cache: SpilledPreintegrations
+    out: _Pass
+
+
+Exchange = Callable[[gtsam.JacobianFactor | None], gtsam.JacobianFactor | None]
+"""Hands one half's message at the middle seam to the other half and returns the other's."""
+
+
+def _linearized(problem: Problem, segs: Segmentation, i: int, at: _Point, weights: bool):
+    """Segment i's factors linearised at ``at`` (their camera weights stored when
+    ``weights``); the cache's pages of the segment dropped."""
+    part = segs.parts[i]
+    g, w = linearize(problem, at.R, at.X, at.C, at.cache, part)
+    at.cache.evict(part)
+    if weights:
+        at.out.weights[part.m0 : part.m1] = w
+    return g
+
+
+def _solve_segment(
+    problem: Problem, segs: Segmentation, i: int, g, out: _Pass, tolerance: float | None,
+    wanted: bool,
+) -> bool:  # fmt: skip
+    """Eliminate ``g`` (segment i's joint density ``m_i-1 + F_i + b_i``), store the step of
+    the keys segment i reports and, while ``wanted``, their marginals; whether the marginals
+    are still wanted after it (no step at or above ``tolerance`` so far, :func:`_pass`)."""
+    D, DC, P, P_c = out.D, out.DC, out.P, out.P_c
+    ordering = gtsam.Ordering.ColamdGaussianFactorGraph(g)
+    tree = g.eliminateMultifrontal(ordering, gtsam.EliminateQR)
+    del g
+    home = segs.first_in(i)
+    delta = tree.optimize()
+    step = {key: delta.at(key) for key in home}
+    del delta
+    if tolerance is not None and max(np.max(np.abs(d)) for d in step.values()) >= tolerance:
+        wanted = False
+    marginals = (
+        tree_marginals(tree, ordering, _Dims(problem.layout.dim), set(home)) if wanted else {}
+    )
+    del tree
+    for key, d in step.items():
+        sym = gtsam.Symbol(key)
+        states = sym.chr() == ord("x")
+        (D if states else DC)[sym.index()] = d
+        if wanted:
+            (P if states else P_c)[sym.index()] = marginals[key]
+    del step, marginals
+    release_freed_memory()
+    return wanted
+
+
+def _lower(
+    problem: Problem, segs: Segmentation, h: int, at: _Point, tolerance: float | None,
+    exchange: Exchange,
+) -> None:  # fmt: skip
+    """Segments ``0 .. h-1`` of a pass: the forward messages ``m_0 .. m_h-1`` (``m_h-1`` only
+    when ``h < n``), ``exchange`` of ``m_h-1`` for ``b_h-1``, then the backward sweep from
+    ``b_h-1`` down to segment 0, solving each segment. ``h = n`` is the whole pass."""
+    forward = []
+    for i in range(min(h, segs.n - 1)):
+        g = _linearized(problem, segs, i, at, weights=False)
+        if forward:
+            g.add(forward[-1])
+        forward.append(_marginal(g, segs.last_in(i), segs.separator(i)))
+        del g
+        release_freed_memory()
+    future = exchange(forward[-1] if h < segs.n else None)
+    wanted = True
+    for i in reversed(range(h)):
+        g = _linearized(problem, segs, i, at, weights=True)
+        if future is not None:
+            g.add(future)
+        if i > 0:
+            future = _marginal(g, segs.first_in(i), segs.separator(i - 1))
+            g.add(forward[i - 1])
+        wanted = _solve_segment(problem, segs, i, g, at.out, tolerance, wanted)
+
+
+def _upper(
+    problem: Problem, segs: Segmentation, h: int, at: _Point, tolerance: float | None,
+    exchange: Exchange,
+) -> None:  # fmt: skip
+    """Segments ``h .. n-1`` (``1 <= h < n``) of a pass, the mirror of :func:`_lower`: the
+    backward messages ``b_n-2 .. b_h-1``, ``exchange`` of ``b_h-1`` for ``m_h-1``, then the
+    forward sweep from ``m_h-1`` up to the last segment, solving each. A segment's joint
+    graph holds its factors, ``b_i`` and ``m_i-1`` in the order of :func:`_lower`'s."""
+    backward = {}
+    future = None
+    for i in reversed(range(h, segs.n)):
+        g = _linearized(problem, segs, i, at, weights=False)
+        if future is not None:
+            g.add(future)
+        future = backward[i - 1] = _marginal(g, segs.first_in(i), segs.separator(i - 1))
+        del g
+        release_freed_memory()
+    previous = exchange(future)
+    wanted = True
+    for i in range(h, segs.n):
+        factors = _linearized(problem, segs, i, at, weights=True)
+        if i < segs.n - 1:
+            g = gtsam.GaussianFactorGraph()
+            g.push_back(factors)
+            g.add(previous)
+            ahead = _marginal(g, segs.last_in(i), segs.separator(i))
+            del g
+            factors.add(backward[i])
+        factors.add(previous)
+        wanted = _solve_segment(problem, segs, i, factors, at.out, tolerance, wanted)
+        if i < segs.n - 1:
+            previous = ahead
 
 
 def _pass(
@@ -218,74 +343,62 @@ def _pass(
     tolerance: float | None = None,
 ) -> None:
     """Step and marginals of the whole log at (R, X, C), segment by segment (module doc),
-    into ``out``. With a ``tolerance``, the marginals are left out from the first segment
-    whose step exceeds it on (the backward sweep's order): the pass is then not the last
-    one of the Gauss-Newton loop, whose covariances are those of its last linear system."""
-    D, DC, P, P_c, weights = out.D, out.DC, out.P, out.P_c, out.weights
-    n_c = problem.layout.dim
-    wanted = True
-    forward = []
-    for i, part in enumerate(segs.parts[:-1]):
-        g, _ = linearize(problem, R, X, C, cache, part)
-        cache.evict(part)
-        if forward:
-            g.add(forward[-1])
-        forward.append(_marginal(g, segs.last_in(i), segs.separator(i)))
-        del g
-        release_freed_memory()
-    future = None
-    for i in reversed(range(segs.n)):
-        part = segs.parts[i]
-        g, weights[part.m0 : part.m1] = linearize(problem, R, X, C, cache, part)
-        cache.evict(part)
-        if future is not None:
-            g.add(future)
-        if i > 0:
-            future = _marginal(g, segs.first_in(i), segs.separator(i - 1))
-            g.add(forward[i - 1])
-        ordering = gtsam.Ordering.ColamdGaussianFactorGraph(g)
-        tree = g.eliminateMultifrontal(ordering, gtsam.EliminateQR)
-        del g
-        home = segs.first_in(i)
-        delta = tree.optimize()
-        step = {key: delta.at(key) for key in home}
-        del delta
-        if tolerance is not None and max(np.max(np.abs(d)) for d in step.values()) >= tolerance:
-            wanted = False
-        marginals = tree_marginals(tree, ordering, _Dims(n_c), set(home)) if wanted else {}
-        del tree
-        for key, d in step.items():
-            sym = gtsam.Symbol(key)
-            states = sym.chr() == ord("x")
-            (D if states else DC)[sym.index()] = d
-            if wanted:
-                (P if states else P_c)[sym.index()] = marginals[key]
-        del step, marginals
-        release_freed_memory()
+    into ``out``, in this process. With a ``tolerance``, the marginals are left out from the
+    first segment whose step exceeds it on (the backward sweep's order): the pass is then not
+    the last one of the Gauss-Newton loop, whose covariances are those of its last linear
+    system."""
+    _lower(problem, segs, segs.n, _Point(R, X, C, cache, out), tolerance, lambda message: None)
+
+
+class _OneProcess:
+    """Every pass in this process (:func:`_pass`); the interface of
+    :class:`diacube.graph.segment_pair.SegmentPair`."""
+
+    def __init__(self, problem: Problem, segs: Segmentation) -> None:
+        self.problem, self.segs = problem, segs
+        self.R = np.zeros((problem.K, 3, 3))
+        self.X = np.zeros((problem.K, STATE_DIM))
+        self.C = np.zeros((problem.n_blocks, problem.layout.dim))
+        self.out = _Pass.empty(problem)
+        self.cache = SpilledPreintegrations()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        return None
+
+    def run(self, tolerance: float | None) -> None:
+        """One pass at (R, X, C) into ``out``."""
+        _pass(self.problem, self.segs, self.R, self.X, self.C, self.cache, self.out, tolerance)
 
 
 def solve_segmented(problem: Problem, segs: Segmentation) -> Solution:
     """Gauss-Newton to convergence as :func:`diacube.graph.batch.solve_batch` (same
     initialisation, update, stopping rule and covariances of the last linear system), each
-    step and its marginals computed segment by segment (:func:`_pass`)."""
-    J, n_c = problem.n_blocks, problem.layout.dim
-    X = np.zeros((problem.K, STATE_DIM))
-    C = np.zeros((J, n_c))
-    R = dead_reckoning(problem, X, C)
+    step and its marginals computed segment by segment (:func:`_pass`); with
+    ``smoother.batch_jobs = 2`` and at least 2 segments, the later half of the segments of
+    every pass in a forked second process (:mod:`diacube.graph.segment_pair`, the same
+    numbers)."""
+    from diacube.graph.segment_pair import SegmentPair, can_fork
+
+    pair = problem.config.batch_jobs > 1 and segs.n > 1 and can_fork()
     sx, sc = problem.scale_x, problem.scale_c
-    cache = SpilledPreintegrations()
+    tolerance = problem.config.batch_tolerance
     iterations = 0
-    step = _Pass.empty(problem)
-    for it in range(1, problem.config.batch_max_iterations + 1):
-        iterations = it
-        _pass(problem, segs, R, X, C, cache, step, problem.config.batch_tolerance)
-        R = R @ so3.exp(step.D[:, ATT] * sx[ATT])
-        X[:, DRIFT] += step.D[:, DRIFT] * sx[DRIFT]
-        C = C + step.DC * sc
-        if max(np.max(np.abs(step.D)), np.max(np.abs(step.DC))) < problem.config.batch_tolerance:
-            break
-    else:
-        _pass(problem, segs, R, X, C, cache, step)
+    with SegmentPair(problem, segs) if pair else _OneProcess(problem, segs) as passes:
+        R, X, C, step = passes.R, passes.X, passes.C, passes.out
+        R[:] = dead_reckoning(problem, X, C)
+        for it in range(1, problem.config.batch_max_iterations + 1):
+            iterations = it
+            passes.run(tolerance)
+            R[:] = R @ so3.exp(step.D[:, ATT] * sx[ATT])
+            X[:, DRIFT] += step.D[:, DRIFT] * sx[DRIFT]
+            C += step.DC * sc
+            if max(np.max(np.abs(step.D)), np.max(np.abs(step.DC))) < tolerance:
+                break
+        else:
+            passes.run(None)
     P = step.P
     P *= sx[None, :, None] * sx[None, None, :]
     P_c = step.P_c * sc[None, :, None] * sc[None, None, :]
