@@ -21,8 +21,11 @@ and parallel rendering, measured side by side (fixed-lag against batch per keyfr
   the read+decode floor, ``diacube smooth -e batch`` (cold cache) and the floor again, one
   after the other, with the machine's load average before and after; the ratio is the
   pipeline's wall time over the mean of the two floors. Then the stages of the same
-  pipeline timed one by one in one process (open, frontend over its 2-process segments,
-  batch), and the frontend's CPU per frame (decode and processing, summed over its workers).
+  pipeline timed one by one in one process: open, the frontend over its 2-process segments
+  and its CPU per frame (decode and processing, summed over its workers; logs up to
+  ``PIPELINE_STAGES_MAX_S``), and the batch estimator with the frontend's rows (from the
+  cache for longer logs) with its segment-wise solve on 2 processes, on 1, and on 2 again
+  (``smoother.batch_jobs``, :mod:`diacube.graph.segment_pair`), wall and CPU.
   ``python -m diacube.benchmarks.bench_stream --pipeline [--duration S] [--log L]`` runs
   this part alone (the 1-hour figure: ``--duration 3600``, on an existing 1-hour log with
   ``--log``).
@@ -58,7 +61,8 @@ pool's start, about a second)."""
 PIPELINE_LOGS_S = {True: 120.0, False: 600.0}
 """Length of the pipeline-vs-floor log (quick, full)."""
 PIPELINE_STAGES_MAX_S = 900.0
-"""Longest log whose stages are also timed one by one (the stage run repeats the frontend)."""
+"""Longest log whose frontend is also timed alone (that stage repeats the frontend; longer
+logs time the other stages with the frontend's rows from the cache ``smooth`` wrote)."""
 HOUR_S = 3600.0
 MIB = 2.0**20
 SAMPLE_S = 0.1
@@ -245,27 +249,38 @@ def _render_rows(quick: bool, folder: Path) -> list[BenchRow]:
 
 
 _STAGES = """
-import json, sys, time
+import dataclasses, json, os, sys, time
 from diacube.app.config import RunConfig
 from diacube.app.pipeline import run_estimator
+from diacube.frontend.cache import load_or_run
 from diacube.frontend.pipeline import FrontendTiming, for_estimators
 from diacube.frontend.segments import run_segmented
 from diacube.logs.reader import open_log
+def cpu():
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
 if __name__ == "__main__":
     config, out = RunConfig(), {}
     t = time.perf_counter()
     log = open_log(sys.argv[1])
     out["open_s"] = time.perf_counter() - t
-    timing = FrontendTiming()
-    t = time.perf_counter()
-    rotations = run_segmented(log.camera, config.frontend, progress=False, timing=timing)
-    out["frontend_s"] = time.perf_counter() - t
-    t = time.perf_counter()
-    run_estimator("batch", log, for_estimators(rotations, config.frontend), config)
-    out["batch_s"] = time.perf_counter() - t
-    n = max(timing.frames, 1)
-    out.update(frames=timing.frames, decode_cpu_ms=1e3 * timing.decode_cpu_s / n,
-               process_cpu_ms=1e3 * timing.process_cpu_s / n)
+    if sys.argv[2] == "frontend":
+        timing = FrontendTiming()
+        t = time.perf_counter()
+        rotations = run_segmented(log.camera, config.frontend, progress=False, timing=timing)
+        out["frontend_s"] = time.perf_counter() - t
+        n = max(timing.frames, 1)
+        out.update(frames=timing.frames, decode_cpu_ms=1e3 * timing.decode_cpu_s / n,
+                   process_cpu_ms=1e3 * timing.process_cpu_s / n)
+    else:
+        rotations = load_or_run(sys.argv[1], log, config.frontend, progress=False)
+    rotations = for_estimators(rotations, config.frontend)
+    for jobs in (2, 1, 2):
+        smoother = dataclasses.replace(config.smoother, batch_jobs=jobs)
+        t, c = time.perf_counter(), cpu()
+        run_estimator("batch", log, rotations, dataclasses.replace(config, smoother=smoother))
+        out.setdefault(f"batch_{jobs}_s", []).append(time.perf_counter() - t)
+        out.setdefault(f"batch_{jobs}_cpu_s", []).append(cpu() - c)
     print(json.dumps(out))
 """
 
@@ -317,19 +332,31 @@ def pipeline_rows(duration_s: float, folder: Path, log_path: Path | None = None)
                  smooth["cpu_s"] / floor[0]["cpu_s"], "ratio",
                  note="CPU seconds of smooth over those of read+decode (load-independent)"),
     ]  # fmt: skip
-    if duration_s <= PIPELINE_STAGES_MAX_S:
-        script = folder / "stages.py"
-        script.write_text(_STAGES)
-        stages = json.loads(
-            _timed([sys.executable, str(script), str(log)])["stdout"].strip().splitlines()[-1]
-        )
-        script.unlink()
+    frontend = duration_s <= PIPELINE_STAGES_MAX_S
+    script = folder / "stages.py"
+    script.write_text(_STAGES)
+    out = _timed([sys.executable, str(script), str(log), "frontend" if frontend else "cached"])
+    stages = json.loads(out["stdout"].strip().splitlines()[-1])
+    script.unlink()
+    two, one = np.mean(stages["batch_2_s"]), np.mean(stages["batch_1_s"])
+    walls, cpus = stages["batch_2_s"], stages["batch_2_cpu_s"]
+    note = (
+        f"open {stages['open_s']:.1f} s; batch estimator (solve and outputs) with 2 processes "
+        f"{walls[0]:.1f} / {walls[1]:.1f} s wall ({cpus[0]:.1f} / {cpus[1]:.1f} s CPU), with 1 "
+        f"{one:.1f} s wall ({stages['batch_1_cpu_s'][0]:.1f} s CPU), in the order 2, 1, 2; "
+        f"load average {os.getloadavg()[0]:.1f}"
+    )
+    print(f"stream pipeline stages: {note}")
+    rows.append(
+        BenchRow("stream", f"batch_two_process_speedup_{duration_s:.0f}s", one / two, "ratio",
+                 note=note)
+    )  # fmt: skip
+    if frontend:
         per_frame_ms = 1e3 * stages["frontend_s"] / max(stages["frames"], 1)
         note = (
-            f"open {stages['open_s']:.1f} s, frontend {stages['frontend_s']:.1f} s "
-            f"({per_frame_ms:.2f} ms/frame wall, 2 processes; CPU per frame: decode "
-            f"{stages['decode_cpu_ms']:.2f} ms, processing {stages['process_cpu_ms']:.2f} ms), "
-            f"batch {stages['batch_s']:.1f} s; load average {os.getloadavg()[0]:.1f}"
+            f"frontend {stages['frontend_s']:.1f} s ({per_frame_ms:.2f} ms/frame wall, 2 "
+            f"processes; CPU per frame: decode {stages['decode_cpu_ms']:.2f} ms, processing "
+            f"{stages['process_cpu_ms']:.2f} ms)"
         )
         print(f"stream pipeline stages: {note}")
         rows += [
