@@ -44,8 +44,12 @@ def shared_zeros(shape: tuple) -> np.ndarray:
 
 
 def can_fork() -> bool:
-    """Whether this platform can fork (Linux, macOS): the pair needs it."""
-    return "fork" in multiprocessing.get_all_start_methods()
+    """Whether this process may fork the pair's second process: the platform forks (Linux,
+    macOS) and this is not a daemonic process (which may not have children)."""
+    return (
+        "fork" in multiprocessing.get_all_start_methods()
+        and not multiprocessing.current_process().daemon
+    )
 
 
 def _serve(conn, problem: Problem, segs: Segmentation, h: int, at: _Point) -> None:
