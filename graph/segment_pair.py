@@ -45,10 +45,12 @@ def shared_zeros(shape: tuple) -> np.ndarray:
 
 def can_fork() -> bool:
     """Whether this process may fork the pair's second process: the platform forks (Linux,
-    macOS) and this is not a daemonic process (which may not have children)."""
+    macOS) and this is not itself a ``multiprocessing`` child (a worker of ``compare``'s or
+    the benchmarks' pools, whose siblings already use the cores; a daemonic one may not have
+    children at all)."""
     return (
         "fork" in multiprocessing.get_all_start_methods()
-        and not multiprocessing.current_process().daemon
+        and multiprocessing.parent_process() is None
     )
 
 

@@ -71,3 +71,13 @@ def test_one_job_or_one_segment_runs_in_this_process(problems, monkeypatch):
         assert solve_segmented(problem, segs).iterations > 1
     with pytest.raises(ValueError, match="at least 2 segments"):
         segment_pair.SegmentPair(problems[2], segment_problem(problems[2], 60.0))
+
+
+def test_no_pair_inside_a_pool_worker():
+    """``compare`` runs its estimators in spawned workers: their solves stay in one process."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    assert segment_pair.can_fork()
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(1, mp_context=context) as pool:
+        assert pool.submit(segment_pair.can_fork).result() is False
