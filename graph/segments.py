@@ -40,7 +40,7 @@ from diacube.graph.batch import (
 )
 from diacube.graph.keys import const_key, state_key
 from diacube.graph.layout import ATT, DRIFT, STATE_DIM
-from diacube.graph.marginals import tree_marginals
+from diacube.graph.marginals import KeyDims, marginal_factor, tree_marginals
 from diacube.graph.problem import Problem
 from diacube.graph.solution import Solution
 from diacube.logs.spill import evict, spilled
@@ -160,34 +160,6 @@ class SpilledPreintegrations(dict):
                     evict(getattr(pre, f.name))
 
 
-def _ordering(keys: list[int]) -> gtsam.Ordering:
-    out = gtsam.Ordering()
-    for key in keys:
-        out.push_back(key)
-    return out
-
-
-def _marginal(graph: gtsam.GaussianFactorGraph, eliminate: list[int], keep: list[int]):
-    """``graph``'s marginal on ``keep`` as one ``JacobianFactor``: ``eliminate`` (the other
-    keys) eliminated by multifrontal QR in a COLAMD ordering."""
-    _, remaining = graph.eliminatePartialMultifrontal(eliminate, gtsam.EliminateQR)
-    return gtsam.JacobianFactor(remaining, _ordering(keep))
-
-
-class _Dims(dict):
-    """Dimension of the graph keys ``tree_marginals`` asks for (``dims``), filled as asked:
-    one per segment, so it never lists the whole log's keys."""
-
-    def __init__(self, n_c: int):
-        super().__init__()
-        self.n_c = n_c
-
-    def __missing__(self, key: int) -> int:
-        dim = STATE_DIM if gtsam.Symbol(key).chr() == ord("x") else self.n_c
-        self[key] = dim
-        return dim
-
-
 @dataclass(frozen=True, eq=False)
 class _Pass:
     """Outputs of one pass at its linearisation point, filled in place: the Gauss-Newton step
@@ -257,7 +229,7 @@ def _solve_segment(
     if tolerance is not None and max(np.max(np.abs(d)) for d in step.values()) >= tolerance:
         wanted = False
     marginals = (
-        tree_marginals(tree, ordering, _Dims(problem.layout.dim), set(home)) if wanted else {}
+        tree_marginals(tree, ordering, KeyDims(problem.layout.dim), set(home)) if wanted else {}
     )
     del tree
     for key, d in step.items():
@@ -283,7 +255,7 @@ def _lower(
         g = _linearized(problem, segs, i, at, weights=False)
         if forward:
             g.add(forward[-1])
-        forward.append(_marginal(g, segs.last_in(i), segs.separator(i)))
+        forward.append(marginal_factor(g, segs.last_in(i), segs.separator(i)))
         del g
         release_freed_memory()
     future = exchange(forward[-1] if h < segs.n else None)
@@ -293,7 +265,7 @@ def _lower(
         if future is not None:
             g.add(future)
         if i > 0:
-            future = _marginal(g, segs.first_in(i), segs.separator(i - 1))
+            future = marginal_factor(g, segs.first_in(i), segs.separator(i - 1))
             g.add(forward[i - 1])
         wanted = _solve_segment(problem, segs, i, g, at.out, tolerance, wanted)
 
@@ -312,7 +284,7 @@ def _upper(
         g = _linearized(problem, segs, i, at, weights=False)
         if future is not None:
             g.add(future)
-        future = backward[i - 1] = _marginal(g, segs.first_in(i), segs.separator(i - 1))
+        future = backward[i - 1] = marginal_factor(g, segs.first_in(i), segs.separator(i - 1))
         del g
         release_freed_memory()
     previous = exchange(future)
@@ -323,7 +295,7 @@ def _upper(
             g = gtsam.GaussianFactorGraph()
             g.push_back(factors)
             g.add(previous)
-            ahead = _marginal(g, segs.last_in(i), segs.separator(i))
+            ahead = marginal_factor(g, segs.last_in(i), segs.separator(i))
             del g
             factors.add(backward[i])
         factors.add(previous)
