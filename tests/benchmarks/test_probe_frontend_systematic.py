@@ -31,3 +31,23 @@ def test_within_reference_map_recovers_map_despite_per_reference_offsets() -> No
     )
     got = within_reference_map(rot, err, theta)
     assert np.max(np.abs(got - A)) < MAP_TOL, got
+
+
+SHIFT_TOL_PPM = 1e-6
+"""The same rotations twice: the batch shifts vanish to rounding, ppm."""
+SHIFT_TOL_MS = 1e-9
+
+
+def test_batch_shift_vanishes_for_the_true_rotations_and_reports_the_truth() -> None:
+    from diacube.benchmarks.probe_frontend_systematic import batch_shift, expected
+    from diacube.sim.simulate import simulate_log
+    from diacube.testing import truth_fed_rotations
+
+    log = simulate_log("stare", 6.0, 3, images=False, progress=False)
+    rot = truth_fed_rotations(log, 3, sigma_perp_deg=0.0, sigma_axial_deg=0.0)
+    d = batch_shift(log, rot, expected(log, rot))
+    assert np.max(np.abs(d.s_ppm)) < SHIFT_TOL_PPM, d
+    assert abs(d.f_e_ppm) < SHIFT_TOL_PPM, d
+    assert abs(d.tau_c_ms) < SHIFT_TOL_MS, d
+    assert d.f_e_truth_ppm == log.truth.errors.focal_error_ppm
+    assert 0.0 < d.sigma_f_e_ppm and np.isfinite(d.f_e_true_fed_ppm)
