@@ -14,7 +14,7 @@ from diacube import so3
 from diacube.factors.gyro import correction_matrix
 from diacube.fusion import fuse_secondary
 from diacube.graph.layout import ATT, DRIFT
-from diacube.graph.problem import Problem
+from diacube.graph.problem import Problem, drop_interval_pages
 from diacube.logs import spill
 from diacube.results import KeyframeStates, prior_constant
 from diacube.streams import Log
@@ -100,6 +100,7 @@ def full_rate(problem: Problem, log: Log, states: KeyframeStates, C: np.ndarray)
         spill.evict(omega_c, a, b)
         spill.evict(omega_p, a, b)
         om, dt = iv.padded(k0, k1)
+        drop_interval_pages(iv, k0, k1)
         w = om @ M.T - states.b_g_radps[k0:k1, None, :]
         E = so3.exp(w * dt[..., None])
         tau = np.cumsum(dt, axis=1) - dt
@@ -115,6 +116,7 @@ def full_rate(problem: Problem, log: Log, states: KeyframeStates, C: np.ndarray)
         kk = np.searchsorted(first, seg, side="right") - 1
         R_out[a:b] = R_seg[kk, seg - first[kk]]
         spill.evict(R_out, a, b)
+        spill.evict(iv.sample_seg, a, b)
     omega_f = omega_c
     sec = log.secondary
     if sec is not None and len(sec.t_s) > 1 and problem.use_delta:

@@ -12,7 +12,7 @@ GTSAM's elimination declares a system indeterminate when columns differ by many 
 magnitude (rad vs rad/s vs fraction).
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import gtsam
@@ -56,6 +56,68 @@ from diacube.factors.time_offset import (
 from diacube.graph.config import SmootherConfig
 from diacube.graph.keys import const_key, const_keys_of, state_keys
 from diacube.graph.layout import ATT, DRIFT, STATE_DIM, ConstLayout
+from diacube.logs import spill
+
+SPILL_BLOCK = 65536
+"""Rows copied per block into a file-backed array."""
+
+
+def spilled_intervals(intervals: Intervals) -> Intervals:
+    """``intervals`` with its per-sample arrays (segment rates and lengths, each sample's
+    segment: 40 B per primary sample, 27 MiB per hour at 200 Hz) in unlinked files when long
+    (:func:`diacube.logs.spill.spilled`), copied block by block; each user drops the pages it
+    read (:func:`drop_interval_pages`, docs/design.md §9)."""
+
+    def parked(array: np.ndarray) -> np.ndarray:
+        blocks = (array[a : a + SPILL_BLOCK] for a in range(0, len(array), SPILL_BLOCK))
+        return spill.spilled(array.shape, blocks, dtype=array.dtype)
+
+    return replace(
+        intervals,
+        seg_omega_b=parked(intervals.seg_omega_b),
+        seg_dt_s=parked(intervals.seg_dt_s),
+        sample_seg=parked(intervals.sample_seg),
+    )
+
+
+def drop_interval_pages(intervals: Intervals, k0: int, k1: int) -> None:
+    """Drop the resident pages of the segments of intervals ``k0..k1-1``
+    (:func:`spilled_intervals`)."""
+    s0 = int(intervals.seg_first[k0])
+    s1 = int(intervals.seg_first[k1 - 1] + intervals.seg_count[k1 - 1])
+    spill.evict(intervals.seg_omega_b, s0, s1)
+    spill.evict(intervals.seg_dt_s, s0, s1)
+
+
+ANGLE_BLOCK = 65536
+"""Gyro samples summed per block by :func:`spilled_cumulative_angle`."""
+
+
+def spilled_cumulative_angle(
+    t_s: np.ndarray, omega: np.ndarray, squared: bool = False
+) -> np.ndarray:
+    """``theta[k] = sum_{l < k} w[l] (t[l+1] - t[l])`` (N, 3), ``w = omega`` (or ``omega**2``
+    with ``squared``), as :func:`diacube.factors.time_offset.cumulative_angle`, summed block by
+    block into an array that a long log keeps in an unlinked file
+    (:func:`diacube.logs.spill.empty`), each block's pages dropped once written
+    (docs/design.md §9). Each block's running sum starts from the last one's end, so the
+    additions are the same, in the same order, as one ``cumsum`` over the stream: equal to
+    the bit."""
+    N, width = len(t_s), omega.shape[1]
+    out = spill.empty((N, width))
+    out[:1] = 0.0
+    for a in range(0, N - 1, ANGLE_BLOCK):
+        b = min(a + ANGLE_BLOCK, N - 1)
+        w = omega[a:b] ** 2 if squared else omega[a:b]
+        steps = w * np.diff(t_s[a : b + 1])[:, None]
+        if a:
+            steps[0] += out[a]
+        out[a + 1 : b + 1] = np.cumsum(steps, axis=0)
+        for array in (out, omega, t_s):
+            spill.evict(array, a, b + 1)
+    for array in (out, omega, t_s):
+        spill.evict(array)  # and the pages the reads of each block's start mapped around it
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -92,14 +154,26 @@ class Problem:
 
     @cached_property
     def gyro_angle(self) -> np.ndarray:
-        """Cumulative raw primary angle at the gyro stamps (N, 3), for the latency rotation."""
-        return cumulative_angle(self.gyro_t_s, self.gyro_omega_b)
+        """Cumulative raw primary angle at the gyro stamps (N, 3), for the latency rotation
+        (:func:`spilled_cumulative_angle`)."""
+        return spilled_cumulative_angle(self.gyro_t_s, self.gyro_omega_b)
 
     @cached_property
     def gyro_angle_sq(self) -> np.ndarray:
         """Cumulative ``omega_meas**2 dt`` at the gyro stamps (N, 3), for the latency
-        regressor's window variance."""
-        return cumulative_angle(self.gyro_t_s, self.gyro_omega_b**2)
+        regressor's window variance (:func:`spilled_cumulative_angle`)."""
+        return spilled_cumulative_angle(self.gyro_t_s, self.gyro_omega_b, squared=True)
+
+    def drop_gyro_pages(self) -> None:
+        """Drop the resident pages of the full-rate gyro arrays that a long log keeps in
+        unlinked files (:func:`diacube.logs.spill.evict`; read back when next needed)."""
+        for name in ("gyro_angle", "gyro_angle_sq"):
+            if name in self.__dict__:
+                spill.evict(self.__dict__[name])
+        gyro = (self.gyro_t_s, self.gyro_omega_b, self.secondary_t_s, self.secondary_omega_h)
+        for array in gyro:
+            if array is not None:
+                spill.evict(array)
 
     @cached_property
     def gyro_steps_s(self) -> tuple[float, float]:
@@ -173,6 +247,7 @@ class Problem:
     def preintegrate(self, k0: int, k1: int, p: np.ndarray, b: np.ndarray) -> Preintegrated:
         """Preintegrate intervals ``k0..k1-1`` at ``p`` (9,) and drifts ``b`` (n, 3)."""
         omega, dt = self.intervals.padded(k0, k1)
+        drop_interval_pages(self.intervals, k0, k1)
         return preintegrate(omega, dt, p, b, self.arw_primary, self.axis_b)
 
     def _factors(self, keys, rows: Rows, blocks, scales, weights=None, shift=None):
@@ -400,6 +475,7 @@ class Problem:
                 LATENCY_RATE_HALF_WINDOW_S, self.gyro_sample_var, self.gyro_steps_s,
             )  # fmt: skip
             out.append(np.einsum("nij,nj->ni", M, w) - b)
+        self.drop_gyro_pages()
         return tuple(out)
 
     def prior_factors(

@@ -160,6 +160,8 @@ class _Reader:
                     self.where,
                     name,
                 )
+        for data in self.scan.topics.values():
+            data.sink = None  # the streams point back here: no cycle keeps the scan alive
         self.warnings: list[str] = list(self.scan.salvage)
 
     def topic(self, role: str, schema_name: str) -> tuple[str, TopicData] | None:
@@ -208,11 +210,12 @@ class _Reader:
     def stamped(self, role: str, schema_name: str) -> tuple[str, np.ndarray, np.ndarray]:
         """(topic, t_ns, values) of a header + float64 stream, cleaned as it was read
         (:class:`_Stream`; the values of :data:`_FAST_ROLES`)."""
+        stream = self.streams.pop(role, None)  # it points back here: no cycle left
         found = self.topic(role, schema_name)
         if found is None:
             return "", np.zeros(0, np.int64), np.zeros((0, 0))
         name, _ = found
-        t_ns, values = self.streams[role].arrays()
+        t_ns, values = stream.arrays()
         return name, t_ns, values
 
     def monotonic(self, name: str, t_ns: np.ndarray) -> np.ndarray:

@@ -23,16 +23,20 @@ SPILL_MIN_BYTES = 8 * 1024 * 1024
 
 
 def spilled(
-    shape: tuple[int, ...], blocks: Iterable[np.ndarray], min_bytes: int | None = None
+    shape: tuple[int, ...],
+    blocks: Iterable[np.ndarray],
+    min_bytes: int | None = None,
+    dtype=np.float64,
 ) -> np.ndarray:
-    """A float64 array of ``shape`` made of ``blocks`` (consecutive along the first axis),
-    through an :class:`Appender`.
+    """An array of ``shape`` made of ``blocks`` (consecutive along the first axis), through
+    an :class:`Appender`.
 
     Args:
         shape: shape of the whole array.
         blocks: its parts in order, each of shape ``(n_i, *shape[1:])``.
         min_bytes: below this size the array is assembled in memory (default
             :data:`SPILL_MIN_BYTES`).
+        dtype: the array's dtype (float64 by default).
 
     Returns:
         A read-only array backed by an unlinked temporary file (or an in-memory array).
@@ -40,7 +44,7 @@ def spilled(
     Raises:
         ValueError: the blocks do not add up to ``shape``.
     """
-    appender = Appender(tuple(shape[1:]), np.float64, min_bytes)
+    appender = Appender(tuple(shape[1:]), dtype, min_bytes)
     for block in blocks:
         appender.append(block)
     out = appender.array()

@@ -111,3 +111,23 @@ def test_compressed_image_head_matches_generic_decoder(frame_id, fmt):
         assert got_fmt == msg.format == fmt
         assert raw[offset:] == bytes(msg.data)
         assert cdr_fast.compressed_image_head(raw[:512], len(raw) + 1) is None
+
+
+def test_open_log_leaves_no_reader_for_the_cycle_collector(tmp_path):
+    """The reader's streams pointed back at it from the scan's sinks: that cycle kept the
+    whole scan (every frame's payload prefix, docs/design.md §9) until a full collection."""
+    import gc
+
+    from diacube.logs import reader
+
+    path = tmp_path / "log.mcap"
+    write_log(path, _log(np.random.default_rng(3), 20, 2000))
+    gc.collect()
+    gc.disable()
+    try:
+        log = open_log(path)
+        left = [o for o in gc.get_objects() if isinstance(o, reader._Reader | reader._Stream)]
+    finally:
+        gc.enable()
+    assert len(log.camera.t_s) == 20
+    assert left == []
