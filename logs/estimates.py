@@ -25,6 +25,7 @@ Metadata records: ``diacube.log`` (t0_ns), ``diacube.sensors`` (of the input log
 JSON values).
 """
 
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -50,6 +51,8 @@ CAUSAL_PREFIX = "/estimate/causal/"
 WRITE_CHUNK = 20000
 """Full-rate samples encoded per block (100 s at 200 Hz): the writer's temporaries stay
 bounded whatever the log's length; the topics are interleaved block by block."""
+KEYFRAME_CHUNK = 20000
+"""Keyframes encoded per block of each keyframe topic (the topics are not interleaved)."""
 
 _FULL_RATE = ("t_gyro_s", "omega_corrected_b_radps", "omega_fused_b_radps", "R_nb_gyro")
 """Full-rate arrays of the result, whose pages are dropped once written (a long log's are
@@ -60,15 +63,15 @@ def _sigma_diag(P: np.ndarray) -> np.ndarray:
     return np.sqrt(np.clip(np.diagonal(P, axis1=1, axis2=2), 0.0, None))
 
 
-def _write_keyframes(w: Ros2McapWriter, prefix: str, kf: KeyframeStates, t0_ns: int) -> None:
-    t = stamps_ns(kf.t_s, t0_ns)
-    v3 = ros2_schemas.VECTOR3_STAMPED
-    w.write_stamped(f"{prefix}scale_factor_ppm", v3, t, FRAME_BODY, kf.s / PPM)
-    w.write_stamped(f"{prefix}scale_factor_sigma_ppm", v3, t, FRAME_BODY, _sigma_diag(kf.P_s) / PPM)
-    w.write_stamped(f"{prefix}drift_dph", v3, t, FRAME_BODY, kf.b_g_radps / DPH)
-    w.write_stamped(f"{prefix}drift_sigma_dph", v3, t, FRAME_BODY, _sigma_diag(kf.P_bg) / DPH)
+def _keyframe_rows(kf: KeyframeStates, a: int, b: int) -> KeyframeStates:
+    """Keyframes ``a..b-1`` of ``kf`` (views)."""
+    rows = {f.name: getattr(kf, f.name) for f in dataclasses.fields(kf)}
+    return KeyframeStates(**{k: None if v is None else v[a:b] for k, v in rows.items()})
+
+
+def _scalar_values(kf: KeyframeStates) -> np.ndarray:
     sd = np.sqrt(np.clip(np.column_stack([kf.var_s_h, kf.var_b_h, kf.var_f_e]), 0.0, None))
-    scalars = np.column_stack(
+    return np.column_stack(
         [
             kf.s_h / PPM,
             sd[:, 0] / PPM,
@@ -78,26 +81,44 @@ def _write_keyframes(w: Ros2McapWriter, prefix: str, kf: KeyframeStates, t0_ns: 
             sd[:, 2] / PPM,
         ]
     )
-    w.write_stamped(f"{prefix}scalar_errors", ros2_schemas.SCALAR_ERRORS, t, FRAME_BODY, scalars)
-    w.write_stamped(
-        f"{prefix}keyframes", ros2_schemas.KEYFRAME_STATE, t, FRAME_BODY, _state_values(kf)
-    )
+
+
+def _time_offset_values(kf: KeyframeStates) -> np.ndarray:
     calibration = _calibration_values(kf)
-    if calibration is not None:
-        w.write_stamped(
-            f"{prefix}calibration", ros2_schemas.CALIBRATION, t, FRAME_BODY, calibration
-        )
-        ms = np.column_stack(
-            [
-                calibration[:, 42],
-                np.sqrt(calibration[:, 43]),
-                calibration[:, 44],
-                np.sqrt(calibration[:, 45]),
-            ]
-        )
-        w.write_stamped(
-            f"{prefix}time_offset_ms", ros2_schemas.TIME_OFFSETS, t, FRAME_BODY, ms * 1e3
-        )
+    ms = np.column_stack(
+        [
+            calibration[:, 42],
+            np.sqrt(calibration[:, 43]),
+            calibration[:, 44],
+            np.sqrt(calibration[:, 45]),
+        ]
+    )
+    return ms * 1e3
+
+
+def _write_keyframes(w: Ros2McapWriter, prefix: str, kf: KeyframeStates, t0_ns: int) -> None:
+    """Each keyframe topic in turn, :data:`KEYFRAME_CHUNK` keyframes at a time (the messages
+    and their order are those of one write per topic: the same file, with temporaries
+    bounded whatever the log's length, docs/design.md §9)."""
+    v3 = ros2_schemas.VECTOR3_STAMPED
+    topics = [
+        ("scale_factor_ppm", v3, lambda k: k.s / PPM),
+        ("scale_factor_sigma_ppm", v3, lambda k: _sigma_diag(k.P_s) / PPM),
+        ("drift_dph", v3, lambda k: k.b_g_radps / DPH),
+        ("drift_sigma_dph", v3, lambda k: _sigma_diag(k.P_bg) / DPH),
+        ("scalar_errors", ros2_schemas.SCALAR_ERRORS, _scalar_values),
+        ("keyframes", ros2_schemas.KEYFRAME_STATE, _state_values),
+    ]
+    if kf.m_rad is not None or kf.tau_c_s is not None or kf.tau_h_s is not None:
+        topics += [
+            ("calibration", ros2_schemas.CALIBRATION, _calibration_values),
+            ("time_offset_ms", ros2_schemas.TIME_OFFSETS, _time_offset_values),
+        ]
+    for topic, schema, values in topics:
+        for a in range(0, len(kf.t_s), KEYFRAME_CHUNK):
+            rows = _keyframe_rows(kf, a, a + KEYFRAME_CHUNK)
+            t = stamps_ns(rows.t_s, t0_ns)
+            w.write_stamped(f"{prefix}{topic}", schema, t, FRAME_BODY, values(rows))
 
 
 def _calibration_values(kf: KeyframeStates) -> np.ndarray | None:

@@ -45,3 +45,17 @@ def test_spilled_full_rate_outputs_and_estimates_file_equal_in_memory(tmp_path, 
     write_estimates(b, dataclasses.replace(spilled, runtime_s=in_memory.runtime_s), log)
     assert a.read_bytes() == b.read_bytes()
     assert spill.resident_kib() <= LEFT_MAPPED_MAX_KIB
+
+
+def test_estimates_written_in_blocks_equal_one_write_per_topic(tmp_path, monkeypatch):
+    """The keyframe topics are written block by block (docs/design.md §9): the same bytes as
+    one write per topic, the calibration topics included."""
+    log = simulate_log("survey", DURATION_S, 5, images=False, progress=False)
+    result = run_batch(log, truth_fed_rotations(log, 5), SmootherConfig())
+    assert result.keyframes.tau_c_s is not None  # the calibration topics are written
+    whole, blocks = tmp_path / "whole.mcap", tmp_path / "blocks.mcap"
+    monkeypatch.setattr(estimates, "KEYFRAME_CHUNK", 10**9)
+    write_estimates(whole, result, log)
+    monkeypatch.setattr(estimates, "KEYFRAME_CHUNK", 77)
+    write_estimates(blocks, result, log)
+    assert whole.read_bytes() == blocks.read_bytes()
