@@ -273,7 +273,7 @@ def summarize(
     attitude, relative = attitude_summary(result, log)
 
     last = -1
-    report = diagnose(result, log, rotations, diagnostics).to_dict()
+    report = diagnose(result, log, rotations, diagnostics, drop_pages=evict).to_dict()
     drop_full_rate_pages(result, log)
     skips = [f"{where}: skipped {n} samples" for where, n in log.skipped.items() if n]
     warnings = list(dict.fromkeys([*log.warnings, *result.warnings, *skips]))

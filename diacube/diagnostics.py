@@ -42,6 +42,7 @@ Attitude about the Earth's spin axis is observable only through the initial atti
 (no accelerometers); no test here can detect an error of that prior.
 """
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -276,29 +277,61 @@ def corrected_rates(log: Log, result: EstimationResult) -> np.ndarray:
     return raw * (1.0 + kf.s[-1]) - kf.b_g_radps[-1]
 
 
+DropPages = Callable[..., None]
+"""``drop_pages(array, start=0, stop=None)``: drop the resident pages of rows
+``start:stop`` of a file-backed array once read (:func:`diacube.logs.spill.evict`); the
+callers pass it where a long log keeps its full-rate arrays in files (docs/design.md §9)."""
+
+DELTA_CHUNK = 65536
+"""Secondary samples per block of the delta residuals."""
+
+
+def _no_drop(array: np.ndarray, start: int = 0, stop: int | None = None) -> None:
+    """The default :data:`DropPages`: arrays in memory have no pages to drop."""
+
+
 def delta_residuals(
-    log: Log, result: EstimationResult
+    log: Log, result: EstimationResult, drop_pages: DropPages = _no_drop
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
     """``(t_k, r_k / sigma_k, r_k, a_b . omega_corr_b(t_k))`` of the delta family (module
-    docstring), at the secondary samples inside the primary span; None without secondary."""
+    docstring), at the secondary samples inside the primary span; None without secondary.
+
+    Computed :data:`DELTA_CHUNK` secondary samples at a time, each block reading only the
+    primary samples around it (the same values as over the whole stream: every residual
+    depends on its own sample and the two primary samples bracketing it), its pages dropped
+    with ``drop_pages`` once read."""
     sec = log.secondary
     if sec is None or len(sec.t_s) < 2 or len(result.t_gyro_s) < 2:
         return None
     t_p = result.t_gyro_s
-    inside = (sec.t_s >= t_p[0]) & (sec.t_s <= t_p[-1])
-    t_k = sec.t_s[inside]
-    if len(t_k) == 0:
+    i0 = int(np.searchsorted(sec.t_s, t_p[0], side="left"))
+    i1 = int(np.searchsorted(sec.t_s, t_p[-1], side="right"))
+    if i1 <= i0:
         return None
+    t_k = np.array(sec.t_s[i0:i1])
     spec = log.sensors
-    projected = np.interp(t_k, t_p, corrected_rates(log, result) @ spec.secondary_axis_b)
+    corrected = corrected_rates(log, result)
     kf = result.keyframes
-    s_h = np.interp(t_k, kf.t_s, kf.s_h)
-    b_h = np.interp(t_k, kf.t_s, kf.b_h_radps)
-    if result.causal is result.keyframes:
-        s_h, b_h = kf.s_h[-1], kf.b_h_radps[-1]
-    r = projected - ((1.0 + s_h) * sec.omega_h_radps[inside] - b_h)
+    causal = result.causal is result.keyframes
+    projected, r = np.empty(len(t_k)), np.empty(len(t_k))
+    for a in range(0, len(t_k), DELTA_CHUNK):
+        t = t_k[a : a + DELTA_CHUNK]
+        p0 = max(0, int(np.searchsorted(t_p, t[0], side="right")) - 2)
+        p1 = min(len(t_p), int(np.searchsorted(t_p, t[-1], side="right")) + 2)
+        projected[a : a + len(t)] = np.interp(
+            t, t_p[p0:p1], corrected[p0:p1] @ spec.secondary_axis_b
+        )
+        s_h = kf.s_h[-1] if causal else np.interp(t, kf.t_s, kf.s_h)
+        b_h = kf.b_h_radps[-1] if causal else np.interp(t, kf.t_s, kf.b_h_radps)
+        omega_h = sec.omega_h_radps[i0 + a : i0 + a + len(t)]
+        r[a : a + len(t)] = projected[a : a + len(t)] - ((1.0 + s_h) * omega_h - b_h)
+        for array, lo, hi in ((t_p, p0, p1), (corrected, p0, p1)):
+            drop_pages(array, lo, hi)
+        drop_pages(sec.omega_h_radps, i0 + a, i0 + a + len(t))
     f_p = 1.0 / np.median(np.diff(t_p))
     f_h = 1.0 / np.median(np.diff(sec.t_s))
+    for array in (t_p, sec.t_s):
+        drop_pages(array)
     n_p, n_h = spec.primary.arw_dprh * DPRH, spec.secondary.arw_dprh * DPRH
     sigma = np.sqrt(n_p**2 * f_p + n_h**2 * f_h)
     sigma = max(sigma, 1e-12)
@@ -306,10 +339,14 @@ def delta_residuals(
 
 
 def epsilon_residuals(
-    log: Log, result: EstimationResult, rotations: RelativeRotations
+    log: Log,
+    result: EstimationResult,
+    rotations: RelativeRotations,
+    drop_pages: DropPages = _no_drop,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """``(t_test, whitened r_j (m, 3), |r_j| rad)`` of the epsilon family (module docstring)
-    over the accepted measurements inside the primary span; None without any."""
+    over the accepted measurements inside the primary span; None without any. The full-rate
+    arrays' pages are dropped with ``drop_pages`` once read."""
     t_p = result.t_gyro_s
     if rotations is None or len(t_p) < 2:
         return None
@@ -326,8 +363,10 @@ def epsilon_residuals(
     rot = rotations.subset(ok)
     spec = log.sensors
     t_i, t_j = rot.t_ref_s - tau_c, rot.t_test_s - tau_c
-    Q_ref, Q_test = _integrated_at(t_p, corrected_rates(log, result), (t_i, t_j))
+    Q_ref, Q_test = _integrated_at(t_p, corrected_rates(log, result), (t_i, t_j), drop_pages)
     R_nb_i = _interpolated(t_p, result.R_nb_gyro, t_i)
+    for array in (t_p, result.R_nb_gyro):
+        drop_pages(array)
     omega_ie_b = np.einsum("kji,j->ki", R_nb_i, earth_rate_n(spec.latitude_deg * DEG))
     dt = rot.t_test_s - rot.t_ref_s
     R_bi_bj = so3.exp(-omega_ie_b * dt[:, None]) @ np.swapaxes(Q_ref, 1, 2) @ Q_test
@@ -370,14 +409,18 @@ def _slerp(R0: np.ndarray, R1: np.ndarray, u: np.ndarray) -> np.ndarray:
 
 
 def _integrated_at(
-    t_s: np.ndarray, omega_b_radps: np.ndarray, queries: tuple[np.ndarray, ...]
+    t_s: np.ndarray,
+    omega_b_radps: np.ndarray,
+    queries: tuple[np.ndarray, ...],
+    drop_pages: DropPages = _no_drop,
 ) -> tuple[np.ndarray, ...]:
     """The body rotation ``Q(t)`` from ``t_0``, integrated from the rates (sample k held over
     ``[t_k, t_k+1)``: ``Q_k+1 = Q_k Exp(omega_k dt_k)``, ``Q_0 = I``) and slerped between
     samples (:func:`_interpolated`), at each array of query times of ``queries``.
 
     The rates are integrated :data:`INTEGRATION_CHUNK` samples at a time; only the samples
-    around the queries are kept, so memory does not grow with the log.
+    around the queries are kept, so memory does not grow with the log (each block's pages
+    dropped with ``drop_pages`` once read).
     """
     N = len(t_s)
     brackets = [_bracket(t_s, t_query) for t_query in queries]
@@ -393,6 +436,8 @@ def _integrated_at(
         lo, hi = np.searchsorted(needed, [a, b + 1])
         Q_needed[lo:hi] = Q[needed[lo:hi] - a]
         current = Q[-1]
+        for array in (t_s, omega_b_radps):
+            drop_pages(array, a, b + 1)
     out = []
     for k, u in brackets:
         j = np.searchsorted(needed, k)
@@ -532,6 +577,7 @@ def diagnose(
     log: Log,
     rotations: RelativeRotations | None = None,
     config: DiagnosticsConfig | None = None,
+    drop_pages: DropPages = _no_drop,
 ) -> Diagnostics:
     """Run every test of the module docstring on ``result`` of ``log``.
 
@@ -541,6 +587,8 @@ def diagnose(
         log: the log it ran on (sensor record with the config's overrides applied).
         rotations: the camera relative rotations the estimator got (None without camera).
         config: thresholds (default :class:`DiagnosticsConfig`).
+        drop_pages: drops the pages of file-backed full-rate arrays once read
+            (:data:`DropPages`; default: nothing to drop).
 
     Returns:
         The tests and the findings, one line each.
@@ -548,7 +596,7 @@ def diagnose(
     config = config or DiagnosticsConfig()
     families: list[FamilyReport] = []
     if "delta" in result.measurements:
-        delta = delta_residuals(log, result)
+        delta = delta_residuals(log, result, drop_pages)
         if delta is not None:
             t_k, white, r, projected = delta
             overall, segments = chi2_family(t_k, white, config)
@@ -557,7 +605,7 @@ def diagnose(
             relative = rms / signal if signal > 0 else None
             families.append(FamilyReport("delta", overall, segments, rms / DEG, "deg/s", relative))
     if "epsilon" in result.measurements and rotations is not None:
-        eps = epsilon_residuals(log, result, rotations)
+        eps = epsilon_residuals(log, result, rotations, drop_pages)
         if eps is not None:
             t_j, white, norm = eps
             overall, segments = chi2_family(t_j, white, config)

@@ -6,6 +6,8 @@ import dataclasses
 
 from numpy.testing import assert_array_equal
 
+from diacube import diagnostics
+from diacube.diagnostics import diagnose
 from diacube.graph import outputs
 from diacube.graph.config import SmootherConfig
 from diacube.graph.run import run_batch
@@ -59,3 +61,22 @@ def test_estimates_written_in_blocks_equal_one_write_per_topic(tmp_path, monkeyp
     monkeypatch.setattr(estimates, "KEYFRAME_CHUNK", 77)
     write_estimates(blocks, result, log)
     assert whole.read_bytes() == blocks.read_bytes()
+
+
+def test_diagnostics_block_by_block_from_spilled_outputs_equal_in_memory(monkeypatch):
+    """The delta residuals block by block and the epsilon integration drop the pages of the
+    spilled full-rate arrays they read (docs/design.md §9): the same report as from the
+    in-memory arrays in one block, and nothing left resident."""
+    log = simulate_log("survey", DURATION_S, 6, images=False, progress=False)
+    rotations = truth_fed_rotations(log, 6)
+    in_memory = run_batch(log, rotations, SmootherConfig())
+    want = diagnose(in_memory, log, rotations).to_dict()
+    monkeypatch.setattr(spill, "SPILL_MIN_BYTES", 1)
+    monkeypatch.setattr(diagnostics, "DELTA_CHUNK", 333)
+    spilled = run_batch(log, rotations, SmootherConfig())
+    for name in FULL_RATE:
+        spill.evict(getattr(spilled, name))
+    got = diagnose(spilled, log, rotations, drop_pages=spill.evict).to_dict()
+    assert spill.resident_kib() <= LEFT_MAPPED_MAX_KIB
+    assert sorted(got["families"]) == ["delta", "epsilon"]
+    assert got == want
