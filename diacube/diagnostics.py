@@ -285,6 +285,9 @@ callers pass it where a long log keeps its full-rate arrays in files (docs/desig
 DELTA_CHUNK = 65536
 """Secondary samples per block of the delta residuals."""
 
+QUERY_CHUNK = 4096
+"""Camera measurements whose attitude is read per block by the epsilon residuals."""
+
 
 def _no_drop(array: np.ndarray, start: int = 0, stop: int | None = None) -> None:
     """The default :data:`DropPages`: arrays in memory have no pages to drop."""
@@ -364,9 +367,12 @@ def epsilon_residuals(
     spec = log.sensors
     t_i, t_j = rot.t_ref_s - tau_c, rot.t_test_s - tau_c
     Q_ref, Q_test = _integrated_at(t_p, corrected_rates(log, result), (t_i, t_j), drop_pages)
-    R_nb_i = _interpolated(t_p, result.R_nb_gyro, t_i)
-    for array in (t_p, result.R_nb_gyro):
-        drop_pages(array)
+    R_nb_i = np.empty((len(t_i), 3, 3))
+    for a in range(0, len(t_i), QUERY_CHUNK):
+        rows = slice(a, a + QUERY_CHUNK)
+        R_nb_i[rows] = _interpolated(t_p, result.R_nb_gyro, t_i[rows])
+        for array in (t_p, result.R_nb_gyro):
+            drop_pages(array)  # each query maps the pages around it: the whole array in the end
     omega_ie_b = np.einsum("kji,j->ki", R_nb_i, earth_rate_n(spec.latitude_deg * DEG))
     dt = rot.t_test_s - rot.t_ref_s
     R_bi_bj = so3.exp(-omega_ie_b * dt[:, None]) @ np.swapaxes(Q_ref, 1, 2) @ Q_test

@@ -73,6 +73,7 @@ def test_diagnostics_block_by_block_from_spilled_outputs_equal_in_memory(monkeyp
     want = diagnose(in_memory, log, rotations).to_dict()
     monkeypatch.setattr(spill, "SPILL_MIN_BYTES", 1)
     monkeypatch.setattr(diagnostics, "DELTA_CHUNK", 333)
+    monkeypatch.setattr(diagnostics, "QUERY_CHUNK", 50)
     spilled = run_batch(log, rotations, SmootherConfig())
     for name in FULL_RATE:
         spill.evict(getattr(spilled, name))
