@@ -103,8 +103,10 @@ if name == "fixed-lag-window":
     # the smoother's own memory: sampled during solve_fixed_lag only, after the inputs are
     # built, minus the per-keyframe estimates it hands back (O(log length) by definition)
     from diacube.graph.fixed_lag import solve_fixed_lag
+    from diacube.graph.batch import release_freed_memory
     problem = problem_of(SmootherConfig())
     gc.collect()
+    release_freed_memory()  # else the outputs reuse heap the build freed: a negative figure
     base = peak[0] = rss()
     t = time.perf_counter()
     sol = solve_fixed_lag(problem)
