@@ -6,6 +6,8 @@ import dataclasses
 
 from numpy.testing import assert_array_equal
 
+from diacube import diagnostics
+from diacube.diagnostics import diagnose
 from diacube.graph import outputs
 from diacube.graph.config import SmootherConfig
 from diacube.graph.run import run_batch
@@ -45,3 +47,37 @@ def test_spilled_full_rate_outputs_and_estimates_file_equal_in_memory(tmp_path, 
     write_estimates(b, dataclasses.replace(spilled, runtime_s=in_memory.runtime_s), log)
     assert a.read_bytes() == b.read_bytes()
     assert spill.resident_kib() <= LEFT_MAPPED_MAX_KIB
+
+
+def test_estimates_written_in_blocks_equal_one_write_per_topic(tmp_path, monkeypatch):
+    """The keyframe topics are written block by block (docs/design.md §9): the same bytes as
+    one write per topic, the calibration topics included."""
+    log = simulate_log("survey", DURATION_S, 5, images=False, progress=False)
+    result = run_batch(log, truth_fed_rotations(log, 5), SmootherConfig())
+    assert result.keyframes.tau_c_s is not None  # the calibration topics are written
+    whole, blocks = tmp_path / "whole.mcap", tmp_path / "blocks.mcap"
+    monkeypatch.setattr(estimates, "KEYFRAME_CHUNK", 10**9)
+    write_estimates(whole, result, log)
+    monkeypatch.setattr(estimates, "KEYFRAME_CHUNK", 77)
+    write_estimates(blocks, result, log)
+    assert whole.read_bytes() == blocks.read_bytes()
+
+
+def test_diagnostics_block_by_block_from_spilled_outputs_equal_in_memory(monkeypatch):
+    """The delta residuals block by block and the epsilon integration drop the pages of the
+    spilled full-rate arrays they read (docs/design.md §9): the same report as from the
+    in-memory arrays in one block, and nothing left resident."""
+    log = simulate_log("survey", DURATION_S, 6, images=False, progress=False)
+    rotations = truth_fed_rotations(log, 6)
+    in_memory = run_batch(log, rotations, SmootherConfig())
+    want = diagnose(in_memory, log, rotations).to_dict()
+    monkeypatch.setattr(spill, "SPILL_MIN_BYTES", 1)
+    monkeypatch.setattr(diagnostics, "DELTA_CHUNK", 333)
+    monkeypatch.setattr(diagnostics, "QUERY_CHUNK", 50)
+    spilled = run_batch(log, rotations, SmootherConfig())
+    for name in FULL_RATE:
+        spill.evict(getattr(spilled, name))
+    got = diagnose(spilled, log, rotations, drop_pages=spill.evict).to_dict()
+    assert spill.resident_kib() <= LEFT_MAPPED_MAX_KIB
+    assert sorted(got["families"]) == ["delta", "epsilon"]
+    assert got == want
