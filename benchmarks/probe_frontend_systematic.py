@@ -70,6 +70,7 @@ VARIANTS = {
     "klt_window=21": Variant({"klt_window_px": 21}),
     "refine=0.01": Variant({"refine_angle_deg": 0.01}),
     "true_prediction": Variant(oracle="prediction"),
+    "zoom=0.01_true_prediction": Variant({"register_zoom": 0.01}, oracle="prediction"),
     "true_prediction_klt": Variant(oracle="prediction_klt"),
     "true_prediction_photometry": Variant(oracle="prediction_photometry"),
     "true_tracks": Variant(oracle="tracks"),
