@@ -66,6 +66,7 @@ VARIANTS = {
     "zoom=0.01_every_frame": Variant({"register_zoom": 0.01, "register_angle_deg": 0.0}),
     "zoom=0.003": Variant({"register_zoom": 0.003}),
     "zoom=0.03": Variant({"register_zoom": 0.03}),
+    "no_registration": Variant({"register_angle_deg": 180.0}),
     "klt_levels=2": Variant({"klt_levels": 2}),
     "klt_window=21": Variant({"klt_window_px": 21}),
     "refine=0.01": Variant({"refine_angle_deg": 0.01}),
