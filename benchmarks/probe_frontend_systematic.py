@@ -39,7 +39,6 @@ from diacube.frames import rotation_interpolator
 from diacube.frontend import pipeline as fp
 from diacube.frontend.bearings import CameraModel
 from diacube.frontend.config import FrontendConfig
-from diacube.frontend.rotation import fit_rotation
 from diacube.units import PPM
 
 
@@ -133,16 +132,7 @@ class _OracleFrontend(fp.Frontend):
         inside = (rays_test[:, 2] > 0) & fp.within_image(pts, cam, cfg.klt_window_px / 2 + 1)
         b_ref = ref.bearings[inside]
         b_test = cam.bearings(pts[inside].astype(np.float32))
-        fit = fit_rotation(
-            b_ref,
-            b_test,
-            cam.focal_px,
-            cfg.ransac_threshold_px,
-            cfg.ransac_iterations,
-            self.rng,
-            R_prior=R_pred,
-        )
-        return fit, b_ref, b_test, len(b_ref)
+        return self._fit(b_ref, b_test, R_pred), b_ref, b_test, len(b_ref)
 
 
 def run_variant(log, variant: Variant):

@@ -262,16 +262,20 @@ class Frontend:
         n = len(b_ref)
         if n < cfg.min_inliers:
             return None, b_ref, b_test, n
-        fit = fit_rotation(
+        return self._fit(b_ref, b_test, R_pred), b_ref, b_test, n
+
+    def _fit(self, b_ref: np.ndarray, b_test: np.ndarray, R_pred: np.ndarray):
+        """The rotation fit of the bearing pairs (RANSAC seeded with ``R_pred``)."""
+        cfg = self.config
+        return fit_rotation(
             b_ref,
             b_test,
-            cam.focal_px,
+            self.camera.focal_px,
             cfg.ransac_threshold_px,
             cfg.ransac_iterations,
             self.rng,
             R_prior=R_pred,
         )
-        return fit, b_ref, b_test, n
 
     def _measure(self, index: int, t_s: float, frame: _Frame) -> _Row:
         cfg, ref, image = self.config, self.reference, frame.image
