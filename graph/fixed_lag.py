@@ -20,7 +20,7 @@ QR) and moves the estimate ``z = theta + delta``; a variable whose attitude (con
 sigmas, the constants ``CONSTANTS_THRESHOLD_RATIO`` times that;
 :data:`diacube.graph.isam.FINAL_RELINEARIZE_THRESHOLD` for both in the last group) gets
 ``theta <- z``, and only the factors on such variables are linearised again (the others are
-reused; a preintegration while within :data:`REPREINTEGRATE_SIGMA`), until nothing moves
+reused; a preintegration while within :data:`WINDOW_REPREINTEGRATE_SIGMA`), until nothing moves
 (at most ``batch_max_iterations`` passes). So a keyframe is solved in about
 ``(fixed_lag_s + Q) / Q`` groups (two, ``Q = fixed_lag_s``) of one or two passes each, not
 at every update.
@@ -70,7 +70,7 @@ survey and 0.98-1.09x on stare, the whole lag 0.94-0.99x and 0.67-0.79x (each ke
 solved in two groups instead of three), and the end nearer batch (stare f_e 1.07 against
 0.18 batch sigma from batch; from a 10 deg prior, 60 s, 20 s lag, seeds 0-1: f_e 0.51-0.75
 against 0.17-0.36)."""
-REPREINTEGRATE_SIGMA = 0.1
+WINDOW_REPREINTEGRATE_SIGMA = 0.1
 """Prior sigmas of ``p`` and the drift: the window preintegrates an interval again only when
 its linearisation point moved more than this since (the gyro factor's first-order correction
 covers the rest; the batch smoother's 0.01 re-preintegrated most of the window at every
@@ -110,7 +110,7 @@ class FixedLagWindow:
         self.in_window = np.zeros(K, dtype=bool)
         self.block_in = np.zeros(J, dtype=bool)
         self.last_use_s = SlidingRows()
-        self.pre = PreintegrationCache(pb, REPREINTEGRATE_SIGMA)
+        self.pre = PreintegrationCache(pb, WINDOW_REPREINTEGRATE_SIGMA)
         self.interval_in = np.zeros(max(K - 1, 0), dtype=bool)
         self.link_in = np.zeros(max(J - 1, 0), dtype=bool)
         self.gyro: dict[int, gtsam.JacobianFactor] = {}

@@ -2,7 +2,7 @@
 
 The iSAM2 and fixed-lag smoothers linearise a gyro factor again whenever one of its keys
 moved; its preintegration is reused while the point it was done at (``p`` and the drift)
-is within ``REPREINTEGRATE_SIGMA`` prior sigmas of the new one (the gyro factor's
+is within its tolerance (prior sigmas) of the new one (the gyro factor's
 first-order correction covers the difference), else it is done again and stored. The store
 holds the intervals from the first not released (:meth:`PreintegrationCache.release`, the
 fixed-lag window's past) to the last preintegrated (:mod:`diacube.graph.sliding`).
@@ -47,7 +47,10 @@ class PreintegrationCache:
     ) -> tuple[Preintegrated, np.ndarray, np.ndarray]:
         """Preintegration of consecutive intervals ``ks`` for linearisation at ``p`` (9,)
         and drifts ``b`` (n, 3): the stored one of each interval while its point is within
-        ``REPREINTEGRATE_SIGMA`` prior sigmas, else preintegrated again at ``(p, b)``.
+        ``tolerance`` prior sigmas (default the batch smoother's
+        :data:`diacube.graph.batch.REPREINTEGRATE_SIGMA`; the fixed-lag window's
+        :data:`diacube.graph.fixed_lag.WINDOW_REPREINTEGRATE_SIGMA`), else preintegrated
+        again at ``(p, b)``.
 
         Returns:
             The preintegration and the points it was done at, (n, 9) and (n, 3).

@@ -59,7 +59,8 @@ from diacube.graph.layout import ATT, DRIFT, STATE_DIM, ConstLayout
 from diacube.logs import spill
 
 SPILL_BLOCK = 65536
-"""Rows copied per block into a file-backed array."""
+"""Rows per block of the file-backed arrays made here (:func:`spilled_intervals`,
+:func:`spilled_cumulative_angle`)."""
 
 
 def spilled_intervals(intervals: Intervals) -> Intervals:
@@ -89,10 +90,6 @@ def drop_interval_pages(intervals: Intervals, k0: int, k1: int) -> None:
     spill.evict(intervals.seg_dt_s, s0, s1)
 
 
-ANGLE_BLOCK = 65536
-"""Gyro samples summed per block by :func:`spilled_cumulative_angle`."""
-
-
 def spilled_cumulative_angle(
     t_s: np.ndarray, omega: np.ndarray, squared: bool = False
 ) -> np.ndarray:
@@ -106,8 +103,8 @@ def spilled_cumulative_angle(
     N, width = len(t_s), omega.shape[1]
     out = spill.empty((N, width))
     out[:1] = 0.0
-    for a in range(0, N - 1, ANGLE_BLOCK):
-        b = min(a + ANGLE_BLOCK, N - 1)
+    for a in range(0, N - 1, SPILL_BLOCK):
+        b = min(a + SPILL_BLOCK, N - 1)
         w = omega[a:b] ** 2 if squared else omega[a:b]
         steps = w * np.diff(t_s[a : b + 1])[:, None]
         if a:

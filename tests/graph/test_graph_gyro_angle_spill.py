@@ -35,7 +35,7 @@ def _stream(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
 @pytest.mark.parametrize("squared", [False, True])
 @pytest.mark.parametrize("file_backed", [False, True])
 def test_blockwise_sum_equals_cumulative_angle_bit_for_bit(monkeypatch, squared, file_backed):
-    monkeypatch.setattr(problem_module, "ANGLE_BLOCK", BLOCK)
+    monkeypatch.setattr(problem_module, "SPILL_BLOCK", BLOCK)
     t_s, omega = _stream(np.random.default_rng(7))
     if file_backed:
         monkeypatch.setattr(spill, "SPILL_MIN_BYTES", 1)
@@ -51,7 +51,6 @@ def test_batch_with_file_backed_gyro_angles_equals_in_memory(monkeypatch):
     log = simulate_log("survey", DURATION_S, 5, images=False, progress=False)
     rotations = truth_fed_rotations(log, 5)
     in_memory = run_batch(log, rotations, SmootherConfig())
-    monkeypatch.setattr(problem_module, "ANGLE_BLOCK", BLOCK)
     monkeypatch.setattr(problem_module, "SPILL_BLOCK", BLOCK)
     monkeypatch.setattr(spill, "SPILL_MIN_BYTES", 1)
     spilled = run_batch(log, rotations, SmootherConfig())
