@@ -7,6 +7,7 @@ handled once here. Rotations estimated through the nominal K are what the contra
 """
 
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -87,10 +88,13 @@ class CameraModel:
         v = self.K[1, 1] * y + self.K[1, 2]
         return np.stack([u, v], axis=-1)
 
-    def pixel_rays(self) -> np.ndarray:
-        """Unit bearings of every pixel centre, (H, W, 3) float32."""
+    def pixel_rays(self, to_pixel: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
+        """Unit bearings of every pixel centre ``q``, (H, W, 3) float32; with ``to_pixel``,
+        those of the pixels ``to_pixel(q)`` ((N, 2) -> (N, 2), e.g. a registration grid's
+        map, :class:`diacube.frontend.warp.InfiniteWarp`)."""
         u, v = np.meshgrid(np.arange(self.width_px, dtype=float), np.arange(self.height_px))
-        b = self.bearings(np.stack([u.ravel(), v.ravel()], axis=1))
+        q = np.stack([u.ravel(), v.ravel()], axis=1)
+        b = self.bearings(q if to_pixel is None else to_pixel(q))
         return b.reshape(self.height_px, self.width_px, 3).astype(np.float32)
 
 

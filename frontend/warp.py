@@ -50,12 +50,7 @@ class InfiniteWarp:
         Z[:2, :2] *= self._scale
         Z[:2, 2] = (1.0 - self._scale) * self._centre
         self._Z = Z
-        self._rays = None
-        if camera.distorted:
-            u, v = np.meshgrid(np.arange(camera.width_px, dtype=float), np.arange(camera.height_px))
-            q = self.to_reference(np.stack([u.ravel(), v.ravel()], axis=1))
-            rays = camera.bearings(q).reshape(camera.height_px, camera.width_px, 3)
-            self._rays = rays.astype(np.float32)
+        self._rays = camera.pixel_rays(self.to_reference) if camera.distorted else None
 
     def to_reference(self, q_px: np.ndarray) -> np.ndarray:
         """``z(q)``: registered-image pixels (N, 2) to reference pixels (``q`` itself
