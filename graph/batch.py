@@ -21,6 +21,7 @@ from diacube.graph.layout import ATT, DRIFT, STATE_DIM
 from diacube.graph.marginals import tree_marginals
 from diacube.graph.problem import Problem
 from diacube.graph.solution import Solution
+from diacube.logs.spill import evict
 
 CHUNK = 2000
 """Intervals linearised per vectorised block (bounds the temporaries)."""
@@ -28,10 +29,14 @@ REPREINTEGRATE_SIGMA = 0.01
 """Preintegrate again when p or b_g moved more than this many prior sigmas."""
 
 
-def dead_reckoning(problem: Problem, X: np.ndarray, C: np.ndarray) -> np.ndarray:
-    """Attitudes from the prior attitude and the primaries corrected by (X, C): (K, 3, 3)."""
+def dead_reckoning(
+    problem: Problem, X: np.ndarray, C: np.ndarray, out: np.ndarray | None = None
+) -> np.ndarray:
+    """Attitudes from the prior attitude and the primaries corrected by (X, C): (K, 3, 3),
+    into ``out`` when given (a file-backed array's pages are dropped chunk by chunk,
+    :func:`diacube.logs.spill.evict`)."""
     K = problem.K
-    R = np.empty((K, 3, 3))
+    R = np.empty((K, 3, 3)) if out is None else out
     R[0] = problem.R_prior
     for k0 in range(0, K - 1, CHUNK):
         k1 = min(k0 + CHUNK, K - 1)
@@ -40,6 +45,7 @@ def dead_reckoning(problem: Problem, X: np.ndarray, C: np.ndarray) -> np.ndarray
         Et = np.swapaxes(problem.earth_rotation(pre.dT), 1, 2)
         for k in range(k0, k1):
             R[k + 1] = Et[k - k0] @ R[k] @ pre.dR[k - k0]
+        evict(R, k0, k1)
     return R
 
 

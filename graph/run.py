@@ -118,6 +118,7 @@ class Smoother(Estimator):
         if sol.causal is not None:
             c = sol.causal
             causal = keyframe_states(problem, c.R_nb, c.X, c.P, c.c, c.P_c)
+        sol.drop_pages()  # the states are views of its arrays, read again by the writer
         rejected = {NO_KEYFRAME: no_keyframe, REFERENCE_OUTSIDE_WINDOW: sol.rejected_outside_window}
         return Solved(
             keyframes=states,

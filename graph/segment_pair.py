@@ -9,13 +9,13 @@ this process runs :func:`~diacube.graph.segments._lower` (forward messages of se
 their forward sweep and solves); the two swap ``m_h-1`` and ``b_h-1`` once per pass. Every
 segment's graph holds the same factors, in the same order, as in the one-process pass, so
 the step and the marginals are the same numbers. The linearisation point (R, X, C) and the
-outputs live in anonymous shared memory (both processes read and write the same pages);
+outputs live in shared mappings of unlinked files (:func:`diacube.logs.spill.zeros`: both
+processes read and write the same pages, and each drops its pages after each segment);
 the messages, a few keys each, go through a pipe. Each process keeps the preintegration
 cache of its own segments. The process is forked once per solve (it starts with the built
 problem, whose pages it shares with this one) and ends with it.
 """
 
-import mmap
 import multiprocessing
 import signal
 from typing import Self
@@ -34,13 +34,14 @@ from diacube.graph.segments import (
     _Point,
     _upper,
 )
+from diacube.logs import spill
 
 
 def shared_zeros(shape: tuple) -> np.ndarray:
-    """A zeroed float64 array in anonymous shared memory (``MAP_SHARED``): a process forked
-    after its creation writes into the same pages."""
-    size = int(np.prod(shape, dtype=np.int64)) * 8
-    return np.ndarray(shape, np.float64, buffer=mmap.mmap(-1, max(size, 1)))
+    """A zeroed float64 array in a shared mapping of an unlinked file, whatever its size: a
+    process forked after its creation writes into the same pages
+    (:func:`diacube.logs.spill.zeros`)."""
+    return spill.zeros(shape, min_bytes=0)
 
 
 def can_fork() -> bool:
@@ -95,7 +96,7 @@ class SegmentPair:
         self.R = shared_zeros((problem.K, 3, 3))
         self.X = shared_zeros((problem.K, STATE_DIM))
         self.C = shared_zeros((problem.n_blocks, problem.layout.dim))
-        self.out = _Pass.empty(problem, shared_zeros)
+        self.out = _Pass.empty(problem, min_bytes=0)
         self._at = _Point(self.R, self.X, self.C, SpilledPreintegrations(), self.out)
         self._conn = None
         self._process = None

@@ -17,13 +17,15 @@ exact marginal covariances of its variables (:func:`diacube.graph.marginals.tree
 One pass is a forward sweep (messages ``m``) and a backward sweep (messages ``b``, then the
 solve of each segment); each sweep linearises every segment once, so a Gauss-Newton
 iteration costs two linearisations and three eliminations of the log, in memory one
-segment's graph and tree, the keyframe arrays and ``2 n`` messages of a few hundred numbers.
-The preintegration cache of the batch smoother is kept in unlinked memory-mapped files
-(:mod:`diacube.logs.spill`) whose pages are dropped after each segment.
+segment's graph and tree and ``2 n`` messages of a few hundred numbers. The preintegration
+cache of the batch smoother and, for a long log, the per-keyframe arrays (the linearisation
+point, the pass's step and covariances, the solution) are kept in unlinked memory-mapped
+files (:mod:`diacube.logs.spill`) whose pages are dropped after each segment.
 """
 
 from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
+from itertools import pairwise
 from typing import Self
 
 import gtsam
@@ -43,7 +45,23 @@ from diacube.graph.layout import ATT, DRIFT, STATE_DIM
 from diacube.graph.marginals import KeyDims, marginal_factor, tree_marginals
 from diacube.graph.problem import Problem
 from diacube.graph.solution import Solution
+from diacube.logs import spill
 from diacube.logs.spill import evict, spilled
+
+ROW_BLOCK = 4096
+"""Keyframes per block of the whole-log updates between passes (the step applied, the
+covariances scaled, the constants spread over their keyframes): bounded temporaries, and
+each block's pages of the file-backed arrays dropped once done (docs/design.md §9)."""
+
+
+def row_blocks(n: int) -> list[tuple[int, int]]:
+    """``(a, b)`` bounds of consecutive blocks of :data:`ROW_BLOCK` rows covering
+    ``0..n-1``; a last block of one row joins the one before (a one-row stack takes
+    :mod:`diacube.so3`'s single-element path, whose last bits differ from the stacked one's)."""
+    bounds = list(range(0, n, ROW_BLOCK)) + [n]
+    if len(bounds) > 2 and bounds[-1] - bounds[-2] == 1:
+        del bounds[-2]
+    return list(pairwise(bounds))
 
 
 @dataclass(frozen=True, eq=False)
@@ -164,7 +182,9 @@ class SpilledPreintegrations(dict):
 class _Pass:
     """Outputs of one pass at its linearisation point, filled in place: the Gauss-Newton step
     ``D`` (K, 6), ``DC`` (n_blocks, n_c) and the marginal covariances ``P``, ``P_c`` (graph
-    units), the camera weights. One set serves every pass (each overwrites all of it)."""
+    units), the camera weights. One set serves every pass (each overwrites all of it). Long
+    logs keep them in unlinked files (:func:`diacube.logs.spill.zeros`) whose pages are
+    dropped after each segment."""
 
     D: np.ndarray
     DC: np.ndarray
@@ -173,15 +193,21 @@ class _Pass:
     weights: np.ndarray
 
     @classmethod
-    def empty(cls, problem: Problem, zeros: Callable[[tuple], np.ndarray] = np.zeros) -> "_Pass":
-        """Zeroed outputs (``zeros``: the allocator, :func:`diacube.graph.segment_pair.shared_zeros`
-        for outputs written by two processes); unit camera weights."""
+    def empty(cls, problem: Problem, min_bytes: int | None = None) -> "_Pass":
+        """Zeroed outputs, each in an unlinked file from ``min_bytes`` on
+        (:func:`diacube.logs.spill.zeros`; 0 for outputs two processes write); unit camera
+        weights."""
         K, J, n_c = problem.K, problem.n_blocks, problem.layout.dim
+
+        def zeros(shape: tuple) -> np.ndarray:
+            return spill.zeros(shape, min_bytes)
+
         out = cls(
             zeros((K, STATE_DIM)), zeros((J, n_c)), zeros((K, STATE_DIM, STATE_DIM)),
             zeros((J, n_c, n_c)), zeros((len(problem.camera.i),)),
         )  # fmt: skip
         out.weights[:] = 1.0
+        evict(out.weights)
         return out
 
 
@@ -194,6 +220,14 @@ class _Point:
     C: np.ndarray
     cache: SpilledPreintegrations
     out: _Pass
+
+    def drop_pages(self) -> None:
+        """Drop the resident pages of the point's and the outputs' file-backed arrays (read
+        back from their files when next touched): after each segment, memory holds only the
+        rows the next one touches (docs/design.md §9)."""
+        out = self.out
+        for array in (self.R, self.X, self.C, out.D, out.DC, out.P, out.P_c, out.weights):
+            evict(array)
 
 
 Exchange = Callable[[gtsam.JacobianFactor | None], gtsam.JacobianFactor | None]
@@ -257,6 +291,7 @@ def _lower(
             g.add(forward[-1])
         forward.append(marginal_factor(g, segs.last_in(i), segs.separator(i)))
         del g
+        at.drop_pages()
         release_freed_memory()
     future = exchange(forward[-1] if h < segs.n else None)
     wanted = True
@@ -268,6 +303,7 @@ def _lower(
             future = marginal_factor(g, segs.first_in(i), segs.separator(i - 1))
             g.add(forward[i - 1])
         wanted = _solve_segment(problem, segs, i, g, at.out, tolerance, wanted)
+        at.drop_pages()
 
 
 def _upper(
@@ -286,6 +322,7 @@ def _upper(
             g.add(future)
         future = backward[i - 1] = marginal_factor(g, segs.first_in(i), segs.separator(i - 1))
         del g
+        at.drop_pages()
         release_freed_memory()
     previous = exchange(future)
     wanted = True
@@ -300,6 +337,7 @@ def _upper(
             factors.add(backward[i])
         factors.add(previous)
         wanted = _solve_segment(problem, segs, i, factors, at.out, tolerance, wanted)
+        at.drop_pages()
         if i < segs.n - 1:
             previous = ahead
 
@@ -328,8 +366,8 @@ class _OneProcess:
 
     def __init__(self, problem: Problem, segs: Segmentation) -> None:
         self.problem, self.segs = problem, segs
-        self.R = np.zeros((problem.K, 3, 3))
-        self.X = np.zeros((problem.K, STATE_DIM))
+        self.R = spill.zeros((problem.K, 3, 3))
+        self.X = spill.zeros((problem.K, STATE_DIM))
         self.C = np.zeros((problem.n_blocks, problem.layout.dim))
         self.out = _Pass.empty(problem)
         self.cache = SpilledPreintegrations()
@@ -355,24 +393,58 @@ def solve_segmented(problem: Problem, segs: Segmentation) -> Solution:
     from diacube.graph.segment_pair import SegmentPair, can_fork
 
     pair = problem.config.batch_jobs > 1 and segs.n > 1 and can_fork()
-    sx, sc = problem.scale_x, problem.scale_c
     tolerance = problem.config.batch_tolerance
     iterations = 0
     with SegmentPair(problem, segs) if pair else _OneProcess(problem, segs) as passes:
         R, X, C, step = passes.R, passes.X, passes.C, passes.out
-        R[:] = dead_reckoning(problem, X, C)
+        dead_reckoning(problem, X, C, out=R)
         for it in range(1, problem.config.batch_max_iterations + 1):
             iterations = it
             passes.run(tolerance)
-            R[:] = R @ so3.exp(step.D[:, ATT] * sx[ATT])
-            X[:, DRIFT] += step.D[:, DRIFT] * sx[DRIFT]
-            C += step.DC * sc
-            if max(np.max(np.abs(step.D)), np.max(np.abs(step.DC))) < tolerance:
+            if _apply_step(problem, R, X, C, step) < tolerance:
                 break
         else:
             passes.run(None)
+    return _solution(problem, R, X, C, step, iterations)
+
+
+def _apply_step(problem: Problem, R: np.ndarray, X: np.ndarray, C: np.ndarray, step: _Pass):
+    """``R_k <- R_k Exp(dtheta_k)``, ``b_g += db_g``, ``c += dc`` (graph units times the prior
+    sigmas) in blocks of :data:`ROW_BLOCK` keyframes, each block's pages dropped once done;
+    the largest absolute entry of the step (graph units). Every row is updated by the same
+    operations as a whole-array update, so the numbers are the same to the bit."""
+    sx, sc = problem.scale_x, problem.scale_c
+    largest = []
+    for a, b in row_blocks(problem.K):
+        D = step.D[a:b]
+        R[a:b] = R[a:b] @ so3.exp(D[:, ATT] * sx[ATT])
+        X[a:b, DRIFT] += D[:, DRIFT] * sx[DRIFT]
+        largest.append(np.max(np.abs(D)))
+        for array in (R, X, step.D):
+            evict(array, a, b)
+    C += step.DC * sc
+    return max(np.max(largest), np.max(np.abs(step.DC)))
+
+
+def _solution(
+    problem: Problem, R: np.ndarray, X: np.ndarray, C: np.ndarray, step: _Pass, iterations: int
+) -> Solution:
+    """The :class:`Solution` at the last point: the covariances scaled from graph units in
+    place and the constants of each block spread over its keyframes, block by block
+    (:data:`ROW_BLOCK`) into arrays a long log keeps in unlinked files
+    (:func:`diacube.logs.spill.empty`), each block's pages dropped once written."""
+    sx, sc = problem.scale_x, problem.scale_c
+    K, n_c, block = problem.K, problem.layout.dim, problem.block
     P = step.P
-    P *= sx[None, :, None] * sx[None, None, :]
-    P_c = step.P_c * sc[None, :, None] * sc[None, None, :]
-    block = problem.block
-    return Solution(R, X, P, C[block], P_c[block], step.weights, iterations)
+    P_block = step.P_c * sc[None, :, None] * sc[None, None, :]
+    c = spill.empty((K, n_c))
+    P_c = spill.empty((K, n_c, n_c))
+    for a, b in row_blocks(K):
+        P[a:b] *= sx[None, :, None] * sx[None, None, :]
+        c[a:b] = C[block[a:b]]
+        P_c[a:b] = P_block[block[a:b]]
+        for array in (P, c, P_c):
+            evict(array, a, b)
+    for array in (R, X, P, c, P_c, step.weights):
+        evict(array)
+    return Solution(R, X, P, c, P_c, step.weights, iterations)

@@ -5,6 +5,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from diacube.graph.layout import STATE_DIM
+from diacube.logs.spill import evict
 
 
 @dataclass(frozen=True, eq=False)
@@ -31,6 +32,14 @@ class Solution:
     iterations: int = 0
     causal: "Solution | None" = None
     rejected_outside_window: int = 0
+
+    def drop_pages(self) -> None:
+        """Drop the resident pages of the arrays a long log keeps in unlinked files
+        (:func:`diacube.logs.spill.evict`; read back when next touched, docs/design.md §9)."""
+        for array in (self.R_nb, self.X, self.P, self.c, self.P_c, self.camera_weights):
+            evict(array)
+        if self.causal is not None:
+            self.causal.drop_pages()
 
 
 class SolutionCollector:

@@ -79,6 +79,16 @@ def empty(shape: tuple[int, ...], min_bytes: int | None = None) -> np.ndarray:
     return np.frombuffer(mapped, dtype=np.float64).reshape(shape)
 
 
+def zeros(shape: tuple[int, ...], min_bytes: int | None = None) -> np.ndarray:
+    """A zeroed :func:`empty` array. The file mapping is shared: a process forked after its
+    creation reads and writes the same rows (``min_bytes=0`` puts every non-empty array in
+    a file, for arrays two processes fill)."""
+    out = empty(shape, min_bytes)
+    if _mapping(out) is None:
+        out[...] = 0.0  # a new file reads as zeros already
+    return out
+
+
 class Appender:
     """Rows of one dtype appended block by block; :meth:`array` gives them as one array.
 
@@ -141,6 +151,15 @@ FAULT_AROUND_BYTES = 64 * 1024
 kernel's fault-around, 64 KiB by default): reading a block maps some of the block before."""
 
 
+def _mapping(array: np.ndarray):
+    """The ``mmap`` behind ``array`` (through views and memoryviews), else None."""
+    base, seen = array, set()
+    while base is not None and not isinstance(base, mmap.mmap) and id(base) not in seen:
+        seen.add(id(base))
+        base = base.obj if isinstance(base, memoryview) else getattr(base, "base", None)
+    return base if isinstance(base, mmap.mmap) else None
+
+
 def evict(array: np.ndarray, start: int = 0, stop: int | None = None) -> None:
     """Drop the resident pages of rows ``start:stop`` of a :func:`spilled` array (they are
     read again from the file if needed); nothing for an in-memory array.
@@ -150,10 +169,7 @@ def evict(array: np.ndarray, start: int = 0, stop: int | None = None) -> None:
     is read back (with what was written to it) when touched again, and blocks read and
     dropped one after another leave no page behind.
     """
-    base, seen = array, set()
-    while base is not None and not isinstance(base, mmap.mmap) and id(base) not in seen:
-        seen.add(id(base))
-        base = base.obj if isinstance(base, memoryview) else getattr(base, "base", None)
+    base = _mapping(array)
     if not isinstance(base, mmap.mmap) or len(array) == 0:
         return
     stop = len(array) if stop is None else min(stop, len(array))

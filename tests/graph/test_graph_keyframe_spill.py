@@ -1,0 +1,93 @@
+"""The segment-wise batch solve with its per-keyframe arrays in unlinked files (the
+linearisation point, the pass's step and covariances, the solution's constants spread over
+the keyframes; docs/design.md §9) gives the solution of the in-memory solve bit for bit, in
+one process and in two, and leaves none of their pages resident."""
+
+import numpy as np
+import pytest
+
+from diacube.estimator_base import prepare_inputs
+from diacube.graph import segments
+from diacube.graph.config import SmootherConfig
+from diacube.graph.run import build_problem
+from diacube.graph.segments import row_blocks, segment_problem, solve_segmented
+from diacube.logs import spill
+from diacube.sim.simulate import simulate_log
+from diacube.testing import truth_fed_rotations
+
+SEGMENT_S = 15.0
+"""4 segments of the 60-s log."""
+SMALL_BLOCK = 8
+"""Keyframes per block of the file-backed run (76 blocks of the 602 keyframes)."""
+LEFT_RESIDENT_MAX_KIB = 128
+"""Resident KiB of spill mappings allowed after the solve (the preintegration cache's, the
+gyro streams' and the keyframe arrays' pages are all dropped; a few partial pages may stay)."""
+FIELDS = ("R_nb", "X", "P", "c", "P_c", "camera_weights")
+
+
+def _problem(jobs: int):
+    log = simulate_log("survey", 60.0, 5, images=False, progress=False)
+    inputs, _ = prepare_inputs(log, truth_fed_rotations(log, 5), 10.0)
+    return build_problem(inputs, SmootherConfig(batch_jobs=jobs))[0]
+
+
+@pytest.fixture(scope="module")
+def problems():
+    return {jobs: _problem(jobs) for jobs in (1, 2)}
+
+
+@pytest.fixture(scope="module")
+def in_memory(problems):
+    """One process, every array in memory, each whole-log update in one block (the operations
+    of a whole-array update)."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(spill, "SPILL_MIN_BYTES", 1 << 40)
+        mp.setattr(segments, "ROW_BLOCK", 1 << 40)
+        problem = problems[1]
+        sol = solve_segmented(problem, segment_problem(problem, SEGMENT_S))
+    assert spill._mapping(sol.P_c) is None and spill._mapping(sol.X) is None
+    return sol
+
+
+def test_row_blocks_cover_the_rows_without_a_one_row_block(monkeypatch):
+    monkeypatch.setattr(segments, "ROW_BLOCK", 4)
+    assert row_blocks(9) == [(0, 4), (4, 9)]
+    assert row_blocks(10) == [(0, 4), (4, 8), (8, 10)]
+    assert row_blocks(1) == [(0, 1)]
+    assert row_blocks(4) == [(0, 4)]
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_file_backed_keyframe_arrays_give_the_in_memory_solution(
+    problems, in_memory, monkeypatch, jobs
+):
+    problem = problems[jobs]
+    monkeypatch.setattr(spill, "SPILL_MIN_BYTES", 1)
+    monkeypatch.setattr(segments, "ROW_BLOCK", SMALL_BLOCK)
+    sol = solve_segmented(problem, segment_problem(problem, SEGMENT_S))
+    assert spill.resident_kib() <= LEFT_RESIDENT_MAX_KIB
+    for name in FIELDS:
+        assert spill._mapping(getattr(sol, name)) is not None, name
+    assert sol.iterations == in_memory.iterations > 1
+    for name in FIELDS:
+        np.testing.assert_array_equal(getattr(sol, name), getattr(in_memory, name), err_msg=name)
+    assert spill.resident_kib() > LEFT_RESIDENT_MAX_KIB  # read back from the files
+
+
+def test_spill_zeros_is_zeroed_and_shared_with_a_forked_process():
+    import multiprocessing
+
+    a = spill.zeros((1000, 6), min_bytes=0)
+    b = spill.zeros((10, 6))
+    assert spill._mapping(a) is not None and spill._mapping(b) is None
+    assert not a.any() and not b.any()
+
+    def fill():
+        a[:] = 2.0
+        spill.evict(a)
+
+    child = multiprocessing.get_context("fork").Process(target=fill)
+    child.start()
+    child.join()
+    assert child.exitcode == 0
+    assert np.all(a == 2.0)
