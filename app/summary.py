@@ -24,7 +24,7 @@ import numpy as np
 from diacube.atomic import atomic_path
 from diacube.diagnostics import DiagnosticsConfig, diagnose, json_float
 from diacube.frames import rotation_interpolator
-from diacube.logs.spill import evict
+from diacube.logs.spill import evict, evict_fields
 from diacube.metrics import (
     attitude_error_n,
     earth_axis_n,
@@ -277,7 +277,7 @@ def summarize(
     drop_full_rate_pages(result, log)
     skips = [f"{where}: skipped {n} samples" for where, n in log.skipped.items() if n]
     warnings = list(dict.fromkeys([*log.warnings, *result.warnings, *skips]))
-    return {
+    summary = {
         "estimator": result.estimator,
         "log": str(log_path),
         "duration_s": json_float(duration_s),
@@ -332,6 +332,8 @@ def summarize(
         "warnings": warnings,
         "diagnostics": report,
     }
+    evict_fields(kf)  # a long log's keyframe states are views of file-backed arrays
+    return summary
 
 
 def drop_full_rate_pages(result: EstimationResult, log: Log) -> None:

@@ -37,7 +37,7 @@ from diacube.frames import matrix_from_quat_wxyz, quat_wxyz_from_matrix
 from diacube.logs import cdr_fast, ros2_schemas
 from diacube.logs.mcap_scan import scan
 from diacube.logs.mcap_writer import Ros2McapWriter
-from diacube.logs.spill import evict
+from diacube.logs.spill import evict, evict_fields
 from diacube.logs.writer import FORMAT_VERSION, FRAME_BODY, FRAME_NED
 from diacube.results import CameraStats, EstimationResult, KeyframeStates
 from diacube.streams import Log
@@ -119,6 +119,7 @@ def _write_keyframes(w: Ros2McapWriter, prefix: str, kf: KeyframeStates, t0_ns: 
             rows = _keyframe_rows(kf, a, a + KEYFRAME_CHUNK)
             t = stamps_ns(rows.t_s, t0_ns)
             w.write_stamped(f"{prefix}{topic}", schema, t, FRAME_BODY, values(rows))
+            evict_fields(kf, a, a + KEYFRAME_CHUNK)
 
 
 def _calibration_values(kf: KeyframeStates) -> np.ndarray | None:

@@ -11,6 +11,7 @@ by chunk) is appended to such a file with :class:`Appender`: rows go straight to
 the stream is never held in memory whole nor copied to be assembled.
 """
 
+import dataclasses
 import mmap
 import os
 import tempfile
@@ -184,6 +185,15 @@ def evict(array: np.ndarray, start: int = 0, stop: int | None = None) -> None:
     last = min(-(-last // page) * page, len(base))
     if last > first:
         base.madvise(mmap.MADV_DONTNEED, first, last - first)
+
+
+def evict_fields(record, start: int = 0, stop: int | None = None) -> None:
+    """:func:`evict` rows ``start:stop`` of every array field of the dataclass ``record``
+    (a result's per-keyframe arrays, views of a solver's file-backed ones)."""
+    for field in dataclasses.fields(record):
+        value = getattr(record, field.name)
+        if isinstance(value, np.ndarray):
+            evict(value, start, stop)
 
 
 def resident_kib() -> int:

@@ -3,6 +3,8 @@ linearisation point, the pass's step and covariances, the solution's constants s
 the keyframes; docs/design.md §9) gives the solution of the in-memory solve bit for bit, in
 one process and in two, and leaves none of their pages resident."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -91,3 +93,34 @@ def test_spill_zeros_is_zeroed_and_shared_with_a_forked_process():
     child.join()
     assert child.exitcode == 0
     assert np.all(a == 2.0)
+
+
+def test_writer_and_summary_drop_the_keyframe_pages_they_read(tmp_path, monkeypatch):
+    """``smooth``'s consumers of a long log's file-backed keyframe states (views of the
+    solution's arrays): the estimates file is the same bytes as from in-memory arrays, and the
+    writer (block by block) and the summary leave none of their pages resident."""
+    from diacube.app.summary import summarize
+    from diacube.graph.run import run_batch
+    from diacube.logs import estimates
+    from diacube.logs.estimates import write_estimates
+
+    log = simulate_log("survey", 60.0, 6, images=False, progress=False)
+    rotations = truth_fed_rotations(log, 6)
+    config = SmootherConfig(batch_segment_s=SEGMENT_S)
+    in_memory = run_batch(log, rotations, config)
+    monkeypatch.setattr(spill, "SPILL_MIN_BYTES", 1)
+    monkeypatch.setattr(estimates, "KEYFRAME_CHUNK", 77)
+    spilled = run_batch(log, rotations, config)
+    assert spill._mapping(spilled.keyframes.P_s) is not None
+    assert spill.resident_kib() <= LEFT_RESIDENT_MAX_KIB
+    summary = summarize(spilled, log, "log.mcap", rotations=rotations)
+    assert spill.resident_kib() <= LEFT_RESIDENT_MAX_KIB
+    reference = summarize(in_memory, log, "log.mcap", rotations=rotations)
+    for run_time in ("runtime_s", "realtime_factor"):
+        del summary[run_time], reference[run_time]
+    assert summary == reference
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    write_estimates(b, spilled, log)
+    assert spill.resident_kib() <= LEFT_RESIDENT_MAX_KIB
+    write_estimates(a, dataclasses.replace(in_memory, runtime_s=spilled.runtime_s), log)
+    assert a.read_bytes() == b.read_bytes()
