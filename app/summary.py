@@ -160,7 +160,10 @@ def unobservable_direction(result: EstimationResult, log: Log) -> dict:
     """
     kf = result.keyframes
     lat = log.sensors.latitude_deg * DEG
-    sigma = earth_axis_sigma_rad(kf.R_nb, kf.P_att_rad2, lat) / DEG if len(kf.t_s) else None
+    ends = [0, -1]  # R P R^T at these two only, not at every keyframe (docs/design.md §9)
+    sigma = (
+        earth_axis_sigma_rad(kf.R_nb[ends], kf.P_att_rad2[ends], lat) / DEG if len(kf.t_s) else None
+    )
     error = None
     last = deque(attitude_pair_chunks(result, log), maxlen=1)
     if last:

@@ -15,6 +15,7 @@ from diacube.factors.gyro import correction_matrix
 from diacube.fusion import fuse_secondary
 from diacube.graph.layout import ATT, DRIFT
 from diacube.graph.problem import Problem, drop_interval_pages
+from diacube.graph.segments import row_blocks
 from diacube.logs import spill
 from diacube.results import KeyframeStates, prior_constant
 from diacube.streams import Log
@@ -39,8 +40,7 @@ def keyframe_states(problem: Problem, R, X, P, C, P_c) -> KeyframeStates:
     """
     lay, sig = problem.layout, problem.sigmas
     K = len(R)
-    Jr = so3.right_jacobian(X[:, ATT])
-    P_att = Jr @ P[:, ATT, ATT] @ np.swapaxes(Jr, 1, 2)
+    P_att = attitude_covariance(X, P)
 
     def scalar(idx, prior_sigma):
         if idx is None:
@@ -71,6 +71,20 @@ def keyframe_states(problem: Problem, R, X, P, C, P_c) -> KeyframeStates:
         tau_h_s=C[:, lay.tau_h] if lay.secondary_time_offset else None,
         var_tau_h=P_c[:, lay.tau_h, lay.tau_h] if lay.secondary_time_offset else None,
     )
+
+
+def attitude_covariance(X: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """``Jr(dtheta) P_att Jr(dtheta)^T`` per keyframe (K, 3, 3), block by block
+    (:func:`diacube.graph.segments.row_blocks`) into an array a long log keeps in an
+    unlinked file (:func:`diacube.logs.spill.empty`), the pages of each block dropped once
+    written: the same operations on every row as on the whole arrays (docs/design.md §9)."""
+    out = spill.empty((len(X), 3, 3))
+    for a, b in row_blocks(len(X)):
+        Jr = so3.right_jacobian(X[a:b, ATT])
+        out[a:b] = Jr @ P[a:b, ATT, ATT] @ np.swapaxes(Jr, 1, 2)
+        for array in (out, X, P):
+            spill.evict(array, a, b)
+    return out
 
 
 def full_rate(problem: Problem, log: Log, states: KeyframeStates, C: np.ndarray):

@@ -97,8 +97,9 @@ def test_spill_zeros_is_zeroed_and_shared_with_a_forked_process():
 
 def test_writer_and_summary_drop_the_keyframe_pages_they_read(tmp_path, monkeypatch):
     """``smooth``'s consumers of a long log's file-backed keyframe states (views of the
-    solution's arrays): the estimates file is the same bytes as from in-memory arrays, and the
-    writer (block by block) and the summary leave none of their pages resident."""
+    solution's arrays; the attitude covariances built block by block): the estimates file is
+    the same bytes as from in-memory arrays in one block, and the writer (block by block) and
+    the summary leave none of their pages resident."""
     from diacube.app.summary import summarize
     from diacube.graph.run import run_batch
     from diacube.logs import estimates
@@ -110,8 +111,10 @@ def test_writer_and_summary_drop_the_keyframe_pages_they_read(tmp_path, monkeypa
     in_memory = run_batch(log, rotations, config)
     monkeypatch.setattr(spill, "SPILL_MIN_BYTES", 1)
     monkeypatch.setattr(estimates, "KEYFRAME_CHUNK", 77)
+    monkeypatch.setattr(segments, "ROW_BLOCK", SMALL_BLOCK)
     spilled = run_batch(log, rotations, config)
-    assert spill._mapping(spilled.keyframes.P_s) is not None
+    for name in ("P_s", "P_att_rad2", "R_nb"):
+        assert spill._mapping(getattr(spilled.keyframes, name)) is not None, name
     assert spill.resident_kib() <= LEFT_RESIDENT_MAX_KIB
     summary = summarize(spilled, log, "log.mcap", rotations=rotations)
     assert spill.resident_kib() <= LEFT_RESIDENT_MAX_KIB
