@@ -59,7 +59,10 @@ def build_problem(inputs: Inputs, cfg: SmootherConfig) -> tuple[Problem, int, li
         order = np.argsort(j[ok], kind="stable")
         sel = np.flatnonzero(ok)[order]
         cam = CameraMeasurements(
-            i[ok][order], j[ok][order], selected.theta_meas_c[sel], selected.cov_c_rad2[sel]
+            i[ok][order],
+            j[ok][order],
+            _rows(selected.theta_meas_c, sel),
+            _rows(selected.cov_c_rad2, sel),
         )
     warnings = []
     if secondary is not None and not intervals.has_h.all():
@@ -95,6 +98,15 @@ def build_problem(inputs: Inputs, cfg: SmootherConfig) -> tuple[Problem, int, li
     )
     problem.drop_gyro_pages()  # read whole by build_intervals (docs/design.md §9)
     return problem, no_keyframe, warnings
+
+
+def _rows(array: np.ndarray, sel: np.ndarray) -> np.ndarray:
+    """``array[sel]``; ``array`` itself when ``sel`` takes every row in order (the usual
+    case: every measurement has its keyframes and they come sorted by test time), not a
+    second copy of the camera rows (docs/design.md §9)."""
+    if len(sel) == len(array) and np.array_equal(sel, np.arange(len(array))):
+        return array
+    return array[sel]
 
 
 class Smoother(Estimator):

@@ -127,3 +127,24 @@ def test_writer_and_summary_drop_the_keyframe_pages_they_read(tmp_path, monkeypa
     assert spill.resident_kib() <= LEFT_RESIDENT_MAX_KIB
     write_estimates(a, dataclasses.replace(in_memory, runtime_s=spilled.runtime_s), log)
     assert a.read_bytes() == b.read_bytes()
+
+
+def test_camera_rows_are_the_selection_itself_when_taken_whole_in_order():
+    from diacube.graph.run import _rows
+
+    rows = np.arange(24.0).reshape(8, 3)
+    assert _rows(rows, np.arange(8)) is rows
+    picked = _rows(rows, np.array([0, 2, 1, 3, 4, 5, 6, 7]))
+    assert not np.shares_memory(picked, rows)
+    np.testing.assert_array_equal(picked, rows[[0, 2, 1, 3, 4, 5, 6, 7]])
+    np.testing.assert_array_equal(_rows(rows, np.arange(7)), rows[:7])
+
+
+def test_the_problem_shares_the_selected_camera_rows():
+    """The 60-s log's measurements all have keyframes, sorted by test time: no copy."""
+    log = simulate_log("survey", 60.0, 5, images=False, progress=False)
+    inputs, _ = prepare_inputs(log, truth_fed_rotations(log, 5), 10.0)
+    problem = build_problem(inputs, SmootherConfig())[0]
+    selected = inputs.camera.rotations
+    assert problem.camera.cov_c_rad2 is selected.cov_c_rad2
+    assert problem.camera.theta_meas_c is selected.theta_meas_c
