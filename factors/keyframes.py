@@ -9,8 +9,10 @@ Sums for the delta factor come from the cumulative angle of each gyro, which is 
 piecewise-constant rates.
 """
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from itertools import pairwise
+from typing import Protocol
 
 import numpy as np
 
@@ -78,45 +80,163 @@ def keyframe_times(t_first_s: float, t_last_s: float, t_camera_s: np.ndarray, st
     return t[keep]
 
 
+INTERVAL_BLOCK = 4096
+"""Keyframe intervals built at a time by :func:`build_intervals` (about 400 s of log at
+10 keyframes per second: a few MiB of temporaries, whatever the log's length)."""
+
+
+class RowStore(Protocol):
+    """Rows appended block by block, then read as one array (in memory, or file-backed:
+    :class:`diacube.logs.spill.Appender`)."""
+
+    def append(self, block: np.ndarray) -> None: ...
+
+    def array(self) -> np.ndarray: ...
+
+
+class _InMemoryRows:
+    """The default :class:`RowStore`: the blocks concatenated in memory."""
+
+    def __init__(self, row_shape: tuple[int, ...], dtype) -> None:
+        self.row_shape, self.dtype, self.parts = tuple(row_shape), np.dtype(dtype), []
+
+    def append(self, block: np.ndarray) -> None:
+        self.parts.append(np.asarray(block, dtype=self.dtype))
+
+    def array(self) -> np.ndarray:
+        if not self.parts:
+            return np.zeros((0, *self.row_shape), self.dtype)
+        return np.concatenate(self.parts)
+
+
+def _keep_pages(array: np.ndarray, start: int = 0, stop: int | None = None) -> None:
+    """The default ``drop_pages`` of :func:`build_intervals`: in-memory arrays keep theirs."""
+
+
+def _snapped_keyframes(t_p: np.ndarray, t_kf: np.ndarray, drop_pages) -> np.ndarray:
+    """``t_kf`` with each time within :data:`SNAP_S` of a primary stamp moved onto it,
+    :data:`INTERVAL_BLOCK` keyframes at a time (each block's stamp pages dropped)."""
+    out = np.empty_like(t_kf)
+    for a in range(0, len(t_kf), INTERVAL_BLOCK):
+        t = t_kf[a : a + INTERVAL_BLOCK]
+        near = np.clip(np.searchsorted(t_p, t), 1, len(t_p) - 1)
+        near = np.where(np.abs(t_p[near - 1] - t) < np.abs(t_p[near] - t), near - 1, near)
+        out[a : a + len(t)] = np.where(np.abs(t_p[near] - t) < SNAP_S, t_p[near], t)
+        drop_pages(t_p, max(int(near[0]) - 1, 0), int(near[-1]) + 1)
+    return np.unique(out)
+
+
+def _secondary_sums(
+    secondary: SecondaryGyro, t_kf: np.ndarray, store, drop_pages
+) -> tuple[np.ndarray, np.ndarray]:
+    """Secondary angle over each interval and whether the secondary covers it without gap,
+    (K-1,) each: ``H = theta_h(t_k+1) - theta_h(t_k)``, ``theta_h`` the cumulative angle at
+    the stamps (held rates) interpolated at the keyframes. ``theta_h`` is summed
+    :data:`INTERVAL_BLOCK` samples at a time into ``store``, each block's running sum
+    starting from the last one's end (the additions of one ``cumsum``, in its order: equal
+    to the bit), and read back a block of keyframes at a time."""
+    t_h, w_h = secondary.t_s, secondary.omega_h_radps
+    theta = store((), np.float64)
+    sums = np.zeros(1)
+    theta.append(sums)
+    for a in range(0, len(t_h) - 1, INTERVAL_BLOCK):
+        b = min(a + INTERVAL_BLOCK, len(t_h) - 1)
+        steps = w_h[a:b] * np.diff(t_h[a : b + 1])
+        if a:
+            steps[0] += sums[-1]
+        sums = np.cumsum(steps)
+        theta.append(sums)
+        drop_pages(t_h, a, b + 1)
+        drop_pages(w_h, a, b + 1)
+    theta_h = theta.array()
+    cum = np.empty(len(t_kf))
+    for a in range(0, len(t_kf), INTERVAL_BLOCK):
+        t = t_kf[a : a + INTERVAL_BLOCK]
+        cum[a : a + len(t)] = np.interp(t, t_h, theta_h)
+        for array in (t_h, theta_h):
+            drop_pages(array)
+    H = np.diff(cum)
+    has_h = (t_kf[:-1] >= t_h[0]) & (t_kf[1:] <= t_h[-1])
+    gaps = np.flatnonzero(gap_mask(t_h))
+    for g in gaps:
+        has_h &= ~((t_kf[1:] > t_h[g]) & (t_kf[:-1] < t_h[g + 1]))
+    for array in (t_h, w_h):
+        drop_pages(array)  # and the pages the kernel mapped around each block's reads
+    return np.where(has_h, H, 0.0), has_h
+
+
 def build_intervals(
     primary: PrimaryGyro,
     secondary: SecondaryGyro | None,
     t_camera_s: np.ndarray,
     step_s: float,
+    store: Callable[[tuple[int, ...], np.dtype], RowStore] | None = None,
+    drop_pages: Callable[..., None] | None = None,
 ) -> Intervals:
-    """Keyframes and interval data for one log."""
-    t_p = primary.t_s
-    t_kf = keyframe_times(t_p[0], t_p[-1], t_camera_s, step_s)
-    near = np.clip(np.searchsorted(t_p, t_kf), 1, len(t_p) - 1)
-    near = np.where(np.abs(t_p[near - 1] - t_kf) < np.abs(t_p[near] - t_kf), near - 1, near)
-    t_kf = np.where(np.abs(t_p[near] - t_kf) < SNAP_S, t_p[near], t_kf)
-    t_kf = np.unique(t_kf)
+    """Keyframes and interval data for one log, built :data:`INTERVAL_BLOCK` intervals at a
+    time (docs/design.md §9).
 
-    used = t_p <= t_kf[-1]
-    u = np.union1d(t_p[used], t_kf)
-    seg_t, seg_dt = u[:-1], np.diff(u)
-    rate_idx = np.searchsorted(t_p, seg_t, side="right") - 1
-    kf_idx = np.searchsorted(t_kf, seg_t, side="right") - 1
-    seg_omega = primary.omega_b_radps[rate_idx]
-    seg_count = np.bincount(kf_idx, minlength=len(t_kf) - 1)
+    The segments of intervals ``k0..k1-1`` are the union of the keyframe times
+    ``t_kf[k0..k1]`` and the primary stamps in ``[t_kf[k0], t_kf[k1])`` (the last block
+    also takes a stamp equal to the last keyframe): each block computes the same numbers, by
+    the same operations, as one pass over the whole stream.
+
+    Args:
+        primary, secondary: the gyro streams (file-backed arrays are read a block at a time).
+        t_camera_s: camera measurement times (keyframes).
+        step_s: largest keyframe interval without an image.
+        store: makes the per-sample arrays (segment rates and lengths, each sample's
+            segment) from their row shape and dtype, and the secondary's cumulative angle
+            (:class:`RowStore`; default in memory, e.g. :class:`diacube.logs.spill.Appender`
+            for file-backed ones).
+        drop_pages: ``drop_pages(array, start, stop)`` drops the resident pages of rows
+            ``start:stop`` of a file-backed gyro array once a block has read them (default:
+            nothing; :func:`diacube.logs.spill.evict`).
+    """
+    store = store or _InMemoryRows
+    drop_pages = drop_pages or _keep_pages
+    t_p, omega_p = primary.t_s, primary.omega_b_radps
+    t_kf = _snapped_keyframes(t_p, keyframe_times(t_p[0], t_p[-1], t_camera_s, step_s), drop_pages)
+    n = len(t_kf) - 1
+    seg_omega, seg_dt = store((3,), np.float64), store((), np.float64)
+    sample_seg = store((), np.intp)
+    seg_count = np.empty(n, dtype=np.intp)
+    W = np.empty((n, 3))
+    n_seg = 0
+    p_used = int(np.searchsorted(t_p, t_kf[-1], side="right"))
+    for k0 in range(0, n, INTERVAL_BLOCK):
+        k1 = min(k0 + INTERVAL_BLOCK, n)
+        p0 = int(np.searchsorted(t_p, t_kf[k0]))
+        p1 = p_used if k1 == n else int(np.searchsorted(t_p, t_kf[k1]))
+        lo = max(p0 - 1, 0)
+        t_block = t_p[p0:p1]
+        u = np.union1d(t_block, t_kf[k0 : k1 + 1])
+        t_seg, dt_seg = u[:-1], np.diff(u)
+        rate_idx = lo + np.searchsorted(t_p[lo:p1], t_seg, side="right") - 1
+        kf_idx = np.searchsorted(t_kf, t_seg, side="right") - 1
+        omega = omega_p[rate_idx]
+        count = np.bincount(kf_idx - k0, minlength=k1 - k0)
+        first = np.concatenate([[0], np.cumsum(count)[:-1]])
+        W[k0:k1] = np.add.reduceat(omega * dt_seg[:, None], first, axis=0)
+        seg_count[k0:k1] = count
+        seg_omega.append(omega)
+        seg_dt.append(dt_seg)
+        sample_seg.append(n_seg + np.searchsorted(u, t_block))
+        n_seg += len(t_seg)
+        drop_pages(t_p, lo, p1)
+        drop_pages(omega_p, lo, p1)
+    for array in (t_p, omega_p):
+        drop_pages(array)
     seg_first = np.concatenate([[0], np.cumsum(seg_count)[:-1]])
-    W = np.add.reduceat(seg_omega * seg_dt[:, None], seg_first, axis=0)
-    sample_seg = np.searchsorted(u, t_p[used])
 
-    H = np.zeros(len(t_kf) - 1)
-    has_h = np.zeros(len(t_kf) - 1, dtype=bool)
+    H = np.zeros(n)
+    has_h = np.zeros(n, dtype=bool)
     if secondary is not None and len(secondary.t_s) > 1:
-        t_h = secondary.t_s
-        dt_h = np.diff(t_h)
-        theta_h = np.concatenate([[0.0], np.cumsum(secondary.omega_h_radps[:-1] * dt_h)])
-        cum = np.interp(t_kf, t_h, theta_h)
-        H = np.diff(cum)
-        has_h = (t_kf[:-1] >= t_h[0]) & (t_kf[1:] <= t_h[-1])
-        gaps = np.flatnonzero(gap_mask(t_h))
-        for g in gaps:
-            has_h &= ~((t_kf[1:] > t_h[g]) & (t_kf[:-1] < t_h[g + 1]))
-        H = np.where(has_h, H, 0.0)
-    return Intervals(t_kf, seg_omega, seg_dt, seg_first, seg_count, sample_seg, W, H, has_h)
+        H, has_h = _secondary_sums(secondary, t_kf, store, drop_pages)
+    return Intervals(
+        t_kf, seg_omega.array(), seg_dt.array(), seg_first, seg_count, sample_seg.array(),
+        W, H, has_h,
+    )  # fmt: skip
 
 
 def keyframe_index(t_kf_s: np.ndarray, t_s: np.ndarray, tol_s: float = 2 * SNAP_S) -> np.ndarray:

@@ -12,7 +12,7 @@ GTSAM's elimination declares a system indeterminate when columns differ by many 
 magnitude (rad vs rad/s vs fraction).
 """
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from functools import cached_property
 
 import gtsam
@@ -59,31 +59,12 @@ from diacube.graph.layout import ATT, DRIFT, STATE_DIM, ConstLayout
 from diacube.logs import spill
 
 SPILL_BLOCK = 65536
-"""Rows per block of the file-backed arrays made here (:func:`spilled_intervals`,
-:func:`spilled_cumulative_angle`)."""
-
-
-def spilled_intervals(intervals: Intervals) -> Intervals:
-    """``intervals`` with its per-sample arrays (segment rates and lengths, each sample's
-    segment: 40 B per primary sample, 27 MiB per hour at 200 Hz) in unlinked files when long
-    (:func:`diacube.logs.spill.spilled`), copied block by block; each user drops the pages it
-    read (:func:`drop_interval_pages`, docs/design.md §9)."""
-
-    def parked(array: np.ndarray) -> np.ndarray:
-        blocks = (array[a : a + SPILL_BLOCK] for a in range(0, len(array), SPILL_BLOCK))
-        return spill.spilled(array.shape, blocks, dtype=array.dtype)
-
-    return replace(
-        intervals,
-        seg_omega_b=parked(intervals.seg_omega_b),
-        seg_dt_s=parked(intervals.seg_dt_s),
-        sample_seg=parked(intervals.sample_seg),
-    )
+"""Rows per block of the file-backed arrays made here (:func:`spilled_cumulative_angle`)."""
 
 
 def drop_interval_pages(intervals: Intervals, k0: int, k1: int) -> None:
-    """Drop the resident pages of the segments of intervals ``k0..k1-1``
-    (:func:`spilled_intervals`)."""
+    """Drop the resident pages of the segments of intervals ``k0..k1-1`` (file-backed when
+    built with :class:`diacube.logs.spill.Appender`, :func:`diacube.graph.run.build_problem`)."""
     s0 = int(intervals.seg_first[k0])
     s1 = int(intervals.seg_first[k1 - 1] + intervals.seg_count[k1 - 1])
     spill.evict(intervals.seg_omega_b, s0, s1)

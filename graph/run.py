@@ -26,7 +26,8 @@ from diacube.frames import earth_rate_n
 from diacube.graph.config import SmootherConfig
 from diacube.graph.layout import ConstLayout
 from diacube.graph.outputs import full_rate, keyframe_states
-from diacube.graph.problem import CameraMeasurements, Problem, spilled_intervals
+from diacube.graph.problem import CameraMeasurements, Problem
+from diacube.logs import spill
 from diacube.relative_rotations import RelativeRotations
 from diacube.results import EstimationResult
 from diacube.streams import Log
@@ -44,8 +45,13 @@ def build_problem(inputs: Inputs, cfg: SmootherConfig) -> tuple[Problem, int, li
         else np.zeros(0)
     )
     secondary = inputs.secondary
-    intervals = spilled_intervals(
-        build_intervals(inputs.primary, secondary, t_cam, cfg.keyframe_interval_s)
+    intervals = build_intervals(
+        inputs.primary,
+        secondary,
+        t_cam,
+        cfg.keyframe_interval_s,
+        store=spill.Appender,
+        drop_pages=spill.evict,
     )
     cam = CameraMeasurements(
         np.zeros(0, int), np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 3, 3))
@@ -93,7 +99,6 @@ def build_problem(inputs: Inputs, cfg: SmootherConfig) -> tuple[Problem, int, li
         secondary_t_s=None if secondary is None else secondary.t_s,
         secondary_omega_h=None if secondary is None else secondary.omega_h_radps,
     )
-    problem.drop_gyro_pages()  # read whole by build_intervals (docs/design.md §9)
     return problem, no_keyframe, warnings
 
 

@@ -1,5 +1,5 @@
 """The cumulative gyro angles of the latency factors summed block by block into file-backed
-arrays, and the per-sample arrays of the keyframe intervals parked in file-backed arrays
+arrays, and the per-sample arrays of the keyframe intervals built into file-backed arrays
 (docs/design.md §9): equal to the in-memory ones to the bit, and the batch solve that reads
 them gives the same estimate as with in-memory arrays; their pages are dropped after use."""
 
@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
 
+from diacube.factors import keyframes
 from diacube.factors.keyframes import build_intervals
 from diacube.factors.time_offset import cumulative_angle
 from diacube.graph import problem as problem_module
 from diacube.graph.config import SmootherConfig
-from diacube.graph.problem import spilled_cumulative_angle, spilled_intervals
+from diacube.graph.problem import spilled_cumulative_angle
 from diacube.graph.run import run_batch
 from diacube.logs import spill
 from diacube.sim.simulate import simulate_log
@@ -20,6 +21,8 @@ from diacube.testing import truth_fed_rotations
 N_SAMPLES = 10_007
 BLOCK = 1000
 """Samples per block in these tests (the stream spans 11 blocks, the last one partial)."""
+INTERVAL_BLOCK = 70
+"""Keyframe intervals per block of the build in the batch test (600 intervals: 9 blocks)."""
 DURATION_S = 60.0
 LEFT_MAPPED_MAX_KIB = 128
 """Resident pages of spill files left after a solve (fault-around neighbours of the last
@@ -52,6 +55,7 @@ def test_batch_with_file_backed_gyro_angles_equals_in_memory(monkeypatch):
     rotations = truth_fed_rotations(log, 5)
     in_memory = run_batch(log, rotations, SmootherConfig())
     monkeypatch.setattr(problem_module, "SPILL_BLOCK", BLOCK)
+    monkeypatch.setattr(keyframes, "INTERVAL_BLOCK", INTERVAL_BLOCK)
     monkeypatch.setattr(spill, "SPILL_MIN_BYTES", 1)
     spilled = run_batch(log, rotations, SmootherConfig())
     assert spill.resident_kib() <= LEFT_MAPPED_MAX_KIB
@@ -62,13 +66,14 @@ def test_batch_with_file_backed_gyro_angles_equals_in_memory(monkeypatch):
         )
 
 
-def test_spilled_intervals_equal_in_memory_and_leave_nothing_resident(monkeypatch):
+def test_file_backed_intervals_equal_in_memory_and_leave_nothing_resident(monkeypatch):
     log = simulate_log("survey", DURATION_S, 6, images=False, progress=False)
     t_cam = np.zeros(0)
     in_memory = build_intervals(log.primary, log.secondary, t_cam, 0.1)
-    monkeypatch.setattr(problem_module, "SPILL_BLOCK", BLOCK)
     monkeypatch.setattr(spill, "SPILL_MIN_BYTES", 1)
-    parked = spilled_intervals(in_memory)
+    parked = build_intervals(
+        log.primary, log.secondary, t_cam, 0.1, store=spill.Appender, drop_pages=spill.evict
+    )
     assert spill.resident_kib() == 0  # written to the files, nothing mapped
     for name in ("seg_omega_b", "seg_dt_s", "sample_seg"):
         got, want = getattr(parked, name), getattr(in_memory, name)
