@@ -42,6 +42,7 @@ Attitude about the Earth's spin axis is observable only through the initial atti
 (no accelerometers); no test here can detect an error of that prior.
 """
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -225,10 +226,15 @@ def chi2_test(
     """Chi-square test of normalised residuals ``r`` (any shape; every entry one degree of
     freedom). Fails when ``p < alpha`` and ``sqrt(chi2 / dof) > noise_ratio_max``."""
     r = np.asarray(r, dtype=float).ravel()
-    dof = len(r)
+    return chi2_sum_test(float(np.sum(r * r)), len(r), t_start_s, t_end_s, config)
+
+
+def chi2_sum_test(
+    chi2: float, dof: int, t_start_s: float, t_end_s: float, config: DiagnosticsConfig
+) -> Chi2Test:
+    """:func:`chi2_test` from the sum of squares ``chi2`` of ``dof`` normalised residuals."""
     if dof == 0:
         return Chi2Test(0.0, 0, 1.0, 0.0, True, t_start_s, t_end_s)
-    chi2 = float(np.sum(r * r))
     p = float(chdtrc(dof, chi2))  # chi2(dof) survival function
     ratio = float(np.sqrt(chi2 / dof))
     too_large = p < config.alpha and ratio > config.noise_ratio_max
@@ -256,6 +262,57 @@ def chi2_family(
         if np.any(seg == k)
     )
     return overall, segments
+
+
+CHI2_SUM_REL_TOL = 1e-12
+"""Relative difference allowed between a chi-square or RMS sum accumulated block by block
+(:class:`Chi2Sums`) and the same sum over the whole array (rounding of the summation
+order, docs/design.md §9); p-values move with their chi-square."""
+
+
+class Chi2Sums:
+    """The tests of :func:`chi2_family` from time-ordered blocks of normalised residuals
+    (docs/design.md §9): each block's sum of squares, overall and per time segment, is
+    summed pairwise (``np.sum``) and the blocks' sums added exactly (``math.fsum``), so
+    nothing of the residuals is kept. The sums differ from those over the whole arrays only
+    in rounding: within :data:`CHI2_SUM_REL_TOL`.
+
+    Args:
+        t0_s, t1_s: times of the first and last residual (the segments split
+            ``[t0_s, t1_s]`` as :func:`chi2_family` does).
+        config: thresholds and number of segments.
+    """
+
+    def __init__(self, t0_s: float, t1_s: float, config: DiagnosticsConfig) -> None:
+        self.config = config
+        self.edges = np.linspace(t0_s, t1_s, config.segments + 1)
+        self.parts: list[float] = []
+        self.segment_parts: list[list[float]] = [[] for _ in range(config.segments)]
+        self.segment_dof = [0] * config.segments
+
+    def add(self, t_s: np.ndarray, r: np.ndarray) -> None:
+        """Add residuals ``r`` (n,) at times ``t_s`` (n,), later than every earlier block's."""
+        n_seg = self.config.segments
+        seg = np.clip(np.searchsorted(self.edges, t_s, side="right") - 1, 0, n_seg - 1)
+        bounds = np.searchsorted(seg, np.arange(n_seg + 1))
+        for k in np.flatnonzero(np.diff(bounds)):
+            part = r[bounds[k] : bounds[k + 1]]
+            self.segment_parts[k].append(float(np.sum(part * part)))
+            self.segment_dof[k] += len(part)
+        self.parts.append(float(np.sum(r * r)))
+
+    def tests(self) -> tuple[Chi2Test, tuple[Chi2Test, ...]]:
+        """The overall test and one per time segment holding residuals."""
+        cfg, edges = self.config, self.edges
+        dof = sum(self.segment_dof)
+        t0, t1 = float(edges[0]), float(edges[-1])
+        overall = chi2_sum_test(math.fsum(self.parts), dof, t0, t1, cfg)
+        segments = tuple(
+            chi2_sum_test(math.fsum(parts), n, float(edges[k]), float(edges[k + 1]), cfg)
+            for k, (parts, n) in enumerate(zip(self.segment_parts, self.segment_dof, strict=True))
+            if n
+        )
+        return overall, segments
 
 
 def corrected_rates(log: Log, result: EstimationResult) -> np.ndarray:
@@ -293,52 +350,64 @@ def _no_drop(array: np.ndarray, start: int = 0, stop: int | None = None) -> None
     """The default :data:`DropPages`: arrays in memory have no pages to drop."""
 
 
-def delta_residuals(
-    log: Log, result: EstimationResult, drop_pages: DropPages = _no_drop
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
-    """``(t_k, r_k / sigma_k, r_k, a_b . omega_corr_b(t_k))`` of the delta family (module
-    docstring), at the secondary samples inside the primary span; None without secondary.
+def delta_family(
+    log: Log,
+    result: EstimationResult,
+    config: DiagnosticsConfig,
+    drop_pages: DropPages = _no_drop,
+) -> FamilyReport | None:
+    """The delta family's tests and sizes (module docstring) over the residuals
+    ``r_k / sigma_k`` at the secondary samples inside the primary span; None without
+    secondary.
 
     Computed :data:`DELTA_CHUNK` secondary samples at a time, each block reading only the
-    primary samples around it (the same values as over the whole stream: every residual
+    primary samples around it (the same residuals as over the whole stream: every residual
     depends on its own sample and the two primary samples bracketing it), its pages dropped
-    with ``drop_pages`` once read."""
+    with ``drop_pages`` once read; the chi-square and RMS sums are accumulated block by block
+    (:class:`Chi2Sums`, docs/design.md §9), so no per-sample array is kept."""
     sec = log.secondary
     if sec is None or len(sec.t_s) < 2 or len(result.t_gyro_s) < 2:
         return None
-    t_p = result.t_gyro_s
-    i0 = int(np.searchsorted(sec.t_s, t_p[0], side="left"))
-    i1 = int(np.searchsorted(sec.t_s, t_p[-1], side="right"))
+    t_p, t_h = result.t_gyro_s, sec.t_s
+    i0 = int(np.searchsorted(t_h, t_p[0], side="left"))
+    i1 = int(np.searchsorted(t_h, t_p[-1], side="right"))
     if i1 <= i0:
         return None
-    t_k = np.array(sec.t_s[i0:i1])
     spec = log.sensors
+    f_p = 1.0 / np.median(np.diff(t_p))
+    f_h = 1.0 / np.median(np.diff(t_h))
+    for array in (t_p, t_h):
+        drop_pages(array)
+    n_p, n_h = spec.primary.arw_dprh * DPRH, spec.secondary.arw_dprh * DPRH
+    sigma = max(np.sqrt(n_p**2 * f_p + n_h**2 * f_h), 1e-12)
     corrected = corrected_rates(log, result)
     kf = result.keyframes
     causal = result.causal is result.keyframes
-    projected, r = np.empty(len(t_k)), np.empty(len(t_k))
-    for a in range(0, len(t_k), DELTA_CHUNK):
-        t = t_k[a : a + DELTA_CHUNK]
+    sums = Chi2Sums(float(t_h[i0]), float(t_h[i1 - 1]), config)
+    r2, projected2 = [], []
+    for a in range(i0, i1, DELTA_CHUNK):
+        b = min(a + DELTA_CHUNK, i1)
+        t = t_h[a:b]
         p0 = max(0, int(np.searchsorted(t_p, t[0], side="right")) - 2)
         p1 = min(len(t_p), int(np.searchsorted(t_p, t[-1], side="right")) + 2)
-        projected[a : a + len(t)] = np.interp(
-            t, t_p[p0:p1], corrected[p0:p1] @ spec.secondary_axis_b
-        )
+        projected = np.interp(t, t_p[p0:p1], corrected[p0:p1] @ spec.secondary_axis_b)
         s_h = kf.s_h[-1] if causal else np.interp(t, kf.t_s, kf.s_h)
         b_h = kf.b_h_radps[-1] if causal else np.interp(t, kf.t_s, kf.b_h_radps)
-        omega_h = sec.omega_h_radps[i0 + a : i0 + a + len(t)]
-        r[a : a + len(t)] = projected[a : a + len(t)] - ((1.0 + s_h) * omega_h - b_h)
-        for array, lo, hi in ((t_p, p0, p1), (corrected, p0, p1)):
+        r = projected - ((1.0 + s_h) * sec.omega_h_radps[a:b] - b_h)
+        sums.add(t, r / sigma)
+        r2.append(float(np.sum(r**2)))
+        projected2.append(float(np.sum(projected**2)))
+        for array, lo, hi in ((t_p, p0, p1), (corrected, p0, p1), (t_h, a, b)):
             drop_pages(array, lo, hi)
-        drop_pages(sec.omega_h_radps, i0 + a, i0 + a + len(t))
-    f_p = 1.0 / np.median(np.diff(t_p))
-    f_h = 1.0 / np.median(np.diff(sec.t_s))
-    for array in (t_p, sec.t_s):
-        drop_pages(array)
-    n_p, n_h = spec.primary.arw_dprh * DPRH, spec.secondary.arw_dprh * DPRH
-    sigma = np.sqrt(n_p**2 * f_p + n_h**2 * f_h)
-    sigma = max(sigma, 1e-12)
-    return t_k, r / sigma, r, projected
+        drop_pages(sec.omega_h_radps, a, b)
+    for array in (t_p, corrected, t_h, sec.omega_h_radps):
+        drop_pages(array)  # and the pages the kernel mapped around each block's reads
+    overall, segments = sums.tests()
+    n = i1 - i0
+    signal = float(np.sqrt(math.fsum(projected2) / n))
+    rms = float(np.sqrt(math.fsum(r2) / n))
+    relative = rms / signal if signal > 0 else None
+    return FamilyReport("delta", overall, segments, rms / DEG, "deg/s", relative)
 
 
 def epsilon_residuals(
@@ -602,14 +671,9 @@ def diagnose(
     config = config or DiagnosticsConfig()
     families: list[FamilyReport] = []
     if "delta" in result.measurements:
-        delta = delta_residuals(log, result, drop_pages)
+        delta = delta_family(log, result, config, drop_pages)
         if delta is not None:
-            t_k, white, r, projected = delta
-            overall, segments = chi2_family(t_k, white, config)
-            signal = float(np.sqrt(np.mean(projected**2)))
-            rms = float(np.sqrt(np.mean(r**2)))
-            relative = rms / signal if signal > 0 else None
-            families.append(FamilyReport("delta", overall, segments, rms / DEG, "deg/s", relative))
+            families.append(delta)
     if "epsilon" in result.measurements and rotations is not None:
         eps = epsilon_residuals(log, result, rotations, drop_pages)
         if eps is not None:

@@ -9,7 +9,14 @@ import pytest
 from diacube.app.config import RunConfig
 from diacube.app.pipeline import run_estimator
 from diacube.app.summary import summarize
-from diacube.diagnostics import DiagnosticsConfig, chi2_family, chi2_test, diagnose
+from diacube.diagnostics import (
+    CHI2_SUM_REL_TOL,
+    Chi2Sums,
+    DiagnosticsConfig,
+    chi2_family,
+    chi2_test,
+    diagnose,
+)
 from diacube.errors import ConfigError
 from diacube.sensors import SensorErrors, SensorSpec
 from diacube.sim.simulate import simulate_log
@@ -25,6 +32,8 @@ LARGE_SCALE_ERROR_PPM = 130_000.0
 """An uncorrected LSM9DS0-class scale error, 13 %."""
 WIDE_PRIOR_PPM = 200_000.0
 """The widened prior of the 13 % test."""
+P_VALUE_TOL = 1e-12
+"""Absolute difference allowed between p-values of chi-square sums within CHI2_SUM_REL_TOL."""
 SIGMA_BOUND = 3.0
 """Estimate within this many of its sigmas of the truth."""
 
@@ -47,6 +56,35 @@ def test_residuals_above_or_far_below_their_noise_fail():
     assert not chi2_test(0.2 * r, 0.0, 1.0, cfg).passed
     assert chi2_test(1.2 * r, 0.0, 1.0, cfg).passed  # above noise_ratio_max only at 1.5x
     assert chi2_test(0.65 * r, 0.0, 1.0, cfg).passed  # conservative covariances are healthy
+
+
+@pytest.mark.parametrize("block", [1, 999, 4096, N_RESIDUALS])
+def test_block_sums_equal_the_whole_array_tests(block):
+    """:class:`Chi2Sums` over blocks gives :func:`chi2_family`'s tests: the same degrees of
+    freedom, segments and verdicts, chi-square within CHI2_SUM_REL_TOL; a gap leaves a
+    segment empty and a bad stretch spans a block seam."""
+    rng = np.random.default_rng(2)
+    t = np.sort(rng.uniform(0.0, 100.0, N_RESIDUALS))
+    t = t[(t < 19.0) | (t > 31.0)]
+    r = rng.standard_normal(len(t))
+    r[(t > 60) & (t < 70)] *= 6.0
+    want = chi2_family(t, r, DiagnosticsConfig())
+    sums = Chi2Sums(t[0], t[-1], DiagnosticsConfig())
+    for a in range(0, len(t), block):
+        sums.add(t[a : a + block], r[a : a + block])
+    got = sums.tests()
+    assert len(got[1]) == len(want[1]) == DiagnosticsConfig().segments - 1
+    for g, w in zip((got[0], *got[1]), (want[0], *want[1]), strict=True):
+        assert (g.dof, g.passed, g.t_start_s, g.t_end_s) == (
+            w.dof,
+            w.passed,
+            w.t_start_s,
+            w.t_end_s,
+        )
+        assert g.chi2 == pytest.approx(w.chi2, rel=CHI2_SUM_REL_TOL, abs=0.0)
+        assert g.rms_ratio == pytest.approx(w.rms_ratio, rel=CHI2_SUM_REL_TOL, abs=0.0)
+        assert g.p_value == pytest.approx(w.p_value, rel=CHI2_SUM_REL_TOL, abs=P_VALUE_TOL)
+    assert not got[0].passed
 
 
 def test_one_bad_segment_is_found():

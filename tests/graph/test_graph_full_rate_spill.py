@@ -7,7 +7,7 @@ import dataclasses
 from numpy.testing import assert_array_equal
 
 from diacube import diagnostics
-from diacube.diagnostics import diagnose
+from diacube.diagnostics import CHI2_SUM_REL_TOL, diagnose
 from diacube.graph import outputs
 from diacube.graph.config import SmootherConfig
 from diacube.graph.run import run_batch
@@ -21,6 +21,9 @@ LEFT_MAPPED_MAX_KIB = 128
 """Resident pages of the spilled outputs left after they were filled (or written): the
 kernel's fault-around maps up to 64 KiB of cached neighbours per touch, so a few of those;
 the outputs themselves are about 2.2 MB."""
+P_VALUE_TOL = 1e-12
+"""Absolute difference allowed between p-values of chi-square sums within
+:data:`diacube.diagnostics.CHI2_SUM_REL_TOL`."""
 FULL_RATE = ("t_gyro_s", "omega_corrected_b_radps", "omega_fused_b_radps", "R_nb_gyro")
 
 
@@ -66,7 +69,8 @@ def test_estimates_written_in_blocks_equal_one_write_per_topic(tmp_path, monkeyp
 def test_diagnostics_block_by_block_from_spilled_outputs_equal_in_memory(monkeypatch):
     """The delta residuals block by block and the epsilon integration drop the pages of the
     spilled full-rate arrays they read (docs/design.md §9): the same report as from the
-    in-memory arrays in one block, and nothing left resident."""
+    in-memory arrays in one block (the delta sums within their rounding tolerance), and
+    nothing left resident."""
     log = simulate_log("survey", DURATION_S, 6, images=False, progress=False)
     rotations = truth_fed_rotations(log, 6)
     in_memory = run_batch(log, rotations, SmootherConfig())
@@ -80,4 +84,22 @@ def test_diagnostics_block_by_block_from_spilled_outputs_equal_in_memory(monkeyp
     got = diagnose(spilled, log, rotations, drop_pages=spill.evict).to_dict()
     assert spill.resident_kib() <= LEFT_MAPPED_MAX_KIB
     assert sorted(got["families"]) == ["delta", "epsilon"]
-    assert got == want
+    assert_report_close(got, want)
+
+
+def assert_report_close(got, want, where: str = "report") -> None:
+    """``got == want`` but for floats: within :data:`CHI2_SUM_REL_TOL` relative, p-values
+    within :data:`P_VALUE_TOL`."""
+    if isinstance(want, dict):
+        assert sorted(got) == sorted(want), where
+        for key in want:
+            assert_report_close(got[key], want[key], f"{where}.{key}")
+    elif isinstance(want, list):
+        assert len(got) == len(want), where
+        for i, (g, w) in enumerate(zip(got, want, strict=True)):
+            assert_report_close(g, w, f"{where}[{i}]")
+    elif isinstance(want, float) and not isinstance(want, bool):
+        tol = P_VALUE_TOL if where.endswith("p_value") else CHI2_SUM_REL_TOL * abs(want)
+        assert abs(got - want) <= tol, (where, got, want)
+    else:
+        assert got == want, where
