@@ -57,8 +57,11 @@ class RelativeRotations:
         return len(self.t_test_s)
 
     def subset(self, mask: np.ndarray) -> "RelativeRotations":
-        """The measurements where ``mask`` is true."""
+        """The measurements where ``mask`` is true: ``self`` when it is true everywhere (the
+        usual selection of a clean log; no second copy of every row, docs/design.md §9)."""
         idx = np.flatnonzero(mask)
+        if len(idx) == len(self):
+            return self
         return RelativeRotations(
             t_ref_s=self.t_ref_s[idx],
             t_test_s=self.t_test_s[idx],
