@@ -25,6 +25,12 @@ class RelativeRotations:
         reason: why a measurement was rejected ('' when accepted), M strings.
         components: named confidence components (for example 'texture', 'residual',
             'inliers'), each (M,).
+        own_cov_c_rad2: when ``cov_c_rad2`` includes an error shared per reference image
+            (:func:`diacube.frontend.pipeline.for_estimators`), each measurement's own
+            covariance without it, rad^2, (M, 3, 3); None otherwise.
+        shared_cov_c_rad2: the covariance ``S`` of the error each measurement shares with
+            every other one against the same reference, rad^2, (M, 3, 3) (equal within a
+            reference); None when ``own_cov_c_rad2`` is.
     """
 
     t_ref_s: np.ndarray
@@ -35,6 +41,8 @@ class RelativeRotations:
     accepted: np.ndarray
     reason: tuple[str, ...]
     components: dict[str, np.ndarray] = field(default_factory=dict)
+    own_cov_c_rad2: np.ndarray | None = None
+    shared_cov_c_rad2: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         m = len(self.t_test_s)
@@ -52,6 +60,14 @@ class RelativeRotations:
                 raise ValueError(f"RelativeRotations.{name}: expected {shape}, got {value.shape}")
         if len(self.reason) != m:
             raise ValueError("RelativeRotations.reason: length differs from t_test_s")
+        if (self.own_cov_c_rad2 is None) != (self.shared_cov_c_rad2 is None):
+            raise ValueError("RelativeRotations: own_cov_c_rad2 and shared_cov_c_rad2 go together")
+        for name in ("own_cov_c_rad2", "shared_cov_c_rad2"):
+            value = getattr(self, name)
+            if value is not None and np.shape(value) != (m, 3, 3):
+                raise ValueError(
+                    f"RelativeRotations.{name}: expected {(m, 3, 3)}, got {np.shape(value)}"
+                )
 
     def __len__(self) -> int:
         return len(self.t_test_s)
@@ -68,6 +84,10 @@ class RelativeRotations:
             accepted=self.accepted[idx],
             reason=tuple(self.reason[i] for i in idx),
             components={k: v[idx] for k, v in self.components.items()},
+            own_cov_c_rad2=None if self.own_cov_c_rad2 is None else self.own_cov_c_rad2[idx],
+            shared_cov_c_rad2=(
+                None if self.shared_cov_c_rad2 is None else self.shared_cov_c_rad2[idx]
+            ),
         )
 
     def with_shared_error(

@@ -6,6 +6,7 @@ realistic noise, so estimators can be tested independently of image processing.
 """
 
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +45,8 @@ def truth_fed_rotations(
     max_reference_age_s: float = 30.0,
     t_frames_s: np.ndarray | None = None,
     outages_s: Sequence[tuple[float, float]] = (),
+    shared_sigma_perp_deg: float = 0.0,
+    shared_sigma_axial_deg: float = 0.0,
 ) -> RelativeRotations:
     """Camera relative rotations from the truth attitude (stand-in for the frontend).
 
@@ -65,6 +68,14 @@ def truth_fed_rotations(
     never a reference; the first usable frame after an outage becomes the reference, as
     the frontend restarts its tracks there.
 
+    A shared reference error (``shared_sigma_*`` > 0, the frontend's structure:
+    :func:`diacube.frontend.pipeline.for_estimators`): every measurement against one
+    reference also gets that reference's error ``s ~ N(0, S)``, ``S = diag(shared_sigma_perp^2,
+    shared_sigma_perp^2, shared_sigma_axial^2)``, drawn from a stream of its own (the other
+    draws stay those of ``seed``); the covariances are then ``C + n S`` for the ``n``
+    accepted measurements of the reference, with ``C`` and ``S`` handed along as
+    ``own_cov_c_rad2`` and ``shared_cov_c_rad2``.
+
     Args:
         log: a simulated log with truth (and camera frames or a camera spec).
         seed: noise seed.
@@ -75,6 +86,8 @@ def truth_fed_rotations(
         t_frames_s: frame stamps; default the log's camera stamps, else the camera rate
             over the truth span (shifted by ``tau_c``).
         outages_s: ``[start, end)`` exposure-time windows, s, whose frames are unusable.
+        shared_sigma_perp_deg, shared_sigma_axial_deg: 1-sigma of the shared reference
+            error, deg (0: none).
 
     Returns:
         Every measurement accepted with confidence 1 but those of frames in an outage.
@@ -126,7 +139,7 @@ def truth_fed_rotations(
             i = j
     m = len(t_test)
     accepted = np.array(accepted, dtype=bool)
-    return RelativeRotations(
+    rotations = RelativeRotations(
         t_ref_s=np.array(t_ref),
         t_test_s=np.array(t_test),
         theta_meas_c=np.array(theta).reshape(m, 3),
@@ -134,6 +147,32 @@ def truth_fed_rotations(
         confidence=np.ones(m),
         accepted=accepted,
         reason=tuple("" if a else OUTAGE_REASON for a in accepted),
+    )
+    if shared_sigma_perp_deg <= 0.0 and shared_sigma_axial_deg <= 0.0:
+        return rotations
+    return _with_shared_reference_error(
+        rotations, np.array([shared_sigma_perp_deg, shared_sigma_perp_deg, shared_sigma_axial_deg])
+        * DEG, np.random.default_rng([seed, 1]),
+    )  # fmt: skip
+
+
+def _with_shared_reference_error(
+    rotations: RelativeRotations, sigma_rad: np.ndarray, rng: np.random.Generator
+) -> RelativeRotations:
+    """``rotations`` with one error ``N(0, diag(sigma_rad^2))`` per reference added to its
+    measurements, the covariances ``C + n S`` and ``C``, ``S`` handed along
+    (:func:`truth_fed_rotations`)."""
+    refs, index = np.unique(rotations.t_ref_s, return_inverse=True)
+    shared = (sigma_rad * rng.standard_normal((len(refs), 3)))[index]
+    counts = np.bincount(index[rotations.accepted], minlength=len(refs))
+    n = np.where(rotations.accepted, counts[index], 0)
+    S = np.repeat(np.diag(np.maximum(sigma_rad, 1e-6 * DEG) ** 2)[None], len(rotations), axis=0)
+    return replace(
+        rotations,
+        theta_meas_c=rotations.theta_meas_c + shared,
+        cov_c_rad2=rotations.cov_c_rad2 + n[:, None, None] * S,
+        own_cov_c_rad2=rotations.cov_c_rad2,
+        shared_cov_c_rad2=S,
     )
 
 

@@ -649,7 +649,10 @@ def for_estimators(rotations: RelativeRotations, config: FrontendConfig) -> Rela
     errors ``C_k``. Adding ``n S`` to each covariance gives the ``n`` measurements, used as
     independent, the information ``n (C + n S)^-1 = (S + C / n)^-1`` (equal ``C_k = C``):
     exactly that of their mean, so a reference measured a thousand times at rest counts as
-    one shared error, not a thousand. Rejected rows are left as they are.
+    one shared error, not a thousand. Rejected rows are left as they are. The covariances
+    without the term and ``S`` itself go along (``own_cov_c_rad2``, ``shared_cov_c_rad2``)
+    for the smoothers, which model the shared error as a variable
+    (:mod:`diacube.factors.shared_reference`).
     """
     acc = np.asarray(rotations.accepted, bool)
     _, index, counts = np.unique(rotations.t_ref_s[acc], return_inverse=True, return_counts=True)
@@ -660,4 +663,9 @@ def for_estimators(rotations: RelativeRotations, config: FrontendConfig) -> Rela
         np.radians(config.shared_sigma_axial_deg),
     )
     S = np.diag([perp**2, perp**2, axial**2])
-    return replace(rotations, cov_c_rad2=rotations.cov_c_rad2 + n[:, None, None] * S)
+    return replace(
+        rotations,
+        cov_c_rad2=rotations.cov_c_rad2 + n[:, None, None] * S,
+        own_cov_c_rad2=rotations.cov_c_rad2,
+        shared_cov_c_rad2=np.repeat(S[None], len(rotations), axis=0),
+    )

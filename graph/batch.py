@@ -16,7 +16,7 @@ import gtsam
 import numpy as np
 
 from diacube import so3
-from diacube.graph.keys import const_key, state_key
+from diacube.graph.keys import const_key, reference_key, state_key
 from diacube.graph.layout import ATT, DRIFT, STATE_DIM
 from diacube.graph.marginals import tree_marginals
 from diacube.graph.problem import Problem
@@ -70,12 +70,16 @@ def linearize(
     C: np.ndarray,
     cache: dict | None = None,
     part: FactorRange | None = None,
+    G: np.ndarray | None = None,
 ) -> tuple:
     """The factors of ``part`` (default: all) at (R, X, C) with zero dtheta: the linear graph
     and the camera weights of measurements ``part.m0..m1-1``.
 
     Args:
         R: attitudes (K, 3, 3); X: states (K, 6); C: constants per block (n_blocks, n_c).
+        G: the reference images' attitudes (n_ref, 3, 3) when ``problem.shared_reference``
+            (whole log only): the camera rows are taken from them, and the factors tying
+            them to their keyframes are added.
         cache: preintegrations per chunk, reused while (p, b_g) moved less than
             ``REPREINTEGRATE_SIGMA`` prior sigmas since they were computed (the gyro
             factor's first-order correction covers the difference exactly to first order).
@@ -116,13 +120,20 @@ def linearize(
         for f in problem.link_factors(ks, X[ks], X[ks + 1]):
             g.add(f)
     cam = problem.camera
+    if problem.shared_reference:
+        for r0 in range(0, cam.n_ref, CHUNK):
+            rs = np.arange(r0, min(r0 + CHUNK, cam.n_ref))
+            n = len(rs)
+            for f in problem.shared_reference_factors(rs, R[cam.ref_k[rs]], G[rs], I3[:n], I3[:n]):
+                g.add(f)
     weights = np.ones(part.m1 - part.m0)
     for m0 in range(part.m0, part.m1, CHUNK):
         ms = np.arange(m0, min(m0 + CHUNK, part.m1))
         n = len(ms)
         b_reg = (X[cam.i[ms], DRIFT], X[cam.j[ms], DRIFT])
+        R_i = G[cam.ref[ms]] if problem.shared_reference else R[cam.i[ms]]
         factors, weights[ms - part.m0] = problem.camera_factors(
-            ms, R[cam.i[ms]], R[cam.j[ms]], C[block[cam.j[ms]]], I3[:n], I3[:n], b_reg
+            ms, R_i, R[cam.j[ms]], C[block[cam.j[ms]]], I3[:n], I3[:n], b_reg
         )
         for f in factors:
             g.add(f)
@@ -163,9 +174,12 @@ def solve_batch(problem: Problem) -> Solution:
     X = np.zeros((K, STATE_DIM))
     C = np.zeros((J, n_c))
     R = dead_reckoning(problem, X, C)
+    shared = problem.shared_reference
+    G = R[problem.camera.ref_k] if shared else None
     sx, sc = problem.scale_x, problem.scale_c
     keys = [state_key(k) for k in range(K)]
     ckeys = [const_key(j) for j in range(J)]
+    rkeys = [reference_key(r) for r in range(problem.camera.n_ref)] if shared else []
     ordering = None
     cache: dict = {}
     iterations = 0
@@ -173,28 +187,32 @@ def solve_batch(problem: Problem) -> Solution:
     for it in range(1, problem.config.batch_max_iterations + 1):
         iterations = it
         g = bt = None
-        g, weights = linearize(problem, R, X, C, cache)
+        g, weights = linearize(problem, R, X, C, cache, G=G)
         if ordering is None:
             ordering = gtsam.Ordering.ColamdGaussianFactorGraph(g)
         bt = g.eliminateMultifrontal(ordering, gtsam.EliminateQR)
         delta = bt.optimize()
         D = np.array([delta.at(key) for key in keys])
         DC = np.array([delta.at(key) for key in ckeys])
+        DG = np.array([delta.at(key) for key in rkeys]).reshape(-1, 3)
         del delta
         R = R @ so3.exp(D[:, ATT] * sx[ATT])
         X[:, DRIFT] += D[:, DRIFT] * sx[DRIFT]
         C = C + DC * sc
-        converged = max(np.max(np.abs(D)), np.max(np.abs(DC))) < problem.config.batch_tolerance
+        if shared:
+            G = G @ so3.exp(DG * sx[ATT])
+        step = max(np.max(np.abs(D)), np.max(np.abs(DC)), np.max(np.abs(DG), initial=0.0))
+        converged = step < problem.config.batch_tolerance
         if converged:
             break
     if not converged:
         g = bt = None
-        g, weights = linearize(problem, R, X, C, cache)
+        g, weights = linearize(problem, R, X, C, cache, G=G)
         bt = g.eliminateMultifrontal(ordering, gtsam.EliminateQR)
     # converged: the last linear system (increment below tolerance) gives the covariances
     del g
     dims = dict.fromkeys(keys, STATE_DIM) | dict.fromkeys(ckeys, n_c)
-    marginals = tree_marginals(bt, ordering, dims, set(dims))
+    marginals = tree_marginals(bt, ordering, dims | dict.fromkeys(rkeys, 3), set(dims))
     del bt
     release_freed_memory()
     P = np.array([marginals[key] for key in keys]) * sx[None, :, None] * sx[None, None, :]

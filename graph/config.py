@@ -26,6 +26,11 @@ class SmootherConfig:
         estimate_secondary_time_offset: estimate the secondary gyro's latency behind the
             primaries (prior ``secondary.time_offset_sigma_ms``), observed by the delta
             factor through changes of the rate about the secondary axis.
+        model_shared_reference: where the camera rows carry an error shared per reference
+            image (the frontend's), the batch smoother models it as one attitude variable
+            per reference with the rows' own covariances (:mod:`diacube.factors.shared_reference`);
+            off, and in iSAM2, fixed-lag and the segment-wise batch, the rows are used as
+            independent with the shared error added to each (docs/estimator_consistency.md §20).
         misalignment_prior_urad: misalignment prior when the data sheet gives none, urad.
         unknown_attitude_sigma_deg: initial-attitude prior sigma when the log gives none
             (the initial attitude is then taken as identity; a warning says so).
@@ -68,6 +73,7 @@ class SmootherConfig:
     estimate_misalignment: bool = False
     estimate_camera_time_offset: bool = True
     estimate_secondary_time_offset: bool = False
+    model_shared_reference: bool = True
     misalignment_prior_urad: float = bounded(1000.0, 0.0, None, lo_open=True)
     unknown_attitude_sigma_deg: float = bounded(10.0, 0.0, 180.0, lo_open=True)
     const_block_s: float = bounded(10.0, 0.0, None, lo_open=True)

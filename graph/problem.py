@@ -44,6 +44,7 @@ from diacube.factors.rows import (
     Rows,
     concatenate,
 )
+from diacube.factors.shared_reference import shared_reference_rows
 from diacube.factors.time_offset import (
     LATENCY_RATE_HALF_WINDOW_S,
     cumulative_angle,
@@ -54,7 +55,7 @@ from diacube.factors.time_offset import (
     stamp_steps,
 )
 from diacube.graph.config import SmootherConfig
-from diacube.graph.keys import const_key, const_keys_of, state_keys
+from diacube.graph.keys import const_key, const_keys_of, reference_keys, state_keys
 from diacube.graph.layout import ATT, DRIFT, STATE_DIM, ConstLayout
 from diacube.logs import spill
 
@@ -119,12 +120,30 @@ def spilled_cumulative_angle(
 
 @dataclass(frozen=True, eq=False)
 class CameraMeasurements:
-    """Accepted camera measurements mapped to keyframes: ``i`` (reference), ``j`` (test)."""
+    """Accepted camera measurements mapped to keyframes: ``i`` (reference), ``j`` (test).
+
+    Attributes:
+        cov_c_rad2: the covariances for use as independent measurements (m, 3, 3).
+        ref: each measurement's reference image (m,), indices into ``ref_k``, when the
+            covariances include an error shared per reference; None otherwise.
+        ref_k: keyframe of each reference image (n_ref,).
+        own_cov_c_rad2: each measurement's covariance without the shared error (m, 3, 3).
+        ref_cov_c_rad2: the shared error's covariance of each reference (n_ref, 3, 3)
+            (:mod:`diacube.factors.shared_reference`).
+    """
 
     i: np.ndarray
     j: np.ndarray
     theta_meas_c: np.ndarray
     cov_c_rad2: np.ndarray
+    ref: np.ndarray | None = None
+    ref_k: np.ndarray | None = None
+    own_cov_c_rad2: np.ndarray | None = None
+    ref_cov_c_rad2: np.ndarray | None = None
+
+    @property
+    def n_ref(self) -> int:
+        return 0 if self.ref_k is None else len(self.ref_k)
 
 
 @dataclass(frozen=True, eq=False)
@@ -148,6 +167,17 @@ class Problem:
     gyro_omega_b: np.ndarray | None = None
     secondary_t_s: np.ndarray | None = None
     secondary_omega_h: np.ndarray | None = None
+    shared_reference: bool = False
+    """The camera rows are taken from each reference image's own attitude variable, with the
+    measurements' own covariances, and the error they share is the factor tying that
+    attitude to its keyframe (:mod:`diacube.factors.shared_reference`); otherwise from the
+    reference keyframe with the covariances for independent use. Set by the solvers that
+    hold the reference variables (:meth:`with_shared_reference`)."""
+
+    def with_shared_reference(self) -> "Problem":
+        """This problem with the shared reference error modelled, when its camera
+        measurements carry one (:attr:`shared_reference`)."""
+        return replace(self, shared_reference=self.camera.ref is not None)
 
     @cached_property
     def gyro_angle(self) -> np.ndarray:
@@ -406,6 +436,9 @@ class Problem:
                 regressor (:meth:`_latency`): the linearisation point's (batch) or the
                 current estimate (iSAM2, fixed-lag).
 
+        With :attr:`shared_reference`, ``R_i`` and ``Jr_i`` are those of the measurements'
+        reference attitudes and the factors are on (reference, x_j, c).
+
         Returns:
             The factors and the robust weights (n,).
         """
@@ -420,8 +453,37 @@ class Problem:
         cam = self.camera
         keys = [state_keys(cam.i[ms]), state_keys(cam.j[ms]), self.const_keys(cam.j[ms])]
         blocks = self.state_blocks(rows, Jr_i, Jr_j)
-        factors, e = self._factors(keys, rows, blocks, self._scales_abc, weigh, shift)
+        scales = self._scales_abc
+        if self.shared_reference:
+            keys[0] = reference_keys(cam.ref[ms])
+            blocks[0] = blocks[0][:, :, ATT]
+            scales = [self.scale_x[ATT], *scales[1:]]
+        factors, e = self._factors(keys, rows, blocks, scales, weigh, shift)
         return factors, weigh(e)
+
+    def shared_reference_factors(
+        self,
+        rs: np.ndarray,
+        R_k: np.ndarray,
+        G_r: np.ndarray,
+        Jr_k: np.ndarray,
+        Jr_r: np.ndarray,
+    ) -> list[gtsam.JacobianFactor]:
+        """The factors tying reference attitudes ``rs`` to their keyframes, on (x_k, reference)
+        (:func:`diacube.factors.shared_reference.shared_reference_rows`).
+
+        Args:
+            rs: reference indices (n,).
+            R_k, G_r: the keyframes' and the references' attitudes at the linearisation
+                point (n, 3, 3).
+            Jr_k, Jr_r: ``Jr(dtheta)`` of both (n, 3, 3).
+        """
+        cam = self.camera
+        rows = shared_reference_rows(R_k, G_r, cam.ref_cov_c_rad2[rs], self.R_bc)
+        A_k, A_r, _ = self.state_blocks(rows, Jr_k, Jr_r)
+        keys = [state_keys(cam.ref_k[rs]), reference_keys(rs)]
+        scales = [self.scale_x, self.scale_x[ATT]]
+        return self._factors(keys, rows, [A_k, A_r[:, :, ATT]], scales)[0]
 
     def _camera_rows(
         self,
@@ -436,9 +498,10 @@ class Problem:
         f_e = c[:, lay.f_e] if lay.focal else np.zeros(n)
         shift = self._latency(ms, c, b_regressor) if lay.time_offset else None
         parts, order = [], []
+        cov = cam.own_cov_c_rad2 if self.shared_reference else cam.cov_c_rad2
         for fe in np.unique(f_e):
             g = np.flatnonzero(f_e == fe)
-            meas = (cam.theta_meas_c[ms[g]], cam.cov_c_rad2[ms[g]], fe, self.R_bc)
+            meas = (cam.theta_meas_c[ms[g]], cov[ms[g]], fe, self.R_bc)
             if shift is None:
                 parts.append(epsilon_rows(R_i[g], R_j[g], *meas))
             else:

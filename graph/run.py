@@ -10,6 +10,7 @@ smoother one whose reference left the window as ``reference_outside_window``.
 """
 
 from abc import abstractmethod
+from dataclasses import replace
 
 import numpy as np
 
@@ -61,6 +62,8 @@ def build_problem(inputs: Inputs, cfg: SmootherConfig) -> tuple[Problem, int, li
         cam = CameraMeasurements(
             i[ok][order], j[ok][order], selected.theta_meas_c[sel], selected.cov_c_rad2[sel]
         )
+        if selected.own_cov_c_rad2 is not None and cfg.model_shared_reference and len(sel):
+            cam = with_references(cam, selected, sel)
     warnings = []
     if secondary is not None and not intervals.has_h.all():
         n = int(np.sum(~intervals.has_h))
@@ -95,6 +98,22 @@ def build_problem(inputs: Inputs, cfg: SmootherConfig) -> tuple[Problem, int, li
     )
     problem.drop_gyro_pages()  # read whole by build_intervals (docs/design.md §9)
     return problem, no_keyframe, warnings
+
+
+def with_references(
+    cam: CameraMeasurements, selected: RelativeRotations, sel: np.ndarray
+) -> CameraMeasurements:
+    """``cam`` (rows ``sel`` of ``selected``) with each measurement's reference image (one per
+    reference time), its keyframe, the rows' own covariances and each reference's shared
+    covariance (:class:`~diacube.graph.problem.CameraMeasurements`)."""
+    _, first, ref = np.unique(selected.t_ref_s[sel], return_index=True, return_inverse=True)
+    return replace(
+        cam,
+        ref=ref,
+        ref_k=cam.i[first],
+        own_cov_c_rad2=selected.own_cov_c_rad2[sel],
+        ref_cov_c_rad2=selected.shared_cov_c_rad2[sel][first],
+    )
 
 
 class Smoother(Estimator):
@@ -157,7 +176,7 @@ class BatchSmoother(Smoother):
 
         segs = segment_problem(problem, problem.config.batch_segment_s)
         if segs.n == 1:
-            return solve_batch(problem)
+            return solve_batch(problem.with_shared_reference())
         return solve_segmented(problem, segs)
 
 

@@ -35,6 +35,7 @@ from diacube.factors.rows import (
     P,
     Rows,
 )
+from diacube.factors.shared_reference import shared_reference_rows
 from diacube.factors.time_offset import shifted_epsilon_rows
 from diacube.frames import DEFAULT_SECONDARY_AXIS_B, default_R_bc, earth_rate_n
 from diacube.testing import numerical_jacobian
@@ -177,6 +178,19 @@ def shifted_epsilon_case(rng, size) -> Case:
     return Case(rows, point)
 
 
+def shared_reference_case(rng, size) -> Case:
+    """The reference image's attitude against its keyframe (near each other, or far)."""
+    R_bc = default_R_bc()
+    R_k = so3.exp(rng.standard_normal(3))
+    S = np.diag([1.5e-10, 1.5e-10, 3e-10])[None]
+    point = {THETA_A: R_k, THETA_B: R_k @ _rotation(rng, size)}
+
+    def rows(x):
+        return shared_reference_rows(x[THETA_A][None], x[THETA_B][None], S, R_bc)
+
+    return Case(rows, point)
+
+
 def attitude_prior_case(rng, size) -> Case:
     R_prior = so3.exp(rng.standard_normal(3))
     sigmas = PriorSigmas(DEG, 1e-3, 1e-3, 10 * DPH, 1e-5, 0.01 * DPH, 1e-3)
@@ -218,6 +232,7 @@ CASES = {
     "measurement_space": measurement_space_case,
     "epsilon": epsilon_case,
     "shifted_epsilon": shifted_epsilon_case,
+    "shared_reference": shared_reference_case,
     "attitude_drift_prior": attitude_prior_case,
     "constants_prior": constants_prior_case,
     "drift_walk": drift_walk_case,

@@ -3,6 +3,7 @@ nor claim information on it (docs/design.md §3, docs/estimator_consistency.md �
 
 import numpy as np
 
+from diacube.frontend.config import FrontendConfig
 from diacube.graph.config import SmootherConfig
 from diacube.graph.run import run_batch
 from diacube.sim.simulate import simulate_log
@@ -29,3 +30,60 @@ def test_stare_focal_error_stays_at_its_prior():
         assert sigma > PRIOR_FRACTION * prior, (seed, sigma / PPM)
         assert abs(moved) < N_SIGMA * np.sqrt(prior**2 - sigma**2), (seed, moved / PPM)
         assert abs(error) < N_SIGMA * sigma, (seed, error / PPM, sigma / PPM)
+
+
+SHARED_SEEDS = (0, 1, 2, 3)
+SHARED_DURATION_S = 60.0
+OWN_SIGMA_PERP_DEG = 0.00034
+OWN_SIGMA_AXIAL_DEG = 0.00086
+"""The frontend's own per-frame scatter on stare, 5.9 / 15 urad (docs/estimator_consistency.md
+§20), which the shared reference error of ``FrontendConfig`` joins."""
+FOCAL_SHARED_TOL_PPM = 500.0
+"""The focal error with the shared reference error in the rows (and modelled) within this of
+the same log's without it (ppm; measured: at most 263 over seeds 0-11; the shared error added
+to every covariance as independent moved it by +1,250 to +5,630)."""
+BIAS_SE = 3.0
+"""The mean move of the focal error from its prior mean within this many standard errors,
+each seed's move having the sigma ``sqrt(prior^2 - sigma^2)`` the data allow."""
+
+
+def _frontend_like(log, seed: int, shared: bool):
+    """Truth-fed rows with the frontend's structure on stare: one reference for the whole
+    log, its own scatter and, ``shared``, the error all its measurements share. The frames
+    start at 0.1 s, so that the reference stays inside the primary span whatever the drawn
+    latency."""
+    frontend, rate_hz = FrontendConfig(), log.sensors.camera.rate_hz
+    extra = {}
+    if shared:
+        extra = {
+            "shared_sigma_perp_deg": frontend.shared_sigma_perp_deg,
+            "shared_sigma_axial_deg": frontend.shared_sigma_axial_deg,
+        }
+    return truth_fed_rotations(
+        log, seed, sigma_perp_deg=OWN_SIGMA_PERP_DEG, sigma_axial_deg=OWN_SIGMA_AXIAL_DEG,
+        max_reference_age_s=np.inf, max_rotation_deg=180.0,
+        t_frames_s=np.arange(1, round(SHARED_DURATION_S * rate_hz)) / rate_hz,
+        **extra,
+    )  # fmt: skip
+
+
+def test_stare_focal_error_not_moved_by_the_shared_reference_error():
+    """The frontend's measurements share their reference's error; handed as ``C + n S`` on
+    each row, their scatter is declared ``n`` times too large and the focal error moved by
+    +5 of the sigmas the data allow (every seed), since ``f_e`` scales the camera's weight
+    on the attitude states. Modelled as the reference's own attitude (factors/shared_reference.py),
+    the rows give the focal error of the same log without the shared error."""
+    moves, allowed = [], []
+    for seed in SHARED_SEEDS:
+        log = simulate_log("stare", SHARED_DURATION_S, seed, images=False, progress=False)
+        config = SmootherConfig()
+        with_shared = run_batch(log, _frontend_like(log, seed, True), config).keyframes
+        without = run_batch(log, _frontend_like(log, seed, False), config).keyframes
+        prior = log.sensors.camera.focal_error_sigma_ppm * PPM
+        diff = with_shared.f_e[-1] - without.f_e[-1]
+        assert abs(diff) < FOCAL_SHARED_TOL_PPM * PPM, (seed, diff / PPM)
+        moves.append(with_shared.f_e[-1])
+        allowed.append(prior**2 - with_shared.var_f_e[-1])
+    se = np.sqrt(np.mean(allowed) / len(SHARED_SEEDS))
+    mean = np.mean(moves)
+    assert abs(mean) < BIAS_SE * se, (mean / PPM, se / PPM)
