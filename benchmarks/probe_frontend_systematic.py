@@ -202,7 +202,9 @@ class BatchShift:
         tau_c_ms: camera latency, ms (nan when the run does not estimate it).
         sigma_f_e_ppm: the batch sigma of f_e with the true rotations, ppm.
         f_e_true_fed_ppm: f_e estimated with the true rotations, ppm (prior mean 0): what
-            the pairs, covariances and motion alone do to f_e.
+            the pairs, covariances and motion alone do to f_e. Not a bias-free reference
+            where the camera barely turns: rows without error under a non-zero covariance
+            pull f_e up there (docs/estimator_consistency.md §20).
         f_e_truth_ppm: the log's true focal error, ppm.
     """
 

@@ -62,7 +62,7 @@ def build_problem(inputs: Inputs, cfg: SmootherConfig) -> tuple[Problem, int, li
         cam = CameraMeasurements(
             i[ok][order], j[ok][order], selected.theta_meas_c[sel], selected.cov_c_rad2[sel]
         )
-        if selected.own_cov_c_rad2 is not None and cfg.model_shared_reference and len(sel):
+        if cfg.model_shared_reference and len(sel) and _has_shared_error(selected):
             cam = with_references(cam, selected, sel)
     warnings = []
     if secondary is not None and not intervals.has_h.all():
@@ -98,6 +98,13 @@ def build_problem(inputs: Inputs, cfg: SmootherConfig) -> tuple[Problem, int, li
     )
     problem.drop_gyro_pages()  # read whole by build_intervals (docs/design.md §9)
     return problem, no_keyframe, warnings
+
+
+def _has_shared_error(rotations: RelativeRotations) -> bool:
+    """Whether ``rotations`` carry a shared reference error with a positive definite ``S``
+    (a zero one leaves nothing to model: the rows are their own)."""
+    S = rotations.shared_cov_c_rad2
+    return S is not None and bool(np.all(np.diagonal(S, axis1=1, axis2=2) > 0.0))
 
 
 def with_references(
