@@ -27,10 +27,20 @@ class SmootherConfig:
             primaries (prior ``secondary.time_offset_sigma_ms``), observed by the delta
             factor through changes of the rate about the secondary axis.
         model_shared_reference: where the camera rows carry an error shared per reference
-            image (the frontend's), the batch smoother models it as one attitude variable
-            per reference with the rows' own covariances (:mod:`diacube.factors.shared_reference`);
-            off, and in iSAM2, fixed-lag and the segment-wise batch, the rows are used as
-            independent with the shared error added to each (docs/estimator_consistency.md §20).
+            image, the batch smoother models it as one attitude variable per reference with
+            the rows' own covariances (:mod:`diacube.factors.shared_reference`): exact for
+            white own errors, but the frontend's own errors on a stare are correlated over
+            seconds, and with them it moves f_e three times further than the default
+            (docs/estimator_consistency.md §20). Off, and in iSAM2, fixed-lag and the
+            segment-wise batch, the rows are used as independent with the shared error
+            added to each.
+        focal_min_information_fraction: the focal error is estimated only where the data
+            carry at least this fraction of its prior's information (from the solution's
+            variance, :func:`diacube.graph.run.focal_information_fraction`); below it the
+            log is solved again with the focal error held at its prior, with a warning (a
+            staring carrier: 0.6 % in 120 s, 2.5 % in 10 min through the frontend, where
+            the estimate moved by +5 of the sigmas those data allow,
+            docs/estimator_consistency.md §20).
         misalignment_prior_urad: misalignment prior when the data sheet gives none, urad.
         unknown_attitude_sigma_deg: initial-attitude prior sigma when the log gives none
             (the initial attitude is then taken as identity; a warning says so).
@@ -73,7 +83,8 @@ class SmootherConfig:
     estimate_misalignment: bool = False
     estimate_camera_time_offset: bool = True
     estimate_secondary_time_offset: bool = False
-    model_shared_reference: bool = True
+    model_shared_reference: bool = False
+    focal_min_information_fraction: float = bounded(0.1, 0.0, None)
     misalignment_prior_urad: float = bounded(1000.0, 0.0, None, lo_open=True)
     unknown_attitude_sigma_deg: float = bounded(10.0, 0.0, 180.0, lo_open=True)
     const_block_s: float = bounded(10.0, 0.0, None, lo_open=True)

@@ -100,6 +100,12 @@ def build_problem(inputs: Inputs, cfg: SmootherConfig) -> tuple[Problem, int, li
     return problem, no_keyframe, warnings
 
 
+def focal_information_fraction(var_f_e: float, sigma_f_e: float) -> float:
+    """The data's information on ``f_e`` over its prior's, ``sigma_f^2 / var - 1``, from the
+    solution's variance ``var_f_e`` and the prior sigma ``sigma_f_e``."""
+    return sigma_f_e**2 / var_f_e - 1.0
+
+
 def _has_shared_error(rotations: RelativeRotations) -> bool:
     """Whether ``rotations`` carry a shared reference error with a positive definite ``S``
     (a zero one leaves nothing to model: the rows are their own)."""
@@ -133,6 +139,17 @@ class Smoother(Estimator):
     def solve(self, inputs: Inputs, config: SmootherConfig) -> Solved:
         problem, no_keyframe, warnings = build_problem(inputs, config)
         sol = self.solve_problem(problem)
+        lay = problem.layout
+        if lay.focal:
+            var = float(sol.P_c[-1, lay.f_e, lay.f_e])
+            fraction = focal_information_fraction(var, problem.sigmas.focal_error)
+            if fraction < config.focal_min_information_fraction:
+                problem = replace(problem, layout=replace(lay, focal=False))
+                sol = self.solve_problem(problem)
+                warnings.append(
+                    f"focal error held at its prior: the camera carries {100 * fraction:.2g} % "
+                    "of its prior's information on it (the camera barely rotates)"
+                )
         n_down = int(np.sum(sol.camera_weights < 0.5))
         if n_down:
             warnings.append(

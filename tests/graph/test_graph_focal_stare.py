@@ -28,7 +28,7 @@ def test_stare_focal_error_stays_at_its_prior():
         moved = kf.f_e[-1]
         error = kf.f_e[-1] - log.truth.errors.focal_error_ppm * PPM
         assert sigma > PRIOR_FRACTION * prior, (seed, sigma / PPM)
-        assert abs(moved) < N_SIGMA * np.sqrt(prior**2 - sigma**2), (seed, moved / PPM)
+        assert abs(moved) <= N_SIGMA * np.sqrt(prior**2 - sigma**2), (seed, moved / PPM)
         assert abs(error) < N_SIGMA * sigma, (seed, error / PPM, sigma / PPM)
 
 
@@ -71,12 +71,13 @@ def test_stare_focal_error_not_moved_by_the_shared_reference_error():
     """The frontend's measurements share their reference's error; handed as ``C + n S`` on
     each row, their scatter is declared ``n`` times too large and the focal error moved by
     +5 of the sigmas the data allow (every seed), since ``f_e`` scales the camera's weight
-    on the attitude states. Modelled as the reference's own attitude (factors/shared_reference.py),
-    the rows give the focal error of the same log without the shared error."""
+    on the attitude states. Modelled as the reference's own attitude (factors/shared_reference.py,
+    ``smoother.model_shared_reference``), the rows give the focal error of the same log
+    without the shared error."""
     moves, allowed = [], []
     for seed in SHARED_SEEDS:
         log = simulate_log("stare", SHARED_DURATION_S, seed, images=False, progress=False)
-        config = SmootherConfig()
+        config = SmootherConfig(model_shared_reference=True, focal_min_information_fraction=0.0)
         with_shared = run_batch(log, _frontend_like(log, seed, True), config).keyframes
         without = run_batch(log, _frontend_like(log, seed, False), config).keyframes
         prior = log.sensors.camera.focal_error_sigma_ppm * PPM
@@ -87,3 +88,19 @@ def test_stare_focal_error_not_moved_by_the_shared_reference_error():
     se = np.sqrt(np.mean(allowed) / len(SHARED_SEEDS))
     mean = np.mean(moves)
     assert abs(mean) < BIAS_SE * se, (mean / PPM, se / PPM)
+
+
+HOLD_SEEDS = (0, 1)
+
+
+def test_stare_focal_error_held_at_its_prior_where_the_data_barely_inform_it():
+    """With the rows as the frontend hands them (``C + n S``) the stare's data carry 0.6 % of
+    the prior's information on f_e and moved it by +5 of the sigmas that allows; below
+    ``focal_min_information_fraction`` the smoother holds it at its prior and says so."""
+    for seed in HOLD_SEEDS:
+        log = simulate_log("stare", SHARED_DURATION_S, seed, images=False, progress=False)
+        result = run_batch(log, _frontend_like(log, seed, True), SmootherConfig())
+        prior = log.sensors.camera.focal_error_sigma_ppm * PPM
+        assert result.keyframes.f_e[-1] == 0.0, (seed, result.keyframes.f_e[-1] / PPM)
+        assert np.isclose(np.sqrt(result.keyframes.var_f_e[-1]), prior), seed
+        assert any(w.startswith("focal error held at its prior") for w in result.warnings)
