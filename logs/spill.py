@@ -11,6 +11,7 @@ by chunk) is appended to such a file with :class:`Appender`: rows go straight to
 the stream is never held in memory whole nor copied to be assembled.
 """
 
+import dataclasses
 import mmap
 import os
 import tempfile
@@ -79,6 +80,16 @@ def empty(shape: tuple[int, ...], min_bytes: int | None = None) -> np.ndarray:
     return np.frombuffer(mapped, dtype=np.float64).reshape(shape)
 
 
+def zeros(shape: tuple[int, ...], min_bytes: int | None = None) -> np.ndarray:
+    """A zeroed :func:`empty` array. The file mapping is shared: a process forked after its
+    creation reads and writes the same rows (``min_bytes=0`` puts every non-empty array in
+    a file, for arrays two processes fill)."""
+    out = empty(shape, min_bytes)
+    if _mapping(out) is None:
+        out[...] = 0.0  # a new file reads as zeros already
+    return out
+
+
 class Appender:
     """Rows of one dtype appended block by block; :meth:`array` gives them as one array.
 
@@ -141,6 +152,15 @@ FAULT_AROUND_BYTES = 64 * 1024
 kernel's fault-around, 64 KiB by default): reading a block maps some of the block before."""
 
 
+def _mapping(array: np.ndarray):
+    """The ``mmap`` behind ``array`` (through views and memoryviews), else None."""
+    base, seen = array, set()
+    while base is not None and not isinstance(base, mmap.mmap) and id(base) not in seen:
+        seen.add(id(base))
+        base = base.obj if isinstance(base, memoryview) else getattr(base, "base", None)
+    return base if isinstance(base, mmap.mmap) else None
+
+
 def evict(array: np.ndarray, start: int = 0, stop: int | None = None) -> None:
     """Drop the resident pages of rows ``start:stop`` of a :func:`spilled` array (they are
     read again from the file if needed); nothing for an in-memory array.
@@ -150,10 +170,7 @@ def evict(array: np.ndarray, start: int = 0, stop: int | None = None) -> None:
     is read back (with what was written to it) when touched again, and blocks read and
     dropped one after another leave no page behind.
     """
-    base, seen = array, set()
-    while base is not None and not isinstance(base, mmap.mmap) and id(base) not in seen:
-        seen.add(id(base))
-        base = base.obj if isinstance(base, memoryview) else getattr(base, "base", None)
+    base = _mapping(array)
     if not isinstance(base, mmap.mmap) or len(array) == 0:
         return
     stop = len(array) if stop is None else min(stop, len(array))
@@ -168,6 +185,15 @@ def evict(array: np.ndarray, start: int = 0, stop: int | None = None) -> None:
     last = min(-(-last // page) * page, len(base))
     if last > first:
         base.madvise(mmap.MADV_DONTNEED, first, last - first)
+
+
+def evict_fields(record, start: int = 0, stop: int | None = None) -> None:
+    """:func:`evict` rows ``start:stop`` of every array field of the dataclass ``record``
+    (a result's per-keyframe arrays, views of a solver's file-backed ones)."""
+    for field in dataclasses.fields(record):
+        value = getattr(record, field.name)
+        if isinstance(value, np.ndarray):
+            evict(value, start, stop)
 
 
 def resident_kib() -> int:
