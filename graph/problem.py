@@ -12,7 +12,7 @@ GTSAM's elimination declares a system indeterminate when columns differ by many 
 magnitude (rad vs rad/s vs fraction).
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import gtsam
