@@ -54,7 +54,7 @@ from diacube.frames import earth_rate_n
 from diacube.relative_rotations import RelativeRotations
 from diacube.results import EstimationResult
 from diacube.sensors import SensorSpec
-from diacube.streams import Log
+from diacube.streams import Log, median_step
 from diacube.units import DEG, DPH, DPRH, PPM
 from diacube.validation import bounded, check_fields
 
@@ -374,10 +374,8 @@ def delta_family(
     if i1 <= i0:
         return None
     spec = log.sensors
-    f_p = 1.0 / np.median(np.diff(t_p))
-    f_h = 1.0 / np.median(np.diff(t_h))
-    for array in (t_p, t_h):
-        drop_pages(array)
+    f_p = 1.0 / median_step(t_p, drop_pages)
+    f_h = 1.0 / median_step(t_h, drop_pages)
     n_p, n_h = spec.primary.arw_dprh * DPRH, spec.secondary.arw_dprh * DPRH
     sigma = max(np.sqrt(n_p**2 * f_p + n_h**2 * f_h), 1e-12)
     corrected = corrected_rates(log, result)

@@ -47,6 +47,75 @@ def gap_mask(t: np.ndarray) -> np.ndarray:
     return dt > GAP_FACTOR * med
 
 
+STEP_BLOCK = 65536
+"""Stamps per block of :func:`median_step` and :func:`gap_starts`."""
+
+STEP_BINS = 1024
+"""Bins per narrowing pass of :func:`median_step`."""
+
+
+def _keep_pages(array: np.ndarray, start: int = 0, stop: int | None = None) -> None:
+    """The default ``drop_pages``: arrays in memory keep their pages."""
+
+
+def _step_blocks(t: np.ndarray, drop_pages):
+    """``np.diff(t)`` in blocks of :data:`STEP_BLOCK` steps, each block's pages dropped."""
+    for a in range(0, len(t) - 1, STEP_BLOCK):
+        b = min(a + STEP_BLOCK, len(t) - 1)
+        yield a, np.diff(t[a : b + 1])
+        drop_pages(t, a, b + 1)
+    drop_pages(t)  # and the pages the kernel mapped around each block's reads
+
+
+def median_step(t: np.ndarray, drop_pages=_keep_pages) -> float:
+    """``np.median(np.diff(t))``, to the bit, without whole-stream temporaries
+    (docs/design.md §9). The steps are read :data:`STEP_BLOCK` at a time. Each pass over
+    them counts the steps below a range known to hold the middle ones, bins those inside it
+    (:data:`STEP_BINS` bins) and counts their distinct values while there are at most
+    :data:`STEP_BLOCK` of them; the range is narrowed to the bins of the middle ranks until
+    its distinct values fit. The median is then taken of the one or two middle steps, as
+    ``np.median`` takes it. ``drop_pages(array, start, stop)`` drops a file-backed ``t``'s
+    pages once read."""
+    n = len(t) - 1
+    lo = min((float(d.min()) for _, d in _step_blocks(t, drop_pages)), default=np.nan)
+    hi = max((float(d.max()) for _, d in _step_blocks(t, drop_pages)), default=np.nan)
+    if n <= STEP_BLOCK or not (np.isfinite(lo) and np.isfinite(hi)):
+        return float(np.median(np.diff(t)))
+    ranks = np.array(sorted({(n - 1) // 2, n // 2}))
+    while True:
+        edges = np.linspace(lo, hi, STEP_BINS + 1)
+        below, counts, kept, n_kept = 0, np.zeros(STEP_BINS, dtype=np.int64), [], 0
+        for _, d in _step_blocks(t, drop_pages):
+            below += int(np.count_nonzero(d < lo))
+            c = d[(d >= lo) & (d <= hi)]
+            counts += np.histogram(c, edges)[0]
+            if kept is not None:
+                kept.append(np.unique(c, return_counts=True))
+                n_kept += len(kept[-1][0])
+                kept = kept if n_kept <= STEP_BLOCK else None
+        if kept is not None:
+            break
+        i, j = np.searchsorted(np.cumsum(counts), ranks - below, side="right")[[0, -1]]
+        narrowed = float(edges[i]), float(edges[j + 1])
+        if narrowed == (lo, hi):  # more distinct values than bins can split: not met in logs
+            return float(np.median(np.diff(t)))
+        lo, hi = narrowed
+    distinct, where = np.unique(np.concatenate([v for v, _ in kept]), return_inverse=True)
+    total = np.bincount(where, weights=np.concatenate([w for _, w in kept]))
+    middle = distinct[np.searchsorted(np.cumsum(total), ranks - below, side="right")]
+    return float(np.median(middle))
+
+
+def gap_starts(t: np.ndarray, drop_pages=_keep_pages) -> np.ndarray:
+    """``np.flatnonzero(gap_mask(t))``, the steps read :data:`STEP_BLOCK` at a time
+    (:func:`median_step`; ``drop_pages`` as there)."""
+    med = median_step(t, drop_pages) if len(t) > 1 else 0.0
+    if not med > 0.0:
+        return np.zeros(0, dtype=np.intp)
+    starts = [a + np.flatnonzero(d > GAP_FACTOR * med) for a, d in _step_blocks(t, drop_pages)]
+    return np.concatenate(starts) if starts else np.zeros(0, dtype=np.intp)
+
+
 def _check(name: str, value: np.ndarray, shape: tuple) -> np.ndarray:
     """Cast to float64 and check the shape; ``-1`` in ``shape`` matches any length."""
     arr = np.asarray(value, dtype=float)

@@ -16,7 +16,7 @@ from typing import Protocol
 
 import numpy as np
 
-from diacube.streams import PrimaryGyro, SecondaryGyro, gap_mask
+from diacube.streams import PrimaryGyro, SecondaryGyro, gap_starts
 
 SNAP_S = 1e-6
 """Keyframe times this close to a primary sample time are moved onto it."""
@@ -157,8 +157,7 @@ def _secondary_sums(
             drop_pages(array)
     H = np.diff(cum)
     has_h = (t_kf[:-1] >= t_h[0]) & (t_kf[1:] <= t_h[-1])
-    gaps = np.flatnonzero(gap_mask(t_h))
-    for g in gaps:
+    for g in gap_starts(t_h, drop_pages):
         has_h &= ~((t_kf[1:] > t_h[g]) & (t_kf[:-1] < t_h[g + 1]))
     for array in (t_h, w_h):
         drop_pages(array)  # and the pages the kernel mapped around each block's reads

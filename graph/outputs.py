@@ -17,7 +17,7 @@ from diacube.graph.layout import ATT, DRIFT
 from diacube.graph.problem import Problem, drop_interval_pages
 from diacube.logs import spill
 from diacube.results import KeyframeStates, prior_constant
-from diacube.streams import Log
+from diacube.streams import Log, median_step
 from diacube.units import DPRH
 
 CHUNK = 2000
@@ -120,8 +120,8 @@ def full_rate(problem: Problem, log: Log, states: KeyframeStates, C: np.ndarray)
     omega_f = omega_c
     sec = log.secondary
     if sec is not None and len(sec.t_s) > 1 and problem.use_delta:
-        dt_p = np.median(np.diff(t_p)) if N > 1 else 1.0
-        dt_h = np.median(np.diff(sec.t_s))
+        dt_p = median_step(t_p, spill.evict) if N > 1 else 1.0
+        dt_h = median_step(sec.t_s, spill.evict)
         P_var = max(problem.arw_primary, 1e-12 * DPRH) ** 2 / dt_p
         R_var = max(problem.arw_secondary, 1e-12 * DPRH) ** 2 / dt_h
         omega_f = spill.empty((N, 3))

@@ -1,0 +1,56 @@
+"""The median stamp step and the gap starts read block by block (docs/design.md §9): equal
+to the bit to ``np.median(np.diff(t))`` and ``np.flatnonzero(gap_mask(t))`` on jittered,
+regular, two-valued, heavy-tailed, integer and gapped stamps of odd and even lengths; the
+pages of a file-backed stream are dropped once read."""
+
+import numpy as np
+import pytest
+
+from diacube import streams
+from diacube.logs import spill
+from diacube.streams import gap_mask, gap_starts, median_step
+
+BLOCK = 1000
+"""Steps per block in these tests (the longest stream spans 101 blocks)."""
+LENGTHS = (10, 1001, 1002, 5001, 100_002)
+
+
+def _stamps(kind: str, n: int, rng: np.random.Generator) -> np.ndarray:
+    if kind == "jittered":
+        return np.cumsum(rng.uniform(0.0045, 0.0055, n))
+    if kind == "regular":
+        return 7.0 + 0.005 * np.arange(n)
+    if kind == "two_values":
+        return np.cumsum(np.where(rng.uniform(size=n) < 0.5, 0.005, 0.005 + 1e-16))
+    if kind == "exponential":
+        return np.cumsum(rng.exponential(1.0, n))
+    if kind == "integer_ns":
+        return np.cumsum(rng.integers(4_000_000, 6_000_000, n))
+    t = np.cumsum(rng.uniform(0.0045, 0.0055, n))
+    t[n // 3 :] += 0.5
+    t[2 * n // 3 :] += 2.0
+    return t
+
+
+@pytest.mark.parametrize("n", LENGTHS)
+@pytest.mark.parametrize(
+    "kind", ["jittered", "regular", "two_values", "exponential", "integer_ns", "gapped"]
+)
+def test_blockwise_median_step_and_gaps_equal_whole_array(monkeypatch, kind, n):
+    monkeypatch.setattr(streams, "STEP_BLOCK", BLOCK)
+    t = _stamps(kind, n, np.random.default_rng(n))
+    assert median_step(t) == float(np.median(np.diff(t)))
+    want_gaps = np.flatnonzero(gap_mask(t))
+    assert np.array_equal(gap_starts(t), want_gaps)
+    if kind == "gapped":
+        assert len(want_gaps) == 2
+
+
+def test_file_backed_stamps_leave_no_page_resident(monkeypatch):
+    monkeypatch.setattr(streams, "STEP_BLOCK", BLOCK)
+    monkeypatch.setattr(spill, "SPILL_MIN_BYTES", 1)
+    t = _stamps("gapped", 100_002, np.random.default_rng(1))
+    parked = spill.spilled(t.shape, [t])
+    assert median_step(parked, spill.evict) == float(np.median(np.diff(t)))
+    assert np.array_equal(gap_starts(parked, spill.evict), np.flatnonzero(gap_mask(t)))
+    assert spill.resident_kib() == 0
