@@ -180,13 +180,21 @@ def unobservable_direction(result: EstimationResult, log: Log) -> dict:
 
 def true_drift_radps(log: Log, t_s: float) -> np.ndarray | None:
     """True primary drift at ``t_s`` (rad/s, (3,)): the time-varying truth stream when the
-    log has one (``Truth.b_g_radps``, linear interpolation), else the constant drift of
-    the ``diacube.truth`` record, else None."""
+    log has one (``Truth.b_g_radps``, linear interpolation between the two samples around
+    ``t_s``, the only ones read: the pages of a long log's file-backed truth are dropped
+    after, docs/design.md §9), else the constant drift of the ``diacube.truth`` record, else
+    None."""
     truth = log.truth
     if truth is None:
         return None
     if truth.b_g_radps is not None and len(truth.t_s):
-        return np.array([np.interp(t_s, truth.t_s, truth.b_g_radps[:, i]) for i in range(3)])
+        i = int(np.searchsorted(truth.t_s, t_s, side="right"))
+        lo, hi = max(i - 1, 0), min(i + 1, len(truth.t_s))
+        t, b = truth.t_s[lo:hi], truth.b_g_radps[lo:hi]
+        drift = np.array([np.interp(t_s, t, b[:, k]) for k in range(3)])
+        for array in (truth.t_s, truth.b_g_radps):
+            evict(array)
+        return drift
     if truth.errors is not None:
         return truth.errors.drift_dph * DPH
     return None

@@ -73,10 +73,18 @@ def keyframe_states(problem: Problem, R, X, P, C, P_c) -> KeyframeStates:
     )
 
 
+def _interval_of(t_kf_s: np.ndarray, t_s: np.ndarray) -> np.ndarray:
+    """Keyframe interval of each time: the last keyframe at or before it (K-2 from the last
+    keyframe on)."""
+    return np.clip(np.searchsorted(t_kf_s, t_s, side="right") - 1, 0, len(t_kf_s) - 2)
+
+
 def full_rate(problem: Problem, log: Log, states: KeyframeStates, C: np.ndarray):
     """Corrected rates, fused rates and attitudes at every primary sample, block by block
     into arrays that a long log keeps in unlinked files (:func:`diacube.logs.spill.empty`),
-    each block's pages dropped once written (docs/design.md §9).
+    each block's pages dropped once written (docs/design.md §9); each block finds its
+    samples' keyframe intervals and the stamp steps are read block by block
+    (:func:`diacube.streams.median_step`), so nothing per sample is held whole.
 
     Returns:
         t_s (N,), omega_corrected (N, 3), omega_fused (N, 3), R_nb (N, 3, 3).
@@ -85,7 +93,6 @@ def full_rate(problem: Problem, log: Log, states: KeyframeStates, C: np.ndarray)
     t_p, omega_p = log.primary.t_s, log.primary.omega_b_radps
     N = len(t_p)
     K = len(iv.t_kf_s)
-    kidx = np.clip(np.searchsorted(iv.t_kf_s, t_p, side="right") - 1, 0, K - 2)
     n_inner = int(np.searchsorted(t_p, iv.t_kf_s[-1]))
     omega_c = spill.empty((N, 3))
     R_out = spill.empty((N, 3, 3))
@@ -93,12 +100,13 @@ def full_rate(problem: Problem, log: Log, states: KeyframeStates, C: np.ndarray)
     spill.evict(R_out, n_inner)
     for k0 in range(0, K - 1, CHUNK):
         k1 = min(k0 + CHUNK, K - 1)
-        a = int(np.searchsorted(kidx, k0))
-        b = N if k1 == K - 1 else int(np.searchsorted(kidx, k1))
+        a = int(np.searchsorted(t_p, iv.t_kf_s[k0])) if k0 else 0
+        b = N if k1 == K - 1 else int(np.searchsorted(t_p, iv.t_kf_s[k1]))
         M = correction_matrix(lay.p_of(C[k0]))
-        omega_c[a:b] = omega_p[a:b] @ M.T - states.b_g_radps[kidx[a:b]]
-        spill.evict(omega_c, a, b)
-        spill.evict(omega_p, a, b)
+        kidx = _interval_of(iv.t_kf_s, t_p[a:b])
+        omega_c[a:b] = omega_p[a:b] @ M.T - states.b_g_radps[kidx]
+        for array in (omega_c, omega_p, t_p):
+            spill.evict(array, a, b)
         om, dt = iv.padded(k0, k1)
         drop_interval_pages(iv, k0, k1)
         w = om @ M.T - states.b_g_radps[k0:k1, None, :]
@@ -130,11 +138,13 @@ def full_rate(problem: Problem, log: Log, states: KeyframeStates, C: np.ndarray)
             j = np.searchsorted(sec.t_s, t_p[a:b], side="right") - 1
             ok = (j >= 0) & (j < len(sec.t_s) - 1)
             j = np.clip(j, 0, len(sec.t_s) - 2)
-            k = kidx[a:b]
+            k = _interval_of(iv.t_kf_s, t_p[a:b])
             y = (1.0 + states.s_h[k]) * sec.omega_h_radps[j] - states.b_h_radps[k]
             omega_f[a:b] = fuse_secondary(omega_c[a:b], y, problem.axis_b, P_var, R_var, valid=ok)
-            for array in (omega_f, omega_c):
+            for array in (omega_f, omega_c, t_p):
                 spill.evict(array, a, b)
+            for array in (sec.t_s, sec.omega_h_radps):
+                spill.evict(array, int(j[0]), int(j[-1]) + 1)
         for array in (t_p, sec.t_s, sec.omega_h_radps):
             spill.evict(array)
     return t_p, omega_c, omega_f, R_out

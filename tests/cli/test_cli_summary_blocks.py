@@ -5,6 +5,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from numpy.testing import assert_array_equal
 
 from diacube import diagnostics, so3
 from diacube.app import summary
@@ -12,6 +13,7 @@ from diacube.app.summary import attitude_summary, unobservable_direction
 from diacube.frames import rotation_interpolator
 from diacube.graph.config import SmootherConfig
 from diacube.graph.run import run_batch
+from diacube.logs import spill
 from diacube.metrics import attitude_error_n, relative_attitude_error
 from diacube.sim.simulate import simulate_log
 from diacube.streams import Truth
@@ -89,3 +91,25 @@ def test_integration_by_blocks_equals_whole_array(run, monkeypatch):
     queries = (rot.t_ref_s, rot.t_test_s, np.array([t[0] - 1.0, t[-1], t[-1] + 1.0]))
     for q, got in zip(queries, diagnostics._integrated_at(t, omega, queries), strict=True):
         assert np.max(np.abs(so3.log(np.swapaxes(got, 1, 2) @ at(q)))) < ROTATION_TOL_RAD
+
+
+def test_true_drift_from_its_two_samples_equals_whole_stream_and_drops_pages(monkeypatch):
+    """The true drift at a time reads only the two truth samples around it: the same
+    values as interpolating the whole stream (inside, on a sample, before the first and
+    after the last), and a file-backed truth keeps no page resident."""
+    rng = np.random.default_rng(5)
+    n = 50_000
+    t = np.cumsum(rng.uniform(0.004, 0.006, n))
+    b_g = rng.normal(0.0, 1e-5, (n, 3))
+    monkeypatch.setattr(spill, "SPILL_MIN_BYTES", 1)
+    parked = [spill.spilled(a.shape, [a]) for a in (t, b_g)]
+    truth = Truth(
+        parked[0], np.broadcast_to(np.eye(3), (n, 3, 3)), np.zeros((n, 3)), None, parked[1]
+    )
+    log = dataclasses.replace(
+        simulate_log("survey", 2.0, 1, images=False, progress=False), truth=truth
+    )
+    for t_s in (t[0] - 1.0, t[0], 0.5 * (t[7] + t[8]), t[31_415], t[-1], t[-1] + 1.0):
+        want = np.array([np.interp(t_s, t, b_g[:, k]) for k in range(3)])
+        assert_array_equal(summary.true_drift_radps(log, t_s), want)
+        assert spill.resident_kib() == 0
