@@ -54,8 +54,10 @@ STEP_BINS = 1024
 """Bins per narrowing pass of :func:`median_step`."""
 
 
-def _keep_pages(array: np.ndarray, start: int = 0, stop: int | None = None) -> None:
-    """The default ``drop_pages``: arrays in memory keep their pages."""
+def keep_pages(array: np.ndarray, start: int = 0, stop: int | None = None) -> None:
+    """The default ``drop_pages(array, start, stop)`` of the block-wise passes: arrays in
+    memory keep their pages (a file-backed one's are dropped with
+    :func:`diacube.logs.spill.evict`)."""
 
 
 def _step_blocks(t: np.ndarray, drop_pages):
@@ -67,7 +69,7 @@ def _step_blocks(t: np.ndarray, drop_pages):
     drop_pages(t)  # and the pages the kernel mapped around each block's reads
 
 
-def median_step(t: np.ndarray, drop_pages=_keep_pages) -> float:
+def median_step(t: np.ndarray, drop_pages=keep_pages) -> float:
     """``np.median(np.diff(t))``, to the bit, without whole-stream temporaries
     (docs/design.md §9). The steps are read :data:`STEP_BLOCK` at a time. Each pass over
     them counts the steps below a range known to hold the middle ones, bins those inside it
@@ -106,7 +108,13 @@ def median_step(t: np.ndarray, drop_pages=_keep_pages) -> float:
     return float(np.median(middle))
 
 
-def gap_starts(t: np.ndarray, drop_pages=_keep_pages) -> np.ndarray:
+def min_step(t: np.ndarray, drop_pages=keep_pages) -> float:
+    """``np.min(np.diff(t))``, the steps read :data:`STEP_BLOCK` at a time (``drop_pages``
+    as in :func:`median_step`)."""
+    return min(float(d.min()) for _, d in _step_blocks(t, drop_pages))
+
+
+def gap_starts(t: np.ndarray, drop_pages=keep_pages) -> np.ndarray:
     """``np.flatnonzero(gap_mask(t))``, the steps read :data:`STEP_BLOCK` at a time
     (:func:`median_step`; ``drop_pages`` as there)."""
     med = median_step(t, drop_pages) if len(t) > 1 else 0.0

@@ -16,7 +16,7 @@ from typing import Protocol
 
 import numpy as np
 
-from diacube.streams import PrimaryGyro, SecondaryGyro, gap_starts
+from diacube.streams import PrimaryGyro, SecondaryGyro, gap_starts, keep_pages
 
 SNAP_S = 1e-6
 """Keyframe times this close to a primary sample time are moved onto it."""
@@ -109,10 +109,6 @@ class _InMemoryRows:
         return np.concatenate(self.parts)
 
 
-def _keep_pages(array: np.ndarray, start: int = 0, stop: int | None = None) -> None:
-    """The default ``drop_pages`` of :func:`build_intervals`: in-memory arrays keep theirs."""
-
-
 def _snapped_keyframes(t_p: np.ndarray, t_kf: np.ndarray, drop_pages) -> np.ndarray:
     """``t_kf`` with each time within :data:`SNAP_S` of a primary stamp moved onto it,
     :data:`INTERVAL_BLOCK` keyframes at a time (each block's stamp pages dropped)."""
@@ -193,7 +189,7 @@ def build_intervals(
             nothing; :func:`diacube.logs.spill.evict`).
     """
     store = store or _InMemoryRows
-    drop_pages = drop_pages or _keep_pages
+    drop_pages = drop_pages or keep_pages
     t_p, omega_p = primary.t_s, primary.omega_b_radps
     t_kf = _snapped_keyframes(t_p, keyframe_times(t_p[0], t_p[-1], t_camera_s, step_s), drop_pages)
     n = len(t_kf) - 1

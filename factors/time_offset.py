@@ -28,6 +28,7 @@ import numpy as np
 from diacube import so3
 from diacube.factors.epsilon import epsilon_residual
 from diacube.factors.rows import F_E, TAU_C, THETA_A, THETA_B, Rows
+from diacube.streams import keep_pages, median_step, min_step
 
 LATENCY_RATE_HALF_WINDOW_S = 0.1
 """Half width of the window of :func:`mean_rate_at` for the latency regressor: 40 samples of
@@ -119,12 +120,12 @@ def cumulative_angle(t_s: np.ndarray, omega: np.ndarray) -> np.ndarray:
     return np.concatenate([np.zeros((1, omega.shape[1])), np.cumsum(omega[:-1] * dt[:, None], 0)])
 
 
-def stamp_steps(t_s: np.ndarray) -> tuple[float, float]:
+def stamp_steps(t_s: np.ndarray, drop_pages=keep_pages) -> tuple[float, float]:
     """Median and smallest step of the stamps ``t_s``, s (the windows of
-    :func:`mean_rate_at` and :func:`rate_instrument`; an O(N log N) pass, done once per
-    stream by the caller)."""
-    dt = np.diff(t_s)
-    return float(np.median(dt)), float(np.min(dt))
+    :func:`mean_rate_at` and :func:`rate_instrument`; passes over the steps a block at a
+    time, :func:`diacube.streams.median_step`, done once per stream by the caller, which
+    passes ``drop_pages`` for a file-backed ``t_s``)."""
+    return median_step(t_s, drop_pages), min_step(t_s, drop_pages)
 
 
 def mean_rate_at(

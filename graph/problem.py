@@ -157,7 +157,7 @@ class Problem:
     def gyro_steps_s(self) -> tuple[float, float]:
         """Median and smallest step of the primary gyro stamps, s (the latency regressor's
         window, :func:`diacube.factors.time_offset.rate_instrument`, asks at every update)."""
-        return stamp_steps(self.gyro_t_s)
+        return stamp_steps(self.gyro_t_s, spill.evict)
 
     @cached_property
     def gyro_sample_var(self) -> float:

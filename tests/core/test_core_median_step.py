@@ -1,5 +1,5 @@
-"""The median stamp step and the gap starts read block by block (docs/design.md §9): equal
-to the bit to ``np.median(np.diff(t))`` and ``np.flatnonzero(gap_mask(t))`` on jittered,
+"""The median and smallest stamp steps and the gap starts read block by block (docs/design.md §9): equal
+to the bit to ``np.median(np.diff(t))``, ``np.min(np.diff(t))`` and ``np.flatnonzero(gap_mask(t))`` on jittered,
 regular, two-valued, heavy-tailed, integer and gapped stamps of odd and even lengths; the
 pages of a file-backed stream are dropped once read."""
 
@@ -8,7 +8,7 @@ import pytest
 
 from diacube import streams
 from diacube.logs import spill
-from diacube.streams import gap_mask, gap_starts, median_step
+from diacube.streams import gap_mask, gap_starts, median_step, min_step
 
 BLOCK = 1000
 """Steps per block in these tests (the longest stream spans 101 blocks)."""
@@ -40,6 +40,7 @@ def test_blockwise_median_step_and_gaps_equal_whole_array(monkeypatch, kind, n):
     monkeypatch.setattr(streams, "STEP_BLOCK", BLOCK)
     t = _stamps(kind, n, np.random.default_rng(n))
     assert median_step(t) == float(np.median(np.diff(t)))
+    assert min_step(t) == float(np.min(np.diff(t)))
     want_gaps = np.flatnonzero(gap_mask(t))
     assert np.array_equal(gap_starts(t), want_gaps)
     if kind == "gapped":
