@@ -1,7 +1,8 @@
-"""The median and smallest stamp steps and the gap starts read block by block (docs/design.md §9): equal
-to the bit to ``np.median(np.diff(t))``, ``np.min(np.diff(t))`` and ``np.flatnonzero(gap_mask(t))`` on jittered,
-regular, two-valued, heavy-tailed, integer and gapped stamps of odd and even lengths; the
-pages of a file-backed stream are dropped once read."""
+"""The median and smallest stamp steps and the gap starts read block by block
+(docs/design.md §9): equal to the bit to ``np.median(np.diff(t))``, ``np.min(np.diff(t))``
+and ``np.flatnonzero(gap_mask(t))`` on jittered, regular, two-valued, heavy-tailed, integer
+and gapped stamps of odd and even lengths; the pages of a file-backed stream are dropped
+once read."""
 
 import numpy as np
 import pytest
