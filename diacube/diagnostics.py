@@ -52,7 +52,7 @@ from scipy.special import chdtr, chdtrc
 from diacube import so3
 from diacube.frames import earth_rate_n
 from diacube.relative_rotations import RelativeRotations
-from diacube.results import EstimationResult
+from diacube.results import EstimationResult, KeyframeStates
 from diacube.sensors import SensorSpec
 from diacube.streams import Log, median_step
 from diacube.units import DEG, DPH, DPRH, PPM
@@ -434,27 +434,47 @@ def epsilon_residuals(
     spec = log.sensors
     t_i, t_j = rot.t_ref_s - tau_c, rot.t_test_s - tau_c
     Q_ref, Q_test = _integrated_at(t_p, corrected_rates(log, result), (t_i, t_j), drop_pages)
-    R_nb_i = np.empty((len(t_i), 3, 3))
+    white, norm = np.empty((len(t_i), 3)), np.empty(len(t_i))
     for a in range(0, len(t_i), QUERY_CHUNK):
         rows = slice(a, a + QUERY_CHUNK)
-        R_nb_i[rows] = _interpolated(t_p, result.R_nb_gyro, t_i[rows])
+        R_nb_i = _interpolated(t_p, result.R_nb_gyro, t_i[rows])
         for array in (t_p, result.R_nb_gyro):
             drop_pages(array)  # each query maps the pages around it: the whole array in the end
+        meas = (rot.t_ref_s[rows], rot.t_test_s[rows], rot.theta_meas_c[rows], rot.cov_c_rad2[rows])
+        white[rows], norm[rows] = _epsilon_rows(*meas, Q_ref[rows], Q_test[rows], R_nb_i, kf, spec)
+    return rot.t_test_s, white, norm
+
+
+def _epsilon_rows(
+    t_ref_s: np.ndarray,
+    t_test_s: np.ndarray,
+    theta_meas_c: np.ndarray,
+    cov_c_rad2: np.ndarray,
+    Q_ref: np.ndarray,
+    Q_test: np.ndarray,
+    R_nb_i: np.ndarray,
+    kf: KeyframeStates,
+    spec: SensorSpec,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Whitened epsilon residuals (m, 3) and their norms |r_j| (m,) of m measurements
+    (stamps, measured rotation and covariance; module docstring), from the integrated body
+    rotations at their exposure times and the attitude at the reference's; row by row, so
+    a block of measurements at a time gives the same numbers as all at once."""
     omega_ie_b = np.einsum("kji,j->ki", R_nb_i, earth_rate_n(spec.latitude_deg * DEG))
-    dt = rot.t_test_s - rot.t_ref_s
+    dt = t_test_s - t_ref_s
     R_bi_bj = so3.exp(-omega_ie_b * dt[:, None]) @ np.swapaxes(Q_ref, 1, 2) @ Q_test
-    f_e = np.interp(rot.t_test_s, result.keyframes.t_s, result.keyframes.f_e)
+    f_e = np.interp(t_test_s, kf.t_s, kf.f_e)
     scale = np.column_stack([1.0 + f_e, 1.0 + f_e, np.ones_like(f_e)])
     R_gyro = spec.R_bc.T @ R_bi_bj @ spec.R_bc
-    r = so3.log(R_gyro) / scale - rot.theta_meas_c
+    r = so3.log(R_gyro) / scale - theta_meas_c
     n_p = spec.primary.arw_dprh * DPRH
-    var_f_e = np.interp(rot.t_test_s, result.keyframes.t_s, result.keyframes.var_f_e)
-    J = rot.theta_meas_c * np.array([1.0, 1.0, 0.0])
-    cov = rot.cov_c_rad2 + (n_p**2 * dt)[:, None, None] * np.eye(3)
+    var_f_e = np.interp(t_test_s, kf.t_s, kf.var_f_e)
+    J = theta_meas_c * np.array([1.0, 1.0, 0.0])
+    cov = cov_c_rad2 + (n_p**2 * dt)[:, None, None] * np.eye(3)
     cov = cov + var_f_e[:, None, None] * J[:, :, None] * J[:, None, :]
     L = np.linalg.cholesky(cov + 1e-30 * np.eye(3))
     white = np.linalg.solve(L, r[:, :, None])[:, :, 0]
-    return rot.t_test_s, white, np.linalg.norm(r, axis=1)
+    return white, np.linalg.norm(r, axis=1)
 
 
 INTEGRATION_CHUNK = 65536

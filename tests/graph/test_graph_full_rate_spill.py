@@ -69,8 +69,8 @@ def test_estimates_written_in_blocks_equal_one_write_per_topic(tmp_path, monkeyp
 def test_diagnostics_block_by_block_from_spilled_outputs_equal_in_memory(monkeypatch):
     """The delta residuals block by block and the epsilon integration drop the pages of the
     spilled full-rate arrays they read (docs/design.md §9): the same report as from the
-    in-memory arrays in one block (the delta sums within their rounding tolerance), and
-    nothing left resident."""
+    in-memory arrays in one block (the epsilon family equal, the delta sums within their
+    rounding tolerance), and nothing left resident."""
     log = simulate_log("survey", DURATION_S, 6, images=False, progress=False)
     rotations = truth_fed_rotations(log, 6)
     in_memory = run_batch(log, rotations, SmootherConfig())
@@ -84,6 +84,7 @@ def test_diagnostics_block_by_block_from_spilled_outputs_equal_in_memory(monkeyp
     got = diagnose(spilled, log, rotations, drop_pages=spill.evict).to_dict()
     assert spill.resident_kib() <= LEFT_MAPPED_MAX_KIB
     assert sorted(got["families"]) == ["delta", "epsilon"]
+    assert got["families"]["epsilon"] == want["families"]["epsilon"]  # row by row: the same
     assert_report_close(got, want)
 
 
