@@ -511,14 +511,15 @@ def _integrated_at(
     ``[t_k, t_k+1)``: ``Q_k+1 = Q_k Exp(omega_k dt_k)``, ``Q_0 = I``) and slerped between
     samples (:func:`_interpolated`), at each array of query times of ``queries``.
 
-    The rates are integrated :data:`INTEGRATION_CHUNK` samples at a time; only the samples
-    around the queries are kept, so memory does not grow with the log (each block's pages
-    dropped with ``drop_pages`` once read).
+    The rates are integrated :data:`INTEGRATION_CHUNK` samples at a time; each block slerps
+    the queries whose bracketing samples it holds, so memory does not grow with the log
+    beyond the outputs (each block's pages dropped with ``drop_pages`` once read).
     """
     N = len(t_s)
     brackets = [_bracket(t_s, t_query) for t_query in queries]
-    needed = np.unique(np.concatenate([np.concatenate([k, k + 1]) for k, _ in brackets]))
-    Q_needed = np.empty((len(needed), 3, 3))
+    out = [np.empty((len(k), 3, 3)) for k, _ in brackets]
+    orders = [np.argsort(k, kind="stable") for k, _ in brackets]
+    firsts = [k[order] for (k, _), order in zip(brackets, orders, strict=True)]
     current = np.eye(3)
     for a in range(0, N - 1, INTEGRATION_CHUNK):
         b = min(a + INTEGRATION_CHUNK, N - 1)
@@ -526,15 +527,13 @@ def _integrated_at(
         Q = np.empty((b - a + 1, 3, 3))
         Q[0] = current
         Q[1:] = current @ so3.cumulative_products(inc)
-        lo, hi = np.searchsorted(needed, [a, b + 1])
-        Q_needed[lo:hi] = Q[needed[lo:hi] - a]
+        for (k, u), order, first, result in zip(brackets, orders, firsts, out, strict=True):
+            lo, hi = np.searchsorted(first, [a, b])
+            rows = order[lo:hi]
+            result[rows] = _slerp(Q[k[rows] - a], Q[k[rows] + 1 - a], u[rows])
         current = Q[-1]
         for array in (t_s, omega_b_radps):
             drop_pages(array, a, b + 1)
-    out = []
-    for k, u in brackets:
-        j = np.searchsorted(needed, k)
-        out.append(_slerp(Q_needed[j], Q_needed[j + 1], u))
     return tuple(out)
 
 
