@@ -10,6 +10,7 @@ smoother one whose reference left the window as ``reference_outside_window``.
 """
 
 from abc import abstractmethod
+from dataclasses import replace
 
 import numpy as np
 
@@ -67,6 +68,8 @@ def build_problem(inputs: Inputs, cfg: SmootherConfig) -> tuple[Problem, int, li
         cam = CameraMeasurements(
             i[ok][order], j[ok][order], selected.theta_meas_c[sel], selected.cov_c_rad2[sel]
         )
+        if cfg.model_shared_reference and len(sel) and _has_shared_error(selected):
+            cam = with_references(cam, selected, sel)
     warnings = []
     if secondary is not None and not intervals.has_h.all():
         n = int(np.sum(~intervals.has_h))
@@ -102,6 +105,35 @@ def build_problem(inputs: Inputs, cfg: SmootherConfig) -> tuple[Problem, int, li
     return problem, no_keyframe, warnings
 
 
+def focal_information_fraction(var_f_e: float, sigma_f_e: float) -> float:
+    """The data's information on ``f_e`` over its prior's, ``sigma_f^2 / var - 1``, from the
+    solution's variance ``var_f_e`` and the prior sigma ``sigma_f_e``."""
+    return sigma_f_e**2 / var_f_e - 1.0
+
+
+def _has_shared_error(rotations: RelativeRotations) -> bool:
+    """Whether ``rotations`` carry a shared reference error with a positive definite ``S``
+    (a zero one leaves nothing to model: the rows are their own)."""
+    S = rotations.shared_cov_c_rad2
+    return S is not None and bool(np.all(np.diagonal(S, axis1=1, axis2=2) > 0.0))
+
+
+def with_references(
+    cam: CameraMeasurements, selected: RelativeRotations, sel: np.ndarray
+) -> CameraMeasurements:
+    """``cam`` (rows ``sel`` of ``selected``) with each measurement's reference image (one per
+    reference time), its keyframe, the rows' own covariances and each reference's shared
+    covariance (:class:`~diacube.graph.problem.CameraMeasurements`)."""
+    _, first, ref = np.unique(selected.t_ref_s[sel], return_index=True, return_inverse=True)
+    return replace(
+        cam,
+        ref=ref,
+        ref_k=cam.i[first],
+        own_cov_c_rad2=selected.own_cov_c_rad2[sel],
+        ref_cov_c_rad2=selected.shared_cov_c_rad2[sel][first],
+    )
+
+
 class Smoother(Estimator):
     """A factor-graph smoother: build the problem, solve it (:meth:`solve_problem`), read it."""
 
@@ -112,6 +144,17 @@ class Smoother(Estimator):
     def solve(self, inputs: Inputs, config: SmootherConfig) -> Solved:
         problem, no_keyframe, warnings = build_problem(inputs, config)
         sol = self.solve_problem(problem)
+        lay = problem.layout
+        if lay.focal:
+            var = float(sol.P_c[-1, lay.f_e, lay.f_e])
+            fraction = focal_information_fraction(var, problem.sigmas.focal_error)
+            if fraction < config.focal_min_information_fraction:
+                problem = replace(problem, layout=replace(lay, focal=False))
+                sol = self.solve_problem(problem)
+                warnings.append(
+                    f"focal error held at its prior: the camera carries {100 * fraction:.2g} % "
+                    "of its prior's information on it (the camera barely rotates)"
+                )
         n_down = int(np.sum(sol.camera_weights < 0.5))
         if n_down:
             warnings.append(
@@ -163,7 +206,7 @@ class BatchSmoother(Smoother):
 
         segs = segment_problem(problem, problem.config.batch_segment_s)
         if segs.n == 1:
-            return solve_batch(problem)
+            return solve_batch(problem.with_shared_reference())
         return solve_segmented(problem, segs)
 
 
