@@ -110,21 +110,39 @@ def prepare_log(
     topics = resolve_topic_map(topics_path, list(topic_overrides or []))
     if not Path(log_path).exists():
         raise LogFormatError("file not found", str(log_path))
-    log = open_log(log_path, topics=topics)
-    log = dataclasses.replace(log, sensors=config.apply_sensor_overrides(log.sensors))
-    if on_read is not None:
-        on_read(log)
-    rotations = None
-    if log.camera is not None and len(log.camera.t_s) > 1:
-        from diacube.frontend.cache import load_or_run
-        from diacube.frontend.pipeline import for_estimators
+    with _frontend_pool(log_path, config) as pool:
+        on_camera = None if pool is None else pool.offer
+        log = open_log(log_path, topics=topics, on_camera=on_camera)
+        log = dataclasses.replace(log, sensors=config.apply_sensor_overrides(log.sensors))
+        if on_read is not None:
+            on_read(log)
+        rotations = None
+        if log.camera is not None and len(log.camera.t_s) > 1:
+            from diacube.frontend.cache import load_or_run
+            from diacube.frontend.pipeline import for_estimators
 
-        measured = load_or_run(log_path, log, config.frontend, progress=progress)
-        rotations = for_estimators(measured, config.frontend)
+            measured = load_or_run(log_path, log, config.frontend, progress=progress, pool=pool)
+            rotations = for_estimators(measured, config.frontend)
     from diacube.graph.batch import release_freed_memory
 
     release_freed_memory()  # the read's and the frontend's freed heap (docs/design.md §9)
     return PreparedLog(str(log_path), log, config, rotations)
+
+
+@contextlib.contextmanager
+def _frontend_pool(log_path: str | Path, config: RunConfig):
+    """A :class:`~diacube.frontend.segments.SegmentPool` that starts the frontend's
+    segments while the log is still being read (docs/design.md §9), or None when the
+    frontend's result is cached already. Its workers are stopped on leaving (killed on an
+    error)."""
+    from diacube.frontend.cache import cache_path
+    from diacube.frontend.segments import SegmentPool
+
+    if cache_path(Path(log_path), config.frontend).is_file():
+        yield None
+        return
+    with SegmentPool(config.frontend) as pool:
+        yield pool
 
 
 def run_estimator(

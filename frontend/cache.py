@@ -19,7 +19,7 @@ import numpy as np
 from diacube.atomic import atomic_path
 from diacube.errors import EstimationError
 from diacube.frontend.config import FrontendConfig
-from diacube.frontend.segments import run_segmented
+from diacube.frontend.segments import SegmentPool, run_segmented
 from diacube.relative_rotations import RelativeRotations
 from diacube.streams import Log
 
@@ -69,9 +69,21 @@ def load_rotations(path: Path) -> RelativeRotations:
 
 
 def load_or_run(
-    log_path: Path, log: Log, config: FrontendConfig, progress: bool = True
+    log_path: Path,
+    log: Log,
+    config: FrontendConfig,
+    progress: bool = True,
+    pool: SegmentPool | None = None,
 ) -> RelativeRotations:
     """The frontend's rotations for ``log`` (read from ``log_path``), cached beside it.
+
+    Args:
+        log_path: the log's path (the cache's key).
+        log: the log as read.
+        config: frontend options.
+        progress: show the frontend's progress.
+        pool: a :class:`~diacube.frontend.segments.SegmentPool` fed while ``log`` was read,
+            which finishes the run on a cache miss.
 
     Raises:
         EstimationError: the log has no camera stream.
@@ -84,7 +96,7 @@ def load_or_run(
             return load_rotations(path)
         except (OSError, ValueError, KeyError):
             pass  # damaged cache file: recompute and replace it
-    rotations = run_segmented(log.camera, config, progress=progress)
+    rotations = run_segmented(log.camera, config, progress=progress, pool=pool)
     try:
         save_rotations(path, rotations)
         _evict(path.parent)

@@ -14,9 +14,9 @@ inside are parsed with ``struct`` directly, which is about 3x faster than buildi
 Memory is bounded by what is kept, not by the file: records are read one at a time (a chunk,
 at most a few MB, is the largest), fixed-layout topics can be decoded chunk by chunk into
 their float64 values (:attr:`TopicData.decoder`), and a topic of large payloads (camera
-images) can be *located* instead of kept: only a short prefix of each payload (its header)
-and where the payload lies in the file (:class:`PayloadLocations`, read back with
-:func:`read_payloads`).
+images) can be *located* instead of kept: a short prefix of each payload (its header) and
+where the payload lies in the file go to the topic's sink as they are read
+(:class:`PayloadLocations`, read back with :func:`read_payloads`).
 
 A rosbag2 folder (``metadata.yaml`` plus ``.mcap`` files) is accepted wherever a file is:
 :func:`mcap_files` lists its files in ``relative_file_paths`` order.
@@ -58,7 +58,13 @@ or returns None when the block is not of its layout (the block is then kept raw)
 
 Sink = Callable[["TopicData", object], None]
 """Receives each stored item of a kept topic as it is read, instead of the topic keeping it:
-a decoded ``(t_ns, values)`` block or a raw (n, size) uint8 block (:meth:`TopicData.parts`)."""
+a decoded ``(t_ns, values)`` block or a raw (n, size) uint8 block (:meth:`TopicData.parts`);
+for a located topic, ``(locations (n, 4) int64, prefixes)``: per message its file index,
+chunk position, payload offset and length, and its first :data:`PREFIX_BYTES`."""
+
+RecordHook = Callable[["Scan"], None]
+"""Called with the scan so far after each top-level record (a chunk, a message, a
+definition) has been read: lets a reader act on what is known before the file's end."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -103,8 +109,8 @@ class TopicData:
     ``(n, size)`` uint8 array for a run of equal-size messages (how diacube's own writer
     lays out fixed-size streams); :meth:`blocks` and :meth:`messages` give either view.
     With a :attr:`decoder`, blocks it decodes are stored as ``(t_ns, values)`` instead
-    (:meth:`parts`). A located topic keeps :data:`PREFIX_BYTES` of each payload
-    (:meth:`prefixes`) and its place in the file (:meth:`locations`).
+    (:meth:`parts`). A located topic hands :data:`PREFIX_BYTES` of each payload and its
+    place in the file to its :attr:`sink` (:data:`Sink`) and keeps nothing.
 
     Attributes:
         schema_name: ROS 2 type name of the channel's schema ('' when schemaless).
@@ -112,7 +118,7 @@ class TopicData:
         schema_text: the embedded definition.
         message_encoding: e.g. 'cdr'.
         keep: whether payloads are kept (else only log times).
-        locate: keep payload prefixes and locations instead of payloads.
+        locate: hand payload prefixes and locations to the sink instead of keeping payloads.
         decoder: decodes blocks of payloads as they are read (None = keep them raw).
         sink: receives each item instead of the topic storing it (None = stored).
         times: keep the log times (:meth:`log_time_ns`); else only :attr:`count`.
@@ -129,7 +135,6 @@ class TopicData:
     times: bool = True
     _times: list = field(default_factory=list)
     _data: list = field(default_factory=list)
-    _where: list = field(default_factory=list)
     count: int = 0
 
     def add_one(self, log_time: int, payload: bytes, where: tuple[int, int, int]) -> None:
@@ -156,8 +161,8 @@ class TopicData:
                 offset = offset + np.arange(n) * (size + _RECORD_OVERHEAD)
             locs[:, 2] = offset
             locs[:, 3] = size
-            self._where.append(locs)
-            self._data.extend(row[:PREFIX_BYTES].tobytes() for row in block)
+            if self.sink is not None:
+                self.sink(self, (locs, [row[:PREFIX_BYTES].tobytes() for row in block]))
         elif self.keep:
             decoded = self.decoder(block) if self.decoder is not None else None
             if self.sink is not None:
@@ -194,15 +199,6 @@ class TopicData:
         for b in self.blocks():
             out.extend(row.tobytes() for row in b)
         return out
-
-    def prefixes(self) -> list[bytes]:
-        """First :data:`PREFIX_BYTES` of each payload of a located topic."""
-        return list(self._data)
-
-    def locations(self, files: list[Path]) -> PayloadLocations:
-        """Where each payload of a located topic lies in ``files`` (the scan's files)."""
-        locs = np.concatenate(self._where) if self._where else np.zeros((0, 4), np.int64)
-        return PayloadLocations(tuple(files), *(locs[:, k].copy() for k in range(4)))
 
 
 @dataclass
@@ -274,6 +270,7 @@ def scan(
     decoders: dict[str, Decoder] | None = None,
     sinks: dict[str, Sink] | None = None,
     times: bool = True,
+    on_record: RecordHook | None = None,
 ) -> Scan:
     """Read every record of the log at ``path``, one record at a time.
 
@@ -283,14 +280,15 @@ def scan(
             for every topic.
         locate: topics whose payloads are located, not kept (:class:`TopicData`).
         decoders: per topic, a decoder applied to its blocks as they are read.
-        sinks: per kept topic, where its items go as they are read (else kept).
+        sinks: per kept or located topic, where its items go as they are read (else kept).
         times: keep every topic's log times (else only the message counts).
+        on_record: called with the scan so far after each top-level record.
 
     Raises:
         LogFormatError: not an MCAP file, or nothing readable (naming the file).
     """
     result = Scan(files=mcap_files(path))
-    opts = _Options(keep_data, locate or set(), decoders or {}, sinks or {}, times)
+    opts = _Options(keep_data, locate or set(), decoders or {}, sinks or {}, times, on_record)
     for index, file in enumerate(result.files):
         _scan_file(index, file, opts, result)
     return result
@@ -303,6 +301,22 @@ class _Options:
     decoders: dict[str, Decoder]
     sinks: dict[str, Sink]
     times: bool
+    on_record: RecordHook | None
+
+
+class _HookFailed(Exception):
+    """An exception of :attr:`_Options.on_record`, carried past the damage handler."""
+
+    def __init__(self, error: Exception):
+        super().__init__(str(error))
+        self.error = error
+
+
+def _call_hook(hook: RecordHook, out: Scan) -> None:
+    try:
+        hook(out)
+    except Exception as exc:
+        raise _HookFailed(exc) from exc
 
 
 def _read_exact(f, n: int) -> bytes:
@@ -355,10 +369,14 @@ def _scan_file(index: int, file: Path, opts: _Options, out: Scan) -> None:
 
                     out.profile = Header.read(ReadDataStream(BytesIO(body))).profile
                 pos += 9 + length
+                if opts.on_record is not None:
+                    _call_hook(opts.on_record, out)
             if not footer:
                 raise EOFError("no footer")
         except LogFormatError:  # a sink's verdict on the content, not damage
             raise
+        except _HookFailed as failed:  # the caller's own error, not damage
+            raise failed.error from None
         except Exception as exc:  # any parse failure of a damaged file: salvage what precedes
             if pos == 8:
                 raise LogFormatError(f"not a readable MCAP file ({exc})", str(file)) from exc
@@ -518,7 +536,7 @@ def _read_definition(op, body: bytes, schemas, channels, opts: _Options, out: Sc
                 keep,
                 locate=c.topic in opts.locate,
                 decoder=opts.decoders.get(c.topic) if keep else None,
-                sink=opts.sinks.get(c.topic) if keep else None,
+                sink=opts.sinks.get(c.topic) if keep or c.topic in opts.locate else None,
                 times=opts.times,
             )
             out.topics[c.topic] = topic

@@ -22,6 +22,7 @@ Bad input (each case has a test in tests/logs):
 """
 
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -31,7 +32,7 @@ from diacube.errors import LogFormatError
 from diacube.frames import matrix_from_quat_wxyz
 from diacube.logs import cdr_fast, ros2_schemas
 from diacube.logs.encoded_frames import EncodedFrames
-from diacube.logs.mcap_scan import Scan, TopicData, scan
+from diacube.logs.mcap_scan import PayloadLocations, Scan, TopicData, scan
 from diacube.logs.spill import Appender, evict
 from diacube.logs.topics import TopicMap
 from diacube.sensors import SensorErrors, SensorSpec
@@ -53,6 +54,13 @@ their final arrays (:class:`~diacube.logs.spill.Appender`)."""
 
 QUAT_NORM_TOL = 1e-3
 """A truth quaternion whose norm differs from 1 by more than this is skipped."""
+
+CameraFramesAt = Callable[[int, int], CameraFrames]
+"""``frames(lo, hi)``: frames ``lo .. hi - 1`` of the camera stream, as the final
+``Log.camera[lo:hi]`` will hold them."""
+CameraHook = Callable[[int, CameraFramesAt], None]
+"""``on_camera(n_known, frames)`` of :func:`open_log`: the first ``n_known`` frames of the
+camera stream are final, and ``frames`` gives any range of them."""
 
 
 EPOCH_THRESHOLD_NS = 1_000_000 * NS_PER_S
@@ -123,7 +131,13 @@ def _block_decoder(schema_name: str, pick: slice):
 
 
 class _Reader:
-    def __init__(self, path: str | Path, topics: TopicMap | None, keep_times: bool = True):
+    def __init__(
+        self,
+        path: str | Path,
+        topics: TopicMap | None,
+        keep_times: bool = True,
+        on_camera: CameraHook | None = None,
+    ):
         self.where = str(path)
         self.map = topics or TopicMap()
         default = TopicMap()
@@ -144,13 +158,21 @@ class _Reader:
             for role, found in _FAST_ROLES.items()
             if getattr(self.map, role)
         }
+        sinks = {getattr(self.map, role): stream.add for role, stream in self.streams.items()}
+        self.frames = _CameraIndex(self.where)
+        if self.map.camera_image:
+            sinks[self.map.camera_image] = self.frames.add
+        self._on_camera = on_camera
+        # (t0_ns, info) once known; () when the log cannot fix them before its end.
+        self._streamed: tuple[int, CameraInfo] | tuple[()] | None = None
         self.scan: Scan = scan(
             path,
             keep_data=wanted,
             locate={self.map.camera_image} - {""},
             decoders=decoders,
-            sinks={getattr(self.map, role): stream.add for role, stream in self.streams.items()},
+            sinks=sinks,
             times=keep_times,
+            on_record=None if on_camera is None else self._offer_camera,
         )
         for role, name in explicit.items():
             if name and name not in self.scan.topics:
@@ -236,41 +258,70 @@ class _Reader:
             )
 
     def camera(self) -> tuple[str, np.ndarray, EncodedFrames | None, list[str]]:
-        """(topic, t_ns, frames, formats) of the image stream; the frames stay in the file."""
+        """(topic, t_ns, frames, formats) of the image stream; the frames stay in the file
+        (indexed as the scan read them, :class:`_CameraIndex`)."""
         found = self.topic("camera_image", ros2_schemas.COMPRESSED_IMAGE)
         if found is None:
             return "", np.zeros(0, np.int64), None, []
-        name, data = found
-        locations = data.locations(self.scan.files)
-        t_ns, index, skip, formats = [], [], [], []
-        undecodable = 0
-        for k, prefix in enumerate(data.prefixes()):
-            head = cdr_fast.compressed_image_head(prefix, int(locations.length[k]))
-            if head is None:
-                undecodable += 1
+        name, _ = found
+        index = self.frames
+        if index.error is not None:
+            raise LogFormatError(index.error, self.where, f"{name}.format")
+        self.skip(name, "empty image", index.empty)
+        self.skip(name, "undecodable message", index.undecodable)
+        self.skip(name, "duplicate stamp", index.duplicate)
+        self.skip(name, "stamp goes backwards", index.backwards)
+        n = len(index)
+        frames = EncodedFrames(index.locations(self.scan.files, 0, n))
+        return name, index.t_ns(n), frames, index.formats[:n]
+
+    def _offer_camera(self, partial: Scan) -> None:
+        """The scan's record hook: once the log's time origin and camera intrinsics are
+        known (the ``diacube.log`` record, a first CameraInfo message), hands the frames
+        indexed so far to ``on_camera``. Logs without them are handed nothing here."""
+        n = len(self.frames)
+        if not n or self.frames.error is not None:
+            return
+        if self._streamed is None:
+            self._streamed = self._stream_basis(partial)
+        if not self._streamed:
+            return
+        t0_ns, info = self._streamed
+
+        def frames(lo: int, hi: int) -> CameraFrames:
+            t_s = seconds_from_ns(self.frames.t_ns(hi)[lo:hi], t0_ns)
+            data = EncodedFrames(self.frames.locations(partial.files, lo, hi))
+            return CameraFrames(t_s, data, tuple(self.frames.formats[lo:hi]), info)
+
+        self._on_camera(n, frames)
+
+    def _stream_basis(self, partial: Scan) -> tuple[int, CameraInfo] | tuple[()] | None:
+        """(t0_ns, camera info) as :func:`read_log_scan` will find them, once the scan so
+        far holds the ``diacube.log`` record and a CameraInfo message; None while it does
+        not yet; ``()`` when they are there but unusable (the end of the read names why)."""
+        meta = partial.metadata.get("diacube.log")
+        name = self.map.camera_info
+        data = partial.topics.get(name) if name else None
+        if meta is None or data is None or not data.count:
+            return None
+        try:
+            t0_ns = int(meta["t0_ns"])
+        except (KeyError, ValueError):
+            return ()
+        cdr = data.message_encoding == "cdr"
+        if not cdr or not _same_type(data.schema_name, ros2_schemas.CAMERA_INFO):
+            return ()
+        try:
+            decoder = self.decoder(name, data)
+        except LogFormatError:
+            return ()
+        for raw in data.messages():
+            try:
+                msg = decoder(raw)
+            except (struct.error, IndexError, ValueError, UnicodeDecodeError):
                 continue
-            stamp_ns, fmt_text, data_offset = head
-            fmt = _image_format(fmt_text)
-            if fmt is None:
-                raise LogFormatError(
-                    f"unsupported image format {fmt_text!r} (jpeg or png)",
-                    self.where,
-                    f"{name}.format",
-                )
-            if data_offset == locations.length[k]:
-                self.skip(name, "empty image", 1)
-                continue
-            t_ns.append(stamp_ns)
-            index.append(k)
-            skip.append(data_offset)
-            formats.append(fmt)
-        self.skip(name, "undecodable message", undecodable)
-        t_arr = np.array(t_ns, np.int64)
-        keep = np.flatnonzero(self.monotonic(name, t_arr))
-        frames = EncodedFrames(
-            locations.select(np.array(index, np.int64)[keep], np.array(skip)[keep])
-        )
-        return name, t_arr[keep], frames, [formats[k] for k in keep]
+            return (t0_ns, _camera_info(msg)) if _valid_intrinsics(msg) else ()
+        return None
 
     def camera_info(self, spec: SensorSpec) -> CameraInfo:
         found = self.topic("camera_info", ros2_schemas.CAMERA_INFO)
@@ -293,14 +344,98 @@ class _Reader:
         if not msgs:
             raise LogFormatError("no decodable CameraInfo message", self.where, name)
         m = msgs[0]
-        K = np.asarray(m.k, float).reshape(3, 3)
-        if not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
-            raise LogFormatError(f"invalid intrinsics K = {K.ravel().tolist()}", self.where, name)
+        if not _valid_intrinsics(m):
+            K = np.asarray(m.k, float)
+            raise LogFormatError(f"invalid intrinsics K = {K.tolist()}", self.where, name)
         if any(list(x.k) != list(m.k) or list(x.d) != list(m.d) for x in msgs[1:]):
             self.warnings.append(f"{name}: intrinsics change during the log; using the first")
-        return CameraInfo(
-            int(m.width), int(m.height), K, np.asarray(m.d, float), str(m.distortion_model)
-        )
+        return _camera_info(m)
+
+
+def _valid_intrinsics(msg) -> bool:
+    """Whether a CameraInfo message's K is finite with positive focal lengths."""
+    K = np.asarray(msg.k, float).reshape(3, 3)
+    return bool(np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0)
+
+
+def _camera_info(msg) -> CameraInfo:
+    """The :class:`CameraInfo` of one decoded CameraInfo message."""
+    K = np.asarray(msg.k, float).reshape(3, 3)
+    return CameraInfo(
+        int(msg.width), int(msg.height), K, np.asarray(msg.d, float), str(msg.distortion_model)
+    )
+
+
+class _CameraIndex:
+    """The image stream indexed as the scan reads it (the camera topic's sink): each
+    message's header is parsed from its prefix; messages whose header cannot be parsed,
+    empty images and stamps not above every earlier kept stamp are counted and left out;
+    the kept ones keep their stamp, format and where their image bytes lie. The first
+    unsupported format stops the index (the reader raises it, naming the topic). The
+    first ``len(self)`` frames are final as soon as they are indexed."""
+
+    def __init__(self, where: str) -> None:
+        self.where = where
+        self.undecodable = self.empty = self.duplicate = self.backwards = 0
+        self.error: str | None = None
+        self.formats: list[str] = []
+        self._t_ns: list[int] = []
+        self._rows: list[tuple[int, int, int, int]] = []  # file, chunk, offset, length
+        self._last_ns = np.iinfo(np.int64).min
+        self._t_cache = np.zeros(0, np.int64)
+        self._loc_cache = np.zeros((0, 4), np.int64)
+
+    def __len__(self) -> int:
+        return len(self._t_ns)
+
+    def add(self, data: TopicData, item) -> None:
+        """One located block of the scan: ``(locations (n, 4), prefixes)``."""
+        if self.error is not None:
+            return
+        if not _same_type(data.schema_name, ros2_schemas.COMPRESSED_IMAGE):
+            return  # the reader names the wrong-typed topic (_Reader.topic)
+        if data.message_encoding != "cdr":
+            return
+        locs, prefixes = item
+        for (file_index, chunk_pos, offset, length), prefix in zip(
+            locs.tolist(), prefixes, strict=True
+        ):
+            head = cdr_fast.compressed_image_head(prefix, length)
+            if head is None:
+                self.undecodable += 1
+                continue
+            stamp_ns, fmt_text, data_offset = head
+            fmt = _image_format(fmt_text)
+            if fmt is None:
+                self.error = f"unsupported image format {fmt_text!r} (jpeg or png)"
+                return
+            if data_offset == length:
+                self.empty += 1
+                continue
+            if stamp_ns <= self._last_ns:
+                if stamp_ns == self._last_ns:
+                    self.duplicate += 1
+                else:
+                    self.backwards += 1
+                continue
+            self._last_ns = stamp_ns
+            self._t_ns.append(stamp_ns)
+            self._rows.append((file_index, chunk_pos, offset + data_offset, length - data_offset))
+            self.formats.append(fmt)
+
+    def t_ns(self, n: int) -> np.ndarray:
+        """Stamps of the first ``n`` kept frames, int64 ns."""
+        if len(self._t_cache) < n:
+            self._t_cache = np.array(self._t_ns, np.int64)
+        return self._t_cache[:n]
+
+    def locations(self, files: list[Path], lo: int, hi: int) -> PayloadLocations:
+        """Where the image bytes of kept frames ``lo .. hi - 1`` lie in ``files`` (the
+        scan's)."""
+        if len(self._loc_cache) < hi:
+            self._loc_cache = np.array(self._rows, np.int64).reshape(-1, 4)
+        rows = self._loc_cache[lo:hi]
+        return PayloadLocations(tuple(files), *(rows[:, k].copy() for k in range(4)))
 
 
 class _Stream:
@@ -398,15 +533,25 @@ def read_log(path: str | Path, topics: TopicMap | None = None) -> Log:
     return in_memory(open_log(path, topics))
 
 
-def open_log(path: str | Path, topics: TopicMap | None = None) -> Log:
+def open_log(
+    path: str | Path, topics: TopicMap | None = None, on_camera: CameraHook | None = None
+) -> Log:
     """:func:`read_log` whose camera frames stay in the file: ``Log.camera.data`` is an
     :class:`~diacube.logs.encoded_frames.EncodedFrames` read chunk by chunk when iterated,
     so memory holds one chunk of images, whatever the log's length. The gyro and truth
     streams are decoded and cleaned chunk by chunk straight into their final arrays
     (:class:`_Stream`); those of a long log are appended to unlinked files and
     memory-mapped (:mod:`diacube.logs.spill`), so their pages are resident only while
-    read (docs/design.md §9). Same errors as :func:`read_log`."""
-    return read_log_scan(path, topics, keep_times=False)[0]
+    read (docs/design.md §9). Same errors as :func:`read_log`.
+
+    ``on_camera(n_known, frames)`` (:data:`CameraHook`), when given, is called during the
+    scan each time more camera frames are indexed, once the ``diacube.log`` record (the
+    time origin) and a first CameraInfo message have been read: the first ``n_known``
+    frames, ``frames(lo, hi)``, are those the returned log's camera will hold, so work on
+    them can start before the read ends (docs/design.md §9). Logs that do not fix the time
+    origin and the intrinsics before their images (no ``diacube.log`` record, no
+    CameraInfo topic) are not handed any."""
+    return read_log_scan(path, topics, keep_times=False, on_camera=on_camera)[0]
 
 
 def in_memory(log: Log) -> Log:
@@ -417,12 +562,15 @@ def in_memory(log: Log) -> Log:
 
 
 def read_log_scan(
-    path: str | Path, topics: TopicMap | None = None, keep_times: bool = True
+    path: str | Path,
+    topics: TopicMap | None = None,
+    keep_times: bool = True,
+    on_camera: CameraHook | None = None,
 ) -> tuple[Log, Scan]:
     """:func:`open_log` that also returns the raw :class:`~diacube.logs.mcap_scan.Scan`
     (the metadata, and every topic's log times unless ``keep_times`` is False; used by
     ``diacube inspect``)."""
-    r = _Reader(path, topics, keep_times)
+    r = _Reader(path, topics, keep_times, on_camera)
     p_name, p_t, p_w = r.stamped("primary", ros2_schemas.IMU)
     s_name, s_t, s_w = r.stamped("secondary", ros2_schemas.VECTOR3_STAMPED)
     a_name, a_t, a_q = r.stamped("truth_attitude", ros2_schemas.QUATERNION_STAMPED)
