@@ -159,10 +159,11 @@ class _Reader:
             if getattr(self.map, role)
         }
         sinks = {getattr(self.map, role): stream.add for role, stream in self.streams.items()}
-        self.frames = _CameraIndex(self.where)
+        self.camera_index = _CameraIndex(self.where)
         if self.map.camera_image:
-            sinks[self.map.camera_image] = self.frames.add
+            sinks[self.map.camera_image] = self.camera_index.add
         self._on_camera = on_camera
+        self._offered = 0  # frames handed to on_camera so far
         # (t0_ns, info) once known; () when the log cannot fix them before its end.
         self._streamed: tuple[int, CameraInfo] | tuple[()] | None = None
         self.scan: Scan = scan(
@@ -240,15 +241,6 @@ class _Reader:
         t_ns, values = stream.arrays()
         return name, t_ns, values
 
-    def monotonic(self, name: str, t_ns: np.ndarray) -> np.ndarray:
-        """Mask keeping samples whose stamp exceeds every earlier kept stamp."""
-        if len(t_ns) == 0:
-            return np.zeros(0, bool)
-        prev_max = np.maximum.accumulate(np.concatenate([[np.iinfo(np.int64).min], t_ns[:-1]]))
-        self.skip(name, "duplicate stamp", np.count_nonzero(t_ns == prev_max))
-        self.skip(name, "stamp goes backwards", np.count_nonzero(t_ns < prev_max))
-        return t_ns > prev_max
-
     def gaps(self, name: str, t_ns: np.ndarray, t0_ns: int) -> None:
         st = stream_stats(t_ns, t0_ns)
         if st.gaps:
@@ -264,7 +256,7 @@ class _Reader:
         if found is None:
             return "", np.zeros(0, np.int64), None, []
         name, _ = found
-        index = self.frames
+        index = self.camera_index
         if index.error is not None:
             raise LogFormatError(index.error, self.where, f"{name}.format")
         self.skip(name, "empty image", index.empty)
@@ -279,19 +271,20 @@ class _Reader:
         """The scan's record hook: once the log's time origin and camera intrinsics are
         known (the ``diacube.log`` record, a first CameraInfo message), hands the frames
         indexed so far to ``on_camera``. Logs without them are handed nothing here."""
-        n = len(self.frames)
-        if not n or self.frames.error is not None:
+        n = len(self.camera_index)
+        if n == self._offered or self.camera_index.error is not None:
             return
         if self._streamed is None:
             self._streamed = self._stream_basis(partial)
         if not self._streamed:
             return
         t0_ns, info = self._streamed
+        self._offered = n
 
         def frames(lo: int, hi: int) -> CameraFrames:
-            t_s = seconds_from_ns(self.frames.t_ns(hi)[lo:hi], t0_ns)
-            data = EncodedFrames(self.frames.locations(partial.files, lo, hi))
-            return CameraFrames(t_s, data, tuple(self.frames.formats[lo:hi]), info)
+            t_s = seconds_from_ns(self.camera_index.t_ns(hi)[lo:hi], t0_ns)
+            data = EncodedFrames(self.camera_index.locations(partial.files, lo, hi))
+            return CameraFrames(t_s, data, tuple(self.camera_index.formats[lo:hi]), info)
 
         self._on_camera(n, frames)
 

@@ -124,3 +124,19 @@ def test_an_error_of_the_camera_hook_is_raised_not_taken_for_damage(image_log):
 
     with pytest.raises(RuntimeError, match="hook failed"):
         open_log(image_log, on_camera=fail)
+
+
+def test_a_segment_streamed_from_other_frames_is_run_again(image_log):
+    camera = open_log(image_log).camera
+    config = FrontendConfig(segment_frames=SEGMENT_FRAMES)
+    shifted = dataclasses.replace(camera, t_s=camera.t_s + 1e-3)  # e.g. another t0_ns
+
+    def frames(lo, hi):
+        return dataclasses.replace(
+            shifted, t_s=shifted.t_s[lo:hi], data=shifted.data[lo:hi], format=shifted.format[lo:hi]
+        )
+
+    with SegmentPool(config, jobs=2) as pool:
+        pool.offer(len(camera.t_s), frames)
+        rerun = pool.finish(camera, progress=False)
+    _assert_same(rerun, run_segmented(camera, config, jobs=1, progress=False))
