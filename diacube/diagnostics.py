@@ -52,9 +52,9 @@ from scipy.special import chdtr, chdtrc
 from diacube import so3
 from diacube.frames import earth_rate_n
 from diacube.relative_rotations import RelativeRotations
-from diacube.results import EstimationResult
+from diacube.results import EstimationResult, KeyframeStates
 from diacube.sensors import SensorSpec
-from diacube.streams import Log
+from diacube.streams import Log, median_step
 from diacube.units import DEG, DPH, DPRH, PPM
 from diacube.validation import bounded, check_fields
 
@@ -374,10 +374,8 @@ def delta_family(
     if i1 <= i0:
         return None
     spec = log.sensors
-    f_p = 1.0 / np.median(np.diff(t_p))
-    f_h = 1.0 / np.median(np.diff(t_h))
-    for array in (t_p, t_h):
-        drop_pages(array)
+    f_p = 1.0 / median_step(t_p, drop_pages)
+    f_h = 1.0 / median_step(t_h, drop_pages)
     n_p, n_h = spec.primary.arw_dprh * DPRH, spec.secondary.arw_dprh * DPRH
     sigma = max(np.sqrt(n_p**2 * f_p + n_h**2 * f_h), 1e-12)
     corrected = corrected_rates(log, result)
@@ -436,27 +434,47 @@ def epsilon_residuals(
     spec = log.sensors
     t_i, t_j = rot.t_ref_s - tau_c, rot.t_test_s - tau_c
     Q_ref, Q_test = _integrated_at(t_p, corrected_rates(log, result), (t_i, t_j), drop_pages)
-    R_nb_i = np.empty((len(t_i), 3, 3))
+    white, norm = np.empty((len(t_i), 3)), np.empty(len(t_i))
     for a in range(0, len(t_i), QUERY_CHUNK):
         rows = slice(a, a + QUERY_CHUNK)
-        R_nb_i[rows] = _interpolated(t_p, result.R_nb_gyro, t_i[rows])
+        R_nb_i = _interpolated(t_p, result.R_nb_gyro, t_i[rows])
         for array in (t_p, result.R_nb_gyro):
             drop_pages(array)  # each query maps the pages around it: the whole array in the end
+        meas = (rot.t_ref_s[rows], rot.t_test_s[rows], rot.theta_meas_c[rows], rot.cov_c_rad2[rows])
+        white[rows], norm[rows] = _epsilon_rows(*meas, Q_ref[rows], Q_test[rows], R_nb_i, kf, spec)
+    return rot.t_test_s, white, norm
+
+
+def _epsilon_rows(
+    t_ref_s: np.ndarray,
+    t_test_s: np.ndarray,
+    theta_meas_c: np.ndarray,
+    cov_c_rad2: np.ndarray,
+    Q_ref: np.ndarray,
+    Q_test: np.ndarray,
+    R_nb_i: np.ndarray,
+    kf: KeyframeStates,
+    spec: SensorSpec,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Whitened epsilon residuals (m, 3) and their norms |r_j| (m,) of m measurements
+    (stamps, measured rotation and covariance; module docstring), from the integrated body
+    rotations at their exposure times and the attitude at the reference's; row by row, so
+    a block of measurements at a time gives the same numbers as all at once."""
     omega_ie_b = np.einsum("kji,j->ki", R_nb_i, earth_rate_n(spec.latitude_deg * DEG))
-    dt = rot.t_test_s - rot.t_ref_s
+    dt = t_test_s - t_ref_s
     R_bi_bj = so3.exp(-omega_ie_b * dt[:, None]) @ np.swapaxes(Q_ref, 1, 2) @ Q_test
-    f_e = np.interp(rot.t_test_s, result.keyframes.t_s, result.keyframes.f_e)
+    f_e = np.interp(t_test_s, kf.t_s, kf.f_e)
     scale = np.column_stack([1.0 + f_e, 1.0 + f_e, np.ones_like(f_e)])
     R_gyro = spec.R_bc.T @ R_bi_bj @ spec.R_bc
-    r = so3.log(R_gyro) / scale - rot.theta_meas_c
+    r = so3.log(R_gyro) / scale - theta_meas_c
     n_p = spec.primary.arw_dprh * DPRH
-    var_f_e = np.interp(rot.t_test_s, result.keyframes.t_s, result.keyframes.var_f_e)
-    J = rot.theta_meas_c * np.array([1.0, 1.0, 0.0])
-    cov = rot.cov_c_rad2 + (n_p**2 * dt)[:, None, None] * np.eye(3)
+    var_f_e = np.interp(t_test_s, kf.t_s, kf.var_f_e)
+    J = theta_meas_c * np.array([1.0, 1.0, 0.0])
+    cov = cov_c_rad2 + (n_p**2 * dt)[:, None, None] * np.eye(3)
     cov = cov + var_f_e[:, None, None] * J[:, :, None] * J[:, None, :]
     L = np.linalg.cholesky(cov + 1e-30 * np.eye(3))
     white = np.linalg.solve(L, r[:, :, None])[:, :, 0]
-    return rot.t_test_s, white, np.linalg.norm(r, axis=1)
+    return white, np.linalg.norm(r, axis=1)
 
 
 INTEGRATION_CHUNK = 65536
@@ -493,14 +511,15 @@ def _integrated_at(
     ``[t_k, t_k+1)``: ``Q_k+1 = Q_k Exp(omega_k dt_k)``, ``Q_0 = I``) and slerped between
     samples (:func:`_interpolated`), at each array of query times of ``queries``.
 
-    The rates are integrated :data:`INTEGRATION_CHUNK` samples at a time; only the samples
-    around the queries are kept, so memory does not grow with the log (each block's pages
-    dropped with ``drop_pages`` once read).
+    The rates are integrated :data:`INTEGRATION_CHUNK` samples at a time; each block slerps
+    the queries whose bracketing samples it holds, so memory does not grow with the log
+    beyond the outputs (each block's pages dropped with ``drop_pages`` once read).
     """
     N = len(t_s)
     brackets = [_bracket(t_s, t_query) for t_query in queries]
-    needed = np.unique(np.concatenate([np.concatenate([k, k + 1]) for k, _ in brackets]))
-    Q_needed = np.empty((len(needed), 3, 3))
+    out = [np.empty((len(k), 3, 3)) for k, _ in brackets]
+    orders = [np.argsort(k, kind="stable") for k, _ in brackets]
+    firsts = [k[order] for (k, _), order in zip(brackets, orders, strict=True)]
     current = np.eye(3)
     for a in range(0, N - 1, INTEGRATION_CHUNK):
         b = min(a + INTEGRATION_CHUNK, N - 1)
@@ -508,15 +527,13 @@ def _integrated_at(
         Q = np.empty((b - a + 1, 3, 3))
         Q[0] = current
         Q[1:] = current @ so3.cumulative_products(inc)
-        lo, hi = np.searchsorted(needed, [a, b + 1])
-        Q_needed[lo:hi] = Q[needed[lo:hi] - a]
+        for (k, u), order, first, result in zip(brackets, orders, firsts, out, strict=True):
+            lo, hi = np.searchsorted(first, [a, b])
+            rows = order[lo:hi]
+            result[rows] = _slerp(Q[k[rows] - a], Q[k[rows] + 1 - a], u[rows])
         current = Q[-1]
         for array in (t_s, omega_b_radps):
             drop_pages(array, a, b + 1)
-    out = []
-    for k, u in brackets:
-        j = np.searchsorted(needed, k)
-        out.append(_slerp(Q_needed[j], Q_needed[j + 1], u))
     return tuple(out)
 
 
