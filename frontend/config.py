@@ -38,7 +38,8 @@ class FrontendConfig:
         registration_pull: fraction of the offset between the registration rotation and the
             estimate by which registered tracks are pulled towards the registration rotation
             (measured on rendered sequences); its square times the offset squared is added
-            to the covariance per axis (docs/frontend.md, "Registration pull").
+            to the covariance per axis (docs/frontend.md, "Registration pull"). Only on the
+            reference's own grid (``register_zoom = 0``): the zoom removes the pull.
         fb_max_px: largest forward-backward KLT disagreement of a kept track.
         ransac_threshold_px: inlier threshold of the rotation RANSAC (image distance).
         ransac_iterations: 2-point hypotheses drawn per image.

@@ -324,7 +324,7 @@ class Frontend:
         c = conf.combine(texture, residual, inl_score)
         row.theta = theta
         if not two_view:
-            cov_ls = cov_ls + self._registration_pull_cov(R_used, R)
+            cov_ls = self._registered_covariance(cov_ls, R_used, R)
         row.cov = conf.inflate_covariance(cov_ls, c, cfg)
         row.confidence = c
         row.comp.update(
@@ -386,16 +386,25 @@ class Frontend:
             or stats.n_inliers < RESIDUAL_INLIER_DROP * last.n_inliers
         )
 
-    def _registration_pull_cov(self, R_used: np.ndarray, R: np.ndarray) -> np.ndarray:
-        """Covariance (rad^2) of the pull of registered tracks towards the rotation they were
-        registered with: ``(registration_pull |Log(R_used^T R)|)^2 I`` when the tracks ran on
-        the registered image, else 0. The pull moves all tracks together, so it is a rotation
-        error that the residuals do not show (docs/frontend.md, "Registration pull")."""
+    def _registered_covariance(
+        self, cov_ls_rad2: np.ndarray, R_used: np.ndarray, R: np.ndarray
+    ) -> np.ndarray:
+        """The rotation-model covariance (rad^2) given where the tracks ran.
+
+        - On the raw test image: ``cov_ls``.
+        - On the test image registered with ``R_used`` on the reference's own grid
+          (``register_zoom = 0``): ``cov_ls + (registration_pull |Log(R_used^T R)|)^2 I``.
+          The pull towards ``R_used`` moves all tracks together, so it is a rotation error
+          that the residuals do not show (docs/frontend.md, "Registration pull").
+        - On the zoomed grid (``register_zoom > 0``): ``cov_ls``. The zoom removes the
+          pull (its scatter from track to track is in the residuals), so the term would
+          count an error that is not there (docs/frontend.md, "Registration grid").
+        """
         cfg = self.config
-        if _angle_rad(R_used) < np.radians(cfg.register_angle_deg):
-            return np.zeros((3, 3))
+        if cfg.register_zoom > 0.0 or _angle_rad(R_used) < np.radians(cfg.register_angle_deg):
+            return cov_ls_rad2
         off = _angle_rad(R_used.T @ R)
-        return (cfg.registration_pull * off) ** 2 * np.eye(3)
+        return cov_ls_rad2 + (cfg.registration_pull * off) ** 2 * np.eye(3)
 
     def _select_model(self, fit: RotationFit, b_ref: np.ndarray, b_test: np.ndarray):
         """Pure rotation (focal-consistent fit) unless the tests of :mod:`.parallax` reject it.

@@ -46,6 +46,16 @@ ROTATIONS_C_DEG = (
 ``register_angle_deg``)."""
 
 
+OFF_PREDICTION_DEG = 0.3
+"""A prediction this far off (about 3 px, below the 0.5 deg of ``refine_angle_deg``):
+the registration-pull term of the reference's own grid, ``registration_pull`` times it,
+0.0015 deg per axis, is several times the least-squares sigma (0.0005-0.001 deg)."""
+COV_RATIO_TOL = 0.25
+"""On the zoomed grid, a registered frame's covariance with the prediction
+OFF_PREDICTION_DEG off is that with the exact prediction within this (trace ratio - 1): the
+pull is gone, and so is the term that covered it."""
+
+
 SMALL_ROTATIONS_C_DEG = (
     (0.03, 0.01, 0.0),
     (-0.01, 0.04, 0.0),
@@ -148,3 +158,38 @@ def test_raw_image_reads_sub_pixel_rotations_short(pairs) -> None:
     """The default below 4 deg: tracked on the raw image, the same rotations read short."""
     scale = _small_scale(pairs, FrontendConfig())
     assert scale <= -SMALL_SCALE_RAW_MIN, f"raw image reads {scale:+.4f}"
+
+
+def _covariance_trace(pairs, config: FrontendConfig, offset_rad: np.ndarray) -> np.ndarray:
+    """Trace (rad^2) of the rotation-model covariance of each large rotation, the tracks
+    registered with a prediction ``offset_rad`` off (camera axes), as ``Frontend._measure``
+    forms it before the confidence."""
+    cv2.setNumThreads(1)
+    frames, expected = pairs
+    fe = Frontend(CameraModel.from_info(frames.info), config)
+    fe.process(0, 0.0, decode(frames.data[0]))
+    out = []
+    for k in range(1, 1 + len(ROTATIONS_C_DEG)):
+        R_pred = expected[k - 1] @ so3.exp_one(offset_rad)
+        fe.rng = np.random.default_rng(k)
+        norm = fe.grid.match(fe.reference.grid_values, decode(frames.data[k]), R_pred)
+        fit, b_ref, b_test, _ = fe._track_and_fit(norm, R_pred)
+        R, _, cov_ls, *_ = fe._select_model(fit, b_ref, b_test)
+        out.append(np.trace(fe._registered_covariance(cov_ls, R_pred, R)))
+    return np.array(out)
+
+
+@pytest.mark.parametrize(
+    ("config", "off_prediction_counts"), [(ZOOMED, False), (FrontendConfig(), True)]
+)
+def test_registered_covariance_counts_the_pull_only_where_there_is_one(
+    pairs, config: FrontendConfig, off_prediction_counts: bool
+) -> None:
+    """The zoomed grid: the prediction's error moves neither the rotation (the tests above)
+    nor its covariance. The reference's own grid: the pull term grows with it."""
+    off = np.radians(OFF_PREDICTION_DEG) * np.array([0.6, -0.8, 0.0])
+    ratio = _covariance_trace(pairs, config, off) / _covariance_trace(pairs, config, np.zeros(3))
+    if off_prediction_counts:
+        assert np.all(ratio > 1.0 + COV_RATIO_TOL), f"covariance trace ratios {ratio}"
+    else:
+        assert np.all(np.abs(ratio - 1.0) <= COV_RATIO_TOL), f"covariance trace ratios {ratio}"
