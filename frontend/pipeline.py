@@ -396,13 +396,17 @@ class Frontend:
           (``register_zoom = 0``): ``cov_ls + (registration_pull |Log(R_used^T R)|)^2 I``.
           The pull towards ``R_used`` moves all tracks together, so it is a rotation error
           that the residuals do not show (docs/frontend.md, "Registration pull").
-        - On the zoomed grid (``register_zoom > 0``): ``cov_ls``. The zoom removes the
-          pull (its scatter from track to track is in the residuals), so the term would
-          count an error that is not there (docs/frontend.md, "Registration grid").
+        - On the zoomed grid (``register_zoom > 0``): ``zoom_covariance_scale cov_ls``. The
+          zoom removes the pull, so the term would count an error that is not there; and
+          the residuals then carry the pull's scatter from track to track, which the fit
+          averages out, so ``cov_ls`` exceeds the error (docs/frontend.md, "Registration
+          grid").
         """
         cfg = self.config
-        if cfg.register_zoom > 0.0 or _angle_rad(R_used) < np.radians(cfg.register_angle_deg):
+        if _angle_rad(R_used) < np.radians(cfg.register_angle_deg):
             return cov_ls_rad2
+        if cfg.register_zoom > 0.0:
+            return cfg.zoom_covariance_scale * cov_ls_rad2
         off = _angle_rad(R_used.T @ R)
         return cov_ls_rad2 + (cfg.registration_pull * off) ** 2 * np.eye(3)
 
