@@ -41,10 +41,9 @@ class FrontendConfig:
             to the covariance per axis (docs/frontend.md, "Registration pull"). Only on the
             reference's own grid (``register_zoom = 0``): the zoom removes the pull.
         zoom_covariance_scale: multiplies the least-squares covariance of the frames tracked
-            on the zoomed registration grid (``register_zoom > 0``), in place of the
-            registration-pull term: their residuals carry the pull's scatter from track to
-            track, which the fit averages out (calibrated on rendered sequences,
-            docs/frontend.md, "Registration grid").
+            on the zoomed registration grid (``register_zoom > 0``), which has no
+            registration-pull term: without it their NEES is 2.4 (calibrated on rendered
+            sequences, docs/frontend.md, "Registration grid").
         fb_max_px: largest forward-backward KLT disagreement of a kept track.
         ransac_threshold_px: inlier threshold of the rotation RANSAC (image distance).
         ransac_iterations: 2-point hypotheses drawn per image.
@@ -103,7 +102,7 @@ class FrontendConfig:
     register_angle_deg: float = bounded(4.0, 0.0, 180.0)
     register_zoom: float = bounded(0.0, 0.0, 0.1)
     registration_pull: float = bounded(0.005, 0.0, 1.0)
-    zoom_covariance_scale: float = bounded(0.8, 0.0, 1.0, lo_open=True)
+    zoom_covariance_scale: float = bounded(0.75, 0.0, 1.0, lo_open=True)
     fb_max_px: float = bounded(0.3, 0.0, None, lo_open=True)
     ransac_threshold_px: float = bounded(1.0, 0.0, None, lo_open=True)
     ransac_iterations: int = bounded(100, 1, 1000000)

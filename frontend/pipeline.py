@@ -257,8 +257,12 @@ class Frontend:
             )
             b_ref = ref.bearings[inside][ok]
             # W(q) = I_test(h(z(q))): a point q of the registered image has the bearing
-            # R^T b(z(q)).
-            b_test = cam.bearings(self.warp.to_reference(pts_w[ok])) @ R_pred
+            # R^T b(z(q)). On a zoomed grid KLT's window sees the reference's pattern scaled
+            # by 1 + zoom, which moves z(q) by -zoom m (tracking.window_moments).
+            p_test = self.warp.to_reference(pts_w[ok])
+            if ref.window_moments_px is not None:
+                p_test = p_test + cfg.register_zoom * ref.window_moments_px[inside][ok]
+            b_test = cam.bearings(p_test) @ R_pred
         n = len(b_ref)
         if n < cfg.min_inliers:
             return None, b_ref, b_test, n
@@ -398,9 +402,8 @@ class Frontend:
           that the residuals do not show (docs/frontend.md, "Registration pull").
         - On the zoomed grid (``register_zoom > 0``): ``zoom_covariance_scale cov_ls``. The
           zoom removes the pull, so the term would count an error that is not there; and
-          the residuals then carry the pull's scatter from track to track, which the fit
-          averages out, so ``cov_ls`` exceeds the error (docs/frontend.md, "Registration
-          grid").
+          there ``cov_ls`` exceeds the error (calibrated, cause not traced: docs/frontend.md,
+          "Registration grid").
         """
         cfg = self.config
         if _angle_rad(R_used) < np.radians(cfg.register_angle_deg):

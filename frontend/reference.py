@@ -23,7 +23,7 @@ from diacube.frontend.bearings import CameraModel
 from diacube.frontend.confidence import block_means, highpass
 from diacube.frontend.config import FrontendConfig
 from diacube.frontend.photometry import PhotometricGrid, normalize_image
-from diacube.frontend.tracking import detect_corners
+from diacube.frontend.tracking import detect_corners, window_moments
 
 
 @dataclass(frozen=True, eq=False)
@@ -40,6 +40,9 @@ class Reference:
         highpass_energy: its block means of squares (:func:`.confidence.block_means`).
         texture_fraction: its exploitable-pixel fraction.
         grid_values: grey levels of ``image`` on the photometric grid (:mod:`.photometry`).
+        window_moments_px: the corners' KLT-window moments (N, 2) px
+            (:func:`.tracking.window_moments`) when the registration grid is zoomed, else
+            None.
     """
 
     index: int
@@ -51,6 +54,7 @@ class Reference:
     highpass_energy: np.ndarray
     texture_fraction: float
     grid_values: np.ndarray
+    window_moments_px: np.ndarray | None
 
 
 def make_reference(
@@ -82,6 +86,9 @@ def make_reference(
         highpass_energy=block_means(cv2.multiply(hp, hp)),
         texture_fraction=texture_fraction,
         grid_values=grid.reference_values(norm),
+        window_moments_px=(
+            window_moments(norm, pts, config.klt_window_px) if config.register_zoom > 0 else None
+        ),
     )
 
 

@@ -74,3 +74,34 @@ def track(
     fb = np.linalg.norm((p0b - p0).reshape(-1, 2), axis=1)
     ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < config.fb_max_px)
     return p1.reshape(-1, 2), ok
+
+
+def window_moments(img: np.ndarray, pts_px: np.ndarray, window_px: int) -> np.ndarray:
+    """Gradient-weighted first moments ``m = G^-1 sum_u g(p + u) (g(p + u) . u)`` (N, 2) px of
+    the KLT windows of ``img`` centred on ``pts_px`` (N, 2), with ``G = sum_u g g^T``, ``u``
+    the window's pixel offsets and ``g`` the Scharr gradient (docs/frontend.md,
+    "Registration grid").
+
+    KLT's translation-only window matched against the same pattern scaled by ``s = 1 + e``
+    about the window's centre finds ``s t = -e m`` to first order in ``e`` (minimise
+    ``sum_u [T(p + u) - T(p + s (t + u))]^2`` with ``T(p + s t + s u) ~ T(p + u) +
+    g . (s t + e u)``): the track is off by ``-e m``.
+    """
+    if len(pts_px) == 0:
+        return np.zeros((0, 2))
+    f = img.astype(np.float32)
+    gx = cv2.Scharr(f, cv2.CV_32F, 1, 0) / 32.0
+    gy = cv2.Scharr(f, cv2.CV_32F, 0, 1) / 32.0
+    size = (window_px, window_px)
+    wx = np.stack([cv2.getRectSubPix(gx, size, (float(x), float(y))) for x, y in pts_px])
+    wy = np.stack([cv2.getRectSubPix(gy, size, (float(x), float(y))) for x, y in pts_px])
+    u = np.arange(window_px, dtype=np.float64) - (window_px - 1) / 2.0
+    ux, uy = u[None, None, :], u[None, :, None]
+    gx, gy = wx.astype(np.float64), wy.astype(np.float64)
+    gu = gx * ux + gy * uy
+    G = np.empty((len(pts_px), 2, 2))
+    G[:, 0, 0] = np.sum(gx * gx, axis=(1, 2))
+    G[:, 1, 1] = np.sum(gy * gy, axis=(1, 2))
+    G[:, 0, 1] = G[:, 1, 0] = np.sum(gx * gy, axis=(1, 2))
+    b = np.stack([np.sum(gx * gu, axis=(1, 2)), np.sum(gy * gu, axis=(1, 2))], axis=1)
+    return np.linalg.solve(G, b[..., None])[..., 0]

@@ -21,8 +21,11 @@ registered image is sampled on a grid scaled by ``1 + epsilon`` about the princi
 
 so a reference point ``p`` lies at ``z^-1(p)`` in it and the sub-pixel phases of the
 features spread uniformly over the image: the pulls point every way and cancel in the
-rotation fit. The default is still ``epsilon = 0`` (docs/frontend.md, "Registration grid":
-what stops it being the default).
+rotation fit. KLT's window then matches the reference's pattern scaled by ``1 + epsilon``,
+which moves each track by ``-epsilon m`` (``m`` the window's gradient-weighted first moment,
+:func:`diacube.frontend.tracking.window_moments`); the tracks are corrected by it. The
+default is still ``epsilon = 0`` (docs/frontend.md, "Registration grid": what stops it
+being the default).
 """
 
 import cv2

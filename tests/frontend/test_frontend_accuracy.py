@@ -1,9 +1,14 @@
 """Textured scene at infinity: accuracy and covariance consistency."""
 
+import cv2
 import numpy as np
+import pytest
 
 from diacube.app import frontend_evaluation as evaluation
 from diacube.app.frontend_evaluation import RenderedRun
+from diacube.frontend.config import FrontendConfig
+from diacube.frontend.pipeline import run_frontend
+from diacube.sensors import SensorSpec
 from diacube.units import DEG
 
 PERP_TOL_DEG = 0.01
@@ -12,6 +17,12 @@ AXIAL_TOL_DEG = 0.03
 """Median error about the optical axis."""
 MAX_REJECTED_FRACTION = 0.05
 """Good frames rejected at most."""
+ZOOMED_SIGMA_GROWTH_TOL = 0.03
+"""On the zoomed registration grid (``register_zoom = 0.01``) the median residual 1-sigma of
+the registered frames exceeds that of the reference's own grid by at most this fraction
+(measured +0.4 %; +9 % without the window-moment correction, tracking.window_moments)."""
+REGISTERED_DEG = 4.0
+"""Frames beyond this rotation are tracked on the registered image (``register_angle_deg``)."""
 
 
 def test_textured_scene_accuracy(textured_sequence: RenderedRun) -> None:
@@ -42,3 +53,45 @@ def test_textured_scene_covariance_consistent(textured_sequence: RenderedRun) ->
     )
     assert np.all(np.linalg.eigvalsh(rot.cov_c_rad2) > 0)
     assert np.all((rot.confidence >= 0) & (rot.confidence <= 1))
+
+
+@pytest.fixture(scope="module")
+def zoomed_run(textured_sequence: RenderedRun):
+    """The same frames through the zoomed registration grid, and the errors against truth."""
+    cv2.setNumThreads(1)
+    rot = run_frontend(textured_sequence.camera, FrontendConfig(register_zoom=0.01), progress=False)
+    expected = evaluation.expected_theta_meas(
+        rot, textured_sequence.attitude_at, SensorSpec().R_bc, evaluation.RENDER_FOCAL_ERROR
+    )
+    return rot, evaluation.rotation_errors(rot, expected)
+
+
+def _registered(rot) -> np.ndarray:
+    return np.linalg.norm(rot.theta_meas_c, axis=1) >= REGISTERED_DEG * DEG
+
+
+def test_zoomed_grid_covariance_consistent(zoomed_run) -> None:
+    """No registration-pull term on the zoomed grid, ``zoom_covariance_scale`` on the
+    least-squares part (docs/frontend.md, "Registration grid")."""
+    rot, err = zoomed_run
+    acc = rot.accepted
+    assert np.mean(~acc) <= MAX_REJECTED_FRACTION, f"rejected: {set(rot.reason)}"
+    assert (_registered(rot) & acc).sum() > 0.5 * acc.sum()
+    nees = evaluation.nees(rot.subset(acc), err[acc])
+    lo, hi = evaluation.nees_interval(int(acc.sum()))
+    assert lo <= nees.sum() <= hi, (
+        f"NEES sum {nees.sum():.0f} outside the chi2 95 % interval [{lo:.0f}, {hi:.0f}] "
+        f"(mean {nees.mean():.2f})"
+    )
+
+
+def test_zoomed_grid_residuals_as_small_as_on_the_reference_grid(
+    textured_sequence: RenderedRun, zoomed_run
+) -> None:
+    """KLT on the zoomed grid matches a pattern scaled by 1.01: the window-moment correction
+    takes out the track error that makes (it grew the residuals by 9 %)."""
+    sigmas = []
+    for rot in (textured_sequence.rotations, zoomed_run[0]):
+        use = rot.accepted & _registered(rot)
+        sigmas.append(float(np.median(rot.components["sigma_px"][use])))
+    assert sigmas[1] <= (1.0 + ZOOMED_SIGMA_GROWTH_TOL) * sigmas[0], f"median sigma px {sigmas}"

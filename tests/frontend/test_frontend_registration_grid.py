@@ -19,7 +19,9 @@ import pytest
 from diacube import so3
 from diacube.frontend.bearings import CameraModel
 from diacube.frontend.config import FrontendConfig
+from diacube.frontend.photometry import normalize_image
 from diacube.frontend.pipeline import Frontend, decode
+from diacube.frontend.tracking import detect_corners, track, window_moments
 from diacube.sensors import SensorSpec
 from diacube.sim.camera import render_camera
 from diacube.units import DEG
@@ -54,6 +56,13 @@ COV_RATIO_TOL = 0.25
 """On the zoomed grid, a registered frame's covariance with the prediction
 OFF_PREDICTION_DEG off is that with the exact prediction within this (trace ratio - 1): the
 pull is gone, and so is the term that covered it."""
+
+SCALE_MISMATCH = 0.02
+"""Scale of the pattern KLT tracks against the reference's (both signs are checked)."""
+MOMENT_RESIDUAL_FRACTION = 0.5
+"""KLT's track error on a pattern scaled by ``1 + SCALE_MISMATCH`` (RMS over the reference's
+corners), less the predicted ``-SCALE_MISMATCH m`` (tracking.window_moments), is at most
+this fraction of the error itself (measured 0.37 at +-0.02, 0.58 at 0.01)."""
 
 
 SMALL_ROTATIONS_C_DEG = (
@@ -193,3 +202,25 @@ def test_registered_covariance_counts_the_pull_only_where_there_is_one(
         assert np.all(ratio > 1.0 + COV_RATIO_TOL), f"covariance trace ratios {ratio}"
     else:
         assert np.all(np.abs(ratio - 1.0) <= COV_RATIO_TOL), f"covariance trace ratios {ratio}"
+
+
+@pytest.mark.parametrize("scale_mismatch", [SCALE_MISMATCH, -SCALE_MISMATCH])
+def test_window_moments_predict_the_scale_mismatch_error(pairs, scale_mismatch: float) -> None:
+    """KLT from the reference into the reference scaled by ``s = 1 + e`` about the principal
+    point (what the zoomed grid does): the track mapped back is off by ``-e m``."""
+    frames, _ = pairs
+    cv2.setNumThreads(1)
+    img = normalize_image(decode(frames.data[0]))
+    config = FrontendConfig()
+    pts = detect_corners(cv2.pyrDown(img), config)
+    c = CameraModel.from_info(frames.info).K[:2, 2]
+    s = 1.0 + scale_mismatch
+    A = np.array([[s, 0.0, (1.0 - s) * c[0]], [0.0, s, (1.0 - s) * c[1]]])
+    h, w = img.shape
+    scaled = cv2.warpAffine(img, A, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+    q, ok = track(img, scaled, pts, config, pts_init=(c + (pts - c) / s).astype(np.float32))
+    assert ok.mean() > 0.9
+    err = (c + s * (q - c) - pts)[ok]
+    left = err + scale_mismatch * window_moments(img, pts, config.klt_window_px)[ok]
+    rms, rms_left = np.sqrt(np.mean(err**2)), np.sqrt(np.mean(left**2))
+    assert rms_left <= MOMENT_RESIDUAL_FRACTION * rms, f"RMS {rms:.4f} -> {rms_left:.4f} px"
