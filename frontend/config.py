@@ -42,8 +42,8 @@ class FrontendConfig:
             reference's own grid (``register_zoom = 0``): the zoom removes the pull.
         zoom_covariance_scale: multiplies the least-squares covariance of the frames tracked
             on the zoomed registration grid (``register_zoom > 0``), which has no
-            registration-pull term: without it their NEES is 2.4 (calibrated on rendered
-            sequences, docs/frontend.md, "Registration grid").
+            registration-pull term (calibrated on the rendered 12 s sequences: NEES mean
+            2.95 over seeds 1-6; docs/frontend.md, "Registration grid").
         fb_max_px: largest forward-backward KLT disagreement of a kept track.
         ransac_threshold_px: inlier threshold of the rotation RANSAC (image distance).
         ransac_iterations: 2-point hypotheses drawn per image.
