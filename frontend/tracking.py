@@ -13,6 +13,8 @@ import numpy as np
 from diacube.frontend.config import FrontendConfig
 
 _LK_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.001)
+_SINGULAR_G = 1e-9
+"""``det G`` below this times ``trace(G)^2``: the window has no corner (:func:`window_moments`)."""
 
 
 def detect_corners(img_half: np.ndarray, config: FrontendConfig) -> np.ndarray:
@@ -85,7 +87,8 @@ def window_moments(img: np.ndarray, pts_px: np.ndarray, window_px: int) -> np.nd
     KLT's translation-only window matched against the same pattern scaled by ``s = 1 + e``
     about the window's centre finds ``s t = -e m`` to first order in ``e`` (minimise
     ``sum_u [T(p + u) - T(p + s (t + u))]^2`` with ``T(p + s t + s u) ~ T(p + u) +
-    g . (s t + e u)``): the track is off by ``-e m``.
+    g . (s t + e u)``): the track is off by ``-e m``. A window whose ``G`` is singular (no
+    corner) gets ``m = 0``.
     """
     if len(pts_px) == 0:
         return np.zeros((0, 2))
@@ -99,9 +102,11 @@ def window_moments(img: np.ndarray, pts_px: np.ndarray, window_px: int) -> np.nd
     ux, uy = u[None, None, :], u[None, :, None]
     gx, gy = wx.astype(np.float64), wy.astype(np.float64)
     gu = gx * ux + gy * uy
-    G = np.empty((len(pts_px), 2, 2))
-    G[:, 0, 0] = np.sum(gx * gx, axis=(1, 2))
-    G[:, 1, 1] = np.sum(gy * gy, axis=(1, 2))
-    G[:, 0, 1] = G[:, 1, 0] = np.sum(gx * gy, axis=(1, 2))
-    b = np.stack([np.sum(gx * gu, axis=(1, 2)), np.sum(gy * gu, axis=(1, 2))], axis=1)
-    return np.linalg.solve(G, b[..., None])[..., 0]
+    gxx = np.sum(gx * gx, axis=(1, 2))
+    gyy = np.sum(gy * gy, axis=(1, 2))
+    gxy = np.sum(gx * gy, axis=(1, 2))
+    bx, by = np.sum(gx * gu, axis=(1, 2)), np.sum(gy * gu, axis=(1, 2))
+    det = gxx * gyy - gxy * gxy
+    ok = det > _SINGULAR_G * (gxx + gyy) ** 2
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    return np.stack([(gyy * bx - gxy * by) * inv, (gxx * by - gxy * bx) * inv], axis=1)

@@ -224,3 +224,19 @@ def test_window_moments_predict_the_scale_mismatch_error(pairs, scale_mismatch: 
     left = err + scale_mismatch * window_moments(img, pts, config.klt_window_px)[ok]
     rms, rms_left = np.sqrt(np.mean(err**2)), np.sqrt(np.mean(left**2))
     assert rms_left <= MOMENT_RESIDUAL_FRACTION * rms, f"RMS {rms:.4f} -> {rms_left:.4f} px"
+
+
+MOMENT_TOL_PX = 0.3
+"""Window moment of a synthetic corner against the corner's offset from the window centre."""
+
+
+def test_window_moments_of_a_corner_and_a_flat_window() -> None:
+    """A bright quadrant whose corner sits at (+1.5, -1.5) px from the window centre: its two
+    edges carry the gradient energy, so ``m`` is about that offset; a flat window has none."""
+    img = np.full((64, 64), 60, np.uint8)
+    centre = np.array([[31.0, 32.0]], np.float32)
+    img[31:, 33:] = 200  # edges between columns 32 | 33 and rows 30 | 31
+    m = window_moments(img, centre, 11)[0]
+    assert np.allclose(m, [1.5, -1.5], atol=MOMENT_TOL_PX), f"m = {m}"
+    flat = np.full((64, 64), 60, np.uint8)
+    assert np.all(window_moments(flat, centre, 11) == 0.0)
