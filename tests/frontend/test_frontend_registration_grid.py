@@ -19,7 +19,9 @@ import pytest
 from diacube import so3
 from diacube.frontend.bearings import CameraModel
 from diacube.frontend.config import FrontendConfig
+from diacube.frontend.photometry import normalize_image
 from diacube.frontend.pipeline import Frontend, decode
+from diacube.frontend.tracking import detect_corners, track, window_moments
 from diacube.sensors import SensorSpec
 from diacube.sim.camera import render_camera
 from diacube.units import DEG
@@ -44,6 +46,23 @@ ROTATIONS_C_DEG = (
 )
 """Test-camera rotations from the reference, camera axes, deg (all beyond the 4 deg of
 ``register_angle_deg``)."""
+
+
+OFF_PREDICTION_DEG = 0.3
+"""A prediction this far off (about 3 px, below the 0.5 deg of ``refine_angle_deg``):
+the registration-pull term of the reference's own grid, ``registration_pull`` times it,
+0.0015 deg per axis, is several times the least-squares sigma (0.0005-0.001 deg)."""
+COV_RATIO_TOL = 0.25
+"""On the zoomed grid, a registered frame's covariance with the prediction
+OFF_PREDICTION_DEG off is that with the exact prediction within this (trace ratio - 1): the
+pull is gone, and so is the term that covered it."""
+
+SCALE_MISMATCH = 0.02
+"""Scale of the pattern KLT tracks against the reference's (both signs are checked)."""
+MOMENT_RESIDUAL_FRACTION = 0.5
+"""KLT's track error on a pattern scaled by ``1 + SCALE_MISMATCH`` (RMS over the reference's
+corners), less the predicted ``-SCALE_MISMATCH m`` (tracking.window_moments), is at most
+this fraction of the error itself (measured 0.37 at +-0.02, 0.58 at 0.01)."""
 
 
 SMALL_ROTATIONS_C_DEG = (
@@ -148,3 +167,76 @@ def test_raw_image_reads_sub_pixel_rotations_short(pairs) -> None:
     """The default below 4 deg: tracked on the raw image, the same rotations read short."""
     scale = _small_scale(pairs, FrontendConfig())
     assert scale <= -SMALL_SCALE_RAW_MIN, f"raw image reads {scale:+.4f}"
+
+
+def _covariance_trace(pairs, config: FrontendConfig, offset_rad: np.ndarray) -> np.ndarray:
+    """Trace (rad^2) of the rotation-model covariance of each large rotation, the tracks
+    registered with a prediction ``offset_rad`` off (camera axes), as ``Frontend._measure``
+    forms it before the confidence."""
+    cv2.setNumThreads(1)
+    frames, expected = pairs
+    fe = Frontend(CameraModel.from_info(frames.info), config)
+    fe.process(0, 0.0, decode(frames.data[0]))
+    out = []
+    for k in range(1, 1 + len(ROTATIONS_C_DEG)):
+        R_pred = expected[k - 1] @ so3.exp_one(offset_rad)
+        fe.rng = np.random.default_rng(k)
+        norm = fe.grid.match(fe.reference.grid_values, decode(frames.data[k]), R_pred)
+        fit, b_ref, b_test, _ = fe._track_and_fit(norm, R_pred)
+        R, _, cov_ls, *_ = fe._select_model(fit, b_ref, b_test)
+        out.append(np.trace(fe._registered_covariance(cov_ls, R_pred, R)))
+    return np.array(out)
+
+
+@pytest.mark.parametrize(
+    ("config", "off_prediction_counts"), [(ZOOMED, False), (FrontendConfig(), True)]
+)
+def test_registered_covariance_counts_the_pull_only_where_there_is_one(
+    pairs, config: FrontendConfig, off_prediction_counts: bool
+) -> None:
+    """The zoomed grid: the prediction's error moves neither the rotation (the tests above)
+    nor its covariance. The reference's own grid: the pull term grows with it."""
+    off = np.radians(OFF_PREDICTION_DEG) * np.array([0.6, -0.8, 0.0])
+    ratio = _covariance_trace(pairs, config, off) / _covariance_trace(pairs, config, np.zeros(3))
+    if off_prediction_counts:
+        assert np.all(ratio > 1.0 + COV_RATIO_TOL), f"covariance trace ratios {ratio}"
+    else:
+        assert np.all(np.abs(ratio - 1.0) <= COV_RATIO_TOL), f"covariance trace ratios {ratio}"
+
+
+@pytest.mark.parametrize("scale_mismatch", [SCALE_MISMATCH, -SCALE_MISMATCH])
+def test_window_moments_predict_the_scale_mismatch_error(pairs, scale_mismatch: float) -> None:
+    """KLT from the reference into the reference scaled by ``s = 1 + e`` about the principal
+    point (what the zoomed grid does): the track mapped back is off by ``-e m``."""
+    frames, _ = pairs
+    cv2.setNumThreads(1)
+    img = normalize_image(decode(frames.data[0]))
+    config = FrontendConfig()
+    pts = detect_corners(cv2.pyrDown(img), config)
+    c = CameraModel.from_info(frames.info).K[:2, 2]
+    s = 1.0 + scale_mismatch
+    A = np.array([[s, 0.0, (1.0 - s) * c[0]], [0.0, s, (1.0 - s) * c[1]]])
+    h, w = img.shape
+    scaled = cv2.warpAffine(img, A, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+    q, ok = track(img, scaled, pts, config, pts_init=(c + (pts - c) / s).astype(np.float32))
+    assert ok.mean() > 0.9
+    err = (c + s * (q - c) - pts)[ok]
+    left = err + scale_mismatch * window_moments(img, pts, config.klt_window_px)[ok]
+    rms, rms_left = np.sqrt(np.mean(err**2)), np.sqrt(np.mean(left**2))
+    assert rms_left <= MOMENT_RESIDUAL_FRACTION * rms, f"RMS {rms:.4f} -> {rms_left:.4f} px"
+
+
+MOMENT_TOL_PX = 0.3
+"""Window moment of a synthetic corner against the corner's offset from the window centre."""
+
+
+def test_window_moments_of_a_corner_and_a_flat_window() -> None:
+    """A bright quadrant whose corner sits at (+1.5, -1.5) px from the window centre: its two
+    edges carry the gradient energy, so ``m`` is about that offset; a flat window has none."""
+    img = np.full((64, 64), 60, np.uint8)
+    centre = np.array([[31.0, 32.0]], np.float32)
+    img[31:, 33:] = 200  # edges between columns 32 | 33 and rows 30 | 31
+    m = window_moments(img, centre, 11)[0]
+    assert np.allclose(m, [1.5, -1.5], atol=MOMENT_TOL_PX), f"m = {m}"
+    flat = np.full((64, 64), 60, np.uint8)
+    assert np.all(window_moments(flat, centre, 11) == 0.0)
