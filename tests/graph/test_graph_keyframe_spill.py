@@ -27,15 +27,8 @@ gyro streams' and the keyframe arrays' pages are all dropped; a few partial page
 FIELDS = ("R_nb", "X", "P", "c", "P_c", "camera_weights")
 
 
-def _problem(jobs: int):
-    log = simulate_log("survey", 60.0, 5, images=False, progress=False)
-    inputs, _ = prepare_inputs(log, truth_fed_rotations(log, 5), 10.0)
-    return build_problem(inputs, SmootherConfig(batch_jobs=jobs))[0]
-
-
-@pytest.fixture(scope="module")
-def problems():
-    return {jobs: _problem(jobs) for jobs in (1, 2)}
+PROBLEM_SEED = 5
+"""Seed of the 60-s truth-fed survey problem (the ``problems`` fixture, conftest.py)."""
 
 
 @pytest.fixture(scope="module")

@@ -9,24 +9,11 @@ import numpy as np
 import pytest
 
 from diacube.errors import EstimationError
-from diacube.estimator_base import prepare_inputs
 from diacube.graph import segment_pair
-from diacube.graph.config import SmootherConfig
-from diacube.graph.run import build_problem
 from diacube.graph.segments import segment_problem, solve_segmented
-from diacube.sim.simulate import simulate_log
-from diacube.testing import truth_fed_rotations
 
-
-def _problem(jobs: int):
-    log = simulate_log("survey", 60.0, 4, images=False, progress=False)
-    inputs, _ = prepare_inputs(log, truth_fed_rotations(log, 4), 10.0)
-    return build_problem(inputs, SmootherConfig(batch_jobs=jobs))[0]
-
-
-@pytest.fixture(scope="module")
-def problems():
-    return {jobs: _problem(jobs) for jobs in (1, 2)}
+PROBLEM_SEED = 4
+"""Seed of the 60-s truth-fed survey problem (the ``problems`` fixture, conftest.py)."""
 
 
 @pytest.mark.parametrize("segment_s", [15.0, 12.0, 30.0])
