@@ -389,12 +389,17 @@ def run(quick: bool = False) -> list[BenchRow]:
 
 
 if __name__ == "__main__":
-    if "--pipeline" in sys.argv:
-        args = sys.argv[1:]
-        duration = float(args[args.index("--duration") + 1]) if "--duration" in args else None
-        log_path = Path(args[args.index("--log") + 1]) if "--log" in args else None
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="shorter logs")
+    parser.add_argument("--pipeline", action="store_true", help="only the pipeline vs floor")
+    parser.add_argument("--duration", type=float, help="with --pipeline: the log's length, s")
+    parser.add_argument("--log", type=Path, help="with --pipeline: an existing log to time")
+    args = parser.parse_args()
+    if args.pipeline:
         with tempfile.TemporaryDirectory(prefix="bench_stream_") as tmp:
-            duration = duration or PIPELINE_LOGS_S["--quick" in args]
-            _print(pipeline_rows(duration, Path(tmp), log_path))
+            duration = args.duration or PIPELINE_LOGS_S[args.quick]
+            _print(pipeline_rows(duration, Path(tmp), args.log))
     else:
-        run(quick="--quick" in sys.argv)
+        run(quick=args.quick)
