@@ -302,9 +302,11 @@ def scenario_table(
 
 
 if __name__ == "__main__":
-    import sys
+    import argparse
 
-    if "--scenarios" in sys.argv:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenarios", action="store_true", help="only the scenario table")
+    if parser.parse_args().scenarios:
         print("\n".join(scenario_table()))
     else:
         run(quick=True)

@@ -186,4 +186,7 @@ def run(quick: bool = False) -> list[BenchRow]:
 
 
 if __name__ == "__main__":
+    import argparse
+
+    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()
     run(quick=False)
