@@ -43,7 +43,6 @@ Attitude about the Earth's spin axis is observable only through the initial atti
 """
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -54,7 +53,7 @@ from diacube.frames import earth_rate_n
 from diacube.relative_rotations import RelativeRotations
 from diacube.results import EstimationResult, KeyframeStates
 from diacube.sensors import SensorSpec
-from diacube.streams import Log, median_step
+from diacube.streams import DropPages, Log, keep_pages, median_step
 from diacube.units import DEG, DPH, DPRH, PPM
 from diacube.validation import bounded, check_fields
 
@@ -334,11 +333,6 @@ def corrected_rates(log: Log, result: EstimationResult) -> np.ndarray:
     return raw * (1.0 + kf.s[-1]) - kf.b_g_radps[-1]
 
 
-DropPages = Callable[..., None]
-"""``drop_pages(array, start=0, stop=None)``: drop the resident pages of rows
-``start:stop`` of a file-backed array once read (:func:`diacube.logs.spill.evict`); the
-callers pass it where a long log keeps its full-rate arrays in files (docs/design.md §9)."""
-
 DELTA_CHUNK = 65536
 """Secondary samples per block of the delta residuals."""
 
@@ -346,15 +340,11 @@ QUERY_CHUNK = 4096
 """Camera measurements whose attitude is read per block by the epsilon residuals."""
 
 
-def _no_drop(array: np.ndarray, start: int = 0, stop: int | None = None) -> None:
-    """The default :data:`DropPages`: arrays in memory have no pages to drop."""
-
-
 def delta_family(
     log: Log,
     result: EstimationResult,
     config: DiagnosticsConfig,
-    drop_pages: DropPages = _no_drop,
+    drop_pages: DropPages = keep_pages,
 ) -> FamilyReport | None:
     """The delta family's tests and sizes (module docstring) over the residuals
     ``r_k / sigma_k`` at the secondary samples inside the primary span; None without
@@ -412,7 +402,7 @@ def epsilon_residuals(
     log: Log,
     result: EstimationResult,
     rotations: RelativeRotations,
-    drop_pages: DropPages = _no_drop,
+    drop_pages: DropPages = keep_pages,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """``(t_test, whitened r_j (m, 3), |r_j| rad)`` of the epsilon family (module docstring)
     over the accepted measurements inside the primary span; None without any. The full-rate
@@ -505,7 +495,7 @@ def _integrated_at(
     t_s: np.ndarray,
     omega_b_radps: np.ndarray,
     queries: tuple[np.ndarray, ...],
-    drop_pages: DropPages = _no_drop,
+    drop_pages: DropPages = keep_pages,
 ) -> tuple[np.ndarray, ...]:
     """The body rotation ``Q(t)`` from ``t_0``, integrated from the rates (sample k held over
     ``[t_k, t_k+1)``: ``Q_k+1 = Q_k Exp(omega_k dt_k)``, ``Q_0 = I``) and slerped between
@@ -669,7 +659,7 @@ def diagnose(
     log: Log,
     rotations: RelativeRotations | None = None,
     config: DiagnosticsConfig | None = None,
-    drop_pages: DropPages = _no_drop,
+    drop_pages: DropPages = keep_pages,
 ) -> Diagnostics:
     """Run every test of the module docstring on ``result`` of ``log``.
 
@@ -680,7 +670,7 @@ def diagnose(
         rotations: the camera relative rotations the estimator got (None without camera).
         config: thresholds (default :class:`DiagnosticsConfig`).
         drop_pages: drops the pages of file-backed full-rate arrays once read
-            (:data:`DropPages`; default: nothing to drop).
+            (:data:`diacube.streams.DropPages`; default: nothing to drop).
 
     Returns:
         The tests and the findings, one line each.

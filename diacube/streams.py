@@ -24,7 +24,7 @@ over a secondary gap: all three use this one rule, so they see the same inputs.
 """
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -54,13 +54,18 @@ STEP_BINS = 1024
 """Bins per narrowing pass of :func:`median_step`."""
 
 
+DropPages = Callable[..., None]
+"""``drop_pages(array, start=0, stop=None)``: drop the resident pages of rows
+``start:stop`` of a file-backed array once read (:func:`diacube.logs.spill.evict`); the
+callers pass it where a long log keeps its full-rate arrays in files (docs/design.md §9)."""
+
+
 def keep_pages(array: np.ndarray, start: int = 0, stop: int | None = None) -> None:
-    """The default ``drop_pages(array, start, stop)`` of the block-wise passes: arrays in
-    memory keep their pages (a file-backed one's are dropped with
-    :func:`diacube.logs.spill.evict`)."""
+    """The default :data:`DropPages` of the block-wise passes: arrays in memory keep their
+    pages (a file-backed one's are dropped with :func:`diacube.logs.spill.evict`)."""
 
 
-def _step_blocks(t: np.ndarray, drop_pages):
+def _step_blocks(t: np.ndarray, drop_pages: DropPages):
     """``np.diff(t)`` in blocks of :data:`STEP_BLOCK` steps, each block's pages dropped."""
     for a in range(0, len(t) - 1, STEP_BLOCK):
         b = min(a + STEP_BLOCK, len(t) - 1)
@@ -69,7 +74,7 @@ def _step_blocks(t: np.ndarray, drop_pages):
     drop_pages(t)  # and the pages the kernel mapped around each block's reads
 
 
-def median_step(t: np.ndarray, drop_pages=keep_pages) -> float:
+def median_step(t: np.ndarray, drop_pages: DropPages = keep_pages) -> float:
     """``np.median(np.diff(t))``, to the bit, without whole-stream temporaries
     (docs/design.md §9). The steps are read :data:`STEP_BLOCK` at a time. Each pass over
     them counts the steps below a range known to hold the middle ones, bins those inside it
@@ -79,8 +84,7 @@ def median_step(t: np.ndarray, drop_pages=keep_pages) -> float:
     ``np.median`` takes it. ``drop_pages(array, start, stop)`` drops a file-backed ``t``'s
     pages once read."""
     n = len(t) - 1
-    lo = min((float(d.min()) for _, d in _step_blocks(t, drop_pages)), default=np.nan)
-    hi = max((float(d.max()) for _, d in _step_blocks(t, drop_pages)), default=np.nan)
+    lo, hi = _step_range(t, drop_pages)
     if n <= STEP_BLOCK or not (np.isfinite(lo) and np.isfinite(hi)):
         return float(np.median(np.diff(t)))
     ranks = np.array(sorted({(n - 1) // 2, n // 2}))
@@ -108,13 +112,24 @@ def median_step(t: np.ndarray, drop_pages=keep_pages) -> float:
     return float(np.median(middle))
 
 
-def min_step(t: np.ndarray, drop_pages=keep_pages) -> float:
+def _step_range(t: np.ndarray, drop_pages: DropPages) -> tuple[float, float]:
+    """Smallest and largest step of ``t`` in one pass over its blocks (NaN without steps,
+    or where a step is NaN)."""
+    if len(t) < 2:
+        return np.nan, np.nan
+    lo, hi = np.inf, -np.inf
+    for _, d in _step_blocks(t, drop_pages):
+        lo, hi = float(np.minimum(lo, d.min())), float(np.maximum(hi, d.max()))
+    return lo, hi
+
+
+def min_step(t: np.ndarray, drop_pages: DropPages = keep_pages) -> float:
     """``np.min(np.diff(t))``, the steps read :data:`STEP_BLOCK` at a time (``drop_pages``
     as in :func:`median_step`)."""
     return min(float(d.min()) for _, d in _step_blocks(t, drop_pages))
 
 
-def gap_starts(t: np.ndarray, drop_pages=keep_pages) -> np.ndarray:
+def gap_starts(t: np.ndarray, drop_pages: DropPages = keep_pages) -> np.ndarray:
     """``np.flatnonzero(gap_mask(t))``, the steps read :data:`STEP_BLOCK` at a time
     (:func:`median_step`; ``drop_pages`` as there)."""
     med = median_step(t, drop_pages) if len(t) > 1 else 0.0
