@@ -103,6 +103,7 @@ def prepare_log(
     Raises:
         ConfigError, LogFormatError: one-line user errors.
     """
+    from diacube.logs import spill
     from diacube.logs.reader import open_log
     from diacube.logs.topics import resolve_topic_map
 
@@ -122,7 +123,8 @@ def prepare_log(
             from diacube.frontend.pipeline import for_estimators
 
             measured = load_or_run(log_path, log, config.frontend, progress=progress, pool=pool)
-            rotations = for_estimators(measured, config.frontend)
+            rotations = for_estimators(measured, config.frontend, empty=spill.empty)
+            spill.evict_fields(rotations)  # the rows are file pages, read again where used
     from diacube.graph.batch import release_freed_memory
 
     release_freed_memory()  # the read's and the frontend's freed heap (docs/design.md §9)

@@ -44,7 +44,13 @@ from diacube.results import (
     unobservable_terms,
 )
 from diacube.sensors import SensorSpec
-from diacube.streams import Log, PrimaryGyro, SecondaryGyro, to_hold_convention
+from diacube.streams import (
+    Log,
+    PrimaryGyro,
+    SecondaryGyro,
+    strictly_increasing,
+    to_hold_convention,
+)
 
 FRONTEND_REJECTED = "frontend_rejected"
 OUTSIDE_PRIMARY_SPAN = "outside_primary_span"
@@ -198,11 +204,13 @@ class Estimator(ABC):
 
 
 def check_primary(log: Log) -> PrimaryGyro:
-    """The primary stream; EstimationError when it is missing, too short or not increasing."""
+    """The primary stream; EstimationError when it is missing, too short or not increasing
+    (its steps read in blocks, a file-backed stream's pages dropped after: docs/design.md
+    §9)."""
     where = log.source or None
     if log.primary is None or len(log.primary.t_s) < 2:
         raise EstimationError("log has no primary gyro samples", where, "primary")
-    if np.any(np.diff(log.primary.t_s) <= 0.0):
+    if not strictly_increasing(log.primary.t_s, log.drop_pages):
         raise EstimationError(
             "primary gyro times are not strictly increasing", where, "primary.t_s"
         )
@@ -263,7 +271,9 @@ def prepare_inputs(
     primary = check_primary(log)
     R_nb0, spec, warnings = initial_attitude(log.sensors, unknown_attitude_sigma_deg)
     has_secondary = log.secondary is not None and len(log.secondary.t_s) >= 2
-    camera = select_camera(rotations, primary.t_s[0], primary.t_s[-1], use_camera)
+    t0_s, t1_s = float(primary.t_s[0]), float(primary.t_s[-1])
+    log.drop_pages(primary.t_s)  # a file-backed stream maps a large page per stamp read
+    camera = select_camera(rotations, t0_s, t1_s, use_camera)
     if use_secondary and not has_secondary:
         warnings.append("log has no secondary gyro: no delta constraint, secondary errors kept")
     if use_camera and camera.count == 0:

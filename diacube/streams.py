@@ -129,6 +129,12 @@ def min_step(t: np.ndarray, drop_pages: DropPages = keep_pages) -> float:
     return min(float(d.min()) for _, d in _step_blocks(t, drop_pages))
 
 
+def strictly_increasing(t: np.ndarray, drop_pages: DropPages = keep_pages) -> bool:
+    """``not np.any(np.diff(t) <= 0)`` (a NaN step passes, as there), the steps read
+    :data:`STEP_BLOCK` at a time (``drop_pages`` as in :func:`median_step`)."""
+    return not any(bool(np.any(d <= 0.0)) for _, d in _step_blocks(t, drop_pages))
+
+
 def gap_starts(t: np.ndarray, drop_pages: DropPages = keep_pages) -> np.ndarray:
     """``np.flatnonzero(gap_mask(t))``, the steps read :data:`STEP_BLOCK` at a time
     (:func:`median_step`; ``drop_pages`` as there)."""
@@ -252,6 +258,10 @@ class Log:
         t0_ns: absolute time of ``t_s = 0`` in integer ns (0 for simulated logs; the first
             stamp for recordings with epoch stamps): stamp_ns = t0_ns + round(t_s * 1e9).
         warnings: one-line reader warnings (missing metadata, gaps, salvaged file, ...).
+        drop_pages: drops the resident pages of rows of the streams' arrays once read
+            (:data:`DropPages`): :func:`diacube.logs.spill.evict` for a log read from a
+            file, whose long streams are file-backed (docs/design.md §9); whole-stream
+            checks pass it on.
     """
 
     sensors: SensorSpec
@@ -263,6 +273,7 @@ class Log:
     skipped: dict[str, int] = field(default_factory=dict)
     t0_ns: int = 0
     warnings: tuple[str, ...] = ()
+    drop_pages: DropPages = keep_pages
 
     @property
     def duration_s(self) -> float:

@@ -7,11 +7,16 @@ algorithm version therefore misses the cache. Written atomically; an unreadable 
 is recomputed and replaced; an unwritable folder only skips caching. The folder keeps the
 :data:`MAX_CACHE_FILES` most recently computed results (runs with other configs, or of an
 earlier version of the log, would otherwise pile up); a hit leaves its file untouched.
+
+A hit maps the rows from the file instead of reading them (:func:`load_rotations`): they
+are file pages, resident only while read, never a copy in memory (docs/design.md §9).
 """
 
 import dataclasses
 import hashlib
 import json
+import struct
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -58,14 +63,71 @@ def save_rotations(path: Path, rotations: RelativeRotations) -> None:
 
 
 def load_rotations(path: Path) -> RelativeRotations:
-    """Inverse of :func:`save_rotations`."""
-    with np.load(path, allow_pickle=False) as z:
-        comps = {k.split(".", 1)[1]: z[k] for k in z.files if k.startswith("component.")}
-        return RelativeRotations(
-            **{name: z[name] for name in _FIELDS},
-            reason=tuple(str(r) for r in z["reason"]),
-            components=comps,
-        )
+    """Inverse of :func:`save_rotations`: every array a read-only mapping of its rows in
+    the file (:func:`mapped_npz`), the reasons read into a tuple.
+
+    Raises:
+        OSError, ValueError, KeyError, zipfile.BadZipFile: not a file of
+            :func:`save_rotations`.
+    """
+    arrays = mapped_npz(path)
+    comps = {k.split(".", 1)[1]: v for k, v in arrays.items() if k.startswith("component.")}
+    return RelativeRotations(
+        **{name: arrays[name] for name in _FIELDS},
+        reason=tuple(str(r) for r in arrays["reason"]),
+        components=comps,
+    )
+
+
+_LOCAL_HEADER = b"PK\x03\x04"
+"""Signature of a zip member's local header (30 bytes, then its name and extra field)."""
+_LOCAL_HEADER_BYTES = 30
+
+
+def mapped_npz(path: Path) -> dict[str, np.ndarray]:
+    """The arrays of the npz file at ``path`` by name, each a read-only ``np.memmap`` of
+    its bytes in the file: ``np.savez`` stores every member uncompressed, as an .npy file
+    (format 1.0 or 2.0), whose data follow its header. Nothing is read until a row is
+    used; the pages read are file pages (dropped with ``madvise``, not copied). The zip's
+    CRCs are not checked (the file is written atomically); sizes and headers are.
+
+    Raises:
+        ValueError: a member is compressed, not an .npy file, holds objects or runs past
+            its end; zipfile.BadZipFile: not a zip file.
+    """
+    out = {}
+    with open(path, "rb") as f, zipfile.ZipFile(f) as z:
+        for info in z.infolist():
+            name = info.filename
+            if info.compress_type != zipfile.ZIP_STORED or not name.endswith(".npy"):
+                raise ValueError(f"{path}: member {name} is not a stored .npy file")
+            f.seek(info.header_offset)
+            head = f.read(_LOCAL_HEADER_BYTES)
+            if len(head) != _LOCAL_HEADER_BYTES or head[:4] != _LOCAL_HEADER:
+                raise ValueError(f"{path}: member {name} has no local header")
+            name_len, extra_len = struct.unpack("<HH", head[26:30])
+            start = info.header_offset + _LOCAL_HEADER_BYTES + name_len + extra_len
+            f.seek(start)
+            version = np.lib.format.read_magic(f)
+            if version == (1, 0):
+                shape, fortran, dtype = np.lib.format.read_array_header_1_0(f)
+            elif version == (2, 0):
+                shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
+            else:
+                raise ValueError(f"{path}: member {name} has .npy format {version}")
+            if dtype.hasobject:
+                raise ValueError(f"{path}: member {name} holds Python objects")
+            offset = f.tell()
+            nbytes = int(np.prod(shape)) * dtype.itemsize
+            if offset + nbytes > start + info.file_size:
+                raise ValueError(f"{path}: member {name} is shorter than its header says")
+            order = "F" if fortran else "C"
+            out[name[: -len(".npy")]] = (
+                np.asarray(np.memmap(f, dtype, "r", offset, shape, order))
+                if nbytes
+                else np.zeros(shape, dtype, order=order)
+            )
+    return out
 
 
 def load_or_run(
@@ -94,7 +156,7 @@ def load_or_run(
     if path.is_file():
         try:
             return load_rotations(path)
-        except (OSError, ValueError, KeyError):
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile):
             pass  # damaged cache file: recompute and replace it
     rotations = run_segmented(log.camera, config, progress=progress, pool=pool)
     try:

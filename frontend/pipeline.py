@@ -33,7 +33,7 @@ import math
 import queue
 import threading
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field, fields, replace
 
 import cv2
@@ -655,7 +655,15 @@ def run_frontend(
         return to_rotations(frontend_rows(camera, config, timing=timing, on_frame=on_frame))
 
 
-def for_estimators(rotations: RelativeRotations, config: FrontendConfig) -> RelativeRotations:
+ROW_BLOCK = 4096
+"""Measurements per block of :func:`for_estimators` (its temporaries, whatever the log)."""
+
+
+def for_estimators(
+    rotations: RelativeRotations,
+    config: FrontendConfig,
+    empty: Callable[[tuple[int, ...]], np.ndarray] = np.empty,
+) -> RelativeRotations:
     """``rotations`` with the error shared by one reference added to the covariances: what
     every estimator that treats measurements as independent is handed.
 
@@ -669,6 +677,10 @@ def for_estimators(rotations: RelativeRotations, config: FrontendConfig) -> Rela
     without the term and ``S`` itself go along (``own_cov_c_rad2``, ``shared_cov_c_rad2``)
     for the smoothers, which model the shared error as a variable
     (:mod:`diacube.factors.shared_reference`).
+
+    The covariances ``C + n S`` are written into ``empty(shape)`` (a file-backed array
+    from the caller, docs/design.md §9) :data:`ROW_BLOCK` rows at a time; ``S`` is one
+    matrix seen by every row (a read-only broadcast view), not a copy per row.
     """
     acc = np.asarray(rotations.accepted, bool)
     _, index, counts = np.unique(rotations.t_ref_s[acc], return_inverse=True, return_counts=True)
@@ -679,9 +691,13 @@ def for_estimators(rotations: RelativeRotations, config: FrontendConfig) -> Rela
         np.radians(config.shared_sigma_axial_deg),
     )
     S = np.diag([perp**2, perp**2, axial**2])
+    cov = empty(np.shape(rotations.cov_c_rad2))
+    for a in range(0, len(rotations), ROW_BLOCK):
+        b = a + ROW_BLOCK
+        cov[a:b] = rotations.cov_c_rad2[a:b] + n[a:b, None, None] * S
     return replace(
         rotations,
-        cov_c_rad2=rotations.cov_c_rad2 + n[:, None, None] * S,
+        cov_c_rad2=cov,
         own_cov_c_rad2=rotations.cov_c_rad2,
-        shared_cov_c_rad2=np.repeat(S[None], len(rotations), axis=0),
+        shared_cov_c_rad2=np.broadcast_to(S, (len(rotations), 3, 3)),
     )

@@ -21,6 +21,7 @@ Bad input (each case has a test in tests/logs):
   rates replaced by the measured median rates, and a warning.
 """
 
+import array
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -40,11 +41,14 @@ from diacube.streams import (
     GAP_FACTOR,
     CameraFrames,
     CameraInfo,
+    DropPages,
     Log,
     PrimaryGyro,
     SecondaryGyro,
     Truth,
-    gap_mask,
+    gap_starts,
+    keep_pages,
+    median_step,
 )
 from diacube.units import NS_PER_S, seconds_from_ns
 
@@ -86,22 +90,35 @@ class StreamStats:
     largest_gap_at_s: float
 
 
-def stream_stats(t_ns: np.ndarray, t0_ns: int = 0) -> StreamStats:
-    """Count, duration, median rate and gaps (dt > GAP_FACTOR x median dt) of sorted stamps."""
+def stream_stats(
+    t_ns: np.ndarray, t0_ns: int = 0, drop_pages: DropPages = keep_pages
+) -> StreamStats:
+    """Count, duration, median rate and gaps (dt > GAP_FACTOR x median dt) of sorted stamps.
+
+    The steps are read block by block (:func:`~diacube.streams.median_step`,
+    :func:`~diacube.streams.gap_starts`: the same numbers as whole-stream differences, no
+    per-sample temporaries); ``drop_pages`` drops a file-backed ``t_ns``'s pages once read.
+    """
     t_ns = np.asarray(t_ns, dtype=np.int64)
     if len(t_ns) < 2:
         return StreamStats(len(t_ns), 0.0, 0.0, 0, 0.0, 0.0)
-    dt = np.diff(t_ns)
-    med = float(np.median(dt))
-    gaps = gap_mask(t_ns)
-    k = int(np.argmax(dt))
+    med = median_step(t_ns, drop_pages)
+    gaps = gap_starts(t_ns, drop_pages)
+    largest_s = largest_at_s = 0.0
+    if len(gaps):
+        dt = t_ns[gaps + 1] - t_ns[gaps]
+        k = int(np.argmax(dt))  # the first largest step, as np.argmax over every step
+        largest_s = float(seconds_from_ns(dt[k]))
+        largest_at_s = float(seconds_from_ns(t_ns[gaps[k]], t0_ns))
+    duration_s = float(seconds_from_ns(t_ns[-1], t_ns[0]))
+    drop_pages(t_ns)  # and the pages of the single stamps read since
     return StreamStats(
         count=len(t_ns),
-        duration_s=float(seconds_from_ns(t_ns[-1], t_ns[0])),
+        duration_s=duration_s,
         rate_hz=NS_PER_S / med if med > 0 else 0.0,
-        gaps=int(gaps.sum()),
-        largest_gap_s=float(seconds_from_ns(dt[k])) if gaps.any() else 0.0,
-        largest_gap_at_s=float(seconds_from_ns(t_ns[k], t0_ns)) if gaps.any() else 0.0,
+        gaps=len(gaps),
+        largest_gap_s=largest_s,
+        largest_gap_at_s=largest_at_s,
     )
 
 
@@ -242,7 +259,7 @@ class _Reader:
         return name, t_ns, values
 
     def gaps(self, name: str, t_ns: np.ndarray, t0_ns: int) -> None:
-        st = stream_stats(t_ns, t0_ns)
+        st = stream_stats(t_ns, t0_ns, evict)
         if st.gaps:
             self.warnings.append(
                 f"{name}: {st.gaps} gaps (dt > {GAP_FACTOR:g}x median), largest "
@@ -265,7 +282,7 @@ class _Reader:
         self.skip(name, "stamp goes backwards", index.backwards)
         n = len(index)
         frames = EncodedFrames(index.locations(self.scan.files, 0, n))
-        return name, index.t_ns(n), frames, index.formats[:n]
+        return name, index.t_ns(0, n), frames, index.formats[:n]
 
     def _offer_camera(self, partial: Scan) -> None:
         """The scan's record hook: once the log's time origin and camera intrinsics are
@@ -282,7 +299,7 @@ class _Reader:
         self._offered = n
 
         def frames(lo: int, hi: int) -> CameraFrames:
-            t_s = seconds_from_ns(self.camera_index.t_ns(hi)[lo:hi], t0_ns)
+            t_s = seconds_from_ns(self.camera_index.t_ns(lo, hi), t0_ns)
             data = EncodedFrames(self.camera_index.locations(partial.files, lo, hi))
             return CameraFrames(t_s, data, tuple(self.camera_index.formats[lo:hi]), info)
 
@@ -363,20 +380,19 @@ class _CameraIndex:
     """The image stream indexed as the scan reads it (the camera topic's sink): each
     message's header is parsed from its prefix; messages whose header cannot be parsed,
     empty images and stamps not above every earlier kept stamp are counted and left out;
-    the kept ones keep their stamp, format and where their image bytes lie. The first
-    unsupported format stops the index (the reader raises it, naming the topic). The
-    first ``len(self)`` frames are final as soon as they are indexed."""
+    the kept ones keep their stamp, format and where their image bytes lie (five int64
+    columns, 40 B per frame, docs/design.md §9). The first unsupported format stops the
+    index (the reader raises it, naming the topic). The first ``len(self)`` frames are
+    final as soon as they are indexed."""
 
     def __init__(self, where: str) -> None:
         self.where = where
         self.undecodable = self.empty = self.duplicate = self.backwards = 0
         self.error: str | None = None
         self.formats: list[str] = []
-        self._t_ns: list[int] = []
-        self._rows: list[tuple[int, int, int, int]] = []  # file, chunk, offset, length
+        self._t_ns = array.array("q")
+        self._rows = tuple(array.array("q") for _ in range(4))  # file, chunk, offset, length
         self._last_ns = np.iinfo(np.int64).min
-        self._t_cache = np.zeros(0, np.int64)
-        self._loc_cache = np.zeros((0, 4), np.int64)
 
     def __len__(self) -> int:
         return len(self._t_ns)
@@ -390,6 +406,7 @@ class _CameraIndex:
         if data.message_encoding != "cdr":
             return
         locs, prefixes = item
+        files, chunks, offsets, lengths = self._rows
         for (file_index, chunk_pos, offset, length), prefix in zip(
             locs.tolist(), prefixes, strict=True
         ):
@@ -413,22 +430,22 @@ class _CameraIndex:
                 continue
             self._last_ns = stamp_ns
             self._t_ns.append(stamp_ns)
-            self._rows.append((file_index, chunk_pos, offset + data_offset, length - data_offset))
+            files.append(file_index)
+            chunks.append(chunk_pos)
+            offsets.append(offset + data_offset)
+            lengths.append(length - data_offset)
             self.formats.append(fmt)
 
-    def t_ns(self, n: int) -> np.ndarray:
-        """Stamps of the first ``n`` kept frames, int64 ns."""
-        if len(self._t_cache) < n:
-            self._t_cache = np.array(self._t_ns, np.int64)
-        return self._t_cache[:n]
+    def t_ns(self, lo: int, hi: int) -> np.ndarray:
+        """Stamps of kept frames ``lo .. hi - 1``, int64 ns."""
+        return np.array(self._t_ns[lo:hi], np.int64)
 
     def locations(self, files: list[Path], lo: int, hi: int) -> PayloadLocations:
         """Where the image bytes of kept frames ``lo .. hi - 1`` lie in ``files`` (the
         scan's)."""
-        if len(self._loc_cache) < hi:
-            self._loc_cache = np.array(self._rows, np.int64).reshape(-1, 4)
-        rows = self._loc_cache[lo:hi]
-        return PayloadLocations(tuple(files), *(rows[:, k].copy() for k in range(4)))
+        return PayloadLocations(
+            tuple(files), *(np.array(column[lo:hi], np.int64) for column in self._rows)
+        )
 
 
 class _Stream:
@@ -617,6 +634,7 @@ def read_log_scan(
         skipped=r.skipped,
         t0_ns=t0_ns,
         warnings=tuple(r.warnings),
+        drop_pages=evict,
     )
     return log, r.scan
 

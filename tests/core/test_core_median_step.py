@@ -1,15 +1,17 @@
-"""The median and smallest stamp steps and the gap starts read block by block
-(docs/design.md §9): equal to the bit to ``np.median(np.diff(t))``, ``np.min(np.diff(t))``
-and ``np.flatnonzero(gap_mask(t))`` on jittered, regular, two-valued, heavy-tailed, integer
-and gapped stamps of odd and even lengths; the pages of a file-backed stream are dropped
-once read."""
+"""The median and smallest stamp steps, the gap starts and the increasing-stamps check read
+block by block (docs/design.md §9): equal to the bit to ``np.median(np.diff(t))``,
+``np.min(np.diff(t))``, ``np.flatnonzero(gap_mask(t))`` and ``not np.any(np.diff(t) <= 0)``
+on jittered, regular, two-valued, heavy-tailed, integer and gapped stamps of odd and even
+lengths; the pages of a file-backed stream are dropped once read."""
 
 import numpy as np
 import pytest
 
 from diacube import streams
+from diacube.estimator_base import prepare_inputs
 from diacube.logs import spill
-from diacube.streams import gap_mask, gap_starts, median_step, min_step
+from diacube.sensors import SensorSpec
+from diacube.streams import Log, PrimaryGyro, gap_mask, gap_starts, median_step, min_step
 
 BLOCK = 1000
 """Steps per block in these tests (the longest stream spans 101 blocks)."""
@@ -55,4 +57,31 @@ def test_file_backed_stamps_leave_no_page_resident(monkeypatch):
     parked = spill.spilled(t.shape, [t])
     assert median_step(parked, spill.evict) == float(np.median(np.diff(t)))
     assert np.array_equal(gap_starts(parked, spill.evict), np.flatnonzero(gap_mask(t)))
+    assert spill.resident_kib() == 0
+
+
+@pytest.mark.parametrize("n", LENGTHS)
+def test_strictly_increasing_finds_a_bad_step_in_any_block(monkeypatch, n):
+    monkeypatch.setattr(streams, "STEP_BLOCK", BLOCK)
+    t = 7.0 + 0.005 * np.arange(n)
+    assert streams.strictly_increasing(t)
+    for k in sorted({1, BLOCK - 1, BLOCK, BLOCK + 1, n - 1} & set(range(1, n))):
+        for bad in (t[k - 1], t[k - 1] - 0.001):  # a repeated and a backward stamp
+            u = t.copy()
+            u[k] = bad
+            assert streams.strictly_increasing(u) == (not np.any(np.diff(u) <= 0.0))
+            assert not streams.strictly_increasing(u)
+    u = t.copy()
+    u[n // 2] = np.nan  # a NaN step is not a bad step, as in np.diff(t) <= 0
+    assert streams.strictly_increasing(u) == (not np.any(np.diff(u) <= 0.0))
+
+
+def test_input_check_of_a_file_backed_primary_drops_its_pages():
+    n = 40 * streams.STEP_BLOCK
+    t = spill.spilled((n,), [0.005 * np.arange(n)], min_bytes=0)
+    omega = spill.spilled((n, 3), [np.zeros((n, 3))], min_bytes=0)
+    log = Log(sensors=SensorSpec(), primary=PrimaryGyro(t, omega), drop_pages=spill.evict)
+    spill.evict(t)
+    inputs, _ = prepare_inputs(log, None, 10.0)
+    assert inputs.primary.t_s is t
     assert spill.resident_kib() == 0
