@@ -74,22 +74,34 @@ class RelativeRotations:
 
     def subset(self, mask: np.ndarray) -> "RelativeRotations":
         """The measurements where ``mask`` is true: ``self`` when it is true everywhere (the
-        usual selection of a clean log; no second copy of every row, docs/design.md §9)."""
+        usual selection of a clean log), views of the rows when it keeps one run of
+        consecutive rows (the diagnostics' selection inside the gyro span), a copy of
+        them otherwise. No second copy of every row, and rows that are not read are not
+        touched (file-backed rows stay out of memory, docs/design.md §9)."""
         idx = np.flatnonzero(mask)
         if len(idx) == len(self):
             return self
+        if len(idx) and idx[-1] - idx[0] == len(idx) - 1:
+            return self._taken(slice(int(idx[0]), int(idx[-1]) + 1))
+        return self._taken(idx)
+
+    def _taken(self, rows: slice | np.ndarray) -> "RelativeRotations":
+        """The measurements ``rows`` (views for a slice, copies for indices)."""
+        reason = (
+            self.reason[rows] if isinstance(rows, slice) else tuple(self.reason[i] for i in rows)
+        )
         return RelativeRotations(
-            t_ref_s=self.t_ref_s[idx],
-            t_test_s=self.t_test_s[idx],
-            theta_meas_c=self.theta_meas_c[idx],
-            cov_c_rad2=self.cov_c_rad2[idx],
-            confidence=self.confidence[idx],
-            accepted=self.accepted[idx],
-            reason=tuple(self.reason[i] for i in idx),
-            components={k: v[idx] for k, v in self.components.items()},
-            own_cov_c_rad2=None if self.own_cov_c_rad2 is None else self.own_cov_c_rad2[idx],
+            t_ref_s=self.t_ref_s[rows],
+            t_test_s=self.t_test_s[rows],
+            theta_meas_c=self.theta_meas_c[rows],
+            cov_c_rad2=self.cov_c_rad2[rows],
+            confidence=self.confidence[rows],
+            accepted=self.accepted[rows],
+            reason=reason,
+            components={k: v[rows] for k, v in self.components.items()},
+            own_cov_c_rad2=None if self.own_cov_c_rad2 is None else self.own_cov_c_rad2[rows],
             shared_cov_c_rad2=(
-                None if self.shared_cov_c_rad2 is None else self.shared_cov_c_rad2[idx]
+                None if self.shared_cov_c_rad2 is None else self.shared_cov_c_rad2[rows]
             ),
         )
 

@@ -1,4 +1,5 @@
-"""RelativeRotations.subset: the rows of a mask, without a copy when it keeps them all."""
+"""RelativeRotations.subset: the rows of a mask, without a copy when it keeps them all or one
+run of consecutive rows."""
 
 import numpy as np
 
@@ -34,3 +35,18 @@ def test_subset_takes_the_masked_rows():
     np.testing.assert_array_equal(sub.components["texture"], rot.components["texture"][mask])
     assert len(sub.reason) == 4
     assert not np.shares_memory(sub.cov_c_rad2, rot.cov_c_rad2)
+
+
+def test_subset_of_consecutive_rows_is_views_of_them():
+    rot = _rotations(8)
+    for mask in ([False, False, True, True, True, True, True, True], [True] * 5 + [False] * 3):
+        mask = np.array(mask)
+        sub = rot.subset(mask)
+        for name in ("t_ref_s", "t_test_s", "theta_meas_c", "cov_c_rad2", "confidence", "accepted"):
+            np.testing.assert_array_equal(
+                getattr(sub, name), getattr(rot, name)[mask], err_msg=name
+            )
+            assert np.shares_memory(getattr(sub, name), getattr(rot, name)), name
+        assert sub.reason == tuple(np.array(rot.reason)[mask])
+        np.testing.assert_array_equal(sub.components["texture"], rot.components["texture"][mask])
+    assert len(rot.subset(np.zeros(8, bool))) == 0
