@@ -33,8 +33,8 @@ def dead_reckoning(
     problem: Problem, X: np.ndarray, C: np.ndarray, out: np.ndarray | None = None
 ) -> np.ndarray:
     """Attitudes from the prior attitude and the primaries corrected by (X, C): (K, 3, 3),
-    into ``out`` when given (a file-backed array's pages are dropped chunk by chunk,
-    :func:`diacube.logs.spill.evict`)."""
+    into ``out`` when given (the pages of file-backed ``out`` and ``X`` are dropped chunk by
+    chunk, :func:`diacube.logs.spill.evict`)."""
     K = problem.K
     R = np.empty((K, 3, 3)) if out is None else out
     R[0] = problem.R_prior
@@ -46,6 +46,7 @@ def dead_reckoning(
         for k in range(k0, k1):
             R[k + 1] = Et[k - k0] @ R[k] @ pre.dR[k - k0]
         evict(R, k0, k1)
+        evict(X, k0, k1)
     return R
 
 

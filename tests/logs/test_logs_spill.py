@@ -5,6 +5,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import pytest
 from numpy.testing import assert_array_equal
 
 from diacube.logs import reader, spill
@@ -74,3 +75,34 @@ def test_reader_truth_is_the_same_spilled_or_in_memory(tmp_path, monkeypatch):
     assert not parked.R_nb.flags.writeable
     for name in ("t_s", "R_nb", "omega_b_radps"):
         assert_array_equal(getattr(parked, name), getattr(in_memory, name), err_msg=name)
+
+
+BLOCKWISE_MIB = 24
+"""Size of the file-backed arrays read block by block below."""
+BLOCKWISE_RESIDENT_MAX_KIB = 128
+"""Resident KiB of their mappings left after every block was read and evicted, at most."""
+
+
+def test_blocks_read_and_evicted_in_any_order_leave_no_page_resident():
+    """A file written in large blocks is cached in large folios, and a read fault maps the
+    whole folio, rows before and after the block included (up to 2 MiB here): blocks not
+    aligned to them, read and evicted forward, backward and shuffled, leave nothing
+    resident (the 64 KiB margin before each block left 6.5 MiB of 17 MiB after a forward
+    pass)."""
+    rng = np.random.default_rng(1)
+    rows = BLOCKWISE_MIB * MIB // 24
+    appender = spill.Appender((3,), np.float64, min_bytes=0)
+    for a in range(0, rows, 2 * MIB // 24):
+        appender.append(rng.normal(size=(min(2 * MIB // 24, rows - a), 3)))
+    written = spill.zeros((rows, 3), min_bytes=0)
+    for array in (appender.array(), written):
+        block = 41_999  # about 984 KiB of rows, at no folio boundary
+        starts = np.arange(0, rows, block)
+        for order in (starts, starts[::-1], rng.permutation(starts)):
+            total = 0.0
+            for a in order:
+                total += float(array[a : a + block].sum())
+                evict(array, a, a + block)
+            assert spill.resident_kib() <= BLOCKWISE_RESIDENT_MAX_KIB
+            assert total == pytest.approx(float(np.sum(array, dtype=np.float64)), rel=1e-12)
+            evict(array)
