@@ -63,6 +63,18 @@ def epsilon_residual(
     return r, J_i, J_j, J_f, np.array(cov_c_rad2, dtype=float, copy=True)
 
 
+def focal_jacobian(r: np.ndarray, theta_meas_c: np.ndarray, f_e: np.ndarray) -> np.ndarray:
+    """``dr/df_e = -diag(1, 1, 0) phi / (1 + f_e)^2`` (n, 3) from residuals ``r`` (n, 3) of
+    the form ``F(f_e)^-1 phi - theta_meas`` (this module's and the exposure-time one's,
+    :mod:`diacube.factors.time_offset`), ``phi = F (r + theta_meas)``: the column wherever the
+    residual is known, e.g. at a point moved from the linearisation point to first order.
+
+    Args:
+        r: residuals (n, 3); theta_meas_c: the measurements (n, 3), rad; f_e: (n,).
+    """
+    return -(r + theta_meas_c) * _PERP / (1.0 + np.asarray(f_e, dtype=float))[:, None]
+
+
 def epsilon_rows(
     R_i: np.ndarray,
     R_j: np.ndarray,

@@ -234,16 +234,15 @@ class FixedLagWindow:
             R_i, _, Jr_i = self._lin(i)
             R_j, _, Jr_j = self._lin(j)
             drifts = (self.z_x[i, DRIFT] * sx[DRIFT], self.z_x[j, DRIFT] * sx[DRIFT])
-            shift = None
-            if robust:
-                shift = [
-                    self.z_x[i] - self.theta_x[i],
-                    self.z_x[j] - self.theta_x[j],
-                    self.z_c[blocks] - self.theta_c[blocks],
-                ]
+            shift = [
+                self.z_x[i] - self.theta_x[i],
+                self.z_x[j] - self.theta_x[j],
+                self.z_c[blocks] - self.theta_c[blocks],
+            ]
             factors, w = pb.camera_factors(
-                sel, R_i, R_j, self.theta_c[blocks] * sc, Jr_i, Jr_j, drifts, robust, shift
-            )
+                sel, R_i, R_j, self.theta_c[blocks] * sc, Jr_i, Jr_j, drifts, robust, shift,
+                focal_at_shift=True,
+            )  # fmt: skip
             self.weights[sel] = w
             self.camera.update(zip(sel.tolist(), factors, strict=True))
 

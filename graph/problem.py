@@ -20,7 +20,7 @@ import numpy as np
 
 from diacube import so3
 from diacube.factors.delta import delta_rows
-from diacube.factors.epsilon import epsilon_rows
+from diacube.factors.epsilon import epsilon_rows, focal_jacobian
 from diacube.factors.gyro import Preintegrated, correction_matrix, gyro_rows, preintegrate
 from diacube.factors.keyframes import Intervals
 from diacube.factors.linear import jacobian_factors, whiten
@@ -406,11 +406,13 @@ class Problem:
         b_regressor: tuple[np.ndarray, np.ndarray],
         robust: bool = True,
         shift: list[np.ndarray] | None = None,
+        focal_at_shift: bool = False,
     ) -> tuple[list[gtsam.JacobianFactor], np.ndarray]:
         """Epsilon factors of measurements ``ms`` on (x_i, x_j, c), IRLS-weighted (unit
         weights when ``robust`` is false) at this point or, ``shift`` given (increments of
         x_i, x_j, c from it, graph units), at the shifted point to first order
-        (:meth:`_factors`).
+        (:meth:`_factors`); with ``focal_at_shift`` the ``f_e`` column too is that of the
+        shifted point (:meth:`_focal_column_at`).
 
         Args:
             b_regressor: drifts (b_g,i, b_g,j) (n, 3) each, rad/s, of the latency
@@ -435,12 +437,32 @@ class Problem:
         keys = [state_keys(cam.i[ms]), state_keys(cam.j[ms]), self.const_keys(cam.j[ms])]
         blocks = self.state_blocks(rows, Jr_i, Jr_j)
         scales = self._scales_abc
+        if focal_at_shift and shift is not None and self.layout.focal:
+            blocks[2][:, :, self.layout.f_e] = self._focal_column_at(ms, rows, blocks, c, shift)
         if self.shared_reference:
             keys[0] = reference_keys(cam.ref[ms])
             blocks[0] = blocks[0][:, :, ATT]
             scales = [self.scale_x[ATT], *scales[1:]]
         factors, e = self._factors(keys, rows, blocks, scales, weigh, shift)
         return factors, weigh(e)
+
+    def _focal_column_at(
+        self, ms: np.ndarray, rows: Rows, blocks: list[np.ndarray], c: np.ndarray, shift
+    ) -> np.ndarray:
+        """``dr/df_e`` (n, 3) of camera ``rows`` at the point ``shift`` (graph units, per
+        key) from theirs, the residual moved to first order by the other columns
+        (:func:`diacube.factors.epsilon.focal_jacobian`). The column is the states' rotation
+        between the two images, ~1e-4 rad on a stare: at a linearisation point that lags the
+        estimate (a frozen or not yet relinearised keyframe) it carries the difference as
+        information on ``f_e`` (docs/estimator_consistency.md §21)."""
+        f = self.layout.f_e
+        d = [s * sc for s, sc in zip(shift, self._scales_abc, strict=True)]
+        d[2] = d[2].copy()
+        d[2][:, f] = 0.0
+        moved = rows.residual + sum(
+            np.einsum("nmd,nd->nm", B, x) for B, x in zip(blocks, d, strict=True)
+        )
+        return focal_jacobian(moved, self.camera.theta_meas_c[ms], c[:, f])
 
     def shared_reference_factors(
         self,

@@ -15,7 +15,7 @@ from numpy.testing import assert_allclose
 
 from diacube import so3
 from diacube.factors.delta import delta_rows
-from diacube.factors.epsilon import epsilon_rows
+from diacube.factors.epsilon import epsilon_rows, focal_jacobian
 from diacube.factors.gyro import gyro_rows, preintegrate
 from diacube.factors.measurement_space import measurement_space_rows, primary_measurement_rows
 from diacube.factors.priors import PriorSigmas, attitude_drift_prior_rows, constants_prior_rows
@@ -266,3 +266,44 @@ def test_every_jacobian_block_matches_central_differences(constraint, size, seed
         numeric = numerical_jacobian(residual, np.zeros(dim), EPS)
         tol = max(JAC_REL_TOL * np.abs(numeric).max(), JAC_ABS_FLOOR)
         assert_allclose(J[0], numeric, rtol=0, atol=tol, err_msg=f"{constraint}: d r / d {name}")
+
+
+FOCAL_MOVE_RAD = 3e-4
+"""A move of the test attitude, the size of a lagging linearisation point on a stare."""
+FOCAL_FIRST_ORDER_TOL_RAD = 1e-6
+"""The focal column at the moved point from the first-order residual against the column of
+the rows evaluated there (the second-order remainder, ``|move|^2``: 1e-7)."""
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("size", ANGLES_RAD)
+@pytest.mark.parametrize("shifted", (False, True))
+def test_focal_jacobian_from_the_residual(shifted, size, seed):
+    """``focal_jacobian`` gives the rows' own f_e column from their residual, and at a
+    moved attitude from the residual moved to first order (how the fixed-lag smoother
+    takes the column at the current estimate, docs/estimator_consistency.md §21)."""
+    rng = np.random.default_rng(seed)
+    R_bc, cov = default_R_bc(), np.diag([1e-8, 2e-8, 4e-8])[None]
+    R_i = so3.exp(rng.standard_normal(3))
+    R_j = R_i @ _rotation(rng, size)
+    f_e = 1e-2 * rng.standard_normal()
+    theta = so3.log(R_bc.T @ R_i.T @ R_j @ R_bc) + 1e-5 * rng.standard_normal(3)
+    w_i, w_j, tau = 0.4 * rng.standard_normal(3), 0.4 * rng.standard_normal(3), 0.02
+
+    def rows(R_b):
+        if not shifted:
+            return epsilon_rows(R_i[None], R_b[None], theta[None], cov, f_e, R_bc)
+        return shifted_epsilon_rows(
+            R_i[None], R_b[None], (w_i * tau)[None], (w_j * tau)[None], w_i[None], w_j[None],
+            theta[None], cov, f_e, R_bc,
+        )  # fmt: skip
+
+    here = rows(R_j)
+    own = focal_jacobian(here.residual, theta[None], np.array([f_e]))
+    assert_allclose(own, here.jacobians[F_E][:, :, 0], rtol=0, atol=1e-12)
+    d = FOCAL_MOVE_RAD * rng.standard_normal(3)
+    there = rows(R_j @ so3.exp(d))
+    moved = here.residual + here.jacobians[THETA_B][0] @ d
+    column = focal_jacobian(moved, theta[None], np.array([f_e]))
+    assert_allclose(column, there.jacobians[F_E][:, :, 0], rtol=0, atol=FOCAL_FIRST_ORDER_TOL_RAD)
+    assert np.abs(here.jacobians[F_E] - there.jacobians[F_E]).max() > 10 * FOCAL_FIRST_ORDER_TOL_RAD

@@ -116,10 +116,12 @@ def test_window_storage_spans_the_window_not_the_log(monkeypatch):
 def test_long_lived_reference_stays_and_the_cost_stays_bounded(monkeypatch):
     """On stare one reference image serves 30 s of frames: the reference keyframe stays in
     the window while measured against, the keyframes measured against it leave before it,
-    every keyframe leaves exactly once and the run costs a bounded multiple of batch."""
+    every keyframe leaves exactly once and the run costs a bounded multiple of batch. The
+    focal error is estimated: held (the data carry 0.5 % of its prior's information here), both
+    smoothers would solve the log twice."""
     log = simulate_log("stare", STARE_DURATION_S, 1, images=False, progress=False)
     rot = truth_fed_rotations(log, 1)
-    cfg = SmootherConfig(fixed_lag_s=STARE_LAG_S)
+    cfg = SmootherConfig(fixed_lag_s=STARE_LAG_S, focal_min_information_fraction=0.0)
     t0 = time.perf_counter()
     run_batch(log, rot, cfg)
     t_batch = time.perf_counter() - t0

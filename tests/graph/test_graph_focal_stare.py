@@ -5,7 +5,7 @@ import numpy as np
 
 from diacube.frontend.config import FrontendConfig
 from diacube.graph.config import SmootherConfig
-from diacube.graph.run import run_batch
+from diacube.graph.run import run_batch, run_fixed_lag
 from diacube.sim.simulate import simulate_log
 from diacube.testing import truth_fed_rotations
 from diacube.units import PPM
@@ -104,3 +104,39 @@ def test_stare_focal_error_held_at_its_prior_where_the_data_barely_inform_it():
         assert result.keyframes.f_e[-1] == 0.0, (seed, result.keyframes.f_e[-1] / PPM)
         assert np.isclose(np.sqrt(result.keyframes.var_f_e[-1]), prior), seed
         assert any(w.startswith("focal error held at its prior") for w in result.warnings)
+
+
+LAG_SEEDS = (0, 2, 3)
+LAG_S = 10.0
+"""A short lag, so that on the 60-s log the keyframes measured against the one reference
+leave and freeze the reference's linearisation point while its estimate moves on."""
+FOCAL_SIGMA_REL_TOL = 0.01
+"""Fixed-lag's f_e sigma within this fraction of batch's on the same data (measured: within
+1e-5; with the f_e column at the frozen reference's linearisation point 0.67-0.94 of it,
+information fractions 0.14-1.26 against batch's 0.003)."""
+FOCAL_AGREE_SIGMA = 0.05
+"""Fixed-lag's f_e within this many batch sigmas of batch's (measured: 0.001)."""
+
+
+def test_fixed_lag_focal_sigma_and_hold_as_batch_on_a_stare():
+    """The fixed-lag smoother's f_e column is the states' rotation between the two images
+    (~1e-4 rad on a stare); taken at a reference keyframe's frozen linearisation point, mrad
+    from its estimate, it claimed information the data do not carry, and the hold that batch
+    applies did not apply. Taken at the current estimate, both smoothers agree, and both
+    hold."""
+    unheld = SmootherConfig(fixed_lag_s=LAG_S, focal_min_information_fraction=0.0)
+    default = SmootherConfig(fixed_lag_s=LAG_S)
+    for seed in LAG_SEEDS:
+        log = simulate_log("stare", SHARED_DURATION_S, seed, images=False, progress=False)
+        rows = _frontend_like(log, seed, True)
+        batch = run_batch(log, rows, unheld).keyframes
+        lag = run_fixed_lag(log, rows, unheld).keyframes
+        sigma_b, sigma_l = np.sqrt(batch.var_f_e[-1]), np.sqrt(lag.var_f_e[-1])
+        assert abs(sigma_l / sigma_b - 1.0) < FOCAL_SIGMA_REL_TOL, (seed, sigma_l / PPM)
+        assert abs(lag.f_e[-1] - batch.f_e[-1]) < FOCAL_AGREE_SIGMA * sigma_b, (
+            seed, lag.f_e[-1] / PPM, batch.f_e[-1] / PPM,
+        )  # fmt: skip
+        for run in (run_batch, run_fixed_lag):
+            result = run(log, rows, default)
+            assert result.keyframes.f_e[-1] == 0.0, (seed, run.__name__)
+            assert any(w.startswith("focal error held at its prior") for w in result.warnings)
