@@ -43,9 +43,13 @@ covariances when it leaves (lag-smoothed: data up to ``fixed_lag_s + Q`` after i
 use), and, as the causal solution, those of the group that added it (data up to ``Q``
 after it). Camera factors are weighed by the robust loss at the current estimate, to first
 order from their own rows (:meth:`diacube.graph.problem.Problem.camera_factors`), when they
-are (re)linearised; the first ``robust_warmup_measurements`` get unit weight. The latency
-regressor's drifts are the current estimates. Camera measurements whose reference left the
-window are rejected and counted.
+are (re)linearised; the first ``robust_warmup_measurements`` get unit weight. Their ``f_e``
+column, the states' rotation between the two images, is taken at the current estimate the
+same way (``focal_at_shift``): a long-lived reference is frozen in the separator while its
+estimate moves on by mrad, against a rotation of ~1e-4 rad on a stare, and at its
+linearisation point the column claimed information on ``f_e`` the data do not carry
+(docs/estimator_consistency.md §21). The latency regressor's drifts are the current
+estimates. Camera measurements whose reference left the window are rejected and counted.
 """
 
 import dataclasses
