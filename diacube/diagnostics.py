@@ -43,6 +43,7 @@ Attitude about the Earth's spin axis is observable only through the initial atti
 """
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -290,14 +291,15 @@ class Chi2Sums:
         self.segment_dof = [0] * config.segments
 
     def add(self, t_s: np.ndarray, r: np.ndarray) -> None:
-        """Add residuals ``r`` (n,) at times ``t_s`` (n,), later than every earlier block's."""
+        """Add residuals ``r`` ((n,) or (n, k): each entry one degree of freedom) at sorted
+        times ``t_s`` (n,)."""
         n_seg = self.config.segments
         seg = np.clip(np.searchsorted(self.edges, t_s, side="right") - 1, 0, n_seg - 1)
         bounds = np.searchsorted(seg, np.arange(n_seg + 1))
         for k in np.flatnonzero(np.diff(bounds)):
             part = r[bounds[k] : bounds[k + 1]]
             self.segment_parts[k].append(float(np.sum(part * part)))
-            self.segment_dof[k] += len(part)
+            self.segment_dof[k] += part.size
         self.parts.append(float(np.sum(r * r)))
 
     def tests(self) -> tuple[Chi2Test, tuple[Chi2Test, ...]]:
@@ -331,6 +333,23 @@ def corrected_rates(log: Log, result: EstimationResult) -> np.ndarray:
         ]
     )
     return raw * (1.0 + kf.s[-1]) - kf.b_g_radps[-1]
+
+
+def _keyframe_interp(
+    t_s: np.ndarray, t_kf_s: np.ndarray, values: np.ndarray, drop_pages: DropPages = keep_pages
+) -> np.ndarray:
+    """``np.interp(t_s, t_kf_s, values)`` from the keyframes around ``t_s`` only: from the
+    last keyframe at or before its earliest time to the first one after its latest (the
+    same interval and the same two values for every time, so the same numbers), the pages
+    of a file-backed ``values`` dropped once read (``np.interp`` copies a strided column
+    such as a covariance's diagonal whole, docs/design.md §9)."""
+    if not len(t_s):
+        return np.interp(t_s, t_kf_s, values)
+    lo = max(int(np.searchsorted(t_kf_s, np.min(t_s), side="right")) - 1, 0)
+    hi = int(np.searchsorted(t_kf_s, np.max(t_s), side="right")) + 1
+    out = np.interp(t_s, t_kf_s[lo:hi], values[lo:hi])
+    drop_pages(values, lo, hi)
+    return out
 
 
 DELTA_CHUNK = 65536
@@ -379,8 +398,8 @@ def delta_family(
         p0 = max(0, int(np.searchsorted(t_p, t[0], side="right")) - 2)
         p1 = min(len(t_p), int(np.searchsorted(t_p, t[-1], side="right")) + 2)
         projected = np.interp(t, t_p[p0:p1], corrected[p0:p1] @ spec.secondary_axis_b)
-        s_h = kf.s_h[-1] if causal else np.interp(t, kf.t_s, kf.s_h)
-        b_h = kf.b_h_radps[-1] if causal else np.interp(t, kf.t_s, kf.b_h_radps)
+        s_h = kf.s_h[-1] if causal else _keyframe_interp(t, kf.t_s, kf.s_h, drop_pages)
+        b_h = kf.b_h_radps[-1] if causal else _keyframe_interp(t, kf.t_s, kf.b_h_radps, drop_pages)
         r = projected - ((1.0 + s_h) * sec.omega_h_radps[a:b] - b_h)
         sums.add(t, r / sigma)
         r2.append(float(np.sum(r**2)))
@@ -398,15 +417,20 @@ def delta_family(
     return FamilyReport("delta", overall, segments, rms / DEG, "deg/s", relative)
 
 
-def epsilon_residuals(
+def epsilon_family(
     log: Log,
     result: EstimationResult,
-    rotations: RelativeRotations,
+    rotations: RelativeRotations | None,
+    config: DiagnosticsConfig,
     drop_pages: DropPages = keep_pages,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """``(t_test, whitened r_j (m, 3), |r_j| rad)`` of the epsilon family (module docstring)
-    over the accepted measurements inside the primary span; None without any. The full-rate
-    arrays' pages are dropped with ``drop_pages`` once read."""
+) -> FamilyReport | None:
+    """The epsilon family's tests and RMS (module docstring) over the whitened residuals of
+    the accepted measurements inside the primary span; None without any.
+
+    Computed :data:`QUERY_CHUNK` measurements at a time (:func:`_epsilon_blocks`: the same
+    rows as over all measurements at once), the chi-square and RMS sums accumulated block
+    by block (:class:`Chi2Sums`, docs/design.md §9): nothing per measurement is kept but
+    the indices of the accepted ones."""
     t_p = result.t_gyro_s
     if rotations is None or len(t_p) < 2:
         return None
@@ -418,21 +442,45 @@ def epsilon_residuals(
         & (rotations.t_test_s - tau_c <= t_p[-1])
         & (rotations.t_test_s > rotations.t_ref_s)
     )
-    if not ok.any():
+    idx = np.flatnonzero(ok)
+    if not len(idx):
         return None
-    rot = rotations.subset(ok)
-    spec = log.sensors
-    t_i, t_j = rot.t_ref_s - tau_c, rot.t_test_s - tau_c
-    Q_ref, Q_test = _integrated_at(t_p, corrected_rates(log, result), (t_i, t_j), drop_pages)
-    white, norm = np.empty((len(t_i), 3)), np.empty(len(t_i))
-    for a in range(0, len(t_i), QUERY_CHUNK):
-        rows = slice(a, a + QUERY_CHUNK)
-        R_nb_i = _interpolated(t_p, result.R_nb_gyro, t_i[rows])
+    t_j = rotations.t_test_s
+    sums = Chi2Sums(float(t_j[idx[0]]), float(t_j[idx[-1]]), config)
+    norm2 = []
+    for t_test, white, norm in _epsilon_blocks(log, result, rotations, idx, tau_c, drop_pages):
+        order = np.argsort(t_test, kind="stable")
+        sums.add(t_test[order], white[order])
+        norm2.append(float(np.sum(norm**2)))
+    overall, segments = sums.tests()
+    rms_deg = float(np.sqrt(math.fsum(norm2) / len(idx))) / DEG
+    return FamilyReport("epsilon", overall, segments, rms_deg, "deg", None)
+
+
+def _epsilon_blocks(
+    log: Log,
+    result: EstimationResult,
+    rotations: RelativeRotations,
+    idx: np.ndarray,
+    tau_c: float,
+    drop_pages: DropPages,
+) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """``(t_test, whitened r_j (m, 3), |r_j| rad)`` of the measurements ``idx`` (in order),
+    :data:`QUERY_CHUNK` at a time, with their exposure times shifted by ``-tau_c``. Each
+    block reads the integrated body rotations at its exposure times from an
+    :class:`_Integration` and the attitude at its references; the full-rate arrays' pages
+    are dropped with ``drop_pages`` once read."""
+    t_p, kf, spec = result.t_gyro_s, result.keyframes, log.sensors
+    integration = _Integration(t_p, corrected_rates(log, result), drop_pages)
+    for a in range(0, len(idx), QUERY_CHUNK):
+        rows = idx[a : a + QUERY_CHUNK]
+        t_ref, t_test = rotations.t_ref_s[rows], rotations.t_test_s[rows]
+        Q_ref, Q_test = integration.at((t_ref - tau_c, t_test - tau_c))
+        R_nb_i = _interpolated(t_p, result.R_nb_gyro, t_ref - tau_c)
         for array in (t_p, result.R_nb_gyro):
-            drop_pages(array)  # each query maps the pages around it: the whole array in the end
-        meas = (rot.t_ref_s[rows], rot.t_test_s[rows], rot.theta_meas_c[rows], rot.cov_c_rad2[rows])
-        white[rows], norm[rows] = _epsilon_rows(*meas, Q_ref[rows], Q_test[rows], R_nb_i, kf, spec)
-    return rot.t_test_s, white, norm
+            drop_pages(array)  # each query maps the pages around it
+        meas = (t_ref, t_test, rotations.theta_meas_c[rows], rotations.cov_c_rad2[rows])
+        yield t_test, *_epsilon_rows(*meas, Q_ref, Q_test, R_nb_i, kf, spec, drop_pages)
 
 
 def _epsilon_rows(
@@ -445,6 +493,7 @@ def _epsilon_rows(
     R_nb_i: np.ndarray,
     kf: KeyframeStates,
     spec: SensorSpec,
+    drop_pages: DropPages = keep_pages,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Whitened epsilon residuals (m, 3) and their norms |r_j| (m,) of m measurements
     (stamps, measured rotation and covariance; module docstring), from the integrated body
@@ -453,12 +502,12 @@ def _epsilon_rows(
     omega_ie_b = np.einsum("kji,j->ki", R_nb_i, earth_rate_n(spec.latitude_deg * DEG))
     dt = t_test_s - t_ref_s
     R_bi_bj = so3.exp(-omega_ie_b * dt[:, None]) @ np.swapaxes(Q_ref, 1, 2) @ Q_test
-    f_e = np.interp(t_test_s, kf.t_s, kf.f_e)
+    f_e = _keyframe_interp(t_test_s, kf.t_s, kf.f_e, drop_pages)
     scale = np.column_stack([1.0 + f_e, 1.0 + f_e, np.ones_like(f_e)])
     R_gyro = spec.R_bc.T @ R_bi_bj @ spec.R_bc
     r = so3.log(R_gyro) / scale - theta_meas_c
     n_p = spec.primary.arw_dprh * DPRH
-    var_f_e = np.interp(t_test_s, kf.t_s, kf.var_f_e)
+    var_f_e = _keyframe_interp(t_test_s, kf.t_s, kf.var_f_e, drop_pages)
     J = theta_meas_c * np.array([1.0, 1.0, 0.0])
     cov = cov_c_rad2 + (n_p**2 * dt)[:, None, None] * np.eye(3)
     cov = cov + var_f_e[:, None, None] * J[:, :, None] * J[:, None, :]
@@ -491,40 +540,69 @@ def _slerp(R0: np.ndarray, R1: np.ndarray, u: np.ndarray) -> np.ndarray:
     return R0 @ so3.exp(u[:, None] * so3.log(np.swapaxes(R0, 1, 2) @ R1))
 
 
-def _integrated_at(
-    t_s: np.ndarray,
-    omega_b_radps: np.ndarray,
-    queries: tuple[np.ndarray, ...],
-    drop_pages: DropPages = keep_pages,
-) -> tuple[np.ndarray, ...]:
+class _Integration:
     """The body rotation ``Q(t)`` from ``t_0``, integrated from the rates (sample k held over
     ``[t_k, t_k+1)``: ``Q_k+1 = Q_k Exp(omega_k dt_k)``, ``Q_0 = I``) and slerped between
-    samples (:func:`_interpolated`), at each array of query times of ``queries``.
+    samples (:func:`_interpolated`), at query times given a block at a time.
 
-    The rates are integrated :data:`INTEGRATION_CHUNK` samples at a time; each block slerps
-    the queries whose bracketing samples it holds, so memory does not grow with the log
-    beyond the outputs (each block's pages dropped with ``drop_pages`` once read).
+    The rates are integrated :data:`INTEGRATION_CHUNK` samples at a time (``Q`` of a block
+    from the rotation at its first sample and the prefix products of its increments); only
+    each block's first rotation is kept, and the blocks the last queries read. A block read
+    again is integrated again from its first rotation: the same operations on the same
+    numbers, so the rotations do not depend on the order or grouping of the queries. Each
+    block's pages are dropped with ``drop_pages`` once read (docs/design.md §9).
     """
-    N = len(t_s)
-    brackets = [_bracket(t_s, t_query) for t_query in queries]
-    out = [np.empty((len(k), 3, 3)) for k, _ in brackets]
-    orders = [np.argsort(k, kind="stable") for k, _ in brackets]
-    firsts = [k[order] for (k, _), order in zip(brackets, orders, strict=True)]
-    current = np.eye(3)
-    for a in range(0, N - 1, INTEGRATION_CHUNK):
-        b = min(a + INTEGRATION_CHUNK, N - 1)
-        inc = so3.exp(omega_b_radps[a:b] * np.diff(t_s[a : b + 1])[:, None])
+
+    def __init__(
+        self, t_s: np.ndarray, omega_b_radps: np.ndarray, drop_pages: DropPages = keep_pages
+    ) -> None:
+        self.t_s, self.omega_b_radps, self.drop_pages = t_s, omega_b_radps, drop_pages
+        self.starts = [np.eye(3)]
+        self.recent: dict[int, np.ndarray] = {}
+
+    def _block(self, i: int) -> np.ndarray:
+        """``Q`` at samples ``a .. b`` of block ``i`` (``a = i INTEGRATION_CHUNK``, ``b`` the
+        next block's first sample), (b - a + 1, 3, 3)."""
+        a = i * INTEGRATION_CHUNK
+        b = min(a + INTEGRATION_CHUNK, len(self.t_s) - 1)
+        t_s, omega = self.t_s, self.omega_b_radps
+        inc = so3.exp(omega[a:b] * np.diff(t_s[a : b + 1])[:, None])
+        for array in (t_s, omega):
+            self.drop_pages(array, a, b + 1)
         Q = np.empty((b - a + 1, 3, 3))
-        Q[0] = current
-        Q[1:] = current @ so3.cumulative_products(inc)
-        for (k, u), order, first, result in zip(brackets, orders, firsts, out, strict=True):
-            lo, hi = np.searchsorted(first, [a, b])
-            rows = order[lo:hi]
-            result[rows] = _slerp(Q[k[rows] - a], Q[k[rows] + 1 - a], u[rows])
-        current = Q[-1]
-        for array in (t_s, omega_b_radps):
-            drop_pages(array, a, b + 1)
-    return tuple(out)
+        Q[0] = self.starts[i]
+        Q[1:] = self.starts[i] @ so3.cumulative_products(inc)
+        if i + 1 == len(self.starts):
+            self.starts.append(Q[-1].copy())
+        return Q
+
+    def at(self, queries: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:
+        """``Q`` at each array of query times of ``queries`` (M_i,) -> (M_i, 3, 3)."""
+        brackets = [_bracket(self.t_s, t_query) for t_query in queries]
+        out = [np.empty((len(k), 3, 3)) for k, _ in brackets]
+        needed = np.unique(np.concatenate([k for k, _ in brackets]) // INTEGRATION_CHUNK)
+        blocks = {}
+        for i in needed.tolist():
+            while len(self.starts) <= i:  # a block not queried, for its last rotation only
+                self._block(len(self.starts) - 1)
+            Q = self.recent[i] if i in self.recent else self._block(i)
+            blocks[i] = Q
+            a = i * INTEGRATION_CHUNK
+            for (k, u), result in zip(brackets, out, strict=True):
+                rows = np.flatnonzero(k // INTEGRATION_CHUNK == i)
+                if len(rows):
+                    result[rows] = _slerp_stack(Q[k[rows] - a], Q[k[rows] + 1 - a], u[rows])
+        self.recent = blocks
+        self.drop_pages(self.t_s)  # the searches for the brackets map pages all over it
+        return tuple(out)
+
+
+def _slerp_stack(R0: np.ndarray, R1: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """:func:`_slerp` computed as a stack of at least two rows (one row is taken twice), so
+    every row takes the same path of :mod:`diacube.so3` whatever its group's size."""
+    if len(u) != 1:
+        return _slerp(R0, R1, u)
+    return _slerp(np.repeat(R0, 2, axis=0), np.repeat(R1, 2, axis=0), np.repeat(u, 2))[:1]
 
 
 _PRIOR_TERMS = (
@@ -682,12 +760,9 @@ def diagnose(
         if delta is not None:
             families.append(delta)
     if "epsilon" in result.measurements and rotations is not None:
-        eps = epsilon_residuals(log, result, rotations, drop_pages)
+        eps = epsilon_family(log, result, rotations, config, drop_pages)
         if eps is not None:
-            t_j, white, norm = eps
-            overall, segments = chi2_family(t_j, white, config)
-            rms_deg = float(np.sqrt(np.mean(norm**2))) / DEG
-            families.append(FamilyReport("epsilon", overall, segments, rms_deg, "deg", None))
+            families.append(eps)
 
     priors = prior_tests(result, log.sensors, config)
     findings: list[Finding] = _range_findings(result, config)

@@ -14,7 +14,7 @@ from diacube import so3
 from diacube.factors.gyro import correction_matrix
 from diacube.fusion import fuse_secondary
 from diacube.graph.layout import ATT, DRIFT
-from diacube.graph.problem import Problem, drop_interval_pages
+from diacube.graph.problem import Problem
 from diacube.graph.segments import row_blocks
 from diacube.logs import spill
 from diacube.results import KeyframeStates, prior_constant
@@ -96,9 +96,10 @@ def _interval_of(t_kf_s: np.ndarray, t_s: np.ndarray) -> np.ndarray:
 def full_rate(problem: Problem, log: Log, states: KeyframeStates, C: np.ndarray):
     """Corrected rates, fused rates and attitudes at every primary sample, block by block
     into arrays that a long log keeps in unlinked files (:func:`diacube.logs.spill.empty`),
-    each block's pages dropped once written (docs/design.md §9); each block finds its
-    samples' keyframe intervals and the stamp steps are read block by block
-    (:func:`diacube.streams.median_step`), so nothing per sample is held whole.
+    the pages of what each block wrote and read (samples, interval segments, keyframe
+    states) dropped after it (:func:`_drop_pages`, docs/design.md §9); each block finds its samples' keyframe intervals and the stamp
+    steps are read block by block (:func:`diacube.streams.median_step`), so nothing per
+    sample is held whole.
 
     Returns:
         t_s (N,), omega_corrected (N, 3), omega_fused (N, 3), R_nb (N, 3, 3).
@@ -119,10 +120,7 @@ def full_rate(problem: Problem, log: Log, states: KeyframeStates, C: np.ndarray)
         M = correction_matrix(lay.p_of(C[k0]))
         kidx = _interval_of(iv.t_kf_s, t_p[a:b])
         omega_c[a:b] = omega_p[a:b] @ M.T - states.b_g_radps[kidx]
-        for array in (omega_c, omega_p, t_p):
-            spill.evict(array, a, b)
         om, dt = iv.padded(k0, k1)
-        drop_interval_pages(iv, k0, k1)
         w = om @ M.T - states.b_g_radps[k0:k1, None, :]
         E = so3.exp(w * dt[..., None])
         tau = np.cumsum(dt, axis=1) - dt
@@ -137,8 +135,8 @@ def full_rate(problem: Problem, log: Log, states: KeyframeStates, C: np.ndarray)
         seg = iv.sample_seg[a:b]
         kk = np.searchsorted(first, seg, side="right") - 1
         R_out[a:b] = R_seg[kk, seg - first[kk]]
-        spill.evict(R_out, a, b)
-        spill.evict(iv.sample_seg, a, b)
+        read = (omega_p, t_p, iv.seg_omega_b, iv.seg_dt_s, iv.sample_seg, C)
+        _drop_pages(states, R_out, omega_c, *read)
     omega_f = omega_c
     sec = log.secondary
     if sec is not None and len(sec.t_s) > 1 and problem.use_delta:
@@ -155,10 +153,17 @@ def full_rate(problem: Problem, log: Log, states: KeyframeStates, C: np.ndarray)
             k = _interval_of(iv.t_kf_s, t_p[a:b])
             y = (1.0 + states.s_h[k]) * sec.omega_h_radps[j] - states.b_h_radps[k]
             omega_f[a:b] = fuse_secondary(omega_c[a:b], y, problem.axis_b, P_var, R_var, valid=ok)
-            for array in (omega_f, omega_c, t_p):
-                spill.evict(array, a, b)
-            for array in (sec.t_s, sec.omega_h_radps):
-                spill.evict(array, int(j[0]), int(j[-1]) + 1)
-        for array in (t_p, sec.t_s, sec.omega_h_radps):
-            spill.evict(array)
+            _drop_pages(states, omega_f, omega_c, t_p, sec.t_s, sec.omega_h_radps)
     return t_p, omega_c, omega_f, R_out
+
+
+def _drop_pages(states: KeyframeStates, *arrays: np.ndarray) -> None:
+    """Drop every resident page of the file-backed ``arrays`` and keyframe ``states`` after a
+    block of :func:`full_rate`: whole arrays, not the block's rows, since a read maps the
+    cached pages around it (up to a large folio, beyond the kernel's 64 KiB fault-around),
+    the padding of :meth:`Intervals.padded` reads the first segment in every block and a
+    search maps pages all over a stream (docs/design.md §9). Pages read again are mapped
+    again from the page cache."""
+    spill.evict_fields(states)
+    for array in arrays:
+        spill.evict(array)

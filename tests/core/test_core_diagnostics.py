@@ -5,6 +5,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from numpy.testing import assert_array_equal
 
 from diacube.app.config import RunConfig
 from diacube.app.pipeline import run_estimator
@@ -195,3 +196,74 @@ def test_large_scale_error_is_a_prior_conflict_then_fits_the_wider_prior(seed):
         f"{s / PPM:.0f} ppm +- {sigma / PPM:.0f}: {err_sigmas:.1f} sigma"
     )
     assert not [f for f in diagnose(result, widened).findings if f.sensor == "primary gyro x"]
+
+
+@pytest.mark.parametrize("file_backed", [False, True])
+def test_keyframe_interpolation_from_the_keyframes_around_equals_the_whole_column(
+    file_backed, monkeypatch
+):
+    """The keyframe states interpolated from the keyframes around a block of times only:
+    equal to ``np.interp`` over the whole (strided) column, for times inside, on keyframes,
+    before the first and after the last, and a file-backed column left unmapped."""
+    from diacube import diagnostics
+    from diacube.logs import spill
+
+    rng = np.random.default_rng(3)
+    t_kf = np.cumsum(rng.uniform(0.05, 0.15, 5000))
+    columns = rng.standard_normal((len(t_kf), 7))
+    if file_backed:
+        monkeypatch.setattr(spill, "SPILL_MIN_BYTES", 1)
+        columns = spill.spilled(columns.shape, [columns])
+    values = columns[:, 4]  # a strided view, as a covariance's diagonal or a constant
+    blocks = [
+        np.sort(rng.uniform(t_kf[100], t_kf[900], 333)),
+        t_kf[2000:2100],
+        np.array([t_kf[0] - 1.0, t_kf[0]]),
+        np.array([t_kf[-1], t_kf[-1] + 2.0]),
+        np.array([t_kf[0] - 2.0, t_kf[0] - 1.0]),
+        np.array([t_kf[-1] + 1.0, t_kf[-1] + 2.0]),
+        np.linspace(t_kf[0] - 1.0, t_kf[-1] + 1.0, 777),
+    ]
+    for t in blocks:
+        got = diagnostics._keyframe_interp(t, t_kf, values, spill.evict)
+        assert_array_equal(got, np.interp(t, t_kf, np.array(values)))
+        spill.evict(columns)
+        assert spill.resident_kib() == 0
+    assert_array_equal(diagnostics._keyframe_interp(t_kf[:0], t_kf, values), np.zeros(0))
+
+
+def test_epsilon_family_by_blocks_equals_the_whole_array_tests(monkeypatch):
+    """The epsilon family from blocks of measurements (its integration, rows and sums)
+    against the whole-array computation: every measurement's rotations in one call (blocks
+    of 999 gyro samples in both), all rows at once, :func:`chi2_family` over them: the same
+    degrees of freedom and time segments, chi-square and RMS within
+    :data:`CHI2_SUM_REL_TOL`."""
+    from diacube import diagnostics
+    from diacube.graph.config import SmootherConfig
+    from diacube.graph.run import run_batch
+
+    log = simulate_log("survey", LOG_S, 4, images=False, progress=False)
+    rotations = truth_fed_rotations(log, 4)
+    result = run_batch(log, rotations, SmootherConfig())
+    config = DiagnosticsConfig()
+    kf, t_p = result.keyframes, result.t_gyro_s
+    tau_c = 0.0 if kf.tau_c_s is None else float(kf.tau_c_s[-1])
+    ok = rotations.accepted & (rotations.t_test_s > rotations.t_ref_s)
+    ok &= (rotations.t_ref_s - tau_c >= t_p[0]) & (rotations.t_test_s - tau_c <= t_p[-1])
+    rot = rotations.subset(ok)
+    t_i, t_j = rot.t_ref_s - tau_c, rot.t_test_s - tau_c
+    monkeypatch.setattr(diagnostics, "INTEGRATION_CHUNK", 999)
+    Q_ref, Q_test = diagnostics._Integration(t_p, result.omega_corrected_b_radps).at((t_i, t_j))
+    R_nb_i = diagnostics._interpolated(t_p, result.R_nb_gyro, t_i)
+    meas = (rot.t_ref_s, rot.t_test_s, rot.theta_meas_c, rot.cov_c_rad2)
+    white, norm = diagnostics._epsilon_rows(*meas, Q_ref, Q_test, R_nb_i, kf, log.sensors)
+    want_overall, want_segments = chi2_family(rot.t_test_s, white, config)
+    monkeypatch.setattr(diagnostics, "QUERY_CHUNK", 37)
+    got = diagnostics.epsilon_family(log, result, rotations, config)
+    assert len(rot) > 10 * 37
+    for g, w in zip((got.overall, *got.segments), (want_overall, *want_segments), strict=True):
+        assert g.dof == w.dof and (g.t_start_s, g.t_end_s) == (w.t_start_s, w.t_end_s)
+        assert abs(g.chi2 - w.chi2) <= CHI2_SUM_REL_TOL * w.chi2
+        assert abs(g.p_value - w.p_value) <= P_VALUE_TOL
+    rms_deg = float(np.sqrt(np.mean(norm**2))) / np.deg2rad(1.0)
+    assert abs(got.rms - rms_deg) <= CHI2_SUM_REL_TOL * rms_deg

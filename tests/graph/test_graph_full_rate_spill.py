@@ -4,6 +4,7 @@ block, writes the same file from either; their pages are dropped once written.""
 
 import dataclasses
 
+import numpy as np
 from numpy.testing import assert_array_equal
 
 from diacube import diagnostics
@@ -67,10 +68,10 @@ def test_estimates_written_in_blocks_equal_one_write_per_topic(tmp_path, monkeyp
 
 
 def test_diagnostics_block_by_block_from_spilled_outputs_equal_in_memory(monkeypatch):
-    """The delta residuals block by block and the epsilon integration drop the pages of the
-    spilled full-rate arrays they read (docs/design.md §9): the same report as from the
-    in-memory arrays in one block (the epsilon family equal, the delta sums within their
-    rounding tolerance), and nothing left resident."""
+    """The delta and epsilon residuals block by block drop the pages of the spilled
+    full-rate arrays they read (docs/design.md §9): the same report as from the in-memory
+    arrays in one block (both families' sums within their rounding tolerance), and nothing
+    left resident."""
     log = simulate_log("survey", DURATION_S, 6, images=False, progress=False)
     rotations = truth_fed_rotations(log, 6)
     in_memory = run_batch(log, rotations, SmootherConfig())
@@ -84,7 +85,6 @@ def test_diagnostics_block_by_block_from_spilled_outputs_equal_in_memory(monkeyp
     got = diagnose(spilled, log, rotations, drop_pages=spill.evict).to_dict()
     assert spill.resident_kib() <= LEFT_MAPPED_MAX_KIB
     assert sorted(got["families"]) == ["delta", "epsilon"]
-    assert got["families"]["epsilon"] == want["families"]["epsilon"]  # row by row: the same
     assert_report_close(got, want)
 
 
@@ -104,3 +104,47 @@ def assert_report_close(got, want, where: str = "report") -> None:
         assert abs(got - want) <= tol, (where, got, want)
     else:
         assert got == want, where
+
+
+def test_full_rate_leaves_no_page_of_the_states_and_intervals_it_read(monkeypatch):
+    """``full_rate`` drops the pages of the file-backed keyframe states, constants, interval
+    segments and streams it reads, and those a stage before it left mapped (docs/design.md
+    §9): with every input's pages resident when it starts, none of the spill files' pages
+    is resident when it returns (before the solution drops its own), and its outputs equal
+    the in-memory ones."""
+    from diacube.graph import run as graph_run
+
+    log = simulate_log("survey", DURATION_S, 7, images=False, progress=False)
+    rotations = truth_fed_rotations(log, 7)
+    in_memory = run_batch(log, rotations, SmootherConfig())
+    monkeypatch.setattr(spill, "SPILL_MIN_BYTES", 1)
+    monkeypatch.setattr(outputs, "FUSE_CHUNK", 1000)
+    resident = []
+
+    def full_rate(problem, log, states, C):
+        iv = problem.intervals
+        streams = [iv.seg_omega_b, iv.seg_dt_s, iv.sample_seg, log.primary.t_s, log.secondary.t_s]
+        assert all(spill._mapping(array) is not None for array in streams)  # file-backed
+        kept = [states.R_nb, states.b_g_radps, states.P_att_rad2, C]
+        for array in streams + [a for a in kept if spill._mapping(a) is not None]:
+            float(np.sum(array))  # every page mapped, as a stage before may leave them
+        resident.append(spill.resident_kib())
+        out = outputs.full_rate(problem, log, states, C)
+        resident.append(spill.resident_kib())
+        return out
+
+    monkeypatch.setattr(graph_run, "full_rate", full_rate)
+    parked = dataclasses.replace(
+        log,
+        primary=dataclasses.replace(log.primary, t_s=_parked(log.primary.t_s)),
+        secondary=dataclasses.replace(log.secondary, t_s=_parked(log.secondary.t_s)),
+    )
+    spilled = run_batch(parked, rotations, SmootherConfig())
+    assert resident[0] > 100 and resident[-1] == 0, resident
+    for name in FULL_RATE:
+        assert_array_equal(getattr(spilled, name), getattr(in_memory, name), err_msg=name)
+
+
+def _parked(array: np.ndarray) -> np.ndarray:
+    """``array`` in an unlinked file, as the reader keeps a long log's streams."""
+    return spill.spilled(array.shape, [array], min_bytes=0)
