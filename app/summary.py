@@ -15,7 +15,6 @@ sigma along it (:func:`diacube.metrics.earth_axis_sigma_rad`).
 """
 
 import json
-from collections import deque
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
@@ -65,10 +64,12 @@ PAIR_CHUNK = 8192
 
 
 def attitude_pair_chunks(
-    result: EstimationResult, log: Log, chunk: int | None = None
+    result: EstimationResult, log: Log, chunk: int | None = None, last_only: bool = False
 ) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Estimated and true attitude at the same instants, in time order, ``chunk`` samples
-    (default :data:`PAIR_CHUNK`) at a time: ``(t_s, R_nb_est, R_nb_true)`` of shapes (M,), (M, 3, 3), (M, 3, 3).
+    (default :data:`PAIR_CHUNK`) at a time: ``(t_s, R_nb_est, R_nb_true)`` of shapes (M,), (M, 3, 3), (M, 3, 3);
+    with ``last_only`` the last of these blocks only (the same numbers, without reading the
+    others).
 
     Simulated logs sample truth at the primary sample times; otherwise (imported ground
     truth) the truth is interpolated (slerp) and only gyro times inside the truth span
@@ -81,10 +82,9 @@ def attitude_pair_chunks(
     chunk = PAIR_CHUNK if chunk is None else chunk
     if truth is None or len(truth.t_s) == 0 or len(t_s) == 0:
         return
-    same = len(truth.t_s) == len(t_s) and np.allclose(truth.t_s, t_s, rtol=0, atol=SAME_TIME_TOL_S)
-    evict(truth.t_s)
-    if same:
-        for a in range(0, len(t_s), chunk):
+    if _same_instants(truth.t_s, t_s, chunk):
+        first = (len(t_s) - 1) // chunk * chunk if last_only else 0
+        for a in range(first, len(t_s), chunk):
             b = a + chunk
             yield t_s[a:b], result.R_nb_gyro[a:b], truth.R_nb[a:b]
             evict(truth.R_nb, a, b)
@@ -97,10 +97,27 @@ def attitude_pair_chunks(
     if b <= a:
         return
     at = rotation_interpolator(truth.t_s, truth.R_nb)
-    for c in range(a, b, chunk):
+    first = a + (b - 1 - a) // chunk * chunk if last_only else a
+    for c in range(first, b, chunk):
         d = min(c + chunk, b)
         yield t_s[c:d], result.R_nb_gyro[c:d], at(t_s[c:d])
         evict(result.R_nb_gyro, c, d)
+
+
+def _same_instants(t_truth_s: np.ndarray, t_s: np.ndarray, chunk: int) -> bool:
+    """Truth stamped at the gyro's instants: as many stamps, each within
+    :data:`SAME_TIME_TOL_S` (``np.allclose`` with ``rtol = 0``), compared ``chunk`` stamps at
+    a time, the pages of file-backed stamps dropped once compared (docs/design.md §9)."""
+    if len(t_truth_s) != len(t_s):
+        return False
+    for a in range(0, len(t_s), chunk):
+        b = a + chunk
+        same = np.allclose(t_truth_s[a:b], t_s[a:b], rtol=0, atol=SAME_TIME_TOL_S)
+        for array in (t_truth_s, t_s):
+            evict(array)  # and the cached pages a read maps beyond the block
+        if not same:
+            return False
+    return True
 
 
 class _Stats:
@@ -165,7 +182,7 @@ def unobservable_direction(result: EstimationResult, log: Log) -> dict:
         earth_axis_sigma_rad(kf.R_nb[ends], kf.P_att_rad2[ends], lat) / DEG if len(kf.t_s) else None
     )
     error = None
-    last = deque(attitude_pair_chunks(result, log), maxlen=1)
+    last = list(attitude_pair_chunks(result, log, last_only=True))
     if last:
         _, R_est, R_true = last[0]
         error = json_float(earth_axis_n(lat) @ attitude_error_n(R_est[-1], R_true[-1]) / DEG)
@@ -276,6 +293,8 @@ def summarize(
     Returns:
         A JSON-serialisable dict.
     """
+    from diacube.graph.batch import release_freed_memory
+
     kf = result.keyframes
     errors = log.truth.errors if log.truth is not None else None
     duration_s = float(log.duration_s)
@@ -286,6 +305,7 @@ def summarize(
     last = -1
     report = diagnose(result, log, rotations, diagnostics, drop_pages=evict).to_dict()
     drop_full_rate_pages(result, log)
+    release_freed_memory()  # the diagnostics' blocks, freed among live objects
     skips = [f"{where}: skipped {n} samples" for where, n in log.skipped.items() if n]
     warnings = list(dict.fromkeys([*log.warnings, *result.warnings, *skips]))
     summary = {
@@ -344,6 +364,8 @@ def summarize(
         "diagnostics": report,
     }
     evict_fields(kf)  # a long log's keyframe states are views of file-backed arrays
+    if log.truth is not None:
+        evict_fields(log.truth)
     return summary
 
 

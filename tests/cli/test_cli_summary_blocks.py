@@ -26,6 +26,10 @@ ROTATION_TOL_RAD = 1e-12
 """Integrated rotations agree to this (products taken in a different grouping)."""
 SMALL_BLOCK = 333
 """Samples per block in the tests (the logs have thousands)."""
+QUERY_BLOCK = 37
+"""Camera measurements per block of queries in the integration test (the log has hundreds)."""
+LEFT_MAPPED_MAX_KIB = 128
+"""Spill pages a block-wise pass may leave resident (the kernel's fault-around, a few pages)."""
 
 
 @pytest.fixture(scope="module")
@@ -82,6 +86,10 @@ def test_interpolated_truth_by_blocks_equals_whole_arrays(run, monkeypatch):
 
 
 def test_integration_by_blocks_equals_whole_array(run, monkeypatch):
+    """The block-wise integration at query times equals the whole-array integration within
+    rounding, and gives the same bits whatever the grouping and order of the queries
+    (blocks read again are integrated again from their first rotation), with a file-backed
+    stream left unmapped."""
     _, rot, result = run
     monkeypatch.setattr(diagnostics, "INTEGRATION_CHUNK", SMALL_BLOCK)
     t, omega = result.t_gyro_s, result.omega_corrected_b_radps
@@ -89,8 +97,20 @@ def test_integration_by_blocks_equals_whole_array(run, monkeypatch):
     Q = np.concatenate([np.eye(3)[None], so3.cumulative_products(inc)])
     at = rotation_interpolator(t, Q)
     queries = (rot.t_ref_s, rot.t_test_s, np.array([t[0] - 1.0, t[-1], t[-1] + 1.0]))
-    for q, got in zip(queries, diagnostics._integrated_at(t, omega, queries), strict=True):
+    whole = diagnostics._Integration(t, omega).at(queries)
+    for q, got in zip(queries, whole, strict=True):
         assert np.max(np.abs(so3.log(np.swapaxes(got, 1, 2) @ at(q)))) < ROTATION_TOL_RAD
+    monkeypatch.setattr(spill, "SPILL_MIN_BYTES", 1)
+    t_file, omega_file = (spill.spilled(a.shape, [a]) for a in (t, omega))
+    blocks = diagnostics._Integration(t_file, omega_file, spill.evict)
+    ref, test = rot.t_ref_s, rot.t_test_s
+    cuts = list(range(0, len(ref), QUERY_BLOCK))
+    got = {}
+    for a in cuts[:2] + cuts[:1] + cuts[2:][::-1]:  # forward, back to the start, backward
+        got[a] = blocks.at((ref[a : a + QUERY_BLOCK], test[a : a + QUERY_BLOCK]))
+    assert len(cuts) > 4 and spill.resident_kib() <= LEFT_MAPPED_MAX_KIB
+    for i, want in enumerate(whole[:2]):
+        assert_array_equal(np.concatenate([got[a][i] for a in cuts]), want)
 
 
 def test_true_drift_from_its_two_samples_equals_whole_stream_and_drops_pages(monkeypatch):
@@ -113,3 +133,43 @@ def test_true_drift_from_its_two_samples_equals_whole_stream_and_drops_pages(mon
         want = np.array([np.interp(t_s, t, b_g[:, k]) for k in range(3)])
         assert_array_equal(summary.true_drift_radps(log, t_s), want)
         assert spill.resident_kib() == 0
+
+
+def test_same_instants_by_blocks_equals_allclose_and_drops_pages(monkeypatch):
+    """Whether the truth is stamped at the gyro's instants, block by block: the answer of
+    ``np.allclose`` over the whole streams (a stamp off by more than the tolerance anywhere,
+    NaN, another length), and file-backed stamps left unmapped."""
+    rng = np.random.default_rng(8)
+    t = np.cumsum(rng.uniform(0.004, 0.006, 10_000))
+    monkeypatch.setattr(spill, "SPILL_MIN_BYTES", 1)
+    cases = [t + 0.5 * summary.SAME_TIME_TOL_S, t[:-1]]
+    for where in (0, 4321, len(t) - 1):
+        for value in (2.0 * summary.SAME_TIME_TOL_S, np.nan):
+            off = t.copy()
+            off[where] += value
+            cases.append(off)
+    for other in cases:
+        parked = [spill.spilled(a.shape, [a]) for a in (other, t)]
+        want = len(other) == len(t) and np.allclose(other, t, rtol=0, atol=summary.SAME_TIME_TOL_S)
+        assert summary._same_instants(*parked, SMALL_BLOCK) == want
+        assert spill.resident_kib() == 0
+    assert sum(summary._same_instants(c, t, SMALL_BLOCK) for c in cases) == 1
+
+
+@pytest.mark.parametrize("interpolated", [False, True])
+def test_last_block_only_equals_the_last_of_all_blocks(run, monkeypatch, interpolated):
+    """The last block of the attitude pairs read alone (the final Earth-axis error) holds the
+    same numbers as the last block of the whole pass, with truth at the gyro's instants and
+    interpolated."""
+    log, _, result = run
+    monkeypatch.setattr(summary, "PAIR_CHUNK", SMALL_BLOCK)
+    if interpolated:
+        tr = log.truth
+        keep = slice(7, -5, 3)
+        coarse = Truth(tr.t_s[keep], tr.R_nb[keep], tr.omega_b_radps[keep], tr.errors)
+        log = dataclasses.replace(log, truth=coarse)
+    every = list(summary.attitude_pair_chunks(result, log))
+    (last,) = summary.attitude_pair_chunks(result, log, last_only=True)
+    assert len(every) > 2
+    for got, want in zip(last, every[-1], strict=True):
+        assert_array_equal(got, want)
