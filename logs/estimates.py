@@ -51,8 +51,9 @@ CAUSAL_PREFIX = "/estimate/causal/"
 WRITE_CHUNK = 20000
 """Full-rate samples encoded per block (100 s at 200 Hz): the writer's temporaries stay
 bounded whatever the log's length; the topics are interleaved block by block."""
-KEYFRAME_CHUNK = 20000
-"""Keyframes encoded per block of each keyframe topic (the topics are not interleaved)."""
+KEYFRAME_CHUNK = 4096
+"""Keyframes encoded per block of each keyframe topic (the topics are not interleaved): the
+43-double states with their encoding and records, a few MiB."""
 
 _FULL_RATE = ("t_gyro_s", "omega_corrected_b_radps", "omega_fused_b_radps", "R_nb_gyro")
 """Full-rate arrays of the result, whose pages are dropped once written (a long log's are
@@ -119,7 +120,7 @@ def _write_keyframes(w: Ros2McapWriter, prefix: str, kf: KeyframeStates, t0_ns: 
             rows = _keyframe_rows(kf, a, a + KEYFRAME_CHUNK)
             t = stamps_ns(rows.t_s, t0_ns)
             w.write_stamped(f"{prefix}{topic}", schema, t, FRAME_BODY, values(rows))
-            evict_fields(kf, a, a + KEYFRAME_CHUNK)
+            evict_fields(kf)  # whole arrays: a read maps the cached pages beyond the block
 
 
 def _calibration_values(kf: KeyframeStates) -> np.ndarray | None:
@@ -213,7 +214,7 @@ def write_estimates(path: str | os.PathLike, result: EstimationResult, log: Log)
                 ANGULAR_VELOCITY_FUSED, v3, t, FRAME_BODY, result.omega_fused_b_radps[a:b]
             )
             for array in _FULL_RATE:
-                evict(getattr(result, array), a, b)
+                evict(getattr(result, array))  # whole: a read maps pages beyond the block
         _write_keyframes(w, KEYFRAME_PREFIX, result.keyframes, t0)
         if result.causal is not None:
             _write_keyframes(w, CAUSAL_PREFIX, result.causal, t0)

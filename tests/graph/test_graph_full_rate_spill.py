@@ -50,7 +50,7 @@ def test_spilled_full_rate_outputs_and_estimates_file_equal_in_memory(tmp_path, 
     write_estimates(a, in_memory, log)
     write_estimates(b, dataclasses.replace(spilled, runtime_s=in_memory.runtime_s), log)
     assert a.read_bytes() == b.read_bytes()
-    assert spill.resident_kib() <= LEFT_MAPPED_MAX_KIB
+    assert spill.resident_kib() == 0  # every page the writer read dropped, past its blocks too
 
 
 def test_estimates_written_in_blocks_equal_one_write_per_topic(tmp_path, monkeypatch):
