@@ -112,7 +112,8 @@ def full_rate(problem: Problem, log: Log, states: KeyframeStates, C: np.ndarray)
     omega_c = spill.empty((N, 3))
     R_out = spill.empty((N, 3, 3))
     R_out[n_inner:] = states.R_nb[-1]
-    spill.evict(R_out, n_inner)
+    read = (omega_p, t_p, iv.seg_omega_b, iv.seg_dt_s, iv.sample_seg, C)
+    _drop_pages(states, R_out, *read)  # and what the stages before left mapped
     for k0 in range(0, K - 1, CHUNK):
         k1 = min(k0 + CHUNK, K - 1)
         a = int(np.searchsorted(t_p, iv.t_kf_s[k0])) if k0 else 0
@@ -135,7 +136,6 @@ def full_rate(problem: Problem, log: Log, states: KeyframeStates, C: np.ndarray)
         seg = iv.sample_seg[a:b]
         kk = np.searchsorted(first, seg, side="right") - 1
         R_out[a:b] = R_seg[kk, seg - first[kk]]
-        read = (omega_p, t_p, iv.seg_omega_b, iv.seg_dt_s, iv.sample_seg, C)
         _drop_pages(states, R_out, omega_c, *read)
     omega_f = omega_c
     sec = log.secondary
