@@ -31,7 +31,7 @@ AXIAL_MEAN_TOL_DEG = 0.0003
 """|mean axial error| allowed in every rotation-size bin with MIN_BIN_SAMPLES or more, or
 MEAN_SE_FACTOR standard errors of that mean if larger: measurements against one reference
 share its error (about 0.0009 deg about the axis), so the standard error is taken over the
-per-reference means of the bin, not over its measurements."""
+per-reference means of the bin, not over its measurements (:func:`_bin_mean_se`)."""
 MEAN_SE_FACTOR = 3.0
 AXIAL_SD_TOL_DEG = 0.002
 """Spread (standard deviation) of the axial error allowed in every such bin."""
@@ -49,6 +49,21 @@ SURVEY_S = 87.0
 _NEES_MAX = float(stats.chi2.isf(2.0 * stats.norm.sf(MAX_SIGMA), 3))
 
 
+def _bin_mean_se(errors: np.ndarray, t_ref_s: np.ndarray) -> float:
+    """Standard error of ``errors.mean()`` when the errors against one reference share its
+    error: the mean is ``sum_r w_r m_r`` over the per-reference means ``m_r`` with weights
+    ``w_r = n_r / n``, so ``SE = sd(m_r) sqrt(sum_r w_r^2)`` (``sd / sqrt(R)`` for equal
+    counts). A bin is often dominated by a few references (the holds at a turn's end: in
+    the survey's 8-12 deg bin 2 of 28 references hold half the measurements, ``1 /
+    sum w^2`` = 7.6), which ``sd / sqrt(R)`` ignores (docs/frontend.md, "Pure rotation")."""
+    refs, counts = np.unique(t_ref_s, return_counts=True)
+    if len(refs) < 2:
+        return float("inf")
+    per_ref = np.array([errors[t_ref_s == r].mean() for r in refs])
+    w = counts / counts.sum()
+    return float(per_ref.std(ddof=1) * np.sqrt(np.sum(w**2)))
+
+
 def _axial_by_bin(errors_rad: np.ndarray, expected_rad: np.ndarray, t_ref_s: np.ndarray):
     """Per populated bin of perpendicular rotation: (lo, hi, n, mean, sd, tolerance), deg."""
     perp_deg = np.linalg.norm(expected_rad[:, :2], axis=1) / DEG
@@ -57,10 +72,7 @@ def _axial_by_bin(errors_rad: np.ndarray, expected_rad: np.ndarray, t_ref_s: np.
         m = (perp_deg >= lo) & (perp_deg < hi)
         if m.sum() >= MIN_BIN_SAMPLES:
             e = errors_rad[m, 2] / DEG
-            refs = t_ref_s[m]
-            per_ref = np.array([e[refs == r].mean() for r in np.unique(refs)])
-            se = per_ref.std(ddof=1) / np.sqrt(len(per_ref)) if len(per_ref) > 1 else np.inf
-            tol = max(AXIAL_MEAN_TOL_DEG, MEAN_SE_FACTOR * se)
+            tol = max(AXIAL_MEAN_TOL_DEG, MEAN_SE_FACTOR * _bin_mean_se(e, t_ref_s[m]))
             out.append((lo, hi, int(m.sum()), float(e.mean()), float(e.std()), tol))
     return out
 
@@ -73,6 +85,34 @@ def _assert_axial_unbiased(rot, expected: np.ndarray, err: np.ndarray) -> None:
         where = f"perpendicular rotation [{lo}, {hi}) deg, {n} measurements"
         assert abs(mean) < tol, f"{where}: mean axial error {mean:+.5f} deg (tol {tol:.5f})"
         assert sd < AXIAL_SD_TOL_DEG, f"{where}: axial spread {sd:.5f} deg"
+
+
+FALSE_BIAS_RATE_MAX = 0.01
+"""Fraction of unbiased draws that a bin's tolerance may call biased (3 standard errors:
+0.27 % for a normal mean)."""
+SHARED_AXIAL_SD_DEG = 0.00076
+"""Per-reference axial error of the survey (seed 2718, sd of its 28 references' means)."""
+OWN_AXIAL_SD_DEG = 0.00087
+"""Axial error of one measurement about its reference's mean (the same run)."""
+SURVEY_BIN_COUNTS = (38, 27, 4, 4, 4, 4, *(3,) * 9, *(2,) * 13)
+"""Measurements per reference in the survey's 8-12 deg bin (seed 2718)."""
+
+
+def test_bin_tolerance_holds_its_false_bias_rate_with_unequal_references() -> None:
+    """Unbiased errors (a shared error per reference plus each measurement's own) with the
+    survey bin's unequal counts per reference: 3 standard errors of :func:`_bin_mean_se`
+    exceed the bin's mean in at most FALSE_BIAS_RATE_MAX of the draws (``sd / sqrt(R)``
+    over the references: 7 %)."""
+    rng = np.random.default_rng(11)
+    counts = np.array(SURVEY_BIN_COUNTS)
+    t_ref = np.repeat(np.arange(len(counts), dtype=float), counts)
+    draws = 2000
+    flagged = 0
+    for _ in range(draws):
+        shared = rng.normal(0.0, SHARED_AXIAL_SD_DEG, len(counts))[t_ref.astype(int)]
+        e = shared + rng.normal(0.0, OWN_AXIAL_SD_DEG, len(t_ref))
+        flagged += abs(e.mean()) >= MEAN_SE_FACTOR * _bin_mean_se(e, t_ref)
+    assert flagged / draws <= FALSE_BIAS_RATE_MAX, f"{flagged} of {draws} unbiased bins flagged"
 
 
 @pytest.fixture(scope="module")
