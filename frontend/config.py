@@ -25,16 +25,17 @@ class FrontendConfig:
         register_angle_deg: below this predicted rotation from the reference, KLT tracks
             on the raw test image from the predicted positions; above it, on the test image
             registered with the predicted rotation (the translation-only KLT window then
-            holds under large rolls: at 10-20 deg from the reference it halves the error;
-            below 4 deg the raw image is as accurate, and at rest the resampling would bias
-            KLT towards the prediction by about 0.01 px).
+            holds under large rolls: at 10-20 deg from the reference it halves the error).
+            0 (the default): every frame is registered. On the raw image KLT pulls every
+            track towards a whole-pixel displacement together (sub-pixel rotations of a
+            staring carrier read 3-5 % short); on the zoomed grid it does not, at about
+            0.2 ms per frame (docs/frontend.md, "Registration grid").
         register_zoom: the registered image is sampled on a grid scaled by ``1 +
             register_zoom`` about the principal point (frontend/warp.py), so the features'
-            sub-pixel phases spread over the image. On the reference's own grid (0, the
-            default) KLT pulls every track towards the prediction together, 2.5-3.5 % of
-            the prediction's error (the vehicle s_x bias, docs/estimator_consistency.md
-            §19); 0.01 removes the pull, but is not the default yet: docs/frontend.md,
-            "Registration grid".
+            sub-pixel phases spread over the image. On the reference's own grid (0) KLT
+            pulls every track towards the prediction together, 2.5-3.5 % of the
+            prediction's error (the vehicle s_x bias, docs/estimator_consistency.md §19);
+            0.01 (the default) removes the pull.
         registration_pull: fraction of the offset between the registration rotation and the
             estimate by which registered tracks are pulled towards the registration rotation
             (measured on rendered sequences); its square times the offset squared is added
@@ -99,8 +100,8 @@ class FrontendConfig:
     klt_window_px: int = bounded(11, 3, 255)
     klt_levels: int = bounded(0, 0, 10)
     klt_recovery_levels: int = bounded(4, 0, 10)
-    register_angle_deg: float = bounded(4.0, 0.0, 180.0)
-    register_zoom: float = bounded(0.0, 0.0, 0.1)
+    register_angle_deg: float = bounded(0.0, 0.0, 180.0)
+    register_zoom: float = bounded(0.01, 0.0, 0.1)
     registration_pull: float = bounded(0.005, 0.0, 1.0)
     zoom_covariance_scale: float = bounded(0.75, 0.0, 1.0, lo_open=True)
     fb_max_px: float = bounded(0.3, 0.0, None, lo_open=True)

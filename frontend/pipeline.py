@@ -85,8 +85,10 @@ RESIDUAL_NCC_MARGIN = 0.1
 was at least this far above ``ncc_full`` (its score then had a margin at full)."""
 RESIDUAL_SIGMA_GROWTH = 1.5
 """A fit residual 1-sigma beyond this multiple of the last check's triggers a check."""
-RESIDUAL_INLIER_DROP = 0.8
-"""Fewer inliers than this fraction of the last check's trigger a check."""
+RESIDUAL_INLIER_DROP = 0.9
+"""Fewer inliers than this fraction of the last check's trigger a check. On the zoomed grid
+an occluder entering the view shows only as lost tracks (the fit's residual stays at the
+tracking noise): at 0.8 a 40 % band was first checked two frames late."""
 
 
 @dataclass

@@ -18,11 +18,15 @@ AXIAL_TOL_DEG = 0.03
 MAX_REJECTED_FRACTION = 0.05
 """Good frames rejected at most."""
 ZOOMED_SIGMA_GROWTH_TOL = 0.03
-"""On the zoomed registration grid (``register_zoom = 0.01``) the median residual 1-sigma of
-the registered frames exceeds that of the reference's own grid by at most this fraction
-(measured +0.4 %; +9 % without the window-moment correction, tracking.window_moments)."""
+"""On the zoomed registration grid (``register_zoom = 0.01``, the default) the median
+residual 1-sigma of the frames registered beyond REGISTERED_DEG exceeds that of the
+reference's own grid by at most this fraction (measured +0.4 %; +9 % without the
+window-moment correction, tracking.window_moments)."""
 REGISTERED_DEG = 4.0
-"""Frames beyond this rotation are tracked on the registered image (``register_angle_deg``)."""
+"""On the reference's own grid (``REFERENCE_GRID``) frames beyond this rotation are tracked
+on the registered image (its ``register_angle_deg``), the others on the raw image."""
+REFERENCE_GRID = FrontendConfig(register_zoom=0.0, register_angle_deg=REGISTERED_DEG)
+"""The defaults before the zoom: the reference's own grid, with its registration-pull term."""
 
 
 def test_textured_scene_accuracy(textured_sequence: RenderedRun) -> None:
@@ -56,10 +60,10 @@ def test_textured_scene_covariance_consistent(textured_sequence: RenderedRun) ->
 
 
 @pytest.fixture(scope="module")
-def zoomed_run(textured_sequence: RenderedRun):
-    """The same frames through the zoomed registration grid, and the errors against truth."""
+def reference_grid_run(textured_sequence: RenderedRun):
+    """The same frames on the reference's own grid, and the errors against truth."""
     cv2.setNumThreads(1)
-    rot = run_frontend(textured_sequence.camera, FrontendConfig(register_zoom=0.01), progress=False)
+    rot = run_frontend(textured_sequence.camera, REFERENCE_GRID, progress=False)
     expected = evaluation.expected_theta_meas(
         rot, textured_sequence.attitude_at, SensorSpec().R_bc, evaluation.RENDER_FOCAL_ERROR
     )
@@ -70,10 +74,10 @@ def _registered(rot) -> np.ndarray:
     return np.linalg.norm(rot.theta_meas_c, axis=1) >= REGISTERED_DEG * DEG
 
 
-def test_zoomed_grid_covariance_consistent(zoomed_run) -> None:
-    """No registration-pull term on the zoomed grid, ``zoom_covariance_scale`` on the
-    least-squares part (docs/frontend.md, "Registration grid")."""
-    rot, err = zoomed_run
+def test_reference_grid_covariance_consistent(reference_grid_run) -> None:
+    """The option ``register_zoom = 0``: its registration-pull term keeps its covariance
+    consistent (docs/frontend.md, "Registration pull")."""
+    rot, err = reference_grid_run
     acc = rot.accepted
     assert np.mean(~acc) <= MAX_REJECTED_FRACTION, f"rejected: {set(rot.reason)}"
     assert (_registered(rot) & acc).sum() > 0.5 * acc.sum()
@@ -86,12 +90,12 @@ def test_zoomed_grid_covariance_consistent(zoomed_run) -> None:
 
 
 def test_zoomed_grid_residuals_as_small_as_on_the_reference_grid(
-    textured_sequence: RenderedRun, zoomed_run
+    textured_sequence: RenderedRun, reference_grid_run
 ) -> None:
     """KLT on the zoomed grid matches a pattern scaled by 1.01: the window-moment correction
     takes out the track error that makes (it grew the residuals by 9 %)."""
     sigmas = []
-    for rot in (textured_sequence.rotations, zoomed_run[0]):
+    for rot in (reference_grid_run[0], textured_sequence.rotations):
         use = rot.accepted & _registered(rot)
         sigmas.append(float(np.median(rot.components["sigma_px"][use])))
     assert sigmas[1] <= (1.0 + ZOOMED_SIGMA_GROWTH_TOL) * sigmas[0], f"median sigma px {sigmas}"

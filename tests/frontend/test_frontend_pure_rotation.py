@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from diacube import so3
+from diacube import metrics, so3
 from diacube.app import frontend_evaluation as evaluation
 from diacube.frames import rotation_interpolator
 from diacube.frontend.config import FrontendConfig
-from diacube.frontend.pipeline import run_frontend
+from diacube.frontend.pipeline import for_estimators, run_frontend
 from diacube.logs.reader import read_log
 from diacube.logs.writer import write_log
 from diacube.sensors import SensorSpec
@@ -40,7 +40,9 @@ ROTATION_BINS_DEG = (0.0, 1.0, 3.0, 5.0, 8.0, 12.0, 20.0)
 MIN_BIN_SAMPLES = 40
 MAX_SIGMA = 4.0
 """No accepted measurement beyond this many sigma (NEES beyond the chi2(3) quantile of the
-two-sided normal tail probability of MAX_SIGMA)."""
+two-sided normal tail probability of MAX_SIGMA), against the covariance of its whole error:
+its own ``C`` plus its reference's shared error ``S`` (``pipeline.for_estimators``), which
+``C`` leaves out by design (docs/frontend.md, "Shared reference error")."""
 MAX_TWO_VIEW_FRACTION = 0.001
 """Frames of a pure-rotation log sent to the two-view test, at most."""
 SURVEY_S = 87.0
@@ -145,7 +147,9 @@ def _assert_pure_rotation_honest(rot, err: np.ndarray) -> None:
         f"{int(tested.sum())} of {len(rot)} pure-rotation frames sent to the two-view test"
     )
     acc = rot.accepted
-    nees = evaluation.nees(rot.subset(acc), err[acc])
+    handed = for_estimators(rot, FrontendConfig())
+    cov = handed.own_cov_c_rad2 + handed.shared_cov_c_rad2
+    nees = metrics.nees(err[acc], cov[acc])
     assert nees.max() <= _NEES_MAX, (
         f"accepted measurement at NEES {nees.max():.1f} (> {_NEES_MAX:.1f}, {MAX_SIGMA} sigma)"
     )

@@ -1,6 +1,7 @@
 """Registered tracking and the predicted rotation (frontend/warp.py, "Registration grid";
-docs/frontend.md): on the reference's own grid (the default) KLT pulls the measured
-rotation towards the prediction; on the zoomed grid (``register_zoom = 0.01``) it does not.
+docs/frontend.md): on the reference's own grid (``register_zoom = 0``) KLT pulls the measured
+rotation towards the prediction; on the zoomed grid (``register_zoom = 0.01``, the default) it
+does not.
 
 Rendered pairs (real renderer, JPEG, sensor noise) 5-8 deg apart, so the test image is
 registered with the prediction before KLT. The same pair is measured with the prediction
@@ -45,7 +46,7 @@ ROTATIONS_C_DEG = (
     (-6.0, 1.0, 2.5),
 )
 """Test-camera rotations from the reference, camera axes, deg (all beyond the 4 deg of
-``register_angle_deg``)."""
+``REFERENCE_GRID``'s ``register_angle_deg``)."""
 
 
 OFF_PREDICTION_DEG = 0.3
@@ -76,8 +77,8 @@ SMALL_ROTATIONS_C_DEG = (
 """Sub-pixel rotations of a staring carrier (0.1-0.4 px perpendicular to the axis)."""
 SMALL_SCALE_TOL = 0.01
 """Largest relative error of the measured perpendicular rotation on those, registered on the
-zoomed grid (measured +0.2 %; on the raw image, the default below ``register_angle_deg``,
--2.3 % here and -3 to -5 % on the rendered stare logs)."""
+zoomed grid (measured +0.2 %; on the raw image, ``REFERENCE_GRID`` below its
+``register_angle_deg``, -2.3 % here and -3 to -5 % on the rendered stare logs)."""
 SMALL_SCALE_RAW_MIN = 0.015
 """On the raw image the sub-pixel rotations read at least this much short."""
 
@@ -143,8 +144,11 @@ def _small_scale(pairs, config: FrontendConfig) -> float:
     return float(np.sum(meas * true) / np.sum(true * true) - 1.0)
 
 
-ZOOMED = FrontendConfig(register_zoom=0.01)
-"""The zoomed registration grid (not the default yet, docs/frontend.md)."""
+ZOOMED = FrontendConfig()
+"""The zoomed registration grid on every frame (the default, docs/frontend.md)."""
+REFERENCE_GRID = FrontendConfig(register_zoom=0.0, register_angle_deg=4.0)
+"""The reference's own grid beyond 4 deg, the raw image below (the defaults before the
+zoom)."""
 
 
 def test_zoomed_grid_tracks_not_pulled_towards_prediction(pairs) -> None:
@@ -153,19 +157,21 @@ def test_zoomed_grid_tracks_not_pulled_towards_prediction(pairs) -> None:
 
 
 def test_reference_grid_registration_is_pulled(pairs) -> None:
-    """The default grid: the same pairs show the pull (the cause of the vehicle s_x bias)."""
-    pull = _pull(pairs, FrontendConfig())
+    """The reference's own grid: the same pairs show the pull (the cause of the vehicle s_x
+    bias)."""
+    pull = _pull(pairs, REFERENCE_GRID)
     assert np.all(pull >= PULL_ZERO_GRID_MIN), f"pull {pull} < {PULL_ZERO_GRID_MIN}"
 
 
 def test_zoomed_grid_reads_sub_pixel_rotations_full_size(pairs) -> None:
-    scale = _small_scale(pairs, FrontendConfig(register_zoom=0.01, register_angle_deg=0.0))
+    scale = _small_scale(pairs, ZOOMED)
     assert abs(scale) <= SMALL_SCALE_TOL, f"sub-pixel rotations read {scale:+.4f} off"
 
 
 def test_raw_image_reads_sub_pixel_rotations_short(pairs) -> None:
-    """The default below 4 deg: tracked on the raw image, the same rotations read short."""
-    scale = _small_scale(pairs, FrontendConfig())
+    """Tracked on the raw image (``REFERENCE_GRID`` below 4 deg), the same rotations read
+    short."""
+    scale = _small_scale(pairs, REFERENCE_GRID)
     assert scale <= -SMALL_SCALE_RAW_MIN, f"raw image reads {scale:+.4f}"
 
 
@@ -189,7 +195,7 @@ def _covariance_trace(pairs, config: FrontendConfig, offset_rad: np.ndarray) -> 
 
 
 @pytest.mark.parametrize(
-    ("config", "off_prediction_counts"), [(ZOOMED, False), (FrontendConfig(), True)]
+    ("config", "off_prediction_counts"), [(ZOOMED, False), (REFERENCE_GRID, True)]
 )
 def test_registered_covariance_counts_the_pull_only_where_there_is_one(
     pairs, config: FrontendConfig, off_prediction_counts: bool
