@@ -61,10 +61,11 @@ class Variant:
 
 VARIANTS = {
     "default": Variant(),
-    "zoom=0.01": Variant({"register_zoom": 0.01}),
+    "reference_grid": Variant({"register_zoom": 0.0, "register_angle_deg": 4.0}),
+    "zoom=0.01": Variant({"register_zoom": 0.01, "register_angle_deg": 4.0}),
     "zoom=0.01_every_frame": Variant({"register_zoom": 0.01, "register_angle_deg": 0.0}),
-    "zoom=0.003": Variant({"register_zoom": 0.003}),
-    "zoom=0.03": Variant({"register_zoom": 0.03}),
+    "zoom=0.003": Variant({"register_zoom": 0.003, "register_angle_deg": 4.0}),
+    "zoom=0.03": Variant({"register_zoom": 0.03, "register_angle_deg": 4.0}),
     "no_registration": Variant({"register_angle_deg": 180.0}),
     "klt_levels=2": Variant({"klt_levels": 2}),
     "klt_window=21": Variant({"klt_window_px": 21}),
@@ -76,8 +77,9 @@ VARIANTS = {
     "true_tracks": Variant(oracle="tracks"),
     "no_image_noise": Variant(render={"noise_free": True}),
 }
-"""``zoom=*``: the registration grid of docs/estimator_consistency.md §19 (the default is
-the reference's own grid)."""
+"""``zoom=*``: the registration grid of docs/estimator_consistency.md §19, registered beyond
+4 deg (``zoom=0.01_every_frame`` is the default); ``reference_grid``: the defaults before it
+(the reference's own grid beyond 4 deg, the raw image below)."""
 
 
 class _OracleFrontend(fp.Frontend):

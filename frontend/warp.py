@@ -24,8 +24,8 @@ features spread uniformly over the image: the pulls point every way and cancel i
 rotation fit. KLT's window then matches the reference's pattern scaled by ``1 + epsilon``,
 which moves each track by ``-epsilon m`` (``m`` the window's gradient-weighted first moment,
 :func:`diacube.frontend.tracking.window_moments`); the tracks are corrected by it. The
-default is still ``epsilon = 0`` (docs/frontend.md, "Registration grid": what stops it
-being the default).
+default is ``epsilon = 0.01`` on every frame (``FrontendConfig.register_zoom``,
+``register_angle_deg``; docs/frontend.md, "Registration grid").
 """
 
 import cv2
