@@ -118,11 +118,11 @@ def full_rate(problem: Problem, log: Log, states: KeyframeStates, C: np.ndarray)
         k1 = min(k0 + CHUNK, K - 1)
         a = int(np.searchsorted(t_p, iv.t_kf_s[k0])) if k0 else 0
         b = N if k1 == K - 1 else int(np.searchsorted(t_p, iv.t_kf_s[k1]))
-        M = correction_matrix(lay.p_of(C[k0]))
         kidx = _interval_of(iv.t_kf_s, t_p[a:b])
-        omega_c[a:b] = omega_p[a:b] @ M.T - states.b_g_radps[kidx]
         om, dt = iv.padded(k0, k1)
-        w = om @ M.T - states.b_g_radps[k0:k1, None, :]
+        omega_c[a:b], w = _corrected(lay.p_of(C[k0:k1]), omega_p[a:b], kidx - k0, om)
+        omega_c[a:b] -= states.b_g_radps[kidx]
+        w -= states.b_g_radps[k0:k1, None, :]
         E = so3.exp(w * dt[..., None])
         tau = np.cumsum(dt, axis=1) - dt
         cur = states.R_nb[k0:k1].copy()
@@ -155,6 +155,24 @@ def full_rate(problem: Problem, log: Log, states: KeyframeStates, C: np.ndarray)
             omega_f[a:b] = fuse_secondary(omega_c[a:b], y, problem.axis_b, P_var, R_var, valid=ok)
             _drop_pages(states, omega_f, omega_c, t_p, sec.t_s, sec.omega_h_radps)
     return t_p, omega_c, omega_f, R_out
+
+
+def _corrected(
+    p: np.ndarray, omega_b_radps: np.ndarray, interval: np.ndarray, seg_omega_b_radps: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``C(p_k) omega`` (docs/design.md §2) for a block of samples and of interval segments,
+    with each keyframe interval's own constants ``p`` (n, 9): the samples' interval
+    ``interval`` (into ``p``), the segments ``(n, L, 3)`` of the n intervals. A fixed-lag
+    solution's constants change along the log; where the block's are all equal (batch, iSAM2)
+    one matrix serves."""
+    if np.all(p == p[0]):
+        M = correction_matrix(p[0])
+        return omega_b_radps @ M.T, seg_omega_b_radps @ M.T
+    M = correction_matrix(p)
+    return (
+        np.einsum("nij,nj->ni", M[interval], omega_b_radps),
+        np.einsum("kij,klj->kli", M, seg_omega_b_radps),
+    )
 
 
 def _drop_pages(states: KeyframeStates, *arrays: np.ndarray) -> None:
