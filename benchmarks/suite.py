@@ -300,14 +300,28 @@ def _one_line(exc: BaseException) -> str:
     return f"{text} (at {Path(where[-1].filename).name}:{where[-1].lineno})" if where else text
 
 
+def trial_log(case: Case, seed: int):
+    """The trial's simulated log; with images, rendered from a scene of its own
+    (``procedural_panorama(seed)``), so that the frontend's scene-dependent errors are drawn
+    anew per trial like the noise, instead of one scene's systematic error reading as a bias
+    over the trials (docs/benchmarks.md)."""
+    from diacube.sim.panorama import procedural_panorama
+    from diacube.sim.simulate import simulate_log
+
+    images = case.camera == "frontend"
+    panorama = procedural_panorama(seed) if images else None
+    return simulate_log(
+        case.scenario, case.duration_s, seed, images=images, panorama=panorama, progress=False
+    )
+
+
 def _inputs(case: Case, seed: int, config: RunConfig):
     """The trial's log, camera measurements and (speed cases) the stage times."""
     from diacube.sim.scenarios import get_scenario
-    from diacube.sim.simulate import simulate_log
     from diacube.testing import truth_fed_rotations
 
     images = case.camera == "frontend"
-    log = simulate_log(case.scenario, case.duration_s, seed, images=images, progress=False)
+    log = trial_log(case, seed)
     speed: dict = {}
     if case.speed:
         log, speed = _read_back(log)
