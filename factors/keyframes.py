@@ -122,6 +122,19 @@ def _snapped_keyframes(t_p: np.ndarray, t_kf: np.ndarray, drop_pages) -> np.ndar
     return np.unique(out)
 
 
+def interp_bracketed(t_query_s: np.ndarray, t_s: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """``np.interp(t_query_s, t_s, values)`` given only the rows of ``t_s`` and ``values``
+    from the stamp at or before the earliest query to the one after the stamp at or after the
+    latest (``t_s`` increasing). The same brackets give the same numbers, and ``np.interp``
+    copies a read-only (file-mapped, :class:`diacube.logs.spill.Appender`) ``t_s`` or
+    ``values`` whole at every call: 46 MB per call at 4 hours of 200 Hz stamps."""
+    if len(t_query_s) == 0:
+        return np.empty(0)
+    lo = max(int(np.searchsorted(t_s, np.min(t_query_s), side="right")) - 1, 0)
+    hi = min(int(np.searchsorted(t_s, np.max(t_query_s), side="left")) + 2, len(t_s))
+    return np.interp(t_query_s, t_s[lo:hi], values[lo:hi])
+
+
 def _secondary_sums(
     secondary: SecondaryGyro, t_kf: np.ndarray, store, drop_pages
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -130,7 +143,7 @@ def _secondary_sums(
     the stamps (held rates) interpolated at the keyframes. ``theta_h`` is summed
     :data:`INTERVAL_BLOCK` samples at a time into ``store``, each block's running sum
     starting from the last one's end (the additions of one ``cumsum``, in its order: equal
-    to the bit), and read back a block of keyframes at a time."""
+    to the bit), and read back a block of keyframes at a time (:func:`interp_bracketed`)."""
     t_h, w_h = secondary.t_s, secondary.omega_h_radps
     theta = store((), np.float64)
     sums = np.zeros(1)
@@ -148,7 +161,7 @@ def _secondary_sums(
     cum = np.empty(len(t_kf))
     for a in range(0, len(t_kf), INTERVAL_BLOCK):
         t = t_kf[a : a + INTERVAL_BLOCK]
-        cum[a : a + len(t)] = np.interp(t, t_h, theta_h)
+        cum[a : a + len(t)] = interp_bracketed(t, t_h, theta_h)
         for array in (t_h, theta_h):
             drop_pages(array)
     H = np.diff(cum)

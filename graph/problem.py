@@ -22,7 +22,7 @@ from diacube import so3
 from diacube.factors.delta import delta_rows
 from diacube.factors.epsilon import epsilon_rows
 from diacube.factors.gyro import Preintegrated, correction_matrix, gyro_rows, preintegrate
-from diacube.factors.keyframes import Intervals
+from diacube.factors.keyframes import Intervals, interp_bracketed
 from diacube.factors.linear import jacobian_factors, whiten
 from diacube.factors.measurement_space import measurement_space_rows, primary_measurement_rows
 from diacube.factors.priors import PriorSigmas, attitude_drift_prior_rows, constants_prior_rows
@@ -203,10 +203,13 @@ class Problem:
         """Secondary angle over intervals ``ks`` with a latency ``tau_h`` (n,), and its
         derivative: a sample stamped ``t`` was measured at ``t - tau_h``, so the angle over
         ``[t_k, t_k+1]`` is ``theta_h(t_k+1 + tau_h) - theta_h(t_k + tau_h)`` in stamped time,
-        ``dH/dtau_h = omega_h(t_k+1 + tau_h) - omega_h(t_k + tau_h)`` (held rates)."""
+        ``dH/dtau_h = omega_h(t_k+1 + tau_h) - omega_h(t_k + tau_h)`` (held rates); the angle
+        read at the stamps around the intervals only
+        (:func:`diacube.factors.keyframes.interp_bracketed`)."""
         t_kf, t_h, w_h = self.intervals.t_kf_s, self.secondary_t_s, self.secondary_omega_h
         a, b = t_kf[ks] + tau_h, t_kf[ks + 1] + tau_h
-        H = np.interp(b, t_h, self.secondary_angle) - np.interp(a, t_h, self.secondary_angle)
+        theta = self.secondary_angle
+        H = interp_bracketed(b, t_h, theta) - interp_bracketed(a, t_h, theta)
         dH = rate_at(t_h, w_h[:, None], b)[:, 0] - rate_at(t_h, w_h[:, None], a)[:, 0]
         return H, dH
 

@@ -82,3 +82,46 @@ def test_blocks_equal_the_whole_stream_bit_for_bit(monkeypatch, block, file_back
         value = getattr(got, name)
         assert value.dtype == want[name].dtype, name
         assert_array_equal(value, want[name], err_msg=name)
+
+
+INTERP_STREAM_MIB = 16
+"""Size of each file-backed stream the interpolation below reads."""
+INTERP_COPY_MAX_KIB = 512
+"""Memory numpy may allocate for one bracketed interpolation of 4,096 queries spanning 20,000
+stamps (copies of those rows and the result: 345 KiB), at most."""
+
+
+def test_interp_bracketed_equals_np_interp_and_copies_no_stream():
+    """The rows bracketing the queries give np.interp's numbers to the bit (queries before,
+    after and on the stamps), and only those rows are read: np.interp itself copies a
+    read-only file-mapped stream whole at every call."""
+    import tracemalloc
+
+    rng = np.random.default_rng(7)
+    n = INTERP_STREAM_MIB * 2**20 // 8
+    t_s = np.cumsum(rng.uniform(0.004, 0.006, n))
+    values = np.cumsum(rng.normal(size=n))
+    mapped_t, mapped_v = (spill.spilled((n,), [a], min_bytes=0) for a in (t_s, values))
+    queries = [
+        np.sort(rng.uniform(t_s[1000], t_s[1000 + 20_000], 4096)),
+        np.concatenate([[t_s[0] - 1.0, t_s[0]], t_s[5:9], [t_s[-1], t_s[-1] + 1.0]]),
+        t_s[[17]],
+        np.sort(rng.uniform(t_s[0] - 1.0, t_s[-1] + 1.0, 999)),
+        np.zeros(0),
+    ]
+    for q in queries:
+        assert_array_equal(
+            keyframes.interp_bracketed(q, mapped_t, mapped_v), np.interp(q, t_s, values)
+        )
+    q = queries[0]
+    tracemalloc.start()
+    try:
+        np.interp(q, mapped_t, mapped_v)
+        _, whole = tracemalloc.get_traced_memory()
+        tracemalloc.reset_peak()
+        keyframes.interp_bracketed(q, mapped_t, mapped_v)
+        _, bracketed = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert whole >= 2 * INTERP_STREAM_MIB * 2**20  # the copies the bracketing avoids
+    assert bracketed <= INTERP_COPY_MAX_KIB * 1024
