@@ -236,10 +236,13 @@ Exchange = Callable[[gtsam.JacobianFactor | None], gtsam.JacobianFactor | None]
 
 def _linearized(problem: Problem, segs: Segmentation, i: int, at: _Point, weights: bool):
     """Segment i's factors linearised at ``at`` (their camera weights stored when
-    ``weights``); the cache's pages of the segment dropped."""
+    ``weights``); the pages of the segment's preintegrations and camera rows dropped (both
+    file-backed on a long log)."""
     part = segs.parts[i]
     g, w = linearize(problem, at.R, at.X, at.C, at.cache, part)
     at.cache.evict(part)
+    for rows in (problem.camera.theta_meas_c, problem.camera.cov_c_rad2):
+        evict(rows, part.m0, part.m1)
     if weights:
         at.out.weights[part.m0 : part.m1] = w
     return g

@@ -150,10 +150,11 @@ class Appender:
 MAPPED_AROUND_BYTES = 2 * 1024 * 1024
 """A read fault on a file mapping maps more than the page it touches: the kernel's
 fault-around maps the already-cached pages of the 64 KiB around it, and a large page-cache
-folio (ext4 and other file systems on recent kernels: up to 2 MiB, naturally aligned in the
-file; a file written in large blocks is cached in them) is mapped whole. So reading a block
-maps up to this much of the rows before and after it, and :func:`evict` drops every page of
-the aligned windows of this size that the rows touch."""
+folio (ext4 and other file systems on recent kernels: up to 2 MiB, aligned in the file,
+which a mapping from an offset, e.g. an ``np.memmap`` of an npz member, need not be; a file
+written in large blocks is cached in them) is mapped whole. So reading a block maps up to
+this much of the rows before and after it, and :func:`evict` drops that much around the
+rows too."""
 
 
 def _mapping(array: np.ndarray):
@@ -169,10 +170,10 @@ def evict(array: np.ndarray, start: int = 0, stop: int | None = None) -> None:
     """Drop the resident pages of rows ``start:stop`` of a :func:`spilled` array (they are
     read again from the file if needed); nothing for an in-memory array.
 
-    Every page of the :data:`MAPPED_AROUND_BYTES` windows holding part of the rows is
-    dropped (``madvise(MADV_DONTNEED)``), neighbouring rows included: the mapping is shared
-    with the file, so a page is read back (with what was written to it) when touched again,
-    and blocks read and dropped one after another, in any order, leave no page behind.
+    Every page holding part of the rows is dropped (``madvise(MADV_DONTNEED)``), and the
+    :data:`MAPPED_AROUND_BYTES` before and after them: the mapping is shared with the file,
+    so a page is read back (with what was written to it) when touched again, and blocks read
+    and dropped one after another, in any order, leave no page behind.
     """
     base = _mapping(array)
     if not isinstance(base, mmap.mmap) or len(array) == 0:
@@ -184,9 +185,9 @@ def evict(array: np.ndarray, start: int = 0, stop: int | None = None) -> None:
     row = array.strides[0]
     first = array.ctypes.data - origin + start * row
     last = array.ctypes.data - origin + stop * row
-    window = MAPPED_AROUND_BYTES
-    first = first // window * window
-    last = min(-(-last // window) * window, len(base))
+    page, around = mmap.PAGESIZE, MAPPED_AROUND_BYTES
+    first = max(0, first - around) // page * page
+    last = min(-(-(last + around) // page) * page, len(base))
     if last > first:
         base.madvise(mmap.MADV_DONTNEED, first, last - first)
 

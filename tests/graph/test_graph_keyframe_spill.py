@@ -141,3 +141,38 @@ def test_the_problem_shares_the_selected_camera_rows():
     selected = inputs.camera.rotations
     assert problem.camera.cov_c_rad2 is selected.cov_c_rad2
     assert problem.camera.theta_meas_c is selected.theta_meas_c
+
+
+def _resident_kib_of(array: np.ndarray) -> int:
+    """Resident KiB of the file mapping behind ``array`` (``/proc/self/smaps``)."""
+    origin = np.frombuffer(spill._mapping(array), dtype=np.uint8).ctypes.data
+    found = False
+    with open("/proc/self/smaps") as f:
+        for line in f:
+            fields = line.split()
+            if not fields[0].endswith(":"):
+                found = int(fields[0].split("-")[0], 16) == origin
+            elif found and fields[0] == "Rss:":
+                return int(fields[1])
+    raise AssertionError("no mapping")
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_file_backed_camera_rows_are_dropped_after_each_segment(problems, in_memory, jobs):
+    """The camera rows mapped from files (the frontend cache's, the estimators' covariances)
+    are read a segment at a time and left with none of their pages resident."""
+    problem = problems[jobs]
+    cam = problem.camera
+    mapped = dataclasses.replace(
+        cam,
+        theta_meas_c=spill.spilled(cam.theta_meas_c.shape, [cam.theta_meas_c], min_bytes=0),
+        cov_c_rad2=spill.spilled(cam.cov_c_rad2.shape, [cam.cov_c_rad2], min_bytes=0),
+    )
+    problem = dataclasses.replace(problem, camera=mapped)
+    sol = solve_segmented(problem, segment_problem(problem, SEGMENT_S))
+    for name in FIELDS:
+        np.testing.assert_array_equal(getattr(sol, name), getattr(in_memory, name), err_msg=name)
+    assert _resident_kib_of(mapped.theta_meas_c) == 0
+    assert _resident_kib_of(mapped.cov_c_rad2) == 0
+    float(mapped.cov_c_rad2.sum())
+    assert _resident_kib_of(mapped.cov_c_rad2) > 0  # the measure sees pages read
