@@ -163,8 +163,8 @@ def load_or_run(
         save_rotations(path, rotations)
         _evict(path.parent)
     except OSError:
-        pass  # read-only folder: no cache, same result
-    return rotations
+        return rotations  # read-only folder: no cache, same result
+    return load_rotations(path)  # the rows as file pages, not held in memory to the end
 
 
 def _evict(folder: Path) -> None:

@@ -33,7 +33,7 @@ import math
 import queue
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, fields, replace
 
 import cv2
@@ -627,6 +627,22 @@ def to_rotations(rows: list[tuple[int, float, _Row]]) -> RelativeRotations:
         accepted=np.array([r.accepted for _, _, r in rows], dtype=bool),
         reason=tuple(r.reason for _, _, r in rows),
         components={k: np.array([r.comp[k] for _, _, r in rows]) for k in COMPONENTS},
+    )
+
+
+def concatenate_rotations(parts: Sequence[RelativeRotations]) -> RelativeRotations:
+    """The :func:`to_rotations` rows of consecutive segments as one stream: the same arrays
+    as :func:`to_rotations` of all their rows, without holding the rows' Python objects
+    (about 1.2 kB per frame, docs/design.md §9) until the last segment is done."""
+    return RelativeRotations(
+        t_ref_s=np.concatenate([p.t_ref_s for p in parts]),
+        t_test_s=np.concatenate([p.t_test_s for p in parts]),
+        theta_meas_c=np.concatenate([p.theta_meas_c for p in parts]),
+        cov_c_rad2=np.concatenate([p.cov_c_rad2 for p in parts]),
+        confidence=np.concatenate([p.confidence for p in parts]),
+        accepted=np.concatenate([p.accepted for p in parts]),
+        reason=tuple(r for p in parts for r in p.reason),
+        components={k: np.concatenate([p.components[k] for p in parts]) for k in COMPONENTS},
     )
 
 

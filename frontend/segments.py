@@ -30,7 +30,12 @@ from typing import Self
 import numpy as np
 
 from diacube.frontend.config import FrontendConfig
-from diacube.frontend.pipeline import FrontendTiming, frontend_rows, to_rotations
+from diacube.frontend.pipeline import (
+    FrontendTiming,
+    concatenate_rotations,
+    frontend_rows,
+    to_rotations,
+)
 from diacube.progress import Progress
 from diacube.relative_rotations import RelativeRotations
 from diacube.streams import CameraFrames
@@ -67,10 +72,11 @@ def _frames(camera: CameraFrames, lo: int, hi: int) -> CameraFrames:
 
 
 def _run(part: CameraFrames, segment: Segment, config: FrontendConfig):
-    """The rows of ``segment`` from ``part``, its frames ``run_start .. stop - 1``."""
+    """The rotations of ``segment`` from ``part``, its frames ``run_start .. stop - 1``
+    (arrays, not the rows' objects: docs/design.md §9)."""
     timing = FrontendTiming()
     rows = frontend_rows(part, config, start_index=segment.run_start, timing=timing)
-    return [r for r in rows if r[0] >= segment.start], timing
+    return to_rotations([r for r in rows if r[0] >= segment.start]), timing
 
 
 def _init_worker() -> None:
@@ -157,7 +163,7 @@ class SegmentPool:
         segments = plan_segments(len(camera.t_s), self.config.segment_frames, self.seam_frames)
         timing = FrontendTiming() if timing is None else timing
         jobs = min(self.jobs, len(segments))
-        parts: list[list] = [[] for _ in segments]
+        parts: list[RelativeRotations | None] = [None] * len(segments)
         pending: dict[Future, int] = {}
         for i, (segment, part, future) in enumerate(self._sent):
             same = segment == segments[i]
@@ -187,7 +193,7 @@ class SegmentPool:
                 timing.add(used)
                 if bar is not None:
                     bar.advance(segments[i].stop - segments[i].start)
-        return to_rotations([row for part in parts for row in part])
+        return concatenate_rotations(parts)
 
 
 def _start_pool(jobs: int) -> ProcessPoolExecutor:

@@ -10,6 +10,7 @@ import pytest
 from numpy.testing import assert_array_equal
 
 from diacube.app.pipeline import prepare_log
+from diacube.frontend.cache import cache_path, load_or_run
 from diacube.frontend.config import FrontendConfig
 from diacube.frontend.pipeline import for_estimators
 from diacube.frontend.segments import SegmentPool, plan_segments, run_segmented
@@ -140,3 +141,24 @@ def test_a_segment_streamed_from_other_frames_is_run_again(image_log):
         pool.offer(len(camera.t_s), frames)
         rerun = pool.finish(camera, progress=False)
     _assert_same(rerun, run_segmented(camera, config, jobs=1, progress=False))
+
+
+def _file_mapped(array: np.ndarray) -> bool:
+    while array is not None:
+        if isinstance(array, np.memmap):
+            return True
+        array = array.base
+    return False
+
+
+def test_a_cache_miss_returns_the_rows_mapped_from_the_file_it_wrote(image_log, tmp_path):
+    """The rows computed on a cache miss are not held in memory to the end of the run: once
+    saved, the result is the saved file's mapping (docs/design.md §9), the same rows."""
+    link = tmp_path / "seq.mcap"
+    link.symlink_to(image_log)
+    config = FrontendConfig(segment_frames=SEGMENT_FRAMES)
+    got = load_or_run(link, open_log(link), config, progress=False)
+    assert cache_path(link, config).is_file()
+    for name in ("t_ref_s", "t_test_s", "theta_meas_c", "cov_c_rad2", "confidence", "accepted"):
+        assert _file_mapped(getattr(got, name)), name
+    _assert_same(got, run_segmented(open_log(image_log).camera, config, jobs=1, progress=False))
