@@ -54,7 +54,7 @@ from diacube.frames import earth_rate_n
 from diacube.relative_rotations import RelativeRotations
 from diacube.results import EstimationResult, KeyframeStates
 from diacube.sensors import SensorSpec
-from diacube.streams import DropPages, Log, keep_pages, median_step
+from diacube.streams import DropPages, Log, interp_bracketed, keep_pages, median_step
 from diacube.units import DEG, DPH, DPRH, PPM
 from diacube.validation import bounded, check_fields
 
@@ -335,23 +335,6 @@ def corrected_rates(log: Log, result: EstimationResult) -> np.ndarray:
     return raw * (1.0 + kf.s[-1]) - kf.b_g_radps[-1]
 
 
-def _keyframe_interp(
-    t_s: np.ndarray, t_kf_s: np.ndarray, values: np.ndarray, drop_pages: DropPages = keep_pages
-) -> np.ndarray:
-    """``np.interp(t_s, t_kf_s, values)`` from the keyframes around ``t_s`` only: from the
-    last keyframe at or before its earliest time to the first one after its latest (the
-    same interval and the same two values for every time, so the same numbers), the pages
-    of a file-backed ``values`` dropped once read (``np.interp`` copies a strided column
-    such as a covariance's diagonal whole, docs/design.md §9)."""
-    if not len(t_s):
-        return np.interp(t_s, t_kf_s, values)
-    lo = max(int(np.searchsorted(t_kf_s, np.min(t_s), side="right")) - 1, 0)
-    hi = int(np.searchsorted(t_kf_s, np.max(t_s), side="right")) + 1
-    out = np.interp(t_s, t_kf_s[lo:hi], values[lo:hi])
-    drop_pages(values, lo, hi)
-    return out
-
-
 DELTA_CHUNK = 65536
 """Secondary samples per block of the delta residuals."""
 
@@ -398,8 +381,8 @@ def delta_family(
         p0 = max(0, int(np.searchsorted(t_p, t[0], side="right")) - 2)
         p1 = min(len(t_p), int(np.searchsorted(t_p, t[-1], side="right")) + 2)
         projected = np.interp(t, t_p[p0:p1], corrected[p0:p1] @ spec.secondary_axis_b)
-        s_h = kf.s_h[-1] if causal else _keyframe_interp(t, kf.t_s, kf.s_h, drop_pages)
-        b_h = kf.b_h_radps[-1] if causal else _keyframe_interp(t, kf.t_s, kf.b_h_radps, drop_pages)
+        s_h = kf.s_h[-1] if causal else interp_bracketed(t, kf.t_s, kf.s_h, drop_pages)
+        b_h = kf.b_h_radps[-1] if causal else interp_bracketed(t, kf.t_s, kf.b_h_radps, drop_pages)
         r = projected - ((1.0 + s_h) * sec.omega_h_radps[a:b] - b_h)
         sums.add(t, r / sigma)
         r2.append(float(np.sum(r**2)))
@@ -502,12 +485,12 @@ def _epsilon_rows(
     omega_ie_b = np.einsum("kji,j->ki", R_nb_i, earth_rate_n(spec.latitude_deg * DEG))
     dt = t_test_s - t_ref_s
     R_bi_bj = so3.exp(-omega_ie_b * dt[:, None]) @ np.swapaxes(Q_ref, 1, 2) @ Q_test
-    f_e = _keyframe_interp(t_test_s, kf.t_s, kf.f_e, drop_pages)
+    f_e = interp_bracketed(t_test_s, kf.t_s, kf.f_e, drop_pages)
     scale = np.column_stack([1.0 + f_e, 1.0 + f_e, np.ones_like(f_e)])
     R_gyro = spec.R_bc.T @ R_bi_bj @ spec.R_bc
     r = so3.log(R_gyro) / scale - theta_meas_c
     n_p = spec.primary.arw_dprh * DPRH
-    var_f_e = _keyframe_interp(t_test_s, kf.t_s, kf.var_f_e, drop_pages)
+    var_f_e = interp_bracketed(t_test_s, kf.t_s, kf.var_f_e, drop_pages)
     J = theta_meas_c * np.array([1.0, 1.0, 0.0])
     cov = cov_c_rad2 + (n_p**2 * dt)[:, None, None] * np.eye(3)
     cov = cov + var_f_e[:, None, None] * J[:, :, None] * J[:, None, :]

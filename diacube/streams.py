@@ -65,6 +65,27 @@ def keep_pages(array: np.ndarray, start: int = 0, stop: int | None = None) -> No
     pages (a file-backed one's are dropped with :func:`diacube.logs.spill.evict`)."""
 
 
+def interp_bracketed(
+    t_query_s: np.ndarray,
+    t_s: np.ndarray,
+    values: np.ndarray,
+    drop_pages: DropPages = keep_pages,
+) -> np.ndarray:
+    """``np.interp(t_query_s, t_s, values)`` from the rows of ``t_s`` and ``values`` around
+    the queries only: from the last stamp at or before the earliest query to the first one
+    after the latest (``t_s`` increasing; the same interval and the same two values for every
+    query, so the same numbers), the pages of a file-backed ``values`` dropped once read.
+    ``np.interp`` copies a read-only (file-mapped) or strided ``t_s`` or ``values`` whole at
+    every call: 46 MB per call at 4 hours of 200 Hz stamps (docs/design.md §9)."""
+    if not len(t_query_s):
+        return np.empty(0)
+    lo = max(int(np.searchsorted(t_s, np.min(t_query_s), side="right")) - 1, 0)
+    hi = int(np.searchsorted(t_s, np.max(t_query_s), side="right")) + 1
+    out = np.interp(t_query_s, t_s[lo:hi], values[lo:hi])
+    drop_pages(values, lo, hi)
+    return out
+
+
 def _step_blocks(t: np.ndarray, drop_pages: DropPages):
     """``np.diff(t)`` in blocks of :data:`STEP_BLOCK` steps, each block's pages dropped."""
     for a in range(0, len(t) - 1, STEP_BLOCK):

@@ -16,7 +16,7 @@ from typing import Protocol
 
 import numpy as np
 
-from diacube.streams import PrimaryGyro, SecondaryGyro, gap_starts, keep_pages
+from diacube.streams import PrimaryGyro, SecondaryGyro, gap_starts, interp_bracketed, keep_pages
 
 SNAP_S = 1e-6
 """Keyframe times this close to a primary sample time are moved onto it."""
@@ -120,19 +120,6 @@ def _snapped_keyframes(t_p: np.ndarray, t_kf: np.ndarray, drop_pages) -> np.ndar
         out[a : a + len(t)] = np.where(np.abs(t_p[near] - t) < SNAP_S, t_p[near], t)
         drop_pages(t_p, max(int(near[0]) - 1, 0), int(near[-1]) + 1)
     return np.unique(out)
-
-
-def interp_bracketed(t_query_s: np.ndarray, t_s: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """``np.interp(t_query_s, t_s, values)`` given only the rows of ``t_s`` and ``values``
-    from the stamp at or before the earliest query to the one after the stamp at or after the
-    latest (``t_s`` increasing). The same brackets give the same numbers, and ``np.interp``
-    copies a read-only (file-mapped, :class:`diacube.logs.spill.Appender`) ``t_s`` or
-    ``values`` whole at every call: 46 MB per call at 4 hours of 200 Hz stamps."""
-    if len(t_query_s) == 0:
-        return np.empty(0)
-    lo = max(int(np.searchsorted(t_s, np.min(t_query_s), side="right")) - 1, 0)
-    hi = min(int(np.searchsorted(t_s, np.max(t_query_s), side="left")) + 2, len(t_s))
-    return np.interp(t_query_s, t_s[lo:hi], values[lo:hi])
 
 
 def _secondary_sums(

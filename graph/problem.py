@@ -22,7 +22,7 @@ from diacube import so3
 from diacube.factors.delta import delta_rows
 from diacube.factors.epsilon import epsilon_rows, focal_jacobian
 from diacube.factors.gyro import Preintegrated, correction_matrix, gyro_rows, preintegrate
-from diacube.factors.keyframes import Intervals, interp_bracketed
+from diacube.factors.keyframes import Intervals
 from diacube.factors.linear import jacobian_factors, whiten
 from diacube.factors.measurement_space import measurement_space_rows, primary_measurement_rows
 from diacube.factors.priors import PriorSigmas, attitude_drift_prior_rows, constants_prior_rows
@@ -58,6 +58,7 @@ from diacube.graph.config import SmootherConfig
 from diacube.graph.keys import const_key, const_keys_of, reference_keys, state_keys
 from diacube.graph.layout import ATT, DRIFT, STATE_DIM, ConstLayout
 from diacube.logs import spill
+from diacube.streams import interp_bracketed
 
 SPILL_BLOCK = 65536
 """Rows per block of the file-backed arrays made here (:func:`spilled_cumulative_angle`)."""
@@ -205,7 +206,7 @@ class Problem:
         ``[t_k, t_k+1]`` is ``theta_h(t_k+1 + tau_h) - theta_h(t_k + tau_h)`` in stamped time,
         ``dH/dtau_h = omega_h(t_k+1 + tau_h) - omega_h(t_k + tau_h)`` (held rates); the angle
         read at the stamps around the intervals only
-        (:func:`diacube.factors.keyframes.interp_bracketed`)."""
+        (:func:`diacube.streams.interp_bracketed`)."""
         t_kf, t_h, w_h = self.intervals.t_kf_s, self.secondary_t_s, self.secondary_omega_h
         a, b = t_kf[ks] + tau_h, t_kf[ks + 1] + tau_h
         theta = self.secondary_angle

@@ -225,11 +225,11 @@ def test_keyframe_interpolation_from_the_keyframes_around_equals_the_whole_colum
         np.linspace(t_kf[0] - 1.0, t_kf[-1] + 1.0, 777),
     ]
     for t in blocks:
-        got = diagnostics._keyframe_interp(t, t_kf, values, spill.evict)
+        got = diagnostics.interp_bracketed(t, t_kf, values, spill.evict)
         assert_array_equal(got, np.interp(t, t_kf, np.array(values)))
         spill.evict(columns)
         assert spill.resident_kib() == 0
-    assert_array_equal(diagnostics._keyframe_interp(t_kf[:0], t_kf, values), np.zeros(0))
+    assert_array_equal(diagnostics.interp_bracketed(t_kf[:0], t_kf, values), np.zeros(0))
 
 
 def test_epsilon_family_by_blocks_equals_the_whole_array_tests(monkeypatch):
