@@ -378,10 +378,10 @@ def true_drift_at_keyframes(truth, t_kf_s: np.ndarray, causal: bool) -> np.ndarr
     The mean of the simulator's time-varying drift (``Truth.b_g_radps``: constant +
     bias-instability wander + rate random walk) over the data the estimate is conditioned
     on: from the first keyframe to keyframe k for a causal estimator, to the last keyframe
-    for a smoother. The estimators' drift random walk does not follow the flicker wander
-    below about 100 s (docs/estimator_consistency.md §8): against the bias at the keyframe
-    the drift NEES reads 5.8 on 600-s logs, against this mean 2.1. The constant drift when
-    the truth has no time-varying drift.
+    for a smoother. The estimators' drift does not follow the flicker wander (it is constant
+    on the default data sheet, docs/estimator_consistency.md §8 and §22): against the bias
+    at the keyframe the batch drift ANEES reads 12.4-12.9 on 600-s logs, against this mean
+    3.5-4.0. The constant drift when the truth has no time-varying drift.
     """
     t_kf_s = np.asarray(t_kf_s, dtype=float)
     if truth.b_g_radps is None:

@@ -3,16 +3,20 @@
 
 Drift: a random walk ``b(t + dT) - b(t) ~ N(0, q^2 dT)``. The data sheet gives the bias
 instability B with correlation time T_c and a rate random walk K; unless overridden, the
-density is ``q = sqrt(K^2 + 2 B^2 / T_c)`` (the short-term increment of a first-order
-Gauss-Markov process of sigma B and correlation time T_c, plus K). Scale factors: constant,
-or a random walk of ``scale_factor_rw_ppm_per_rth`` ppm/sqrt(h).
+density is ``q = K``: only the rate random walk wanders without bound. The bias instability
+is stationary, flicker up to T_c and averaging out beyond it (its Allan deviation falls as
+``sqrt(T_c / tau)``), and a drift estimate averages over minutes, longer than T_c (100 s on
+the default data sheet): a random walk of its short-term density ``sqrt(2 B^2 / T_c)`` (the
+former default) claimed about twice the wander the drift has over that time, and every
+end-of-log drift sigma was about 1.3x its error (docs/estimator_consistency.md §22). Scale factors:
+constant, or a random walk of ``scale_factor_rw_ppm_per_rth`` ppm/sqrt(h).
 """
 
 import math
 from dataclasses import dataclass
 
 from diacube.sensors import GyroSpec
-from diacube.units import DPH, DPH_PER_RTH, HOUR, PPM
+from diacube.units import DPH_PER_RTH, HOUR, PPM
 from diacube.validation import bounded, check_fields
 
 
@@ -22,7 +26,7 @@ class ProcessNoise:
 
     Attributes:
         drift_rw_dph_per_rth: primary drift random walk, deg/h/sqrt(h); negative: from the
-            data sheet (bias instability and rate random walk, module doc); 0: constant drifts.
+            data sheet (its rate random walk K, module doc); 0: constant drifts.
         scale_factor_rw_ppm_per_rth: primary scale-factor random walk, ppm/sqrt(h)
             (0: constant).
     """
@@ -46,8 +50,6 @@ class ProcessNoise:
 
 
 def data_sheet_drift_density(spec: GyroSpec) -> float:
-    """``q = sqrt(K^2 + 2 B^2 / T_c)`` of a data sheet, rad/s/sqrt(s) (module doc)."""
-    rrw = spec.rate_rw_dph_per_rth * DPH_PER_RTH
-    bi = spec.bias_instability_dph * DPH
-    gm = 2.0 * bi**2 / spec.bias_corr_time_s if spec.bias_corr_time_s > 0.0 else 0.0
-    return math.sqrt(rrw**2 + gm)
+    """``q = K``, the data sheet's rate random walk, rad/s/sqrt(s) (module doc: the bias
+    instability is stationary and enters no random walk)."""
+    return spec.rate_rw_dph_per_rth * DPH_PER_RTH

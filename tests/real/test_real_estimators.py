@@ -54,8 +54,8 @@ XSENS_SCALE_RADPS_PER_COUNT = 1.0 / 6258.0
 XSENS_ZERO_COUNT = 32768
 
 PRIOR_SIGMA_REL_TOL = 0.03
-"""Sigma of an unobservable term vs its data-sheet prior, relative: the drift random walk
-(default MEMS spec) grows the drift sigma by 0.3 % over the 395 s of test1."""
+"""Sigma of an unobservable term vs its data-sheet prior, relative (a drift random walk
+would grow the drift sigma: q = K = 0 on the default MEMS spec)."""
 PRIOR_MEAN_TOL_PPM = 1e-6
 PRIOR_MEAN_TOL_DPH = 1e-6
 """Unobservable terms keep their zero prior mean (the solvers leave ~1e-24 residue)."""
