@@ -25,6 +25,7 @@ from diacube.factors.gyro import preintegrate
 from diacube.frames import default_R_bc
 from diacube.graph.config import SmootherConfig
 from diacube.graph.run import run_batch
+from diacube.noise import ProcessNoise
 from diacube.sim.simulate import simulate_log
 from diacube.testing import truth_fed_rotations
 from diacube.units import DEG, DPRH
@@ -239,17 +240,26 @@ def test_levenberg_marquardt_over_gtsam_graph_equals_batch_smoother(survey):
         assert _cov_gap(getattr(g, var)[:1], getattr(batch, var)[:1]) < COV_REL_TOL
 
 
+WANDERING_DRIFT = ProcessNoise(drift_rw_dph_per_rth=4.0)
+"""A drift random walk (deg/h/sqrt(h)): the default data sheet's drifts are constant, whose
+keyframe links (1e-6 of the drift prior) are as stiff to Cholesky as the secondary."""
+
+
 def test_gtsam_marginals_cholesky_fails_on_the_secondary_gyro_graph():
     """Why the oracle uses :class:`DenseMarginals`: GTSAM's Cholesky sees the graph as
-    indeterminate (docs/gtsam_factors.md); without the secondary it does not."""
+    indeterminate (docs/gtsam_factors.md); without the secondary, and with a wandering
+    drift, it does not."""
     log = simulate_log("survey", 5.0, 0, images=False, progress=False)
-    graph, values = gtsam_graph(log, truth_fed_rotations(log, 0), GtsamGraphConfig())
-    with pytest.raises(RuntimeError, match="Indeterminate"):
-        gtsam.Marginals(graph, values)
+    rot = truth_fed_rotations(log, 0)
+    for config in (GtsamGraphConfig(), GtsamGraphConfig(noise=WANDERING_DRIFT)):
+        graph, values = gtsam_graph(log, rot, config)
+        with pytest.raises(RuntimeError, match="Indeterminate"):
+            gtsam.Marginals(graph, values)
     no_h = simulate_log("survey", 5.0, 0, images=False, progress=False)
     object.__setattr__(no_h, "secondary", None)
+    config = GtsamGraphConfig(noise=WANDERING_DRIFT)
     with pytest.warns(UserWarning, match="no secondary gyro"):
-        graph, values = gtsam_graph(no_h, truth_fed_rotations(no_h, 0), GtsamGraphConfig())
+        graph, values = gtsam_graph(no_h, truth_fed_rotations(no_h, 0), config)
     P = gtsam.Marginals(graph, values).marginalCovariance(gtsam.symbol("s", 0))
     P_dense = DenseMarginals(graph, values).marginalCovariance(gtsam.symbol("s", 0))
     np.testing.assert_allclose(P, P_dense, rtol=0, atol=DENSE_REL_TOL * np.abs(P).max())
