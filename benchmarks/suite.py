@@ -14,6 +14,9 @@ Per row (docs/design.md §6; errors are estimate minus truth):
 - attitude error ``e_n = Log(R_est R_true^T)`` (NED) at the keyframes: RMS over time per
   axis and of the angle, 95th percentile and final angle, final per axis and along the
   Earth's spin axis (observable only through the initial-attitude prior);
+- the attitude relative to the first keyframe (the maintenance figure,
+  :func:`diacube.metrics.relative_attitude_error`): RMS over time and final angle, and the
+  bound of the final one (``sqrt(trace P_rel)``, :attr:`diacube.graph.crlb.Bound.P_rel_att_rad2`);
 - final errors of s, b_g, s_h, b_h, f_e, and the estimator's own sigmas; the true b_g is
   the simulator's time-varying drift (constant + bias-instability wander + rate random
   walk, ``Truth.b_g_radps``) averaged over the data the estimate uses
@@ -58,6 +61,7 @@ from diacube.metrics import (
     mean_in_standard_errors,
     ned_covariance_rad2,
     nees,
+    relative_attitude_error,
 )
 from diacube.testing import OUTAGE_REASON
 from diacube.units import DEG, DPH, PPM
@@ -403,6 +407,7 @@ def trial_metrics(result, log, bounds, name: str) -> dict:
     R_true = truth_attitude_at(log, k.t_s)
     e_n = attitude_error_n(k.R_nb, R_true) / DEG
     angle = np.linalg.norm(e_n, axis=1)
+    rel_angle = np.linalg.norm(relative_attitude_error(k.R_nb, R_true), axis=1) / DEG
     u = earth_axis_n(log.sensors.latitude_deg * DEG)
     row: dict = {
         "runtime_s": result.runtime_s,
@@ -415,6 +420,9 @@ def trial_metrics(result, log, bounds, name: str) -> dict:
         "att_p95_angle_deg": float(np.percentile(angle, 95)),
         "att_final_angle_deg": float(angle[-1]),
         "att_final_earth_axis_deg": float(e_n[-1] @ u),
+        "att_rel_rms_angle_deg": float(np.sqrt(np.mean(rel_angle**2))),
+        "att_rel_final_angle_deg": float(rel_angle[-1]),
+        "crlb_att_rel_end_deg": float(np.sqrt(np.trace(bounds.end.P_rel_att_rad2)) / DEG),
     }
     P_n_end = ned_covariance_rad2(R_true[-1], k.P_att_rad2[-1])
     for i, axis in enumerate(NED):
@@ -556,6 +564,10 @@ def _aggregate_group(case: str, estimator: str, rows: list[dict]) -> dict:
             _col(ok, f"crlb_{term}_{label}")
         )
     out |= {f"ratio_{k}": v for k, v in ratios.items()}
+    out["att_rel_final_angle_rms_deg"] = _rms(_col(ok, "att_rel_final_angle_deg"))
+    out["ratio_att_rel"] = out["att_rel_final_angle_rms_deg"] / _rms(
+        _col(ok, "crlb_att_rel_end_deg")
+    )
     out["ratio_att_worst_ned"] = max(ratios[f"att_{a}"] for a in NED)
     out["ratio_s_worst"] = max(ratios[f"s_{a}"] for a in AXES)
     out["ratio_bg_worst"] = max(ratios[f"bg_{a}"] for a in AXES)

@@ -180,6 +180,8 @@ def summary_markdown(aggregates: Sequence[dict], meta: dict) -> str:
             "Ratios are the RMS error over the trials divided by the RMS of the per-trial bound "
             "of the information the estimator uses (end of log); a ratio below 1 beyond the "
             "Monte Carlo spread is a bug. `att N/E/D`: final attitude error per NED axis; "
+            "`rel. start`: final angle of the attitude relative to the first keyframe (the "
+            "maintenance figure, free of the initial-attitude error); "
             "`s`, `b_g`: worst primary axis."
         ),
         "",
@@ -195,6 +197,8 @@ def summary_markdown(aggregates: Sequence[dict], meta: dict) -> str:
             "N/E/D final RMS deg",
             "att N/E/D / CRLB",
             "Earth-axis / CRLB",
+            "rel. start final RMS deg",
+            "rel. start / CRLB",
             "s / CRLB",
             "b_g / CRLB",
             "f_e / CRLB",
@@ -218,6 +222,8 @@ def summary_markdown(aggregates: Sequence[dict], meta: dict) -> str:
                     ned_rms,
                     ned_ratio,
                     _f(a["ratio_att_earth_axis"]),
+                    _f(a["att_rel_final_angle_rms_deg"]),
+                    _f(a["ratio_att_rel"]),
                     _f(a["ratio_s_worst"]),
                     _f(a["ratio_bg_worst"]),
                     _f(a["ratio_f_e"]),

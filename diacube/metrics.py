@@ -43,6 +43,28 @@ def relative_attitude_error(
     return so3.log(np.einsum("nji,njk->nik", rel_true, rel_est))
 
 
+def relative_attitude_covariance(
+    R_nb0: np.ndarray, R_nb: np.ndarray, P_joint_att_rad2: np.ndarray
+) -> np.ndarray:
+    """Covariance (3, 3) of :func:`relative_attitude_error` at one sample, body axes.
+
+    With right perturbations ``R_true = R_est Exp(dtheta)`` at the start (``dtheta_0``) and
+    at the sample (``dtheta``), ``R_est0^T R_est = Exp(dtheta_0) R_true0^T R_true Exp(-dtheta)``,
+    so the relative error is ``Log(Exp(A dtheta_0) Exp(-dtheta)) ~ A dtheta_0 - dtheta`` with
+    ``A = R_nb^T R_nb0``, and its covariance
+    ``A P_00 A^T + P_11 - A P_01 - P_10 A^T``.
+
+    Args:
+        R_nb0, R_nb: attitudes at the start and at the sample (3, 3).
+        P_joint_att_rad2: joint covariance (6, 3 + 3) of ``[dtheta_0, dtheta]``, rad^2.
+    """
+    P = np.asarray(P_joint_att_rad2, dtype=float)
+    A = np.asarray(R_nb, float).T @ np.asarray(R_nb0, float)
+    P00, P01, P11 = P[:3, :3], P[:3, 3:], P[3:, 3:]
+    cov = A @ P00 @ A.T + P11 - A @ P01 - P01.T @ A.T
+    return 0.5 * (cov + cov.T)
+
+
 def earth_axis_n(latitude_rad: float) -> np.ndarray:
     """Unit vector of the Earth's spin axis in NED at ``latitude_rad``: ``[cos L, 0, -sin L]``."""
     return np.array([np.cos(latitude_rad), 0.0, -np.sin(latitude_rad)])

@@ -19,7 +19,10 @@ Three bounds per log (marginals of the linear system, GTSAM multifrontal QR):
 
 Attitude covariances are of the right perturbation (``R_true = R Exp(dtheta_b)``, the
 convention of :class:`diacube.results.KeyframeStates`) and mapped to NED,
-``P_n = R P_b R^T``. Without accelerometers the direction of the Earth's spin axis
+``P_n = R P_b R^T``. The attitude relative to the first keyframe (the maintenance figure,
+:func:`diacube.metrics.relative_attitude_error`) has its own bound, from the joint marginal
+of the first keyframe's and this keyframe's attitude
+(:func:`diacube.metrics.relative_attitude_covariance`). Without accelerometers the direction of the Earth's spin axis
 (:func:`diacube.metrics.earth_axis_n`) is observable only through the initial-attitude
 prior: ``u^T P_n u`` stays at the prior variance.
 """
@@ -39,7 +42,7 @@ from diacube.graph.keys import const_key, state_key
 from diacube.graph.layout import ATT, DRIFT, STATE_DIM
 from diacube.graph.problem import Problem
 from diacube.graph.run import build_problem
-from diacube.metrics import earth_axis_n, ned_covariance_rad2
+from diacube.metrics import earth_axis_n, ned_covariance_rad2, relative_attitude_covariance
 from diacube.relative_rotations import RelativeRotations
 from diacube.streams import Log, PrimaryGyro, SecondaryGyro, Truth
 from diacube.testing import truth_attitude_at
@@ -58,6 +61,8 @@ class Bound:
         var_s_h, var_b_h, var_f_e: secondary scale factor and drift, focal error (the
             prior variance for a term the problem does not hold).
         var_att_earth_axis_rad2: attitude along the Earth's spin axis.
+        P_rel_att_rad2: attitude relative to the first keyframe, body axes of this one
+            (3, 3); zero at the first keyframe.
     """
 
     t_s: float
@@ -69,6 +74,7 @@ class Bound:
     var_b_h: float
     var_f_e: float
     var_att_earth_axis_rad2: float
+    P_rel_att_rad2: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -132,6 +138,7 @@ def _bounds_at(problem: Problem, log: Log, ks: list[int]) -> list[Bound]:
     u = earth_axis_n(log.sensors.latitude_deg * DEG)
     out = []
     for k, P_k, Pc_k in zip(ks, P, P_c, strict=True):
+        P_rel = _relative_bound(tree, problem, R, k)
         P_att = P_k[ATT, ATT]
         P_n = ned_covariance_rad2(R[k], P_att)
 
@@ -149,9 +156,23 @@ def _bounds_at(problem: Problem, log: Log, ks: list[int]) -> list[Bound]:
                 var_b_h=var(lay.b_h, sig.secondary_drift_radps),
                 var_f_e=var(lay.f_e, sig.focal_error),
                 var_att_earth_axis_rad2=float(u @ P_n @ u),
+                P_rel_att_rad2=P_rel,
             )
         )
     return out
+
+
+def _relative_bound(
+    tree: gtsam.GaussianBayesTree, problem: Problem, R: np.ndarray, k: int
+) -> np.ndarray:
+    """Bound (3, 3) of the attitude at keyframe ``k`` relative to keyframe 0 (module doc)."""
+    if k == 0:
+        return np.zeros((3, 3))
+    joint = tree.jointMarginalCovariance([state_key(0), state_key(k)]).fullMatrix()
+    sx = np.tile(problem.scale_x, 2)
+    joint = joint * np.outer(sx, sx)
+    att = np.r_[np.arange(STATE_DIM)[ATT], STATE_DIM + np.arange(STATE_DIM)[ATT]]
+    return relative_attitude_covariance(R[0], R[k], joint[np.ix_(att, att)])
 
 
 def _problem(log: Log, rotations: RelativeRotations | None, config: SmootherConfig) -> Problem:

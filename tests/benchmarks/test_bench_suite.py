@@ -86,7 +86,13 @@ def test_outputs_cover_every_estimator_and_case_with_bounds_and_nees(tiny_runs):
         assert f"### {case.name}" in text
     for agg in pool.aggregates:
         assert agg["trials"] == TINY_SEEDS and agg["failed"] == 0
-        for key in ("ratio_att_north", "ratio_s_worst", "ratio_bg_worst", "ratio_f_e"):
+        for key in (
+            "ratio_att_north",
+            "ratio_att_rel",
+            "ratio_s_worst",
+            "ratio_bg_worst",
+            "ratio_f_e",
+        ):
             assert np.isfinite(agg[key]) and agg[key] > 0, (agg["estimator"], key)
         for key in ("anees_att_end", "anees_s_mid", "anees_bg_end", "anees_fe_end"):
             assert np.isfinite(agg[key]) and agg[key] >= 0
@@ -101,6 +107,8 @@ def test_outputs_cover_every_estimator_and_case_with_bounds_and_nees(tiny_runs):
     # the bound along the Earth's spin axis does not fall below the initial-attitude prior
     rows = _read_csv(out / RESULTS_CSV)
     assert all(float(r["crlb_att_earth_axis_end_deg"]) >= 1.0 - 1e-9 for r in rows)
+    # ... while the attitude relative to the first keyframe carries none of it
+    assert all(0.0 < float(r["crlb_att_rel_end_deg"]) < 0.5 for r in rows)
 
 
 def test_a_failing_estimator_is_counted_and_reported_not_dropped():

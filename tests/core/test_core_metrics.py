@@ -12,8 +12,13 @@ from diacube.metrics import (
     earth_axis_n,
     mean_in_standard_errors,
     nees,
+    relative_attitude_covariance,
     relative_attitude_error,
 )
+
+REL_COV_TOL = 0.05
+"""Monte Carlo covariance against the formula, in correlation units (20,000 draws: the
+sampling spread is about 0.01)."""
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -36,6 +41,27 @@ def test_relative_error_ignores_a_constant_initial_offset():
     R_true = so3.exp(rng.normal(size=(20, 3)))
     R_est = np.einsum("ij,njk->nik", so3.exp(np.array([0.1, -0.2, 0.3])), R_true)
     assert_allclose(relative_attitude_error(R_est, R_true), 0.0, rtol=0, atol=1e-12)
+
+
+def test_relative_covariance_is_that_of_the_relative_error_of_correlated_perturbations():
+    rng = np.random.default_rng(7)
+    R_true0, R_true = so3.exp(rng.normal(size=(2, 3)))
+    L = rng.normal(scale=1e-3, size=(6, 6))
+    P_joint = L @ L.T
+    d = rng.multivariate_normal(np.zeros(6), P_joint, size=20_000)
+    R_est0 = np.einsum("ij,njk->nik", R_true0, so3.exp(-d[:, :3]))
+    R_est = np.einsum("ij,njk->nik", R_true, so3.exp(-d[:, 3:]))
+    e = np.array(
+        [
+            relative_attitude_error(
+                R_est[i : i + 1], R_true[None], R_nb_est0=R_est0[i], R_nb_true0=R_true0
+            )[0]
+            for i in range(len(d))
+        ]
+    )
+    want = relative_attitude_covariance(R_true0, R_true, P_joint)
+    scale = np.sqrt(np.outer(np.diag(want), np.diag(want)))
+    assert_allclose(np.cov(e.T) / scale, want / scale, rtol=0, atol=REL_COV_TOL)
 
 
 def test_earth_axis_is_the_direction_of_earth_rate():

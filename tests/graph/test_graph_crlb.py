@@ -21,6 +21,9 @@ TINY_ERRORS = SensorErrors(
     focal_error_ppm=2.0,
 )
 """Errors so small that the batch estimate sits at the truth: the problem is linear there."""
+REL_BOUND_MAX_FRACTION = 0.2
+"""The attitude relative to the first keyframe carries none of the initial-attitude prior: on
+60 s of survey with the camera its bound is below 0.2 of the prior sigma."""
 
 
 def _assert_cov_close(got: np.ndarray, want: np.ndarray, name: str) -> None:
@@ -73,3 +76,5 @@ def test_the_earth_axis_keeps_its_prior_and_filtering_knows_less_than_smoothing(
     assert np.all(np.diag(filt.P_bg) >= np.diag(smooth.P_bg) * (1 - 1e-9))
     assert filt.var_f_e >= smooth.var_f_e * (1 - 1e-9)
     assert np.sqrt(bound.end.P_att_rad2.trace()) / DEG < 2.0 * prior_deg
+    rel_deg = np.sqrt(np.trace(bound.end.P_rel_att_rad2)) / DEG
+    assert 0.0 < rel_deg < REL_BOUND_MAX_FRACTION * prior_deg, rel_deg
