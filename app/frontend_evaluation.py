@@ -12,6 +12,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import stats
 
 from diacube import metrics, so3
 from diacube.frontend.config import FrontendConfig
@@ -53,6 +54,45 @@ def nees_interval(m: int, level: float = 0.95) -> tuple[float, float]:
     """Two-sided ``level`` interval of the SUM of ``m`` NEES values, chi2(3 m)."""
     lo, hi = metrics.average_nees_interval(m, 3, level)
     return lo * m, hi * m
+
+
+TAIL_SIGMA = 4.0
+"""An accepted measurement beyond this many sigma is a tail the model does not have: NEES
+above the chi-square (3 dof) quantile of the two-sided normal tail at ``TAIL_SIGMA``."""
+TAIL_NEES = float(stats.chi2.isf(2.0 * stats.norm.sf(TAIL_SIGMA), 3))
+MAX_TWO_VIEW_FRACTION = 0.001
+"""On pure rotation, at most this fraction of the frames goes to the two-view test."""
+
+
+def honesty(
+    measured: RelativeRotations, handed: RelativeRotations, errors: np.ndarray
+) -> dict[str, float]:
+    """The frontend's honesty on one log, against truth (docs/benchmarks.md).
+
+    Args:
+        measured: the frontend's rows (``run_frontend``), every frame.
+        handed: the same rows as handed to the estimators
+            (``frontend.pipeline.for_estimators``: own + shared covariance).
+        errors: ``theta_meas - theta_expected`` of ``measured`` (M, 3), rad.
+
+    Returns:
+        ``fe_frames``, ``fe_accepted``, ``fe_two_view_tested`` (frames sent to the two-view
+        test), ``fe_two_view_accepted``, ``fe_beyond_tail`` (accepted with NEES above
+        :data:`TAIL_NEES`), ``fe_nees_max`` and ``fe_nees_mean`` of the accepted (3 dof).
+    """
+    acc = np.asarray(measured.accepted, bool)
+    comp = measured.components
+    cov = handed.own_cov_c_rad2 + handed.shared_cov_c_rad2
+    values = metrics.nees(errors[acc], cov[acc])
+    return {
+        "fe_frames": float(len(measured)),
+        "fe_accepted": float(acc.sum()),
+        "fe_two_view_tested": float(np.sum(comp["two_view_tested"])),
+        "fe_two_view_accepted": float(np.sum(comp["two_view"][acc])),
+        "fe_beyond_tail": float(np.sum(values > TAIL_NEES)),
+        "fe_nees_max": float(values.max()) if len(values) else float("nan"),
+        "fe_nees_mean": float(values.mean()) if len(values) else float("nan"),
+    }
 
 
 def survey_attitude(

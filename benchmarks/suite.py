@@ -259,7 +259,7 @@ def run_trial(case: Case, seed: int, config: RunConfig | None = None) -> list[di
                 result = run_estimator(name, log, rotations, config)
             row |= {"status": "ok", "error": ""}
             row |= trial_metrics(result, log, bounds[INFORMATION.get(name, (True, True))], name)
-            if speed:
+            if case.speed:
                 row["runtime_over_floor"] = row["runtime_s"] / speed["floor_s"]
         except Exception as exc:  # noqa: BLE001 - recorded in its rows, never dropped
             row |= {"status": "failed", "error": _one_line(exc)}
@@ -340,7 +340,24 @@ def _inputs(case: Case, seed: int, config: RunConfig):
         speed["decode_s"] = timing.decode_s
         speed["frontend_s"] = timing.process_s
         speed["floor_s"] = speed["read_s"] + timing.decode_s
-    return log, for_estimators(measured, config.frontend), speed
+    handed = for_estimators(measured, config.frontend)
+    return log, handed, speed | _frontend_honesty(log, measured, handed)
+
+
+def _frontend_honesty(log, measured, handed) -> dict[str, float]:
+    """The frontend's rows against the truth (:func:`diacube.app.frontend_evaluation.honesty`)."""
+    from diacube.app import frontend_evaluation as evaluation
+    from diacube.frames import rotation_interpolator
+
+    errors = log.truth.errors
+    expected = evaluation.expected_theta_meas(
+        measured,
+        rotation_interpolator(log.truth.t_s, log.truth.R_nb),
+        log.sensors.R_bc,
+        errors.focal_error_ppm * PPM,
+        errors.camera_time_offset_ms * 1e-3,
+    )
+    return evaluation.honesty(measured, handed, evaluation.rotation_errors(measured, expected))
 
 
 def _read_back(log):
@@ -593,6 +610,16 @@ def _aggregate_group(case: str, estimator: str, rows: list[dict]) -> dict:
     out["cam_accepted"] = float(np.mean(_col(ok, "cam_accepted")))
     out["cam_measurements"] = float(np.mean(_col(ok, "cam_measurements")))
     out["cam_outage"] = float(np.mean(_col(ok, "cam_outage")))
+    if "fe_frames" in ok[0]:
+        frames = float(np.sum(_col(ok, "fe_frames")))
+        out["fe_frames"] = frames
+        out["fe_accepted"] = float(np.sum(_col(ok, "fe_accepted")))
+        out["fe_two_view_fraction"] = float(np.sum(_col(ok, "fe_two_view_tested"))) / frames
+        out["fe_two_view_accepted"] = float(np.sum(_col(ok, "fe_two_view_accepted")))
+        out["fe_beyond_tail"] = float(np.sum(_col(ok, "fe_beyond_tail")))
+        out["fe_nees_max"] = float(np.max(_col(ok, "fe_nees_max")))
+        accepted = _col(ok, "fe_accepted")
+        out["fe_nees_mean"] = float(np.nansum(_col(ok, "fe_nees_mean") * accepted) / accepted.sum())
     out["crlb_att_earth_axis_deg"] = _rms(_col(ok, "crlb_att_earth_axis_end_deg"))
     out["crlb_att_north_deg"] = _rms(_col(ok, "crlb_att_north_end_deg"))
     out["crlb_att_east_deg"] = _rms(_col(ok, "crlb_att_east_end_deg"))

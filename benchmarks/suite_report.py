@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from diacube.app.config import RunConfig
+from diacube.app.frontend_evaluation import MAX_TWO_VIEW_FRACTION, TAIL_NEES, TAIL_SIGMA
 from diacube.app.palette import estimator_color
 from diacube.app.pipeline import atomic_dir, check_output_dir
 from diacube.benchmarks.executors import run_trials
@@ -265,6 +266,49 @@ def summary_markdown(aggregates: Sequence[dict], meta: dict) -> str:
             cells = [f"{_nees_cell(a, t, 'end')} / {_nees_cell(a, t, 'mid')}" for t in NEES_TERMS]
             z = _f(a["bias_worst_z"]) + (" BIAS" if a["bias_flag"] else "")
             body.append((a["estimator"], *cells, z))
+        lines += _table(header, body) + [""]
+
+    fronts = [
+        (case, next(a for a in g if "fe_frames" in a))
+        for case, g in groups.items()
+        if any("fe_frames" in a for a in g)
+    ]
+    if fronts:
+        lines += ["## The frontend against the truth", ""]
+        lines += [
+            (
+                "Every frame of the trials through the frontend, its measurements against the "
+                "true rotation (`app.frontend_evaluation.honesty`, the covariance handed to the "
+                "estimators). On pure rotation (every simulated scenario) fewer than "
+                f"{MAX_TWO_VIEW_FRACTION:.1%} of the frames may go to the two-view test and no "
+                f"accepted measurement may lie beyond {TAIL_SIGMA:g} sigma (NEES > "
+                f"{TAIL_NEES:.1f}); an honest mean NEES is 3."
+            ),
+            "",
+        ]
+        header = (
+            "case",
+            "frames",
+            "accepted",
+            "two-view tested",
+            "two-view accepted",
+            f"accepted beyond {TAIL_SIGMA:g} sigma",
+            "NEES max",
+            "NEES mean",
+        )
+        body = [
+            (
+                case,
+                f"{a['fe_frames']:.0f}",
+                f"{a['fe_accepted']:.0f}",
+                f"{a['fe_two_view_fraction']:.3%}",
+                f"{a['fe_two_view_accepted']:.0f}",
+                f"{a['fe_beyond_tail']:.0f}",
+                _f(a["fe_nees_max"]),
+                _f(a["fe_nees_mean"]),
+            )
+            for case, a in fronts
+        ]
         lines += _table(header, body) + [""]
 
     lines += ["## The bound itself (end of log, 1 sigma, deg)", ""]
