@@ -532,12 +532,47 @@ NEES_TERMS = {"att": 3, "s": 3, "bg": 3, "fe": 1, "tau_c": 1, "tau_h": 1}
 """NEES terms and their degrees of freedom (the latencies NaN where not estimated)."""
 
 
+AGREEMENT_TERMS = (
+    *(f"att_final_{a}_deg:att_sigma_{a}_deg" for a in NED),
+    *(f"s_err_{a}_ppm:s_sigma_{a}_ppm" for a in AXES),
+    *(f"bg_err_{a}_dph:bg_sigma_{a}_dph" for a in AXES),
+    "f_e_err_ppm:f_e_sigma_ppm",
+)
+"""``error:sigma`` columns of the final estimates compared with batch's (same truth, so the
+difference of errors is the difference of estimates)."""
+
+
 def aggregate(rows: Sequence[dict]) -> list[dict]:
     """Per (case, estimator), in first-seen order: the module docstring's figures."""
     groups: dict[tuple[str, str], list[dict]] = {}
     for row in rows:
         groups.setdefault((row["case"], row["estimator"]), []).append(row)
-    return [_aggregate_group(case, est, g) for (case, est), g in groups.items()]
+    batch = {
+        (r["case"], r["seed"]): r for r in rows if r["estimator"] == "batch" and r["status"] == "ok"
+    }
+    out = []
+    for (case, est), g in groups.items():
+        agg = _aggregate_group(case, est, g)
+        if est != "batch" and agg.get("trials", 0) > agg.get("failed", 0):
+            agg["agree_batch_max_sigma"] = _agreement(g, batch)
+        out.append(agg)
+    return out
+
+
+def _agreement(rows: Sequence[dict], batch: dict) -> float:
+    """Largest ``|x - x_batch| / sigma_batch`` of the final estimates over the trials and
+    :data:`AGREEMENT_TERMS` (NaN without a batch row of the same seed)."""
+    worst = np.nan
+    for r in rows:
+        b = batch.get((r["case"], r["seed"]))
+        if r["status"] != "ok" or b is None:
+            continue
+        for term in AGREEMENT_TERMS:
+            err, sigma = term.split(":")
+            z = abs(float(r[err]) - float(b[err])) / float(b[sigma])
+            if np.isfinite(z):
+                worst = z if not np.isfinite(worst) else max(worst, z)
+    return float(worst)
 
 
 def _col(rows: Sequence[dict], key: str) -> np.ndarray:

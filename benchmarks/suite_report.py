@@ -241,7 +241,10 @@ def summary_markdown(aggregates: Sequence[dict], meta: dict) -> str:
             "95 % chi-square interval for N trials (OUTSIDE when out of it); attitude and s, b_g "
             "3 dof, f_e and the latencies tau_c, tau_h 1 dof ('-' where not estimated). "
             "`worst |z|`: largest mean error over the trials in standard errors "
-            f"(attitude N/E/D, s, b_g, f_e, tau_c, tau_h; BIAS beyond {Z_FLAG:g})."
+            f"(attitude N/E/D, s, b_g, f_e, tau_c, tau_h; BIAS beyond {Z_FLAG:g}). "
+            "`vs batch, sigma`: largest distance of the final estimate (attitude N/E/D, s, "
+            "b_g, f_e) from batch's on the same trial, in batch's sigma (iSAM2 and fixed-lag: "
+            "within 0.2)."
         ),
         "",
     ]
@@ -260,12 +263,17 @@ def summary_markdown(aggregates: Sequence[dict], meta: dict) -> str:
             ),
             "",
         ]
-        header = ("estimator", *(f"{t} end / mid" for t in NEES_TERMS), "worst |z|")
+        header = (
+            "estimator",
+            *(f"{t} end / mid" for t in NEES_TERMS),
+            "worst |z|",
+            "vs batch, sigma",
+        )
         body = []
         for a in ok:
             cells = [f"{_nees_cell(a, t, 'end')} / {_nees_cell(a, t, 'mid')}" for t in NEES_TERMS]
             z = _f(a["bias_worst_z"]) + (" BIAS" if a["bias_flag"] else "")
-            body.append((a["estimator"], *cells, z))
+            body.append((a["estimator"], *cells, z, _f(a.get("agree_batch_max_sigma"))))
         lines += _table(header, body) + [""]
 
     fronts = [

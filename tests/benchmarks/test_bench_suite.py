@@ -96,6 +96,8 @@ def test_outputs_cover_every_estimator_and_case_with_bounds_and_nees(tiny_runs):
             assert np.isfinite(agg[key]) and agg[key] > 0, (agg["estimator"], key)
         for key in ("anees_att_end", "anees_s_mid", "anees_bg_end", "anees_fe_end"):
             assert np.isfinite(agg[key]) and agg[key] >= 0
+        if agg["estimator"] != "batch":
+            assert np.isfinite(agg["agree_batch_max_sigma"]) and agg["agree_batch_max_sigma"] > 0
     for est in TINY_ESTIMATORS:
         accuracy_rows = [
             ln for ln in text.splitlines() if ln.startswith(f"| {est} | {TINY_SEEDS} |")
@@ -183,3 +185,20 @@ def test_trials_are_submitted_longest_first():
         (Case("stare", 60.0), 2),
     ]
     assert longest_first(trials) == [1, 2, 3, 0]
+
+
+def test_agreement_with_batch_is_the_largest_distance_in_batch_sigma():
+    from diacube.benchmarks.suite import AGREEMENT_TERMS, aggregate
+
+    def row(est, seed, shift):
+        r = {"case": "c", "estimator": est, "seed": seed, "status": "ok", "error": ""}
+        for term in AGREEMENT_TERMS:
+            err, sigma = term.split(":")
+            r[err], r[sigma] = 0.0, 2.0
+        r["s_err_y_ppm"] = shift
+        return r
+
+    rows = [row("batch", 0, 0.0), row("batch", 1, 0.0), row("isam2", 0, 0.1), row("isam2", 1, -0.6)]
+    by_est = {a["estimator"]: a for a in aggregate(rows)}
+    assert by_est["isam2"]["agree_batch_max_sigma"] == pytest.approx(0.3)
+    assert "agree_batch_max_sigma" not in by_est["batch"]
