@@ -437,6 +437,7 @@ def trial_metrics(result, log, bounds, name: str) -> dict:
         "att_p95_angle_deg": float(np.percentile(angle, 95)),
         "att_final_angle_deg": float(angle[-1]),
         "att_final_earth_axis_deg": float(e_n[-1] @ u),
+        "held": " ".join(sorted(result.unobservable)),
         "att_rel_rms_angle_deg": float(np.sqrt(np.mean(rel_angle**2))),
         "att_rel_final_angle_deg": float(rel_angle[-1]),
         "crlb_att_rel_end_deg": float(np.sqrt(np.trace(bounds.end.P_rel_att_rad2)) / DEG),
@@ -561,14 +562,18 @@ def aggregate(rows: Sequence[dict]) -> list[dict]:
 
 def _agreement(rows: Sequence[dict], batch: dict) -> float:
     """Largest ``|x - x_batch| / sigma_batch`` of the final estimates over the trials and
-    :data:`AGREEMENT_TERMS` (NaN without a batch row of the same seed)."""
+    :data:`AGREEMENT_TERMS` but those either holds at its prior (``held``); NaN without a
+    batch row of the same seed."""
     worst = np.nan
     for r in rows:
         b = batch.get((r["case"], r["seed"]))
         if r["status"] != "ok" or b is None:
             continue
+        held = set(str(r.get("held", "")).split()) | set(str(b.get("held", "")).split())
         for term in AGREEMENT_TERMS:
             err, sigma = term.split(":")
+            if err.split("_err")[0] in held:
+                continue
             z = abs(float(r[err]) - float(b[err])) / float(b[sigma])
             if np.isfinite(z):
                 worst = z if not np.isfinite(worst) else max(worst, z)
