@@ -14,6 +14,9 @@ Per row (docs/design.md §6; errors are estimate minus truth):
 - attitude error ``e_n = Log(R_est R_true^T)`` (NED) at the keyframes: RMS over time per
   axis and of the angle, 95th percentile and final angle, final per axis and along the
   Earth's spin axis (observable only through the initial-attitude prior);
+- the attitude relative to the first keyframe (the maintenance figure,
+  :func:`diacube.metrics.relative_attitude_error`): RMS over time and final angle, and the
+  bound of the final one (``sqrt(trace P_rel)``, :attr:`diacube.graph.crlb.Bound.P_rel_att_rad2`);
 - final errors of s, b_g, s_h, b_h, f_e, and the estimator's own sigmas; the true b_g is
   the simulator's time-varying drift (constant + bias-instability wander + rate random
   walk, ``Truth.b_g_radps``) averaged over the data the estimate uses
@@ -58,6 +61,7 @@ from diacube.metrics import (
     mean_in_standard_errors,
     ned_covariance_rad2,
     nees,
+    relative_attitude_error,
 )
 from diacube.testing import OUTAGE_REASON
 from diacube.units import DEG, DPH, PPM
@@ -255,7 +259,7 @@ def run_trial(case: Case, seed: int, config: RunConfig | None = None) -> list[di
                 result = run_estimator(name, log, rotations, config)
             row |= {"status": "ok", "error": ""}
             row |= trial_metrics(result, log, bounds[INFORMATION.get(name, (True, True))], name)
-            if speed:
+            if case.speed:
                 row["runtime_over_floor"] = row["runtime_s"] / speed["floor_s"]
         except Exception as exc:  # noqa: BLE001 - recorded in its rows, never dropped
             row |= {"status": "failed", "error": _one_line(exc)}
@@ -336,7 +340,24 @@ def _inputs(case: Case, seed: int, config: RunConfig):
         speed["decode_s"] = timing.decode_s
         speed["frontend_s"] = timing.process_s
         speed["floor_s"] = speed["read_s"] + timing.decode_s
-    return log, for_estimators(measured, config.frontend), speed
+    handed = for_estimators(measured, config.frontend)
+    return log, handed, speed | _frontend_honesty(log, measured, handed)
+
+
+def _frontend_honesty(log, measured, handed) -> dict[str, float]:
+    """The frontend's rows against the truth (:func:`diacube.app.frontend_evaluation.honesty`)."""
+    from diacube.app import frontend_evaluation as evaluation
+    from diacube.frames import rotation_interpolator
+
+    errors = log.truth.errors
+    expected = evaluation.expected_theta_meas(
+        measured,
+        rotation_interpolator(log.truth.t_s, log.truth.R_nb),
+        log.sensors.R_bc,
+        errors.focal_error_ppm * PPM,
+        errors.camera_time_offset_ms * 1e-3,
+    )
+    return evaluation.honesty(measured, handed, evaluation.rotation_errors(measured, expected))
 
 
 def _read_back(log):
@@ -403,6 +424,7 @@ def trial_metrics(result, log, bounds, name: str) -> dict:
     R_true = truth_attitude_at(log, k.t_s)
     e_n = attitude_error_n(k.R_nb, R_true) / DEG
     angle = np.linalg.norm(e_n, axis=1)
+    rel_angle = np.linalg.norm(relative_attitude_error(k.R_nb, R_true), axis=1) / DEG
     u = earth_axis_n(log.sensors.latitude_deg * DEG)
     row: dict = {
         "runtime_s": result.runtime_s,
@@ -415,6 +437,10 @@ def trial_metrics(result, log, bounds, name: str) -> dict:
         "att_p95_angle_deg": float(np.percentile(angle, 95)),
         "att_final_angle_deg": float(angle[-1]),
         "att_final_earth_axis_deg": float(e_n[-1] @ u),
+        "held": " ".join(sorted(result.unobservable)),
+        "att_rel_rms_angle_deg": float(np.sqrt(np.mean(rel_angle**2))),
+        "att_rel_final_angle_deg": float(rel_angle[-1]),
+        "crlb_att_rel_end_deg": float(np.sqrt(np.trace(bounds.end.P_rel_att_rad2)) / DEG),
     }
     P_n_end = ned_covariance_rad2(R_true[-1], k.P_att_rad2[-1])
     for i, axis in enumerate(NED):
@@ -507,12 +533,51 @@ NEES_TERMS = {"att": 3, "s": 3, "bg": 3, "fe": 1, "tau_c": 1, "tau_h": 1}
 """NEES terms and their degrees of freedom (the latencies NaN where not estimated)."""
 
 
+AGREEMENT_TERMS = (
+    *(f"att_final_{a}_deg:att_sigma_{a}_deg" for a in NED),
+    *(f"s_err_{a}_ppm:s_sigma_{a}_ppm" for a in AXES),
+    *(f"bg_err_{a}_dph:bg_sigma_{a}_dph" for a in AXES),
+    "f_e_err_ppm:f_e_sigma_ppm",
+)
+"""``error:sigma`` columns of the final estimates compared with batch's (same truth, so the
+difference of errors is the difference of estimates)."""
+
+
 def aggregate(rows: Sequence[dict]) -> list[dict]:
     """Per (case, estimator), in first-seen order: the module docstring's figures."""
     groups: dict[tuple[str, str], list[dict]] = {}
     for row in rows:
         groups.setdefault((row["case"], row["estimator"]), []).append(row)
-    return [_aggregate_group(case, est, g) for (case, est), g in groups.items()]
+    batch = {
+        (r["case"], r["seed"]): r for r in rows if r["estimator"] == "batch" and r["status"] == "ok"
+    }
+    out = []
+    for (case, est), g in groups.items():
+        agg = _aggregate_group(case, est, g)
+        if est != "batch" and agg.get("trials", 0) > agg.get("failed", 0):
+            agg["agree_batch_max_sigma"] = _agreement(g, batch)
+        out.append(agg)
+    return out
+
+
+def _agreement(rows: Sequence[dict], batch: dict) -> float:
+    """Largest ``|x - x_batch| / sigma_batch`` of the final estimates over the trials and
+    :data:`AGREEMENT_TERMS` but those either holds at its prior (``held``); NaN without a
+    batch row of the same seed."""
+    worst = np.nan
+    for r in rows:
+        b = batch.get((r["case"], r["seed"]))
+        if r["status"] != "ok" or b is None:
+            continue
+        held = set(str(r.get("held", "")).split()) | set(str(b.get("held", "")).split())
+        for term in AGREEMENT_TERMS:
+            err, sigma = term.split(":")
+            if err.split("_err")[0] in held:
+                continue
+            z = abs(float(r[err]) - float(b[err])) / float(b[sigma])
+            if np.isfinite(z):
+                worst = z if not np.isfinite(worst) else max(worst, z)
+    return float(worst)
 
 
 def _col(rows: Sequence[dict], key: str) -> np.ndarray:
@@ -556,6 +621,10 @@ def _aggregate_group(case: str, estimator: str, rows: list[dict]) -> dict:
             _col(ok, f"crlb_{term}_{label}")
         )
     out |= {f"ratio_{k}": v for k, v in ratios.items()}
+    out["att_rel_final_angle_rms_deg"] = _rms(_col(ok, "att_rel_final_angle_deg"))
+    out["ratio_att_rel"] = out["att_rel_final_angle_rms_deg"] / _rms(
+        _col(ok, "crlb_att_rel_end_deg")
+    )
     out["ratio_att_worst_ned"] = max(ratios[f"att_{a}"] for a in NED)
     out["ratio_s_worst"] = max(ratios[f"s_{a}"] for a in AXES)
     out["ratio_bg_worst"] = max(ratios[f"bg_{a}"] for a in AXES)
@@ -581,6 +650,16 @@ def _aggregate_group(case: str, estimator: str, rows: list[dict]) -> dict:
     out["cam_accepted"] = float(np.mean(_col(ok, "cam_accepted")))
     out["cam_measurements"] = float(np.mean(_col(ok, "cam_measurements")))
     out["cam_outage"] = float(np.mean(_col(ok, "cam_outage")))
+    if "fe_frames" in ok[0]:
+        frames = float(np.sum(_col(ok, "fe_frames")))
+        out["fe_frames"] = frames
+        out["fe_accepted"] = float(np.sum(_col(ok, "fe_accepted")))
+        out["fe_two_view_fraction"] = float(np.sum(_col(ok, "fe_two_view_tested"))) / frames
+        out["fe_two_view_accepted"] = float(np.sum(_col(ok, "fe_two_view_accepted")))
+        out["fe_beyond_tail"] = float(np.sum(_col(ok, "fe_beyond_tail")))
+        out["fe_nees_max"] = float(np.max(_col(ok, "fe_nees_max")))
+        accepted = _col(ok, "fe_accepted")
+        out["fe_nees_mean"] = float(np.nansum(_col(ok, "fe_nees_mean") * accepted) / accepted.sum())
     out["crlb_att_earth_axis_deg"] = _rms(_col(ok, "crlb_att_earth_axis_end_deg"))
     out["crlb_att_north_deg"] = _rms(_col(ok, "crlb_att_north_end_deg"))
     out["crlb_att_east_deg"] = _rms(_col(ok, "crlb_att_east_end_deg"))

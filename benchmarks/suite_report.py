@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from diacube.app.config import RunConfig
+from diacube.app.frontend_evaluation import MAX_TWO_VIEW_FRACTION, TAIL_NEES, TAIL_SIGMA
 from diacube.app.palette import estimator_color
 from diacube.app.pipeline import atomic_dir, check_output_dir
 from diacube.benchmarks.executors import run_trials
@@ -180,6 +181,8 @@ def summary_markdown(aggregates: Sequence[dict], meta: dict) -> str:
             "Ratios are the RMS error over the trials divided by the RMS of the per-trial bound "
             "of the information the estimator uses (end of log); a ratio below 1 beyond the "
             "Monte Carlo spread is a bug. `att N/E/D`: final attitude error per NED axis; "
+            "`rel. start`: final angle of the attitude relative to the first keyframe (the "
+            "maintenance figure, free of the initial-attitude error); "
             "`s`, `b_g`: worst primary axis."
         ),
         "",
@@ -195,6 +198,8 @@ def summary_markdown(aggregates: Sequence[dict], meta: dict) -> str:
             "N/E/D final RMS deg",
             "att N/E/D / CRLB",
             "Earth-axis / CRLB",
+            "rel. start final RMS deg",
+            "rel. start / CRLB",
             "s / CRLB",
             "b_g / CRLB",
             "f_e / CRLB",
@@ -218,6 +223,8 @@ def summary_markdown(aggregates: Sequence[dict], meta: dict) -> str:
                     ned_rms,
                     ned_ratio,
                     _f(a["ratio_att_earth_axis"]),
+                    _f(a["att_rel_final_angle_rms_deg"]),
+                    _f(a["ratio_att_rel"]),
                     _f(a["ratio_s_worst"]),
                     _f(a["ratio_bg_worst"]),
                     _f(a["ratio_f_e"]),
@@ -234,7 +241,10 @@ def summary_markdown(aggregates: Sequence[dict], meta: dict) -> str:
             "95 % chi-square interval for N trials (OUTSIDE when out of it); attitude and s, b_g "
             "3 dof, f_e and the latencies tau_c, tau_h 1 dof ('-' where not estimated). "
             "`worst |z|`: largest mean error over the trials in standard errors "
-            f"(attitude N/E/D, s, b_g, f_e, tau_c, tau_h; BIAS beyond {Z_FLAG:g})."
+            f"(attitude N/E/D, s, b_g, f_e, tau_c, tau_h; BIAS beyond {Z_FLAG:g}). "
+            "`vs batch, sigma`: largest distance of the final estimate (attitude N/E/D, s, "
+            "b_g, f_e) from batch's on the same trial, in batch's sigma (iSAM2 and fixed-lag: "
+            "within 0.2)."
         ),
         "",
     ]
@@ -253,12 +263,60 @@ def summary_markdown(aggregates: Sequence[dict], meta: dict) -> str:
             ),
             "",
         ]
-        header = ("estimator", *(f"{t} end / mid" for t in NEES_TERMS), "worst |z|")
+        header = (
+            "estimator",
+            *(f"{t} end / mid" for t in NEES_TERMS),
+            "worst |z|",
+            "vs batch, sigma",
+        )
         body = []
         for a in ok:
             cells = [f"{_nees_cell(a, t, 'end')} / {_nees_cell(a, t, 'mid')}" for t in NEES_TERMS]
             z = _f(a["bias_worst_z"]) + (" BIAS" if a["bias_flag"] else "")
-            body.append((a["estimator"], *cells, z))
+            body.append((a["estimator"], *cells, z, _f(a.get("agree_batch_max_sigma"))))
+        lines += _table(header, body) + [""]
+
+    fronts = [
+        (case, next(a for a in g if "fe_frames" in a))
+        for case, g in groups.items()
+        if any("fe_frames" in a for a in g)
+    ]
+    if fronts:
+        lines += ["## The frontend against the truth", ""]
+        lines += [
+            (
+                "Every frame of the trials through the frontend, its measurements against the "
+                "true rotation (`app.frontend_evaluation.honesty`, the covariance handed to the "
+                "estimators). On pure rotation (every simulated scenario) fewer than "
+                f"{MAX_TWO_VIEW_FRACTION:.1%} of the frames may go to the two-view test and no "
+                f"accepted measurement may lie beyond {TAIL_SIGMA:g} sigma (NEES > "
+                f"{TAIL_NEES:.1f}); an honest mean NEES is 3."
+            ),
+            "",
+        ]
+        header = (
+            "case",
+            "frames",
+            "accepted",
+            "two-view tested",
+            "two-view accepted",
+            f"accepted beyond {TAIL_SIGMA:g} sigma",
+            "NEES max",
+            "NEES mean",
+        )
+        body = [
+            (
+                case,
+                f"{a['fe_frames']:.0f}",
+                f"{a['fe_accepted']:.0f}",
+                f"{a['fe_two_view_fraction']:.3%}",
+                f"{a['fe_two_view_accepted']:.0f}",
+                f"{a['fe_beyond_tail']:.0f}",
+                _f(a["fe_nees_max"]),
+                _f(a["fe_nees_mean"]),
+            )
+            for case, a in fronts
+        ]
         lines += _table(header, body) + [""]
 
     lines += ["## The bound itself (end of log, 1 sigma, deg)", ""]

@@ -86,10 +86,18 @@ def test_outputs_cover_every_estimator_and_case_with_bounds_and_nees(tiny_runs):
         assert f"### {case.name}" in text
     for agg in pool.aggregates:
         assert agg["trials"] == TINY_SEEDS and agg["failed"] == 0
-        for key in ("ratio_att_north", "ratio_s_worst", "ratio_bg_worst", "ratio_f_e"):
+        for key in (
+            "ratio_att_north",
+            "ratio_att_rel",
+            "ratio_s_worst",
+            "ratio_bg_worst",
+            "ratio_f_e",
+        ):
             assert np.isfinite(agg[key]) and agg[key] > 0, (agg["estimator"], key)
         for key in ("anees_att_end", "anees_s_mid", "anees_bg_end", "anees_fe_end"):
             assert np.isfinite(agg[key]) and agg[key] >= 0
+        if agg["estimator"] != "batch":
+            assert np.isfinite(agg["agree_batch_max_sigma"]) and agg["agree_batch_max_sigma"] > 0
     for est in TINY_ESTIMATORS:
         accuracy_rows = [
             ln for ln in text.splitlines() if ln.startswith(f"| {est} | {TINY_SEEDS} |")
@@ -101,6 +109,8 @@ def test_outputs_cover_every_estimator_and_case_with_bounds_and_nees(tiny_runs):
     # the bound along the Earth's spin axis does not fall below the initial-attitude prior
     rows = _read_csv(out / RESULTS_CSV)
     assert all(float(r["crlb_att_earth_axis_end_deg"]) >= 1.0 - 1e-9 for r in rows)
+    # ... while the attitude relative to the first keyframe carries none of it
+    assert all(0.0 < float(r["crlb_att_rel_end_deg"]) < 0.5 for r in rows)
 
 
 def test_a_failing_estimator_is_counted_and_reported_not_dropped():
@@ -175,3 +185,20 @@ def test_trials_are_submitted_longest_first():
         (Case("stare", 60.0), 2),
     ]
     assert longest_first(trials) == [1, 2, 3, 0]
+
+
+def test_agreement_with_batch_is_the_largest_distance_in_batch_sigma():
+    from diacube.benchmarks.suite import AGREEMENT_TERMS, aggregate
+
+    def row(est, seed, shift):
+        r = {"case": "c", "estimator": est, "seed": seed, "status": "ok", "error": ""}
+        for term in AGREEMENT_TERMS:
+            err, sigma = term.split(":")
+            r[err], r[sigma] = 0.0, 2.0
+        r["s_err_y_ppm"] = shift
+        return r
+
+    rows = [row("batch", 0, 0.0), row("batch", 1, 0.0), row("isam2", 0, 0.1), row("isam2", 1, -0.6)]
+    by_est = {a["estimator"]: a for a in aggregate(rows)}
+    assert by_est["isam2"]["agree_batch_max_sigma"] == pytest.approx(0.3)
+    assert "agree_batch_max_sigma" not in by_est["batch"]
