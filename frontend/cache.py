@@ -28,7 +28,7 @@ from diacube.frontend.segments import SegmentPool, run_segmented
 from diacube.relative_rotations import RelativeRotations
 from diacube.streams import Log
 
-CACHE_VERSION = "frontend-8-zoomed-grid-every-frame"
+CACHE_VERSION = "frontend-9-tracked-windows"
 """Bump when the frontend's output for the same input changes."""
 MAX_CACHE_FILES = 8
 """Results kept per log; older ones (by file time) are removed when a new one is written."""

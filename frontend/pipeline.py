@@ -54,6 +54,7 @@ from diacube.frontend.rotation import (
 )
 from diacube.frontend.tracking import track
 from diacube.frontend.warp import InfiniteWarp, within_image
+from diacube.frontend.windows import WindowMosaic
 from diacube.progress import Progress
 from diacube.relative_rotations import RelativeRotations
 from diacube.streams import CameraFrames
@@ -161,10 +162,15 @@ class Frontend:
     Args:
         camera: nominal camera model of the stream.
         config: options.
+        windows: track on the tracked windows' mosaics when they suffice
+            (:mod:`.windows`); False: always on the whole images.
     """
 
-    def __init__(self, camera: CameraModel, config: FrontendConfig):
+    def __init__(self, camera: CameraModel, config: FrontendConfig, windows: bool = True):
         self.camera = camera
+        self.windows = windows
+        self._mosaic: tuple[Reference, WindowMosaic] | None = None
+        self.window_fallbacks = 0  # frames tracked on the whole images instead
         self.config = config
         self.warp = InfiniteWarp(camera, config.register_zoom)
         self.warp_half = InfiniteWarp(camera.scaled(0.5))
@@ -252,11 +258,7 @@ class Frontend:
             b_ref = ref.bearings[inside][ok]
             b_test = cam.bearings(pts_t[ok])
         else:
-            warped = self.warp.warp(norm, R_pred)
-            pts_ref = ref.pts_px[inside]
-            pts_w, ok = track(
-                ref.image, warped, pts_ref, cfg, pts_init=self.warp.to_registered(pts_ref)
-            )
+            pts_w, ok = self._track_registered(self.warp.warp(norm, R_pred), inside, cfg)
             b_ref = ref.bearings[inside][ok]
             # W(q) = I_test(h(z(q))): a point q of the registered image has the bearing
             # R^T b(z(q)). On a zoomed grid KLT's window sees the reference's pattern scaled
@@ -269,6 +271,43 @@ class Frontend:
         if n < cfg.min_inliers:
             return None, b_ref, b_test, n
         return self._fit(b_ref, b_test, R_pred), b_ref, b_test, n
+
+    def _track_registered(
+        self, warped: np.ndarray, inside: np.ndarray, cfg: FrontendConfig
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """KLT of the reference corners ``inside`` into the registered test image
+        ``warped``: on the tracked windows' mosaics (:mod:`.windows`) when they hold every
+        kept track, else on the whole images. Returns registered-image positions and the
+        kept mask."""
+        ref = self.reference
+        mosaic = self._window_mosaic(cfg)
+        if mosaic is not None:
+            index = np.flatnonzero(inside)
+            pts_m, ok = track(
+                mosaic.ref_mosaic,
+                mosaic.gather(warped),
+                mosaic.ref_pts_px[index],
+                cfg,
+                pts_init=mosaic.start_px[index],
+            )
+            pts_w = mosaic.to_registered(pts_m, index)
+            if mosaic.covers(pts_w, index, ok):
+                return pts_w, ok
+            self.window_fallbacks += 1
+        pts_ref = ref.pts_px[inside]
+        return track(ref.image, warped, pts_ref, cfg, pts_init=self.warp.to_registered(pts_ref))
+
+    def _window_mosaic(self, cfg: FrontendConfig) -> WindowMosaic | None:
+        """The current reference's :class:`.windows.WindowMosaic` (built on first use), or
+        None when KLT reads more than the windows (pyramid levels) or the frontend was
+        built without it."""
+        if not self.windows or cfg.klt_levels > 0:
+            return None
+        ref = self.reference
+        if self._mosaic is None or self._mosaic[0] is not ref:
+            start = self.warp.to_registered(ref.pts_px)
+            self._mosaic = (ref, WindowMosaic(ref.image, ref.pts_px, start, cfg.klt_window_px))
+        return self._mosaic[1]
 
     def _fit(self, b_ref: np.ndarray, b_test: np.ndarray, R_pred: np.ndarray):
         """The rotation fit of the bearing pairs (RANSAC seeded with ``R_pred``)."""
