@@ -282,17 +282,9 @@ class Frontend:
         ref = self.reference
         mosaic = self._window_mosaic(cfg)
         if mosaic is not None:
-            index = np.flatnonzero(inside)
-            pts_m, ok = track(
-                mosaic.ref_mosaic,
-                mosaic.gather(warped),
-                mosaic.ref_pts_px[index],
-                cfg,
-                pts_init=mosaic.start_px[index],
-            )
-            pts_w = mosaic.to_registered(pts_m, index)
-            if mosaic.covers(pts_w, index, ok):
-                return pts_w, ok
+            tracked = mosaic.track(warped, inside, cfg)
+            if tracked is not None:
+                return tracked
             self.window_fallbacks += 1
         pts_ref = ref.pts_px[inside]
         return track(ref.image, warped, pts_ref, cfg, pts_init=self.warp.to_registered(pts_ref))

@@ -17,7 +17,7 @@ same grey levels). KLT runs on the two mosaics, whose pixels are a quarter of th
 A tile's pixels outside the image are those KLT's own border (reflect-101) takes there.
 
 A track is the whole image's when it ends within ``MAX_SHIFT_PX`` of its start (per
-axis) with its window inside the image (:meth:`WindowMosaic.covers`); when a kept track
+axis) with its window inside the image (:meth:`WindowMosaic.track`); when a kept track
 does not, the frame is tracked on the whole images instead. The positions agree with the
 whole image's to KLT's convergence tolerance: a position in the mosaic is a smaller
 number, so its float32 rounding differs, which can change the iteration at which KLT
@@ -28,6 +28,9 @@ import math
 
 import numpy as np
 
+from diacube.frontend.config import FrontendConfig
+from diacube.frontend.tracking import track
+
 MAX_SHIFT_PX = 5
 """Farthest a track may end from its start (px, per axis) and still be on its own tile."""
 
@@ -37,6 +40,21 @@ def _reflect101(i: np.ndarray, n: int) -> np.ndarray:
     ``BORDER_REFLECT_101``; ``|i| < n``)."""
     i = np.abs(i)
     return np.where(i > n - 1, 2 * (n - 1) - i, i)
+
+
+def _mosaic_index(
+    origins: np.ndarray, side: int, layout: tuple[int, int], width: int, height: int
+) -> np.ndarray:
+    """Flat image index of every mosaic pixel: tile ``i`` (image pixels from
+    ``origins[i]``, x y, reflected at the edges) at slot ``i`` of the ``layout`` (rows,
+    columns) of ``side`` px tiles; empty slots index pixel 0."""
+    nrows, ncols = layout
+    offsets = np.arange(side)
+    rows = _reflect101(origins[:, 1, None] + offsets, height)  # (N, side)
+    cols = _reflect101(origins[:, 0, None] + offsets, width)
+    tiles = np.zeros((nrows * ncols, side, side), np.intp)
+    tiles[: len(origins)] = rows[:, :, None] * width + cols[:, None, :]
+    return tiles.reshape(nrows, ncols, side, side).swapaxes(1, 2).reshape(nrows * side, -1)
 
 
 class WindowMosaic:
@@ -57,8 +75,7 @@ class WindowMosaic:
         window_px: int,
     ):
         height, width = ref_image.shape
-        self._size = (width, height)
-        self._margin_px = window_px // 2 + 1
+        margin = window_px // 2 + 1
         r = window_px // 2 + 2 + MAX_SHIFT_PX
         side = 2 * r + 1
         n = len(pts_ref_px)
@@ -68,42 +85,47 @@ class WindowMosaic:
         slot = np.stack([(k % ncols) * side, (k // ncols) * side], axis=1)
         o_ref = np.floor(pts_ref_px).astype(int) - r
         o_reg = np.floor(start_px).astype(int) - r
-        offsets = np.arange(side)
-        ref_index = np.zeros((nrows * side, ncols * side), np.intp)
-        reg_index = np.zeros_like(ref_index)
-        for i in range(n):
-            x0, y0 = slot[i]
-            for o, index in ((o_ref[i], ref_index), (o_reg[i], reg_index)):
-                rows = _reflect101(o[1] + offsets, height)
-                cols = _reflect101(o[0] + offsets, width)
-                index[y0 : y0 + side, x0 : x0 + side] = rows[:, None] * width + cols[None, :]
-        self.ref_mosaic = np.take(ref_image, ref_index)
-        self._reg_index = reg_index
+        self.ref_mosaic = np.take(
+            ref_image, _mosaic_index(o_ref, side, (nrows, ncols), width, height)
+        )
+        self._reg_index = _mosaic_index(o_reg, side, (nrows, ncols), width, height)
         # Integer shifts of float32 positions (below 2^23 px) are exact.
-        self.ref_pts_px = (pts_ref_px - (o_ref - slot)).astype(np.float32)
-        self.start_px = (start_px - (o_reg - slot)).astype(np.float32)
+        self._ref_px = (pts_ref_px - (o_ref - slot)).astype(np.float32)
+        start = np.asarray(start_px, np.float64) - (o_reg - slot)
+        self._start_px = start.astype(np.float32)
         self._to_registered = (o_reg - slot).astype(np.float32)
-        self._start_reg = np.asarray(start_px, np.float32)
+        # Where a track may end on the mosaic: within MAX_SHIFT_PX of its start, its window
+        # inside the image (lower x, y, upper x, y).
+        image_lo = margin - (o_reg - slot)
+        image_hi = np.array([width - 1 - margin, height - 1 - margin]) - (o_reg - slot)
+        self._bounds_px = np.concatenate(
+            [
+                np.maximum(start - MAX_SHIFT_PX, image_lo),
+                np.minimum(start + MAX_SHIFT_PX, image_hi),
+            ],
+            axis=1,
+        ).astype(np.float32)
 
     def gather(self, registered: np.ndarray) -> np.ndarray:
-        """The mosaic of the registered test image (same size as the reference)."""
+        """The mosaic of the registered test image (the reference's size)."""
         return np.take(registered, self._reg_index)
 
-    def to_registered(self, pts_mosaic_px: np.ndarray, index: np.ndarray) -> np.ndarray:
-        """Mosaic positions (M, 2) of the tracks of corners ``index`` to registered pixels."""
-        return pts_mosaic_px + self._to_registered[index]
-
-    def covers(self, pts_reg_px: np.ndarray, index: np.ndarray, kept: np.ndarray) -> bool:
-        """Whether every kept track (mask ``kept``) of corners ``index``, ending at
-        ``pts_reg_px`` (registered pixels), stayed on its tile with its window inside the
-        image (module docstring)."""
-        p = pts_reg_px[kept]
-        shift = np.abs(p - self._start_reg[index][kept])
-        width, height = self._size
-        m = self._margin_px
-        return bool(
-            np.all(shift <= MAX_SHIFT_PX)
-            and np.all(p >= m)
-            and np.all(p[:, 0] <= width - 1 - m)
-            and np.all(p[:, 1] <= height - 1 - m)
+    def track(
+        self, registered: np.ndarray, inside: np.ndarray, config: FrontendConfig
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """:func:`.tracking.track` of the corners ``inside`` (mask) from the reference into
+        the ``registered`` test image, on the mosaics: positions (registered pixels) and the
+        kept mask, or None when a kept track left its tile or its window the image (the
+        frame is then tracked on the whole images; module docstring)."""
+        pts, ok = track(
+            self.ref_mosaic,
+            self.gather(registered),
+            self._ref_px[inside],
+            config,
+            pts_init=self._start_px[inside],
         )
+        bounds = self._bounds_px[inside]
+        on_tile = (pts >= bounds[:, :2]) & (pts <= bounds[:, 2:])
+        if not on_tile[ok].all():
+            return None
+        return pts + self._to_registered[inside], ok

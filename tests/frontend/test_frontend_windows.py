@@ -104,15 +104,14 @@ def test_the_tiles_hold_the_images_with_klt_border_and_shift_positions_exactly(
     registered = mosaic.gather(img)
     for i in range(len(pts)):
         for p, q, tiles in (
-            (pts[i], mosaic.ref_pts_px[i], mosaic.ref_mosaic),
-            (start[i], mosaic.start_px[i], registered),
+            (pts[i], mosaic._ref_px[i], mosaic.ref_mosaic),
+            (start[i], mosaic._start_px[i], registered),
         ):
             x0, y0 = (int(np.floor(c)) - r for c in q)  # the tile's corner in the mosaic
             x, y = (int(np.floor(c)) for c in p)  # the image pixel of its centre
             tile = tiles[y0 : y0 + side, x0 : x0 + side]
             assert np.array_equal(tile, pad[y : y + side, x : x + side])
             assert np.array_equal(q - np.floor(q), p - np.floor(p))
-        back = mosaic.to_registered(mosaic.start_px[i : i + 1], np.array([i]))
-        assert np.array_equal(back[0], start[i])
+        assert np.array_equal(mosaic._start_px[i] + mosaic._to_registered[i], start[i])
     edge = np.array([-2, -1, 0, w - 1, w, w + 1])
     assert np.array_equal(_reflect101(edge, w), [2, 1, 0, w - 1, w - 2, w - 3])
