@@ -37,8 +37,8 @@ MAX_SHIFT_PX = 5
 
 def _reflect101(i: np.ndarray, n: int) -> np.ndarray:
     """Indices ``i`` reflected into ``[0, n)`` without repeating the edge (OpenCV's
-    ``BORDER_REFLECT_101``; ``|i| < n``)."""
-    i = np.abs(i)
+    ``BORDER_REFLECT_101``, as often as needed; ``n >= 2``)."""
+    i = np.abs(i) % (2 * (n - 1))
     return np.where(i > n - 1, 2 * (n - 1) - i, i)
 
 

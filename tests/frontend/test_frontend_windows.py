@@ -115,3 +115,8 @@ def test_the_tiles_hold_the_images_with_klt_border_and_shift_positions_exactly(
         assert np.array_equal(mosaic._start_px[i] + mosaic._to_registered[i], start[i])
     edge = np.array([-2, -1, 0, w - 1, w, w + 1])
     assert np.array_equal(_reflect101(edge, w), [2, 1, 0, w - 1, w - 2, w - 3])
+    small = np.arange(-12, 13)  # reflected more than once in a 5-px image
+    assert np.array_equal(
+        _reflect101(small, 5),
+        [cv2.borderInterpolate(int(i), 5, cv2.BORDER_REFLECT_101) for i in small],
+    )
