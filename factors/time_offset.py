@@ -19,8 +19,13 @@ The smoothers' regressor ``omega_a`` (docs/estimator_consistency.md §17): the h
 is also in the residual through ``phi`` (errors in variables). They take instead the rate
 predicted from the samples around the exposure, corrected and minus the drift state,
 ``C(p) w_hat - b_g`` (:func:`rate_instrument`: the window mean where the window is white
-noise, the held sample where the rate varies faster than the window), an instrument held
-where it is evaluated (the column is not differentiated in ``b_g``, ``p`` or ``tau``).
+noise, the samples at ``t - tau`` where the rate varies faster than the window), an
+instrument held where it is evaluated (the column is not differentiated in ``b_g``, ``p`` or
+``tau``). The instrument is continuous in ``tau`` (the samples interpolated between their
+centres, :func:`rate_between_samples_at`): with the held sample it jumped wherever
+``t - tau`` crossed a sample stamp, so the Gauss-Newton fixed point in ``tau`` was not
+unique under vibration and the smoothers ended where their path led them
+(docs/estimator_consistency.md §22).
 """
 
 import numpy as np
@@ -158,7 +163,8 @@ def rate_instrument(
 ) -> np.ndarray:
     """The rate at ``t_query_s`` predicted from the raw samples around it (n, 3), per axis
     ``w_bar + k (w_t - w_bar)``: ``w_bar`` the window mean (:func:`mean_rate_at`), ``w_t``
-    the held sample, ``k = max(0, 1 - c noise_var / v)``, ``v`` the samples' variance over
+    the samples interpolated at ``t`` (:func:`rate_between_samples_at`, continuous in
+    ``t``, unlike the held sample), ``k = max(0, 1 - c noise_var / v)``, ``v`` the samples' variance over
     the window and ``c = 1 + NOISE_VAR_MARGIN_SE sqrt(2 / n)`` for its ``n`` samples (the
     shrinkage of a noisy regressor toward its smooth part, the noise variance taken
     ``NOISE_VAR_MARGIN_SE`` standard errors of ``v`` high: ``k = 0`` where the window is
@@ -176,7 +182,26 @@ def rate_instrument(
     n = 2.0 * half_window_s / median_step
     c = 1.0 + NOISE_VAR_MARGIN_SE * np.sqrt(2.0 / n)
     k = np.clip(1.0 - c * noise_var / np.maximum(var, np.finfo(float).tiny), 0.0, 1.0)
-    return mean + k * (rate_at(t_s, omega, t_query_s) - mean)
+    return mean + k * (rate_between_samples_at(t_s, omega, t_query_s) - mean)
+
+
+def rate_between_samples_at(
+    t_s: np.ndarray, omega: np.ndarray, t_query_s: np.ndarray
+) -> np.ndarray:
+    """The held rates (N, 3) interpolated linearly between the centres of their intervals
+    ``(t_k + t_k+1) / 2`` at ``t_query_s`` (n, 3); the first and last centres' rates beyond
+    them. Continuous in ``t_query_s``, where :func:`rate_at` steps at every stamp."""
+    t_query_s = np.asarray(t_query_s, dtype=float)
+    n = len(t_s)
+    if n < 3:
+        return rate_at(t_s, omega, t_query_s)
+    k = np.clip(np.searchsorted(t_s, t_query_s, side="right") - 1, 0, n - 2)
+    before_centre = t_query_s < 0.5 * (t_s[k] + t_s[k + 1])
+    lo = np.clip(np.where(before_centre, k - 1, k), 0, n - 3)
+    c_lo = 0.5 * (t_s[lo] + t_s[lo + 1])
+    c_hi = 0.5 * (t_s[lo + 1] + t_s[lo + 2])
+    f = np.clip((t_query_s - c_lo) / (c_hi - c_lo), 0.0, 1.0)[:, None]
+    return omega[lo] + f * (omega[lo + 1] - omega[lo])
 
 
 def rate_at(t_s: np.ndarray, omega: np.ndarray, t_query_s: np.ndarray) -> np.ndarray:
