@@ -35,13 +35,17 @@ from diacube.factors.epsilon import epsilon_residual
 from diacube.factors.rows import F_E, TAU_C, THETA_A, THETA_B, Rows
 from diacube.streams import keep_pages, median_step, min_step
 
-LATENCY_RATE_HALF_WINDOW_S = 0.1
-"""Half width of the window of :func:`mean_rate_at` for the latency regressor: 40 samples of
-the primaries at 200 Hz in all (stare 40 s, seeds 0-11, batch: tau_c ANEES 5.16 with the
-held sample, docs/estimator_consistency.md §16-17)."""
-NOISE_VAR_MARGIN_SE = 3.0
+LATENCY_RATE_HALF_WINDOW_S = 1.0
+"""Half width of the window of :func:`mean_rate_at` for the latency regressor: 400 samples
+of the primaries at 200 Hz in all, so that on a staring carrier the window mean's own noise
+(``ARW / sqrt(2 h)``, 4e-5 rad/s) stays below the true rate it carries (the Earth's rate
+and the sway); with 0.1 s it was 1.3e-4 rad/s, counted as latency information (stare 600 s
+truth-fed, batch: tau_c sigma 10 ms for 18.6 ms, errors -1 to -7 sigma,
+docs/estimator_consistency.md §16-17, §25)."""
+NOISE_VAR_MARGIN_SE = 4.0
 """:func:`rate_instrument` treats a window as white noise unless its sample variance exceeds
-the noise variance by this many of its standard errors (``sqrt(2 / n)`` relative)."""
+the noise variance by this many of its standard errors (``sqrt(2 / n)`` relative; 4 rather
+than 3 with the 400 samples of a window, whose variance is nearly normal)."""
 
 
 def shifted_epsilon_residual(
@@ -166,6 +170,7 @@ def rate_instrument(
     the samples interpolated at ``t`` (:func:`rate_between_samples_at`, continuous in
     ``t``, unlike the held sample), ``k = max(0, 1 - c noise_var / v)``, ``v`` the samples' variance over
     the window and ``c = 1 + NOISE_VAR_MARGIN_SE sqrt(2 / n)`` for its ``n`` samples (the
+    window as cut by the ends of the log; the
     shrinkage of a noisy regressor toward its smooth part, the noise variance taken
     ``NOISE_VAR_MARGIN_SE`` standard errors of ``v`` high: ``k = 0`` where the window is
     white noise, ``k ~ 1`` where the rate varies faster than the window, e.g. vibration).
@@ -179,7 +184,10 @@ def rate_instrument(
     median_step, min_step = steps_s
     mean = mean_rate_at(t_s, theta_cum, t_query_s, half_window_s, min_step)
     var = mean_rate_at(t_s, theta_sq_cum, t_query_s, half_window_s, min_step) - mean**2
-    n = 2.0 * half_window_s / median_step
+    t_query_s = np.asarray(t_query_s, dtype=float)
+    a = np.clip(t_query_s - half_window_s, t_s[0], t_s[-1])
+    b = np.clip(t_query_s + half_window_s, t_s[0], t_s[-1])
+    n = (np.maximum(b - a, min_step) / median_step)[:, None]
     c = 1.0 + NOISE_VAR_MARGIN_SE * np.sqrt(2.0 / n)
     k = np.clip(1.0 - c * noise_var / np.maximum(var, np.finfo(float).tiny), 0.0, 1.0)
     return mean + k * (rate_between_samples_at(t_s, omega, t_query_s) - mean)

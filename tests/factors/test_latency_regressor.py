@@ -15,6 +15,9 @@ from diacube.factors.time_offset import (
     rate_instrument,
     stamp_steps,
 )
+from diacube.frames import OMEGA_E_RADPS
+from diacube.sensors import MEMS_TRIAD
+from diacube.units import DPRH
 
 DT_S = 0.005
 """200 Hz primaries."""
@@ -106,3 +109,25 @@ def test_instrument_is_continuous_across_a_sample_stamp():
     held = rate_at(T_S, omega, stamps + STAMP_EPS_S) - rate_at(T_S, omega, stamps - STAMP_EPS_S)
     ratio = np.abs(jump).max() / np.abs(held).max()
     assert ratio < CONTINUITY_TOL, ratio
+
+
+STARE_T_S = np.arange(0.0, 120.0, DT_S)
+"""Two minutes of MEMS primaries at rest: 60 independent windows of 2 s."""
+
+
+def test_instrument_noise_below_a_staring_carriers_rate():
+    """On white noise at the primaries' data sheet (``ARW / sqrt(dt)`` a sample, 8e-4 rad/s),
+    the instrument is the window mean, and its own noise stays below the Earth's rate: with
+    a 0.2-s window (1.3e-4 rad/s) it was that noise, counted as latency information. The
+    Earth's rate and the sway (under 5e-5 rad/s) are the true rate a staring carrier's
+    regressor carries (docs/estimator_consistency.md §25)."""
+    sigma_radps = MEMS_TRIAD.arw_dprh * DPRH / np.sqrt(DT_S)
+    rng = np.random.default_rng(3)
+    omega = sigma_radps * rng.standard_normal((len(STARE_T_S), 3))
+    query_s = np.arange(2.0, STARE_T_S[-1] - 2.0, 0.5)
+    w = rate_instrument(
+        STARE_T_S, omega, cumulative_angle(STARE_T_S, omega),
+        cumulative_angle(STARE_T_S, omega**2), query_s, LATENCY_RATE_HALF_WINDOW_S,
+        sigma_radps**2, stamp_steps(STARE_T_S),
+    )  # fmt: skip
+    assert np.sqrt(np.mean(w**2)) < OMEGA_E_RADPS
