@@ -538,6 +538,7 @@ AGREEMENT_TERMS = (
     *(f"s_err_{a}_ppm:s_sigma_{a}_ppm" for a in AXES),
     *(f"bg_err_{a}_dph:bg_sigma_{a}_dph" for a in AXES),
     "f_e_err_ppm:f_e_sigma_ppm",
+    "tau_c_err_ms:tau_c_sigma_ms",
 )
 """``error:sigma`` columns of the final estimates compared with batch's (same truth, so the
 difference of errors is the difference of estimates)."""

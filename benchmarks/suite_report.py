@@ -243,7 +243,7 @@ def summary_markdown(aggregates: Sequence[dict], meta: dict) -> str:
             "`worst |z|`: largest mean error over the trials in standard errors "
             f"(attitude N/E/D, s, b_g, f_e, tau_c, tau_h; BIAS beyond {Z_FLAG:g}). "
             "`vs batch, sigma`: largest distance of the final estimate (attitude N/E/D, s, "
-            "b_g, f_e) from batch's on the same trial, in batch's sigma (iSAM2 and fixed-lag: "
+            "b_g, f_e, tau_c) from batch's on the same trial, in batch's sigma (iSAM2 and fixed-lag: "
             "within 0.2)."
         ),
         "",
