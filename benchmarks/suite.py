@@ -16,7 +16,9 @@ Per row (docs/design.md §6; errors are estimate minus truth):
   Earth's spin axis (observable only through the initial-attitude prior);
 - the attitude relative to the first keyframe (the maintenance figure,
   :func:`diacube.metrics.relative_attitude_error`): RMS over time and final angle, and the
-  bound of the final one (``sqrt(trace P_rel)``, :attr:`diacube.graph.crlb.Bound.P_rel_att_rad2`);
+  bound of the final one (``sqrt(trace P_rel)``, :attr:`diacube.graph.crlb.Bound.P_rel_att_rad2`,
+  for a filter's or fixed-lag's first estimate from the data it had,
+  :func:`_relative_bound_deg`);
 - final errors of s, b_g, s_h, b_h, f_e, and the estimator's own sigmas; the true b_g is
   the simulator's time-varying drift (constant + bias-instability wander + rate random
   walk, ``Truth.b_g_radps``) averaged over the data the estimate uses
@@ -440,7 +442,7 @@ def trial_metrics(result, log, bounds, name: str) -> dict:
         "held": " ".join(sorted(result.unobservable)),
         "att_rel_rms_angle_deg": float(np.sqrt(np.mean(rel_angle**2))),
         "att_rel_final_angle_deg": float(rel_angle[-1]),
-        "crlb_att_rel_end_deg": float(np.sqrt(np.trace(bounds.end.P_rel_att_rad2)) / DEG),
+        "crlb_att_rel_end_deg": _relative_bound_deg(bounds, log.sensors, name),
     }
     P_n_end = ned_covariance_rad2(R_true[-1], k.P_att_rad2[-1])
     for i, axis in enumerate(NED):
@@ -490,6 +492,22 @@ def trial_metrics(result, log, bounds, name: str) -> dict:
             for i, axis in enumerate(NED):
                 row[f"att_mid_{axis}_deg"] = float(e_mid[i])
     return row
+
+
+def _relative_bound_deg(bounds, sensors, name: str) -> float:
+    """``sqrt(trace)`` of the bound of the final attitude relative to the first keyframe, deg,
+    for the estimator's own first estimate: smoothed (batch, iSAM2), given two windows of
+    data (fixed-lag: ``start_lagged``) or given only the initial-attitude prior (filters and
+    references: it is their first estimate). The later correction of the absolute attitude
+    then counts in the relative error (:meth:`diacube.graph.crlb.Bound.relative_with_start`)."""
+    end = bounds.end
+    if name == "fixed-lag":
+        P_rel = end.relative_with_start(bounds.start_lagged.P_att_rad2)
+    elif ESTIMATORS[name].kind in CAUSAL_KINDS:
+        P_rel = end.relative_with_start((sensors.initial_attitude_sigma_deg * DEG) ** 2 * np.eye(3))
+    else:
+        P_rel = end.P_rel_att_rad2
+    return float(np.sqrt(np.trace(P_rel)) / DEG)
 
 
 def _latencies(k, errors) -> dict[str, tuple]:

@@ -15,7 +15,9 @@ Three bounds per log (marginals of the linear system, GTSAM multifrontal QR):
 - ``end``: the last keyframe given every measurement (smoothers and filters alike);
 - ``mid_smoothed``: the keyframe nearest mid-log given every measurement (smoothers);
 - ``mid_filtered``: that keyframe given the measurements up to it (causal estimators):
-  the problem of the log cut at that time.
+  the problem of the log cut at that time;
+- ``start_lagged``: the first keyframe given the measurements up to two fixed-lag windows
+  after it (what the fixed-lag smoother's first estimate can know).
 
 Attitude covariances are of the right perturbation (``R_true = R Exp(dtheta_b)``, the
 convention of :class:`diacube.results.KeyframeStates`) and mapped to NED,
@@ -62,7 +64,10 @@ class Bound:
             prior variance for a term the problem does not hold).
         var_att_earth_axis_rad2: attitude along the Earth's spin axis.
         P_rel_att_rad2: attitude relative to the first keyframe, body axes of this one
-            (3, 3); zero at the first keyframe.
+            (3, 3), both smoothed; zero at the first keyframe.
+        P_att0_rad2: the first keyframe's attitude given every measurement (3, 3).
+        A_rel: ``R_k^T R_0`` (true attitudes), which maps a first-keyframe error into
+            this keyframe's axes (:func:`diacube.metrics.relative_attitude_covariance`).
     """
 
     t_s: float
@@ -75,6 +80,24 @@ class Bound:
     var_f_e: float
     var_att_earth_axis_rad2: float
     P_rel_att_rad2: np.ndarray
+    P_att0_rad2: np.ndarray
+    A_rel: np.ndarray
+
+    def relative_with_start(self, P_start_rad2: np.ndarray) -> np.ndarray:
+        """Bound of the attitude relative to a first-keyframe estimate made from less data
+        (a filter's, fixed-lag's), of covariance ``P_start``: the smoothing error is
+        orthogonal to the difference of the two estimates, so the start's cross-covariance
+        with this keyframe is the smoothed one and
+        ``P_rel + A (P_start - P_00) A^T``."""
+        A = self.A_rel
+        cov = self.P_rel_att_rad2 + A @ (P_start_rad2 - self.P_att0_rad2) @ A.T
+        return 0.5 * (cov + cov.T)
+
+
+LAGGED_START_WINDOWS = 2.0
+"""The fixed-lag smoother's first keyframe leaves its window between one and two windows
+after its last use (:mod:`diacube.graph.fixed_lag`): its bound is taken given the data up
+to two windows after the first keyframe."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -84,6 +107,7 @@ class CramerRao:
     end: Bound
     mid_smoothed: Bound
     mid_filtered: Bound
+    start_lagged: Bound
 
 
 def true_state(problem: Problem, log: Log) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -138,7 +162,7 @@ def _bounds_at(problem: Problem, log: Log, ks: list[int]) -> list[Bound]:
     u = earth_axis_n(log.sensors.latitude_deg * DEG)
     out = []
     for k, P_k, Pc_k in zip(ks, P, P_c, strict=True):
-        P_rel = _relative_bound(tree, problem, R, k)
+        P_rel, P_00 = _relative_bound(tree, problem, R, k)
         P_att = P_k[ATT, ATT]
         P_n = ned_covariance_rad2(R[k], P_att)
 
@@ -157,6 +181,8 @@ def _bounds_at(problem: Problem, log: Log, ks: list[int]) -> list[Bound]:
                 var_f_e=var(lay.f_e, sig.focal_error),
                 var_att_earth_axis_rad2=float(u @ P_n @ u),
                 P_rel_att_rad2=P_rel,
+                P_att0_rad2=P_00,
+                A_rel=R[k].T @ R[0],
             )
         )
     return out
@@ -165,14 +191,19 @@ def _bounds_at(problem: Problem, log: Log, ks: list[int]) -> list[Bound]:
 def _relative_bound(
     tree: gtsam.GaussianBayesTree, problem: Problem, R: np.ndarray, k: int
 ) -> np.ndarray:
-    """Bound (3, 3) of the attitude at keyframe ``k`` relative to keyframe 0 (module doc)."""
+    """Bounds (3, 3) of the attitude at keyframe ``k`` relative to keyframe 0 (module doc)
+    and of keyframe 0's attitude."""
     if k == 0:
-        return np.zeros((3, 3))
+        P_00 = marginal_covariances(tree, [state_key(0)])[0] * np.outer(
+            problem.scale_x, problem.scale_x
+        )
+        return np.zeros((3, 3)), P_00[ATT, ATT]
     joint = tree.jointMarginalCovariance([state_key(0), state_key(k)]).fullMatrix()
     sx = np.tile(problem.scale_x, 2)
     joint = joint * np.outer(sx, sx)
     att = np.r_[np.arange(STATE_DIM)[ATT], STATE_DIM + np.arange(STATE_DIM)[ATT]]
-    return relative_attitude_covariance(R[0], R[k], joint[np.ix_(att, att)])
+    P = joint[np.ix_(att, att)]
+    return relative_attitude_covariance(R[0], R[k], P), P[:3, :3]
 
 
 def _problem(log: Log, rotations: RelativeRotations | None, config: SmootherConfig) -> Problem:
@@ -232,7 +263,11 @@ def cramer_rao(
     cut, cut_rotations = cut_log(log, rotations, float(t_kf[k_mid]))
     cut_problem = _problem(cut, cut_rotations, config)
     (mid_filtered,) = _bounds_at(cut_problem, cut, [cut_problem.K - 1])
-    return CramerRao(end=end, mid_smoothed=mid_smoothed, mid_filtered=mid_filtered)
+    t_lag = min(float(t_kf[0]) + LAGGED_START_WINDOWS * config.fixed_lag_s, float(t_kf[-1]))
+    lag_log, lag_rotations = cut_log(log, rotations, t_lag)
+    lag_problem = _problem(lag_log, lag_rotations, config)
+    (start_lagged,) = _bounds_at(lag_problem, lag_log, [0])
+    return CramerRao(end, mid_smoothed, mid_filtered, start_lagged)
 
 
 def attitude_sigmas_deg(bound: Bound) -> dict[str, float]:

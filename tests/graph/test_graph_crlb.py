@@ -78,3 +78,14 @@ def test_the_earth_axis_keeps_its_prior_and_filtering_knows_less_than_smoothing(
     assert np.sqrt(bound.end.P_att_rad2.trace()) / DEG < 2.0 * prior_deg
     rel_deg = np.sqrt(np.trace(bound.end.P_rel_att_rad2)) / DEG
     assert 0.0 < rel_deg < REL_BOUND_MAX_FRACTION * prior_deg, rel_deg
+    # a log shorter than two fixed-lag windows: the lagged start is the smoothed one
+    end = bound.end
+    _assert_cov_close(bound.start_lagged.P_att_rad2, end.P_att0_rad2, "lagged start")
+    assert_allclose(end.relative_with_start(end.P_att0_rad2), end.P_rel_att_rad2, atol=1e-18)
+    # a start known only from the prior adds the prior's excess over the smoothed start
+    P_prior = (prior_deg * DEG) ** 2 * np.eye(3)
+    from_prior = end.relative_with_start(P_prior)
+    assert np.all(np.linalg.eigvalsh(from_prior - end.P_rel_att_rad2) > -1e-15)
+    excess = np.trace(P_prior - end.P_att0_rad2)
+    assert excess > 0.0
+    assert_allclose(np.trace(from_prior) - np.trace(end.P_rel_att_rad2), excess, rtol=1e-9)
