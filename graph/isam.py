@@ -16,8 +16,9 @@ attitude prior) is linearised again (re-preintegrated at the new point) and repl
 old one (``removeFactorIndices``). The constants' threshold is
 :data:`CONSTANTS_THRESHOLD_RATIO` times larger (they enter nearly linearly), and iSAM2 checks
 only the recent keyframes at each update, the whole graph each time it grew by
-:data:`FULL_CHECK_FRACTION` (:meth:`Isam2Graph.candidates`): so the cost of an update does not
-grow with the log through this check (docs/design.md §5). At the end the same is repeated
+:data:`FULL_CHECK_FRACTION` and at every update while the old keyframes move beyond the
+threshold (:meth:`Isam2Graph.candidates`): so the cost of an update does not grow with the
+log through this check once the global attitude has settled (docs/design.md §5). At the end the same is repeated
 with the full estimate and the threshold :data:`FINAL_RELINEARIZE_THRESHOLD` until nothing
 moves (at most ``batch_max_iterations`` passes), so a large initial error converges to the
 batch solution; a pass that replaces most factors starts a new ``gtsam.ISAM2`` from them
@@ -486,6 +487,7 @@ class Isam2Graph(IncrementalGraph):
         self.n_factors = 0  # factors in the graph
         self._covariances: dict[int, np.ndarray] = {}  # read since the last update
         self.checked_all_at = 0  # keyframes in the graph at the last whole check
+        self.global_motion = False  # the last whole check found old keyframes beyond it
         self._references: np.ndarray = np.zeros(0, dtype=int)
         t = problem.intervals.t_kf_s
         self._recent_from = np.searchsorted(t, t - RECENT_CHECK_S)  # first recent keyframe
@@ -524,11 +526,20 @@ class Isam2Graph(IncrementalGraph):
     def candidates(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The keyframes of the last :data:`RECENT_CHECK_S` before the newest, the camera
         references of the last update and their constants blocks (read key by key); every
-        variable once the graph grew by :data:`FULL_CHECK_FRACTION` since the last time."""
+        variable once the graph grew by :data:`FULL_CHECK_FRACTION` since the last time,
+        and again at every update while the last whole check found a keyframe older than
+        the recent ones beyond the threshold (``global_motion``: the old attitudes are
+        following a global rotation, and relinearising the recent ones alone puts one
+        chain at two points, docs/estimator_consistency.md §24)."""
         n = self.newest + 1
-        if n >= (1.0 + FULL_CHECK_FRACTION) * self.checked_all_at:
+        if self.global_motion or n >= (1.0 + FULL_CHECK_FRACTION) * self.checked_all_at:
             self.checked_all_at = n
-            return self.estimates(full=False)
+            blocks, z_c, ks, z_x = self.estimates(full=False)
+            old = ks < self._recent_from[self.newest]
+            moved = np.abs(z_x[old][:, ATT] - self.theta_x[ks[old]][:, ATT])
+            thr = self.problem.config.relinearize_threshold
+            self.global_motion = bool(moved.size) and bool(moved.max() > thr)
+            return blocks, z_c, ks, z_x
         ks = np.union1d(np.arange(self._recent_from[self.newest], n), self._references)
         blocks = np.unique(self.problem.block[ks])
         z_c = np.array([self.estimate(const_key(int(j))) for j in blocks])
