@@ -38,10 +38,14 @@ OWN_SIGMA_PERP_DEG = 0.00034
 OWN_SIGMA_AXIAL_DEG = 0.00086
 """The frontend's own per-frame scatter on stare, 5.9 / 15 urad (docs/estimator_consistency.md
 §20), which the shared reference error of ``FrontendConfig`` joins."""
-FOCAL_SHARED_TOL_PPM = 500.0
-"""The focal error with the shared reference error in the rows (and modelled) within this of
-the same log's without it (ppm; measured: at most 263 over seeds 0-11; the shared error added
-to every covariance as independent moved it by +1,250 to +5,630)."""
+FOCAL_SHARED_TOL_SIGMA = 1.5
+"""The focal error with the shared reference error in the rows (and modelled) within this
+many of the sigmas the data allow (``sqrt(prior^2 - sigma^2)``, about 1,300 ppm here) of the
+same log's without it. Measured: at most 1.03 (-0.01 to 1.03 over seeds 0-3, either sign) since
+the latency is no longer pinned by its regressor's noise (docs/estimator_consistency.md §25:
+tau_c sigma 3.1 -> 8.6-11 ms here, and the two runs' tau_c differ by up to 4 ms, f_e following
+it); 0.07 before, with tau_c 2.5-7.3 sigma off its truth on seeds 0-3. The shared error added to
+every covariance as independent moved it by +1,250 to +5,630 ppm, every seed positive."""
 BIAS_SE = 3.0
 """The mean move of the focal error from its prior mean within this many standard errors,
 each seed's move having the sigma ``sqrt(prior^2 - sigma^2)`` the data allow."""
@@ -82,7 +86,8 @@ def test_stare_focal_error_not_moved_by_the_shared_reference_error():
         without = run_batch(log, _frontend_like(log, seed, False), config).keyframes
         prior = log.sensors.camera.focal_error_sigma_ppm * PPM
         diff = with_shared.f_e[-1] - without.f_e[-1]
-        assert abs(diff) < FOCAL_SHARED_TOL_PPM * PPM, (seed, diff / PPM)
+        data_sigma = np.sqrt(prior**2 - with_shared.var_f_e[-1])
+        assert abs(diff) < FOCAL_SHARED_TOL_SIGMA * data_sigma, (seed, diff / data_sigma)
         moves.append(with_shared.f_e[-1])
         allowed.append(prior**2 - with_shared.var_f_e[-1])
     se = np.sqrt(np.mean(allowed) / len(SHARED_SEEDS))
