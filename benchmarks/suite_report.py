@@ -277,7 +277,7 @@ def summary_markdown(aggregates: Sequence[dict], meta: dict) -> str:
         lines += _table(header, body) + [""]
 
     fronts = [
-        (case, next(a for a in g if "fe_frames" in a))
+        (case, max((a for a in g if "fe_frames" in a), key=lambda a: a["fe_frames"]))
         for case, g in groups.items()
         if any("fe_frames" in a for a in g)
     ]
@@ -285,7 +285,7 @@ def summary_markdown(aggregates: Sequence[dict], meta: dict) -> str:
         lines += ["## The frontend against the truth", ""]
         lines += [
             (
-                "Every frame of the trials through the frontend, its measurements against the "
+                "Every frame of the trials through the frontend (those of the estimator with the most trials that ran), its measurements against the "
                 "true rotation (`app.frontend_evaluation.honesty`, the covariance handed to the "
                 "estimators). On pure rotation (every simulated scenario) fewer than "
                 f"{MAX_TWO_VIEW_FRACTION:.1%} of the frames may go to the two-view test and no "
