@@ -795,7 +795,7 @@ def frontend(
     import numpy as np
 
     from diacube.app.config import RunConfig, load_config
-    from diacube.app.frontend_evaluation import expected_theta_meas, rotation_errors
+    from diacube.app.frontend_evaluation import expected_from_truth, rotation_errors
     from diacube.app.frontend_plot import plot_rotations
     from diacube.errors import EstimationError
     from diacube.frontend.pipeline import FrontendTiming
@@ -803,8 +803,7 @@ def frontend(
     from diacube.logs.reader import read_log_scan
     from diacube.logs.rotations_mcap import write_rotations_mcap
     from diacube.logs.topics import resolve_topic_map
-    from diacube.testing import truth_attitude_at
-    from diacube.units import DEG, PPM
+    from diacube.units import DEG
 
     _set_quiet(quiet)
     _writable(output, "--output")
@@ -822,15 +821,7 @@ def frontend(
     rotations = run_segmented(data.camera, run_config.frontend, progress=not quiet, timing=timing)
     errors = None
     if data.truth is not None and len(data.truth.t_s) > 1:
-        f_e, tau_c = 0.0, 0.0
-        if data.truth.errors is not None and np.isfinite(data.truth.errors.focal_error_ppm):
-            f_e = data.truth.errors.focal_error_ppm * PPM
-        if data.truth.errors is not None and np.isfinite(data.truth.errors.camera_time_offset_ms):
-            tau_c = data.truth.errors.camera_time_offset_ms * 1e-3
-        expected = expected_theta_meas(
-            rotations, lambda t: truth_attitude_at(data, t), data.sensors.R_bc, f_e, tau_c
-        )
-        errors = rotation_errors(rotations, expected)
+        errors = rotation_errors(rotations, expected_from_truth(rotations, data))
     plot = output.with_suffix(".png")
     write_rotations_mcap(output, rotations, asdict(run_config.frontend), data.t0_ns)
     plot_rotations(plot, rotations, errors)

@@ -40,6 +40,23 @@ def expected_theta_meas(
     return theta_true / np.array([1.0 + focal_error, 1.0 + focal_error, 1.0])
 
 
+def expected_from_truth(rotations: RelativeRotations, log) -> np.ndarray:
+    """:func:`expected_theta_meas` from a log's own truth streams: its attitude, ``R_bc``,
+    focal error and camera latency (0 where the truth does not state them)."""
+    from diacube.frames import rotation_interpolator
+    from diacube.units import PPM
+
+    truth = log.truth
+    errors = truth.errors
+    f_e = tau_c_s = 0.0
+    if errors is not None and np.isfinite(errors.focal_error_ppm):
+        f_e = errors.focal_error_ppm * PPM
+    if errors is not None and np.isfinite(errors.camera_time_offset_ms):
+        tau_c_s = errors.camera_time_offset_ms * 1e-3
+    attitude_at = rotation_interpolator(truth.t_s, truth.R_nb)
+    return expected_theta_meas(rotations, attitude_at, log.sensors.R_bc, f_e, tau_c_s)
+
+
 def rotation_errors(rotations: RelativeRotations, expected: np.ndarray) -> np.ndarray:
     """``theta_meas_c - theta_expected_c`` (M, 3), rad."""
     return rotations.theta_meas_c - expected

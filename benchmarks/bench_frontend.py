@@ -40,7 +40,7 @@ from diacube.frontend.bearings import CameraModel
 from diacube.frontend.config import FrontendConfig
 from diacube.frontend.pipeline import FrontendTiming, decode, run_frontend
 from diacube.frontend.rotation import fit_rotation, kabsch
-from diacube.units import DEG, PPM
+from diacube.units import DEG
 
 FRONTEND_DECODE_RATIO_TARGET = 3.0
 """Target: frontend time per frame <= 3x the JPEG decode time."""
@@ -237,19 +237,10 @@ SCENARIO_DURATION_S = 45.0
 
 def _scenario_run(log, config: FrontendConfig) -> dict:
     """One frontend run on a simulated log: counts, errors vs truth, NEES sum, CPU/frame."""
-    from diacube.frames import rotation_interpolator
 
     timing = FrontendTiming()
     rot = run_frontend(log.camera, config, progress=False, timing=timing)
-    truth = log.truth
-    tau_c_ms = truth.errors.camera_time_offset_ms
-    expected = evaluation.expected_theta_meas(
-        rot,
-        rotation_interpolator(truth.t_s, truth.R_nb),
-        log.sensors.R_bc,
-        truth.errors.focal_error_ppm * PPM,
-        camera_latency_s=1e-3 * tau_c_ms if np.isfinite(tau_c_ms) else 0.0,
-    )
+    expected = evaluation.expected_from_truth(rot, log)
     acc = rot.accepted
     err = evaluation.rotation_errors(rot, expected)[acc]
     return {

@@ -172,14 +172,7 @@ def _tau_c_s(log) -> float:
 
 def expected(log, rot) -> np.ndarray:
     """``theta_expected_c`` of every row, rad (M, 3)."""
-    truth = log.truth
-    return evaluation.expected_theta_meas(
-        rot,
-        rotation_interpolator(truth.t_s, truth.R_nb),
-        log.sensors.R_bc,
-        truth.errors.focal_error_ppm * PPM,
-        camera_latency_s=_tau_c_s(log),
-    )
+    return evaluation.expected_from_truth(rot, log)
 
 
 def within_reference_map(rot, err: np.ndarray, theta: np.ndarray) -> np.ndarray:

@@ -349,16 +349,8 @@ def _inputs(case: Case, seed: int, config: RunConfig):
 def _frontend_honesty(log, measured, handed) -> dict[str, float]:
     """The frontend's rows against the truth (:func:`diacube.app.frontend_evaluation.honesty`)."""
     from diacube.app import frontend_evaluation as evaluation
-    from diacube.frames import rotation_interpolator
 
-    errors = log.truth.errors
-    expected = evaluation.expected_theta_meas(
-        measured,
-        rotation_interpolator(log.truth.t_s, log.truth.R_nb),
-        log.sensors.R_bc,
-        errors.focal_error_ppm * PPM,
-        errors.camera_time_offset_ms * 1e-3,
-    )
+    expected = evaluation.expected_from_truth(measured, log)
     return evaluation.honesty(measured, handed, evaluation.rotation_errors(measured, expected))
 
 

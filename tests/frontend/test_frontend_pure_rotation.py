@@ -25,7 +25,7 @@ from diacube.logs.writer import write_log
 from diacube.sensors import SensorSpec
 from diacube.sim.simulate import simulate_log
 from diacube.streams import CameraFrames, CameraInfo, Log
-from diacube.units import DEG, PPM
+from diacube.units import DEG
 
 AXIAL_MEAN_TOL_DEG = 0.0003
 """|mean axial error| allowed in every rotation-size bin with MIN_BIN_SAMPLES or more, or
@@ -121,10 +121,7 @@ def test_bin_tolerance_holds_its_false_bias_rate_with_unequal_references() -> No
 def survey_run():
     log = simulate_log("survey", SURVEY_S, seed=2718, progress=False)
     rot = run_frontend(log.camera, FrontendConfig(), progress=False)
-    attitude_at = rotation_interpolator(log.truth.t_s, log.truth.R_nb)
-    fe = log.truth.errors.focal_error_ppm * PPM
-    tau_c = log.truth.errors.camera_time_offset_ms * 1e-3
-    expected = evaluation.expected_theta_meas(rot, attitude_at, log.sensors.R_bc, fe, tau_c)
+    expected = evaluation.expected_from_truth(rot, log)
     return rot, expected, evaluation.rotation_errors(rot, expected)
 
 
